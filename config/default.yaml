@@ -1,0 +1,5 @@
+# touchdownd default configuration. Keys of the included files may be
+# overridden here, section by section.
+include: [cameras.yaml, pads.yaml, policy.yaml]
+rig: h20t
+pad: visual-concentric

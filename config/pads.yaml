@@ -1,0 +1,22 @@
+# Landing pads: a pad is a set of markers in one pad frame.
+#   size_m: the tag's full printed width (all total_width cells).
+#   offset_m: [forward, right] of the marker centre in the pad frame (m).
+#   rotation_deg: marker up-axis from the pad's forward axis, clockwise.
+#   spectrum: visual | ir;  inverted: black/white swapped in the image.
+pads:
+  # Source §3.7.2.3: AprilTag 48h12 concentric IDs 2, 1, 0, largest 1 m, on vinyl.
+  # Each tagCustom48h12 has a 2x2-cell hole (1/5 of its width) where the next nests.
+  visual-concentric:
+    markers:
+      - {family: tagCustom48h12, id: 2, size_m: 1.0,  spectrum: visual}
+      - {family: tagCustom48h12, id: 1, size_m: 0.2,  spectrum: visual}
+      - {family: tagCustom48h12, id: 0, size_m: 0.04, spectrum: visual}
+  # Heated steel pad: tag36h11 ID 564, warm where the tag is white.
+  ir-active:
+    heated: true
+    markers:
+      - {family: tag36h11, id: 564, size_m: 0.8, spectrum: ir}
+  # Unpowered aluminium pad: reflects the cold sky, so the tag appears inverted.
+  ir-passive:
+    markers:
+      - {family: tag36h11, id: 564, size_m: 0.8, spectrum: ir, inverted: true}

@@ -1,0 +1,74 @@
+# Marked-pad policy (source §3.7, Fig. 38, Table 4; timers and objectives from
+# the author's flight code, SPEC §6). Units: m, s, deg, m/s, deg/s.
+policy:
+  control_rate_hz: 20
+  search:
+    static_duration_s: 2.0
+    static_tilt_deg: -45.0     # OCR lost the value: forward-and-down
+    static_pan_deg: 0.0
+    yaw_rate_deg_s: 5.0
+    tilt_rate_deg_s: 10.0
+    down_max_s: 10.0
+    up_max_s: 9.5
+    tilt_min_deg: -90.0
+    tilt_max_deg: 0.0
+  aim:
+    camera_gain: 1.2
+    camera_interval_s: 1.0
+    aimed_deg: 3.0
+    drone_yaw_gain: 1.0
+    aligned_deg: 3.0
+    tracking_gain: 5.0
+  approach:
+    forward_gain: 2.82         # 2 / cos 45 deg
+    right_gain: 1.41
+    close_deg: 3.0
+  align:
+    yaw_gain: 1.0
+    yaw_aligned_deg: 1.0
+    yaw_hold_gain: 1.0
+    horizontal_gain: 0.10
+    horizontal_aligned_deg: 2.0
+  descent:
+    horizontal_gain: 0.05
+    up_m_s: -0.5
+    realign_deg: 3.0
+    commit_max_zoom: 2.0
+    commit_min_pixel_size: 0.32
+  recovery:
+    detection_lost_s: 1.0
+    detection_hold_s: 0.3
+    reacquire_window_s: 3.0
+    zoom_out_max_s: 5.0
+    zoom_out_factor_per_s: 0.7
+    ascent_up_m_s: 0.5
+    ascent_max_s: 5.0
+  zoom:
+    min_pixel_size: 0.20
+    max_pixel_size: 0.80
+    target_pixel_size: 0.40
+  clamps:
+    forward_m_s: [-0.5, 2.0]
+    right_m_s: [-1.0, 1.0]
+    up_m_s: [-0.5, 1.0]
+    yaw_rate_deg_s: [-10.0, 10.0]
+    max_speed_m_s: 2.0
+    max_speed_ir_m_s: 1.0
+    max_yaw_rate_deg_s: 30.0
+    gimbal_rate_deg_s: 30.0
+    gimbal_tilt_deg: [-90.0, 0.0]
+    gimbal_pan_deg: [-90.0, 90.0]
+
+detector:
+  # whole-frame searches cycle through these apriltag quad_decimate values:
+  # 2 is ~3x faster, 1 finds pads down to ~24 px; tracking windows use 1
+  search_decimate: [2.0, 1.0]
+  threads: 1
+  # apriltag quad threshold: tiles with less local contrast (DN) are skipped;
+  # 25 halves the time on noisy smooth ground and kept every detection we measured
+  min_white_black_diff: 25
+  max_hamming: 1
+  min_decision_margin: 20.0
+  roi_scale: 3.0      # tracking window: this many marker sizes around the last hit
+  track_px: 100.0     # ... rescaled so the largest marker spans about this many pixels
+  ir_equalize: true

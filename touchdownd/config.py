@@ -1,0 +1,457 @@
+"""Configuration: YAML under ``config/`` validated against typed dataclasses.
+
+The schema *is* the dataclasses below: every field has a type, and numeric
+fields carry bounds in their metadata. ``load_config`` raises
+``ConfigError("policy.approach.forward_gain = 'fast': expected a number")``
+naming the key path, the value and what was expected; unknown keys are
+errors too (a typo must not silently fall back to a default).
+
+A file may start with ``include: [other.yaml, ...]`` (paths relative to it);
+included mappings are merged section by section before the file's own keys.
+
+Units: metres, seconds, degrees, m/s, deg/s, as each field's name says.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration problem: key path, offending value, expectation."""
+
+
+def _range(lo: float | None = None, hi: float | None = None, doc: str = "") -> dict[str, Any]:
+    return {"lo": lo, "hi": hi, "doc": doc}
+
+
+def num(default: float, lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
+    """A bounded float field."""
+    return field(default=default, metadata=_range(lo, hi, doc))
+
+
+# ---------------------------------------------------------------- cameras
+@dataclass(frozen=True)
+class CameraModel:
+    """A camera's optics. FOV_h = 2 atan(w / 2f), f = zoom * focal_length_mm.
+
+    ``resolution`` is the stream as it arrives; ``processing_resolution`` the
+    size detection runs at (the source method resized 1920x1440 to 800x600).
+    ``kind`` wide|zoom|ir; an IR camera gets inversion/equalisation per pad
+    marker spectrum and no zoom policy.
+    """
+
+    name: str
+    kind: str
+    sensor_width_mm: float = num(6.29, 0.1, 100.0)
+    sensor_height_mm: float = num(4.71, 0.1, 100.0)
+    focal_length_mm: float = num(4.5, 0.1, 1000.0)
+    zoom_min: float = num(1.0, 1.0, 200.0)
+    zoom_max: float = num(1.0, 1.0, 200.0)
+    resolution: tuple[int, int] = (1920, 1440)
+    processing_resolution: tuple[int, int] = (800, 600)
+    zoom_rate_per_s: float = num(2.0, 1.0, 100.0, "zoom lens speed: factor per second")
+
+    KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir")
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Cameras sharing one gimbal (e.g. the H20T). Names refer to ``cameras``.
+
+    ``wide``/``zoom`` may be empty strings where the rig has no such camera.
+    """
+
+    name: str
+    cameras: tuple[str, ...]
+    wide: str = ""
+    zoom: str = ""
+    ir: str = ""
+
+
+# ------------------------------------------------------------------- pads
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One fiducial of a pad. ``size_m``: the tag's total printed width
+    (``total_width`` cells, including the white margin of tag36h11).
+    ``offset_m``: (forward, right) of the tag centre in the pad frame;
+    ``rotation_deg``: the tag's up axis from the pad's forward, clockwise.
+    ``spectrum``: visual|ir. ``inverted``: the tag appears with black and
+    white swapped (passive aluminium IR pad reflecting the cold sky)."""
+
+    family: str
+    id: int
+    size_m: float = num(1.0, 0.005, 20.0)
+    offset_m: tuple[float, float] = (0.0, 0.0)
+    rotation_deg: float = num(0.0, -360.0, 360.0)
+    spectrum: str = "visual"
+    inverted: bool = False
+
+    SPECTRA: typing.ClassVar[tuple[str, ...]] = ("visual", "ir")
+
+
+@dataclass(frozen=True)
+class PadSpec:
+    """A landing pad = a set of markers in one rigid pad frame.
+
+    ``heated``: an active IR pad (warm where the tag is white); used by the
+    simulator's IR renderer only.
+    """
+
+    name: str
+    markers: tuple[MarkerSpec, ...]
+    heated: bool = False
+
+    @property
+    def extent_m(self) -> float:
+        """Largest width of the pad (m): the outer size of its markers."""
+        return max(2 * math.hypot(*m.offset_m) + m.size_m for m in self.markers)
+
+    def markers_for(self, spectrum: str) -> tuple[MarkerSpec, ...]:
+        return tuple(m for m in self.markers if m.spectrum == spectrum)
+
+
+# ----------------------------------------------------------------- policy
+@dataclass(frozen=True)
+class SearchConfig:
+    static_duration_s: float = num(2.0, 0.0, 60.0, "static search hold")
+    static_tilt_deg: float = num(-45.0, -90.0, 0.0, "OCR lost it; forward-and-down")
+    static_pan_deg: float = num(0.0, -90.0, 90.0)
+    yaw_rate_deg_s: float = num(5.0, -30.0, 30.0, "clockwise spin while sweeping")
+    tilt_rate_deg_s: float = num(10.0, 0.0, 60.0)
+    down_max_s: float = num(10.0, 0.1, 120.0)
+    up_max_s: float = num(9.5, 0.1, 120.0)
+    tilt_min_deg: float = num(-90.0, -90.0, 0.0)
+    tilt_max_deg: float = num(0.0, -90.0, 30.0)
+
+
+@dataclass(frozen=True)
+class AimConfig:
+    camera_gain: float = num(1.2, 0.0, 5.0, "aim camera: angle step = gain x offset")
+    camera_interval_s: float = num(1.0, 0.05, 10.0, "aim camera: at most one step per interval")
+    aimed_deg: float = num(3.0, 0.1, 30.0, "|phi_u|, |theta_v| below this: aimed")
+    drone_yaw_gain: float = num(1.0, 0.0, 10.0, "aim drone yaw rate (deg/s) per deg of pan to pad")
+    aligned_deg: float = num(3.0, 0.1, 30.0, "aim drone -> approach when |pan to pad| < this")
+    tracking_gain: float = num(5.0, 0.0, 20.0, "gimbal rate (deg/s) per deg of pixel offset")
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    forward_gain: float = num(2.82, 0.0, 10.0, "forward = gain * cos(tilt to pad)")
+    right_gain: float = num(1.41, 0.0, 10.0, "right = gain * sin(pan to pad)")
+    close_deg: float = num(3.0, 0.1, 30.0, "pad within this of the nadir: above it")
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    yaw_gain: float = num(1.0, 0.0, 10.0, "yaw alignment rate (deg/s) per deg of psi")
+    yaw_aligned_deg: float = num(1.0, 0.05, 30.0)
+    yaw_hold_gain: float = num(1.0, 0.0, 5.0, "yaw alignment: forward = g cos(tilt), right = g sin(pan)")
+    horizontal_gain: float = num(0.10, 0.0, 2.0, "m/s per deg of nadir offset")
+    horizontal_aligned_deg: float = num(2.0, 0.05, 30.0)
+
+
+@dataclass(frozen=True)
+class DescentConfig:
+    horizontal_gain: float = num(0.05, 0.0, 2.0, "m/s per deg of nadir offset while descending")
+    up_m_s: float = num(-0.5, -3.0, 0.0)
+    realign_deg: float = num(3.0, 0.05, 30.0, "offset that stops the descent (source: 2; a little hysteresis)")
+    commit_max_zoom: float = num(2.0, 1.0, 200.0, "commit needs zoom <= this (OCR: 'Z = 2')")
+    commit_min_pixel_size: float = num(0.32, 0.01, 1.0, "and S_p >= this (OCR: 'S_p = 32%')")
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    detection_lost_s: float = num(1.0, 0.05, 10.0, "no detection for this long = lost")
+    detection_hold_s: float = num(0.3, 0.0, 2.0, "a detection this old still steers; older: hold still")
+    reacquire_window_s: float = num(3.0, 0.0, 30.0, "zoom out 1: back to the previous mode if seen within")
+    zoom_out_max_s: float = num(5.0, 0.1, 60.0)
+    zoom_out_factor_per_s: float = num(0.7, 0.05, 1.0, "zoom out multiplies zoom by this each second")
+    ascent_up_m_s: float = num(0.5, 0.0, 3.0)
+    ascent_max_s: float = num(5.0, 0.1, 60.0)
+
+
+@dataclass(frozen=True)
+class ZoomConfig:
+    min_pixel_size: float = num(0.20, 0.01, 1.0, "auto zoom keeps S_p above this")
+    max_pixel_size: float = num(0.80, 0.01, 1.0, "and below this")
+    target_pixel_size: float = num(0.40, 0.01, 1.0, "a change aims here, so changes stay rare")
+
+
+@dataclass(frozen=True)
+class ClampConfig:
+    """Table 4 clamps (m/s, deg/s), then the outer safety clamps of the flight code."""
+
+    forward_m_s: tuple[float, float] = (-0.5, 2.0)
+    right_m_s: tuple[float, float] = (-1.0, 1.0)
+    up_m_s: tuple[float, float] = (-0.5, 1.0)
+    yaw_rate_deg_s: tuple[float, float] = (-10.0, 10.0)
+    max_speed_m_s: float = num(2.0, 0.1, 20.0, "outer clamp on every velocity axis")
+    max_speed_ir_m_s: float = num(1.0, 0.1, 20.0, "outer clamp on the IR camera")
+    max_yaw_rate_deg_s: float = num(30.0, 1.0, 180.0)
+    gimbal_rate_deg_s: float = num(30.0, 1.0, 360.0)
+    gimbal_tilt_deg: tuple[float, float] = (-90.0, 0.0)
+    gimbal_pan_deg: tuple[float, float] = (-90.0, 90.0)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Every gain, threshold, timer and clamp of the marked-pad policy."""
+
+    control_rate_hz: float = num(20.0, 1.0, 200.0)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    aim: AimConfig = field(default_factory=AimConfig)
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    descent: DescentConfig = field(default_factory=DescentConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    zoom: ZoomConfig = field(default_factory=ZoomConfig)
+    clamps: ClampConfig = field(default_factory=ClampConfig)
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    search_decimate: tuple[float, ...] = (2.0, 1.0)
+    min_white_black_diff: int = 25
+    threads: int = 1
+    max_hamming: int = 1
+    min_decision_margin: float = num(20.0, 0.0, 255.0)
+    roi_scale: float = num(3.0, 1.5, 20.0, "track in a window this many marker sizes around the last hit")
+    track_px: float = num(100.0, 30.0, 400.0, "tracking window rescaled so the largest marker spans this")
+    ir_equalize: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration: cameras, rigs, pads, policy, detector."""
+
+    cameras: dict[str, CameraModel]
+    rigs: dict[str, CameraRig]
+    pads: dict[str, PadSpec]
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    rig: str = "h20t"
+    pad: str = "visual-concentric"
+
+    @property
+    def camera_rig(self) -> CameraRig:
+        return self.rigs[self.rig]
+
+    @property
+    def landing_pad(self) -> PadSpec:
+        return self.pads[self.pad]
+
+
+# ---------------------------------------------------------------- loading
+def _describe(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if tp is str:
+        return "a string"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, path)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ConfigError(f"{path} = {value!r}: expected a finite number")
+        value = float(value)
+        if meta:
+            lo, hi = meta.get("lo"), meta.get("hi")
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                raise ConfigError(f"{path} = {value!r}: expected a number in [{lo}, {hi}]")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path} = {value!r}: expected an integer")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} = {value!r}: expected true or false")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} = {value!r}: expected a string")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{path} = {value!r}: expected a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path} = {value!r}: expected a list of {len(args)} items")
+        out = tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        if len(args) == 2 and all(a is float for a in args) and out[0] > out[1]:
+            raise ConfigError(f"{path} = {value!r}: expected [low, high] with low <= high")
+        return out
+    if origin is dict:
+        _, vt = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} = {value!r}: expected a mapping of name: {_describe(vt)}")
+        out_d = {}
+        for k, v in value.items():
+            if not isinstance(v, dict):
+                raise ConfigError(f"{path}.{k} = {v!r}: expected a mapping")
+            out_d[str(k)] = _convert({"name": str(k), **v}, vt, f"{path}.{k}")
+        return out_d
+    if isinstance(tp, types.UnionType):
+        raise ConfigError(f"{path}: unsupported schema type {tp}")
+    raise ConfigError(f"{path}: unsupported schema type {tp}")
+
+
+def _build(cls: Any, data: Any, path: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or '<top>'} = {data!r}: expected a mapping")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise ConfigError(
+            f"{where}{unknown[0]} = {data[unknown[0]]!r}: unknown key; expected one of {', '.join(fields)}"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{path}.{name}" if path else name
+        if name in data:
+            kwargs[name] = _convert(data[name], hints[name], key, dict(f.metadata) or None)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{key}: missing; expected {_describe(hints[name])}")
+    return cls(**kwargs)
+
+
+def _validate(cfg: Config) -> None:
+    from touchdownd.perception.tags import FAMILIES, family_info
+
+    for name, cam in cfg.cameras.items():
+        p = f"cameras.{name}"
+        if cam.kind not in CameraModel.KINDS:
+            raise ConfigError(f"{p}.kind = {cam.kind!r}: expected one of {', '.join(CameraModel.KINDS)}")
+        if cam.zoom_max < cam.zoom_min:
+            raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: expected >= zoom_min ({cam.zoom_min})")
+        for key in ("resolution", "processing_resolution"):
+            w, h = getattr(cam, key)
+            if not (16 <= w <= 8192 and 16 <= h <= 8192):
+                raise ConfigError(f"{p}.{key} = [{w}, {h}]: expected [width, height] in 16..8192 px")
+        if cam.kind == "ir" and cam.zoom_max != 1.0:
+            raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: an IR camera has no zoom (expected 1)")
+    for name, rig in cfg.rigs.items():
+        for i, c in enumerate(rig.cameras):
+            if c not in cfg.cameras:
+                raise ConfigError(f"rigs.{name}.cameras[{i}] = {c!r}: no such camera in cameras")
+        for role in ("wide", "zoom", "ir"):
+            c = getattr(rig, role)
+            if c and c not in rig.cameras:
+                raise ConfigError(f"rigs.{name}.{role} = {c!r}: expected one of the rig's cameras")
+        if not rig.cameras:
+            raise ConfigError(f"rigs.{name}.cameras = []: expected at least one camera")
+    for name, pad in cfg.pads.items():
+        if not pad.markers:
+            raise ConfigError(f"pads.{name}.markers = []: expected at least one marker")
+        for i, m in enumerate(pad.markers):
+            p = f"pads.{name}.markers[{i}]"
+            if m.family not in FAMILIES:
+                raise ConfigError(f"{p}.family = {m.family!r}: expected one of {', '.join(FAMILIES)}")
+            n = int(family_info(m.family)["ncodes"])
+            if not 0 <= m.id < n:
+                raise ConfigError(f"{p}.id = {m.id}: expected 0..{n - 1} for {m.family}")
+            if m.spectrum not in MarkerSpec.SPECTRA:
+                raise ConfigError(f"{p}.spectrum = {m.spectrum!r}: expected visual or ir")
+        seen: set[tuple[str, int]] = set()
+        for m in pad.markers:
+            if (m.family, m.id) in seen:
+                raise ConfigError(f"pads.{name}.markers: {m.family} id {m.id} appears twice")
+            seen.add((m.family, m.id))
+    d = cfg.detector
+    if not d.search_decimate or any(not 1.0 <= x <= 4.0 for x in d.search_decimate):
+        raise ConfigError(f"detector.search_decimate = {list(d.search_decimate)}: expected a list of numbers in [1, 4]")
+    if not 1 <= d.threads <= 8:
+        raise ConfigError(f"detector.threads = {d.threads}: expected 1..8")
+    if not 1 <= d.min_white_black_diff <= 128:
+        raise ConfigError(f"detector.min_white_black_diff = {d.min_white_black_diff}: expected 1..128 (DN)")
+    if not 0 <= d.max_hamming <= 3:
+        raise ConfigError(f"detector.max_hamming = {d.max_hamming}: expected 0..3")
+    if cfg.rig not in cfg.rigs:
+        raise ConfigError(f"rig = {cfg.rig!r}: expected one of {', '.join(cfg.rigs)}")
+    if cfg.pad not in cfg.pads:
+        raise ConfigError(f"pad = {cfg.pad!r}: unknown pad; expected one of {', '.join(cfg.pads)}")
+    z = cfg.policy.zoom
+    if not z.min_pixel_size < z.target_pixel_size < z.max_pixel_size:
+        raise ConfigError(
+            f"policy.zoom.target_pixel_size = {z.target_pixel_size}: expected between "
+            f"min_pixel_size ({z.min_pixel_size}) and max_pixel_size ({z.max_pixel_size})"
+        )
+
+
+def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
+    if path in stack:
+        raise ConfigError(f"{path}: include cycle through {' -> '.join(map(str, stack))}")
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read config file ({e.strerror or e})") from e
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from e
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    merged: dict[str, Any] = {}
+    includes = data.pop("include", [])
+    if isinstance(includes, str):
+        includes = [includes]
+    if not isinstance(includes, list):
+        raise ConfigError(f"{path}: include = {includes!r}: expected a list of file names")
+    for inc in includes:
+        sub = _read_yaml((path.parent / str(inc)).resolve(), (*stack, path))
+        _merge(merged, sub)
+    _merge(merged, data)
+    return merged
+
+
+def _merge(into: dict[str, Any], new: dict[str, Any]) -> None:
+    for k, v in new.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Config:
+    """Validate a configuration mapping (as read from YAML)."""
+    try:
+        cfg = _build(Config, data, "")
+        _validate(cfg)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None
+    return cfg
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
+    """Load and validate ``path`` (default ``config/default.yaml``)."""
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    data = _read_yaml(p.resolve())
+    if overrides:
+        _merge(data, overrides)
+    return config_from_dict(data, str(p))

@@ -1,0 +1,135 @@
+"""The flight log: the pipeline's records as JSON lines.
+
+One line per record: ``{"type": "<record>", ...fields}`` with the record's
+dataclass fields (SI units, degrees as named). Types: ``telemetry``,
+``detection``, ``observation``, ``command``, ``mode_change``,
+``frame_dropped``, plus ``meta`` (run description, first line) and, in the
+simulator, ``truth`` (vehicle and pad ground truth, for analysis only; the
+policy never sees it). NaN is written as null.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from touchdownd.records import (
+    Command,
+    Detection,
+    FrameDropped,
+    GimbalControl,
+    GimbalSetpoint,
+    Mode,
+    ModeChange,
+    Observation,
+    Telemetry,
+)
+
+RECORD_TYPES: dict[type, str] = {
+    Telemetry: "telemetry",
+    Detection: "detection",
+    Observation: "observation",
+    Command: "command",
+    ModeChange: "mode_change",
+    FrameDropped: "frame_dropped",
+}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, enum.Enum):
+        return v.value
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    return v
+
+
+def to_json(record: object) -> dict[str, Any]:
+    """A record as a JSON-ready dict with its ``type``."""
+    kind = RECORD_TYPES.get(type(record))
+    if kind is None:
+        raise TypeError(f"not a flight-log record: {type(record).__name__}")
+    return {"type": kind, **_plain(record)}
+
+
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def command_from_json(d: dict[str, Any]) -> Command:
+    def gs(x: dict[str, Any] | None) -> GimbalSetpoint | None:
+        return None if x is None else GimbalSetpoint(GimbalControl(x["control"]), float(x["value"]))
+
+    return Command(
+        t=float(d["t"]),
+        mode=Mode(d["mode"]),
+        forward_m_s=float(d["forward_m_s"]),
+        right_m_s=float(d["right_m_s"]),
+        up_m_s=float(d["up_m_s"]),
+        yaw_rate_deg_s=float(d["yaw_rate_deg_s"]),
+        pan=gs(d.get("pan")),
+        tilt=gs(d.get("tilt")),
+        zoom=None if d.get("zoom") is None else float(d["zoom"]),
+        source=d.get("source"),
+        land=bool(d.get("land", False)),
+    )
+
+
+def observation_from_json(d: dict[str, Any]) -> Observation:
+    fields = {f.name: f for f in dataclasses.fields(Observation)}
+    kw: dict[str, Any] = {}
+    for name in fields:
+        v = d[name]
+        if name in ("detected", "landed"):
+            kw[name] = bool(v)
+        elif name == "source":
+            kw[name] = str(v)
+        else:
+            kw[name] = _num(v) if name != "detection_t" or v is not None else float("-inf")
+    return Observation(**kw)
+
+
+class FlightLog:
+    """Appends records to a JSON-lines file."""
+
+    def __init__(self, path: Path, meta: dict[str, Any] | None = None) -> None:
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: IO[str] = path.open("w")
+        if meta is not None:
+            self.write_raw({"type": "meta", **meta})
+
+    def write(self, record: object) -> None:
+        self._f.write(json.dumps(to_json(record), separators=(",", ":")) + "\n")
+
+    def write_raw(self, obj: dict[str, Any]) -> None:
+        self._f.write(json.dumps(_plain(obj), separators=(",", ":")) + "\n")
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def read_log(path: Path) -> Iterator[dict[str, Any]]:
+    """Yield the log's records as dicts; a malformed line raises with its number."""
+    with path.open() as f:
+        for n, line in enumerate(f, 1):
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}:{n}: not JSON ({e.msg})") from None
+            if not isinstance(rec, dict) or "type" not in rec:
+                raise ValueError(f"{path}:{n}: expected an object with a 'type'")
+            yield rec

@@ -1,0 +1,346 @@
+"""Pad recognition from AprilTag markers (tag36h11, tagCustom48h12).
+
+A pad is recognised from *whichever* of its markers are visible: the image
+corners of every decoded marker of the pad are paired with their known
+positions in the pad frame and one plane-to-image homography is fitted
+(``cv2.findHomography``). From it come the pad centre in pixels, its pixel
+size S_p and its in-image rotation. The homography is a 2-D projective map:
+no 6-DoF pose (and so no orientation ambiguity) is ever computed.
+
+IR frames are preprocessed per marker spectrum: inverted for a passive
+(reflective) pad, histogram-equalised (source Fig. 39).
+
+Tracking: after a hit the next frame is searched first in a window around
+the last pad position (``DetectorConfig.roi_scale`` pad sizes), upsampled
+when the pad is small, which is both faster and reaches smaller pads; the
+whole frame is searched when the window misses.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pupil_apriltags
+import pupil_apriltags.bindings as _b
+
+from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
+from touchdownd.perception.tags import family_info
+from touchdownd.records import Detection, MarkerDetection
+
+
+class _QuadThreshParams(ctypes.Structure):
+    _fields_ = [
+        ("min_cluster_pixels", ctypes.c_int),
+        ("max_nmaxima", ctypes.c_int),
+        ("critical_rad", ctypes.c_float),
+        ("cos_critical_rad", ctypes.c_float),
+        ("max_line_fit_mse", ctypes.c_float),
+        ("min_white_black_diff", ctypes.c_int),
+        ("deglitch", ctypes.c_int),
+    ]
+
+
+class _DetectorStruct(ctypes.Structure):
+    """``apriltag_detector_t`` of the libapriltag 3.1 in pupil-apriltags, up to ``qtp``.
+
+    pupil's own binding stops before ``qtp``; the layout is checked in
+    ``tests/test_perception.py`` by reading the library's documented defaults.
+    """
+
+    _fields_ = [
+        ("nthreads", ctypes.c_int),
+        ("quad_decimate", ctypes.c_float),
+        ("quad_sigma", ctypes.c_float),
+        ("refine_edges", ctypes.c_int),
+        ("decode_sharpening", ctypes.c_double),
+        ("debug", ctypes.c_int),
+        ("qtp", _QuadThreshParams),
+    ]
+
+
+def detector_struct(det: pupil_apriltags.Detector) -> _DetectorStruct:
+    """The C detector's parameters, including the quad thresholds."""
+    return ctypes.cast(det.tag_detector_ptr, ctypes.POINTER(_DetectorStruct)).contents
+
+
+def make_detector(family: str, bits_corrected: int, threads: int) -> pupil_apriltags.Detector:
+    """A pupil-apriltags Detector for one family, correcting up to ``bits_corrected`` bits.
+
+    pupil-apriltags always registers its family with 2 corrected bits; for
+    tagCustom48h12 the decoder table is then 4.6 GB (and takes seconds to
+    build), far beyond a Raspberry Pi. We start it with the small tag36h11
+    and re-register the wanted family through libapriltag's own
+    ``apriltag_detector_clear_families`` / ``apriltag_detector_add_family_bits``.
+    """
+    det = pupil_apriltags.Detector(families="tag36h11", nthreads=threads, quad_decimate=1.0, refine_edges=1)
+    lib = det.libc
+    lib.apriltag_detector_clear_families.restype = None
+    lib.apriltag_detector_clear_families(det.tag_detector_ptr)
+    if family == "tag36h11":
+        fam = det.tag_families["tag36h11"]
+    else:
+        create = getattr(lib, f"{family}_create")
+        create.restype = ctypes.POINTER(_b._ApriltagFamily)
+        fam = create()
+        det.tag_families[family] = fam  # pupil's __del__ destroys what it lists here
+    lib.apriltag_detector_add_family_bits.restype = None
+    lib.apriltag_detector_add_family_bits(det.tag_detector_ptr, fam, int(bits_corrected))
+    return det
+
+
+# Tag-frame corner order of apriltag's detections (x right, y up, units of
+# half the border width): bottom-left, bottom-right, top-right, top-left.
+_TAG_CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+def validate_frame(image: object, expected: tuple[tuple[int, int], ...]) -> str | None:
+    """Return why ``image`` cannot be used, or None when it is fine.
+
+    ``expected``: acceptable (width, height) sizes.
+    """
+    if image is None:
+        return "empty frame (None)"
+    if not isinstance(image, np.ndarray):
+        return f"not an image array ({type(image).__name__})"
+    if image.size == 0:
+        return "empty frame (0 pixels)"
+    if image.dtype != np.uint8:
+        return f"wrong pixel type {image.dtype} (expected uint8)"
+    if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
+        return f"wrong channel count {image.shape[2]}"
+    if image.ndim not in (2, 3):
+        return f"wrong array shape {image.shape}"
+    size = (image.shape[1], image.shape[0])
+    if size not in expected:
+        return f"wrong size {size[0]}x{size[1]} (expected {' or '.join(f'{w}x{h}' for w, h in expected)})"
+    return None
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """uint8 grayscale view of a validated frame."""
+    if image.ndim == 2:
+        return image
+    if image.shape[2] == 1:
+        return image[:, :, 0]
+    code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+    return cv2.cvtColor(image, code)
+
+
+def marker_corners_pad(marker: MarkerSpec) -> np.ndarray:
+    """The marker's four detected-quad corners in the pad frame (forward, right), m.
+
+    apriltag's quad is the border square (``width_at_border`` of the tag's
+    ``total_width`` cells), in the detection corner order.
+    """
+    info = family_info(marker.family)
+    half = marker.size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
+    r = math.radians(marker.rotation_deg)
+    out = []
+    for x, y in _TAG_CORNERS * half:
+        # tag x = right, y = up(=forward) before the marker's rotation in the pad
+        fwd = y * math.cos(r) - x * math.sin(r)
+        right = y * math.sin(r) + x * math.cos(r)
+        out.append((marker.offset_m[0] + fwd, marker.offset_m[1] + right))
+    return np.array(out)
+
+
+def _pad_to_image(points_fr: np.ndarray) -> np.ndarray:
+    """Pad-frame (forward, right) -> a plane chart (x = right, y = -forward)."""
+    return np.column_stack([points_fr[:, 1], -points_fr[:, 0]])
+
+
+@dataclass
+class _Track:
+    """Where the pad's markers were last seen: centre of their box, largest marker side (px)."""
+
+    t: float
+    center: tuple[float, float]
+    size_px: float
+
+
+class PadDetector:
+    """Finds one configured pad in frames from one camera rig.
+
+    Stateful only for window tracking; ``reset()`` forgets the track.
+    """
+
+    def __init__(self, pad: PadSpec, config: DetectorConfig) -> None:
+        self.pad = pad
+        self.config = config
+        families = sorted({m.family for m in pad.markers})
+        # pupil-apriltags registers one family per Detector.
+        # One detector per family (building a tagCustom48h12 decoder takes
+        # seconds); quad_decimate is switched per call on the C struct, the
+        # same field pupil-apriltags writes at construction.
+        self._detectors = {f: make_detector(f, config.max_hamming, config.threads) for f in families}
+        for det in self._detectors.values():
+            c = detector_struct(det)
+            # pupil-apriltags 1.0.4 writes int(decode_sharpening), i.e. 0:
+            # restore the library's intended 0.25.
+            c.decode_sharpening = 0.25
+            # Ignore image tiles with less local contrast than this (DN):
+            # noise on smooth ground otherwise becomes thousands of clusters.
+            c.qtp.min_white_black_diff = int(config.min_white_black_diff)
+        self._search_count = 0
+        self._by_key = {(m.family, m.id): m for m in pad.markers}
+        self._track: _Track | None = None
+
+    def reset(self) -> None:
+        self._track = None
+
+    # -- preprocessing ------------------------------------------------------
+    def _variants(self, gray: np.ndarray, camera: CameraModel) -> list[tuple[np.ndarray, tuple[MarkerSpec, ...]]]:
+        """(image, markers to look for) pairs for this camera's spectrum."""
+        spectrum = "ir" if camera.kind == "ir" else "visual"
+        markers = self.pad.markers_for(spectrum)
+        if not markers:
+            return []
+        out = []
+        for inverted in (False, True):
+            group = tuple(m for m in markers if m.inverted == inverted)
+            if not group:
+                continue
+            out.append((cv2.bitwise_not(gray) if inverted else gray, group))
+        return out
+
+    def _equalized(
+        self, variants: list[tuple[np.ndarray, tuple[MarkerSpec, ...]]]
+    ) -> list[tuple[np.ndarray, tuple[MarkerSpec, ...]]]:
+        # Equalisation lifts a faint thermal pad out of a flat scene (source
+        # Fig. 39) but amplifies ground texture, which on a cut-metal pad
+        # *is* the tag's black cells: so it is a second try, not the first.
+        return [(cv2.equalizeHist(img), group) for img, group in variants]
+
+    # -- detection ----------------------------------------------------------
+    def _decode(
+        self,
+        img: np.ndarray,
+        markers: tuple[MarkerSpec, ...],
+        offset: tuple[float, float],
+        scale: float,
+        decimate: float = 1.0,
+    ) -> list[MarkerDetection]:
+        wanted = {(m.family, m.id) for m in markers}
+        found = []
+        for family in sorted({m.family for m in markers}):
+            detector = self._detectors[family]
+            detector.tag_detector_ptr.contents.quad_decimate = float(decimate)
+            for d in detector.detect(img):
+                if (family, d.tag_id) not in wanted:
+                    continue
+                if d.hamming > self.config.max_hamming or d.decision_margin < self.config.min_decision_margin:
+                    continue
+                corners = tuple((float(x / scale + offset[0]), float(y / scale + offset[1])) for x, y in d.corners)
+                found.append(
+                    MarkerDetection(
+                        family=family,
+                        tag_id=int(d.tag_id),
+                        center_px=(float(d.center[0] / scale + offset[0]), float(d.center[1] / scale + offset[1])),
+                        corners_px=corners,
+                        hamming=int(d.hamming),
+                        decision_margin=float(d.decision_margin),
+                    )
+                )
+        return found
+
+    def _search(self, gray: np.ndarray, camera: CameraModel, t: float) -> list[MarkerDetection]:
+        h, w = gray.shape
+        variants = self._variants(gray, camera)
+        tr = self._track
+        if tr is not None and t - tr.t < 1.0:
+            half = max(48.0, tr.size_px * self.config.roi_scale / 2.0)
+            x0, x1 = int(max(0, tr.center[0] - half)), int(min(w, tr.center[0] + half))
+            y0, y1 = int(max(0, tr.center[1] - half)), int(min(h, tr.center[1] + half))
+            if x1 - x0 >= 16 and y1 - y0 >= 16:
+                # rescale so the largest marker seen spans ~track_px: small
+                # pads decode better upsampled, large ones as fast downsampled
+                scale = float(np.clip(self.config.track_px / max(tr.size_px, 1.0), 0.2, 4.0))
+                hits: list[MarkerDetection] = []
+                for img, markers in variants:
+                    roi = img[y0:y1, x0:x1]
+                    if abs(scale - 1.0) > 0.05:
+                        interp = cv2.INTER_LINEAR if scale > 1.0 else cv2.INTER_AREA
+                        roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=interp)
+                    else:
+                        scale = 1.0
+                    hits += self._decode(roi, markers, (x0, y0), scale)
+                if hits:
+                    return hits
+        # Whole-frame search: cycle through the configured decimations. A
+        # decimated quad search is several times faster but misses pads
+        # smaller than ~40 px; every other attempt looks at full resolution.
+        dec = self.config.search_decimate[self._search_count % len(self.config.search_decimate)]
+        self._search_count += 1
+        hits = []
+        for img, markers in variants:
+            hits += self._decode(img, markers, (0.0, 0.0), 1.0, dec)
+        if not hits and camera.kind == "ir" and self.config.ir_equalize:
+            for img, markers in self._equalized(variants):
+                hits += self._decode(img, markers, (0.0, 0.0), 1.0, dec)
+        return hits
+
+    def detect(
+        self, image: np.ndarray, camera: CameraModel, t: float, seq: int, source: str
+    ) -> tuple[Detection | None, list[MarkerDetection]]:
+        """Find the pad in a validated frame at ``camera.processing_resolution``.
+
+        Returns (pad detection or None, the pad's markers that decoded).
+        """
+        gray = to_gray(image)
+        markers = self._search(gray, camera, t)
+        det = self.recognise(markers, (gray.shape[1], gray.shape[0]), t, seq, source)
+        if det is None:
+            return None, markers
+        own = [m for m in markers if (m.family, m.tag_id) in self._by_key]
+        corners = np.vstack([np.array(m.corners_px) for m in own])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        largest = max(float(np.ptp(np.array(m.corners_px), axis=0).max()) for m in own)
+        self._track = _Track(t=t, center=(float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)), size_px=largest)
+        return det, markers
+
+    def recognise(
+        self,
+        markers: list[MarkerDetection],
+        frame_size: tuple[int, int],
+        t: float,
+        seq: int,
+        source: str,
+    ) -> Detection | None:
+        """Fit the pad from its decoded markers (one homography for all)."""
+        own = [m for m in markers if (m.family, m.tag_id) in self._by_key]
+        if not own:
+            return None
+        src = np.vstack([_pad_to_image(marker_corners_pad(self._by_key[(m.family, m.tag_id)])) for m in own])
+        dst = np.vstack([np.array(m.corners_px) for m in own])
+        H, _ = cv2.findHomography(src.astype(np.float64), dst.astype(np.float64), 0)
+        if H is None or not np.all(np.isfinite(H)):
+            return None
+        e = self.pad.extent_m / 2.0
+        chart = np.array([[0.0, 0.0], [0.0, -0.25 * e], [-e, -e], [e, -e], [e, e], [-e, e]], dtype=np.float64).reshape(
+            -1, 1, 2
+        )
+        pts = cv2.perspectiveTransform(chart, H).reshape(-1, 2)
+        if not np.all(np.isfinite(pts)):
+            return None
+        center, fwd = pts[0], pts[1]
+        box = pts[2:]
+        w, h = frame_size
+        pixel_size = float(max(np.ptp(box[:, 0]) / w, np.ptp(box[:, 1]) / h))
+        du, dv = fwd - center
+        rotation = math.degrees(math.atan2(du, -dv))
+        return Detection(
+            t=t,
+            seq=seq,
+            source=source,
+            frame_size=frame_size,
+            pad=self.pad.name,
+            center_px=(float(center[0]), float(center[1])),
+            pixel_size=pixel_size,
+            rotation_deg=rotation,
+            marker_ids=tuple(sorted(m.tag_id for m in own)),
+            decision_margin=max(m.decision_margin for m in own),
+        )

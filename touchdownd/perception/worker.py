@@ -1,0 +1,195 @@
+"""Detection in a worker subprocess: frames in through shared memory.
+
+The caller owns one ``DetectionWorker``: ``submit(frame)`` copies the image
+into a shared-memory slot and sends a small header down a pipe;
+``result(timeout)`` waits for the answer. There is one slot and the caller
+submits only when the worker is idle, so nothing queues up: a caller that
+gets frames faster than the worker keeps just the newest and drops the rest
+(stale results are never computed, let alone queued).
+
+The worker process validates nothing itself; frames are validated before
+``submit`` (``touchdownd.perception.markers.validate_frame``). It rescales a
+stream-resolution frame to the camera's processing resolution. A worker
+that dies is reported by ``alive`` and replaced by ``restart()``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+import traceback
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+import numpy as np
+
+from touchdownd.config import CameraModel, DetectorConfig, PadSpec
+from touchdownd.records import Detection, Frame
+
+MAX_FRAME_BYTES = 1920 * 1440 * 3
+
+
+@dataclass(frozen=True)
+class WorkerResult:
+    """Answer for frame ``seq``: the detection (or None) and how long it took (s)."""
+
+    seq: int
+    detection: Detection | None
+    marker_count: int
+    compute_s: float
+    error: str | None = None
+
+
+def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
+    import cv2
+
+    from touchdownd.perception.markers import PadDetector
+
+    shm = SharedMemory(name=shm_name)
+    try:
+        detector = PadDetector(pad, cfg)
+        conn.send(("ready",))
+        while True:
+            msg = conn.recv()
+            if msg[0] == "stop":
+                return
+            if msg[0] == "reset":
+                detector.reset()
+                continue
+            if msg[0] == "crash":  # test hook: die like a segfaulting library would
+                import os
+
+                os._exit(3)
+            _, seq, t, source, shape = msg
+            t0 = time.perf_counter()
+            try:
+                n = int(np.prod(shape))
+                img = np.ndarray(shape, dtype=np.uint8, buffer=shm.buf[:n]).copy()
+                cam = cameras[source]
+                w, h = cam.processing_resolution
+                if (img.shape[1], img.shape[0]) != (w, h):
+                    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+                det, markers = detector.detect(img, cam, t, seq, source)
+                conn.send(("result", WorkerResult(seq, det, len(markers), time.perf_counter() - t0)))
+            except Exception as e:  # report, keep serving: one bad frame is not fatal
+                conn.send(("result", WorkerResult(seq, None, 0, time.perf_counter() - t0, f"{type(e).__name__}: {e}")))
+                traceback.print_exc()
+    except (EOFError, KeyboardInterrupt):
+        return
+    finally:
+        shm.close()
+
+
+class DetectionWorker:
+    """A marker-detection subprocess behind submit/result."""
+
+    def __init__(self, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
+        self._args = (pad, cfg, cameras)
+        self._ctx = mp.get_context("spawn")
+        self._shm = SharedMemory(create=True, size=MAX_FRAME_BYTES)
+        self._proc: Any = None
+        self._conn: Connection | None = None
+        self.busy = False
+        self.restarts = 0
+        self._start()
+
+    def _start(self) -> None:
+        parent, child = self._ctx.Pipe()
+        self._proc = self._ctx.Process(
+            target=_serve, args=(child, self._shm.name, *self._args), daemon=True, name="touchdownd-markers"
+        )
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        self.busy = False
+        try:
+            if not parent.poll(60.0):
+                raise RuntimeError("marker worker did not start within 60 s")
+            msg = parent.recv()
+        except (EOFError, OSError) as e:
+            raise RuntimeError(f"marker worker exited during start-up (exit code {self._proc.exitcode})") from e
+        if msg[0] != "ready":
+            raise RuntimeError(f"marker worker failed to start: {msg!r}")
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def restart(self) -> None:
+        """Replace a dead (or wedged) worker with a fresh one."""
+        self._kill()
+        self.restarts += 1
+        self._start()
+
+    def reset(self) -> None:
+        """Forget tracking state (a new flight)."""
+        assert self._conn is not None
+        self._conn.send(("reset",))
+
+    def submit(self, frame: Frame) -> None:
+        """Hand a validated frame to the idle worker."""
+        if self.busy:
+            raise RuntimeError("worker busy: submit only when idle (keep the newest frame instead)")
+        img = np.ascontiguousarray(frame.image)
+        if img.nbytes > MAX_FRAME_BYTES:
+            raise ValueError(f"frame of {img.nbytes} bytes exceeds the {MAX_FRAME_BYTES}-byte slot")
+        np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
+        assert self._conn is not None
+        self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape))
+        self.busy = True
+
+    def result(self, timeout: float) -> WorkerResult | None:
+        """The answer to the submitted frame, or None if not ready within ``timeout`` s.
+
+        Raises ``RuntimeError`` if the worker died.
+        """
+        assert self._conn is not None
+        try:
+            if not self._conn.poll(timeout):
+                if not self.alive:
+                    raise RuntimeError(f"marker worker died (exit code {self._proc.exitcode})")
+                return None
+            msg = self._conn.recv()
+        except (EOFError, OSError) as e:
+            raise RuntimeError(f"marker worker died ({e or 'pipe closed'})") from e
+        self.busy = False
+        return msg[1]
+
+    def crash_for_test(self) -> None:
+        assert self._conn is not None
+        self._conn.send(("crash",))
+
+    def _kill(self) -> None:
+        if self._conn is not None:
+            try:
+                self._conn.send(("stop",))
+            except (OSError, ValueError):
+                pass
+            self._conn.close()
+            self._conn = None
+        if self._proc is not None:
+            self._proc.join(2.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(2.0)
+            self._proc = None
+
+    def close(self) -> None:
+        self._kill()
+        self._shm.close()
+        try:
+            self._shm.unlink()
+        except FileNotFoundError:
+            pass
+
+    def __enter__(self) -> DetectionWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

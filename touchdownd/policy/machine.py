@@ -1,0 +1,401 @@
+"""The marked-pad landing policy: Fig. 38 / Table 4 of the source method.
+
+``step(state, observation, now, context) -> (state, command, mode_change)``
+is a pure function: no clock, no I/O. The same call runs in the simulator,
+the daemon and replay.
+
+Modes and their commands are Table 4; transitions are Fig. 38 with the
+timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
+
+* search: static search (2 s) -> search down (<= 10 s) <-> search up
+  (<= 9.5 s); any search mode -> aim camera on detection;
+* aim camera -> aim drone when |phi_u|, |theta_v| < 3 deg;
+  aim drone -> approach when |pan to pad| < 3 deg and |phi_u| < 3 deg;
+  approach -> yaw alignment when the pad is within 3 deg of the nadir;
+  yaw alignment -> horizontal alignment when |psi| < 1 deg;
+  horizontal alignment -> descent when both nadir offsets < 2 deg;
+  descent -> horizontal alignment when an offset exceeds ``realign_deg``;
+  descent -> commit when zoom <= 2 and S_p >= 32 %; commit -> landed when the
+  autopilot reports landed (commit needs no detection);
+* loss (no detection for 1 s) in aim camera .. horizontal alignment ->
+  zoom out 1; re-detection within 3 s -> the previous mode, later (within
+  the 5 s zoom-out) -> aim camera, none -> static search. Loss in descent ->
+  zoom out 2 (<= 5 s) -> ascent (0.5 m/s, <= 5 s) -> static search, with
+  re-detection in either -> horizontal alignment.
+
+Between detections (frames where the pad was not decoded) a detection up to
+``detection_hold_s`` old still steers; older, the vehicle holds still (zero
+velocity, gimbal rates zero) until it is re-detected or declared lost:
+stale data is no data.
+
+Well-posed forms we use where the text's are not (documented choices):
+"pad below" (|pan| < 3 and |tilt + 90| < 3) is tested as the angle from the
+nadir < 3 deg, and horizontal offsets are the nadir angles toward forward
+and right, both of which stay defined straight above the pad, where pan
+does not. Yaw alignment steers psi only once the gimbal points down.
+
+Table 4's per-mode clamps are applied (the author's code did not: its clamp
+helper returned its input), then the outer safety clamps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from touchdownd.config import CameraModel, CameraRig, Config, PolicyConfig
+from touchdownd.records import Command, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
+
+SEARCH_MODES = (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
+# modes whose detection loss goes to zoom out 1 (and may come back)
+TRACKING_MODES = (
+    Mode.AIM_CAMERA,
+    Mode.AIM_DRONE,
+    Mode.APPROACH,
+    Mode.YAW_ALIGNMENT,
+    Mode.HORIZONTAL_ALIGNMENT,
+)
+
+
+@dataclass(frozen=True)
+class Cameras:
+    """The rig's cameras by role, for zoom and stream switching."""
+
+    wide: CameraModel | None
+    zoom: CameraModel | None
+    ir: CameraModel | None
+    by_name: dict[str, CameraModel]
+
+    @staticmethod
+    def from_config(cfg: Config, rig: CameraRig | None = None) -> Cameras:
+        r = rig or cfg.camera_rig
+        get = cfg.cameras.get
+        return Cameras(
+            wide=get(r.wide) if r.wide else None,
+            zoom=get(r.zoom) if r.zoom else None,
+            ir=get(r.ir) if r.ir else None,
+            by_name={n: cfg.cameras[n] for n in r.cameras},
+        )
+
+
+@dataclass(frozen=True)
+class Context:
+    """Everything constant the policy needs: its configuration and the rig."""
+
+    policy: PolicyConfig
+    cameras: Cameras
+
+
+@dataclass(frozen=True)
+class PolicyState:
+    """The policy's memory between steps (immutable; ``step`` returns a new one).
+
+    ``last_seen_t``: time of the newest detection seen (s). ``previous``: the
+    mode zoom out 1 returns to. ``last_aim_t``: the last aim-camera gimbal
+    step. ``source``: the camera the policy is using.
+    """
+
+    mode: Mode
+    mode_since: float
+    source: str
+    last_seen_t: float = float("-inf")
+    previous: Mode = Mode.STATIC_SEARCH
+    last_aim_t: float = float("-inf")
+
+    @staticmethod
+    def initial(now: float, source: str) -> PolicyState:
+        return PolicyState(mode=Mode.STATIC_SEARCH, mode_since=now, source=source)
+
+
+def _angle(v: float) -> GimbalSetpoint:
+    return GimbalSetpoint(GimbalControl.ANGLE, v)
+
+
+def _rate(v: float) -> GimbalSetpoint:
+    return GimbalSetpoint(GimbalControl.RATE, v)
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+def zoom_auto(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float | None, str | None]:
+    """Keep S_p within [min, max] with as few changes as possible.
+
+    Returns (zoom target or None, camera to switch to or None). A change aims
+    at ``target_pixel_size`` so the next one is far off. Below the zoom
+    camera's lowest zoom the stream switches to the wide camera, and back
+    when the wide view is too small. No zoom on the IR camera.
+    """
+    zc = ctx.policy.zoom
+    cams = ctx.cameras
+    cam = cams.by_name.get(obs.source)
+    if cam is None or cam.kind == "ir" or obs.source != state.source or not obs.detected:
+        return None, None
+    sp = obs.pixel_size
+    if not math.isfinite(sp) or sp <= 0 or zc.min_pixel_size <= sp <= zc.max_pixel_size:
+        return None, None
+    if cam.kind == "zoom":
+        desired = obs.zoom * zc.target_pixel_size / sp
+        if desired < cam.zoom_min and sp > zc.max_pixel_size and cams.wide is not None:
+            return 1.0, cams.wide.name
+        z = _clip(desired, cam.zoom_min, cam.zoom_max)
+        return (None, None) if abs(z - obs.zoom) < 1e-6 else (z, None)
+    # wide camera: only way to grow the pad is the zoom camera
+    if sp < zc.min_pixel_size and cams.zoom is not None:
+        z = cams.zoom
+        # S_p scales with focal length in sensor widths
+        ratio = (z.focal_length_mm / z.sensor_width_mm) / (cam.focal_length_mm / cam.sensor_width_mm)
+        desired = zc.target_pixel_size / (sp * ratio)
+        if desired >= z.zoom_min:
+            return _clip(desired, z.zoom_min, z.zoom_max), z.name
+    return None, None
+
+
+def _zoom_out(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float | None, str | None]:
+    cam = ctx.cameras.by_name.get(state.source)
+    if cam is None or cam.kind != "zoom":
+        return None, None
+    if obs.zoom <= cam.zoom_min + 1e-6:
+        return (1.0, ctx.cameras.wide.name) if ctx.cameras.wide is not None else (None, None)
+    return max(cam.zoom_min, obs.zoom * ctx.policy.recovery.zoom_out_factor_per_s), None
+
+
+def clamp(cmd: Command, ctx: Context, ir: bool) -> Command:
+    """Table 4 clamps, then the outer safety clamps (speed, yaw, gimbal)."""
+    c = ctx.policy.clamps
+    vmax = c.max_speed_ir_m_s if ir else c.max_speed_m_s
+
+    def vel(v: float, lims: tuple[float, float]) -> float:
+        return _clip(_clip(v, *lims), -vmax, vmax)
+
+    def gim(sp: GimbalSetpoint | None, lims: tuple[float, float]) -> GimbalSetpoint | None:
+        if sp is None:
+            return None
+        if sp.control is GimbalControl.ANGLE:
+            return GimbalSetpoint(sp.control, _clip(sp.value, *lims))
+        return GimbalSetpoint(sp.control, _clip(sp.value, -c.gimbal_rate_deg_s, c.gimbal_rate_deg_s))
+
+    yaw = _clip(_clip(cmd.yaw_rate_deg_s, *c.yaw_rate_deg_s), -c.max_yaw_rate_deg_s, c.max_yaw_rate_deg_s)
+    return replace(
+        cmd,
+        forward_m_s=vel(cmd.forward_m_s, c.forward_m_s),
+        right_m_s=vel(cmd.right_m_s, c.right_m_s),
+        up_m_s=vel(cmd.up_m_s, c.up_m_s),
+        yaw_rate_deg_s=yaw,
+        pan=gim(cmd.pan, c.gimbal_pan_deg),
+        tilt=gim(cmd.tilt, c.gimbal_tilt_deg),
+    )
+
+
+def _transition(
+    state: PolicyState, obs: Observation, now: float, ctx: Context, seen: bool, lost: bool
+) -> tuple[Mode, str] | None:
+    """The next mode and why, or None to stay."""
+    p = ctx.policy
+    m = state.mode
+    dt = now - state.mode_since
+    if m is Mode.LANDED:
+        return None
+    if m is Mode.COMMIT:
+        return (Mode.LANDED, "autopilot reports landed") if obs.landed else None
+    if m in SEARCH_MODES:
+        if seen:
+            return Mode.AIM_CAMERA, "pad detected"
+        s = p.search
+        if m is Mode.STATIC_SEARCH and dt >= s.static_duration_s:
+            return Mode.SEARCH_DOWN, f"static search {s.static_duration_s:g} s over"
+        # The sweeps switch on their timers only (the gimbal rests at its
+        # limit meanwhile): the unequal 10 s / 9.5 s periods keep the sweep
+        # out of step with the 72 s revolution. Switching at the tilt limits
+        # instead gives a 4:1 resonance that never looks at some headings.
+        if m is Mode.SEARCH_DOWN and dt >= s.down_max_s:
+            return Mode.SEARCH_UP, f"search down {s.down_max_s:g} s over"
+        if m is Mode.SEARCH_UP and dt >= s.up_max_s:
+            return Mode.SEARCH_DOWN, f"search up {s.up_max_s:g} s over"
+        return None
+    r = p.recovery
+    if m is Mode.ZOOM_OUT_1:
+        if seen:
+            if dt <= r.reacquire_window_s:
+                return state.previous, f"re-detected after {dt:.1f} s"
+            return Mode.AIM_CAMERA, f"re-detected after {dt:.1f} s (> {r.reacquire_window_s:g} s)"
+        if dt >= r.zoom_out_max_s:
+            return Mode.STATIC_SEARCH, "not re-detected while zooming out"
+        return None
+    if m is Mode.ZOOM_OUT_2:
+        if seen:
+            return Mode.HORIZONTAL_ALIGNMENT, "re-detected while zooming out"
+        if dt >= r.zoom_out_max_s:
+            return Mode.ASCENT, "not re-detected while zooming out"
+        return None
+    if m is Mode.ASCENT:
+        if seen:
+            return Mode.HORIZONTAL_ALIGNMENT, "re-detected while climbing"
+        if dt >= r.ascent_max_s:
+            return Mode.STATIC_SEARCH, "not re-detected while climbing"
+        return None
+    if lost:
+        if m is Mode.DESCENT:
+            return Mode.ZOOM_OUT_2, f"pad lost for {r.detection_lost_s:g} s"
+        return Mode.ZOOM_OUT_1, f"pad lost for {r.detection_lost_s:g} s"
+    if not seen:
+        return None
+    a, al, d = p.aim, p.align, p.descent
+    if m is Mode.AIM_CAMERA:
+        if abs(obs.offset_u_deg) < a.aimed_deg and abs(obs.offset_v_deg) < a.aimed_deg:
+            return Mode.AIM_DRONE, "camera aimed at the pad"
+    elif m is Mode.AIM_DRONE:
+        if abs(obs.pad_pan_deg) < a.aligned_deg and abs(obs.offset_u_deg) < a.aimed_deg:
+            return Mode.APPROACH, "vehicle faces the pad"
+    elif m is Mode.APPROACH:
+        if _off_nadir(obs) < p.approach.close_deg:
+            return Mode.YAW_ALIGNMENT, "pad below the vehicle"
+    elif m is Mode.YAW_ALIGNMENT:
+        if _looking_down(obs) and abs(obs.relative_yaw_deg) < al.yaw_aligned_deg:
+            return Mode.HORIZONTAL_ALIGNMENT, "heading aligned with the pad"
+    elif m is Mode.HORIZONTAL_ALIGNMENT:
+        if _looking_down(obs) and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) < al.horizontal_aligned_deg:
+            return Mode.DESCENT, "horizontally aligned"
+    elif m is Mode.DESCENT:
+        if max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
+            return Mode.HORIZONTAL_ALIGNMENT, "drifted off the pad"
+        if obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
+            return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
+    return None
+
+
+def _off_nadir(obs: Observation) -> float:
+    return math.degrees(
+        math.atan(
+            math.hypot(math.tan(math.radians(obs.nadir_forward_deg)), math.tan(math.radians(obs.nadir_right_deg)))
+        )
+    )
+
+
+def _looking_down(obs: Observation) -> bool:
+    return abs(obs.gimbal_tilt_deg + 90.0) < 2.0
+
+
+def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, seen: bool) -> tuple[Command, PolicyState]:
+    """Table 4: the command of ``state.mode`` for this observation."""
+    p = ctx.policy
+    m = state.mode
+    cmd = Command(t=now, mode=m)
+    down = {"pan": _angle(0.0), "tilt": _angle(-90.0)}
+    if m is Mode.STATIC_SEARCH:
+        return replace(cmd, pan=_angle(p.search.static_pan_deg), tilt=_angle(p.search.static_tilt_deg)), state
+    if m in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
+        sign = -1.0 if m is Mode.SEARCH_DOWN else 1.0
+        return (
+            replace(
+                cmd,
+                yaw_rate_deg_s=p.search.yaw_rate_deg_s,
+                pan=_angle(0.0),
+                tilt=_rate(sign * p.search.tilt_rate_deg_s),
+            ),
+            state,
+        )
+    if m is Mode.LANDED:
+        return cmd, state
+    if m is Mode.COMMIT:
+        return replace(cmd, up_m_s=p.descent.up_m_s, land=True, **down), state
+    if m in (Mode.ZOOM_OUT_1, Mode.ZOOM_OUT_2):
+        zoom, source = _zoom_out(obs, state, ctx)
+        if source is not None:
+            state = replace(state, source=source)
+        g = {} if m is Mode.ZOOM_OUT_2 else {"pan": _rate(0.0), "tilt": _rate(0.0)}
+        return replace(cmd, zoom=zoom, source=source, **g), state
+    if m is Mode.ASCENT:
+        return replace(cmd, up_m_s=p.recovery.ascent_up_m_s), state
+    # tracking modes: steer only on a fresh detection, else hold still
+    looks_down = m in (Mode.YAW_ALIGNMENT, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT)
+    if not seen:
+        if looks_down:
+            return replace(cmd, **down), state
+        if m is Mode.AIM_CAMERA:
+            return cmd, state
+        return replace(cmd, pan=_rate(0.0), tilt=_rate(0.0)), state
+    zoom, source = zoom_auto(obs, state, ctx)
+    if source is not None:
+        state = replace(state, source=source)
+    cmd = replace(cmd, zoom=zoom, source=source)
+    a = p.aim
+    track = {"pan": _rate(a.tracking_gain * obs.offset_u_deg), "tilt": _rate(a.tracking_gain * obs.offset_v_deg)}
+    if m is Mode.AIM_CAMERA:
+        if now - state.last_aim_t >= a.camera_interval_s:
+            state = replace(state, last_aim_t=now)
+            return (
+                replace(
+                    cmd,
+                    pan=_angle(obs.gimbal_pan_deg + a.camera_gain * obs.offset_u_deg),
+                    tilt=_angle(obs.gimbal_tilt_deg + a.camera_gain * obs.offset_v_deg),
+                ),
+                state,
+            )
+        return cmd, state
+    if m is Mode.AIM_DRONE:
+        return replace(cmd, yaw_rate_deg_s=a.drone_yaw_gain * obs.pad_pan_deg, **track), state
+    if m is Mode.APPROACH:
+        ap = p.approach
+        return (
+            replace(
+                cmd,
+                forward_m_s=ap.forward_gain * math.cos(math.radians(obs.pad_tilt_deg)),
+                right_m_s=ap.right_gain * math.sin(math.radians(obs.pad_pan_deg)),
+                **track,
+            ),
+            state,
+        )
+    al = p.align
+    nf, nr = obs.nadir_forward_deg, obs.nadir_right_deg
+    if m is Mode.YAW_ALIGNMENT:
+        yaw = al.yaw_gain * obs.relative_yaw_deg if _looking_down(obs) else 0.0
+        return (
+            replace(
+                cmd,
+                yaw_rate_deg_s=yaw,
+                forward_m_s=al.yaw_hold_gain * math.sin(math.radians(nf)),
+                right_m_s=al.yaw_hold_gain * math.sin(math.radians(nr)),
+                **down,
+            ),
+            state,
+        )
+    if m is Mode.HORIZONTAL_ALIGNMENT:
+        return replace(cmd, forward_m_s=al.horizontal_gain * nf, right_m_s=al.horizontal_gain * nr, **down), state
+    d = p.descent
+    return (
+        replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=d.up_m_s, **down),
+        state,
+    )
+
+
+def step(
+    state: PolicyState, obs: Observation, now: float, ctx: Context
+) -> tuple[PolicyState, Command, ModeChange | None]:
+    """Advance the policy to ``now`` (s) with the latest observation.
+
+    Returns the new state, the clamped command for this instant, and the mode
+    change that happened (or None).
+    """
+    r = ctx.policy.recovery
+    last_seen = state.last_seen_t
+    if obs.detected and obs.detection_t > last_seen:
+        last_seen = obs.detection_t
+    fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
+    lost = now - last_seen > r.detection_lost_s
+    # a re-detection only counts as "seen" if it is newer than the mode's start
+    seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
+    state = replace(state, last_seen_t=last_seen)
+    change: ModeChange | None = None
+    nxt = _transition(state, obs, now, ctx, seen, lost)
+    if nxt is not None:
+        mode, reason = nxt
+        previous = state.previous
+        if mode is Mode.ZOOM_OUT_1:
+            previous = state.mode
+        change = ModeChange(t=now, previous=state.mode, mode=mode, reason=reason)
+        state = replace(state, mode=mode, mode_since=now, previous=previous, last_aim_t=float("-inf"))
+    cmd, state = _command(state, obs, now, ctx, seen)
+    ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
+    return state, clamp(cmd, ctx, ir), change

@@ -1,0 +1,251 @@
+"""The pipeline's vocabulary: small immutable records in SI units.
+
+Conventions used everywhere in touchdownd (see also README "Conventions"):
+
+* Time ``t``: seconds on one monotonic clock (simulation time in the
+  simulator, ``time.monotonic()`` in the daemon).
+* Image: pixel ``u`` to the right, ``v`` down, origin at the top-left pixel's
+  top-left corner; ``u_c = width / 2``, ``v_c = height / 2``.
+* Gimbal: ``pan_deg`` relative to the vehicle's nose, positive clockwise
+  (to the right) seen from above; ``tilt_deg`` relative to the horizon,
+  0 = level, -90 = straight down. Roll is stabilised to 0.
+* Vehicle commands follow the source method: ``forward``, ``right``, ``up`` in
+  m/s in the vehicle's *heading* frame (level: heading-forward, right, up)
+  and ``yaw_rate_deg_s`` positive clockwise seen from above. Adapters convert
+  (e.g. MAVLink BODY_NED: vz = -up, yaw rate in rad/s).
+* Angles to the pad (``Observation``): ``pad_pan_deg`` = horizontal angle from
+  the heading to the pad, clockwise positive; ``pad_tilt_deg`` = elevation of
+  the pad, 0 at the horizon, -90 straight below; ``nadir_forward_deg`` /
+  ``nadir_right_deg`` = the same direction expressed as angles from the
+  nadir toward forward / right (well defined directly above the pad, where
+  pan is not).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class Mode(enum.StrEnum):
+    """Policy modes of Fig. 38 / Table 4 of the source method."""
+
+    STATIC_SEARCH = "static_search"
+    SEARCH_DOWN = "search_down"
+    SEARCH_UP = "search_up"
+    AIM_CAMERA = "aim_camera"
+    AIM_DRONE = "aim_drone"
+    APPROACH = "approach"
+    YAW_ALIGNMENT = "yaw_alignment"
+    HORIZONTAL_ALIGNMENT = "horizontal_alignment"
+    DESCENT = "descent"
+    COMMIT = "commit"
+    LANDED = "landed"
+    ZOOM_OUT_1 = "zoom_out_1"
+    ZOOM_OUT_2 = "zoom_out_2"
+    ASCENT = "ascent"
+
+
+class GimbalControl(enum.StrEnum):
+    """How a gimbal axis setpoint is meant: an absolute angle or a rate."""
+
+    ANGLE = "angle"
+    RATE = "rate"
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One camera image as it left the camera.
+
+    ``image`` is uint8, grayscale (H, W) or BGR (H, W, 3). ``t`` is the
+    capture time (s). ``source`` names the camera model in the config.
+    """
+
+    t: float
+    seq: int
+    source: str
+    image: np.ndarray
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the autopilot reports, sampled at time ``t`` (s).
+
+    ``heading_deg`` is the compass heading (clockwise from north), used only
+    to carry an observation forward across a short latency, never to locate
+    the pad. ``altitude_m`` is logged for analysis; the policy never reads it.
+    """
+
+    t: float
+    gimbal_pan_deg: float
+    gimbal_tilt_deg: float
+    zoom: float
+    source: str
+    heading_deg: float
+    flight_mode: str = "GUIDED"
+    armed: bool = True
+    landed: bool = False
+    altitude_m: float = float("nan")
+
+
+@dataclass(frozen=True)
+class MarkerDetection:
+    """One decoded fiducial in image pixels (u right, v down).
+
+    ``corners_px`` follow the apriltag convention: counter-clockwise in the
+    image starting at the tag's bottom-left (tag frame: x right, y up).
+    """
+
+    family: str
+    tag_id: int
+    center_px: tuple[float, float]
+    corners_px: tuple[tuple[float, float], ...]
+    hamming: int
+    decision_margin: float
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A recognised pad in one frame (result of the detection worker).
+
+    ``center_px``: the pad centre (u, v) in pixels, computed from whichever of
+    the pad's markers were seen. ``pixel_size``: the pad's extent as a
+    fraction of the frame, max(bbox width / frame width, bbox height / frame
+    height) (S_p in the source method). ``rotation_deg``: the in-image
+    rotation of the pad's forward axis from image-up, clockwise positive.
+    """
+
+    t: float
+    seq: int
+    source: str
+    frame_size: tuple[int, int]
+    pad: str
+    center_px: tuple[float, float]
+    pixel_size: float
+    rotation_deg: float
+    marker_ids: tuple[int, ...]
+    decision_margin: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Angles from the vehicle to the pad, as the policy sees them at ``t``.
+
+    ``detected`` is True when ``detection_t`` is a real detection; otherwise
+    the angle fields are NaN. ``age_s`` = t - detection_t. ``offset_u_deg`` and
+    ``offset_v_deg`` are the pad's angular offsets from the optical axis
+    (phi_u, theta_v of Eq. 14-15; +u right, +v up), carried forward to ``t``
+    with the current gimbal attitude. ``relative_yaw_deg`` (psi) is the pad's
+    heading minus the vehicle's heading, clockwise positive.
+    """
+
+    t: float
+    detected: bool
+    detection_t: float
+    age_s: float
+    pad_pan_deg: float
+    pad_tilt_deg: float
+    nadir_forward_deg: float
+    nadir_right_deg: float
+    offset_u_deg: float
+    offset_v_deg: float
+    pixel_size: float
+    relative_yaw_deg: float
+    gimbal_pan_deg: float
+    gimbal_tilt_deg: float
+    zoom: float
+    source: str
+    landed: bool
+
+    @staticmethod
+    def nothing(t: float, telemetry: Telemetry, last_detection_t: float = float("-inf")) -> Observation:
+        """An observation with no (usable) detection at time ``t``."""
+        nan = float("nan")
+        return Observation(
+            t=t,
+            detected=False,
+            detection_t=last_detection_t,
+            age_s=t - last_detection_t,
+            pad_pan_deg=nan,
+            pad_tilt_deg=nan,
+            nadir_forward_deg=nan,
+            nadir_right_deg=nan,
+            offset_u_deg=nan,
+            offset_v_deg=nan,
+            pixel_size=nan,
+            relative_yaw_deg=nan,
+            gimbal_pan_deg=telemetry.gimbal_pan_deg,
+            gimbal_tilt_deg=telemetry.gimbal_tilt_deg,
+            zoom=telemetry.zoom,
+            source=telemetry.source,
+            landed=telemetry.landed,
+        )
+
+
+@dataclass(frozen=True)
+class GimbalSetpoint:
+    """One gimbal axis: an angle (deg) or a rate (deg/s), per ``control``."""
+
+    control: GimbalControl
+    value: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the policy asks of the vehicle at ``t`` (clamped, SI units).
+
+    Velocities in m/s in the heading frame (forward, right, up); yaw rate in
+    deg/s clockwise. ``pan``/``tilt`` are gimbal setpoints (None = leave the
+    gimbal alone). ``zoom`` is a target zoom factor (None = no change);
+    ``source`` a camera to switch to (None = keep). ``land`` asks the
+    autopilot's own LAND (commit).
+    """
+
+    t: float
+    mode: Mode
+    forward_m_s: float = 0.0
+    right_m_s: float = 0.0
+    up_m_s: float = 0.0
+    yaw_rate_deg_s: float = 0.0
+    pan: GimbalSetpoint | None = None
+    tilt: GimbalSetpoint | None = None
+    zoom: float | None = None
+    source: str | None = None
+    land: bool = False
+
+
+@dataclass(frozen=True)
+class ModeChange:
+    """A named policy transition at ``t`` with a human-readable reason."""
+
+    t: float
+    previous: Mode
+    mode: Mode
+    reason: str
+
+
+@dataclass(frozen=True)
+class FrameDropped:
+    """A frame the pipeline refused (empty, wrong size, corrupt), with why."""
+
+    t: float
+    seq: int
+    source: str
+    reason: str
+
+
+@dataclass
+class DropCounter:
+    """Counts dropped frames by reason (mutable: belongs to an adapter)."""
+
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def add(self, reason: str) -> int:
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        return self.counts[reason]
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())

@@ -1,0 +1,250 @@
+"""Pinhole rendering of the ground and the pad for one camera of the rig.
+
+Each frame is built from two homographies (ground tile -> image, pad ->
+image) drawn with ``cv2.warpPerspective`` from mip levels that match the
+on-screen scale, then sky above the horizon, exposure (auto exposure for
+visual, AGC for IR), motion blur along the pad's pixel velocity, and sensor
+noise. The image is rendered at the camera's ``processing_resolution``, the
+size the detector works on, which is what the source method fed its
+detector after resizing the 1920x1440 stream.
+
+Camera pose: position (x east, y north, z up), yaw ``a`` = vehicle heading +
+gimbal pan (clockwise from north), tilt ``t`` (0 level, -90 down), no roll.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from touchdownd.config import CameraModel, PadSpec
+from touchdownd.geometry import focal_px
+from touchdownd.sim.world import PadPlacement, PadTextures, Pyramid, ground_texture, make_pyramid
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Camera position (m, world ENU) and orientation (deg)."""
+
+    x: float
+    y: float
+    z: float
+    yaw_deg: float
+    tilt_deg: float
+
+
+def world_to_camera(pose: CameraPose) -> np.ndarray:
+    """Rotation (3x3) whose rows are camera right, down, forward in world axes."""
+    a, t = math.radians(pose.yaw_deg), math.radians(pose.tilt_deg)
+    fwd = np.array([math.sin(a) * math.cos(t), math.cos(a) * math.cos(t), math.sin(t)])
+    right = np.array([math.cos(a), -math.sin(a), 0.0])
+    down = np.cross(fwd, right)
+    return np.vstack([right, down, fwd])
+
+
+def intrinsics(camera: CameraModel, zoom: float) -> np.ndarray:
+    w, h = camera.processing_resolution
+    fx, fy = focal_px(camera, zoom, (w, h))
+    return np.array([[fx, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
+
+
+def project(points_world: np.ndarray, pose: CameraPose, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 3) world points: returns (N, 2) pixels and (N,) depths (m)."""
+    R = world_to_camera(pose)
+    cam = (points_world - np.array([pose.x, pose.y, pose.z])) @ R.T
+    z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (cam[:, :2] / z[:, None]) * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
+    return uv, z
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """Imaging conditions. Noise sigma in digital numbers (0-255 scale)."""
+
+    noise_sigma: float = 2.0
+    exposure_s: float = 1.0 / 500.0
+    sky_visual: float = 0.9
+    sky_ir: float = 0.05
+    ground_ir_mean: float = 0.45
+    ground_ir_contrast: float = 0.08
+    reflection_alt_m: float = 2.0
+    reflection_radius_m: float = 0.35
+    drone_ir_radiance: float = 0.8
+
+
+class Renderer:
+    """Renders frames of a fixed world (ground kind, pad) for any camera pose."""
+
+    def __init__(
+        self,
+        pad: PadSpec,
+        pad_textures: PadTextures,
+        ground_kind: str,
+        rng: np.random.Generator,
+        appearance: Appearance,
+    ) -> None:
+        self.pad = pad
+        self.pads = pad_textures
+        self.appearance = appearance
+        self.rng = rng
+        tile = ground_texture(ground_kind, rng)
+        self.ground_visual = make_pyramid(tile, None, 0.025, min_size=16)
+        ir = appearance.ground_ir_mean + appearance.ground_ir_contrast * (tile - float(tile.mean()))
+        self.ground_ir = make_pyramid(ir.astype(np.float32), None, 0.025, min_size=16)
+        self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._noise: dict[tuple[int, int], np.ndarray] = {}
+
+    # ------------------------------------------------------------------
+    def _grid(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+        if (w, h) not in self._grids:
+            u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+            self._grids[(w, h)] = (u, v)
+        return self._grids[(w, h)]
+
+    def _noise_bank(self, w: int, h: int) -> np.ndarray:
+        if (w, h) not in self._noise:
+            self._noise[(w, h)] = self.rng.standard_normal((h + 64, w + 64)).astype(np.float32)
+        return self._noise[(w, h)]
+
+    @staticmethod
+    def _warp_ground(pyr: Pyramid, H_world: np.ndarray, footprint_m: float, size: tuple[int, int]) -> np.ndarray:
+        k = pyr.level_for(footprint_m)
+        s = pyr.metres_per_px * 2**k
+        T = np.array([[s, 0.0, 0.0], [0.0, -s, 0.0], [0.0, 0.0, 1.0]])
+        return cv2.warpPerspective(pyr.levels[k], H_world @ T, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+
+    def render(
+        self,
+        camera: CameraModel,
+        zoom: float,
+        pose: CameraPose,
+        placement: PadPlacement,
+        pad_velocity_px_s: tuple[float, float] = (0.0, 0.0),
+    ) -> np.ndarray:
+        """Render one uint8 grayscale frame; see the module docstring."""
+        w, h = camera.processing_resolution
+        K = intrinsics(camera, zoom)
+        R = world_to_camera(pose)
+        C = np.array([pose.x, pose.y, pose.z])
+        H_world = K @ np.column_stack([R[:, 0], R[:, 1], -R @ C])
+        ir = camera.kind == "ir"
+        ap = self.appearance
+        # Ground footprint of one pixel (m), taken where the visible ground is
+        # farthest (the top rows, up to 4x the centre's range) so that far
+        # texture is not minified into aliasing noise: real optics blur it.
+        centre_ray = R.T @ np.array([0.0, 0.0, 1.0])
+        top_ray = R.T @ np.array([0.0, -h / 2.0 / K[1, 1], 1.0])
+        top_ray /= np.linalg.norm(top_ray)
+        rng_c = pose.z / max(-centre_ray[2], 0.05)
+        rng_t = pose.z / max(-top_ray[2], 0.05) if top_ray[2] < -1e-3 else 4.0 * rng_c
+        footprint = min(max(rng_c, rng_t), 4.0 * rng_c) / K[0, 0]
+        img = self._warp_ground(self.ground_ir if ir else self.ground_visual, H_world, footprint, (w, h))
+        # sky: pixels whose ray does not reach the ground within ~3 km
+        u, v = self._grid(w, h)
+        A = R.T @ np.linalg.inv(K)
+        ray_z = A[2, 0] * u + A[2, 1] * v + A[2, 2]
+        ray_n = np.sqrt((A[0, 0] * u + A[0, 1] * v + A[0, 2]) ** 2 + (A[1, 0] * u + A[1, 1] * v + A[1, 2]) ** 2)
+        sky = ray_z > -(pose.z / 3000.0) * ray_n
+        if sky.any():
+            img[sky] = ap.sky_ir if ir else ap.sky_visual
+        if placement.visible:
+            self._draw_pad(img, camera, pose, placement, K, ir)
+        return self._finish(img, camera, ir, pad_velocity_px_s, sky)
+
+    def _draw_pad(
+        self, img: np.ndarray, camera: CameraModel, pose: CameraPose, placement: PadPlacement, K: np.ndarray, ir: bool
+    ) -> None:
+        pyr = self.pads.ir if ir else self.pads.visual
+        if pyr is None:
+            return
+        h, w = img.shape
+        ph = math.radians(placement.heading_deg)
+        fwd = np.array([math.sin(ph), math.cos(ph), 0.0])
+        right = np.array([math.cos(ph), -math.sin(ph), 0.0])
+        n0 = pyr.levels[0].shape[0]
+        half = n0 * pyr.metres_per_px / 2.0
+        centre = np.array([placement.x, placement.y, 0.0])
+        corners = np.array(
+            [centre + fwd * half * sf + right * half * sr for sf, sr in ((1, -1), (1, 1), (-1, 1), (-1, -1))]
+        )
+        uv, z = project(corners, pose, K)
+        if np.any(z < 0.05):
+            return
+        x0, y0 = np.floor(uv.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 1
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if x1 - x0 < 1 or y1 - y0 < 1:
+            return
+        size_px = float(np.max(np.ptp(uv, axis=0)))
+        k = pyr.level_for(2 * half / max(size_px, 1.0))
+        tex, alpha = pyr.levels[k], pyr.alphas[k]
+        n = tex.shape[0]
+        if ir and not self.pads.ir_metal_radiance > 0.5 and pose.z < self.appearance.reflection_alt_m:
+            tex = self._reflection(tex, placement, pose, n, half)
+        src = np.array([[0, 0], [n, 0], [n, n], [0, n]], dtype=np.float32)
+        dst = (uv - np.array([x0, y0])).astype(np.float32)
+        Hp = cv2.getPerspectiveTransform(src, dst)
+        roi = (x1 - x0, y1 - y0)
+        col = cv2.warpPerspective(tex, Hp, roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        a = cv2.warpPerspective(alpha, Hp, roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        patch = img[y0:y1, x0:x1]
+        patch[...] = patch * (1.0 - a) + col * a
+
+    def _reflection(
+        self, tex: np.ndarray, placement: PadPlacement, pose: CameraPose, n: int, half: float
+    ) -> np.ndarray:
+        """A passive (mirror-like) pad shows the drone's own warm reflection.
+
+        Seen from the camera, the mirrored drone lies straight below it; on
+        the pad that covers a disk around the camera's nadir point.
+        """
+        ph = math.radians(placement.heading_deg)
+        dx, dy = pose.x - placement.x, pose.y - placement.y
+        fwd = dx * math.sin(ph) + dy * math.cos(ph)
+        right = dx * math.cos(ph) - dy * math.sin(ph)
+        col = (right + half) / (2 * half) * n
+        row = (half - fwd) / (2 * half) * n
+        radius = self.appearance.reflection_radius_m / (2 * half) * n
+        out = tex.copy()
+        cv2.circle(out, (int(col), int(row)), max(1, int(radius)), float(self.appearance.drone_ir_radiance), -1)
+        return out
+
+    def _finish(
+        self, img: np.ndarray, camera: CameraModel, ir: bool, pad_velocity_px_s: tuple[float, float], sky: np.ndarray
+    ) -> np.ndarray:
+        ap = self.appearance
+        h, w = img.shape
+        small = img[::8, ::8]
+        if ir:
+            # span the whole (noise-free) scene: a small cold or hot pad keeps its contrast
+            lo, hi = float(img.min()), float(img.max())
+            # AGC with a floor on the span: a flat night scene is not stretched into noise
+            gain, offset = 235.0 / max(hi - lo, 0.35), lo
+        else:
+            gain, offset = 110.0 / max(float(small.mean()), 0.02), 0.0
+        out = (img - offset) * gain + (10.0 if ir else 0.0)
+        blur = math.hypot(*pad_velocity_px_s) * ap.exposure_s
+        if blur >= 1.5:
+            out = _motion_blur(out, pad_velocity_px_s, blur)
+        if ap.noise_sigma > 0:
+            bank = self._noise_bank(w, h)
+            oy, ox = self.rng.integers(0, 64, size=2)
+            out += ap.noise_sigma * bank[oy : oy + h, ox : ox + w]
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _motion_blur(img: np.ndarray, velocity: tuple[float, float], length_px: float) -> np.ndarray:
+    """Linear motion blur of ``length_px`` along ``velocity`` (px/s direction)."""
+    n = int(min(length_px, 41)) | 1
+    kernel = np.zeros((n, n), np.float32)
+    c = n // 2
+    ang = math.atan2(velocity[1], velocity[0])
+    for i in range(n):
+        r = i - c
+        kernel[int(round(c + r * math.sin(ang))), int(round(c + r * math.cos(ang)))] = 1.0
+    kernel /= kernel.sum()
+    return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)

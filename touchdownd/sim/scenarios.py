@@ -1,0 +1,181 @@
+"""Named closed-loop scenarios and their seeded random starts.
+
+Start geometry follows the dissertation's flight protocol: 5-168 m
+horizontally and 5-102 m above the pad. Distance and height are drawn
+together (elevation 25-60 deg, height clipped to 5-102 m) because a pad seen
+at a grazing angle from far away is invisible to any camera.
+
+The operator's zoom: the source pilots set the zoom so the pad showed in
+the frame before handing over. We apply one rule to every start: the
+smallest zoom at which the pad spans at least ``min_start_px`` pixels in
+its foreshortened (smaller) image extent at the detector's 800x600, about
+3 px per cell of a 10-cell tag. This is zoom 1 for close starts; the issue
+asked for zoom 1 for every start within 50 m, but at 800x600 a 1 m pad is
+decodable at zoom 1 only within about 20 m of range, so starts between that
+and 50 m get the smallest zoom that works, with any heading, as written in
+the README. Starts beyond 50 m face the pad within +-30 deg with the gimbal
+on it (the operator looked at the pad to set the zoom).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from touchdownd.config import CameraModel, Config
+from touchdownd.geometry import focal_px
+from touchdownd.sim.render import Appearance
+from touchdownd.sim.vehicle import VehicleParams, WindParams
+
+
+@dataclass(frozen=True)
+class Start:
+    """Initial vehicle state relative to a pad at the origin (world ENU)."""
+
+    x: float
+    y: float
+    z: float
+    heading_deg: float
+    gimbal_pan_deg: float
+    gimbal_tilt_deg: float
+    zoom: float
+    source: str
+    pad_heading_deg: float
+    ground: str
+
+    @property
+    def distance_m(self) -> float:
+        return math.hypot(self.x, self.y)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A family of closed-loop runs; ``sample`` draws one start per seed."""
+
+    name: str
+    description: str
+    pad: str = "visual-concentric"
+    night: bool = False
+    distance_m: tuple[float, float] = (5.0, 168.0)
+    height_m: tuple[float, float] = (5.0, 102.0)
+    elevation_deg: tuple[float, float] = (25.0, 60.0)
+    far_m: float = 50.0
+    far_heading_spread_deg: float = 30.0
+    min_start_px: float = 24.0
+    wind: WindParams = field(default_factory=WindParams)
+    latency_s: float = 0.05
+    detect_rate_hz: float = 15.0
+    frame_rate_hz: float = 30.0
+    appearance: Appearance = field(default_factory=Appearance)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    grounds: tuple[str, ...] = ("grass", "gravel", "lava")
+    antagonistic: bool = False
+    time_limit_s: float = 600.0
+    fixed_start: tuple[float, float, float] | None = None  # (distance, height, heading offset)
+
+    def sample(self, rng: np.random.Generator, cfg: Config) -> Start:
+        rig = cfg.camera_rig
+        ground = self.grounds[int(rng.integers(len(self.grounds)))]
+        pad_heading = float(rng.uniform(0, 360))
+        if self.fixed_start is not None:
+            d, h, off = self.fixed_start
+        else:
+            d = float(rng.uniform(*self.distance_m))
+            e = math.radians(float(rng.uniform(*self.elevation_deg)))
+            h = float(np.clip(d * math.tan(e), *self.height_m))
+            off = None
+        bearing = float(rng.uniform(0, 360))  # from the pad to the vehicle
+        x, y = d * math.sin(math.radians(bearing)), d * math.cos(math.radians(bearing))
+        to_pad = (bearing + 180.0) % 360.0
+        if self.night:
+            source = rig.ir
+        else:
+            source = rig.zoom or rig.wide
+        cam = cfg.cameras[source]
+        z_cam = h + self.vehicle.camera_height_m
+        tilt_to_pad = -math.degrees(math.atan2(z_cam, d))
+        if off is not None:
+            heading = (to_pad + off) % 360.0
+        elif d > self.far_m:
+            heading = (to_pad + float(rng.uniform(-self.far_heading_spread_deg, self.far_heading_spread_deg))) % 360.0
+        else:
+            heading = float(rng.uniform(0, 360))
+        zoom = operator_zoom(cam, d, z_cam, cfg.landing_pad.extent_m, self.min_start_px)
+        if d > self.far_m and off is None:
+            pan = ((to_pad - heading + 180.0) % 360.0) - 180.0
+            pan_g, tilt_g = pan, tilt_to_pad
+        else:
+            pan_g, tilt_g = cfg.policy.search.static_pan_deg, cfg.policy.search.static_tilt_deg
+        return Start(x, y, h, heading, pan_g, tilt_g, zoom, source, pad_heading, ground)
+
+
+def operator_zoom(cam: CameraModel, distance_m: float, camera_height_m: float, pad_m: float, min_px: float) -> float:
+    """Smallest zoom at which the pad spans ``min_px`` in its smaller image extent."""
+    if cam.zoom_max <= 1.0:
+        return 1.0
+    rng_m = math.hypot(distance_m, camera_height_m)
+    foreshortening = camera_height_m / rng_m
+    fx, _ = focal_px(cam, 1.0, cam.processing_resolution)
+    px_at_1 = fx * pad_m / rng_m * foreshortening
+    return float(np.clip(min_px / px_at_1, cam.zoom_min, cam.zoom_max))
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario(
+            name="demo",
+            description="the README demo: 30 m from the pad at 15 m, facing away; visual pad, light noise",
+            fixed_start=(30.0, 15.0, 150.0),
+            grounds=("grass",),
+        ),
+        Scenario(
+            name="nominal",
+            description="5-168 m away, 5-102 m up, visual concentric pad, zoom + wide cameras, light noise",
+        ),
+        Scenario(
+            name="windy",
+            description="nominal with 5 m/s wind, 3 m/s gusts, 150 ms latency, stronger noise and blur",
+            wind=WindParams(steady_m_s=5.0, gust_m_s=3.0, gust_rate_per_s=0.15),
+            latency_s=0.15,
+            appearance=Appearance(noise_sigma=5.0, exposure_s=1.0 / 125.0),
+            vehicle=VehicleParams(gimbal_jitter_deg=0.15),
+        ),
+        Scenario(
+            name="ir-active",
+            description="night, IR camera only, heated 36h11 pad (0.8 m), start <= 15 m away and <= 15 m up",
+            pad="ir-active",
+            night=True,
+            distance_m=(3.0, 15.0),
+            height_m=(5.0, 15.0),
+            appearance=Appearance(noise_sigma=3.0, exposure_s=1.0 / 60.0),
+            grounds=("grass", "gravel"),
+        ),
+        Scenario(
+            name="ir-passive",
+            description="night, IR camera only, unheated aluminium pad (inverted, occluded below ~2 m)",
+            pad="ir-passive",
+            night=True,
+            distance_m=(3.0, 15.0),
+            height_m=(5.0, 15.0),
+            appearance=Appearance(noise_sigma=3.0, exposure_s=1.0 / 60.0),
+            grounds=("grass", "gravel"),
+        ),
+        Scenario(
+            name="antagonistic",
+            description="pad hidden 2-8 s and moved up to 5 m, once during approach and once during descent",
+            distance_m=(10.0, 40.0),
+            height_m=(8.0, 25.0),
+            antagonistic=True,
+        ),
+    )
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; expected one of {', '.join(SCENARIOS)}") from None
