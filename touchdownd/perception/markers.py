@@ -67,6 +67,27 @@ def detector_struct(det: pupil_apriltags.Detector) -> _DetectorStruct:
     return ctypes.cast(det.tag_detector_ptr, ctypes.POINTER(_DetectorStruct)).contents
 
 
+class _Detector(pupil_apriltags.Detector):
+    """pupil's Detector with a teardown in the right order.
+
+    pupil-apriltags 1.0.4 destroys the family structs *before* the detector,
+    whose destroy then frees those families' decode tables: a use-after-free
+    that segfaults at interpreter exit. The detector goes first here.
+    """
+
+    def __del__(self) -> None:
+        ptr = getattr(self, "tag_detector_ptr", None)
+        if ptr is None:
+            return
+        self.libc.apriltag_detector_destroy.restype = None
+        self.libc.apriltag_detector_destroy(ptr)
+        for name, fam in self.tag_families.items():
+            destroy = getattr(self.libc, f"{name}_destroy")
+            destroy.restype = None
+            destroy(fam)
+        self.tag_detector_ptr = None
+
+
 def make_detector(family: str, bits_corrected: int, threads: int) -> pupil_apriltags.Detector:
     """A pupil-apriltags Detector for one family, correcting up to ``bits_corrected`` bits.
 
@@ -76,7 +97,7 @@ def make_detector(family: str, bits_corrected: int, threads: int) -> pupil_april
     and re-register the wanted family through libapriltag's own
     ``apriltag_detector_clear_families`` / ``apriltag_detector_add_family_bits``.
     """
-    det = pupil_apriltags.Detector(families="tag36h11", nthreads=threads, quad_decimate=1.0, refine_edges=1)
+    det = _Detector(families="tag36h11", nthreads=threads, quad_decimate=1.0, refine_edges=1)
     lib = det.libc
     lib.apriltag_detector_clear_families.restype = None
     lib.apriltag_detector_clear_families(det.tag_detector_ptr)

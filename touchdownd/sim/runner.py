@@ -19,6 +19,7 @@ The detector runs in the same ``DetectionWorker`` subprocess the daemon uses.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -40,6 +41,8 @@ from touchdownd.sim.render import CameraPose, Renderer, intrinsics, project
 from touchdownd.sim.scenarios import Scenario, Start
 from touchdownd.sim.vehicle import Vehicle, Wind
 from touchdownd.sim.world import PadPlacement, PadTextures, make_pad_textures
+
+log_ = logging.getLogger(__name__)
 
 PHYSICS_DT = 0.01
 SUCCESS_RADIUS_M = 0.5
@@ -197,6 +200,7 @@ def run(
     placement = PadPlacement(0.0, 0.0, start.pad_heading_deg)
     events = _Events(np.random.default_rng(seed + 99), scenario.antagonistic)
     jitter_rng = np.random.default_rng(seed + 5)
+    bad_rng = np.random.default_rng(seed + 11)
     log: FlightLog | None = None
     annot: _Annotator | None = None
     if out_dir is not None:
@@ -264,11 +268,14 @@ def run(
                     last_pad_uv = (t, uv[0]) if depth[0] > 0 else None
                     img = renderer.render(cam, veh.zoom, pose, placement, vel)
                     seq += 1
+                    if scenario.bad_frame_rate > 0 and bad_rng.random() < scenario.bad_frame_rate:
+                        img = _corrupt(img, bad_rng)
                     frame = Frame(t=t, seq=seq, source=veh.source, image=img)
                     tel_frame = telemetry(t)
                     bad = validate_frame(frame.image, (cam.processing_resolution, cam.resolution))
                     if bad is not None:
                         drops.add(bad)
+                        log_.warning("dropped frame %d (%s): %s [%d so far]", seq, frame.source, bad, drops.total)
                         if log:
                             log.write(FrameDropped(t, seq, frame.source, bad))
                     else:
@@ -392,6 +399,18 @@ def run(
     if annot is not None and out_dir is not None:
         annot.strip(out_dir / "frames.png")
     return result
+
+
+def _corrupt(img: np.ndarray, rng: np.random.Generator) -> Any:
+    """A broken frame of one of the kinds a real camera link delivers."""
+    kind = int(rng.integers(4))
+    if kind == 0:
+        return np.zeros((0, 0), np.uint8)  # empty
+    if kind == 1:
+        return img[: img.shape[0] // 2]  # truncated: wrong size
+    if kind == 2:
+        return img.astype(np.float32)  # wrong pixel type
+    return None  # decode failure
 
 
 def _zoom_limits(cfg: Config, source: str) -> tuple[float, float]:

@@ -72,6 +72,7 @@ class Scenario:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     grounds: tuple[str, ...] = ("grass", "gravel", "lava")
     antagonistic: bool = False
+    bad_frame_rate: float = 0.0  # fraction of frames replaced by empty / wrong-size / corrupt ones
     time_limit_s: float = 600.0
     fixed_start: tuple[float, float, float] | None = None  # (distance, height, heading offset)
 
@@ -162,6 +163,12 @@ SCENARIOS: dict[str, Scenario] = {
             height_m=(5.0, 15.0),
             appearance=Appearance(noise_sigma=3.0, exposure_s=1.0 / 60.0),
             grounds=("grass", "gravel"),
+        ),
+        Scenario(
+            name="bad-frames",
+            description="the demo geometry with 10 % of frames empty, wrong-sized or corrupt",
+            fixed_start=(20.0, 12.0, 20.0),
+            bad_frame_rate=0.1,
         ),
         Scenario(
             name="antagonistic",

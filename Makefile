@@ -1,0 +1,31 @@
+# Quick start (see README):  make demo   |   make test
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test test-fast lint setup clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+setup: $(BIN)/.installed
+
+demo: $(BIN)/.installed
+	$(BIN)/touchdownd demo
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check touchdownd tests
+
+# the full suite, closed-loop scenarios included (what CI runs)
+test: lint
+	$(BIN)/pytest -n 2 -q
+
+# everything but the slow closed-loop scenarios
+test-fast: lint
+	$(BIN)/pytest -n 2 -q -m "not slow"
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache

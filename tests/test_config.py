@@ -1,0 +1,85 @@
+"""The configuration schema: defaults load; every bad file names key, value, expectation."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from touchdownd.config import CONFIG_DIR, ConfigError, load_config
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.yaml"
+    p.write_text(f"include: [{CONFIG_DIR}/cameras.yaml, {CONFIG_DIR}/pads.yaml, {CONFIG_DIR}/policy.yaml]\n" + text)
+    return p
+
+
+def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
+    assert {"h20t-wide", "h20t-zoom", "h20t-ir", "generic-1080p"} <= set(cfg.cameras)
+    z = cfg.cameras["h20t-zoom"]
+    assert (z.focal_length_mm, z.sensor_width_mm, z.sensor_height_mm) == (6.83, 7.41, 5.56)
+    assert z.zoom_max * z.focal_length_mm == pytest.approx(119.94, abs=0.05)
+    assert cfg.cameras["h20t-ir"].resolution == (640, 512)
+    pad = cfg.pads["visual-concentric"]
+    assert [(m.family, m.id, m.size_m) for m in pad.markers] == [
+        ("tagCustom48h12", 2, 1.0),
+        ("tagCustom48h12", 1, 0.2),
+        ("tagCustom48h12", 0, 0.04),
+    ]
+    assert cfg.pads["ir-passive"].markers[0].inverted and not cfg.pads["ir-active"].markers[0].inverted
+    p = cfg.policy
+    assert p.approach.forward_gain == 2.82 and p.approach.right_gain == 1.41
+    assert p.clamps.forward_m_s == (-0.5, 2.0) and p.clamps.yaw_rate_deg_s == (-10.0, 10.0)
+    assert p.search.down_max_s == 10.0 and p.search.up_max_s == 9.5
+    assert p.descent.commit_max_zoom == 2.0 and p.descent.commit_min_pixel_size == 0.32
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("policy: {approach: {forward_gain: fast}}", "policy.approach.forward_gain = 'fast': expected a finite number"),
+        (
+            "policy: {approach: {forward_gain: 99}}",
+            "policy.approach.forward_gain = 99.0: expected a number in [0.0, 10.0]",
+        ),
+        ("policy: {aproach: {}}", "policy.aproach = {}: unknown key"),
+        ("pad: nowhere", "pad = 'nowhere': unknown pad"),
+        ("policy: {clamps: {forward_m_s: [2, -1]}}", "policy.clamps.forward_m_s = [2, -1]: expected [low, high]"),
+        ("cameras: {h20t-zoom: {kind: thermal}}", "cameras.h20t-zoom.kind = 'thermal': expected one of wide, zoom, ir"),
+        ("pads: {x: {markers: [{family: tag16h5, id: 1}]}}", "pads.x.markers[0].family = 'tag16h5'"),
+        ("pads: {x: {markers: [{family: tag36h11, id: 9999}]}}", "pads.x.markers[0].id = 9999: expected 0..586"),
+        ("policy: {search: {static_duration_s: .nan}}", "static_duration_s = nan: expected a finite number"),
+        ("detector: {max_hamming: true}", "detector.max_hamming = True: expected an integer"),
+    ],
+)
+def test_bad_values_name_key_value_and_expectation(tmp_path, text, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, text))
+    assert message in str(e.value)
+    assert str(tmp_path / "c.yaml") in str(e.value)
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read config file"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("policy: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    top = tmp_path / "list.yaml"
+    top.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="expected a mapping at the top level"):
+        load_config(top)
+
+
+def test_include_cycle_is_reported(tmp_path):
+    (tmp_path / "a.yaml").write_text("include: [b.yaml]\n")
+    (tmp_path / "b.yaml").write_text("include: [a.yaml]\n")
+    with pytest.raises(ConfigError, match="include cycle"):
+        load_config(tmp_path / "a.yaml")
+
+
+def test_overrides_merge_section_by_section(tmp_path):
+    cfg = load_config(write(tmp_path, yaml.safe_dump({"policy": {"descent": {"up_m_s": -0.3}}})))
+    assert cfg.policy.descent.up_m_s == -0.3
+    assert cfg.policy.descent.horizontal_gain == 0.05

@@ -1,0 +1,287 @@
+"""Every transition of Fig. 38, the per-mode commands of Table 4, clamps and holds."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from touchdownd.policy.machine import Cameras, Context, PolicyState, clamp, step, zoom_auto
+from touchdownd.records import Command, GimbalControl, Mode, Observation
+
+NAN = float("nan")
+
+
+@pytest.fixture(scope="module")
+def ctx(cfg) -> Context:
+    return Context(cfg.policy, Cameras.from_config(cfg))
+
+
+def seen(t: float, **kw) -> Observation:
+    """A fresh detection at ``t`` (defaults: pad centred, ahead-and-below, mid-size)."""
+    base = dict(
+        t=t,
+        detected=True,
+        detection_t=t,
+        age_s=0.0,
+        pad_pan_deg=0.0,
+        pad_tilt_deg=-45.0,
+        nadir_forward_deg=45.0,
+        nadir_right_deg=0.0,
+        offset_u_deg=0.0,
+        offset_v_deg=0.0,
+        pixel_size=0.4,
+        relative_yaw_deg=0.0,
+        gimbal_pan_deg=0.0,
+        gimbal_tilt_deg=-45.0,
+        zoom=1.0,
+        source="h20t-zoom",
+        landed=False,
+    )
+    base.update(kw)
+    return Observation(**base)
+
+
+def unseen(t: float, last: float = -100.0, **kw) -> Observation:
+    base = dict(
+        t=t,
+        detected=False,
+        detection_t=last,
+        age_s=t - last,
+        pad_pan_deg=NAN,
+        pad_tilt_deg=NAN,
+        nadir_forward_deg=NAN,
+        nadir_right_deg=NAN,
+        offset_u_deg=NAN,
+        offset_v_deg=NAN,
+        pixel_size=NAN,
+        relative_yaw_deg=NAN,
+        gimbal_pan_deg=0.0,
+        gimbal_tilt_deg=-45.0,
+        zoom=1.0,
+        source="h20t-zoom",
+        landed=False,
+    )
+    base.update(kw)
+    return Observation(**base)
+
+
+def state(mode: Mode, since: float = 0.0, last_seen: float = 0.0, **kw) -> PolicyState:
+    return PolicyState(mode=mode, mode_since=since, source=kw.pop("source", "h20t-zoom"), last_seen_t=last_seen, **kw)
+
+
+DOWN = dict(gimbal_tilt_deg=-90.0, pad_tilt_deg=-90.0)
+
+# (from, state kwargs, observation, now, to)
+TRANSITIONS = [
+    (Mode.STATIC_SEARCH, {}, unseen(2.1), 2.1, Mode.SEARCH_DOWN),
+    (Mode.STATIC_SEARCH, {}, seen(0.5), 0.5, Mode.AIM_CAMERA),
+    (Mode.SEARCH_DOWN, {}, unseen(10.1), 10.1, Mode.SEARCH_UP),
+    (Mode.SEARCH_DOWN, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
+    (Mode.SEARCH_UP, {}, unseen(9.6), 9.6, Mode.SEARCH_DOWN),
+    (Mode.SEARCH_UP, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
+    (Mode.AIM_CAMERA, {}, seen(1.0, offset_u_deg=2.0, offset_v_deg=-2.0), 1.0, Mode.AIM_DRONE),
+    (Mode.AIM_CAMERA, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.AIM_DRONE, {}, seen(1.0, pad_pan_deg=2.0, offset_u_deg=1.0), 1.0, Mode.APPROACH),
+    (Mode.AIM_DRONE, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.APPROACH, {}, seen(1.0, nadir_forward_deg=2.0, nadir_right_deg=1.0), 1.0, Mode.YAW_ALIGNMENT),
+    (Mode.APPROACH, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (
+        Mode.YAW_ALIGNMENT,
+        {},
+        seen(1.0, relative_yaw_deg=0.5, nadir_forward_deg=1, **DOWN),
+        1.0,
+        Mode.HORIZONTAL_ALIGNMENT,
+    ),
+    (Mode.YAW_ALIGNMENT, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (
+        Mode.HORIZONTAL_ALIGNMENT,
+        {},
+        seen(1.0, nadir_forward_deg=1.5, nadir_right_deg=-1.5, **DOWN),
+        1.0,
+        Mode.DESCENT,
+    ),
+    (Mode.HORIZONTAL_ALIGNMENT, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.DESCENT, {}, seen(1.0, nadir_forward_deg=3.5, nadir_right_deg=0, **DOWN), 1.0, Mode.HORIZONTAL_ALIGNMENT),
+    (Mode.DESCENT, {}, seen(1.0, nadir_forward_deg=0.5, zoom=1.5, pixel_size=0.35, **DOWN), 1.0, Mode.COMMIT),
+    (Mode.DESCENT, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_2),
+    (Mode.COMMIT, {}, unseen(30.0, landed=True), 30.0, Mode.LANDED),
+    (Mode.ZOOM_OUT_1, {"previous": Mode.APPROACH}, seen(2.5), 2.5, Mode.APPROACH),
+    (Mode.ZOOM_OUT_1, {"previous": Mode.APPROACH}, seen(4.0), 4.0, Mode.AIM_CAMERA),
+    (Mode.ZOOM_OUT_1, {"previous": Mode.APPROACH}, unseen(5.1), 5.1, Mode.STATIC_SEARCH),
+    (Mode.ZOOM_OUT_2, {}, seen(2.0, **DOWN), 2.0, Mode.HORIZONTAL_ALIGNMENT),
+    (Mode.ZOOM_OUT_2, {}, unseen(5.1), 5.1, Mode.ASCENT),
+    (Mode.ASCENT, {}, seen(2.0, **DOWN), 2.0, Mode.HORIZONTAL_ALIGNMENT),
+    (Mode.ASCENT, {}, unseen(5.1), 5.1, Mode.STATIC_SEARCH),
+]
+
+
+@pytest.mark.parametrize(
+    "src,kw,obs,now,dst", TRANSITIONS, ids=[f"{a.value}->{e.value}" for a, _, _, _, e in TRANSITIONS]
+)
+def test_transition(ctx, src, kw, obs, now, dst):
+    s, cmd, change = step(state(src, **kw), obs, now, ctx)
+    assert s.mode is dst
+    assert change is not None and change.previous is src and change.mode is dst and change.reason
+    assert cmd.mode is dst
+
+
+def test_every_mode_has_a_tested_transition_out():
+    sources = {a for a, *_ in TRANSITIONS}
+    assert sources == set(Mode) - {Mode.LANDED}
+
+
+@pytest.mark.parametrize(
+    "mode,obs,now",
+    [
+        (Mode.STATIC_SEARCH, unseen(1.5), 1.5),
+        (Mode.AIM_CAMERA, seen(1.0, offset_u_deg=5.0), 1.0),
+        (Mode.AIM_DRONE, seen(1.0, pad_pan_deg=10.0), 1.0),
+        (Mode.APPROACH, seen(1.0, nadir_forward_deg=20.0), 1.0),
+        (Mode.YAW_ALIGNMENT, seen(1.0, relative_yaw_deg=5.0, **DOWN), 1.0),
+        (Mode.YAW_ALIGNMENT, seen(1.0, relative_yaw_deg=0.1, gimbal_tilt_deg=-60.0), 1.0),  # not yet looking down
+        (Mode.HORIZONTAL_ALIGNMENT, seen(1.0, nadir_forward_deg=2.5, **DOWN), 1.0),
+        (Mode.DESCENT, seen(1.0, nadir_forward_deg=2.5, zoom=3.0, pixel_size=0.5, **DOWN), 1.0),  # zoom too high
+        (Mode.DESCENT, seen(1.0, zoom=1.0, pixel_size=0.2, nadir_forward_deg=0, **DOWN), 1.0),  # pad too small
+        (Mode.COMMIT, unseen(5.0), 5.0),  # commit needs no detection
+        (Mode.LANDED, seen(1.0), 1.0),
+        (Mode.APPROACH, unseen(0.9, last=0.1), 0.9),  # not lost yet (< 1 s)
+    ],
+)
+def test_stays(ctx, mode, obs, now):
+    s, _, change = step(state(mode), obs, now, ctx)
+    assert change is None and s.mode is mode
+
+
+def test_search_commands_spin_and_sweep(ctx):
+    _, cmd, _ = step(state(Mode.SEARCH_DOWN), unseen(1.0), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == 5.0 and cmd.tilt.control is GimbalControl.RATE and cmd.tilt.value == -10.0
+    _, cmd, _ = step(state(Mode.SEARCH_UP), unseen(1.0), 1.0, ctx)
+    assert cmd.tilt.value == 10.0 and (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s) == (0, 0, 0)
+    _, cmd, _ = step(state(Mode.STATIC_SEARCH), unseen(1.0), 1.0, ctx)
+    assert cmd.tilt.control is GimbalControl.ANGLE and cmd.tilt.value == -45.0 and cmd.pan.value == 0.0
+
+
+def test_aim_camera_steps_the_angle_by_gain_once_per_interval(ctx):
+    obs = seen(1.0, offset_u_deg=10.0, offset_v_deg=-5.0, gimbal_pan_deg=20.0, gimbal_tilt_deg=-30.0)
+    s, cmd, _ = step(state(Mode.AIM_CAMERA), obs, 1.0, ctx)
+    assert cmd.pan.control is GimbalControl.ANGLE
+    assert cmd.pan.value == pytest.approx(20.0 + 12.0) and cmd.tilt.value == pytest.approx(-30.0 - 6.0)
+    _, cmd2, _ = step(s, dataclasses.replace(obs, t=1.5, detection_t=1.5), 1.5, ctx)
+    assert cmd2.pan is None and cmd2.tilt is None  # at most once per second
+    _, cmd3, _ = step(s, dataclasses.replace(obs, t=2.01, detection_t=2.01), 2.01, ctx)
+    assert cmd3.pan is not None
+
+
+def test_aim_drone_turns_toward_the_pad_and_tracks(ctx):
+    _, cmd, _ = step(state(Mode.AIM_DRONE), seen(1.0, pad_pan_deg=8.0, offset_u_deg=1.0, offset_v_deg=-1.0), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == pytest.approx(8.0)
+    assert cmd.pan.control is GimbalControl.RATE and cmd.pan.value == pytest.approx(5.0)
+    assert cmd.tilt.value == pytest.approx(-5.0)
+    _, cmd, _ = step(state(Mode.AIM_DRONE), seen(1.0, pad_pan_deg=-50.0, offset_u_deg=4), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == -10.0  # Table 4 clamp
+
+
+def test_approach_speed_falls_to_zero_above_the_pad(ctx):
+    _, far, _ = step(state(Mode.APPROACH), seen(1.0, pad_tilt_deg=-45.0, nadir_forward_deg=45.0), 1.0, ctx)
+    assert far.forward_m_s == pytest.approx(2.82 * math.cos(math.radians(45)))
+    _, near, _ = step(state(Mode.APPROACH), seen(1.0, pad_tilt_deg=-85.0, nadir_forward_deg=5.0), 1.0, ctx)
+    assert near.forward_m_s == pytest.approx(2.82 * math.cos(math.radians(85)))
+    _, side, _ = step(state(Mode.APPROACH), seen(1.0, pad_pan_deg=30.0, nadir_forward_deg=40.0), 1.0, ctx)
+    assert side.right_m_s == pytest.approx(1.41 * 0.5)
+    _, horizon, _ = step(state(Mode.APPROACH), seen(1.0, pad_tilt_deg=-5.0, nadir_forward_deg=85.0), 1.0, ctx)
+    assert horizon.forward_m_s == 2.0  # clamped
+
+
+@pytest.mark.parametrize("mode,gain", [(Mode.HORIZONTAL_ALIGNMENT, 0.10), (Mode.DESCENT, 0.05)])
+def test_alignment_moves_toward_the_pad(ctx, mode, gain):
+    # offsets above "aligned" (2 deg) and below "drifted off" (3 deg): both modes stay
+    obs = seen(1.0, nadir_forward_deg=2.5, nadir_right_deg=-2.8, zoom=3.0, **DOWN)
+    s, cmd, change = step(state(mode), obs, 1.0, ctx)
+    assert change is None
+    assert cmd.forward_m_s == pytest.approx(gain * 2.5)  # pad ahead: forward
+    assert cmd.right_m_s == pytest.approx(gain * -2.8)  # pad to the left: left
+    assert cmd.pan.value == 0.0 and cmd.tilt.value == -90.0 and cmd.tilt.control is GimbalControl.ANGLE
+    assert cmd.up_m_s == (-0.5 if mode is Mode.DESCENT else 0.0)
+
+
+def test_yaw_alignment_turns_by_psi_only_when_looking_down(ctx):
+    _, cmd, _ = step(state(Mode.YAW_ALIGNMENT), seen(1.0, relative_yaw_deg=6.0, **DOWN), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == pytest.approx(6.0)
+    _, cmd, _ = step(state(Mode.YAW_ALIGNMENT), seen(1.0, relative_yaw_deg=6.0, gimbal_tilt_deg=-70), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == 0.0
+
+
+def test_commit_hands_to_autopilot_land(ctx):
+    _, cmd, _ = step(state(Mode.COMMIT), unseen(3.0), 3.0, ctx)
+    assert cmd.land and cmd.up_m_s == -0.5 and cmd.forward_m_s == 0 and cmd.right_m_s == 0
+
+
+@pytest.mark.parametrize("mode", [Mode.AIM_DRONE, Mode.APPROACH, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT])
+def test_stale_detection_holds_still(ctx, mode):
+    """A detection older than detection_hold_s does not steer: zero velocity, no descent."""
+    obs = seen(0.5, nadir_forward_deg=2.5, pad_pan_deg=8.0, offset_u_deg=2.0, **DOWN)
+    stale = dataclasses.replace(obs, t=0.9, age_s=0.4)
+    _, cmd, change = step(state(mode), stale, 0.9, ctx)
+    assert change is None
+    assert (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s) == (0, 0, 0, 0)
+    if cmd.pan is not None and cmd.pan.control is GimbalControl.RATE:
+        assert cmd.pan.value == 0.0
+
+
+def test_zoom_out_1_remembers_and_returns_to_previous_mode(ctx):
+    s, _, ch = step(state(Mode.HORIZONTAL_ALIGNMENT), unseen(1.2, last=0.1, zoom=4.0), 1.2, ctx)
+    assert s.mode is Mode.ZOOM_OUT_1 and s.previous is Mode.HORIZONTAL_ALIGNMENT
+    s, cmd, _ = step(s, unseen(1.3, last=0.1, zoom=4.0), 1.3, ctx)
+    assert cmd.zoom == pytest.approx(4.0 * 0.7)  # zooming out
+    s, _, ch = step(s, seen(2.0, **DOWN), 2.0, ctx)
+    assert s.mode is Mode.HORIZONTAL_ALIGNMENT
+
+
+def test_zoom_out_at_the_zoom_lower_bound_switches_to_wide(ctx):
+    _, cmd, _ = step(state(Mode.ZOOM_OUT_1, previous=Mode.APPROACH), unseen(1.3, zoom=1.0), 1.3, ctx)
+    assert cmd.source == "h20t-wide"
+
+
+def test_zoom_auto_keeps_pixel_size_in_band_with_few_changes(ctx):
+    s = state(Mode.APPROACH)
+    assert zoom_auto(seen(1.0, pixel_size=0.5, zoom=4.0), s, ctx) == (None, None)  # in band: no change
+    z, src = zoom_auto(seen(1.0, pixel_size=0.1, zoom=2.0), s, ctx)
+    assert src is None and z == pytest.approx(8.0)  # aim at 0.4
+    z, src = zoom_auto(seen(1.0, pixel_size=0.9, zoom=4.0), s, ctx)
+    assert z == pytest.approx(4.0 * 0.4 / 0.9)
+    z, src = zoom_auto(seen(1.0, pixel_size=0.9, zoom=1.0), s, ctx)
+    assert src == "h20t-wide" and z == 1.0  # below the zoom camera's range
+    z, src = zoom_auto(seen(1.0, pixel_size=0.1, zoom=17.56), s, ctx)
+    assert (z, src) == (None, None)  # at the lens limit: nothing to change
+    wide = state(Mode.APPROACH, source="h20t-wide")
+    z, src = zoom_auto(seen(1.0, pixel_size=0.1, source="h20t-wide"), wide, ctx)
+    assert src == "h20t-zoom" and z > 1.0
+    ir = state(Mode.APPROACH, source="h20t-ir")
+    assert zoom_auto(seen(1.0, pixel_size=0.05, source="h20t-ir"), ir, ctx) == (None, None)  # no zoom on IR
+
+
+def test_clamps_apply_table_4_then_outer_and_ir_limits(ctx):
+    wild = Command(t=0, mode=Mode.APPROACH, forward_m_s=9, right_m_s=-9, up_m_s=9, yaw_rate_deg_s=99)
+    c = clamp(wild, ctx, ir=False)
+    assert (c.forward_m_s, c.right_m_s, c.up_m_s, c.yaw_rate_deg_s) == (2.0, -1.0, 1.0, 10.0)
+    c = clamp(wild, ctx, ir=True)
+    assert (c.forward_m_s, c.right_m_s, c.up_m_s) == (1.0, -1.0, 1.0)
+    down = clamp(dataclasses.replace(wild, forward_m_s=-9, up_m_s=-9), ctx, ir=False)
+    assert (down.forward_m_s, down.up_m_s) == (-0.5, -0.5)
+
+
+def test_policy_is_pure_and_deterministic(ctx):
+    s0 = state(Mode.APPROACH)
+    obs = seen(1.0, pad_pan_deg=3.3, nadir_forward_deg=30.0)
+    assert step(s0, obs, 1.0, ctx) == step(s0, obs, 1.0, ctx)
+    assert s0.mode is Mode.APPROACH  # input state untouched
+
+
+def test_stale_detection_from_before_the_mode_does_not_count_as_seen(ctx):
+    # zoom out 1 entered at t=5: a detection from t=3 must not bring the old mode back
+    s = state(Mode.ZOOM_OUT_1, since=5.0, last_seen=3.0, previous=Mode.APPROACH)
+    obs = dataclasses.replace(seen(3.0), t=5.2, age_s=2.2)
+    s2, _, change = step(s, obs, 5.2, ctx)
+    assert change is None and s2.mode is Mode.ZOOM_OUT_1
