@@ -6,6 +6,7 @@ policy:
     static_duration_s: 2.0
     static_tilt_deg: -45.0     # OCR lost the value: forward-and-down
     static_pan_deg: 0.0
+    hold_gimbal_at_engage: true  # first static search keeps the operator's aim ("holding the camera still")
     yaw_rate_deg_s: 5.0
     tilt_rate_deg_s: 10.0
     down_max_s: 10.0
@@ -61,8 +62,8 @@ policy:
 
 detector:
   # whole-frame searches cycle through these apriltag quad_decimate values:
-  # 2 is ~3x faster, 1 finds pads down to ~24 px; tracking windows use 1
-  search_decimate: [2.0, 1.0]
+  # 1 finds pads down to ~24 px, 2 is ~3x faster; tracking windows use 1
+  search_decimate: [1.0, 2.0]
   threads: 1
   # apriltag quad threshold: tiles with less local contrast (DN) are skipped;
   # 25 halves the time on noisy smooth ground and kept every detection we measured

@@ -83,6 +83,7 @@ TRANSITIONS = [
     (Mode.SEARCH_UP, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
     (Mode.AIM_CAMERA, {}, seen(1.0, offset_u_deg=2.0, offset_v_deg=-2.0), 1.0, Mode.AIM_DRONE),
     (Mode.AIM_CAMERA, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.AIM_CAMERA, {}, seen(1.0, gimbal_pan_deg=90.0, offset_u_deg=40.0, offset_v_deg=1.0), 1.0, Mode.AIM_DRONE),
     (Mode.AIM_DRONE, {}, seen(1.0, pad_pan_deg=2.0, offset_u_deg=1.0), 1.0, Mode.APPROACH),
     (Mode.AIM_DRONE, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
     (Mode.APPROACH, {}, seen(1.0, nadir_forward_deg=2.0, nadir_right_deg=1.0), 1.0, Mode.YAW_ALIGNMENT),
@@ -285,3 +286,20 @@ def test_stale_detection_from_before_the_mode_does_not_count_as_seen(ctx):
     obs = dataclasses.replace(seen(3.0), t=5.2, age_s=2.2)
     s2, _, change = step(s, obs, 5.2, ctx)
     assert change is None and s2.mode is Mode.ZOOM_OUT_1
+
+
+def test_static_search_restores_the_handed_over_camera_and_zoom(ctx):
+    s = PolicyState.initial(0.0, "h20t-zoom", 3.0)
+    s = dataclasses.replace(s, mode=Mode.ZOOM_OUT_1, source="h20t-wide", previous=Mode.APPROACH)
+    s2, cmd, change = step(s, unseen(5.1), 5.1, ctx)
+    assert change is not None and change.mode is Mode.STATIC_SEARCH
+    assert cmd.source == "h20t-zoom" and cmd.zoom == 3.0 and s2.source == "h20t-zoom"
+
+
+def test_first_static_search_holds_the_operators_aim_later_ones_look_forward_down(ctx):
+    s = PolicyState.initial(0.0, "h20t-zoom", 8.0)
+    _, cmd, _ = step(s, unseen(0.5), 0.5, ctx)
+    assert cmd.pan is None and cmd.tilt is None
+    later = dataclasses.replace(s, engaged_search=False)
+    _, cmd, _ = step(later, unseen(0.5), 0.5, ctx)
+    assert cmd.tilt.value == -45.0 and cmd.pan.value == 0.0

@@ -128,6 +128,7 @@ class SearchConfig:
     static_duration_s: float = num(2.0, 0.0, 60.0, "static search hold")
     static_tilt_deg: float = num(-45.0, -90.0, 0.0, "OCR lost it; forward-and-down")
     static_pan_deg: float = num(0.0, -90.0, 90.0)
+    hold_gimbal_at_engage: bool = True
     yaw_rate_deg_s: float = num(5.0, -30.0, 30.0, "clockwise spin while sweeping")
     tilt_rate_deg_s: float = num(10.0, 0.0, 60.0)
     down_max_s: float = num(10.0, 0.1, 120.0)
@@ -222,7 +223,7 @@ class PolicyConfig:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    search_decimate: tuple[float, ...] = (2.0, 1.0)
+    search_decimate: tuple[float, ...] = (1.0, 2.0)
     min_white_black_diff: int = 25
     threads: int = 1
     max_hamming: int = 1

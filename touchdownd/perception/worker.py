@@ -157,7 +157,10 @@ class DetectionWorker:
                 return None
             msg = self._conn.recv()
         except (EOFError, OSError) as e:
-            raise RuntimeError(f"marker worker died ({e or 'pipe closed'})") from e
+            if self._proc is not None:
+                self._proc.join(2.0)  # reap it, so `alive` is truthful at once
+            code = None if self._proc is None else self._proc.exitcode
+            raise RuntimeError(f"marker worker died (exit code {code}; {e or 'pipe closed'})") from e
         self.busy = False
         return msg[1]
 

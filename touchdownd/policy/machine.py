@@ -8,7 +8,11 @@ Modes and their commands are Table 4; transitions are Fig. 38 with the
 timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 
 * search: static search (2 s) -> search down (<= 10 s) <-> search up
-  (<= 9.5 s); any search mode -> aim camera on detection;
+  (<= 9.5 s); any search mode -> aim camera on detection. Static search
+  restores the camera and zoom the vehicle was handed over with (our
+  choice: after a failed recovery the zoomed-out view may be unable to
+  see the pad at all). The first static search after engagement holds
+  the gimbal where the operator left it (``hold_gimbal_at_engage``);
 * aim camera -> aim drone when |phi_u|, |theta_v| < 3 deg;
   aim drone -> approach when |pan to pad| < 3 deg and |phi_u| < 3 deg;
   approach -> yaw alignment when the pad is within 3 deg of the nadir;
@@ -101,10 +105,21 @@ class PolicyState:
     last_seen_t: float = float("-inf")
     previous: Mode = Mode.STATIC_SEARCH
     last_aim_t: float = float("-inf")
+    search_source: str = ""
+    search_zoom: float | None = None
+    engaged_search: bool = False
 
     @staticmethod
-    def initial(now: float, source: str) -> PolicyState:
-        return PolicyState(mode=Mode.STATIC_SEARCH, mode_since=now, source=source)
+    def initial(now: float, source: str, zoom: float | None = None) -> PolicyState:
+        """The state at engagement: searching with the camera and zoom handed over."""
+        return PolicyState(
+            mode=Mode.STATIC_SEARCH,
+            mode_since=now,
+            source=source,
+            search_source=source,
+            search_zoom=zoom,
+            engaged_search=True,
+        )
 
 
 def _angle(v: float) -> GimbalSetpoint:
@@ -245,6 +260,13 @@ def _transition(
     if m is Mode.AIM_CAMERA:
         if abs(obs.offset_u_deg) < a.aimed_deg and abs(obs.offset_v_deg) < a.aimed_deg:
             return Mode.AIM_DRONE, "camera aimed at the pad"
+        # A pad beyond the gimbal's pan range can never be centred by the
+        # camera alone (Table 4's aim camera does not yaw): once the tilt is
+        # aimed, let aim drone turn the vehicle toward it.
+        lo, hi = p.clamps.gimbal_pan_deg
+        needed = obs.gimbal_pan_deg + obs.offset_u_deg
+        if abs(obs.offset_v_deg) < a.aimed_deg and not lo <= needed <= hi:
+            return Mode.AIM_DRONE, f"pad {needed:.0f} deg off the nose, beyond the gimbal's pan range"
     elif m is Mode.AIM_DRONE:
         if abs(obs.pad_pan_deg) < a.aligned_deg and abs(obs.offset_u_deg) < a.aimed_deg:
             return Mode.APPROACH, "vehicle faces the pad"
@@ -284,7 +306,20 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     cmd = Command(t=now, mode=m)
     down = {"pan": _angle(0.0), "tilt": _angle(-90.0)}
     if m is Mode.STATIC_SEARCH:
-        return replace(cmd, pan=_angle(p.search.static_pan_deg), tilt=_angle(p.search.static_tilt_deg)), state
+        if state.engaged_search and p.search.hold_gimbal_at_engage:
+            # "holding the camera still": at hand-over the operator has
+            # usually aimed (and zoomed) the camera at the pad; keep it there
+            return cmd, state
+        cmd = replace(cmd, pan=_angle(p.search.static_pan_deg), tilt=_angle(p.search.static_tilt_deg))
+        # A search restarted after a loss first restores the camera and zoom
+        # the vehicle was handed over with: zoom out leaves a zoom at which the
+        # pad, as far as it was at engagement, may be too small to detect.
+        if state.search_source and (state.source != state.search_source or state.search_zoom is not None):
+            if state.source != state.search_source:
+                cmd = replace(cmd, source=state.search_source)
+                state = replace(state, source=state.search_source)
+            cmd = replace(cmd, zoom=state.search_zoom)
+        return cmd, state
     if m in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
         sign = -1.0 if m is Mode.SEARCH_DOWN else 1.0
         return (
@@ -395,7 +430,9 @@ def step(
         if mode is Mode.ZOOM_OUT_1:
             previous = state.mode
         change = ModeChange(t=now, previous=state.mode, mode=mode, reason=reason)
-        state = replace(state, mode=mode, mode_since=now, previous=previous, last_aim_t=float("-inf"))
+        state = replace(
+            state, mode=mode, mode_since=now, previous=previous, last_aim_t=float("-inf"), engaged_search=False
+        )
     cmd, state = _command(state, obs, now, ctx, seen)
     ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
     return state, clamp(cmd, ctx, ir), change

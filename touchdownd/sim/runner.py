@@ -211,7 +211,7 @@ def run(
         )
         annot = _Annotator(out_dir / "camera.mp4" if video else None)
 
-    state = PolicyState.initial(0.0, start.source)
+    state = PolicyState.initial(0.0, start.source, start.zoom)
     modes = [state.mode.value]
     drops = DropCounter()
     pending: list[tuple[float, Detection | None, Telemetry]] = []

@@ -11,7 +11,8 @@ autopilot cancels steady wind, gusts push the vehicle until it catches up.
 We model that as ``wind_susceptibility * (w - w_slow)``, where ``w_slow`` is
 the wind low-passed with the controller's integral time, plus a small
 residual of the steady wind. It acts in every phase, including the blind
-commit descent (LAND holds position with the same controller).
+commit descent, where LAND's position hold (a P loop on the position at
+which LAND began) pulls the vehicle back after a gust.
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ class VehicleParams:
     max_vertical_accel_m_s2: float = 2.0
     max_yaw_accel_deg_s2: float = 90.0
     land_speed_m_s: float = 0.5
+    # LAND holds the horizontal position where it began, like ArduPilot's
+    # position controller (PSC_POSXY_P default 1.0 /s): drift is corrected
+    land_position_gain: float = 1.0
     camera_height_m: float = 0.3
     gimbal_rate_limit_deg_s: float = 60.0
     gimbal_tilt_limits_deg: tuple[float, float] = (-90.0, 0.0)
@@ -127,6 +131,7 @@ class Vehicle:
     zoom_target: float = 1.0
     source: str = ""
     landing: bool = False
+    land_hold: tuple[float, float] | None = None
     landed: bool = False
     command: Command | None = None
     t: float = 0.0
@@ -140,8 +145,9 @@ class Vehicle:
             self.gimbal.tilt_cmd = cmd.tilt
         if cmd.zoom is not None:
             self.zoom_target = cmd.zoom
-        if cmd.land:
+        if cmd.land and not self.landing:
             self.landing = True
+            self.land_hold = (self.x, self.y)
 
     def camera_position(self) -> tuple[float, float, float]:
         return self.x, self.y, self.z + self.params.camera_height_m
@@ -156,7 +162,9 @@ class Vehicle:
         right = np.array([math.cos(h), -math.sin(h), 0.0])
         c = self.command
         if self.landing:
-            target = np.array([0.0, 0.0, -p.land_speed_m_s])
+            hx, hy = self.land_hold if self.land_hold is not None else (self.x, self.y)
+            k = p.land_position_gain
+            target = np.array([k * (hx - self.x), k * (hy - self.y), -p.land_speed_m_s])
             yaw_target = 0.0
         elif c is None:
             target, yaw_target = np.zeros(3), 0.0

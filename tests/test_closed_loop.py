@@ -1,0 +1,84 @@
+"""Closed-loop landings in the simulator, one or two seeds per scenario (marked slow).
+
+The full benchmark numbers come from ``touchdownd bench landing``; these
+runs check that each scenario still lands end to end, through the same
+worker subprocess, policy and vehicle model, and that the run folder of the
+demo is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from touchdownd.flightlog import read_log
+from touchdownd.sim.runner import run
+from touchdownd.sim.scenarios import get_scenario
+
+pytestmark = pytest.mark.slow
+
+ANTAGONISTIC_SEED = 2
+
+
+@pytest.mark.parametrize(
+    "scenario,seed,max_error_m",
+    [
+        ("nominal", 3, 0.10),
+        ("windy", 1, 0.5),
+        ("ir-active", 0, 0.5),
+        ("ir-passive", 0, 0.5),
+    ],
+)
+def test_scenario_lands(cfg, scenario, seed, max_error_m):
+    res = run(get_scenario(scenario), seed, cfg)
+    assert res.success, res.reason
+    assert res.error_m is not None and res.error_m <= max_error_m
+    seq = res.mode_sequence
+    assert seq[0] == "static_search" and seq[-2:] == ["commit", "landed"]
+    for required in ("approach", "yaw_alignment", "horizontal_alignment", "descent"):
+        assert required in seq
+
+
+def test_antagonistic_recovers_through_loss_modes(cfg):
+    res = run(get_scenario("antagonistic"), ANTAGONISTIC_SEED, cfg)
+    assert res.success, res.reason
+    assert res.error_m is not None and res.error_m <= 0.5
+    assert any(m in res.mode_sequence for m in ("zoom_out_1", "zoom_out_2", "ascent"))
+
+
+def test_bad_frames_are_dropped_counted_and_the_landing_goes_on(cfg, caplog):
+    res = run(get_scenario("bad-frames"), 4, cfg)
+    assert res.success, res.reason
+    assert res.frames_dropped > 10
+    assert any("dropped frame" in r.getMessage() for r in caplog.records)
+
+
+def test_runs_are_repeatable(cfg):
+    a = run(get_scenario("ir-active"), 5, cfg)
+    b = run(get_scenario("ir-active"), 5, cfg)
+    assert (a.error_m, a.time_s, a.mode_sequence) == (b.error_m, b.time_s, b.mode_sequence)
+
+
+def test_demo_cli_writes_a_complete_run_folder(tmp_path: Path):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "touchdownd.cli", "demo", "--out", str(out), "--no-video"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-1] == str(out.resolve())  # the last line is the run folder
+    assert any("-> aim_camera" in ln for ln in lines)  # live progress per mode change
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["landed"] is True and summary["error_m"] <= 0.5
+    assert summary["mode_sequence"][-1] == "landed" and summary["time_s"] > 0
+    assert (out / "plot.png").stat().st_size > 10_000
+    assert (out / "frames.png").stat().st_size > 10_000
+    kinds = {r["type"] for r in read_log(out / "flight.jsonl")}
+    assert {"meta", "telemetry", "detection", "observation", "command", "mode_change"} <= kinds
