@@ -31,7 +31,9 @@ policy:
     horizontal_gain: 0.10
     horizontal_aligned_deg: 2.0
   descent:
-    horizontal_gain: 0.05
+    # source: 0.05. 0.10 measured better under gusts (windy seeds 1, 12, 16:
+    # 0.216/0.184/0.298 m -> 0.200/0.159/0.228 m); nominal seed 16 unchanged
+    horizontal_gain: 0.10
     up_m_s: -0.5
     realign_deg: 3.0
     commit_max_zoom: 2.0

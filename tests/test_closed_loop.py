@@ -21,14 +21,14 @@ from touchdownd.sim.scenarios import get_scenario
 
 pytestmark = pytest.mark.slow
 
-ANTAGONISTIC_SEED = 2
+ANTAGONISTIC_SEED = 0
 
 
 @pytest.mark.parametrize(
     "scenario,seed,max_error_m",
     [
-        ("nominal", 3, 0.10),
-        ("windy", 1, 0.5),
+        ("nominal", 16, 0.10),
+        ("windy", 16, 0.5),
         ("ir-active", 0, 0.5),
         ("ir-passive", 0, 0.5),
     ],

@@ -145,6 +145,7 @@ def test_every_mode_has_a_tested_transition_out():
         (Mode.HORIZONTAL_ALIGNMENT, seen(1.0, nadir_forward_deg=2.5, **DOWN), 1.0),
         (Mode.DESCENT, seen(1.0, nadir_forward_deg=2.5, zoom=3.0, pixel_size=0.5, **DOWN), 1.0),  # zoom too high
         (Mode.DESCENT, seen(1.0, zoom=1.0, pixel_size=0.2, nadir_forward_deg=0, **DOWN), 1.0),  # pad too small
+        (Mode.DESCENT, seen(1.0, zoom=1.0, pixel_size=0.5, nadir_forward_deg=2.5, **DOWN), 1.0),  # not aligned
         (Mode.COMMIT, unseen(5.0), 5.0),  # commit needs no detection
         (Mode.LANDED, seen(1.0), 1.0),
         (Mode.APPROACH, unseen(0.9, last=0.1), 0.9),  # not lost yet (< 1 s)
@@ -195,7 +196,7 @@ def test_approach_speed_falls_to_zero_above_the_pad(ctx):
     assert horizon.forward_m_s == 2.0  # clamped
 
 
-@pytest.mark.parametrize("mode,gain", [(Mode.HORIZONTAL_ALIGNMENT, 0.10), (Mode.DESCENT, 0.05)])
+@pytest.mark.parametrize("mode,gain", [(Mode.HORIZONTAL_ALIGNMENT, 0.10), (Mode.DESCENT, 0.10)])
 def test_alignment_moves_toward_the_pad(ctx, mode, gain):
     # offsets above "aligned" (2 deg) and below "drifted off" (3 deg): both modes stay
     obs = seen(1.0, nadir_forward_deg=2.5, nadir_right_deg=-2.8, zoom=3.0, **DOWN)

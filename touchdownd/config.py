@@ -165,7 +165,7 @@ class AlignConfig:
 
 @dataclass(frozen=True)
 class DescentConfig:
-    horizontal_gain: float = num(0.05, 0.0, 2.0, "m/s per deg of nadir offset while descending")
+    horizontal_gain: float = num(0.10, 0.0, 2.0, "m/s per deg of nadir offset while descending (source 0.05)")
     up_m_s: float = num(-0.5, -3.0, 0.0)
     realign_deg: float = num(3.0, 0.05, 30.0, "offset that stops the descent (source: 2; a little hysteresis)")
     commit_max_zoom: float = num(2.0, 1.0, 200.0, "commit needs zoom <= this (OCR: 'Z = 2')")

@@ -19,7 +19,8 @@ timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
   yaw alignment -> horizontal alignment when |psi| < 1 deg;
   horizontal alignment -> descent when both nadir offsets < 2 deg;
   descent -> horizontal alignment when an offset exceeds ``realign_deg``;
-  descent -> commit when zoom <= 2 and S_p >= 32 %; commit -> landed when the
+  descent -> commit when zoom <= 2 and S_p >= 32 % while aligned (< 2 deg);
+  commit -> landed when the
   autopilot reports landed (commit needs no detection);
 * loss (no detection for 1 s) in aim camera .. horizontal alignment ->
   zoom out 1; re-detection within 3 s -> the previous mode, later (within
@@ -282,7 +283,10 @@ def _transition(
     elif m is Mode.DESCENT:
         if max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
             return Mode.HORIZONTAL_ALIGNMENT, "drifted off the pad"
-        if obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
+        # commit only while horizontally aligned (the source's descent implies
+        # it; with our re-align hysteresis the offset could otherwise be 3 deg)
+        aligned = max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) < al.horizontal_aligned_deg
+        if aligned and obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
             return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
     return None
 

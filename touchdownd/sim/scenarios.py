@@ -137,6 +137,12 @@ SCENARIOS: dict[str, Scenario] = {
             description="5-168 m away, 5-102 m up, visual concentric pad, zoom + wide cameras, light noise",
         ),
         Scenario(
+            name="close",
+            description="nominal conditions, starts within 30 m and at most 15 m up, any heading",
+            distance_m=(5.0, 30.0),
+            height_m=(5.0, 15.0),
+        ),
+        Scenario(
             name="windy",
             description="nominal with 5 m/s wind, 3 m/s gusts, 150 ms latency, stronger noise and blur",
             wind=WindParams(steady_m_s=5.0, gust_m_s=3.0, gust_rate_per_s=0.15),
