@@ -82,4 +82,4 @@ def test_include_cycle_is_reported(tmp_path):
 def test_overrides_merge_section_by_section(tmp_path):
     cfg = load_config(write(tmp_path, yaml.safe_dump({"policy": {"descent": {"up_m_s": -0.3}}})))
     assert cfg.policy.descent.up_m_s == -0.3
-    assert cfg.policy.descent.horizontal_gain == 0.05
+    assert cfg.policy.descent.horizontal_gain == 0.10  # untouched key keeps its file value
