@@ -63,13 +63,9 @@ def family_struct(family: str) -> ctypes._Pointer:  # type: ignore[type-arg]
     return create()
 
 
-def _family(family: str) -> tuple[None, ctypes.Structure]:
-    return None, family_struct(family).contents
-
-
 def family_info(family: str) -> dict[str, int | bool]:
     """Return ``ncodes``, ``total_width``, ``width_at_border``, ``reversed_border``."""
-    _, f = _family(family)
+    f = family_struct(family).contents
     return {
         "ncodes": int(f.ncodes),
         "total_width": int(f.total_width),
@@ -85,7 +81,7 @@ def _signed(v: int) -> int:
 @functools.cache
 def tag_cells(family: str, tag_id: int) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(cells, opaque)`` for one tag (see the module docstring)."""
-    _, f = _family(family)
+    f = family_struct(family).contents
     n = int(f.ncodes)
     if not 0 <= tag_id < n:
         raise ValueError(f"tag id {tag_id} out of range for {family} (0..{n - 1})")
