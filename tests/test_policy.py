@@ -8,7 +8,7 @@ import math
 import pytest
 
 from touchdownd.policy.machine import Cameras, Context, PolicyState, clamp, step, zoom_auto
-from touchdownd.records import Command, GimbalControl, Mode, Observation
+from touchdownd.records import Command, GimbalControl, Mode, Observation, Telemetry
 
 NAN = float("nan")
 
@@ -44,27 +44,18 @@ def seen(t: float, **kw) -> Observation:
 
 
 def unseen(t: float, last: float = -100.0, **kw) -> Observation:
-    base = dict(
+    """No usable detection at ``t`` (the last one at ``last``), as the pipeline builds it."""
+    tel = Telemetry(
         t=t,
-        detected=False,
-        detection_t=last,
-        age_s=t - last,
-        pad_pan_deg=NAN,
-        pad_tilt_deg=NAN,
-        nadir_forward_deg=NAN,
-        nadir_right_deg=NAN,
-        offset_u_deg=NAN,
-        offset_v_deg=NAN,
-        pixel_size=NAN,
-        relative_yaw_deg=NAN,
-        gimbal_pan_deg=0.0,
-        gimbal_tilt_deg=-45.0,
-        zoom=1.0,
-        source="h20t-zoom",
-        landed=False,
+        gimbal_pan_deg=kw.pop("gimbal_pan_deg", 0.0),
+        gimbal_tilt_deg=kw.pop("gimbal_tilt_deg", -45.0),
+        zoom=kw.pop("zoom", 1.0),
+        source=kw.pop("source", "h20t-zoom"),
+        heading_deg=0.0,
+        landed=kw.pop("landed", False),
     )
-    base.update(kw)
-    return Observation(**base)
+    assert not kw, f"unexpected fields {sorted(kw)}"
+    return Observation.nothing(t, tel, last)
 
 
 def state(mode: Mode, since: float = 0.0, last_seen: float = 0.0, **kw) -> PolicyState:

@@ -153,7 +153,7 @@ class Renderer:
             img[sky] = ap.sky_ir if ir else ap.sky_visual
         if placement.visible:
             self._draw_pad(img, camera, pose, placement, K, ir)
-        return self._finish(img, camera, ir, pad_velocity_px_s, sky)
+        return self._finish(img, ir, pad_velocity_px_s)
 
     def _draw_pad(
         self, img: np.ndarray, camera: CameraModel, pose: CameraPose, placement: PadPlacement, K: np.ndarray, ir: bool
@@ -213,9 +213,7 @@ class Renderer:
         cv2.circle(out, (int(col), int(row)), max(1, int(radius)), float(self.appearance.drone_ir_radiance), -1)
         return out
 
-    def _finish(
-        self, img: np.ndarray, camera: CameraModel, ir: bool, pad_velocity_px_s: tuple[float, float], sky: np.ndarray
-    ) -> np.ndarray:
+    def _finish(self, img: np.ndarray, ir: bool, pad_velocity_px_s: tuple[float, float]) -> np.ndarray:
         ap = self.appearance
         h, w = img.shape
         small = img[::8, ::8]

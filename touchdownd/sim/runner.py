@@ -139,19 +139,16 @@ class _Annotator:
         cv2.rectangle(vis, (0, 0), (vis.shape[1], 26), (0, 0, 0), -1)
         label = f"t={t:6.1f}s  {mode.value}" + (f"  S_p={det.pixel_size:.2f}" if det else "  no pad")
         cv2.putText(vis, label, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-        small = cv2.resize(vis, (400, int(400 * vis.shape[0] / vis.shape[1])), interpolation=cv2.INTER_AREA)
+        thumb = cv2.resize(vis, (400, 300), interpolation=cv2.INTER_AREA)
         if self.video_path is not None:
             if self.writer is None:
-                small_v = cv2.resize(small, (400, 300))
-                self.writer = cv2.VideoWriter(
-                    str(self.video_path), cv2.VideoWriter.fourcc(*"mp4v"), 15.0, (small_v.shape[1], small_v.shape[0])
-                )
+                self.writer = cv2.VideoWriter(str(self.video_path), cv2.VideoWriter.fourcc(*"mp4v"), 15.0, (400, 300))
                 if not self.writer.isOpened():
                     self.writer = False
             if self.writer:
-                self.writer.write(cv2.resize(small, (400, 300)))
+                self.writer.write(thumb)
         if force or t - self.last_thumb_t >= 5.0:
-            self.thumbs.append(cv2.resize(small, (400, 300)))
+            self.thumbs.append(thumb)
             self.last_thumb_t = t
 
     def strip(self, path: Path, max_thumbs: int = 24) -> None:
