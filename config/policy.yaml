@@ -13,6 +13,10 @@ policy:
     up_max_s: 9.5
     tilt_min_deg: -90.0
     tilt_max_deg: 0.0
+    # not in the source: a search restarted after a loss first points the
+    # camera (zoom and source as when last seen) at the pad's last bearing,
+    # carried through the vehicle's yaw since; only then the sweeps
+    last_bearing_first: true
   aim:
     camera_gain: 1.2
     camera_interval_s: 1.0
@@ -20,6 +24,10 @@ policy:
     drone_yaw_gain: 1.0
     aligned_deg: 3.0
     tracking_gain: 5.0
+    # not in the source: the gimbal pan is body-relative, so a P-only rate
+    # loop lags a yawing vehicle by rate/gain (2 deg at 10 deg/s: outside a
+    # zoomed 2 deg view). The pan rate also cancels the reported yaw rate.
+    yaw_feedforward: true
   approach:
     forward_gain: 2.82         # 2 / cos 45 deg
     right_gain: 1.41
@@ -50,6 +58,13 @@ policy:
     min_pixel_size: 0.20
     max_pixel_size: 0.80
     target_pixel_size: 0.40
+    # not in the source: looking straight down, the pad can be up to 3 deg
+    # off the nadir (approach close_deg), outside a zoomed view at altitude.
+    # In the looking-down modes the zoom is capped so the pad's nadir offset
+    # is within look_down_fill of the half field of view; the cap is
+    # enforced once the offset exceeds look_down_fill_max.
+    look_down_fill: 0.5
+    look_down_fill_max: 0.7
   clamps:
     forward_m_s: [-0.5, 2.0]
     right_m_s: [-1.0, 1.0]

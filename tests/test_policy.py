@@ -295,3 +295,90 @@ def test_first_static_search_holds_the_operators_aim_later_ones_look_forward_dow
     later = dataclasses.replace(s, engaged_search=False)
     _, cmd, _ = step(later, unseen(0.5), 0.5, ctx)
     assert cmd.tilt.value == -45.0 and cmd.pan.value == 0.0
+
+
+def test_tracking_pan_cancels_the_reported_yaw_rate(ctx):
+    # the pan is body-relative: turning right at 10 deg/s, a P-only loop would
+    # sit 2 deg off the pad (outside a fully zoomed view); feed-forward removes it
+    obs = seen(1.0, pad_pan_deg=8.0, offset_u_deg=0.0, yaw_rate_deg_s=10.0)
+    _, cmd, _ = step(state(Mode.AIM_DRONE), obs, 1.0, ctx)
+    assert cmd.pan.value == pytest.approx(-10.0)
+    _, cmd, _ = step(state(Mode.APPROACH), dataclasses.replace(obs, offset_u_deg=1.0), 1.0, ctx)
+    assert cmd.pan.value == pytest.approx(5.0 - 10.0)
+    _, cmd, _ = step(state(Mode.AIM_DRONE), dataclasses.replace(obs, yaw_rate_deg_s=NAN), 1.0, ctx)
+    assert cmd.pan.value == pytest.approx(0.0)  # not reported: no feed-forward
+
+
+def _half_fov_deg(cam, zoom: float) -> tuple[float, float]:
+    f = zoom * cam.focal_length_mm
+    return (
+        math.degrees(math.atan(cam.sensor_width_mm / (2 * f))),
+        math.degrees(math.atan(cam.sensor_height_mm / (2 * f))),
+    )
+
+
+def test_approach_ends_only_when_the_pad_will_be_in_the_zoomed_downward_view(ctx):
+    # 2.9 deg off the nadir is "below" (close_deg 3) at zoom 2, but at zoom
+    # 17.56 the downward view is only +-1.3 deg: keep approaching
+    obs = seen(1.0, pad_tilt_deg=-87.1, nadir_forward_deg=2.9, gimbal_tilt_deg=-87.1)
+    s, _, change = step(state(Mode.APPROACH), dataclasses.replace(obs, zoom=2.0), 1.0, ctx)
+    assert s.mode is Mode.YAW_ALIGNMENT
+    s, _, change = step(state(Mode.APPROACH), dataclasses.replace(obs, zoom=17.56), 1.0, ctx)
+    assert s.mode is Mode.APPROACH and change is None
+    near = dataclasses.replace(obs, zoom=17.56, nadir_forward_deg=0.8, pad_tilt_deg=-89.2)
+    s, _, _ = step(state(Mode.APPROACH), near, 1.0, ctx)
+    assert s.mode is Mode.YAW_ALIGNMENT
+
+
+@pytest.mark.parametrize("mode", [Mode.YAW_ALIGNMENT, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT])
+def test_looking_down_the_zoom_is_capped_so_the_pad_stays_in_view(ctx, mode):
+    cam = ctx.cameras.by_name["h20t-zoom"]
+    obs = seen(1.0, nadir_forward_deg=2.5, nadir_right_deg=-1.0, zoom=17.56, pixel_size=0.3, **DOWN)
+    _, cmd, _ = step(state(mode), obs, 1.0, ctx)
+    assert cmd.zoom is not None and cmd.zoom < 17.56
+    half_h, half_v = _half_fov_deg(cam, cmd.zoom)
+    # the pad's offset is at half of the half-FOV on its tighter axis (fill 0.5)
+    assert math.tan(math.radians(2.5)) == pytest.approx(0.5 * math.tan(math.radians(half_v)))
+    assert math.tan(math.radians(1.0)) < 0.5 * math.tan(math.radians(half_h))
+    # inside the hysteresis band (fill 0.5 .. 0.7): no change
+    _, cmd2, _ = step(state(mode), dataclasses.replace(obs, zoom=cmd.zoom * 1.2), 1.0, ctx)
+    assert cmd2.zoom is None
+    # auto zoom wanting to zoom in is held to the cap as well
+    small = dataclasses.replace(obs, zoom=cmd.zoom, pixel_size=0.05)
+    _, cmd3, _ = step(state(mode), small, 1.0, ctx)
+    assert cmd3.zoom is None or cmd3.zoom <= cmd.zoom + 1e-9
+
+
+def test_zoom_out_starts_from_the_lens_zoom_now_not_the_old_frames(ctx):
+    # the last detection's frame was at zoom 17.56, the lens has since moved to 4
+    obs = dataclasses.replace(unseen(1.3, last=0.1, zoom=4.0), zoom=17.56, zoom_now=4.0)
+    _, cmd, _ = step(state(Mode.ZOOM_OUT_1, since=1.2, previous=Mode.APPROACH), obs, 1.3, ctx)
+    assert cmd.zoom == pytest.approx(4.0 * 0.7)
+
+
+def test_search_after_a_loss_looks_at_the_last_fix_first(ctx):
+    # seen at heading 40, pad 20 deg right and 30 deg down, zoom 9
+    s = PolicyState.initial(0.0, "h20t-zoom", 3.0)
+    s = dataclasses.replace(s, mode=Mode.AIM_DRONE, engaged_search=False)
+    fix = seen(1.0, pad_pan_deg=20.0, pad_tilt_deg=-30.0, zoom=9.0, heading_deg=40.0)
+    s, _, _ = step(s, fix, 1.0, ctx)
+    assert s.fix_bearing_deg == pytest.approx(60.0) and s.fix_zoom == 9.0
+    # later the vehicle faces 10 deg (it yawed left): the pad is 50 deg right
+    s = dataclasses.replace(s, mode=Mode.STATIC_SEARCH, mode_since=8.0, source="h20t-wide")
+    lost = dataclasses.replace(unseen(8.5, last=1.0), heading_deg=10.0)
+    s2, cmd, change = step(s, lost, 8.5, ctx)
+    assert change is None
+    assert cmd.pan.value == pytest.approx(50.0) and cmd.tilt.value == pytest.approx(-30.0)
+    assert cmd.zoom == 9.0 and cmd.source == "h20t-zoom" and s2.source == "h20t-zoom"
+    assert cmd.yaw_rate_deg_s == 0.0
+    # behind the vehicle (beyond the +-90 deg pan): pan at the limit and turn toward it
+    behind = dataclasses.replace(lost, heading_deg=200.0)  # pad at 60 - 200 = -140 deg
+    _, cmd, _ = step(s, behind, 8.5, ctx)
+    assert cmd.pan.value == -90.0 and cmd.yaw_rate_deg_s == -10.0  # clamped toward the left
+    # with the option off, the source's forward-and-down look
+    off = dataclasses.replace(
+        ctx,
+        policy=dataclasses.replace(ctx.policy, search=dataclasses.replace(ctx.policy.search, last_bearing_first=False)),
+    )
+    _, cmd, _ = step(s, lost, 8.5, off)
+    assert cmd.pan.value == 0.0 and cmd.tilt.value == -45.0 and cmd.zoom == 3.0

@@ -135,6 +135,7 @@ class SearchConfig:
     up_max_s: float = num(9.5, 0.1, 120.0)
     tilt_min_deg: float = num(-90.0, -90.0, 0.0)
     tilt_max_deg: float = num(0.0, -90.0, 30.0)
+    last_bearing_first: bool = True  # a search after a loss first looks where the pad was last seen
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,7 @@ class AimConfig:
     drone_yaw_gain: float = num(1.0, 0.0, 10.0, "aim drone yaw rate (deg/s) per deg of pan to pad")
     aligned_deg: float = num(3.0, 0.1, 30.0, "aim drone -> approach when |pan to pad| < this")
     tracking_gain: float = num(5.0, 0.0, 20.0, "gimbal rate (deg/s) per deg of pixel offset")
+    yaw_feedforward: bool = True  # pan rate also cancels the reported body yaw rate (body-relative pan)
 
 
 @dataclass(frozen=True)
@@ -188,6 +190,8 @@ class ZoomConfig:
     min_pixel_size: float = num(0.20, 0.01, 1.0, "auto zoom keeps S_p above this")
     max_pixel_size: float = num(0.80, 0.01, 1.0, "and below this")
     target_pixel_size: float = num(0.40, 0.01, 1.0, "a change aims here, so changes stay rare")
+    look_down_fill: float = num(0.5, 0.05, 1.0, "looking down, zoom so the pad centre is within this of the half-FOV")
+    look_down_fill_max: float = num(0.7, 0.05, 1.0, "... and zoom out only once it is beyond this")
 
 
 @dataclass(frozen=True)
@@ -400,6 +404,10 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"policy.zoom.target_pixel_size = {z.target_pixel_size}: expected between "
             f"min_pixel_size ({z.min_pixel_size}) and max_pixel_size ({z.max_pixel_size})"
+        )
+    if z.look_down_fill > z.look_down_fill_max:
+        raise ConfigError(
+            f"policy.zoom.look_down_fill = {z.look_down_fill}: expected <= look_down_fill_max ({z.look_down_fill_max})"
         )
 
 

@@ -88,7 +88,9 @@ def command_from_json(d: dict[str, Any]) -> Command:
 def observation_from_json(d: dict[str, Any]) -> Observation:
     fields = {f.name: f for f in dataclasses.fields(Observation)}
     kw: dict[str, Any] = {}
-    for name in fields:
+    for name, f in fields.items():
+        if name not in d and f.default is not dataclasses.MISSING:
+            continue  # a log written before the field existed
         v = d[name]
         if name in ("detected", "landed"):
             kw[name] = bool(v)

@@ -61,4 +61,7 @@ def observe(
         zoom=at_frame.zoom,
         source=at_frame.source,
         landed=now.landed,
+        heading_deg=now.heading_deg,
+        yaw_rate_deg_s=now.yaw_rate_deg_s,
+        zoom_now=now.zoom if now.source == at_frame.source else float("nan"),
     )

@@ -88,6 +88,7 @@ class Telemetry:
     armed: bool = True
     landed: bool = False
     altitude_m: float = float("nan")
+    yaw_rate_deg_s: float = float("nan")  # body yaw rate, clockwise positive; NaN: not reported
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,9 @@ class Observation:
     zoom: float
     source: str
     landed: bool
+    heading_deg: float = float("nan")
+    yaw_rate_deg_s: float = float("nan")
+    zoom_now: float = float("nan")  # the lens's zoom at ``t`` (``zoom`` is the detection frame's)
 
     @staticmethod
     def nothing(t: float, telemetry: Telemetry, last_detection_t: float = float("-inf")) -> Observation:
@@ -181,6 +185,9 @@ class Observation:
             zoom=telemetry.zoom,
             source=telemetry.source,
             landed=telemetry.landed,
+            heading_deg=telemetry.heading_deg,
+            yaw_rate_deg_s=telemetry.yaw_rate_deg_s,
+            zoom_now=telemetry.zoom,
         )
 
 

@@ -49,6 +49,7 @@ import math
 from dataclasses import dataclass, replace
 
 from touchdownd.config import CameraModel, CameraRig, Config, PolicyConfig
+from touchdownd.geometry import focal_length_mm, wrap_deg
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
 
 SEARCH_MODES = (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
@@ -97,7 +98,8 @@ class PolicyState:
 
     ``last_seen_t``: time of the newest detection seen (s). ``previous``: the
     mode zoom out 1 returns to. ``last_aim_t``: the last aim-camera gimbal
-    step. ``source``: the camera the policy is using.
+    step. ``source``: the camera the policy is using. ``search_source`` /
+    ``search_zoom``: the camera and zoom handed over at engagement.
     """
 
     mode: Mode
@@ -109,6 +111,13 @@ class PolicyState:
     search_source: str = ""
     search_zoom: float | None = None
     engaged_search: bool = False
+    # the last fix on the pad: compass bearing (deg, clockwise from north) and
+    # tilt (deg, negative down) of the pad from the vehicle, with the camera
+    # and zoom that saw it; NaN bearing = none (or no heading reported)
+    fix_bearing_deg: float = float("nan")
+    fix_tilt_deg: float = float("nan")
+    fix_zoom: float | None = None
+    fix_source: str = ""
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> PolicyState:
@@ -172,9 +181,40 @@ def _zoom_out(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float
     cam = ctx.cameras.by_name.get(state.source)
     if cam is None or cam.kind != "zoom":
         return None, None
-    if obs.zoom <= cam.zoom_min + 1e-6:
+    # from the lens's zoom now: the last detection's frame may be seconds old
+    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    if zoom <= cam.zoom_min + 1e-6:
         return (1.0, ctx.cameras.wide.name) if ctx.cameras.wide is not None else (None, None)
-    return max(cam.zoom_min, obs.zoom * ctx.policy.recovery.zoom_out_factor_per_s), None
+    return max(cam.zoom_min, zoom * ctx.policy.recovery.zoom_out_factor_per_s), None
+
+
+def look_down_zoom_cap(obs: Observation, cam: CameraModel, fill: float) -> float:
+    """Largest zoom at which, looking straight down, the pad centre lies within
+    ``fill`` of the half field of view on both image axes (forward = image up
+    with the gimbal at pan 0). Pinhole: tan(offset) <= fill * sensor / (2 Z F0).
+    """
+    t = max(
+        math.tan(math.radians(min(abs(obs.nadir_forward_deg), 89.0))) / cam.sensor_height_mm,
+        math.tan(math.radians(min(abs(obs.nadir_right_deg), 89.0))) / cam.sensor_width_mm,
+    )
+    if not t > 0.0:
+        return math.inf
+    return fill / (2.0 * cam.focal_length_mm * t)
+
+
+def _capped_zoom(zoom: float | None, obs: Observation, state: PolicyState, ctx: Context) -> float | None:
+    """Apply the looking-down zoom cap to a zoom target (None: no change)."""
+    cam = ctx.cameras.by_name.get(state.source)
+    zc = ctx.policy.zoom
+    if cam is None or cam.kind != "zoom" or obs.source != state.source:
+        return zoom
+    hi = max(cam.zoom_min, look_down_zoom_cap(obs, cam, zc.look_down_fill))
+    if zoom is not None:
+        zoom = min(zoom, hi)
+        return None if abs(zoom - obs.zoom) < 1e-6 else zoom
+    if obs.zoom > max(cam.zoom_min, look_down_zoom_cap(obs, cam, zc.look_down_fill_max)) + 1e-6:
+        return hi
+    return None
 
 
 def clamp(cmd: Command, ctx: Context, ir: bool) -> Command:
@@ -272,7 +312,10 @@ def _transition(
         if abs(obs.pad_pan_deg) < a.aligned_deg and abs(obs.offset_u_deg) < a.aimed_deg:
             return Mode.APPROACH, "vehicle faces the pad"
     elif m is Mode.APPROACH:
-        if _off_nadir(obs) < p.approach.close_deg:
+        # "below" also means inside the zoomed view once the camera looks
+        # straight down (not in the source, whose close threshold ignored zoom)
+        close = min(p.approach.close_deg, _look_down_view_deg(obs, ctx))
+        if _off_nadir(obs) < close:
             return Mode.YAW_ALIGNMENT, "pad below the vehicle"
     elif m is Mode.YAW_ALIGNMENT:
         if _looking_down(obs) and abs(obs.relative_yaw_deg) < al.yaw_aligned_deg:
@@ -291,6 +334,17 @@ def _transition(
     return None
 
 
+def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
+    """Off-nadir angle (deg) that still shows, looking down at the frame's zoom,
+    within ``look_down_fill_max`` of the smaller half field of view."""
+    cam = ctx.cameras.by_name.get(obs.source)
+    if cam is None:
+        return math.inf
+    f = focal_length_mm(cam, obs.zoom)
+    half = min(cam.sensor_width_mm, cam.sensor_height_mm) / (2.0 * f)
+    return math.degrees(math.atan(ctx.policy.zoom.look_down_fill_max * half))
+
+
 def _off_nadir(obs: Observation) -> float:
     return math.degrees(
         math.atan(
@@ -301,6 +355,30 @@ def _off_nadir(obs: Observation) -> float:
 
 def _looking_down(obs: Observation) -> bool:
     return abs(obs.gimbal_tilt_deg + 90.0) < 2.0
+
+
+def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Context) -> tuple[Command, PolicyState]:
+    """Static search after a loss: camera, zoom and gimbal back on the last fix.
+
+    The fix's bearing is carried through the vehicle's yaw since (heading
+    only, no position). A bearing beyond the gimbal's pan range turns the
+    vehicle toward it.
+    """
+    c = ctx.policy.clamps
+    pan = wrap_deg(state.fix_bearing_deg - obs.heading_deg)
+    lo, hi = c.gimbal_pan_deg
+    excess = pan - _clip(pan, lo, hi)
+    cmd = replace(
+        cmd,
+        pan=_angle(_clip(pan, lo, hi)),
+        tilt=_angle(_clip(state.fix_tilt_deg, *c.gimbal_tilt_deg)),
+        yaw_rate_deg_s=ctx.policy.aim.drone_yaw_gain * excess,
+        zoom=state.fix_zoom,
+    )
+    if state.fix_source and state.fix_source != state.source:
+        cmd = replace(cmd, source=state.fix_source)
+        state = replace(state, source=state.fix_source)
+    return cmd, state
 
 
 def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, seen: bool) -> tuple[Command, PolicyState]:
@@ -314,6 +392,8 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
             # "holding the camera still": at hand-over the operator has
             # usually aimed (and zoomed) the camera at the pad; keep it there
             return cmd, state
+        if p.search.last_bearing_first and math.isfinite(state.fix_bearing_deg) and math.isfinite(obs.heading_deg):
+            return _look_at_fix(cmd, state, obs, ctx)
         cmd = replace(cmd, pan=_angle(p.search.static_pan_deg), tilt=_angle(p.search.static_tilt_deg))
         # A search restarted after a loss first restores the camera and zoom
         # the vehicle was handed over with: zoom out leaves a zoom at which the
@@ -358,9 +438,16 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     zoom, source = zoom_auto(obs, state, ctx)
     if source is not None:
         state = replace(state, source=source)
+    elif looks_down:
+        zoom = _capped_zoom(zoom, obs, state, ctx)
     cmd = replace(cmd, zoom=zoom, source=source)
     a = p.aim
-    track = {"pan": _rate(a.tracking_gain * obs.offset_u_deg), "tilt": _rate(a.tracking_gain * obs.offset_v_deg)}
+    # the pan is body-relative: cancel the vehicle's own yaw rate
+    ff = obs.yaw_rate_deg_s if a.yaw_feedforward and math.isfinite(obs.yaw_rate_deg_s) else 0.0
+    track = {
+        "pan": _rate(a.tracking_gain * obs.offset_u_deg - ff),
+        "tilt": _rate(a.tracking_gain * obs.offset_v_deg),
+    }
     if m is Mode.AIM_CAMERA:
         if now - state.last_aim_t >= a.camera_interval_s:
             state = replace(state, last_aim_t=now)
@@ -426,6 +513,14 @@ def step(
     # a re-detection only counts as "seen" if it is newer than the mode's start
     seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
     state = replace(state, last_seen_t=last_seen)
+    if fresh and math.isfinite(obs.heading_deg) and math.isfinite(obs.pad_pan_deg):
+        state = replace(
+            state,
+            fix_bearing_deg=wrap_deg(obs.heading_deg + obs.pad_pan_deg) % 360.0,
+            fix_tilt_deg=obs.pad_tilt_deg,
+            fix_zoom=obs.zoom,
+            fix_source=obs.source,
+        )
     change: ModeChange | None = None
     nxt = _transition(state, obs, now, ctx, seen, lost)
     if nxt is not None:

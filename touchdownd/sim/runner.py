@@ -236,6 +236,7 @@ def run(
             heading_deg=veh.heading_deg,
             landed=veh.landed,
             altitude_m=veh.z,
+            yaw_rate_deg_s=veh.yaw_rate_deg_s,
         )
 
     try:
