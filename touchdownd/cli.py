@@ -7,6 +7,7 @@ Thin on purpose: argument parsing and printing; the work is in
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -73,6 +74,59 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    """``touchdownd run``: every input is checked before anything talks to the vehicle."""
+    import asyncio
+    import logging
+
+    from touchdownd.camera import CameraUnavailable, OpenCVCamera
+    from touchdownd.daemon import Daemon, install_signal_handlers
+    from touchdownd.perception.worker import DetectionWorker
+    from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
+    from touchdownd.vehicle.port import BadConnectionUrl
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_config(args.config)
+    dm = cfg.daemon
+    if args.connection:
+        dm = dataclasses.replace(dm, connection=args.connection)
+    if args.socket:
+        dm = dataclasses.replace(dm, status_socket=args.socket)
+    cfg = dataclasses.replace(cfg, daemon=dm)
+    model = cfg.cameras[dm.camera.model]
+    try:
+        camera = OpenCVCamera(dm.camera.source, model.name, dm.camera.retry_s, loop_file=args.loop_camera_file)
+        zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
+        vehicle = MavsdkVehicle(
+            dm.connection, dm.component_id, dm.gimbal_protocol, zoom, 1.0 / cfg.policy.control_rate_hz
+        )
+    except (CameraUnavailable, BadConnectionUrl) as e:
+        print(f"touchdownd: error: {e}", file=sys.stderr)
+        return 2
+
+    def worker(pad: str) -> DetectionWorker:
+        return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
+
+    async def main() -> int:
+        print(f"touchdownd: connecting to {dm.connection} ...", flush=True)
+        try:
+            await vehicle.connect(dm.connect_timeout_s)
+        except (ConnectionError, OSError) as e:
+            print(f"touchdownd: error: {e}", file=sys.stderr)
+            await vehicle.close()
+            return 1
+        camera.start()
+        d = Daemon(cfg, vehicle, camera, worker)
+        install_signal_handlers(d)
+        try:
+            return await d.run()
+        finally:
+            camera.close()
+            await vehicle.close()
+
+    return asyncio.run(main())
+
+
 def build_parser() -> argparse.ArgumentParser:
     from touchdownd.sim.scenarios import SCENARIOS
 
@@ -94,6 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     bl.add_argument("--json", help="also write the summary here")
     bl.set_defaults(func=_bench)
+    r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
+    r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
+    r.add_argument("--socket", help="override daemon.status_socket")
+    r.add_argument(
+        "--loop-camera-file", action="store_true", help="replay a video-file camera source in a loop (SITL, tests)"
+    )
+    r.set_defaults(func=_run)
     pl = sub.add_parser("plot", help="PNG of a flight log's control signals by mode")
     pl.add_argument("log")
     pl.add_argument("--out")

@@ -238,6 +238,62 @@ class DetectorConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """Engagement limits (see ``touchdownd.supervisor``). m, s, percent."""
+
+    telemetry_timeout_s: float = num(1.0, 0.1, 10.0, "older telemetry is no telemetry: hold")
+    camera_timeout_s: float = num(2.0, 0.1, 30.0, "no frames this long: camera lost, hold")
+    gimbal_timeout_s: float = num(1.0, 0.1, 10.0, "older gimbal attitude: observations are not made")
+    engage_timeout_s: float = num(5.0, 0.5, 60.0, "the hand-over mode must show within this")
+    hold_s: float = num(2.0, 0.0, 30.0, "zero-velocity hold before the fallback mode")
+    max_distance_m: float = num(200.0, 1.0, 5000.0, "horizontal distance from the engage point")
+    min_altitude_m: float = num(-1.0, -1000.0, 1000.0, "above home; not applied after commit")
+    max_altitude_m: float = num(150.0, 1.0, 10000.0)
+    max_duration_s: float = num(900.0, 10.0, 7200.0)
+    min_battery_pct: float = num(20.0, 0.0, 100.0)
+    handover_mode: str = "GUIDED"  # PX4: OFFBOARD
+    land_mode: str = "LAND"
+    fallback_mode: str = "LOITER"  # LOITER (hold position), RTL, LAND, or "" (stay, stopped)
+    worker_timeout_s: float = num(2.0, 0.1, 30.0, "a detection taking longer: the worker is wedged, restart it")
+
+
+@dataclass(frozen=True)
+class CameraSourceConfig:
+    """Where frames come from: ``source`` is a V4L2 device (/dev/video0 or 0),
+    an OpenCV/FFmpeg URL or file, or a GStreamer pipeline (contains '!');
+    ``model`` names the camera model in ``cameras``."""
+
+    source: str = "/dev/video0"
+    model: str = "generic-1080p"
+    zoom_control: bool = False  # MAV_CMD_SET_CAMERA_ZOOM; false: the policy runs at fixed_zoom
+    fixed_zoom: float = num(1.0, 1.0, 200.0)
+    retry_s: float = num(2.0, 0.1, 60.0, "reopen a missing or dead camera this often")
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    dir: str = "/var/lib/touchdownd/flights"
+    keep: int = 50  # newest engagements kept
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """``touchdownd run``: the vehicle link, commands, socket, recorder, safety."""
+
+    connection: str = "udpin://0.0.0.0:14540"
+    connect_timeout_s: float = num(30.0, 1.0, 600.0)
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: commands must be addressed here (or to 0)
+    allowed_systems: tuple[int, ...] = (255,)  # ground-station system ids whose commands are obeyed
+    gimbal_protocol: str = "v2"  # v2 (GIMBAL_MANAGER_SET_PITCHYAW) or mount (DO_MOUNT_CONTROL)
+    pads: tuple[str, ...] = ()  # NAV_LAND param3 = N picks pads[N-1]; 0 or empty list: the top-level pad
+    status_socket: str = "/run/touchdownd/status.sock"
+    socket_group: str = ""  # group owning the socket (mode 0660); "" = the daemon's own
+    camera: CameraSourceConfig = field(default_factory=CameraSourceConfig)
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration: cameras, rigs, pads, policy, detector."""
 
@@ -246,6 +302,7 @@ class Config:
     pads: dict[str, PadSpec]
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
     rig: str = "h20t"
     pad: str = "visual-concentric"
 
@@ -399,6 +456,29 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"rig = {cfg.rig!r}: expected one of {', '.join(cfg.rigs)}")
     if cfg.pad not in cfg.pads:
         raise ConfigError(f"pad = {cfg.pad!r}: unknown pad; expected one of {', '.join(cfg.pads)}")
+    dm = cfg.daemon
+    if not 1 <= dm.component_id <= 255:
+        raise ConfigError(f"daemon.component_id = {dm.component_id}: expected 1..255 (default 191)")
+    for i, sysid in enumerate(dm.allowed_systems):
+        if not 1 <= sysid <= 255:
+            raise ConfigError(f"daemon.allowed_systems[{i}] = {sysid}: expected a system id 1..255")
+    if dm.gimbal_protocol not in ("v2", "mount"):
+        raise ConfigError(f"daemon.gimbal_protocol = {dm.gimbal_protocol!r}: expected v2 or mount")
+    for i, name in enumerate(dm.pads):
+        if name not in cfg.pads:
+            raise ConfigError(f"daemon.pads[{i}] = {name!r}: unknown pad; expected one of {', '.join(cfg.pads)}")
+    if dm.camera.model not in cfg.cameras:
+        raise ConfigError(
+            f"daemon.camera.model = {dm.camera.model!r}: unknown camera; expected one of {', '.join(cfg.cameras)}"
+        )
+    if dm.recorder.keep < 1:
+        raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
+    from touchdownd.vehicle.mavlink import ARDUPILOT_MODE_IDS, PX4_MODE_IDS
+
+    for key in ("handover_mode", "land_mode", "fallback_mode"):
+        mode = getattr(dm.safety, key)
+        if mode and mode not in ARDUPILOT_MODE_IDS and mode not in PX4_MODE_IDS:
+            raise ConfigError(f"daemon.safety.{key} = {mode!r}: not an ArduPilot Copter or PX4 mode name")
     z = cfg.policy.zoom
     if not z.min_pixel_size < z.target_pixel_size < z.max_pixel_size:
         raise ConfigError(

@@ -43,10 +43,15 @@ class WorkerResult:
 
 
 def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
+    import signal
+
     import cv2
 
     from touchdownd.perception.markers import PadDetector
 
+    # a Ctrl-C to the terminal's process group is the daemon's to handle: it
+    # stops the worker through the pipe once the vehicle is safe
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     shm = SharedMemory(name=shm_name)
     try:
         detector = PadDetector(pad, cfg)
@@ -73,11 +78,13 @@ def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, c
                     img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
                 det, markers = detector.detect(img, cam, t, seq, source)
                 conn.send(("result", WorkerResult(seq, det, len(markers), time.perf_counter() - t0)))
+            except (BrokenPipeError, EOFError):
+                raise
             except Exception as e:  # report, keep serving: one bad frame is not fatal
                 conn.send(("result", WorkerResult(seq, None, 0, time.perf_counter() - t0, f"{type(e).__name__}: {e}")))
                 traceback.print_exc()
-    except (EOFError, KeyboardInterrupt):
-        return
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+        return  # the daemon closed the pipe (shutdown or restart): leave quietly
     finally:
         shm.close()
 

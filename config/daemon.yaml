@@ -1,0 +1,42 @@
+# `touchdownd run`: the vehicle link, ground-station commands, status socket,
+# flight recorder and safety limits. Units: m, s, percent.
+daemon:
+  # MAVSDK connection URL: udpin://0.0.0.0:14540 pairs with mavlink-router's
+  # `[UdpEndpoint] Mode=Normal Address=127.0.0.1 Port=14540`; also udpout://,
+  # tcpin://, tcpout://, serial:///dev/ttyAMA0:921600
+  connection: udpin://0.0.0.0:14540
+  connect_timeout_s: 30.0
+  # touchdownd is this MAVLink component; a ground station engages it with
+  # COMMAND_LONG MAV_CMD_NAV_LAND (21) to this component (or to 0) and aborts
+  # with MAV_CMD_USER_1 (31010). Only these source system ids are obeyed.
+  component_id: 191
+  allowed_systems: [255]
+  gimbal_protocol: v2        # v2: GIMBAL_MANAGER_SET_PITCHYAW; mount: DO_MOUNT_CONTROL
+  # NAV_LAND param3 = N lands on pads[N-1]; 0 (or an empty list) on `pad`
+  pads: [visual-concentric, ir-active, ir-passive]
+  status_socket: /run/touchdownd/status.sock
+  socket_group: ""           # e.g. touchdownd: the socket is mode 0660 for this group
+  camera:
+    source: /dev/video0      # V4L2 device, URL/file OpenCV opens, or a GStreamer pipeline with '!'
+    model: generic-1080p     # a camera in cameras.yaml
+    zoom_control: false      # true: MAV_CMD_SET_CAMERA_ZOOM; false: fixed_zoom
+    fixed_zoom: 1.0
+    retry_s: 2.0
+  recorder:
+    dir: /var/lib/touchdownd/flights
+    keep: 50
+  safety:
+    telemetry_timeout_s: 1.0
+    camera_timeout_s: 2.0
+    gimbal_timeout_s: 1.0
+    engage_timeout_s: 5.0
+    hold_s: 2.0
+    max_distance_m: 200.0
+    min_altitude_m: -1.0
+    max_altitude_m: 150.0
+    max_duration_s: 900.0
+    min_battery_pct: 20.0
+    handover_mode: GUIDED     # PX4: OFFBOARD
+    land_mode: LAND
+    fallback_mode: LOITER     # after a fault's hold: LOITER, RTL, LAND, or "" to stay stopped
+    worker_timeout_s: 2.0

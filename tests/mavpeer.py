@@ -1,0 +1,226 @@
+"""A scripted MAVLink peer (pymavlink): a fake ArduPilot Copter and ground stations.
+
+The autopilot (system 1, component 1) heartbeats with a Copter custom_mode,
+streams ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, EXTENDED_SYS_STATE,
+SYS_STATUS and GIMBAL_DEVICE_ATTITUDE_STATUS, obeys DO_SET_MODE and NAV_LAND
+like Copter (mode changes; LAND lands after ``land_s``), moves its servo
+gimbal to GIMBAL_MANAGER_SET_PITCHYAW targets, and records every message it
+receives with its arrival time. Everything goes over UDP on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
+COPTER_NAMES = {v: k for k, v in COPTER.items()}
+
+
+@dataclass
+class Received:
+    t: float
+    type: str
+    src: tuple[int, int]
+    fields: dict[str, Any]
+
+
+@dataclass
+class FakeCopter:
+    port: int
+    mode: str = "LOITER"
+    armed: bool = True
+    in_air: bool = True
+    heading_deg: float = 30.0
+    battery_pct: int = 80
+    land_s: float = 1.0
+    send_attitude: bool = True
+    send_heartbeat: bool = True
+    gimbal_pitch_deg: float = -45.0
+    gimbal_yaw_deg: float = 0.0
+    received: list[Received] = field(default_factory=list)
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    def __post_init__(self) -> None:
+        self.lock = threading.Lock()
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=1, source_component=1)
+        self._land_at: float | None = None
+        self._gimbal_rates = (0.0, 0.0)
+        self.thread = threading.Thread(target=self._run, daemon=True, name="fake-copter")
+
+    def start(self) -> FakeCopter:
+        self.thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.conn.close()
+
+    # -------------------------------------------------------------- queries
+    def messages(self, kind: str, since: float = 0.0) -> list[Received]:
+        with self.lock:
+            return [r for r in self.received if r.type == kind and r.t >= since]
+
+    def wait_for(self, kind: str, pred: Any = None, timeout: float = 10.0, since: float = 0.0) -> Received:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for r in self.messages(kind, since):
+                if pred is None or pred(r.fields):
+                    return r
+            time.sleep(0.01)
+        raise AssertionError(f"no {kind} matching within {timeout} s")
+
+    # -------------------------------------------------------------- the loop
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        last_hb = last_fast = last_slow = 0.0
+        m = self.conn.mav
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._land_at is not None and now >= self._land_at:
+                self.in_air, self.armed, self._land_at = False, False, None
+            if self.send_heartbeat and now - last_hb >= 0.2:
+                base = 1 | (128 if self.armed else 0)
+                status = 4 if self.armed else 3
+                m.heartbeat_send(2, 3, base, COPTER[self.mode], status)
+                last_hb = now
+            if now - last_fast >= 0.05:
+                dt = now - last_fast if last_fast else 0.0
+                pr, yr = self._gimbal_rates
+                self.gimbal_pitch_deg = max(-90.0, min(30.0, self.gimbal_pitch_deg + pr * dt))
+                self.gimbal_yaw_deg = max(-180.0, min(180.0, self.gimbal_yaw_deg + yr * dt))
+                ms = int((now - t0) * 1000)
+                if self.send_attitude:
+                    m.attitude_send(ms, 0.0, 0.0, math.radians(self.heading_deg), 0.0, 0.0, 0.0)
+                    q = _quat(0.0, self.gimbal_pitch_deg, self.gimbal_yaw_deg)
+                    m.gimbal_device_attitude_status_send(0, 0, ms, 44, q, 0.0, 0.0, 0.0, 0, math.nan, math.nan)
+                last_fast = now
+            if now - last_slow >= 0.2:
+                m.global_position_int_send(0, 0, 0, 15000, 15000, 0, 0, 0, 0)
+                m.local_position_ned_send(0, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0)
+                m.extended_sys_state_send(0, 2 if self.in_air else 1)
+                m.sys_status_send(0, 0, 0, 500, 12000, 0, self.battery_pct, 0, 0, 0, 0, 0, 0)
+                last_slow = now
+            msg = self.conn.recv_match(blocking=True, timeout=0.01)
+            while msg is not None:
+                self._handle(msg, time.monotonic())
+                msg = self.conn.recv_match(blocking=False)
+
+    def _handle(self, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        rec = Received(now, kind, (msg.get_srcSystem(), msg.get_srcComponent()), msg.to_dict())
+        with self.lock:
+            self.received.append(rec)
+        f = rec.fields
+        if kind == "COMMAND_LONG" and f["target_component"] in (0, 1):
+            cmd = f["command"]
+            result = 0
+            if cmd == 176:
+                name = COPTER_NAMES.get(int(f["param2"]))
+                if name is None:
+                    result = 2
+                else:
+                    self.mode = name
+            elif cmd == 21:
+                self.mode = "LAND"
+                self._land_at = now + self.land_s
+            elif cmd in (511, 512, 520, 1001, 205, 531):
+                pass
+            else:
+                result = 3
+            self.conn.mav.command_ack_send(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        elif kind == "GIMBAL_MANAGER_SET_PITCHYAW":
+            if not math.isnan(f["pitch"]) and not math.isnan(f["yaw"]):
+                self.gimbal_pitch_deg, self.gimbal_yaw_deg = math.degrees(f["pitch"]), math.degrees(f["yaw"])
+                self._gimbal_rates = (0.0, 0.0)
+            elif not math.isnan(f["pitch_rate"]) and not math.isnan(f["yaw_rate"]):
+                self._gimbal_rates = (math.degrees(f["pitch_rate"]), math.degrees(f["yaw_rate"]))
+
+
+def _quat(roll_deg: float, pitch_deg: float, yaw_deg: float) -> list[float]:
+    r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
+class FakeGCS:
+    """A ground station (any system id) that sends COMMAND_LONG and collects answers."""
+
+    def __init__(self, port: int, sysid: int = 255) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190)
+        self.received: list[Received] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True, name=f"fake-gcs-{sysid}")
+        self.thread.start()
+
+    def _run(self) -> None:
+        last = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() - last > 0.5:
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                last = time.monotonic()
+            msg = self.conn.recv_match(blocking=True, timeout=0.02)
+            while msg is not None:
+                if msg.get_type() != "BAD_DATA":
+                    rec = Received(
+                        time.monotonic(), msg.get_type(), (msg.get_srcSystem(), msg.get_srcComponent()), msg.to_dict()
+                    )
+                    with self.lock:
+                        self.received.append(rec)
+                msg = self.conn.recv_match(blocking=False)
+
+    def command(self, command: int, *params: float, target_component: int = 191) -> float:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        t = time.monotonic()
+        self.conn.mav.command_long_send(1, target_component, command, 0, *p)
+        return t
+
+    def acks(self, command: int, since: float = 0.0) -> list[Received]:
+        with self.lock:
+            return [
+                r for r in self.received if r.type == "COMMAND_ACK" and r.fields["command"] == command and r.t >= since
+            ]
+
+    def texts(self, since: float = 0.0) -> list[str]:
+        with self.lock:
+            return [r.fields["text"] for r in self.received if r.type == "STATUSTEXT" and r.t >= since]
+
+    def wait_ack(self, command: int, result: int, timeout: float = 10.0, since: float = 0.0) -> Received:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for r in self.acks(command, since):
+                if r.fields["result"] == result:
+                    return r
+            time.sleep(0.01)
+        got = [r.fields["result"] for r in self.acks(command, since)]
+        raise AssertionError(f"no COMMAND_ACK {command} result {result} within {timeout} s (got {got})")
+
+    def wait_text(self, needle: str, timeout: float = 10.0, since: float = 0.0) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for txt in self.texts(since):
+                if needle in txt:
+                    return txt
+            time.sleep(0.01)
+        raise AssertionError(f"no STATUSTEXT containing {needle!r} within {timeout} s (got {self.texts(since)})")
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.conn.close()

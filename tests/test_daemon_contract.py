@@ -1,0 +1,501 @@
+"""Contract tests: the real daemon (MAVSDK adapter, worker, camera, socket)
+against a scripted MAVLink peer (pymavlink) on 127.0.0.1.
+
+They check what goes on the wire: setpoint frame, type mask and yaw-rate
+sign; gimbal messages; the engage/abort ACK flow; source-id filtering;
+pilot override; stale telemetry; worker crash and restart; SIGTERM.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from mavpeer import FakeCopter, FakeGCS
+
+from touchdownd.camera import OpenCVCamera
+from touchdownd.daemon import Daemon
+from touchdownd.perception.worker import DetectionWorker
+from touchdownd.sim.render import Appearance, CameraPose, Renderer
+from touchdownd.sim.world import PadPlacement, make_pad_textures
+from touchdownd.status import request
+from touchdownd.vehicle import mavlink as mv
+from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
+
+NAV_LAND, USER_1 = 21, 31010
+ACCEPTED, DENIED, FAILED, IN_PROGRESS = 0, 2, 4, 5
+CAMERA = "h20t-wide"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def pad_video(tmp_path_factory, cfg) -> Path:
+    """A short MJPEG file of the pad seen ahead-and-below by the wide camera (8 m, 8 m up)."""
+    pad = cfg.pads["visual-concentric"]
+    r = Renderer(pad, make_pad_textures(pad), "grass", np.random.default_rng(3), Appearance(noise_sigma=2.0))
+    cam = cfg.cameras[CAMERA]
+    path = tmp_path_factory.mktemp("video") / "pad.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, cam.processing_resolution)
+    for k in range(10):
+        img = r.render(cam, 1.0, CameraPose(0.0, -8.0, 8.0, 0.0, -45.0 + 0.1 * k), PadPlacement(0.0, 0.0, 0.0))
+        w.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    w.release()
+    assert path.stat().st_size > 0
+    return path
+
+
+def daemon_config(cfg, tmp_path: Path, port: int, video: Path):
+    dm = cfg.daemon
+    return dataclasses.replace(
+        cfg,
+        daemon=dataclasses.replace(
+            dm,
+            connection=f"udpin://127.0.0.1:{port}",
+            status_socket=str(tmp_path / "s.sock"),
+            camera=dataclasses.replace(dm.camera, source=str(video), model=CAMERA),
+            recorder=dataclasses.replace(dm.recorder, dir=str(tmp_path / "flights")),
+            safety=dataclasses.replace(dm.safety, hold_s=0.5, engage_timeout_s=3.0),
+        ),
+    )
+
+
+class Rig:
+    """Daemon + fake copter + ground station, all live."""
+
+    def __init__(self, cfg, tmp_path: Path, video: Path, mode: str = "LOITER") -> None:
+        self.port = free_udp_port()
+        self.cfg = daemon_config(cfg, tmp_path, self.port, video)
+        self.copter = FakeCopter(self.port, mode=mode).start()
+        self.gcs = FakeGCS(self.port, 255)
+        model = self.cfg.cameras[CAMERA]
+        self.camera = OpenCVCamera(str(video), CAMERA, 0.5, loop_file=True)
+        self.vehicle = MavsdkVehicle(self.cfg.daemon.connection)
+        self.daemon: Daemon | None = None
+        self.task: asyncio.Task[int] | None = None
+        self.model = model
+
+    async def start(self) -> Daemon:
+        await self.vehicle.connect(10.0)
+        self.camera.start()
+        cfg, model = self.cfg, self.model
+
+        def worker(pad: str) -> DetectionWorker:
+            return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
+
+        self.daemon = Daemon(cfg, self.vehicle, self.camera, worker)
+        self.task = asyncio.create_task(self.daemon.run())
+        await until(lambda: self.daemon.status_server is not None and Path(cfg.daemon.status_socket).exists())
+        await until(lambda: math.isfinite(self.vehicle.state().heartbeat_t) and self.camera.latest() is not None)
+        return self.daemon
+
+    async def close(self) -> None:
+        if self.daemon is not None:
+            self.daemon.stop_event.set()
+        if self.task is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self.task, 15.0)
+        self.camera.close()
+        await self.vehicle.close()
+        self.gcs.stop()
+        self.copter.stop()
+
+    async def engage(self) -> float:
+        t = self.gcs.command(NAV_LAND)
+        await asyncio.to_thread(self.gcs.wait_ack, NAV_LAND, ACCEPTED, 10.0, t)
+        return t
+
+
+async def until(pred, timeout: float = 15.0, what: str = "condition") -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"{what} not reached within {timeout} s")
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def setpoints(copter: FakeCopter, since: float = 0.0):
+    return copter.messages("SET_POSITION_TARGET_LOCAL_NED", since)
+
+
+# ------------------------------------------------------------------ the wire
+def test_setpoint_and_gimbal_messages_on_the_wire(cfg):
+    async def go():
+        port = free_udp_port()
+        copter = FakeCopter(port).start()
+        v = MavsdkVehicle(f"udpin://127.0.0.1:{port}")
+        try:
+            await v.connect(10.0)
+            t = time.monotonic()
+            await v.send_velocity(1.5, -0.5, -0.25, 10.0)
+            sp = await asyncio.to_thread(copter.wait_for, "SET_POSITION_TARGET_LOCAL_NED", None, 5.0, t)
+            f = sp.fields
+            assert sp.src == (1, 191)  # touchdownd is the onboard computer, component 191
+            assert f["coordinate_frame"] == 8 and f["type_mask"] == 0x5C7
+            assert (f["target_system"], f["target_component"]) == (1, 1)
+            assert f["vx"] == pytest.approx(1.5) and f["vy"] == pytest.approx(-0.5)
+            assert f["vz"] == pytest.approx(0.25)  # up -0.25 m/s = down +0.25 (NED)
+            assert f["yaw_rate"] == pytest.approx(math.radians(10.0), rel=1e-6)  # clockwise positive, rad/s
+            # gimbal: angles
+            await v.send_gimbal(mv.GimbalTarget(True, -90.0, 15.0))
+            g = await asyncio.to_thread(copter.wait_for, "GIMBAL_MANAGER_SET_PITCHYAW", None, 5.0, t)
+            assert g.fields["pitch"] == pytest.approx(math.radians(-90.0)) and g.fields["yaw"] == pytest.approx(
+                math.radians(15.0)
+            )
+            assert math.isnan(g.fields["pitch_rate"]) and math.isnan(g.fields["yaw_rate"])
+            assert g.fields["flags"] == 0 and g.fields["gimbal_device_id"] == 0
+            # gimbal: rates (NaN angles), deg/s -> rad/s
+            t2 = time.monotonic()
+            await v.send_gimbal(mv.GimbalTarget(False, -10.0, 5.0))
+            g = await asyncio.to_thread(copter.wait_for, "GIMBAL_MANAGER_SET_PITCHYAW", None, 5.0, t2)
+            assert math.isnan(g.fields["pitch"]) and math.isnan(g.fields["yaw"])
+            assert g.fields["pitch_rate"] == pytest.approx(math.radians(-10.0))
+            assert g.fields["yaw_rate"] == pytest.approx(math.radians(5.0))
+            # mode change, by number, with the armed flag as the heartbeat says
+            await until(lambda: v.state().armed)
+            await v.set_mode("GUIDED")
+            c = await asyncio.to_thread(copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176, 5.0, t)
+            assert c.fields["param1"] == 1 | 128 and c.fields["param2"] == 4
+            # telemetry came in: heading, gimbal (vehicle-relative yaw), mode, in-air
+            await until(lambda: v.state().flight_mode == "GUIDED")
+            s = v.state()
+            assert s.heading_deg == pytest.approx(30.0, abs=1e-3) and s.in_air and s.armed
+            assert s.gimbal_tilt_deg == pytest.approx(-90.0, abs=0.5)
+        finally:
+            await v.close()
+            copter.stop()
+
+    run(go())
+
+
+def test_mount_control_fallback_sends_angles_only(cfg):
+    async def go():
+        port = free_udp_port()
+        copter = FakeCopter(port).start()
+        v = MavsdkVehicle(f"udpin://127.0.0.1:{port}", gimbal_protocol="mount", control_period_s=0.05)
+        try:
+            await v.connect(10.0)
+            await until(lambda: math.isfinite(v.state().gimbal_tilt_deg))
+            t = time.monotonic()
+            await v.send_gimbal(mv.GimbalTarget(False, -20.0, 10.0))  # rates: integrated one period
+            c = await asyncio.to_thread(copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 205, 5.0, t)
+            tilt0 = v.state().gimbal_tilt_deg
+            assert c.fields["param1"] == pytest.approx(tilt0 - 1.0, abs=0.2)
+            assert c.fields["param7"] == 2  # MAVLINK_TARGETING
+        finally:
+            await v.close()
+            copter.stop()
+
+    run(go())
+
+
+# ------------------------------------------------------------------ engage / abort
+def test_engage_ack_flow_setpoint_stream_and_abort(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="LOITER")
+        try:
+            await rig.start()
+            assert not setpoints(rig.copter)  # nothing before an engage
+            t = rig.gcs.command(NAV_LAND)
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, IN_PROGRESS, 5.0, t)
+            c = await asyncio.to_thread(rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176, 5.0, t)
+            assert c.fields["param2"] == 4  # asked for GUIDED
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, ACCEPTED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "engaged", 5.0, t)
+            # setpoints stream at the control rate while engaged
+            t1 = time.monotonic()
+            await asyncio.sleep(1.0)
+            sps = setpoints(rig.copter, t1)
+            assert len(sps) >= 10, f"{len(sps)} setpoints in 1 s"
+            assert all(s.fields["coordinate_frame"] == 8 and s.fields["type_mask"] == 0x5C7 for s in sps)
+            assert all(max(abs(s.fields[k]) for k in ("vx", "vy", "vz")) <= 2.0 for s in sps)
+            # the pad is in the video: detected, the policy leaves search and steers the gimbal
+            await until(lambda: rig.daemon.detection is not None, 10.0, "a detection")
+            await asyncio.to_thread(rig.copter.wait_for, "GIMBAL_MANAGER_SET_PITCHYAW", None, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "aim_camera", 10.0, t)
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["engaged"] and st["vehicle"]["flight_mode"] == "GUIDED" and st["worker"]["alive"]
+            # abort: ACCEPTED, zero velocity, then the fallback (LOITER) and no more setpoints
+            ta = rig.gcs.command(USER_1)
+            await asyncio.to_thread(rig.gcs.wait_ack, USER_1, ACCEPTED, 5.0, ta)
+            c = await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 5.0, ta
+            )
+            zeros = [s for s in setpoints(rig.copter, ta + 0.1) if s.t < c.t]
+            assert zeros and all(s.fields["vx"] == s.fields["vy"] == s.fields["vz"] == 0.0 for s in zeros)
+            await asyncio.to_thread(rig.gcs.wait_text, "aborted: operator", 5.0, ta)
+            await asyncio.sleep(0.5)
+            t2 = time.monotonic()
+            await asyncio.sleep(0.5)
+            assert not setpoints(rig.copter, t2)
+            # a flight log was written for the engagement
+            logs = list(Path(rig.cfg.daemon.recorder.dir).glob("flight-*.jsonl"))
+            assert len(logs) == 1 and logs[0].stat().st_size > 0
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_commands_from_other_systems_and_unknown_pads_are_denied(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        stranger = FakeGCS(rig.port, 42)
+        try:
+            await rig.start()
+            t = stranger.command(NAV_LAND)
+            await asyncio.to_thread(stranger.wait_ack, NAV_LAND, DENIED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "system 42", 5.0, t)
+            t = rig.gcs.command(NAV_LAND, 0, 0, 9)  # param3 = pad 9: not configured
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "unknown pad 9", 5.0, t)
+            t = rig.gcs.command(USER_1)  # abort while idle
+            await asyncio.to_thread(rig.gcs.wait_ack, USER_1, DENIED, 5.0, t)
+            await asyncio.sleep(0.3)
+            assert not setpoints(rig.copter)
+            assert rig.daemon.sup.engagement.value == "idle"
+        finally:
+            stranger.stop()
+            await rig.close()
+
+    run(go())
+
+
+def test_engage_refused_on_the_ground_never_arms_or_takes_off(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        rig.copter.in_air = False
+        rig.copter.armed = False
+        try:
+            await rig.start()
+            await until(lambda: not rig.vehicle.state().in_air)
+            t = rig.gcs.command(NAV_LAND)
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "not armed", 5.0, t)
+            await asyncio.sleep(0.3)
+            cmds = [m.fields["command"] for m in rig.copter.messages("COMMAND_LONG")]
+            assert 400 not in cmds and 22 not in cmds and 176 not in cmds  # no arm, takeoff or mode change
+            assert not setpoints(rig.copter)
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+# ------------------------------------------------------------------ safety paths
+def test_pilot_mode_change_stops_setpoints_within_half_a_second(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        try:
+            await rig.start()
+            await rig.engage()
+            await asyncio.sleep(0.5)
+            t = time.monotonic()
+            rig.copter.mode = "LOITER"  # the pilot flips the mode switch
+            await asyncio.to_thread(rig.gcs.wait_text, "aborted: pilot", 5.0, t)
+            await asyncio.sleep(1.0)
+            late = [s for s in setpoints(rig.copter, t) if s.t > t + 0.5]
+            assert not late, f"{len(late)} setpoints more than 0.5 s after the pilot's mode change"
+            modes = [m for m in rig.copter.messages("COMMAND_LONG", t) if m.fields["command"] == 176]
+            assert not modes, "touchdownd changed the mode after the pilot took over"
+            assert rig.copter.mode == "LOITER"
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert not st["engaged"] and st["reason"] == "aborted: pilot"
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_stale_telemetry_holds_still_then_falls_back(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        try:
+            await rig.start()
+            await rig.engage()
+            await asyncio.sleep(0.3)
+            t = time.monotonic()
+            rig.copter.send_attitude = False  # attitude stops; heartbeats go on
+            c = await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 6.0, t
+            )
+            held = [s for s in setpoints(rig.copter, t + 1.2) if s.t < c.t]
+            assert held and all(
+                s.fields["vx"] == s.fields["vy"] == s.fields["vz"] == s.fields["yaw_rate"] == 0.0 for s in held
+            )
+            await asyncio.to_thread(rig.gcs.wait_text, "stale telemetry", 5.0, t)
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_worker_crash_holds_falls_back_and_the_worker_restarts(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        try:
+            d = await rig.start()
+            await rig.engage()
+            pid = d.worker.pid
+            t = time.monotonic()
+            d.worker.crash_for_test()
+            await asyncio.to_thread(rig.gcs.wait_text, "worker", 5.0, t)
+            await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 6.0, t
+            )
+            await until(lambda: d.worker is not None and d.worker_alive and d.worker.pid != pid, 30.0, "restart")
+            assert d.worker_restarts >= 1
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_malformed_socket_requests_get_errors_and_the_connection_stays(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        try:
+            await rig.start()
+            reader, writer = await asyncio.open_unix_connection(rig.cfg.daemon.status_socket)
+            for bad, needle in [
+                (b"not json\n", "not a JSON object"),
+                (b"[1, 2]\n", "expected a JSON object"),
+                (b'{"cmd": "fly"}\n', "expected status, watch, engage or abort"),
+                (b'{"cmd": "watch", "rate_hz": 1000}\n', "rate_hz"),
+                (b"x" * 5000 + b"\n", "longer than"),
+            ]:
+                writer.write(bad)
+                await writer.drain()
+                ans = await asyncio.wait_for(reader.readline(), 5.0)
+                assert needle in ans.decode(), ans
+            writer.write(b'{"cmd": "status"}\n')
+            await writer.drain()
+            assert b'"class":"STATUS"' in await asyncio.wait_for(reader.readline(), 5.0)
+            # a client that never reads does not stall the daemon
+            _, slow_w = await asyncio.open_unix_connection(rig.cfg.daemon.status_socket)
+            slow_w.write(b'{"cmd": "watch", "rate_hz": 50}\n')
+            await slow_w.drain()
+            ticks = rig.daemon.ticks
+            await asyncio.sleep(1.0)
+            assert rig.daemon.ticks - ticks >= 10
+            assert oct(os.stat(rig.cfg.daemon.status_socket).st_mode & 0o777) == "0o660"
+            writer.close()
+            slow_w.close()
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+# ------------------------------------------------------------------ the process
+def _write_config(cfg, tmp_path: Path, port: int, video: Path) -> Path:
+    data = yaml.safe_load((Path(__file__).parents[1] / "config" / "default.yaml").read_text())
+    data["include"] = [str(Path(__file__).parents[1] / "config" / f) for f in data["include"]]
+    data["daemon"] = {
+        "connection": f"udpin://127.0.0.1:{port}",
+        "connect_timeout_s": 10.0,
+        "status_socket": str(tmp_path / "s.sock"),
+        "camera": {"source": str(video), "model": CAMERA},
+        "recorder": {"dir": str(tmp_path / "flights")},
+        "safety": {"hold_s": 0.5},
+    }
+    p = tmp_path / "daemon.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video):
+    port = free_udp_port()
+    path = _write_config(cfg, tmp_path, port, pad_video)
+    copter = FakeCopter(port, mode="GUIDED").start()
+    gcs = FakeGCS(port)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "touchdownd.cli", "--config", str(path), "run", "--loop-camera-file"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        gcs.wait_text("ready", 60.0)
+        t = gcs.command(NAV_LAND)
+        gcs.wait_ack(NAV_LAND, ACCEPTED, 10.0, t)
+        copter.wait_for("SET_POSITION_TARGET_LOCAL_NED", None, 5.0, t)
+        ts = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20.0) == 0
+        c = copter.wait_for("COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 5.0, ts)
+        gcs.wait_text("handed back", 5.0, ts)
+        time.sleep(0.3)
+        assert not setpoints(copter, c.t + 0.05)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        out = proc.stdout.read().decode() if proc.stdout else ""
+        gcs.stop()
+        copter.stop()
+    assert "Traceback" not in out, out
+
+
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ({"daemon": {"connection": "udp:/nowhere"}}, "connection 'udp:/nowhere'"),
+        ({"daemon": {"camera": {"source": "/dev/video99"}}}, "/dev/video99"),
+        ({"pad": "nowhere"}, "unknown pad"),
+        ({"daemon": {"safety": {"fallback_mode": "HOVER"}}}, "fallback_mode = 'HOVER'"),
+    ],
+)
+def test_bad_input_fails_before_anything_is_commanded(tmp_path, pad_video, cfg, override, needle):
+    port = free_udp_port()
+    path = _write_config(cfg, tmp_path, port, pad_video)
+    data = yaml.safe_load(path.read_text())
+    for k, v in override.items():
+        if isinstance(v, dict):
+            for k2, v2 in v.items():
+                if isinstance(v2, dict):
+                    data[k].setdefault(k2, {}).update(v2)
+                else:
+                    data[k][k2] = v2
+        else:
+            data[k] = v
+    path.write_text(yaml.safe_dump(data))
+    copter = FakeCopter(port, mode="GUIDED").start()
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "touchdownd.cli", "--config", str(path), "run"], capture_output=True, timeout=60
+        )
+        assert r.returncode != 0
+        assert needle in r.stderr.decode(), r.stderr.decode()
+        assert not copter.received or all(m.type in ("HEARTBEAT",) for m in copter.received)
+    finally:
+        copter.stop()
+
+
+def test_unreadable_config_is_an_error(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "touchdownd.cli", "--config", str(tmp_path / "missing.yaml"), "run"],
+        capture_output=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "cannot read config file" in r.stderr.decode()

@@ -1,0 +1,186 @@
+"""The safety supervisor: ownership, pilot override, faults, hold and fallback."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from touchdownd.supervisor import (
+    Action,
+    Engagement,
+    Health,
+    Limits,
+    Request,
+    SupervisorState,
+    mark_committed,
+    supervise,
+)
+
+L = Limits()
+
+
+def healthy(t: float, **kw) -> Health:
+    base = dict(
+        t=t,
+        telemetry_t=t,
+        flight_mode="GUIDED",
+        armed=True,
+        in_air=True,
+        north_m=0.0,
+        east_m=0.0,
+        altitude_m=15.0,
+        battery_pct=80.0,
+        worker_alive=True,
+        camera_frame_t=t,
+    )
+    base.update(kw)
+    return Health(**base)
+
+
+def engaged(t: float = 0.0) -> SupervisorState:
+    s, d = supervise(SupervisorState(), healthy(t), t, L, Request("engage"))
+    assert s.engagement is Engagement.ENGAGED and d.action is Action.POLICY and d.engaged_now
+    return s
+
+
+def test_idle_never_commands():
+    s, d = supervise(SupervisorState(), healthy(1.0), 1.0, L)
+    assert d.action is Action.STOP and d.set_mode is None and s.engagement is Engagement.IDLE
+
+
+@pytest.mark.parametrize(
+    "kw,why",
+    [
+        (dict(armed=False), "not armed"),
+        (dict(in_air=False), "not in the air"),
+        (dict(telemetry_t=-5.0), "no fresh telemetry"),
+        (dict(worker_alive=False), "worker"),
+        (dict(camera_frame_t=-9.0), "no camera frames"),
+        (dict(battery_pct=10.0), "battery 10%"),
+    ],
+)
+def test_engage_refused_with_the_reason(kw, why):
+    s, d = supervise(SupervisorState(), healthy(1.0, **kw), 1.0, L, Request("engage"))
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP
+    assert d.answer is not None and not d.answer[0] and why in d.answer[1]
+
+
+def test_engage_from_another_mode_asks_for_guided_then_waits_for_it():
+    s, d = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    assert s.engagement is Engagement.ENGAGING and d.set_mode == "GUIDED" and d.action is Action.STOP
+    assert d.answer == (True, "switching to GUIDED")
+    s, d = supervise(s, healthy(1.5, flight_mode="LOITER"), 1.5, L)
+    assert s.engagement is Engagement.ENGAGING and d.action is Action.STOP  # still not ours
+    s, d = supervise(s, healthy(2.0), 2.0, L)
+    assert s.engagement is Engagement.ENGAGED and d.action is Action.POLICY and d.engaged_now
+
+
+def test_engage_times_out_if_the_mode_never_changes():
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    s, d = supervise(s, healthy(7.0, flight_mode="LOITER"), 7.0, L)
+    assert s.engagement is Engagement.IDLE and "engage failed" in d.events[0] and d.action is Action.STOP
+
+
+@pytest.mark.parametrize("mode", ["LOITER", "STABILIZE", "BRAKE", "RTL", "LAND"])
+def test_pilot_mode_change_stops_at_once_and_says_so(mode):
+    s = engaged()
+    s, d = supervise(s, healthy(0.05, flight_mode=mode), 0.05, L)
+    assert d.action is Action.STOP and d.set_mode is None and d.release_gimbal
+    assert s.engagement is Engagement.IDLE and s.reason == "aborted: pilot"
+    assert any(e.startswith("aborted: pilot") for e in d.events)
+    # and it stays out: no setpoints, no mode changes afterwards
+    s, d = supervise(s, healthy(0.1, flight_mode=mode), 0.1, L)
+    assert d.action is Action.STOP and d.set_mode is None
+
+
+def test_pilot_override_wins_over_every_fault_and_over_holding():
+    s = engaged()
+    s, d = supervise(s, healthy(0.5, flight_mode="LOITER", worker_alive=False, battery_pct=1.0), 0.5, L)
+    assert d.action is Action.STOP and s.reason == "aborted: pilot"
+    s = engaged()
+    s, d = supervise(s, healthy(0.5, worker_alive=False), 0.5, L)
+    assert s.engagement is Engagement.HOLDING
+    s, d = supervise(s, healthy(0.6, flight_mode="POSHOLD"), 0.6, L)
+    assert d.action is Action.STOP and d.set_mode is None and s.reason == "aborted: pilot"
+
+
+@pytest.mark.parametrize(
+    "kw,why",
+    [
+        (dict(telemetry_t=-1.5), "stale telemetry"),
+        (dict(worker_alive=False), "detection worker died"),
+        (dict(camera_frame_t=-2.5), "camera lost"),
+        (dict(north_m=150.0, east_m=150.0), "from the engage point"),
+        (dict(altitude_m=200.0), "above"),
+        (dict(altitude_m=-3.0), "below"),
+        (dict(battery_pct=19.0), "battery 19%"),
+    ],
+)
+def test_faults_hold_still_then_fall_back_once(kw, why):
+    s = engaged()
+    s, d = supervise(s, healthy(0.5, **kw), 0.5, L)
+    assert s.engagement is Engagement.HOLDING and d.action is Action.ZERO
+    assert why in s.reason and any("fault" in e for e in d.events)
+    s, d = supervise(s, healthy(1.5, **kw), 1.5, L)
+    assert d.action is Action.ZERO and d.set_mode is None  # holding for hold_s
+    s, d = supervise(s, healthy(2.6, **kw, flight_mode="GUIDED"), 2.6, L)
+    assert d.action is Action.ZERO and d.set_mode == "LOITER"
+    s, d = supervise(s, healthy(2.7, **kw, flight_mode="LOITER"), 2.7, L)
+    # LOITER was our own request: not mistaken for the pilot
+    assert d.action is Action.STOP and d.release_gimbal and s.engagement is Engagement.IDLE
+    assert why in s.reason
+
+
+def test_stale_telemetry_holds_even_though_the_mode_cannot_be_checked():
+    s = engaged()
+    s, d = supervise(s, healthy(3.0, telemetry_t=0.0, flight_mode="LOITER"), 3.0, L)
+    # the LOITER is 3 s old: not evidence of a pilot; treat as no data
+    assert d.action is Action.ZERO and "stale telemetry" in s.reason
+
+
+def test_max_duration():
+    s = engaged()
+    s, d = supervise(s, healthy(L.max_duration_s + 1), L.max_duration_s + 1, L)
+    assert d.action is Action.ZERO and "longer than" in s.reason
+
+
+def test_operator_abort_holds_then_falls_back():
+    s = engaged()
+    s, d = supervise(s, healthy(1.0), 1.0, L, Request("abort"))
+    assert d.action is Action.ZERO and d.answer == (True, "aborted") and s.reason == "aborted: operator"
+    s, d = supervise(s, healthy(3.1), 3.1, L)
+    assert d.set_mode == "LOITER"
+
+
+def test_abort_when_idle_is_refused_and_unknown_requests_are_errors():
+    s, d = supervise(SupervisorState(), healthy(1.0), 1.0, L, Request("abort"))
+    assert d.answer == (False, "not engaged") and d.action is Action.STOP
+    s, d = supervise(engaged(), healthy(1.0), 1.0, L, Request("launch"))
+    assert d.answer == (False, "unknown request") and d.action is Action.ZERO
+
+
+def test_commit_makes_land_ours_and_touchdown_finishes():
+    s = mark_committed(engaged(), L)
+    s, d = supervise(s, healthy(1.0, flight_mode="LAND", altitude_m=-0.5), 1.0, L)
+    assert d.action is Action.POLICY and s.engagement is Engagement.ENGAGED  # LAND is ours now
+    s, d = supervise(s, healthy(5.0, flight_mode="LAND", in_air=False), 5.0, L)
+    assert s.engagement is Engagement.IDLE and s.reason == "landed" and d.action is Action.STOP
+    # before commit LAND is the pilot's
+    s, d = supervise(engaged(), healthy(1.0, flight_mode="LAND"), 1.0, L)
+    assert s.reason == "aborted: pilot"
+
+
+def test_no_fallback_mode_configured_just_stops_after_the_hold():
+    lim = dataclasses.replace(L, fallback_mode="")
+    s, _ = supervise(engaged(), healthy(0.5, worker_alive=False), 0.5, lim)
+    s, d = supervise(s, healthy(3.0, worker_alive=False), 3.0, lim)
+    assert d.set_mode is None and d.action is Action.STOP and s.engagement is Engagement.IDLE
+
+
+def test_nan_position_and_battery_are_not_faults():
+    s = engaged()
+    h = healthy(1.0, north_m=math.nan, east_m=math.nan, battery_pct=math.nan, altitude_m=math.nan)
+    s, d = supervise(s, h, 1.0, L)
+    assert d.action is Action.POLICY

@@ -1,0 +1,181 @@
+"""The status socket: JSON lines over a Unix socket, as easy as gpsd.
+
+Requests (one JSON object per line)::
+
+    {"cmd": "status"}                 -> one status object
+    {"cmd": "watch", "rate_hz": 2}    -> a status object every 1/rate_hz s until the client goes
+    {"cmd": "engage", "pad": 0}       -> {"ok": true|false, "reason": ...}
+    {"cmd": "abort"}                  -> {"ok": true|false, "reason": ...}
+
+A malformed request gets ``{"error": "..."}`` and the connection stays up.
+Each client is its own task and only reads a snapshot the daemon publishes,
+so a slow or stuck client never blocks the daemon (a watcher whose writes
+stall for ``stall_s`` is dropped). The socket file is mode 0660, group
+configurable. Try it: ``socat - UNIX-CONNECT:/run/touchdownd/status.sock``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import grp
+import json
+import logging
+import math
+import os
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+MAX_LINE = 4096
+Snapshot = Callable[[], dict[str, Any]]
+Control = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def encode(obj: dict[str, Any]) -> bytes:
+    return (json.dumps(_clean(obj), separators=(",", ":")) + "\n").encode()
+
+
+def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
+    """One request line -> (cmd, request); raises ValueError naming what was wrong."""
+    try:
+        req = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"not a JSON object: {e}") from None
+    if not isinstance(req, dict):
+        raise ValueError('expected a JSON object like {"cmd": "status"}')
+    cmd = req.get("cmd")
+    if cmd not in ("status", "watch", "engage", "abort"):
+        raise ValueError(f"cmd = {cmd!r}: expected status, watch, engage or abort")
+    if cmd == "watch":
+        rate = req.get("rate_hz", 2.0)
+        if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0.1 <= rate <= 50:
+            raise ValueError(f"rate_hz = {rate!r}: expected a number in [0.1, 50]")
+    if cmd == "engage" and "pad" in req:
+        pad = req["pad"]
+        if isinstance(pad, bool) or not isinstance(pad, int) or pad < 0:
+            raise ValueError(f"pad = {pad!r}: expected a pad number >= 0")
+    return cmd, req
+
+
+class StatusServer:
+    """Serves ``snapshot()`` to clients; hands engage/abort to ``control``."""
+
+    def __init__(self, path: str, snapshot: Snapshot, control: Control, group: str = "", stall_s: float = 2.0) -> None:
+        self.path = Path(path)
+        self.snapshot = snapshot
+        self.control = control
+        self.group = group
+        self.stall_s = stall_s
+        self._server: asyncio.AbstractServer | None = None
+        self.clients = 0
+
+    async def start(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists() or self.path.is_symlink():
+            self.path.unlink()  # a stale socket from a previous run
+        self._server = await asyncio.start_unix_server(self._client, path=str(self.path), limit=MAX_LINE)
+        gid = -1
+        if self.group:
+            try:
+                gid = grp.getgrnam(self.group).gr_gid
+            except KeyError:
+                raise ValueError(f"daemon.socket_group = {self.group!r}: no such group") from None
+        os.chown(self.path, -1, gid)
+        os.chmod(self.path, 0o660)
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), 2.0)
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+    async def _send(self, writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
+        writer.write(encode(obj))
+        await asyncio.wait_for(writer.drain(), self.stall_s)
+
+    async def _lines(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> AsyncIterator[bytes]:
+        """Request lines; a line over MAX_LINE bytes is answered with an error and skipped."""
+        buf = b""
+        discarding = False
+        while True:
+            chunk = await reader.read(4096)
+            if not chunk:
+                return
+            buf += chunk
+            while True:
+                i = buf.find(b"\n")
+                if i < 0:
+                    if len(buf) > MAX_LINE:
+                        if not discarding:
+                            await self._send(writer, {"error": f"request longer than {MAX_LINE} bytes"})
+                        discarding, buf = True, b""
+                    break
+                line, buf = buf[:i], buf[i + 1 :]
+                if discarding:  # the end of an over-long line
+                    discarding = False
+                    continue
+                if len(line) > MAX_LINE:
+                    await self._send(writer, {"error": f"request longer than {MAX_LINE} bytes"})
+                    continue
+                yield line
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.clients += 1
+        try:
+            async for line in self._lines(reader, writer):
+                if not line.strip():
+                    continue
+                try:
+                    cmd, req = parse_request(line)
+                except ValueError as e:
+                    await self._send(writer, {"error": str(e)})
+                    continue
+                if cmd == "status":
+                    await self._send(writer, self.snapshot())
+                elif cmd == "watch":
+                    period = 1.0 / float(req.get("rate_hz", 2.0))
+                    while True:
+                        await self._send(writer, self.snapshot())
+                        await asyncio.sleep(period)
+                else:
+                    await self._send(writer, await self.control(cmd, req))
+        except (TimeoutError, ConnectionError, BrokenPipeError):
+            pass  # a slow or vanished client: drop it
+        except asyncio.CancelledError:
+            raise
+        except Exception:  # never let one client take the daemon down
+            log.exception("status client failed")
+        finally:
+            self.clients -= 1
+            writer.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(writer.wait_closed(), 1.0)
+
+
+async def request(path: str, obj: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """One request, one answer (for touchdownctl and tests)."""
+    reader, writer = await asyncio.wait_for(asyncio.open_unix_connection(path), timeout_s)
+    try:
+        writer.write(encode(obj))
+        await writer.drain()
+        line = await asyncio.wait_for(reader.readline(), timeout_s)
+        if not line:
+            raise ConnectionError("daemon closed the connection")
+        return dict(json.loads(line))
+    finally:
+        writer.close()

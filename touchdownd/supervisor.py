@@ -1,0 +1,260 @@
+"""The safety supervisor: who may command the vehicle, and when to stop.
+
+A pure state machine, like the policy: ``supervise(state, health, now,
+limits, request)`` -> (state, Decision). The daemon calls it on every control
+tick *before* the policy, and does what the decision says:
+
+* ``Action.STOP``: send nothing (and release the gimbal once on the way
+  out). Used when touchdownd does not own the vehicle: before an engage, and
+  the instant the pilot changes the flight mode.
+* ``Action.POLICY``: send the policy's command.
+* ``Action.ZERO``: send zero velocity and zero yaw rate (hold still).
+* ``Decision.set_mode``: ask the autopilot for this flight mode, once.
+
+Ownership is explicit: touchdownd commands only after an engage, and only
+while the autopilot stays in a mode touchdownd itself asked for (the
+hand-over mode, e.g. GUIDED, and after commit the autopilot's LAND). Any
+other mode seen with fresh telemetry is the pilot's: stop at once, report
+"aborted: pilot", never switch modes afterwards (no BRAKE, no LOITER).
+
+Faults while engaged (stale telemetry, a dead worker, no camera frames, a
+limit crossed, an operator abort) -> ``HOLDING``: zero velocity for
+``hold_s``, then the configured fallback mode once, then done.
+
+Units: s, m, percent. Positions are the autopilot's local north/east (m),
+used only for the distance limit, never by the policy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from enum import Enum
+
+
+class Engagement(Enum):
+    IDLE = "idle"  # not ours: send nothing
+    ENGAGING = "engaging"  # asked for the hand-over mode, waiting to see it
+    ENGAGED = "engaged"  # ours: the policy flies
+    HOLDING = "holding"  # fault: zero velocity, then the fallback
+
+
+class Action(Enum):
+    STOP = "stop"
+    POLICY = "policy"
+    ZERO = "zero"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Engagement limits and timers (from config ``safety``)."""
+
+    telemetry_timeout_s: float = 1.0
+    camera_timeout_s: float = 2.0
+    engage_timeout_s: float = 5.0
+    hold_s: float = 2.0
+    max_distance_m: float = 200.0
+    min_altitude_m: float = -1.0  # relative to home; below this -> fault (not while committing)
+    max_altitude_m: float = 150.0
+    max_duration_s: float = 900.0
+    min_battery_pct: float = 20.0
+    handover_mode: str = "GUIDED"
+    land_mode: str = "LAND"
+    fallback_mode: str = "LOITER"  # or RTL, LAND; "" = none (stay in the hand-over mode, stopped)
+
+
+@dataclass(frozen=True)
+class Health:
+    """What the supervisor knows at ``t`` (s, daemon monotonic clock).
+
+    ``telemetry_t``: arrival time of the newest vehicle telemetry (-inf: none
+    yet). ``camera_frame_t``: of the newest frame. NaN fields: not reported.
+    """
+
+    t: float
+    telemetry_t: float = -math.inf
+    flight_mode: str = ""
+    armed: bool = False
+    in_air: bool = False
+    north_m: float = math.nan
+    east_m: float = math.nan
+    altitude_m: float = math.nan
+    battery_pct: float = math.nan
+    worker_alive: bool = True
+    camera_frame_t: float = -math.inf
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    engagement: Engagement = Engagement.IDLE
+    since: float = 0.0
+    engaged_t: float = math.nan
+    origin_ne: tuple[float, float] = (math.nan, math.nan)
+    modes: tuple[str, ...] = ()  # modes touchdownd asked for and owns
+    reason: str = ""
+    fallback_sent: bool = False
+    committed: bool = False
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: Action
+    set_mode: str | None = None
+    release_gimbal: bool = False
+    events: tuple[str, ...] = ()  # human-readable, for STATUSTEXT and the log
+    # answer to this tick's request: (accepted, reason); None = no request
+    answer: tuple[bool, str] | None = None
+    engaged_now: bool = False  # the policy should start from its initial state
+
+
+@dataclass(frozen=True)
+class Request:
+    """An operator request: ``kind`` engage or abort."""
+
+    kind: str
+    source: str = "socket"
+
+
+def engage_refusal(health: Health, limits: Limits) -> str | None:
+    """Why an engage must be refused now (None: it may go ahead)."""
+    if health.t - health.telemetry_t > limits.telemetry_timeout_s:
+        return "no fresh telemetry"
+    if not health.armed:
+        return "vehicle not armed (touchdownd never arms)"
+    if not health.in_air:
+        return "vehicle not in the air (touchdownd never takes off)"
+    if not health.worker_alive:
+        return "detection worker not running"
+    if health.t - health.camera_frame_t > limits.camera_timeout_s:
+        return "no camera frames"
+    if math.isfinite(health.battery_pct) and health.battery_pct < limits.min_battery_pct:
+        return f"battery {health.battery_pct:.0f}% below {limits.min_battery_pct:.0f}%"
+    return None
+
+
+def _fault(state: SupervisorState, health: Health, now: float, limits: Limits) -> str | None:
+    if now - health.telemetry_t > limits.telemetry_timeout_s:
+        return f"stale telemetry ({now - health.telemetry_t:.1f} s)"
+    if not health.worker_alive:
+        return "detection worker died"
+    if now - health.camera_frame_t > limits.camera_timeout_s:
+        return f"camera lost ({now - health.camera_frame_t:.1f} s without frames)"
+    if now - state.engaged_t > limits.max_duration_s:
+        return f"engaged longer than {limits.max_duration_s:g} s"
+    on, oe = state.origin_ne
+    if math.isfinite(on) and math.isfinite(health.north_m):
+        d = math.hypot(health.north_m - on, health.east_m - oe)
+        if d > limits.max_distance_m:
+            return f"{d:.0f} m from the engage point (limit {limits.max_distance_m:g} m)"
+    if math.isfinite(health.altitude_m):
+        if health.altitude_m > limits.max_altitude_m:
+            return f"altitude {health.altitude_m:.1f} m above {limits.max_altitude_m:g} m"
+        if health.altitude_m < limits.min_altitude_m and not state.committed:
+            return f"altitude {health.altitude_m:.1f} m below {limits.min_altitude_m:g} m"
+    if math.isfinite(health.battery_pct) and health.battery_pct < limits.min_battery_pct:
+        return f"battery {health.battery_pct:.0f}% below {limits.min_battery_pct:.0f}%"
+    return None
+
+
+def supervise(
+    state: SupervisorState,
+    health: Health,
+    now: float,
+    limits: Limits,
+    request: Request | None = None,
+) -> tuple[SupervisorState, Decision]:
+    """One supervisor tick (call it before the policy, every control period)."""
+    e = state.engagement
+    fresh = now - health.telemetry_t <= limits.telemetry_timeout_s
+    kind = request.kind if request is not None else None
+    if kind not in (None, "engage", "abort"):
+        return state, Decision(Action.STOP if e is Engagement.IDLE else Action.ZERO, answer=(False, "unknown request"))
+
+    if e is Engagement.IDLE:
+        if kind == "abort":
+            return state, Decision(Action.STOP, answer=(False, "not engaged"))
+        if kind == "engage":
+            why = engage_refusal(health, limits)
+            if why is not None:
+                return state, Decision(Action.STOP, answer=(False, why), events=(f"engage refused: {why}",))
+            new = SupervisorState(
+                engagement=Engagement.ENGAGING,
+                since=now,
+                engaged_t=now,
+                origin_ne=(health.north_m, health.east_m),
+                modes=(limits.handover_mode,),
+            )
+            if health.flight_mode == limits.handover_mode:
+                new = replace(new, engagement=Engagement.ENGAGED)
+                return new, Decision(Action.POLICY, answer=(True, "engaged"), events=("engaged",), engaged_now=True)
+            return new, Decision(
+                Action.STOP,
+                set_mode=limits.handover_mode,
+                answer=(True, f"switching to {limits.handover_mode}"),
+                events=(f"engaging: asking for {limits.handover_mode}",),
+            )
+        return state, Decision(Action.STOP)
+
+    # from here on touchdownd owns (or is taking) the vehicle
+    if fresh and health.flight_mode and health.flight_mode not in state.modes and e is not Engagement.ENGAGING:
+        return _idle(now, "aborted: pilot"), Decision(
+            Action.STOP, release_gimbal=True, events=(f"aborted: pilot (mode {health.flight_mode})",)
+        )
+
+    if e is Engagement.ENGAGING:
+        if kind == "abort":
+            return _idle(now, "aborted: operator"), Decision(
+                Action.STOP, answer=(True, "aborted"), events=("aborted: operator (while engaging)",)
+            )
+        if fresh and health.flight_mode == limits.handover_mode:
+            new = replace(state, engagement=Engagement.ENGAGED, since=now, engaged_t=now)
+            return new, Decision(Action.POLICY, events=("engaged",), engaged_now=True)
+        if now - state.since > limits.engage_timeout_s:
+            why = f"engage failed: still in {health.flight_mode or 'unknown mode'} after {limits.engage_timeout_s:g} s"
+            return _idle(now, why), Decision(Action.STOP, events=(why,))
+        return state, Decision(Action.STOP, answer=(True, "engaging") if kind == "engage" else None)
+
+    if e is Engagement.ENGAGED:
+        if kind == "engage":
+            return state, Decision(Action.POLICY, answer=(True, "already engaged"))
+        if kind == "abort":
+            return _hold(state, now, "aborted: operator"), Decision(
+                Action.ZERO, answer=(True, "aborted"), events=("aborted: operator",)
+            )
+        if state.committed and fresh and (not health.armed or not health.in_air):
+            return _idle(now, "landed"), Decision(Action.STOP, release_gimbal=True, events=("landed",))
+        why = _fault(state, health, now, limits)
+        if why is not None:
+            return _hold(state, now, why), Decision(Action.ZERO, events=(f"fault: {why}; holding",))
+        return state, Decision(Action.POLICY)
+
+    # HOLDING: zero velocity for hold_s, then the fallback mode once
+    if kind == "engage":
+        return state, Decision(Action.ZERO, answer=(False, f"holding after: {state.reason}"))
+    if kind == "abort":
+        ans: tuple[bool, str] | None = (True, "already stopping")
+    else:
+        ans = None
+    if now - state.since < limits.hold_s:
+        return state, Decision(Action.ZERO, answer=ans)
+    if not state.fallback_sent and limits.fallback_mode:
+        new = replace(state, fallback_sent=True, modes=(*state.modes, limits.fallback_mode))
+        return new, Decision(
+            Action.ZERO, set_mode=limits.fallback_mode, answer=ans, events=(f"fallback: {limits.fallback_mode}",)
+        )
+    return _idle(now, state.reason), Decision(Action.STOP, release_gimbal=True, answer=ans, events=("released",))
+
+
+def mark_committed(state: SupervisorState, limits: Limits) -> SupervisorState:
+    """Call before sending the autopilot's LAND at commit: that mode is then ours too."""
+    if state.committed or state.engagement is not Engagement.ENGAGED:
+        return state
+    return replace(state, committed=True, modes=(*state.modes, limits.land_mode))
+
+
+def _idle(now: float, reason: str) -> SupervisorState:
+    return SupervisorState(engagement=Engagement.IDLE, since=now, reason=reason)
+
+
+def _hold(state: SupervisorState, now: float, reason: str) -> SupervisorState:
+    return replace(state, engagement=Engagement.HOLDING, since=now, reason=reason)

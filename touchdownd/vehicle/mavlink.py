@@ -1,0 +1,310 @@
+"""Pure MAVLink encodings of the core's records: what goes on the wire.
+
+No I/O here: each function turns a ``Command`` (or a request) into the field
+dictionary of one MAVLink message, named as in common.xml, so the MAVSDK
+adapter sends exactly this (through ``MavlinkDirect``) and the contract tests
+check exactly this against a scripted peer.
+
+Frames and signs
+----------------
+* Velocity: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED (8): x
+  forward, y right, z **down** (ArduPilot and PX4 rotate x/y by the heading
+  only and keep z earth-down, which is the core's heading frame). So
+  vx = forward, vy = right, vz = -up (m/s). The yaw rate is in rad/s,
+  positive clockwise seen from above (NED), the core's sign.
+* Gimbal: GIMBAL_MANAGER_SET_PITCHYAW (protocol v2), pitch/yaw in rad and
+  rad/s, pitch negative down, yaw relative to the vehicle's nose (flags 0:
+  "follow"), NaN for unused fields. ArduPilot takes either both angles or
+  both rates, not one of each, so a mixed command is sent as rates, the angle
+  axis closed on the reported attitude (``gimbal_rates``).
+* DO_MOUNT_CONTROL fallback (mounts without the v2 protocol): angles in deg,
+  MAV_MOUNT_MODE_MAVLINK_TARGETING; rates are integrated over one control
+  period onto the reported attitude.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from touchdownd.records import Command, GimbalControl, GimbalSetpoint
+
+# common.xml ids and enums (kept here so tests and adapter agree on one source)
+MAV_FRAME_BODY_NED = 8
+# ignore x, y, z (1|2|4), ax, ay, az (64|128|256) and yaw (1024): velocity + yaw rate
+VELOCITY_YAWRATE_TYPE_MASK = 0x5C7
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_DO_MOUNT_CONTROL = 205
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_USER_1 = 31010
+MAV_CMD_SET_CAMERA_ZOOM = 531
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+ZOOM_TYPE_RANGE = 2
+MAV_MOUNT_MODE_MAVLINK_TARGETING = 2
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+MAV_RESULT_IN_PROGRESS = 5
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+STATUSTEXT_MAX = 50  # STATUSTEXT.text length; longer texts are split by the sender
+
+# ArduPilot Copter HEARTBEAT.custom_mode
+ARDUPILOT_COPTER_MODES: dict[int, str] = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+    28: "TURTLE",
+}
+ARDUPILOT_MODE_IDS = {v: k for k, v in ARDUPILOT_COPTER_MODES.items()}
+
+# PX4 custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)
+PX4_MODES: dict[tuple[int, int], str] = {
+    (1, 0): "MANUAL",
+    (2, 0): "ALTCTL",
+    (3, 0): "POSCTL",
+    (4, 2): "TAKEOFF",
+    (4, 3): "HOLD",  # auto loiter
+    (4, 4): "MISSION",
+    (4, 5): "RTL",
+    (4, 6): "LAND",
+    (6, 0): "OFFBOARD",
+    (7, 0): "STABILIZED",
+}
+PX4_MODE_IDS = {v: k for k, v in PX4_MODES.items()}
+
+
+class UnknownMode(ValueError):
+    """A flight-mode name this autopilot does not have."""
+
+
+def mode_name(autopilot: int, custom_mode: int) -> str:
+    """HEARTBEAT.custom_mode of ``autopilot`` (MAV_AUTOPILOT) -> mode name."""
+    if autopilot == MAV_AUTOPILOT_PX4:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return PX4_MODES.get((main, sub), PX4_MODES.get((main, 0), f"PX4_{main}_{sub}"))
+    return ARDUPILOT_COPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
+
+
+def set_mode(autopilot: int, mode: str, armed: bool, target_system: int, target_component: int = 1) -> dict[str, Any]:
+    """COMMAND_LONG MAV_CMD_DO_SET_MODE for ``mode`` (a name of ``mode_name``)."""
+    if autopilot == MAV_AUTOPILOT_PX4:
+        if mode not in PX4_MODE_IDS:
+            raise UnknownMode(f"PX4 has no mode {mode!r}; expected one of {', '.join(PX4_MODE_IDS)}")
+        main, sub = PX4_MODE_IDS[mode]
+        p2, p3 = float(main), float(sub)
+    else:
+        if mode not in ARDUPILOT_MODE_IDS:
+            raise UnknownMode(f"ArduPilot Copter has no mode {mode!r}")
+        p2, p3 = float(ARDUPILOT_MODE_IDS[mode]), 0.0
+    flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return command_long(target_system, target_component, MAV_CMD_DO_SET_MODE, float(flags), p2, p3)
+
+
+def command_long(target_system: int, target_component: int, command: int, *params: float) -> dict[str, Any]:
+    """COMMAND_LONG fields; missing params are 0."""
+    p = [*params, *([0.0] * (7 - len(params)))]
+    out: dict[str, Any] = {
+        "target_system": target_system,
+        "target_component": target_component,
+        "command": command,
+        "confirmation": 0,
+    }
+    out.update({f"param{i + 1}": float(v) for i, v in enumerate(p)})
+    return out
+
+
+def velocity_setpoint(cmd: Command, target_system: int, time_boot_ms: int = 0) -> dict[str, Any]:
+    """SET_POSITION_TARGET_LOCAL_NED: body velocity (m/s) + yaw rate (rad/s)."""
+    return velocity_fields(cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s, target_system, time_boot_ms)
+
+
+def velocity_fields(
+    forward_m_s: float,
+    right_m_s: float,
+    up_m_s: float,
+    yaw_rate_deg_s: float,
+    target_system: int,
+    time_boot_ms: int = 0,
+) -> dict[str, Any]:
+    """SET_POSITION_TARGET_LOCAL_NED fields for one velocity + yaw-rate setpoint."""
+    for name, v in (("forward", forward_m_s), ("right", right_m_s), ("up", up_m_s), ("yaw rate", yaw_rate_deg_s)):
+        if not math.isfinite(v):
+            raise ValueError(f"velocity setpoint {name} = {v!r}: expected a finite number")
+    return {
+        "time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF,
+        "target_system": target_system,
+        "target_component": 1,
+        "coordinate_frame": MAV_FRAME_BODY_NED,
+        "type_mask": VELOCITY_YAWRATE_TYPE_MASK,
+        "x": 0.0,
+        "y": 0.0,
+        "z": 0.0,
+        "vx": float(forward_m_s),
+        "vy": float(right_m_s),
+        "vz": float(-up_m_s),
+        "afx": 0.0,
+        "afy": 0.0,
+        "afz": 0.0,
+        "yaw": 0.0,
+        "yaw_rate": math.radians(yaw_rate_deg_s),
+    }
+
+
+@dataclass(frozen=True)
+class GimbalTarget:
+    """One gimbal request in a single control form (what ArduPilot accepts).
+
+    ``angles`` True: (pitch_deg, yaw_deg) are angles; else rates in deg/s.
+    Pitch negative down, yaw clockwise from the nose.
+    """
+
+    angles: bool
+    pitch: float
+    yaw: float
+
+
+def gimbal_target(
+    pan: GimbalSetpoint | None,
+    tilt: GimbalSetpoint | None,
+    current_pan_deg: float,
+    current_tilt_deg: float,
+    angle_gain_per_s: float = 4.0,
+    max_rate_deg_s: float = 60.0,
+) -> GimbalTarget | None:
+    """Merge the two axes of a Command into one form (None: leave the gimbal).
+
+    Both angles -> angles; both rates -> rates. A mixed pair becomes rates,
+    with the angle axis steered by ``angle_gain_per_s`` x its error from the
+    reported attitude. An axis left None holds: angle = current, rate = 0.
+    """
+    if pan is None and tilt is None:
+        return None
+    kinds = {sp.control for sp in (pan, tilt) if sp is not None}
+    if kinds == {GimbalControl.ANGLE}:
+        return GimbalTarget(
+            True,
+            tilt.value if tilt is not None else current_tilt_deg,
+            pan.value if pan is not None else current_pan_deg,
+        )
+
+    def rate(sp: GimbalSetpoint | None, current: float) -> float:
+        if sp is None:
+            return 0.0
+        if sp.control is GimbalControl.RATE:
+            return sp.value
+        r = angle_gain_per_s * (sp.value - current)
+        return max(-max_rate_deg_s, min(max_rate_deg_s, r))
+
+    return GimbalTarget(False, rate(tilt, current_tilt_deg), rate(pan, current_pan_deg))
+
+
+def gimbal_manager_pitchyaw(target: GimbalTarget, target_system: int, target_component: int = 1) -> dict[str, Any]:
+    """GIMBAL_MANAGER_SET_PITCHYAW fields (rad, rad/s; NaN = unused)."""
+    nan = float("nan")
+    if target.angles:
+        pitch, yaw, pr, yr = math.radians(target.pitch), math.radians(target.yaw), nan, nan
+    else:
+        pitch, yaw, pr, yr = nan, nan, math.radians(target.pitch), math.radians(target.yaw)
+    return {
+        "target_system": target_system,
+        "target_component": target_component,
+        "flags": 0,  # yaw relative to the vehicle (follow), no lock
+        "gimbal_device_id": 0,  # primary gimbal
+        "pitch": pitch,
+        "yaw": yaw,
+        "pitch_rate": pr,
+        "yaw_rate": yr,
+    }
+
+
+def mount_control(
+    target: GimbalTarget,
+    current_pan_deg: float,
+    current_tilt_deg: float,
+    period_s: float,
+    target_system: int,
+    target_component: int = 1,
+) -> dict[str, Any]:
+    """MAV_CMD_DO_MOUNT_CONTROL (angles only, deg): rates integrated over ``period_s``."""
+    if target.angles:
+        pitch, yaw = target.pitch, target.yaw
+    else:
+        pitch, yaw = current_tilt_deg + target.pitch * period_s, current_pan_deg + target.yaw * period_s
+    return command_long(
+        target_system,
+        target_component,
+        MAV_CMD_DO_MOUNT_CONTROL,
+        pitch,
+        0.0,
+        yaw,
+        0.0,
+        0.0,
+        0.0,
+        float(MAV_MOUNT_MODE_MAVLINK_TARGETING),
+    )
+
+
+def zoom_percent(zoom: float, zoom_min: float, zoom_max: float) -> float:
+    """Zoom factor -> MAV_CMD_SET_CAMERA_ZOOM range percent, linear in the factor.
+
+    The protocol leaves the mapping to the camera; linear is what servo/PWM
+    and most MAVLink camera managers implement (configurable per camera later
+    if a camera needs it).
+    """
+    if zoom_max <= zoom_min:
+        return 0.0
+    z = min(max(zoom, zoom_min), zoom_max)
+    return 100.0 * (z - zoom_min) / (zoom_max - zoom_min)
+
+
+def camera_zoom(zoom: float, zoom_min: float, zoom_max: float, target_system: int, target_component: int = 1) -> dict:
+    """COMMAND_LONG MAV_CMD_SET_CAMERA_ZOOM, ZOOM_TYPE_RANGE."""
+    pct = zoom_percent(zoom, zoom_min, zoom_max)
+    return command_long(target_system, target_component, MAV_CMD_SET_CAMERA_ZOOM, float(ZOOM_TYPE_RANGE), pct)
+
+
+def command_ack(command: int, result: int, target_system: int, target_component: int, reason: int = 0) -> dict:
+    """COMMAND_ACK fields (``result_param2`` carries our numeric reason code)."""
+    return {
+        "command": command,
+        "result": result,
+        "progress": 0 if result != MAV_RESULT_IN_PROGRESS else 255,
+        "result_param2": reason,
+        "target_system": target_system,
+        "target_component": target_component,
+    }
+
+
+def split_statustext(text: str) -> list[str]:
+    """STATUSTEXT carries 50 characters: longer texts go as several messages."""
+    text = text.encode("ascii", "replace").decode("ascii")
+    return [text[i : i + STATUSTEXT_MAX] for i in range(0, max(len(text), 1), STATUSTEXT_MAX)]

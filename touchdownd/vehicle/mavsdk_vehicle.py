@@ -1,0 +1,312 @@
+"""ArduPilot / PX4 through MAVSDK 4 (the native binding, ``mavsdk.asyncio``).
+
+Why MavlinkDirect rather than MAVSDK's Offboard, Action and Gimbal plugins
+(all checked in ../shared/MAVLINK-NOTES.md):
+
+* Offboard re-sends the last velocity setpoint every 50 ms on its own, so a
+  stale command would keep flying the vehicle as long as the process lives;
+  and ``offboard.stop()``/``action.hold()`` switch ArduPilot to BRAKE, which
+  would override a mode the pilot just chose. Here every setpoint is one
+  SET_POSITION_TARGET_LOCAL_NED that the daemon sends on its own tick, and
+  nothing is sent once the supervisor says stop.
+* MAVSDK's flight-mode enum folds BRAKE, GUIDED_NOGPS, SMART_RTL... into
+  UNKNOWN; the supervisor needs the exact mode, so HEARTBEAT.custom_mode is
+  read from the autopilot (component 1).
+* The gimbal plugin waits ~5 s for GIMBAL_DEVICE_INFORMATION, which
+  ArduPilot never sends; GIMBAL_MANAGER_SET_PITCHYAW to device 0 works at once.
+
+So MAVSDK does the link (every URL kind, heartbeats as component 191, the
+server component that receives commands addressed to us) and raw messages
+go through its MavlinkDirect plugins; pymavlink is not needed on the link.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections.abc import AsyncIterator
+from dataclasses import replace
+from typing import Any
+
+from touchdownd.vehicle import mavlink as mv
+from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
+
+log = logging.getLogger(__name__)
+
+# messages we read, and the rate (Hz) we ask the autopilot for
+STREAMS: dict[str, tuple[int, float]] = {
+    "HEARTBEAT": (0, 5.0),  # pilot mode changes within 0.2 s (default 1 Hz)
+    "ATTITUDE": (30, 20.0),
+    "GLOBAL_POSITION_INT": (33, 5.0),
+    "LOCAL_POSITION_NED": (32, 5.0),
+    "EXTENDED_SYS_STATE": (245, 2.0),
+    "SYS_STATUS": (1, 1.0),
+    "GIMBAL_DEVICE_ATTITUDE_STATUS": (285, 20.0),
+    "MOUNT_ORIENTATION": (265, 0.0),  # read when present; not requested
+    "CAMERA_SETTINGS": (260, 0.0),
+}
+GIMBAL_DEVICE_FLAGS_YAW_LOCK = 16
+GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME = 32
+GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME = 64
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_STATE_ACTIVE = 4
+
+
+def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in deg from a Hamilton quaternion (FRD/NED, MAVLink)."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
+
+
+def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tuple[float, float] | None:
+    """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None."""
+    q = fields.get("q")
+    if not isinstance(q, list) or len(q) != 4 or not all(isinstance(v, (int, float)) for v in q):
+        return None
+    if not all(math.isfinite(v) for v in q):
+        return None
+    _, pitch, yaw = quaternion_to_euler_deg(*q)
+    flags = int(fields.get("flags", 0))
+    earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) or (
+        not flags & (GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME | GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
+        and bool(flags & GIMBAL_DEVICE_FLAGS_YAW_LOCK)
+    )
+    if earth:
+        if not math.isfinite(heading_deg):
+            return None
+        yaw -= heading_deg
+    return mv_wrap(yaw), pitch
+
+
+def _json(fields: dict[str, Any]) -> str:
+    """MAVSDK's JSON parser rejects NaN; null goes on the wire as NaN (checked)."""
+    return json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in fields.items()})
+
+
+def mv_wrap(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+class MavsdkVehicle:
+    """The ``Vehicle`` port over one MAVSDK connection.
+
+    ``zoom_range``: the camera's (min, max) zoom factor for the percent
+    mapping of MAV_CMD_SET_CAMERA_ZOOM; None = no zoom control.
+    ``gimbal_protocol``: "v2" (GIMBAL_MANAGER_SET_PITCHYAW) or "mount"
+    (MAV_CMD_DO_MOUNT_CONTROL, angles only).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        component_id: int = mv.MAV_COMP_ID_ONBOARD_COMPUTER,
+        gimbal_protocol: str = "v2",
+        zoom_range: tuple[float, float] | None = None,
+        control_period_s: float = 0.05,
+        clock: Any = time.monotonic,
+    ) -> None:
+        self.url = check_connection_url(url)
+        self.component_id = component_id
+        self.gimbal_protocol = gimbal_protocol
+        self.zoom_range = zoom_range
+        self.period_s = control_period_s
+        self._clock = clock
+        self._state = VehicleState()
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._direct: Any = None
+        self._server: Any = None
+        self._srv_msg_cls: Any = None
+        self._msg_cls: Any = None
+        self._target_system = 1
+        self._autopilot_id = mv.MAV_AUTOPILOT_ARDUPILOTMEGA
+        self._tasks: list[asyncio.Task[None]] = []
+        self._cmd_queue: asyncio.Queue[IncomingCommand] = asyncio.Queue(maxsize=32)
+        self._boot = clock()
+        self.sent_count = 0
+        self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
+
+    # ---------------------------------------------------------------- link
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        """Open the link, wait for the autopilot, start the subscriptions."""
+        from mavsdk import ComponentType, Configuration
+        from mavsdk.asyncio import Mavsdk
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.mavlink_direct_server import MavlinkDirectServerAsync
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+        from mavsdk.plugins.mavlink_direct_server import MavlinkMessage as ServerMessage
+
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        cfg.component_id = self.component_id
+        self._mavsdk = Mavsdk(cfg)
+        await self._mavsdk.add_any_connection(self.url)
+        system = await self._mavsdk.first_autopilot(timeout_s)
+        if system is None:
+            raise ConnectionError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
+        self._system = system
+        self._target_system = await system.get_system_id()
+        self._direct = MavlinkDirectAsync(system)
+        self._msg_cls = MavlinkMessage
+        server = await self._mavsdk.server_component()
+        self._server = MavlinkDirectServerAsync(server)
+        self._srv_msg_cls = ServerMessage
+        for name in STREAMS:
+            self._tasks.append(asyncio.create_task(self._subscribe(name), name=f"mavlink-{name}"))
+        for cmd in (mv.MAV_CMD_NAV_LAND, mv.MAV_CMD_USER_1):
+            self._tasks.append(asyncio.create_task(self._listen(cmd), name=f"command-{cmd}"))
+        await self._request_streams()
+
+    async def _request_streams(self) -> None:
+        for msg_id, hz in STREAMS.values():
+            if hz > 0:
+                f = mv.command_long(self._target_system, 1, mv.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
+                await self._send("COMMAND_LONG", f)
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            with contextlib.suppress(Exception):
+                await self._mavsdk.destroy()
+            self._mavsdk = None
+
+    def state(self) -> VehicleState:
+        return self._state
+
+    # ---------------------------------------------------------------- receiving
+    async def _subscribe(self, name: str) -> None:
+        """Parse one message type into the state; a malformed message is logged and skipped."""
+        async with contextlib.aclosing(self._direct.subscribe_message(name)) as stream:
+            async for msg in stream:
+                try:
+                    if msg.system_id != self._target_system:
+                        continue
+                    fields = json.loads(msg.fields_json)
+                    self._apply(name, msg.component_id, fields, self._clock())
+                except (ValueError, TypeError, KeyError) as e:
+                    log.warning("ignoring malformed %s: %s", name, e)
+
+    def _apply(self, name: str, component: int, f: dict[str, Any], now: float) -> None:
+        s = self._state
+        if name == "HEARTBEAT":
+            if component != 1 or int(f["type"]) in (6, 18, 26, 27, 30):  # GCS, companion, gimbal, camera...
+                return
+            ap = int(f["autopilot"])
+            self._autopilot_id = ap
+            mode = mv.mode_name(ap, int(f["custom_mode"]))
+            armed = bool(int(f["base_mode"]) & mv.MAV_MODE_FLAG_SAFETY_ARMED)
+            s = replace(
+                s,
+                heartbeat_t=now,
+                flight_mode=mode,
+                armed=armed,
+                autopilot="px4" if ap == mv.MAV_AUTOPILOT_PX4 else "ardupilot",
+            )
+            if not self._landed_known:
+                s = replace(s, in_air=armed and int(f["system_status"]) == MAV_STATE_ACTIVE)
+        elif name == "ATTITUDE":
+            yaw = math.degrees(float(f["yaw"])) % 360.0
+            s = replace(s, t=now, heading_deg=yaw, yaw_rate_deg_s=math.degrees(float(f["yawspeed"])))
+        elif name == "GLOBAL_POSITION_INT":
+            s = replace(s, altitude_m=float(f["relative_alt"]) / 1000.0)
+        elif name == "LOCAL_POSITION_NED":
+            s = replace(s, north_m=float(f["x"]), east_m=float(f["y"]))
+        elif name == "EXTENDED_SYS_STATE":
+            self._landed_known = True
+            s = replace(s, in_air=int(f["landed_state"]) not in (0, MAV_LANDED_STATE_ON_GROUND))
+        elif name == "SYS_STATUS":
+            b = int(f["battery_remaining"])
+            s = replace(s, battery_pct=float(b) if b >= 0 else math.nan)
+        elif name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            g = gimbal_from_device_status(f, s.heading_deg)
+            if g is not None:
+                s = replace(s, gimbal_t=now, gimbal_pan_deg=g[0], gimbal_tilt_deg=g[1])
+        elif name == "MOUNT_ORIENTATION":
+            s = replace(s, gimbal_t=now, gimbal_pan_deg=mv_wrap(float(f["yaw"])), gimbal_tilt_deg=float(f["pitch"]))
+        elif name == "CAMERA_SETTINGS":
+            lvl = float(f.get("zoomLevel", math.nan))
+            if self.zoom_range is not None and math.isfinite(lvl) and 0.0 <= lvl <= 100.0:
+                lo, hi = self.zoom_range
+                s = replace(s, zoom_t=now, zoom=lo + (hi - lo) * lvl / 100.0)
+        self._state = s
+
+    async def _listen(self, command: int) -> None:
+        async with contextlib.aclosing(self._server.subscribe_command(command)) as stream:
+            async for msg in stream:
+                try:
+                    f = json.loads(msg.fields_json)
+                    params = tuple(float(f.get(f"param{i}", 0.0)) for i in range(1, 8))
+                except (ValueError, TypeError) as e:
+                    log.warning("ignoring malformed command %s: %s", command, e)
+                    continue
+                ic = IncomingCommand(command, params, msg.system_id, msg.component_id)
+                try:
+                    self._cmd_queue.put_nowait(ic)
+                except asyncio.QueueFull:
+                    log.warning("command queue full: dropping command %d from %d", command, msg.system_id)
+
+    async def commands(self) -> AsyncIterator[IncomingCommand]:
+        while True:
+            yield await self._cmd_queue.get()
+
+    # ---------------------------------------------------------------- sending
+    async def _send(self, name: str, fields: dict[str, Any]) -> None:
+        msg = self._msg_cls(name, 0, 0, self._target_system, 1, _json(fields))
+        await self._direct.send_message(msg)
+
+    async def _send_server(self, name: str, fields: dict[str, Any], ts: int, tc: int) -> None:
+        msg = self._srv_msg_cls(name, 0, 0, ts, tc, _json(fields))
+        await self._server.send_message(msg)
+
+    def _ms(self) -> int:
+        return int((self._clock() - self._boot) * 1000.0)
+
+    async def send_velocity(self, forward_m_s: float, right_m_s: float, up_m_s: float, yaw_rate_deg_s: float) -> None:
+        f = mv.velocity_fields(forward_m_s, right_m_s, up_m_s, yaw_rate_deg_s, self._target_system, self._ms())
+        await self._send("SET_POSITION_TARGET_LOCAL_NED", f)
+        self.sent_count += 1
+
+    async def send_gimbal(self, target: mv.GimbalTarget) -> None:
+        s = self._state
+        if self.gimbal_protocol == "mount":
+            pan = s.gimbal_pan_deg if math.isfinite(s.gimbal_pan_deg) else 0.0
+            tilt = s.gimbal_tilt_deg if math.isfinite(s.gimbal_tilt_deg) else 0.0
+            f = mv.mount_control(target, pan, tilt, self.period_s, self._target_system)
+            await self._send("COMMAND_LONG", f)
+        else:
+            await self._send("GIMBAL_MANAGER_SET_PITCHYAW", mv.gimbal_manager_pitchyaw(target, self._target_system))
+
+    async def send_zoom(self, zoom: float) -> None:
+        if self.zoom_range is None:
+            return
+        lo, hi = self.zoom_range
+        await self._send("COMMAND_LONG", mv.camera_zoom(zoom, lo, hi, self._target_system, 100))
+
+    async def set_mode(self, mode: str) -> None:
+        f = mv.set_mode(self._autopilot_id, mode, self._state.armed, self._target_system)
+        await self._send("COMMAND_LONG", f)
+
+    async def land(self) -> None:
+        await self._send("COMMAND_LONG", mv.command_long(self._target_system, 1, mv.MAV_CMD_NAV_LAND))
+
+    async def release_gimbal(self) -> None:
+        """Give the gimbal back: MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE with -3 (release) for primary control."""
+        await self._send("COMMAND_LONG", mv.command_long(self._target_system, 1, 1001, -3.0, -3.0, -1.0, -1.0))
+
+    async def status_text(self, text: str, severity: int = 6) -> None:
+        for chunk in mv.split_statustext(text):
+            await self._send("STATUSTEXT", {"severity": severity, "text": chunk, "id": 0, "chunk_seq": 0})
+
+    async def ack(self, cmd: IncomingCommand, result: int, reason: int = 0) -> None:
+        f = mv.command_ack(cmd.command, result, cmd.source_system, cmd.source_component, reason)
+        await self._send_server("COMMAND_ACK", f, cmd.source_system, cmd.source_component)

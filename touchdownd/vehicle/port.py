@@ -1,0 +1,118 @@
+"""The vehicle port: the few things the daemon asks of any vehicle.
+
+MAVSDK (ArduPilot/PX4), and later the DJI PSDK shim, implement
+``Vehicle``; the daemon never asks which one it has. Angles in degrees,
+velocities in m/s in the heading frame (forward, right, up), yaw rate in
+deg/s clockwise, times on the daemon's monotonic clock (s).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Newest telemetry, with the arrival time of each part (-inf: never).
+
+    ``t`` is the arrival of the newest attitude, ``heartbeat_t`` of the
+    newest autopilot heartbeat (flight mode, armed); ``gimbal_t`` of
+    the gimbal attitude; ``zoom_t`` of a zoom report (NaN zoom: none).
+    ``north_m``/``east_m``: local position (NED origin), for limits only.
+    ``altitude_m``: above home. ``yaw_rate_deg_s``: body yaw rate.
+    """
+
+    t: float = -math.inf
+    heartbeat_t: float = -math.inf
+    flight_mode: str = ""
+    armed: bool = False
+    in_air: bool = False
+    heading_deg: float = math.nan
+    yaw_rate_deg_s: float = math.nan
+    altitude_m: float = math.nan
+    north_m: float = math.nan
+    east_m: float = math.nan
+    battery_pct: float = math.nan
+    gimbal_t: float = -math.inf
+    gimbal_pan_deg: float = math.nan
+    gimbal_tilt_deg: float = math.nan
+    zoom_t: float = -math.inf
+    zoom: float = math.nan
+    autopilot: str = ""  # "ardupilot", "px4", or "" until the first heartbeat
+
+
+@dataclass(frozen=True)
+class IncomingCommand:
+    """A COMMAND_LONG/INT addressed to touchdownd's component."""
+
+    command: int
+    params: tuple[float, ...]
+    source_system: int
+    source_component: int
+
+
+class Vehicle(Protocol):
+    async def connect(self, timeout_s: float) -> None: ...
+
+    def state(self) -> VehicleState: ...
+
+    async def send_velocity(
+        self, forward_m_s: float, right_m_s: float, up_m_s: float, yaw_rate_deg_s: float
+    ) -> None: ...
+
+    async def send_gimbal(self, target: object) -> None: ...
+
+    async def send_zoom(self, zoom: float) -> None: ...
+
+    async def set_mode(self, mode: str) -> None: ...
+
+    async def land(self) -> None: ...
+
+    async def release_gimbal(self) -> None: ...
+
+    async def status_text(self, text: str, severity: int = 6) -> None: ...
+
+    def commands(self) -> AsyncIterator[IncomingCommand]: ...
+
+    async def ack(self, cmd: IncomingCommand, result: int, reason: int = 0) -> None: ...
+
+    async def close(self) -> None: ...
+
+
+class BadConnectionUrl(ValueError):
+    """A connection URL MAVSDK would not take, with what was expected."""
+
+
+_NET = re.compile(r"^(udp|udpin|udpout|tcp|tcpin|tcpout)://(?P<host>[^:/]*):(?P<port>\d+)$")
+_SERIAL = re.compile(r"^serial://(?P<dev>/[^:]+)(:(?P<baud>\d+))?$")
+
+
+def check_connection_url(url: str) -> str:
+    """Validate ``url`` as MAVSDK takes it; return it, or raise BadConnectionUrl.
+
+    udp://HOST:PORT, udpin://HOST:PORT (listen), udpout://HOST:PORT (send),
+    tcp/tcpin/tcpout://HOST:PORT, serial:///dev/NAME[:BAUD]. A serial device
+    that does not exist is an error here (MAVSDK would fail at once anyway).
+    """
+    m = _NET.match(url)
+    if m:
+        port = int(m.group("port"))
+        if not 1 <= port <= 65535:
+            raise BadConnectionUrl(f"connection {url!r}: port {port} outside 1..65535")
+        if m.group(1) in ("udpout", "tcpout", "tcp") and not m.group("host"):
+            raise BadConnectionUrl(f"connection {url!r}: {m.group(1)}:// needs a host to send to")
+        return url
+    m = _SERIAL.match(url)
+    if m:
+        if not Path(m.group("dev")).exists():
+            raise BadConnectionUrl(f"connection {url!r}: serial device {m.group('dev')} does not exist")
+        return url
+    raise BadConnectionUrl(
+        f"connection {url!r}: expected udpin://HOST:PORT, udpout://HOST:PORT, udp://, tcp://, tcpin://, "
+        "tcpout://HOST:PORT or serial:///dev/NAME:BAUD"
+    )
