@@ -82,3 +82,27 @@ def test_demo_cli_writes_a_complete_run_folder(tmp_path: Path):
     assert (out / "frames.png").stat().st_size > 10_000
     kinds = {r["type"] for r in read_log(out / "flight.jsonl")}
     assert {"meta", "telemetry", "detection", "observation", "command", "mode_change"} <= kinds
+    # replay: the recorded observations through the policy reproduce every command
+    rp = subprocess.run(
+        [sys.executable, "-m", "touchdownd.cli", "replay", str(out / "flight.jsonl")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert rp.returncode == 0, rp.stdout + rp.stderr
+    rs = json.loads(rp.stdout)
+    assert rs["identical"] and rs["commands"] > 1000 and rs["differing"] == 0
+    # ... and a changed gain is reported, command by command
+    cfg2 = tmp_path / "changed.yaml"
+    default = Path(__file__).parents[1] / "config" / "default.yaml"
+    cfg2.write_text(f"include: [{default}]\npolicy: {{approach: {{forward_gain: 1.0}}}}\n")
+    rp = subprocess.run(
+        [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg2), "replay", str(out / "flight.jsonl")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    rs = json.loads(rp.stdout)
+    assert rp.returncode == 1 and not rs["identical"] and rs["differing"] > 0
+    first = rs["first_differences"][0]
+    assert first["mode"] == "approach" and "forward_m_s" in first["differences"]

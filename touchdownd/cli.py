@@ -74,6 +74,14 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from touchdownd.replay import replay
+
+    summary = replay(Path(args.log), load_config(args.config))
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["identical"] else 1
+
+
 def _run(args: argparse.Namespace) -> int:
     """``touchdownd run``: every input is checked before anything talks to the vehicle."""
     import asyncio
@@ -155,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--loop-camera-file", action="store_true", help="replay a video-file camera source in a loop (SITL, tests)"
     )
     r.set_defaults(func=_run)
+    rp = sub.add_parser("replay", help="re-run a flight log's observations through the policy; report differences")
+    rp.add_argument("log")
+    rp.set_defaults(func=_replay)
     pl = sub.add_parser("plot", help="PNG of a flight log's control signals by mode")
     pl.add_argument("log")
     pl.add_argument("--out")

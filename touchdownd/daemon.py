@@ -497,6 +497,16 @@ class Daemon:
         except OSError as e:
             self.errors.append(f"flight recorder: {e}")
             self.log = None
+        if self.log is not None:
+            self.log.write_raw(
+                {
+                    "type": "policy_start",
+                    "t": now,
+                    "source": self.model.name,
+                    "zoom": zoom,
+                    "cameras": [self.model.name],
+                }
+            )
 
     def _end_engagement(self) -> None:
         if self.log is not None:

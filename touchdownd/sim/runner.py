@@ -209,6 +209,8 @@ def run(
         annot = _Annotator(out_dir / "camera.mp4" if video else None)
 
     state = PolicyState.initial(0.0, start.source, start.zoom)
+    if log:
+        log.write_raw({"type": "policy_start", "t": 0.0, "source": start.source, "zoom": start.zoom, "rig": cfg.rig})
     modes = [state.mode.value]
     drops = DropCounter()
     pending: list[tuple[float, Detection | None, Telemetry]] = []
