@@ -431,16 +431,23 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
     path = _write_config(cfg, tmp_path, port, pad_video)
     copter = FakeCopter(port, mode="GUIDED").start()
     gcs = FakeGCS(port)
+    # systemd's side of Type=notify + WatchdogSec: a datagram socket
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify"))
+    notify.settimeout(0.1)
+    env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify"), WATCHDOG_USEC="1000000")
     proc = subprocess.Popen(
         [sys.executable, "-m", "touchdownd.cli", "--config", str(path), "run", "--loop-camera-file"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
+        env=env,
     )
     try:
         gcs.wait_text("ready", 60.0)
         t = gcs.command(NAV_LAND)
         gcs.wait_ack(NAV_LAND, ACCEPTED, 10.0, t)
         copter.wait_for("SET_POSITION_TARGET_LOCAL_NED", None, 5.0, t)
+        time.sleep(1.2)  # a few watchdog periods (0.5 s with WATCHDOG_USEC = 1 s)
         ts = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20.0) == 0
@@ -448,7 +455,13 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
         gcs.wait_text("handed back", 5.0, ts)
         time.sleep(0.3)
         assert not setpoints(copter, c.t + 0.05)
+        notes = []
+        with contextlib.suppress(TimeoutError, OSError):
+            while True:
+                notes.append(notify.recv(256).decode())
+        assert "READY=1" in notes and "STOPPING=1" in notes and notes.count("WATCHDOG=1") >= 2
     finally:
+        notify.close()
         if proc.poll() is None:
             proc.kill()
         out = proc.stdout.read().decode() if proc.stdout else ""

@@ -1,0 +1,42 @@
+"""The shipped unit file: systemd-analyze verify, and the settings the daemon relies on."""
+
+from __future__ import annotations
+
+import configparser
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+UNIT = Path(__file__).parents[1] / "systemd" / "touchdownd.service"
+
+
+def _unit() -> configparser.ConfigParser:
+    p = configparser.ConfigParser(strict=False, interpolation=None)
+    p.optionxform = str  # type: ignore[assignment,method-assign]
+    p.read(UNIT)
+    return p
+
+
+def test_unit_declares_notify_watchdog_restart_user_and_hardening():
+    s = _unit()["Service"]
+    assert s["Type"] == "notify" and s["WatchdogSec"] and s["Restart"] == "on-failure"
+    assert s["User"] == "touchdownd" and "video" in s["SupplementaryGroups"] and "dialout" in s["SupplementaryGroups"]
+    assert s["ProtectSystem"] == "strict" and s["NoNewPrivileges"] == "yes" and s["KillMode"] == "mixed"
+    assert "--config /etc/touchdownd/" in s["ExecStart"] and s["ExecStart"].endswith(" run")
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_analyze_verify_passes(tmp_path):
+    # verify checks that ExecStart exists: point it at this environment's touchdownd
+    exe = Path(sys.executable).parent / "touchdownd"
+    if not exe.exists():
+        pytest.skip(f"{exe} not installed")
+    text = UNIT.read_text().replace("/opt/touchdownd/venv/bin/touchdownd", str(exe))
+    unit = tmp_path / "touchdownd.service"
+    unit.write_text(text)
+    r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
+    problems = [ln for ln in (r.stdout + r.stderr).splitlines() if "touchdownd.service" in ln]
+    assert r.returncode == 0 and not problems, r.stdout + r.stderr
