@@ -1,0 +1,238 @@
+"""SITL camera bridge: render the simulated gimbal camera from SITL's MAVLink.
+
+ArduPilot SITL simulates the vehicle and a servo gimbal but no camera. The
+bridge reads the vehicle's local position (LOCAL_POSITION_NED), attitude
+(ATTITUDE) and gimbal attitude (GIMBAL_DEVICE_ATTITUDE_STATUS, yaw relative to
+the vehicle) over its own MAVLink link, renders what the camera would see with
+the simulator's renderer (a pad at a given north/east position on textured
+ground), and serves the frames as an HTTP MJPEG stream, which the daemon
+opens like any network camera (``daemon.camera.source:
+http://127.0.0.1:PORT/stream.mjpg``).
+
+Frames: ``rate_hz`` (default 15), grayscale rendered at the camera model's
+processing resolution, JPEG quality 90. Telemetry older than 1 s renders
+nothing (the stream pauses), so a dead SITL looks like a dead camera.
+Ground truth for the SITL summary is the same LOCAL_POSITION_NED stream.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socketserver
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from http import server
+from typing import Any
+
+import cv2
+import numpy as np
+
+from touchdownd.config import load_config
+from touchdownd.sim.render import Appearance, CameraPose, Renderer
+from touchdownd.sim.world import PadPlacement, make_pad_textures
+
+BOUNDARY = b"touchdownd-frame"
+
+
+@dataclass
+class Pose:
+    t: float = -math.inf
+    north: float = math.nan
+    east: float = math.nan
+    down: float = math.nan
+    heading_deg: float = math.nan
+    gimbal_t: float = -math.inf
+    pan_deg: float = 0.0
+    tilt_deg: float = -45.0
+
+
+def _euler_from_q(q: list[float]) -> tuple[float, float]:
+    w, x, y, z = q
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+    yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return pitch, yaw
+
+
+class TelemetryReader(threading.Thread):
+    """Keeps the newest vehicle and gimbal pose from a pymavlink connection."""
+
+    def __init__(self, url: str, camera_height_m: float = 0.0) -> None:
+        super().__init__(daemon=True, name="bridge-telemetry")
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self.mavutil = mavutil
+        self.url = url
+        self.pose = Pose()
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.camera_height_m = camera_height_m
+
+    def run(self) -> None:
+        conn: Any = None
+        while not self.stop.is_set():
+            try:
+                if conn is None:
+                    conn = self.mavutil.mavlink_connection(self.url, source_system=250, source_component=100)
+                    conn.wait_heartbeat(timeout=5)
+                    for msg_id, hz in ((32, 20.0), (30, 20.0), (285, 20.0)):
+                        conn.mav.command_long_send(1, 1, 511, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
+                msg = conn.recv_match(
+                    type=["LOCAL_POSITION_NED", "ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS"], blocking=True, timeout=0.5
+                )
+            except (OSError, ConnectionError):
+                conn = None
+                time.sleep(1.0)
+                continue
+            if msg is None or msg.get_srcSystem() != 1:
+                continue
+            now = time.monotonic()
+            with self.lock:
+                p = self.pose
+                kind = msg.get_type()
+                if kind == "LOCAL_POSITION_NED":
+                    p.north, p.east, p.down, p.t = msg.x, msg.y, msg.z, now
+                elif kind == "ATTITUDE":
+                    p.heading_deg = math.degrees(msg.yaw) % 360.0
+                elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+                    pitch, yaw = _euler_from_q(list(msg.q))
+                    if msg.flags & 64:  # yaw in earth frame
+                        yaw -= p.heading_deg
+                    p.tilt_deg, p.pan_deg, p.gimbal_t = pitch, (yaw + 180.0) % 360.0 - 180.0, now
+
+    def snapshot(self) -> Pose:
+        with self.lock:
+            return Pose(**vars(self.pose))
+
+
+class Bridge:
+    """Renders frames from the reader's pose; the newest JPEG is served."""
+
+    def __init__(
+        self,
+        reader: TelemetryReader,
+        camera: str,
+        pad: str,
+        pad_ne: tuple[float, float],
+        pad_heading_deg: float,
+        ground: str,
+        rate_hz: float,
+        config: str | None = None,
+        seed: int = 1,
+    ) -> None:
+        cfg = load_config(config)
+        self.cam = cfg.cameras[camera]
+        pad_spec = cfg.pads[pad]
+        self.renderer = Renderer(
+            pad_spec, make_pad_textures(pad_spec), ground, np.random.default_rng(seed), Appearance(noise_sigma=2.0)
+        )
+        self.placement = PadPlacement(pad_ne[1], pad_ne[0], pad_heading_deg)
+        self.reader = reader
+        self.period = 1.0 / rate_hz
+        self.jpeg: bytes | None = None
+        self.seq = 0
+        self.cond = threading.Condition()
+        self.stop = threading.Event()
+
+    def render_once(self) -> bytes | None:
+        p = self.reader.snapshot()
+        now = time.monotonic()
+        if now - p.t > 1.0 or not math.isfinite(p.heading_deg):
+            return None
+        pose = CameraPose(
+            p.east,
+            p.north,
+            -p.down + self.reader.camera_height_m,
+            p.heading_deg + p.pan_deg,
+            max(-90.0, min(0.0, p.tilt_deg)),
+        )
+        img = self.renderer.render(self.cam, 1.0, pose, self.placement)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        return buf.tobytes() if ok else None
+
+    def run(self) -> None:
+        nxt = time.monotonic()
+        while not self.stop.is_set():
+            jpg = self.render_once()
+            if jpg is not None:
+                with self.cond:
+                    self.jpeg, self.seq = jpg, self.seq + 1
+                    self.cond.notify_all()
+            nxt += self.period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+
+    def handler(self) -> type[server.BaseHTTPRequestHandler]:
+        bridge = self
+
+        class Handler(server.BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:
+                pass
+
+            def do_GET(self) -> None:  # noqa: N802 (http.server API)
+                if self.path != "/stream.mjpg":
+                    self.send_error(404, "the stream is /stream.mjpg")
+                    return
+                self.send_response(200)
+                self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY.decode()}")
+                self.end_headers()
+                last = -1
+                try:
+                    while not bridge.stop.is_set():
+                        with bridge.cond:
+                            bridge.cond.wait_for(lambda seen=last: bridge.seq != seen or bridge.stop.is_set(), 1.0)
+                            jpg, last = bridge.jpeg, bridge.seq
+                        if jpg is None:
+                            continue
+                        self.wfile.write(b"--" + BOUNDARY + b"\r\nContent-Type: image/jpeg\r\n")
+                        self.wfile.write(f"Content-Length: {len(jpg)}\r\n\r\n".encode() + jpg + b"\r\n")
+                except (BrokenPipeError, ConnectionResetError):
+                    return
+
+        return Handler
+
+
+class _Server(socketserver.ThreadingMixIn, server.HTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+
+
+def serve(bridge: Bridge, host: str, port: int) -> _Server:
+    httpd = _Server((host, port), bridge.handler())
+    threading.Thread(target=httpd.serve_forever, daemon=True, name="bridge-http").start()
+    threading.Thread(target=bridge.run, daemon=True, name="bridge-render").start()
+    return httpd
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="touchdownd-sitl-bridge", description=__doc__.splitlines()[0])
+    p.add_argument("--mavlink", default="tcp:127.0.0.1:5762", help="pymavlink URL of a SITL serial port")
+    p.add_argument("--camera", default="h20t-wide", help="camera model in the config")
+    p.add_argument("--pad", default="visual-concentric")
+    p.add_argument("--pad-north", type=float, default=30.0, help="pad position north of home (m)")
+    p.add_argument("--pad-east", type=float, default=0.0)
+    p.add_argument("--pad-heading", type=float, default=0.0)
+    p.add_argument("--ground", default="grass", choices=["grass", "gravel", "lava"])
+    p.add_argument("--camera-height", type=float, default=0.0, help="camera above the vehicle's origin (m)")
+    p.add_argument("--rate", type=float, default=15.0)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8554)
+    p.add_argument("--config")
+    a = p.parse_args(argv)
+    reader = TelemetryReader(a.mavlink, a.camera_height)
+    reader.start()
+    bridge = Bridge(reader, a.camera, a.pad, (a.pad_north, a.pad_east), a.pad_heading, a.ground, a.rate, a.config)
+    serve(bridge, a.host, a.port)
+    print(f"bridge: http://{a.host}:{a.port}/stream.mjpg from {a.mavlink}", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
