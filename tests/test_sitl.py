@@ -1,0 +1,43 @@
+"""Real ArduPilot SITL (where the binary exists): a landing, and a pilot takeover."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).parents[1] / "sitl" / "run-ardupilot.sh"
+BIN = os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not BIN or not os.access(BIN, os.X_OK),
+        reason="no ArduPilot SITL binary: set ARDUPILOT_SITL or put arducopter on PATH (not on any registry)",
+    ),
+]
+
+
+def _run(*args: str) -> dict:
+    r = subprocess.run([str(SCRIPT), *args], capture_output=True, text=True, timeout=900)
+    out = r.stdout[r.stdout.find("{") :]
+    assert out, r.stderr[-3000:]
+    summary = json.loads(out)
+    summary["returncode"] = r.returncode
+    return summary
+
+
+def test_sitl_landing_within_0_3_m():
+    s = _run()
+    assert s["landed"] and s["error_m"] <= 0.3, s
+    assert s["mode_sequence"][-1] in ("commit", "landed"), s
+
+
+def test_sitl_pilot_takeover_stops_setpoints_within_half_a_second():
+    s = _run("--pilot-takeover-s", "15")
+    t = s["pilot_takeover"]
+    assert t["ok"] and t["setpoints_after_takeover_s"] <= 0.5 and t["log_reason"] == "aborted: pilot", s

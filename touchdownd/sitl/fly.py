@@ -1,0 +1,254 @@
+"""One SITL landing, driven as a ground station would, with a JSON summary.
+
+Run by ``sitl/run-ardupilot.sh`` inside a private network namespace where
+ArduPilot SITL already runs (TCP 5760 = this ground station, 5762 = the
+camera bridge, 5763 = touchdownd). Steps:
+
+1. wait for the EKF, GUIDED, arm, take off to ``--alt`` at home (the start
+   point: the pad lies ``--pad-north``/``--pad-east`` m from home), then hand
+   the vehicle to LOITER as a pilot would before engaging;
+2. start the camera bridge and ``touchdownd run`` (a generated config);
+3. engage with COMMAND_LONG MAV_CMD_NAV_LAND to component 191, exactly as a
+   ground station does, and wait for the ACK;
+4. optionally (``--pilot-takeover-s S``) switch to LOITER S s after engage
+   and measure how long touchdownd's setpoints went on (from its flight log);
+5. wait for touchdown (landed state on ground, or disarmed), read the true
+   position from SITL, and print the summary: ``landed``, ``error_m``
+   (horizontal distance to the pad centre), ``time_s`` (engage to touchdown),
+   ``mode_sequence`` (from touchdownd's STATUSTEXTs).
+
+Exit status 0 when it landed within 0.5 m (or, with a takeover, when the
+abort was clean), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from touchdownd.flightlog import read_log  # noqa: E402
+
+GUIDED, LOITER, LAND = 4, 5, 9
+REPO = Path(__file__).resolve().parents[2]
+
+
+class GCS:
+    def __init__(self, url: str) -> None:
+        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        self.texts: list[tuple[float, str]] = []
+        self.state: dict[str, Any] = {}
+
+    def pump(self, timeout: float = 0.1) -> Any:
+        msg = self.m.recv_match(blocking=True, timeout=timeout)
+        while msg is not None:
+            kind = msg.get_type()
+            if kind == "STATUSTEXT":
+                self.texts.append((time.monotonic(), msg.text))
+                print(f"  [{msg.get_srcSystem()}/{msg.get_srcComponent()}] {msg.text}", file=sys.stderr, flush=True)
+            elif msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
+                self.state[kind] = msg
+            msg = self.m.recv_match(blocking=False)
+        return None
+
+    def wait(self, pred: Any, timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pump()
+            if pred():
+                return
+        raise TimeoutError(f"{what}: not within {timeout:g} s")
+
+    def command(self, cmd: int, *p: float, comp: int = 1) -> None:
+        q = [*p, *([0.0] * (7 - len(p)))]
+        self.m.mav.command_long_send(1, comp, cmd, 0, *q)
+
+    def mode(self) -> int:
+        hb = self.state.get("HEARTBEAT")
+        return -1 if hb is None else int(hb.custom_mode)
+
+    def armed(self) -> bool:
+        hb = self.state.get("HEARTBEAT")
+        return hb is not None and bool(hb.base_mode & 128)
+
+    def set_mode(self, mode: int) -> None:
+        self.command(176, 1 | (128 if self.armed() else 0), mode)
+
+    def ned(self) -> tuple[float, float, float]:
+        p = self.state.get("LOCAL_POSITION_NED")
+        return (math.nan, math.nan, math.nan) if p is None else (p.x, p.y, p.z)
+
+    def landed(self) -> bool:
+        e = self.state.get("EXTENDED_SYS_STATE")
+        return (e is not None and e.landed_state == 1) or not self.armed()
+
+
+def _config(path: Path, args: argparse.Namespace, socket_path: Path, flights: Path) -> None:
+    default = REPO / "config"
+    text = f"""include: [{default / "default.yaml"}]
+daemon:
+  connection: {args.daemon_connection}
+  connect_timeout_s: 30
+  allowed_systems: [255]
+  status_socket: {socket_path}
+  camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera}, zoom_control: false}}
+  recorder: {{dir: {flights}}}
+  safety: {{max_distance_m: 100, max_altitude_m: 60}}
+pad: {args.pad}
+"""
+    path.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="touchdownd-sitl-fly", description="one SITL landing; prints a JSON summary")
+    p.add_argument("--gcs", default="tcp:127.0.0.1:5760")
+    p.add_argument("--bridge-mavlink", default="tcp:127.0.0.1:5762")
+    p.add_argument("--daemon-connection", default="tcpout://127.0.0.1:5763")
+    p.add_argument("--bridge-port", type=int, default=8554)
+    p.add_argument("--camera", default="h20t-wide")
+    p.add_argument("--pad", default="visual-concentric")
+    p.add_argument("--pad-north", type=float, default=30.0)
+    p.add_argument("--pad-east", type=float, default=0.0)
+    p.add_argument("--alt", type=float, default=15.0)
+    p.add_argument("--timeout", type=float, default=400.0, help="engage to touchdown (s)")
+    p.add_argument("--pilot-takeover-s", type=float, default=None)
+    p.add_argument("--workdir", default=None)
+    a = p.parse_args(argv)
+    work = Path(a.workdir or tempfile.mkdtemp(prefix="touchdownd-sitl-"))
+    work.mkdir(parents=True, exist_ok=True)
+    procs: list[subprocess.Popen[bytes]] = []
+    summary: dict[str, Any] = {"landed": False, "error_m": None, "time_s": None, "mode_sequence": []}
+    try:
+        gcs = GCS(a.gcs)
+        gcs.m.wait_heartbeat(timeout=60)
+        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0)):
+            gcs.command(511, msg_id, 1e6 / hz)
+        gcs.wait(lambda: gcs.mode() >= 0, 30, "heartbeat")
+        # EKF ready = arming works: retry until it does (about 40 s after boot)
+        end = time.monotonic() + 180
+        while not gcs.armed():
+            if time.monotonic() > end:
+                raise TimeoutError("could not arm within 180 s (EKF not ready?)")
+            gcs.set_mode(GUIDED)
+            gcs.command(400, 1)
+            gcs.wait(lambda: True, 2.0, "")
+        gcs.command(22, 0, 0, 0, 0, 0, 0, a.alt)
+        gcs.wait(lambda: -gcs.ned()[2] > a.alt - 0.5, 60, f"takeoff to {a.alt} m")
+        gcs.wait(lambda: False or True, 3.0, "")
+        gcs.set_mode(LOITER)  # the pilot holds position before handing over
+        gcs.wait(lambda: gcs.mode() == LOITER, 10, "LOITER")
+        bridge = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "touchdownd.sitl.bridge",
+                "--mavlink",
+                a.bridge_mavlink,
+                "--camera",
+                a.camera,
+                "--pad",
+                a.pad,
+                "--pad-north",
+                str(a.pad_north),
+                "--pad-east",
+                str(a.pad_east),
+                "--port",
+                str(a.bridge_port),
+            ],
+            stdout=(work / "bridge.log").open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        procs.append(bridge)
+        cfg_path, sock, flights = work / "touchdownd.yaml", work / "status.sock", work / "flights"
+        _config(cfg_path, a, sock, flights)
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg_path), "run"],
+            stdout=(work / "touchdownd.log").open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        procs.append(daemon)
+        gcs.wait(lambda: any("touchdownd: ready" in t for _, t in gcs.texts), 90, "touchdownd ready")
+        t_engage = time.monotonic()
+        gcs.command(21, 0, 0, 0, comp=191)
+        gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
+        takeover_t = None
+        end = t_engage + a.timeout
+        while time.monotonic() < end:
+            gcs.pump()
+            if (
+                a.pilot_takeover_s is not None
+                and takeover_t is None
+                and time.monotonic() - t_engage > a.pilot_takeover_s
+            ):
+                takeover_t = time.monotonic()
+                gcs.set_mode(LOITER)
+            if takeover_t is not None and any("aborted: pilot" in t for ts, t in gcs.texts if ts >= takeover_t):
+                gcs.wait(lambda: True, 2.0, "")
+                break
+            if gcs.landed() and gcs.mode() == LAND:
+                break
+        n, e, _ = gcs.ned()
+        modes = []
+        for _, t in gcs.texts:
+            if t.startswith("touchdownd: ") and " (" in t:
+                modes.append(t[len("touchdownd: ") :].split(" (")[0])
+        summary.update(
+            mode_sequence=["static_search", *[m for m in modes if m.replace("_", "").isalpha()]],
+            statustext=[t for _, t in gcs.texts if t.startswith("touchdownd")],
+        )
+        if takeover_t is not None:
+            summary["pilot_takeover"] = _takeover(flights, takeover_t, gcs)
+        elif gcs.landed():
+            err = math.hypot(n - a.pad_north, e - a.pad_east)
+            summary.update(landed=True, error_m=round(err, 3), time_s=round(time.monotonic() - t_engage, 1))
+    except (TimeoutError, OSError, ConnectionError) as ex:
+        summary["error"] = str(ex)
+    finally:
+        for pr in reversed(procs):
+            pr.terminate()
+            try:
+                pr.wait(20)
+            except subprocess.TimeoutExpired:
+                pr.kill()
+        summary["workdir"] = str(work)
+    print(json.dumps(summary, indent=2))
+    if "pilot_takeover" in summary:
+        return 0 if summary["pilot_takeover"].get("ok") else 1
+    return 0 if summary["landed"] and summary["error_m"] is not None and summary["error_m"] <= 0.5 else 1
+
+
+def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:
+    """How long setpoints went on after the pilot's switch (monotonic clocks agree across processes)."""
+    logs = sorted(flights.glob("flight-*.jsonl"))
+    if not logs:
+        return {"ok": False, "why": "no flight log"}
+    last_cmd_t = -math.inf
+    end_reason = ""
+    for rec in read_log(logs[-1]):
+        if rec["type"] == "command":
+            last_cmd_t = max(last_cmd_t, float(rec["t"]))
+        elif rec["type"] == "end":
+            end_reason = rec["reason"]
+    after = last_cmd_t - takeover_t
+    said = any("aborted: pilot" in t for ts, t in gcs.texts if ts >= takeover_t)
+    return {
+        "ok": said and end_reason == "aborted: pilot" and after <= 0.5 and gcs.mode() == LOITER,
+        "setpoints_after_takeover_s": round(after, 3),
+        "log_reason": end_reason,
+        "statustext": said,
+        "mode_after": gcs.mode(),
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
