@@ -65,6 +65,18 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_pipeline(args: argparse.Namespace) -> int:
+    from touchdownd.bench_pipeline import bench_pipeline
+
+    summary = bench_pipeline(args.duration, args.seed, args.config)
+    text = json.dumps(summary, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from touchdownd.plot import plot_log
 
@@ -156,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     bl.add_argument("--json", help="also write the summary here")
     bl.set_defaults(func=_bench)
+    bp = bsub.add_parser("pipeline", help="camera -> worker -> policy on a synthetic 1920x1080 30 FPS stream")
+    bp.add_argument("--duration", type=float, default=20.0, help="seconds of sustained streaming")
+    bp.add_argument("--seed", type=int, default=0)
+    bp.add_argument("--json", help="also write the summary here")
+    bp.set_defaults(func=_bench_pipeline)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")

@@ -1,0 +1,24 @@
+"""``touchdownd bench pipeline`` runs end to end and reports what it measured (no timing asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_pipeline_prints_and_writes_its_summary(tmp_path):
+    out = tmp_path / "pipeline.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "touchdownd.cli", "bench", "pipeline", "--duration", "3", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads(out.read_text())
+    assert s == json.loads(r.stdout)
+    assert s["stream"].startswith("1920x1080") and s["processing"] == "800x600"
+    assert s["fps_in"] > 0 and s["fps_out"] > 0 and s["detected"] > 0.5  # the pad is in every frame
+    assert set(s["latency_ms"]) == {"p50", "p99", "max", "mean"} and s["latency_ms"]["p50"] > 0
+    assert s["rss_mb"]["worker"] > 0 and s["rss_mb"]["total"] == round(s["rss_mb"]["daemon"] + s["rss_mb"]["worker"], 1)

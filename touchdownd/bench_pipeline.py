@@ -1,0 +1,156 @@
+"""``touchdownd bench pipeline``: the daemon's frame path on a synthetic stream.
+
+A seeded synthetic 1920x1080 stream (the pad on textured ground, seen by a
+slowly moving camera) is encoded once to an MJPEG file, then played at 30 FPS
+through the daemon's own parts: ``OpenCVCamera`` (decode, newest frame
+only) -> ``DetectionWorker`` (shared memory, rescale to 800x600, detect) ->
+``observe`` -> policy ``step`` -> command. Reported (JSON):
+
+* ``fps_in``/``fps_out``: frames the camera delivered / frames that reached a
+  command, per second of wall time (sustained over ``duration_s``);
+* ``latency_ms``: capture to command, p50/p99/max;
+* ``detected``: fraction of processed frames with the pad found;
+* ``rss_mb``: peak resident memory (VmHWM) of the daemon process and of the
+  worker, and their sum.
+
+Timings are this machine's, under whatever else runs: compare within one run.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import math
+import multiprocessing as mp
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from touchdownd.camera import OpenCVCamera
+from touchdownd.config import load_config
+from touchdownd.daemon import single_camera
+from touchdownd.observe import observe
+from touchdownd.perception.worker import DetectionWorker
+from touchdownd.policy.machine import Context, PolicyState, step
+from touchdownd.records import Telemetry
+
+STREAM = (1920, 1080)
+PROCESS = (800, 600)
+
+
+def _vm_hwm_mb(pid: int | str) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def make_stream(path: Path, config: str | None, seconds: float, fps: float, seed: int) -> int:
+    """Render and encode the synthetic stream; returns the frame count.
+
+    Runs in its own process (see ``bench_pipeline``) so the renderer's memory
+    does not count toward the daemon-side peak RSS being measured.
+    """
+    from touchdownd.sim.render import Appearance, CameraPose, Renderer
+    from touchdownd.sim.world import PadPlacement, make_pad_textures
+
+    cfg = load_config(config)
+    cam = dataclasses.replace(cfg.cameras["generic-1080p"], processing_resolution=STREAM)
+    pad = cfg.pads[cfg.pad]
+    r = Renderer(pad, make_pad_textures(pad), "gravel", np.random.default_rng(seed), Appearance(noise_sigma=3.0))
+    n = int(seconds * fps)
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, STREAM)
+    for k in range(n):
+        s = k / fps
+        # 12 m up, 10 m back, drifting and turning slowly: the pad moves in the frame
+        pose = CameraPose(0.3 * math.sin(0.5 * s), -10.0 + 0.2 * s, 12.0, 4.0 * math.sin(0.3 * s), -50.0)
+        img = r.render(cam, 1.0, pose, PadPlacement(0.0, 0.0, 30.0))
+        w.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img)
+    w.release()
+    return n
+
+
+def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
+    cfg = load_config(config)
+    model = dataclasses.replace(cfg.cameras["generic-1080p"], resolution=STREAM, processing_resolution=PROCESS)
+    ctx = Context(cfg.policy, single_camera(model))
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp) / "stream.avi"
+        with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            frames_in_file = pool.submit(make_stream, video, config, min(duration_s, 10.0), 30.0, seed).result()
+        worker = DetectionWorker(cfg.landing_pad, cfg.detector, {model.name: model})
+        camera = OpenCVCamera(str(video), model.name, 0.5, loop_file=True)
+        lat: list[float] = []
+        detected = processed = 0
+        try:
+            camera.start()
+            state = PolicyState.initial(time.monotonic(), model.name, 1.0)
+            # the camera's fixed pose in the synthetic stream, as telemetry would report it
+            tel = Telemetry(
+                t=0.0,
+                gimbal_pan_deg=0.0,
+                gimbal_tilt_deg=-50.0,
+                zoom=1.0,
+                source=model.name,
+                heading_deg=0.0,
+                yaw_rate_deg_s=0.0,
+            )
+            t_end = time.monotonic() + 2.0
+            while camera.latest() is None and time.monotonic() < t_end:
+                time.sleep(0.01)
+            start = time.monotonic()
+            frames0 = camera.status().frames
+            last_seq = -1
+            while time.monotonic() - start < duration_s:
+                frame = camera.latest()
+                if frame is None or frame.seq == last_seq:
+                    time.sleep(0.001)
+                    continue
+                last_seq = frame.seq
+                worker.submit(frame)
+                res = None
+                while res is None:
+                    res = worker.result(1.0)
+                now = time.monotonic()
+                at = dataclasses.replace(tel, t=frame.t)
+                obs = observe(res.detection, at if res.detection else None, dataclasses.replace(tel, t=now), model)
+                state, _cmd, _ = step(state, obs, now, ctx)
+                lat.append((time.monotonic() - frame.t) * 1000.0)
+                processed += 1
+                detected += res.detection is not None
+            wall = time.monotonic() - start
+            frames_in = camera.status().frames - frames0
+            rss_main, rss_worker = _vm_hwm_mb("self"), _vm_hwm_mb(worker.pid or 0)
+        finally:
+            camera.close()
+            worker.close()
+    q = np.percentile(lat, [50, 99]) if lat else [math.nan, math.nan]
+    return {
+        "bench": "pipeline",
+        "seed": seed,
+        "stream": f"{STREAM[0]}x{STREAM[1]} MJPEG 30 FPS ({frames_in_file} frames, looped)",
+        "processing": f"{PROCESS[0]}x{PROCESS[1]}",
+        "duration_s": round(wall, 2),
+        "fps_in": round(frames_in / wall, 2),
+        "fps_out": round(processed / wall, 2),
+        "detected": round(detected / processed, 3) if processed else 0.0,
+        "latency_ms": {
+            "p50": round(float(q[0]), 2),
+            "p99": round(float(q[1]), 2),
+            "max": round(max(lat), 2) if lat else None,
+            "mean": round(statistics.fmean(lat), 2) if lat else None,
+        },
+        "rss_mb": {
+            "daemon": round(rss_main, 1),
+            "worker": round(rss_worker, 1),
+            "total": round(rss_main + rss_worker, 1),
+        },
+    }
