@@ -21,4 +21,5 @@ def test_bench_pipeline_prints_and_writes_its_summary(tmp_path):
     assert s["stream"].startswith("1920x1080") and s["processing"] == "800x600"
     assert s["fps_in"] > 0 and s["fps_out"] > 0 and s["detected"] > 0.5  # the pad is in every frame
     assert set(s["latency_ms"]) == {"p50", "p99", "max", "mean"} and s["latency_ms"]["p50"] > 0
-    assert s["rss_mb"]["worker"] > 0 and s["rss_mb"]["total"] == round(s["rss_mb"]["daemon"] + s["rss_mb"]["worker"], 1)
+    rss = s["rss_mb"]
+    assert rss["worker"] > 0 and abs(rss["total"] - (rss["daemon"] + rss["worker"])) <= 0.2

@@ -512,3 +512,31 @@ def test_unreadable_config_is_an_error(tmp_path):
         timeout=60,
     )
     assert r.returncode == 2 and "cannot read config file" in r.stderr.decode()
+
+
+def test_malformed_mavlink_is_ignored_and_the_daemon_keeps_going(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        try:
+            d = await rig.start()
+            m = rig.copter.conn.mav
+            # a gimbal attitude with a NaN quaternion, an unknown flight mode number,
+            # garbage bytes, and an engage whose pad number is NaN
+            m.gimbal_device_attitude_status_send(0, 0, 0, 44, [math.nan] * 4, 0, 0, 0, 0, math.nan, math.nan)
+            rig.copter.conn.write(b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00garbage!!")
+            await asyncio.sleep(0.3)  # the parser resynchronises on the next frames
+            t = rig.gcs.command(NAV_LAND, 0, 0, math.nan)
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "not a whole number", 5.0, t)
+            ticks = d.ticks
+            await asyncio.sleep(0.5)
+            assert d.ticks > ticks and not rig.task.done()
+            assert math.isfinite(rig.vehicle.state().gimbal_tilt_deg)  # the NaN status was skipped
+            # and it still engages afterwards
+            await rig.engage()
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["engaged"] and st["vehicle"]["battery_pct"] == 80
+        finally:
+            await rig.close()
+
+    run(go())

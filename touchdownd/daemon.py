@@ -223,6 +223,9 @@ class Daemon:
                 "armed": vs.armed,
                 "in_air": vs.in_air,
                 "autopilot": vs.autopilot,
+                "altitude_m": vs.altitude_m,
+                "velocity_ned_m_s": list(vs.velocity_ned_m_s),
+                "battery_pct": vs.battery_pct,
             },
             "detection": None
             if det is None

@@ -89,6 +89,14 @@ def _json(fields: dict[str, Any]) -> str:
     return json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in fields.items()})
 
 
+def _param(v: Any) -> float:
+    if v is None:
+        return math.nan
+    if isinstance(v, str) and v.lower() in ("nan", "-nan"):
+        return math.nan
+    return float(v)
+
+
 def mv_wrap(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
@@ -220,7 +228,8 @@ class MavsdkVehicle:
         elif name == "GLOBAL_POSITION_INT":
             s = replace(s, altitude_m=float(f["relative_alt"]) / 1000.0)
         elif name == "LOCAL_POSITION_NED":
-            s = replace(s, north_m=float(f["x"]), east_m=float(f["y"]))
+            vel = (float(f["vx"]), float(f["vy"]), float(f["vz"]))
+            s = replace(s, north_m=float(f["x"]), east_m=float(f["y"]), velocity_ned_m_s=vel)
         elif name == "EXTENDED_SYS_STATE":
             self._landed_known = True
             s = replace(s, in_air=int(f["landed_state"]) not in (0, MAV_LANDED_STATE_ON_GROUND))
@@ -245,7 +254,8 @@ class MavsdkVehicle:
             async for msg in stream:
                 try:
                     f = json.loads(msg.fields_json)
-                    params = tuple(float(f.get(f"param{i}", 0.0)) for i in range(1, 8))
+                    # NaN arrives as null: keep it as NaN so the daemon answers DENIED with a reason
+                    params = tuple(_param(f.get(f"param{i}", 0.0)) for i in range(1, 8))
                 except (ValueError, TypeError) as e:
                     log.warning("ignoring malformed command %s: %s", command, e)
                     continue

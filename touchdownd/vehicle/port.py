@@ -38,6 +38,7 @@ class VehicleState:
     north_m: float = math.nan
     east_m: float = math.nan
     battery_pct: float = math.nan
+    velocity_ned_m_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     gimbal_t: float = -math.inf
     gimbal_pan_deg: float = math.nan
     gimbal_tilt_deg: float = math.nan
