@@ -540,3 +540,51 @@ def test_malformed_mavlink_is_ignored_and_the_daemon_keeps_going(cfg, tmp_path, 
             await rig.close()
 
     run(go())
+
+
+class _WedgedWorker:
+    """Takes frames and never answers (a detector stuck in a library call)."""
+
+    pid = -1
+
+    def submit(self, frame) -> None:
+        pass
+
+    def result(self, timeout: float):
+        time.sleep(timeout)
+        return None
+
+    def reset(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_wedged_worker_is_replaced_after_the_worker_timeout(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        await rig.vehicle.connect(10.0)
+        rig.camera.start()
+        model = rig.model
+        made: list[object] = []
+
+        def worker(pad: str):
+            w = (
+                _WedgedWorker()
+                if not made
+                else DetectionWorker(rig.cfg.pads[pad], rig.cfg.detector, {model.name: model})
+            )
+            made.append(w)
+            return w
+
+        rig.daemon = Daemon(rig.cfg, rig.vehicle, rig.camera, worker)
+        rig.task = asyncio.create_task(rig.daemon.run())
+        try:
+            await until(lambda: len(made) >= 2 and rig.daemon.worker_alive, 20.0, "worker replaced")
+            assert any("wedged" in e for e in rig.daemon.errors)
+            await until(lambda: rig.daemon.detection is not None, 15.0, "detections from the new worker")
+        finally:
+            await rig.close()
+
+    run(go())
