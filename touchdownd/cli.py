@@ -56,24 +56,23 @@ def _demo(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
-    summary = bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config)
+    _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
+    return 0
+
+
+def _print_json(summary: dict[str, object], path: str | None) -> None:
+    """Print a benchmark's JSON summary, and write it to ``path`` if given."""
     text = json.dumps(summary, indent=2)
     print(text)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    return 0
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
 
 
 def _bench_pipeline(args: argparse.Namespace) -> int:
     from touchdownd.bench_pipeline import bench_pipeline
 
-    summary = bench_pipeline(args.duration, args.seed, args.config)
-    text = json.dumps(summary, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+    _print_json(bench_pipeline(args.duration, args.seed, args.config), args.json)
     return 0
 
 

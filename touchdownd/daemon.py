@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -66,21 +67,9 @@ REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY = 0, 1, 2, 3
 
 
 def limits_from_config(cfg: Config) -> Limits:
+    """The supervisor's limits from ``daemon.safety`` (same names, same units)."""
     s = cfg.daemon.safety
-    return Limits(
-        telemetry_timeout_s=s.telemetry_timeout_s,
-        camera_timeout_s=s.camera_timeout_s,
-        engage_timeout_s=s.engage_timeout_s,
-        hold_s=s.hold_s,
-        max_distance_m=s.max_distance_m,
-        min_altitude_m=s.min_altitude_m,
-        max_altitude_m=s.max_altitude_m,
-        max_duration_s=s.max_duration_s,
-        min_battery_pct=s.min_battery_pct,
-        handover_mode=s.handover_mode,
-        land_mode=s.land_mode,
-        fallback_mode=s.fallback_mode,
-    )
+    return Limits(**{f.name: getattr(s, f.name) for f in dataclasses.fields(Limits)})
 
 
 def single_camera(model: CameraModel) -> Cameras:
