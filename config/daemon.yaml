@@ -20,6 +20,7 @@ daemon:
     source: /dev/video0      # V4L2 device, URL/file OpenCV opens, or a GStreamer pipeline with '!'
     model: generic-1080p     # a camera in cameras.yaml
     zoom_control: false      # true: MAV_CMD_SET_CAMERA_ZOOM; false: fixed_zoom
+    zoom_component: 1        # 1: the autopilot's camera driver (ArduPilot CAMn_TYPE); 100: a MAVLink camera
     fixed_zoom: 1.0
     retry_s: 2.0
   recorder:

@@ -588,3 +588,25 @@ def test_a_wedged_worker_is_replaced_after_the_worker_timeout(cfg, tmp_path, pad
             await rig.close()
 
     run(go())
+
+
+def test_zoom_command_and_readback_on_the_wire(cfg):
+    async def go():
+        port = free_udp_port()
+        copter = FakeCopter(port).start()
+        v = MavsdkVehicle(f"udpin://127.0.0.1:{port}", zoom_range=(1.0, 10.0))
+        try:
+            await v.connect(10.0)
+            t = time.monotonic()
+            await v.send_zoom(5.5)
+            c = await asyncio.to_thread(copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 531, 5.0, t)
+            assert c.fields["param1"] == 2 and c.fields["param2"] == pytest.approx(50.0)  # range type, percent
+            assert c.fields["target_component"] == 1
+            copter.conn.mav.camera_settings_send(0, 0, 25.0, math.nan)
+            await until(lambda: math.isfinite(v.state().zoom))
+            assert v.state().zoom == pytest.approx(1.0 + 9.0 * 0.25)
+        finally:
+            await v.close()
+            copter.stop()
+
+    run(go())

@@ -117,7 +117,12 @@ def _run(args: argparse.Namespace) -> int:
         camera = OpenCVCamera(dm.camera.source, model.name, dm.camera.retry_s, loop_file=args.loop_camera_file)
         zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
         vehicle = MavsdkVehicle(
-            dm.connection, dm.component_id, dm.gimbal_protocol, zoom, 1.0 / cfg.policy.control_rate_hz
+            dm.connection,
+            dm.component_id,
+            dm.gimbal_protocol,
+            zoom,
+            1.0 / cfg.policy.control_rate_hz,
+            dm.camera.zoom_component,
         )
     except (CameraUnavailable, BadConnectionUrl) as e:
         print(f"touchdownd: error: {e}", file=sys.stderr)

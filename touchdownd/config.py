@@ -266,6 +266,7 @@ class CameraSourceConfig:
     source: str = "/dev/video0"
     model: str = "generic-1080p"
     zoom_control: bool = False  # MAV_CMD_SET_CAMERA_ZOOM; false: the policy runs at fixed_zoom
+    zoom_component: int = 1  # who takes the zoom command: 1 = the autopilot's own camera driver, 100 = a MAVLink camera
     fixed_zoom: float = num(1.0, 1.0, 200.0)
     retry_s: float = num(2.0, 0.1, 60.0, "reopen a missing or dead camera this often")
 
@@ -471,6 +472,8 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"daemon.camera.model = {dm.camera.model!r}: unknown camera; expected one of {', '.join(cfg.cameras)}"
         )
+    if not 1 <= dm.camera.zoom_component <= 255:
+        raise ConfigError(f"daemon.camera.zoom_component = {dm.camera.zoom_component}: expected 1..255")
     if dm.recorder.keep < 1:
         raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
     from touchdownd.vehicle.mavlink import ARDUPILOT_MODE_IDS, PX4_MODE_IDS

@@ -117,12 +117,14 @@ class MavsdkVehicle:
         gimbal_protocol: str = "v2",
         zoom_range: tuple[float, float] | None = None,
         control_period_s: float = 0.05,
+        zoom_component: int = 1,
         clock: Any = time.monotonic,
     ) -> None:
         self.url = check_connection_url(url)
         self.component_id = component_id
         self.gimbal_protocol = gimbal_protocol
         self.zoom_range = zoom_range
+        self.zoom_component = zoom_component
         self.period_s = control_period_s
         self._clock = clock
         self._state = VehicleState()
@@ -300,7 +302,7 @@ class MavsdkVehicle:
         if self.zoom_range is None:
             return
         lo, hi = self.zoom_range
-        await self._send("COMMAND_LONG", mv.camera_zoom(zoom, lo, hi, self._target_system, 100))
+        await self._send("COMMAND_LONG", mv.camera_zoom(zoom, lo, hi, self._target_system, self.zoom_component))
 
     async def set_mode(self, mode: str) -> None:
         f = mv.set_mode(self._autopilot_id, mode, self._state.armed, self._target_system)
