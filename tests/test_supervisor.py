@@ -184,3 +184,16 @@ def test_nan_position_and_battery_are_not_faults():
     h = healthy(1.0, north_m=math.nan, east_m=math.nan, battery_pct=math.nan, altitude_m=math.nan)
     s, d = supervise(s, h, 1.0, L)
     assert d.action is Action.POLICY
+
+
+def test_px4_offboard_handover_streams_zero_setpoints_while_switching():
+    px4 = dataclasses.replace(L, handover_mode="OFFBOARD", fallback_mode="HOLD")
+    s, d = supervise(SupervisorState(), healthy(1.0, flight_mode="POSCTL"), 1.0, px4, Request("engage"))
+    assert d.set_mode == "OFFBOARD" and d.action is Action.ZERO  # PX4 needs the stream first
+    s, d = supervise(s, healthy(1.2, flight_mode="POSCTL"), 1.2, px4)
+    assert d.action is Action.ZERO and s.engagement is Engagement.ENGAGING
+    s, d = supervise(s, healthy(1.4, flight_mode="OFFBOARD"), 1.4, px4)
+    assert d.action is Action.POLICY
+    # ArduPilot: nothing is sent until GUIDED shows
+    s, d = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    assert d.action is Action.STOP

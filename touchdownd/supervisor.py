@@ -188,7 +188,7 @@ def supervise(
                 new = replace(new, engagement=Engagement.ENGAGED)
                 return new, Decision(Action.POLICY, answer=(True, "engaged"), events=("engaged",), engaged_now=True)
             return new, Decision(
-                Action.STOP,
+                _engaging_action(limits),
                 set_mode=limits.handover_mode,
                 answer=(True, f"switching to {limits.handover_mode}"),
                 events=(f"engaging: asking for {limits.handover_mode}",),
@@ -212,7 +212,7 @@ def supervise(
         if now - state.since > limits.engage_timeout_s:
             why = f"engage failed: still in {health.flight_mode or 'unknown mode'} after {limits.engage_timeout_s:g} s"
             return _idle(now, why), Decision(Action.STOP, events=(why,))
-        return state, Decision(Action.STOP, answer=(True, "engaging") if kind == "engage" else None)
+        return state, Decision(_engaging_action(limits), answer=(True, "engaging") if kind == "engage" else None)
 
     if e is Engagement.ENGAGED:
         if kind == "engage":
@@ -243,6 +243,13 @@ def supervise(
             Action.ZERO, set_mode=limits.fallback_mode, answer=ans, events=(f"fallback: {limits.fallback_mode}",)
         )
     return _idle(now, state.reason), Decision(Action.STOP, release_gimbal=True, answer=ans, events=("released",))
+
+
+def _engaging_action(limits: Limits) -> Action:
+    """While the hand-over mode is requested: PX4 accepts OFFBOARD only while
+    setpoints already stream (> 2 Hz), so stream zeros; ArduPilot's GUIDED
+    needs nothing before, so send nothing."""
+    return Action.ZERO if limits.handover_mode == "OFFBOARD" else Action.STOP
 
 
 def mark_committed(state: SupervisorState, limits: Limits) -> SupervisorState:
