@@ -610,3 +610,26 @@ def test_zoom_command_and_readback_on_the_wire(cfg):
             copter.stop()
 
     run(go())
+
+
+def test_a_camera_sending_only_bad_frames_counts_as_no_camera(cfg, tmp_path):
+    path = tmp_path / "small.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
+    for _ in range(10):
+        w.write(np.zeros((240, 320, 3), np.uint8))
+    w.release()
+
+    async def go():
+        rig = Rig(cfg, tmp_path, path, mode="GUIDED")
+        try:
+            d = await rig.start()
+            await until(lambda: d.drops.total > 5, 10.0, "frames dropped")
+            t = rig.gcs.command(NAV_LAND)
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "no camera frames", 5.0, t)
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["frames_dropped"] > 5 and any("wrong size 320x240" in e for e in st["errors"])
+        finally:
+            await rig.close()
+
+    run(go())

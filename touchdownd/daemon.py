@@ -127,6 +127,7 @@ class Daemon:
         self.last_obs: Observation | None = None
         self.errors: deque[str] = deque(maxlen=10)
         self.drops = DropCounter()
+        self.last_valid_frame_t = -math.inf
         self.land_sent = False
         self.released = True
         self.zoom_sent: float | None = None
@@ -158,7 +159,6 @@ class Daemon:
         )
 
     def health(self, vs: VehicleState, now: float) -> Health:
-        cam = self.camera.status()
         return Health(
             t=now,
             # fresh = attitude within the timeout and a heartbeat (the mode) within it + 1 s (1 Hz default)
@@ -171,7 +171,9 @@ class Daemon:
             altitude_m=vs.altitude_m,
             battery_pct=vs.battery_pct,
             worker_alive=self.worker_alive,
-            camera_frame_t=cam.last_frame_t,
+            # frames that fail validation do not count: a camera sending only
+            # wrong-sized or corrupt frames is a lost camera
+            camera_frame_t=self.last_valid_frame_t,
         )
 
     def _at(self, t: float) -> Telemetry | None:
@@ -334,6 +336,7 @@ class Daemon:
                 if self.log is not None:
                     self.log.write(FrameDropped(frame.t, frame.seq, frame.source, bad))
                 continue
+            self.last_valid_frame_t = frame.t
             worker = self.worker
             try:
                 await asyncio.to_thread(worker.submit, frame)
