@@ -215,6 +215,7 @@ class Daemon:
                 "in_air": vs.in_air,
                 "autopilot": vs.autopilot,
                 "altitude_m": vs.altitude_m,
+                "height_agl_m": vs.height_agl_m,
                 "velocity_ned_m_s": list(vs.velocity_ned_m_s),
                 "battery_pct": vs.battery_pct,
             },

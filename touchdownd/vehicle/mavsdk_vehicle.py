@@ -48,7 +48,9 @@ STREAMS: dict[str, tuple[int, float]] = {
     "GIMBAL_DEVICE_ATTITUDE_STATUS": (285, 20.0),
     "MOUNT_ORIENTATION": (265, 0.0),  # read when present; not requested
     "CAMERA_SETTINGS": (260, 0.0),
+    "DISTANCE_SENSOR": (132, 0.0),
 }
+MAV_SENSOR_ROTATION_PITCH_270 = 25  # facing down
 GIMBAL_DEVICE_FLAGS_YAW_LOCK = 16
 GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME = 32
 GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME = 64
@@ -244,6 +246,9 @@ class MavsdkVehicle:
                 s = replace(s, gimbal_t=now, gimbal_pan_deg=g[0], gimbal_tilt_deg=g[1])
         elif name == "MOUNT_ORIENTATION":
             s = replace(s, gimbal_t=now, gimbal_pan_deg=mv_wrap(float(f["yaw"])), gimbal_tilt_deg=float(f["pitch"]))
+        elif name == "DISTANCE_SENSOR":
+            if int(f["orientation"]) == MAV_SENSOR_ROTATION_PITCH_270:
+                s = replace(s, height_agl_m=float(f["current_distance"]) / 100.0)
         elif name == "CAMERA_SETTINGS":
             lvl = float(f.get("zoomLevel", math.nan))
             if self.zoom_range is not None and math.isfinite(lvl) and 0.0 <= lvl <= 100.0:

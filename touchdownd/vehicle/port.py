@@ -35,6 +35,7 @@ class VehicleState:
     heading_deg: float = math.nan
     yaw_rate_deg_s: float = math.nan
     altitude_m: float = math.nan
+    height_agl_m: float = math.nan  # a downward rangefinder (DISTANCE_SENSOR), if fitted
     north_m: float = math.nan
     east_m: float = math.nan
     battery_pct: float = math.nan
