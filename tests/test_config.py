@@ -51,6 +51,7 @@ def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
         ("policy: {search: {static_duration_s: .nan}}", "static_duration_s = nan: expected a finite number"),
         ("detector: {max_hamming: true}", "detector.max_hamming = True: expected an integer"),
         ("policy: {zoom: {look_down_fill: 0.9}}", "policy.zoom.look_down_fill = 0.9: expected <= look_down_fill_max"),
+        ("daemon: {camera: {fixed_zoom: 3.0}}", "daemon.camera.fixed_zoom = 3.0: a fixed zoom above"),
     ],
 )
 def test_bad_values_name_key_value_and_expectation(tmp_path, text, message):

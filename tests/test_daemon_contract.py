@@ -601,7 +601,13 @@ def test_zoom_command_and_readback_on_the_wire(cfg):
             await v.send_zoom(5.5)
             c = await asyncio.to_thread(copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 531, 5.0, t)
             assert c.fields["param1"] == 2 and c.fields["param2"] == pytest.approx(50.0)  # range type, percent
-            assert c.fields["target_component"] == 1
+            assert c.fields["target_component"] == 1 and c.src == (1, 191)
+            # a MAVLink camera component: the command is addressed (and routed) to it
+            v.zoom_component = 100
+            t = time.monotonic()
+            await v.send_zoom(3.0)
+            c = await asyncio.to_thread(copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 531, 5.0, t)
+            assert c.fields["target_component"] == 100
             copter.conn.mav.camera_settings_send(0, 0, 25.0, math.nan)
             await until(lambda: math.isfinite(v.state().zoom))
             assert v.state().zoom == pytest.approx(1.0 + 9.0 * 0.25)

@@ -472,6 +472,11 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"daemon.camera.model = {dm.camera.model!r}: unknown camera; expected one of {', '.join(cfg.cameras)}"
         )
+    if not dm.camera.zoom_control and dm.camera.fixed_zoom > cfg.policy.descent.commit_max_zoom:
+        raise ConfigError(
+            f"daemon.camera.fixed_zoom = {dm.camera.fixed_zoom}: a fixed zoom above policy.descent.commit_max_zoom "
+            f"({cfg.policy.descent.commit_max_zoom}) can never commit; expected <= it, or zoom_control: true"
+        )
     if not 1 <= dm.camera.zoom_component <= 255:
         raise ConfigError(f"daemon.camera.zoom_component = {dm.camera.zoom_component}: expected 1..255")
     if dm.recorder.keep < 1:

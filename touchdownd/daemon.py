@@ -131,6 +131,8 @@ class Daemon:
         self.land_sent = False
         self.released = True
         self.zoom_sent: float | None = None
+        self.zoom_est = cfg.daemon.camera.fixed_zoom  # the lens's zoom as far as we know
+        self.zoom_est_t = clock()
         self.stop_event = asyncio.Event()
         self.ticks = 0
         self.status_server: StatusServer | None = None
@@ -141,9 +143,14 @@ class Daemon:
         zoom = dm.fixed_zoom
         if dm.zoom_control:
             if now - vs.zoom_t <= self.cfg.daemon.safety.gimbal_timeout_s and math.isfinite(vs.zoom):
-                zoom = vs.zoom
-            elif self.zoom_sent is not None:
-                zoom = self.zoom_sent  # no report: assume the lens got there (documented)
+                zoom = self.zoom_est = vs.zoom
+            else:
+                # no zoom report: the lens is assumed to move toward the last
+                # command at its rated speed (zoom_rate_per_s, a factor per second)
+                zoom = self.zoom_est = _lens(
+                    self.zoom_est, self.zoom_sent, self.model.zoom_rate_per_s, now - self.zoom_est_t
+                )
+            self.zoom_est_t = now
         return Telemetry(
             t=now,
             gimbal_pan_deg=vs.gimbal_pan_deg,
@@ -554,6 +561,14 @@ class Daemon:
             if self.worker is not None:
                 await asyncio.to_thread(self.worker.close)
         return 0
+
+
+def _lens(zoom: float, target: float | None, rate_per_s: float, dt: float) -> float:
+    """A zoom lens moving toward ``target`` by at most ``rate_per_s`` (factor) per second."""
+    if target is None or dt <= 0.0:
+        return zoom
+    k = rate_per_s**dt
+    return min(target, zoom * k) if target > zoom else max(target, zoom / k)
 
 
 async def _maybe_await(x: Any) -> None:

@@ -58,9 +58,23 @@ def _euler_from_q(q: list[float]) -> tuple[float, float]:
 
 
 class TelemetryReader(threading.Thread):
-    """Keeps the newest vehicle and gimbal pose from a pymavlink connection."""
+    """Keeps the newest vehicle and gimbal pose from a pymavlink connection.
 
-    def __init__(self, url: str, camera_height_m: float = 0.0) -> None:
+    With ``zoom_range`` it is also the vehicle's MAVLink camera (system 1,
+    component 100, as a camera on the vehicle would be): it takes
+    MAV_CMD_SET_CAMERA_ZOOM (range type), moves its zoom toward the target at
+    ``zoom_rate_per_s`` (a factor per second, like a real lens) and reports
+    CAMERA_SETTINGS.zoomLevel at 5 Hz; ArduPilot routes both ways.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        camera_height_m: float = 0.0,
+        zoom_range: tuple[float, float] | None = None,
+        zoom: float = 1.0,
+        zoom_rate_per_s: float = 2.0,
+    ) -> None:
         super().__init__(daemon=True, name="bridge-telemetry")
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil
@@ -71,24 +85,48 @@ class TelemetryReader(threading.Thread):
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.camera_height_m = camera_height_m
+        self.zoom_range = zoom_range
+        self.zoom = zoom
+        self.zoom_target = zoom
+        self.zoom_rate = zoom_rate_per_s
 
     def run(self) -> None:
         conn: Any = None
+        last_hb = last_settings = last_step = 0.0
+        kinds = ["LOCAL_POSITION_NED", "ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS", "COMMAND_LONG"]
         while not self.stop.is_set():
             try:
                 if conn is None:
-                    conn = self.mavutil.mavlink_connection(self.url, source_system=250, source_component=100)
+                    comp = 100 if self.zoom_range else 191
+                    conn = self.mavutil.mavlink_connection(
+                        self.url, source_system=1 if self.zoom_range else 250, source_component=comp
+                    )
                     conn.wait_heartbeat(timeout=5)
                     for msg_id, hz in ((32, 20.0), (30, 20.0), (285, 20.0)):
                         conn.mav.command_long_send(1, 1, 511, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
-                msg = conn.recv_match(
-                    type=["LOCAL_POSITION_NED", "ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS"], blocking=True, timeout=0.5
-                )
+                now = time.monotonic()
+                if self.zoom_range is not None:
+                    if now - last_hb >= 1.0:
+                        conn.mav.heartbeat_send(30, 8, 0, 0, 4)  # MAV_TYPE_CAMERA, no autopilot
+                        last_hb = now
+                    self._step_zoom(now - last_step if last_step else 0.0)
+                    last_step = now
+                    if now - last_settings >= 0.2:
+                        lo, hi = self.zoom_range
+                        pct = 100.0 * (self.zoom - lo) / (hi - lo) if hi > lo else 0.0
+                        conn.mav.camera_settings_send(0, 0, pct, math.nan)
+                        last_settings = now
+                msg = conn.recv_match(type=kinds, blocking=True, timeout=0.05)
             except (OSError, ConnectionError):
                 conn = None
                 time.sleep(1.0)
                 continue
-            if msg is None or msg.get_srcSystem() != 1:
+            if msg is None:
+                continue
+            if msg.get_type() == "COMMAND_LONG":
+                self._command(conn, msg)
+                continue
+            if msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
                 continue
             now = time.monotonic()
             with self.lock:
@@ -103,6 +141,29 @@ class TelemetryReader(threading.Thread):
                     if msg.flags & 64:  # yaw in earth frame
                         yaw -= p.heading_deg
                     p.tilt_deg, p.pan_deg, p.gimbal_t = pitch, (yaw + 180.0) % 360.0 - 180.0, now
+
+    def _step_zoom(self, dt: float) -> None:
+        k = self.zoom_rate**dt
+        with self.lock:
+            if self.zoom_target > self.zoom:
+                self.zoom = min(self.zoom_target, self.zoom * k)
+            else:
+                self.zoom = max(self.zoom_target, self.zoom / k)
+
+    def _command(self, conn: Any, msg: Any) -> None:
+        if self.zoom_range is None or msg.target_system != 1 or msg.target_component != 100:
+            return
+        result = 3  # UNSUPPORTED
+        if msg.command == 531 and int(msg.param1) == 2 and math.isfinite(msg.param2):
+            lo, hi = self.zoom_range
+            with self.lock:
+                self.zoom_target = lo + (hi - lo) * max(0.0, min(100.0, msg.param2)) / 100.0
+            result = 0
+        conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def current_zoom(self) -> float:
+        with self.lock:
+            return self.zoom
 
     def snapshot(self) -> Pose:
         with self.lock:
@@ -123,6 +184,7 @@ class Bridge:
         rate_hz: float,
         config: str | None = None,
         seed: int = 1,
+        zoom: float = 1.0,
     ) -> None:
         cfg = load_config(config)
         self.cam = cfg.cameras[camera]
@@ -133,6 +195,7 @@ class Bridge:
         self.placement = PadPlacement(pad_ne[1], pad_ne[0], pad_heading_deg)
         self.reader = reader
         self.period = 1.0 / rate_hz
+        self.zoom = zoom
         self.jpeg: bytes | None = None
         self.seq = 0
         self.cond = threading.Condition()
@@ -150,13 +213,24 @@ class Bridge:
             p.heading_deg + p.pan_deg,
             max(-90.0, min(0.0, p.tilt_deg)),
         )
-        img = self.renderer.render(self.cam, 1.0, pose, self.placement)
+        zoom = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
+        img = self.renderer.render(self.cam, zoom, pose, self.placement)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         return buf.tobytes() if ok else None
 
     def run(self) -> None:
         nxt = time.monotonic()
+        last_log = 0.0
         while not self.stop.is_set():
+            if time.monotonic() - last_log > 2.0:
+                p = self.reader.snapshot()
+                z = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
+                print(
+                    f"bridge: pose N {p.north:.1f} E {p.east:.1f} D {p.down:.1f} hdg {p.heading_deg:.1f} "
+                    f"pan {p.pan_deg:.1f} tilt {p.tilt_deg:.1f} zoom {z:.2f} frames {self.seq}",
+                    flush=True,
+                )
+                last_log = time.monotonic()
             jpg = self.render_once()
             if jpg is not None:
                 with self.cond:
@@ -218,13 +292,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ground", default="grass", choices=["grass", "gravel", "lava"])
     p.add_argument("--camera-height", type=float, default=0.0, help="camera above the vehicle's origin (m)")
     p.add_argument("--rate", type=float, default=15.0)
+    p.add_argument("--zoom", type=float, default=1.0, help="zoom factor of the simulated lens (at start)")
+    p.add_argument(
+        "--zoom-camera", action="store_true", help="be the vehicle's MAVLink camera (component 100): take zoom commands"
+    )
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8554)
     p.add_argument("--config")
     a = p.parse_args(argv)
-    reader = TelemetryReader(a.mavlink, a.camera_height)
+    cam = load_config(a.config).cameras[a.camera]
+    zr = (cam.zoom_min, cam.zoom_max) if a.zoom_camera and cam.zoom_max > cam.zoom_min else None
+    reader = TelemetryReader(a.mavlink, a.camera_height, zr, a.zoom, cam.zoom_rate_per_s)
     reader.start()
-    bridge = Bridge(reader, a.camera, a.pad, (a.pad_north, a.pad_east), a.pad_heading, a.ground, a.rate, a.config)
+    bridge = Bridge(
+        reader, a.camera, a.pad, (a.pad_north, a.pad_east), a.pad_heading, a.ground, a.rate, a.config, zoom=a.zoom
+    )
     serve(bridge, a.host, a.port)
     print(f"bridge: http://{a.host}:{a.port}/stream.mjpg from {a.mavlink}", flush=True)
     try:

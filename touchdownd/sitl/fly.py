@@ -48,8 +48,15 @@ class GCS:
         self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
         self.texts: list[tuple[float, str]] = []
         self.state: dict[str, Any] = {}
+        self.sticks_centred = False
+        self._last_rc = 0.0
 
     def pump(self, timeout: float = 0.1) -> Any:
+        if self.sticks_centred and time.monotonic() - self._last_rc > 0.5:
+            # the pilot's sticks at centre: LOITER then holds position and height
+            # (without RC input SITL's throttle reads low and LOITER descends)
+            self.m.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, *([65535] * 4))
+            self._last_rc = time.monotonic()
         msg = self.m.recv_match(blocking=True, timeout=timeout)
         while msg is not None:
             kind = msg.get_type()
@@ -68,6 +75,12 @@ class GCS:
             if pred():
                 return
         raise TimeoutError(f"{what}: not within {timeout:g} s")
+
+    def idle(self, seconds: float) -> None:
+        """Keep reading (and the sticks centred) for ``seconds``."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump()
 
     def command(self, cmd: int, *p: float, comp: int = 1) -> None:
         q = [*p, *([0.0] * (7 - len(p)))]
@@ -101,7 +114,8 @@ daemon:
   connect_timeout_s: 30
   allowed_systems: [255]
   status_socket: {socket_path}
-  camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera}, zoom_control: false}}
+  camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera},
+            zoom_control: true, zoom_component: 100, fixed_zoom: {args.zoom}}}
   recorder: {{dir: {flights}}}
   safety: {{max_distance_m: 100, max_altitude_m: 60}}
 pad: {args.pad}
@@ -115,7 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bridge-mavlink", default="tcp:127.0.0.1:5762")
     p.add_argument("--daemon-connection", default="tcpout://127.0.0.1:5763")
     p.add_argument("--bridge-port", type=int, default=8554)
-    p.add_argument("--camera", default="h20t-wide")
+    p.add_argument("--camera", default="h20t-zoom")
+    p.add_argument(
+        "--zoom", type=float, default=3.0, help="the operator's zoom at hand-over (the bridge is the camera)"
+    )
     p.add_argument("--pad", default="visual-concentric")
     p.add_argument("--pad-north", type=float, default=30.0)
     p.add_argument("--pad-east", type=float, default=0.0)
@@ -131,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         gcs = GCS(a.gcs)
         gcs.m.wait_heartbeat(timeout=60)
-        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0)):
+        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0)):
             gcs.command(511, msg_id, 1e6 / hz)
         gcs.wait(lambda: gcs.mode() >= 0, 30, "heartbeat")
         # EKF ready = arming works: retry until it does (about 40 s after boot)
@@ -141,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise TimeoutError("could not arm within 180 s (EKF not ready?)")
             gcs.set_mode(GUIDED)
             gcs.command(400, 1)
-            gcs.wait(lambda: True, 2.0, "")
+            gcs.idle(2.0)
         gcs.command(22, 0, 0, 0, 0, 0, 0, a.alt)
         gcs.wait(lambda: -gcs.ned()[2] > a.alt - 0.5, 60, f"takeoff to {a.alt} m")
-        gcs.wait(lambda: False or True, 3.0, "")
+        gcs.sticks_centred = True
+        gcs.idle(3.0)
         gcs.set_mode(LOITER)  # the pilot holds position before handing over
         gcs.wait(lambda: gcs.mode() == LOITER, 10, "LOITER")
         bridge = subprocess.Popen(
@@ -164,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
                 str(a.pad_east),
                 "--port",
                 str(a.bridge_port),
+                "--zoom",
+                str(a.zoom),
+                "--zoom-camera",
             ],
             stdout=(work / "bridge.log").open("wb"),
             stderr=subprocess.STDOUT,
@@ -178,6 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         procs.append(daemon)
         gcs.wait(lambda: any("touchdownd: ready" in t for _, t in gcs.texts), 90, "touchdownd ready")
+        # as an operator would: engage once the status shows camera frames and a worker
+        gcs.wait(lambda: _camera_ready(sock), 60, "touchdownd camera frames")
+        # the operator aims the camera at the pad before handing over (as in the source's flights)
+        aim_pitch = -math.degrees(math.atan2(a.alt, math.hypot(a.pad_north, a.pad_east)))
+        aim_yaw = math.degrees(math.atan2(a.pad_east, a.pad_north)) - _heading(gcs)
+        gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
+        gcs.idle(2.0)
         t_engage = time.monotonic()
         gcs.command(21, 0, 0, 0, comp=191)
         gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
@@ -193,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                 takeover_t = time.monotonic()
                 gcs.set_mode(LOITER)
             if takeover_t is not None and any("aborted: pilot" in t for ts, t in gcs.texts if ts >= takeover_t):
-                gcs.wait(lambda: True, 2.0, "")
+                gcs.idle(2.0)
                 break
             if gcs.landed() and gcs.mode() == LAND:
                 break
@@ -225,6 +253,23 @@ def main(argv: list[str] | None = None) -> int:
     if "pilot_takeover" in summary:
         return 0 if summary["pilot_takeover"].get("ok") else 1
     return 0 if summary["landed"] and summary["error_m"] is not None and summary["error_m"] <= 0.5 else 1
+
+
+def _heading(gcs: GCS) -> float:
+    att = gcs.state.get("ATTITUDE")
+    return 0.0 if att is None else math.degrees(att.yaw)
+
+
+def _camera_ready(sock: Path) -> bool:
+    import asyncio
+
+    from touchdownd.status import request
+
+    try:
+        st = asyncio.run(request(str(sock), {"cmd": "status"}, 2.0))
+    except (OSError, ValueError, TimeoutError):
+        return False
+    return bool(st["camera"]["frames"] > 10 and st["worker"]["alive"] and st["vehicle"]["link"])
 
 
 def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:

@@ -250,7 +250,9 @@ class MavsdkVehicle:
             if int(f["orientation"]) == MAV_SENSOR_ROTATION_PITCH_270:
                 s = replace(s, height_agl_m=float(f["current_distance"]) / 100.0)
         elif name == "CAMERA_SETTINGS":
-            lvl = float(f.get("zoomLevel", math.nan))
+            if not math.isfinite(s.zoom_t):
+                log.info("zoom reports (CAMERA_SETTINGS) from component %d: %s", component, f)
+            lvl = _param(f.get("zoomLevel"))
             if self.zoom_range is not None and math.isfinite(lvl) and 0.0 <= lvl <= 100.0:
                 lo, hi = self.zoom_range
                 s = replace(s, zoom_t=now, zoom=lo + (hi - lo) * lvl / 100.0)
@@ -278,7 +280,10 @@ class MavsdkVehicle:
 
     # ---------------------------------------------------------------- sending
     async def _send(self, name: str, fields: dict[str, Any]) -> None:
-        msg = self._msg_cls(name, 0, 0, self._target_system, 1, _json(fields))
+        # the header's target decides where MAVSDK routes it: take the fields' own
+        # (a zoom command for camera component 100 must not go to the autopilot)
+        tc = int(fields.get("target_component", 1))
+        msg = self._msg_cls(name, 0, 0, self._target_system, tc, _json(fields))
         await self._direct.send_message(msg)
 
     async def _send_server(self, name: str, fields: dict[str, Any], ts: int, tc: int) -> None:
