@@ -33,8 +33,8 @@ def _run(*args: str) -> dict:
 
 def test_sitl_landing_within_0_3_m():
     s = _run()
-    assert s["landed"] and s["error_m"] <= 0.3, s
-    assert s["mode_sequence"][-1] in ("commit", "landed"), s
+    assert s["landed"] and s["committed"] and s["error_m"] <= 0.3, s
+    assert s["mode_sequence"][-2:] == ["commit", "landed"], s
 
 
 def test_sitl_pilot_takeover_stops_setpoints_within_half_a_second():

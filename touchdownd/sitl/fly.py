@@ -238,7 +238,15 @@ def main(argv: list[str] | None = None) -> int:
             summary["pilot_takeover"] = _takeover(flights, takeover_t, gcs)
         elif gcs.landed():
             err = math.hypot(n - a.pad_north, e - a.pad_east)
-            summary.update(landed=True, error_m=round(err, 3), time_s=round(time.monotonic() - t_engage, 1))
+            committed = gcs.mode() == LAND  # touchdown through touchdownd's commit (the autopilot's LAND)
+            summary.update(
+                landed=True,
+                committed=committed,
+                error_m=round(err, 3),
+                time_s=round(time.monotonic() - t_engage, 1),
+            )
+            if committed and any("touchdownd: landed" in t for _, t in gcs.texts):
+                summary["mode_sequence"].append("landed")
     except (TimeoutError, OSError, ConnectionError) as ex:
         summary["error"] = str(ex)
     finally:
@@ -252,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(summary, indent=2))
     if "pilot_takeover" in summary:
         return 0 if summary["pilot_takeover"].get("ok") else 1
-    return 0 if summary["landed"] and summary["error_m"] is not None and summary["error_m"] <= 0.5 else 1
+    ok = summary["landed"] and summary.get("committed") and summary["error_m"] is not None
+    return 0 if ok and summary["error_m"] <= 0.5 else 1
 
 
 def _heading(gcs: GCS) -> float:
