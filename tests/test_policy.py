@@ -369,7 +369,8 @@ def test_search_after_a_loss_looks_at_the_last_fix_first(ctx):
     s2, cmd, change = step(s, lost, 8.5, ctx)
     assert change is None
     assert cmd.pan.value == pytest.approx(50.0) and cmd.tilt.value == pytest.approx(-30.0)
-    assert cmd.zoom == 9.0 and cmd.source == "h20t-zoom" and s2.source == "h20t-zoom"
+    # the wider of the fix's zoom (9) and the hand-over zoom (3): the pad may have moved
+    assert cmd.zoom == 3.0 and cmd.source == "h20t-zoom" and s2.source == "h20t-zoom"
     assert cmd.yaw_rate_deg_s == 0.0
     # behind the vehicle (beyond the +-90 deg pan): pan at the limit and turn toward it
     behind = dataclasses.replace(lost, heading_deg=200.0)  # pad at 60 - 200 = -140 deg

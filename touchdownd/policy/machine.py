@@ -357,6 +357,13 @@ def _looking_down(obs: Observation) -> bool:
     return abs(obs.gimbal_tilt_deg + 90.0) < 2.0
 
 
+def _fix_search_zoom(state: PolicyState) -> float | None:
+    """The wider of the last fix's zoom and the hand-over zoom: the pad may have
+    moved (or the fix was at the lens's narrowest, where it was lost)."""
+    zs = [z for z in (state.fix_zoom, state.search_zoom) if z is not None]
+    return min(zs) if zs else None
+
+
 def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Context) -> tuple[Command, PolicyState]:
     """Static search after a loss: camera, zoom and gimbal back on the last fix.
 
@@ -373,7 +380,7 @@ def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Contex
         pan=_angle(_clip(pan, lo, hi)),
         tilt=_angle(_clip(state.fix_tilt_deg, *c.gimbal_tilt_deg)),
         yaw_rate_deg_s=ctx.policy.aim.drone_yaw_gain * excess,
-        zoom=state.fix_zoom,
+        zoom=_fix_search_zoom(state),
     )
     if state.fix_source and state.fix_source != state.source:
         cmd = replace(cmd, source=state.fix_source)
