@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import signal
@@ -639,3 +640,47 @@ def test_a_camera_sending_only_bad_frames_counts_as_no_camera(cfg, tmp_path):
             await rig.close()
 
     run(go())
+
+
+def test_touchdownctl_status_engage_and_abort_over_the_socket(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        sock = rig.cfg.daemon.status_socket
+
+        def ctl(*args: str) -> tuple[int, dict]:
+            r = subprocess.run(
+                [sys.executable, "-m", "touchdownd.ctl", "--socket", sock, *args],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            return r.returncode, json.loads(r.stdout) if r.stdout.strip() else {}
+
+        try:
+            await rig.start()
+            rc, st = await asyncio.to_thread(ctl, "status")
+            assert rc == 0 and st["class"] == "STATUS" and st["engagement"] == "idle"
+            rc, ans = await asyncio.to_thread(ctl, "engage", "--pad", "7")
+            assert rc == 1 and not ans["ok"] and "unknown pad 7" in ans["reason"]
+            rc, ans = await asyncio.to_thread(ctl, "engage")
+            assert rc == 0 and ans == {"ok": True, "reason": "engaged"}
+            await until(lambda: len(setpoints(rig.copter)) > 5, 5.0, "setpoints")
+            rc, ans = await asyncio.to_thread(ctl, "abort")
+            assert rc == 0 and ans["ok"]
+            await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 5.0
+            )
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_touchdownctl_without_a_daemon_says_so(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "touchdownd.ctl", "--socket", str(tmp_path / "none.sock"), "status"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and "cannot reach touchdownd" in r.stderr
