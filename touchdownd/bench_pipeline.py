@@ -7,7 +7,8 @@ only) -> ``DetectionWorker`` (shared memory, rescale to 800x600, detect) ->
 ``observe`` -> policy ``step`` -> command. Reported (JSON):
 
 * ``fps_in``/``fps_out``: frames the camera delivered / frames that reached a
-  command, per second of wall time (sustained over ``duration_s``);
+  command, per second of wall time (sustained over ``duration_s``), and
+  ``processed_fraction`` = out / in (1.0: the pipeline skipped no frame);
 * ``latency_ms``: capture to command, p50/p99/max;
 * ``detected``: fraction of processed frames with the pad found;
 * ``rss_mb``: peak resident memory (VmHWM) of the daemon process and of the
@@ -141,6 +142,8 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
         "duration_s": round(wall, 2),
         "fps_in": round(frames_in / wall, 2),
         "fps_out": round(processed / wall, 2),
+        # frames that reached a command / frames the camera delivered (1.0: none skipped)
+        "processed_fraction": round(processed / frames_in, 4) if frames_in else 0.0,
         "detected": round(detected / processed, 3) if processed else 0.0,
         "latency_ms": {
             "p50": round(float(q[0]), 2),

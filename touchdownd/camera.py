@@ -105,6 +105,7 @@ class OpenCVCamera:
             self._error = ""
             fps = cap.get(cv2.CAP_PROP_FPS)
             pace = 1.0 / fps if self.loop_file and fps and 1.0 <= fps <= 240.0 else 0.0
+            due = time.monotonic()
             while not self._stop.is_set():
                 ok, img = cap.read()
                 if not ok or img is None:
@@ -113,8 +114,9 @@ class OpenCVCamera:
                     self._set_error(f"{self.source} stopped giving frames; reopening")
                     break
                 self._publish(img)
-                if pace:
-                    self._stop.wait(pace)  # a file plays at its frame rate, like a camera
+                if pace:  # a file plays at its frame rate, like a camera (decode time included)
+                    due = max(due + pace, time.monotonic() - pace)
+                    self._stop.wait(max(0.0, due - time.monotonic()))
             cap.release()
             self._open = False
             self._stop.wait(self.retry_s)
