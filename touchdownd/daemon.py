@@ -40,6 +40,7 @@ from typing import Any
 from touchdownd import sdnotify
 from touchdownd.config import CameraModel, Config
 from touchdownd.flightlog import FlightLog
+from touchdownd.geometry import lens_step
 from touchdownd.observe import observe
 from touchdownd.perception.markers import validate_frame
 from touchdownd.perception.worker import DetectionWorker
@@ -147,7 +148,7 @@ class Daemon:
             else:
                 # no zoom report: the lens is assumed to move toward the last
                 # command at its rated speed (zoom_rate_per_s, a factor per second)
-                zoom = self.zoom_est = _lens(
+                zoom = self.zoom_est = lens_step(
                     self.zoom_est, self.zoom_sent, self.model.zoom_rate_per_s, now - self.zoom_est_t
                 )
             self.zoom_est_t = now
@@ -561,14 +562,6 @@ class Daemon:
             if self.worker is not None:
                 await asyncio.to_thread(self.worker.close)
         return 0
-
-
-def _lens(zoom: float, target: float | None, rate_per_s: float, dt: float) -> float:
-    """A zoom lens moving toward ``target`` by at most ``rate_per_s`` (factor) per second."""
-    if target is None or dt <= 0.0:
-        return zoom
-    k = rate_per_s**dt
-    return min(target, zoom * k) if target > zoom else max(target, zoom / k)
 
 
 async def _maybe_await(x: Any) -> None:

@@ -54,6 +54,15 @@ def fov_deg(camera: CameraModel, zoom: float = 1.0) -> tuple[float, float]:
     )
 
 
+def lens_step(zoom: float, target: float | None, rate_per_s: float, dt: float) -> float:
+    """A zoom lens moving from ``zoom`` toward ``target`` for ``dt`` s, its zoom
+    factor changing by at most ``rate_per_s`` (a factor) per second."""
+    if target is None or dt <= 0.0:
+        return zoom
+    k = rate_per_s**dt
+    return min(target, zoom * k) if target > zoom else max(target, zoom / k)
+
+
 def focal_px(camera: CameraModel, zoom: float, size: tuple[int, int]) -> tuple[float, float]:
     """Focal length in pixels (fx, fy) for an image of ``size`` = (width, height)."""
     f = focal_length_mm(camera, zoom)

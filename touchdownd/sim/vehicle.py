@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from touchdownd.geometry import lens_step
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint
 
 
@@ -190,9 +191,7 @@ class Vehicle:
         g.pan_deg = _step_axis(g.pan_deg, g.pan_cmd, dt, p.gimbal_rate_limit_deg_s, p.gimbal_pan_limits_deg)
         g.tilt_deg = _step_axis(g.tilt_deg, g.tilt_cmd, dt, p.gimbal_rate_limit_deg_s, p.gimbal_tilt_limits_deg)
         zt = max(zoom_limits[0], min(zoom_limits[1], self.zoom_target))
-        if zt != self.zoom:
-            k = zoom_rate_per_s**dt
-            self.zoom = min(zt, self.zoom * k) if zt > self.zoom else max(zt, self.zoom / k)
+        self.zoom = lens_step(self.zoom, zt, zoom_rate_per_s, dt)
         if self.z <= 0.0:
             self.z = 0.0
             self.velocity = np.zeros(3)

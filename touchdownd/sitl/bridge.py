@@ -32,8 +32,10 @@ import cv2
 import numpy as np
 
 from touchdownd.config import load_config
+from touchdownd.geometry import lens_step
 from touchdownd.sim.render import Appearance, CameraPose, Renderer
 from touchdownd.sim.world import PadPlacement, make_pad_textures
+from touchdownd.vehicle.mavlink import gimbal_from_device_status
 
 BOUNDARY = b"touchdownd-frame"
 
@@ -48,13 +50,6 @@ class Pose:
     gimbal_t: float = -math.inf
     pan_deg: float = 0.0
     tilt_deg: float = -45.0
-
-
-def _euler_from_q(q: list[float]) -> tuple[float, float]:
-    w, x, y, z = q
-    pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
-    yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-    return pitch, yaw
 
 
 class TelemetryReader(threading.Thread):
@@ -137,18 +132,13 @@ class TelemetryReader(threading.Thread):
                 elif kind == "ATTITUDE":
                     p.heading_deg = math.degrees(msg.yaw) % 360.0
                 elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-                    pitch, yaw = _euler_from_q(list(msg.q))
-                    if msg.flags & 64:  # yaw in earth frame
-                        yaw -= p.heading_deg
-                    p.tilt_deg, p.pan_deg, p.gimbal_t = pitch, (yaw + 180.0) % 360.0 - 180.0, now
+                    g = gimbal_from_device_status(msg.to_dict(), p.heading_deg)
+                    if g is not None:
+                        p.pan_deg, p.tilt_deg, p.gimbal_t = g[0], g[1], now
 
     def _step_zoom(self, dt: float) -> None:
-        k = self.zoom_rate**dt
         with self.lock:
-            if self.zoom_target > self.zoom:
-                self.zoom = min(self.zoom_target, self.zoom * k)
-            else:
-                self.zoom = max(self.zoom_target, self.zoom / k)
+            self.zoom = lens_step(self.zoom, self.zoom_target, self.zoom_rate, dt)
 
     def _command(self, conn: Any, msg: Any) -> None:
         if self.zoom_range is None or msg.target_system != 1 or msg.target_component != 100:

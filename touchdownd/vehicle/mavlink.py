@@ -3,7 +3,8 @@
 No I/O here: each function turns a ``Command`` (or a request) into the field
 dictionary of one MAVLink message, named as in common.xml, so the MAVSDK
 adapter sends exactly this (through ``MavlinkDirect``) and the contract tests
-check exactly this against a scripted peer.
+check exactly this against a scripted peer. The one decoding here,
+``gimbal_from_device_status``, is shared by the adapter and the SITL bridge.
 
 Frames and signs
 ----------------
@@ -28,6 +29,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from touchdownd.geometry import wrap_deg
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint
 
 # common.xml ids and enums (kept here so tests and adapter agree on one source)
@@ -53,6 +55,9 @@ MAV_RESULT_IN_PROGRESS = 5
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
+GIMBAL_DEVICE_FLAGS_YAW_LOCK = 16
+GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME = 32
+GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME = 64
 STATUSTEXT_MAX = 50  # STATUSTEXT.text length; longer texts are split by the sender
 
 # ArduPilot Copter HEARTBEAT.custom_mode
@@ -308,3 +313,31 @@ def split_statustext(text: str) -> list[str]:
     """STATUSTEXT carries 50 characters: longer texts go as several messages."""
     text = text.encode("ascii", "replace").decode("ascii")
     return [text[i : i + STATUSTEXT_MAX] for i in range(0, max(len(text), 1), STATUSTEXT_MAX)]
+
+
+def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in deg from a Hamilton quaternion (FRD/NED, MAVLink)."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
+
+
+def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tuple[float, float] | None:
+    """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None."""
+    q = fields.get("q")
+    if not isinstance(q, list) or len(q) != 4 or not all(isinstance(v, (int, float)) for v in q):
+        return None
+    if not all(math.isfinite(v) for v in q):
+        return None
+    _, pitch, yaw = quaternion_to_euler_deg(*q)
+    flags = int(fields.get("flags", 0))
+    earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) or (
+        not flags & (GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME | GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
+        and bool(flags & GIMBAL_DEVICE_FLAGS_YAW_LOCK)
+    )
+    if earth:
+        if not math.isfinite(heading_deg):
+            return None
+        yaw -= heading_deg
+    return wrap_deg(yaw), pitch

@@ -32,6 +32,7 @@ from collections.abc import AsyncIterator
 from dataclasses import replace
 from typing import Any
 
+from touchdownd.geometry import wrap_deg
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
 
@@ -51,39 +52,8 @@ STREAMS: dict[str, tuple[int, float]] = {
     "DISTANCE_SENSOR": (132, 0.0),
 }
 MAV_SENSOR_ROTATION_PITCH_270 = 25  # facing down
-GIMBAL_DEVICE_FLAGS_YAW_LOCK = 16
-GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME = 32
-GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME = 64
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_STATE_ACTIVE = 4
-
-
-def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) in deg from a Hamilton quaternion (FRD/NED, MAVLink)."""
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
-
-
-def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tuple[float, float] | None:
-    """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None."""
-    q = fields.get("q")
-    if not isinstance(q, list) or len(q) != 4 or not all(isinstance(v, (int, float)) for v in q):
-        return None
-    if not all(math.isfinite(v) for v in q):
-        return None
-    _, pitch, yaw = quaternion_to_euler_deg(*q)
-    flags = int(fields.get("flags", 0))
-    earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) or (
-        not flags & (GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME | GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
-        and bool(flags & GIMBAL_DEVICE_FLAGS_YAW_LOCK)
-    )
-    if earth:
-        if not math.isfinite(heading_deg):
-            return None
-        yaw -= heading_deg
-    return mv_wrap(yaw), pitch
 
 
 def _json(fields: dict[str, Any]) -> str:
@@ -97,10 +67,6 @@ def _param(v: Any) -> float:
     if isinstance(v, str) and v.lower() in ("nan", "-nan"):
         return math.nan
     return float(v)
-
-
-def mv_wrap(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 class MavsdkVehicle:
@@ -241,11 +207,11 @@ class MavsdkVehicle:
             b = int(f["battery_remaining"])
             s = replace(s, battery_pct=float(b) if b >= 0 else math.nan)
         elif name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-            g = gimbal_from_device_status(f, s.heading_deg)
+            g = mv.gimbal_from_device_status(f, s.heading_deg)
             if g is not None:
                 s = replace(s, gimbal_t=now, gimbal_pan_deg=g[0], gimbal_tilt_deg=g[1])
         elif name == "MOUNT_ORIENTATION":
-            s = replace(s, gimbal_t=now, gimbal_pan_deg=mv_wrap(float(f["yaw"])), gimbal_tilt_deg=float(f["pitch"]))
+            s = replace(s, gimbal_t=now, gimbal_pan_deg=wrap_deg(float(f["yaw"])), gimbal_tilt_deg=float(f["pitch"]))
         elif name == "DISTANCE_SENSOR":
             if int(f["orientation"]) == MAV_SENSOR_ROTATION_PITCH_270:
                 s = replace(s, height_agl_m=float(f["current_distance"]) / 100.0)
