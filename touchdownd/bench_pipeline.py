@@ -34,10 +34,9 @@ import numpy as np
 
 from touchdownd.camera import OpenCVCamera
 from touchdownd.config import load_config
-from touchdownd.daemon import single_camera
 from touchdownd.observe import observe
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.policy.machine import Context, PolicyState, step
+from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Telemetry
 
 STREAM = (1920, 1080)
@@ -82,7 +81,7 @@ def make_stream(path: Path, config: str | None, seconds: float, fps: float, seed
 def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
     cfg = load_config(config)
     model = dataclasses.replace(cfg.cameras["generic-1080p"], resolution=STREAM, processing_resolution=PROCESS)
-    ctx = Context(cfg.policy, single_camera(model))
+    ctx = Context(cfg.policy, Cameras.single(model))
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "stream.avi"
         with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:

@@ -1,17 +1,19 @@
 """``touchdownd run``: the daemon on a real (or SITL) autopilot.
 
-One ``asyncio.TaskGroup`` owns every task:
+``run`` opens the status socket server, then one ``asyncio.TaskGroup`` runs:
 
-* the vehicle adapter's subscriptions (inside ``MavsdkVehicle``),
 * ``_detect_loop``: newest camera frame -> detection worker (subprocess,
   shared memory) -> newest detection; stale frames are skipped, never queued;
   a dead or wedged worker is restarted,
 * ``_command_loop``: COMMAND_LONG addressed to us (engage = MAV_CMD_NAV_LAND,
   abort = MAV_CMD_USER_1) -> checked -> handed to the control loop,
-* ``_control_loop`` at ``policy.control_rate_hz``: supervisor first (the
-  safety verdict), then, only if it allows, the policy and the setpoints,
-  then the flight recorder and the systemd watchdog ping,
-* the status socket server.
+* in the group's body, ``_control_loop`` at ``policy.control_rate_hz``:
+  supervisor first (the safety verdict), then, only if it allows, the policy
+  and the setpoints, then the flight recorder and the systemd watchdog ping.
+
+The vehicle adapter's subscriptions are tasks of the adapter (started by its
+``connect``, cancelled by its ``close``) and the camera reads in its own
+thread; both are closed by ``touchdownd run`` after the group ends.
 
 Ordering inside one control tick is the safety argument: the supervisor's
 decision is taken on this tick's telemetry before the policy runs, and a
@@ -27,7 +29,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import logging
 import math
 import signal
@@ -38,7 +39,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from touchdownd import sdnotify
-from touchdownd.config import CameraModel, Config
+from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog
 from touchdownd.geometry import lens_step
 from touchdownd.observe import observe
@@ -64,23 +65,7 @@ from touchdownd.vehicle.port import IncomingCommand, Vehicle, VehicleState
 log = logging.getLogger("touchdownd")
 
 # COMMAND_ACK.result_param2 reason codes (also said in STATUSTEXT)
-REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY = 0, 1, 2, 3, 4
-
-
-def limits_from_config(cfg: Config) -> Limits:
-    """The supervisor's limits from ``daemon.safety`` (same names, same units)."""
-    s = cfg.daemon.safety
-    return Limits(**{f.name: getattr(s, f.name) for f in dataclasses.fields(Limits)})
-
-
-def single_camera(model: CameraModel) -> Cameras:
-    """The policy's rig for one configured camera (no stream switching)."""
-    return Cameras(
-        wide=model if model.kind == "wide" else None,
-        zoom=model if model.kind == "zoom" else None,
-        ir=model if model.kind == "ir" else None,
-        by_name={model.name: model},
-    )
+REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED = 0, 1, 2, 3
 
 
 @dataclass
@@ -108,9 +93,9 @@ class Daemon:
         self.worker_factory = worker_factory
         self.clock = clock
         self.recorder = recorder or Recorder(cfg.daemon.recorder.dir, cfg.daemon.recorder.keep)
-        self.limits = limits_from_config(cfg)
+        self.limits: Limits = cfg.daemon.safety
         self.model = cfg.cameras[cfg.daemon.camera.model]
-        self.ctx = Context(cfg.policy, single_camera(self.model))
+        self.ctx = Context(cfg.policy, Cameras.single(self.model))
         self.period_s = 1.0 / cfg.policy.control_rate_hz
         self.pad = cfg.pad
         self.worker: DetectionWorker | None = None
@@ -186,12 +171,7 @@ class Daemon:
 
     def _at(self, t: float) -> Telemetry | None:
         """The recorded telemetry nearest before ``t`` (frame capture time)."""
-        best = None
-        for tel in reversed(self.history):
-            if tel.t <= t:
-                best = tel
-                break
-        return best
+        return next((tel for tel in reversed(self.history) if tel.t <= t), None)
 
     def observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
         gimbal_fresh = now - vs.gimbal_t <= self.cfg.daemon.safety.gimbal_timeout_s
@@ -369,7 +349,7 @@ class Daemon:
                         self.log.write(res.detection)
 
     async def _restart_worker(self, pad: str | None = None) -> None:
-        if pad is not None and pad != self.pad:
+        if pad is not None:
             self.pad = pad
         old = self.worker
         self.worker = None
@@ -413,18 +393,19 @@ class Daemon:
         self.history.append(tel)
         pending = self.pending.popleft() if self.pending else None
         req = pending.request if pending is not None else None
-        if pending is not None and req is not None and req.kind == "engage" and pending.pad != self.pad:
+        if pending is not None and pending.request.kind == "engage" and pending.pad != self.pad:
             if self.sup.engagement is Engagement.IDLE:
                 await self._restart_worker(pending.pad)
         was = self.sup.engagement
         self.sup, dec = supervise(self.sup, self.health(vs, now), now, self.limits, req)
         if pending is not None and dec.answer is not None:
             ok, reason = dec.answer
-            final = not (ok and req is not None and req.kind == "engage" and self.sup.engagement is Engagement.ENGAGING)
-            await _maybe_await(pending.reply(ok, reason, final))
+            # an accepted engage that still waits for the hand-over mode is answered again when it shows
+            waiting = ok and pending.request.kind == "engage" and self.sup.engagement is Engagement.ENGAGING
+            await _maybe_await(pending.reply(ok, reason, not waiting))
             if not ok:
-                await self.say(f"{req.kind if req else 'request'} refused: {reason}", 4)
-            if req is not None and req.kind == "engage" and ok and not final:
+                await self.say(f"{pending.request.kind} refused: {reason}", 4)
+            if waiting:
                 self.engage_reply = pending.reply
         # 1. safety actions first
         if dec.action is Action.STOP:

@@ -40,17 +40,18 @@ RECORD_TYPES: dict[type, str] = {
 }
 
 
-def _plain(v: Any) -> Any:
+def json_ready(v: Any) -> Any:
+    """``v`` with enums as their values, dataclasses as dicts, tuples as lists, NaN/inf as None."""
     if isinstance(v, enum.Enum):
         return v.value
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        return {f.name: json_ready(getattr(v, f.name)) for f in dataclasses.fields(v)}
     if isinstance(v, tuple | list):
-        return [_plain(x) for x in v]
+        return [json_ready(x) for x in v]
     if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
+        return {str(k): json_ready(x) for k, x in v.items()}
     return v
 
 
@@ -59,7 +60,7 @@ def to_json(record: object) -> dict[str, Any]:
     kind = RECORD_TYPES.get(type(record))
     if kind is None:
         raise TypeError(f"not a flight-log record: {type(record).__name__}")
-    return {"type": kind, **_plain(record)}
+    return {"type": kind, **json_ready(record)}
 
 
 def _num(v: Any) -> float:
@@ -115,7 +116,7 @@ class FlightLog:
         self._f.write(json.dumps(to_json(record), separators=(",", ":")) + "\n")
 
     def write_raw(self, obj: dict[str, Any]) -> None:
-        self._f.write(json.dumps(_plain(obj), separators=(",", ":")) + "\n")
+        self._f.write(json.dumps(json_ready(obj), separators=(",", ":")) + "\n")
 
     def close(self) -> None:
         self._f.close()

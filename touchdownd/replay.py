@@ -72,9 +72,7 @@ def _context(cfg: Config, start: dict[str, Any]) -> Context:
         names = [n for n in start.get("cameras", []) if n in cfg.cameras]
         if not names:
             raise ValueError("policy_start names no camera known to this configuration")
-        from touchdownd.daemon import single_camera
-
-        cams = single_camera(cfg.cameras[names[0]])
+        cams = Cameras.single(cfg.cameras[names[0]])
     return Context(cfg.policy, cams)
 
 

@@ -21,11 +21,12 @@ import contextlib
 import grp
 import json
 import logging
-import math
 import os
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 from typing import Any
+
+from touchdownd.flightlog import json_ready
 
 log = logging.getLogger(__name__)
 
@@ -34,18 +35,8 @@ Snapshot = Callable[[], dict[str, Any]]
 Control = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
-
-
 def encode(obj: dict[str, Any]) -> bytes:
-    return (json.dumps(_clean(obj), separators=(",", ":")) + "\n").encode()
+    return (json.dumps(json_ready(obj), separators=(",", ":")) + "\n").encode()
 
 
 def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:

@@ -31,6 +31,8 @@ import math
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from touchdownd.config import SafetyConfig
+
 
 class Engagement(Enum):
     IDLE = "idle"  # not ours: send nothing
@@ -45,22 +47,9 @@ class Action(Enum):
     ZERO = "zero"
 
 
-@dataclass(frozen=True)
-class Limits:
-    """Engagement limits and timers (from config ``safety``)."""
-
-    telemetry_timeout_s: float = 1.0
-    camera_timeout_s: float = 2.0
-    engage_timeout_s: float = 5.0
-    hold_s: float = 2.0
-    max_distance_m: float = 200.0
-    min_altitude_m: float = -1.0  # relative to home; below this -> fault (not while committing)
-    max_altitude_m: float = 150.0
-    max_duration_s: float = 900.0
-    min_battery_pct: float = 20.0
-    handover_mode: str = "GUIDED"
-    land_mode: str = "LAND"
-    fallback_mode: str = "LOITER"  # or RTL, LAND; "" = none (stay in the hand-over mode, stopped)
+# The supervisor's limits and timers are the configuration's ``daemon.safety``
+# section itself: one set of names, defaults and bounds.
+Limits = SafetyConfig
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,16 @@ class Cameras:
             by_name={n: cfg.cameras[n] for n in r.cameras},
         )
 
+    @staticmethod
+    def single(model: CameraModel) -> Cameras:
+        """One camera alone (the daemon's configured camera): no stream switching."""
+        return Cameras(
+            wide=model if model.kind == "wide" else None,
+            zoom=model if model.kind == "zoom" else None,
+            ir=model if model.kind == "ir" else None,
+            by_name={model.name: model},
+        )
+
 
 @dataclass(frozen=True)
 class Context:

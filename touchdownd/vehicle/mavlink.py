@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from touchdownd.geometry import wrap_deg
-from touchdownd.records import Command, GimbalControl, GimbalSetpoint
+from touchdownd.records import GimbalControl, GimbalSetpoint
 
 # common.xml ids and enums (kept here so tests and adapter agree on one source)
 MAV_FRAME_BODY_NED = 8
@@ -145,11 +145,6 @@ def command_long(target_system: int, target_component: int, command: int, *param
     }
     out.update({f"param{i + 1}": float(v) for i, v in enumerate(p)})
     return out
-
-
-def velocity_setpoint(cmd: Command, target_system: int, time_boot_ms: int = 0) -> dict[str, Any]:
-    """SET_POSITION_TARGET_LOCAL_NED: body velocity (m/s) + yaw rate (rad/s)."""
-    return velocity_fields(cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s, target_system, time_boot_ms)
 
 
 def velocity_fields(
