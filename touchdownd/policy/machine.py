@@ -49,7 +49,7 @@ import math
 from dataclasses import dataclass, replace
 
 from touchdownd.config import CameraModel, CameraRig, Config, PolicyConfig
-from touchdownd.geometry import focal_length_mm, wrap_deg
+from touchdownd.geometry import fov_deg, wrap_deg
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
 
 SEARCH_MODES = (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
@@ -350,8 +350,7 @@ def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
     cam = ctx.cameras.by_name.get(obs.source)
     if cam is None:
         return math.inf
-    f = focal_length_mm(cam, obs.zoom)
-    half = min(cam.sensor_width_mm, cam.sensor_height_mm) / (2.0 * f)
+    half = math.tan(math.radians(min(fov_deg(cam, obs.zoom)) / 2.0))
     return math.degrees(math.atan(ctx.policy.zoom.look_down_fill_max * half))
 
 
