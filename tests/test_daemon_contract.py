@@ -92,6 +92,7 @@ class Rig:
         self.daemon: Daemon | None = None
         self.task: asyncio.Task[int] | None = None
         self.model = model
+        self.fail_starts = 0  # the next this many worker starts raise, as a broken install would
 
     async def start(self) -> Daemon:
         await self.vehicle.connect(10.0)
@@ -99,6 +100,9 @@ class Rig:
         cfg, model = self.cfg, self.model
 
         def worker(pad: str) -> DetectionWorker:
+            if self.fail_starts > 0:
+                self.fail_starts -= 1
+                raise RuntimeError("marker worker exited during start-up (test)")
             return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
 
         self.daemon = Daemon(cfg, self.vehicle, self.camera, worker)
@@ -360,6 +364,7 @@ def test_worker_crash_holds_falls_back_and_the_worker_restarts(cfg, tmp_path, pa
             d = await rig.start()
             await rig.engage()
             pid = d.worker.pid
+            rig.fail_starts = 2  # the first two replacements fail too: the daemon must keep trying
             t = time.monotonic()
             d.worker.crash_for_test()
             await asyncio.to_thread(rig.gcs.wait_text, "worker", 5.0, t)
@@ -367,7 +372,9 @@ def test_worker_crash_holds_falls_back_and_the_worker_restarts(cfg, tmp_path, pa
                 rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 6.0, t
             )
             await until(lambda: d.worker is not None and d.worker_alive and d.worker.pid != pid, 30.0, "restart")
-            assert d.worker_restarts >= 1
+            assert rig.fail_starts == 0 and d.worker_restarts >= 1
+            assert any("worker start failed" in e for e in d.errors)
+            assert not rig.task.done(), "the daemon stopped"
         finally:
             await rig.close()
 

@@ -158,12 +158,18 @@ def test_worker_detects_survives_crash_and_restarts(cfg):
             w.submit(Frame(0.2, 3, "h20t-zoom", img))
         w.result(30.0)
         w.crash_for_test()
+        w._proc.join(5.0)
+        with pytest.raises(RuntimeError, match="died"):  # a broken pipe is a dead worker, not an OSError
+            w.submit(Frame(0.25, 3, "h20t-zoom", img))
+        w.restart()
+        w.submit(Frame(0.26, 3, "h20t-zoom", img))
+        w.crash_for_test()
         with pytest.raises(RuntimeError, match="died"):
             for _ in range(50):
                 w.result(0.1)
         assert not w.alive
         w.restart()
-        assert w.alive and w.restarts == 1
+        assert w.alive and w.restarts == 2
         w.submit(Frame(0.3, 4, "h20t-zoom", img))
         res = w.result(30.0)
         assert res is not None and res.detection is not None

@@ -101,6 +101,7 @@ class Daemon:
         self.worker: DetectionWorker | None = None
         self.worker_alive = False
         self.worker_restarts = 0
+        self._worker_lock = asyncio.Lock()  # one start/replace at a time (detect loop and pad changes)
         self.sup = SupervisorState()
         self.policy: PolicyState | None = None
         self.detection: Detection | None = None
@@ -311,6 +312,9 @@ class Daemon:
         last_seq = -1
         timeout = self.cfg.daemon.safety.worker_timeout_s
         while True:
+            if self.worker is None and not self._worker_lock.locked():
+                await self._restart_worker()  # a start that failed earlier is retried (1 s apart)
+                continue
             frame = self.camera.latest()
             if frame is None or frame.seq == last_seq or self.worker is None:
                 await asyncio.sleep(0.005)
@@ -335,10 +339,12 @@ class Daemon:
                     res = await asyncio.to_thread(worker.result, 0.05)
                     if res is None and self.clock() - t0 > timeout:
                         raise RuntimeError(f"detection took over {timeout:g} s: worker wedged")
-            except RuntimeError as e:
+            except Exception as e:  # whatever the worker did, the daemon goes on (and the supervisor holds)
+                if worker is not self.worker or self._worker_lock.locked():
+                    continue  # it was being replaced (pad change) while we used it
                 self.worker_alive = False
                 self.errors.append(str(e))
-                log.error("%s; restarting it", e)
+                log.error("detection worker: %s; restarting it", e)
                 await self._restart_worker()
                 continue
             if res.detection is not None:
@@ -349,21 +355,28 @@ class Daemon:
                         self.log.write(res.detection)
 
     async def _restart_worker(self, pad: str | None = None) -> None:
-        if pad is not None:
-            self.pad = pad
-        old = self.worker
-        self.worker = None
-        self.worker_alive = False
-        if old is not None:
-            await asyncio.to_thread(old.close)
-        try:
-            self.worker = await asyncio.to_thread(self.worker_factory, self.pad)
-            self.worker_alive = True
-            self.worker_restarts += 1
-        except Exception as e:
-            self.errors.append(f"worker start failed: {e}")
-            log.error("worker start failed: %s", e)
-            await asyncio.sleep(1.0)
+        """Close the current worker (if any) and start a new one; on failure wait 1 s and leave none.
+
+        With no worker the supervisor refuses engagement / holds, and the detect
+        loop calls this again.
+        """
+        async with self._worker_lock:
+            if pad is not None:
+                self.pad = pad
+            old = self.worker
+            self.worker = None
+            self.worker_alive = False
+            if old is not None:
+                with contextlib.suppress(Exception):
+                    await asyncio.to_thread(old.close)
+            try:
+                self.worker = await asyncio.to_thread(self.worker_factory, self.pad)
+                self.worker_alive = True
+                self.worker_restarts += 1
+            except Exception as e:
+                self.errors.append(f"worker start failed: {e}")
+                log.error("worker start failed: %s", e)
+                await asyncio.sleep(1.0)
 
     async def _control_loop(self) -> None:
         wd = sdnotify.watchdog_period_s()

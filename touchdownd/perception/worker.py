@@ -63,10 +63,6 @@ def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, c
             if msg[0] == "reset":
                 detector.reset()
                 continue
-            if msg[0] == "crash":  # test hook: die like a segfaulting library would
-                import os
-
-                os._exit(3)
             _, seq, t, source, shape = msg
             t0 = time.perf_counter()
             try:
@@ -148,7 +144,13 @@ class DetectionWorker:
             raise ValueError(f"frame of {img.nbytes} bytes exceeds the {MAX_FRAME_BYTES}-byte slot")
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
         assert self._conn is not None
-        self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape))
+        try:
+            self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape))
+        except (OSError, ValueError) as e:  # broken pipe: the process is gone
+            if self._proc is not None:
+                self._proc.join(2.0)
+            code = None if self._proc is None else self._proc.exitcode
+            raise RuntimeError(f"marker worker died (exit code {code}; {e})") from e
         self.busy = True
 
     def result(self, timeout: float) -> WorkerResult | None:
@@ -172,8 +174,9 @@ class DetectionWorker:
         return msg[1]
 
     def crash_for_test(self) -> None:
-        assert self._conn is not None
-        self._conn.send(("crash",))
+        """Kill the process with SIGKILL, the way a segfaulting native library ends it."""
+        assert self._proc is not None
+        self._proc.kill()
 
     def _kill(self) -> None:
         if self._conn is not None:
