@@ -12,7 +12,7 @@ from touchdownd.observe import observe
 from touchdownd.perception.markers import PadDetector, detector_struct, make_detector, validate_frame
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.records import Frame, Telemetry
-from touchdownd.sim.render import Appearance, CameraPose, Renderer, intrinsics, project
+from touchdownd.sim.render import Appearance, CameraPose, Renderer, intrinsics, project, sky_mask, world_to_camera
 from touchdownd.sim.world import PadPlacement, make_pad_textures
 
 
@@ -186,3 +186,29 @@ def test_worker_rescales_stream_resolution_frames(cfg):
         res = w.result(30.0)
         assert res is not None and res.detection is not None
         assert res.detection.frame_size == (800, 600)
+
+
+def test_sky_corner_shortcut_agrees_with_the_per_pixel_test(cfg):
+    """The renderer skips the per-pixel sky test when the frame corners see ground; it must never miss sky."""
+    rng = np.random.default_rng(3)
+    w, h = 160, 120  # small frames: the property does not depend on the size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    cam = cfg.cameras["h20t-zoom"]
+    seen = {True: 0, False: 0}
+    for _ in range(400):
+        pose = CameraPose(
+            0.0, 0.0, float(rng.uniform(1, 150)), float(rng.uniform(-180, 180)), float(rng.uniform(-90, 5))
+        )
+        K = intrinsics(cam, float(rng.uniform(1, 17)))
+        K = np.diag([w / cam.processing_resolution[0], h / cam.processing_resolution[1], 1.0]) @ K
+        A = world_to_camera(pose).T @ np.linalg.inv(K)
+        ray_z = A[2, 0] * u + A[2, 1] * v + A[2, 2]
+        ray_n = np.hypot(A[0, 0] * u + A[0, 1] * v + A[0, 2], A[1, 0] * u + A[1, 1] * v + A[1, 2])
+        brute = ray_z > -(pose.z / 3000.0) * ray_n
+        got = sky_mask(A, pose.z, w, h, (u, v))
+        seen[bool(brute.any())] += 1
+        if brute.any():
+            assert got is not None and np.array_equal(got, brute)
+        else:
+            assert got is None
+    assert seen[True] > 20 and seen[False] > 20  # both kinds of frame were tried

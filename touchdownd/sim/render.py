@@ -143,13 +143,8 @@ class Renderer:
         rng_t = pose.z / max(-top_ray[2], 0.05) if top_ray[2] < -1e-3 else 4.0 * rng_c
         footprint = min(max(rng_c, rng_t), 4.0 * rng_c) / K[0, 0]
         img = self._warp_ground(self.ground_ir if ir else self.ground_visual, H_world, footprint, (w, h))
-        # sky: pixels whose ray does not reach the ground within ~3 km
-        u, v = self._grid(w, h)
-        A = R.T @ np.linalg.inv(K)
-        ray_z = A[2, 0] * u + A[2, 1] * v + A[2, 2]
-        ray_n = np.sqrt((A[0, 0] * u + A[0, 1] * v + A[0, 2]) ** 2 + (A[1, 0] * u + A[1, 1] * v + A[1, 2]) ** 2)
-        sky = ray_z > -(pose.z / 3000.0) * ray_n
-        if sky.any():
+        sky = sky_mask(R.T @ np.linalg.inv(K), pose.z, w, h, self._grid(w, h))
+        if sky is not None:
             img[sky] = ap.sky_ir if ir else ap.sky_visual
         if placement.visible:
             self._draw_pad(img, camera, pose, placement, K, ir)
@@ -233,6 +228,27 @@ class Renderer:
             oy, ox = self.rng.integers(0, 64, size=2)
             out += ap.noise_sigma * bank[oy : oy + h, ox : ox + w]
         return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def sky_mask(
+    A: np.ndarray, height_m: float, w: int, h: int, grid: tuple[np.ndarray, np.ndarray], horizon_m: float = 3000.0
+) -> np.ndarray | None:
+    """Pixels whose ray misses the ground within ``horizon_m`` (sky), or None if there are none.
+
+    ``A`` maps a pixel (u, v, 1) to its ray in world ENU. Ground rays form a
+    convex cone (ray_z <= -k |ray_xy|, k = height / horizon) and pixels map
+    to rays linearly, so a frame whose four corners see ground has no sky:
+    the per-pixel test runs only on frames that show the horizon.
+    """
+    k = height_m / horizon_m
+    c = A @ np.array([[0.0, w, 0.0, w], [0.0, 0.0, h, h], [1.0, 1.0, 1.0, 1.0]])
+    if not np.any(c[2] > -k * np.hypot(c[0], c[1])):
+        return None
+    u, v = grid
+    ray_z = A[2, 0] * u + A[2, 1] * v + A[2, 2]
+    ray_n = np.sqrt((A[0, 0] * u + A[0, 1] * v + A[0, 2]) ** 2 + (A[1, 0] * u + A[1, 1] * v + A[1, 2]) ** 2)
+    sky = ray_z > -k * ray_n
+    return sky if sky.any() else None
 
 
 def _motion_blur(img: np.ndarray, velocity: tuple[float, float], length_px: float) -> np.ndarray:
