@@ -38,6 +38,10 @@ policy:
     yaw_hold_gain: 1.0
     horizontal_gain: 0.10
     horizontal_aligned_deg: 2.0
+    # not in the source (one heading, 360): the concentric and IR pads are
+    # square and land the same along any side, so turn at most 45 deg.
+    # Set 360 for a pad whose direction matters (contacts, a wind sock, ...).
+    heading_modulo_deg: 90.0
   descent:
     # source: 0.05. 0.10 measured better under gusts (windy seeds 1, 12, 16:
     # 0.216/0.184/0.298 m -> 0.200/0.159/0.228 m); nominal seed 16 unchanged

@@ -206,6 +206,25 @@ def test_yaw_alignment_turns_by_psi_only_when_looking_down(ctx):
     assert cmd.yaw_rate_deg_s == 0.0
 
 
+@pytest.mark.parametrize(
+    ("modulo", "psi", "turn"),
+    [(360.0, 170.0, 10.0), (360.0, -100.0, -10.0), (90.0, 170.0, -10.0), (90.0, -100.0, -10.0), (90.0, 44.0, 10.0)],
+)
+def test_yaw_alignment_turns_to_the_nearest_allowed_heading(cfg, modulo, psi, turn):
+    """heading_modulo_deg 90: a square pad is aligned along its nearest side (clamped to +-10 deg/s)."""
+    pol = dataclasses.replace(cfg.policy, align=dataclasses.replace(cfg.policy.align, heading_modulo_deg=modulo))
+    c = Context(pol, Cameras.from_config(cfg))
+    _, cmd, _ = step(state(Mode.YAW_ALIGNMENT), seen(1.0, relative_yaw_deg=psi, **DOWN), 1.0, c)
+    assert cmd.yaw_rate_deg_s == pytest.approx(turn)
+    near = psi - modulo * round(psi / modulo) if modulo < 360 else psi
+    aligned = seen(1.0, relative_yaw_deg=psi - near + 0.5, **DOWN)  # 0.5 deg from an allowed heading
+    s, _, change = step(state(Mode.YAW_ALIGNMENT), aligned, 1.0, c)
+    assert s.mode is Mode.HORIZONTAL_ALIGNMENT and change is not None
+    if modulo < 360:
+        s, _, _ = step(state(Mode.YAW_ALIGNMENT), seen(1.0, relative_yaw_deg=45.0, **DOWN), 1.0, c)
+        assert s.mode is Mode.YAW_ALIGNMENT  # half-way between two sides is not aligned
+
+
 def test_commit_hands_to_autopilot_land(ctx):
     _, cmd, _ = step(state(Mode.COMMIT), unseen(3.0), 3.0, ctx)
     assert cmd.land and cmd.up_m_s == -0.5 and cmd.forward_m_s == 0 and cmd.right_m_s == 0

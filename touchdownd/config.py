@@ -163,6 +163,7 @@ class AlignConfig:
     yaw_hold_gain: float = num(1.0, 0.0, 5.0, "yaw alignment: forward = g cos(tilt), right = g sin(pan)")
     horizontal_gain: float = num(0.10, 0.0, 2.0, "m/s per deg of nadir offset")
     horizontal_aligned_deg: float = num(2.0, 0.05, 30.0)
+    heading_modulo_deg: float = num(360.0, 1.0, 360.0, "land at any multiple of this from the pad's forward axis")
 
 
 @dataclass(frozen=True)

@@ -328,7 +328,7 @@ def _transition(
         if _off_nadir(obs) < close:
             return Mode.YAW_ALIGNMENT, "pad below the vehicle"
     elif m is Mode.YAW_ALIGNMENT:
-        if _looking_down(obs) and abs(obs.relative_yaw_deg) < al.yaw_aligned_deg:
+        if _looking_down(obs) and abs(_yaw_error_deg(obs, ctx)) < al.yaw_aligned_deg:
             return Mode.HORIZONTAL_ALIGNMENT, "heading aligned with the pad"
     elif m is Mode.HORIZONTAL_ALIGNMENT:
         if _looking_down(obs) and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) < al.horizontal_aligned_deg:
@@ -395,6 +395,19 @@ def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Contex
         cmd = replace(cmd, source=state.fix_source)
         state = replace(state, source=state.fix_source)
     return cmd, state
+
+
+def _yaw_error_deg(obs: Observation, ctx: Context) -> float:
+    """psi reduced to the nearest allowed landing heading (deg, clockwise).
+
+    ``align.heading_modulo_deg`` 360 is the source's one heading; 90 lets a
+    square pad be landed on along any of its four sides (at most 45 deg to turn).
+    """
+    m = ctx.policy.align.heading_modulo_deg
+    psi = obs.relative_yaw_deg
+    if m >= 360.0 or not math.isfinite(psi):
+        return psi
+    return psi - m * round(psi / m)
 
 
 def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, seen: bool) -> tuple[Command, PolicyState]:
@@ -492,7 +505,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     al = p.align
     nf, nr = obs.nadir_forward_deg, obs.nadir_right_deg
     if m is Mode.YAW_ALIGNMENT:
-        yaw = al.yaw_gain * obs.relative_yaw_deg if _looking_down(obs) else 0.0
+        yaw = al.yaw_gain * _yaw_error_deg(obs, ctx) if _looking_down(obs) else 0.0
         return (
             replace(
                 cmd,
