@@ -7,10 +7,19 @@ policy:
     static_tilt_deg: -45.0     # OCR lost the value: forward-and-down
     static_pan_deg: 0.0
     hold_gimbal_at_engage: true  # first static search keeps the operator's aim ("holding the camera still")
-    yaw_rate_deg_s: 5.0
-    tilt_rate_deg_s: 10.0
-    down_max_s: 10.0
-    up_max_s: 9.5
+    # source: yaw 5 deg/s, tilt 10 deg/s, sweeps of 10 s / 9.5 s, whatever
+    # the zoom. Not used here: a 90 deg sweep took 9 s (then rested at the
+    # limit), so a pad behind the vehicle took a 72 s turn to come round.
+    # These rates (Table 4's yaw clamp, the gimbal's 30 deg/s) apply to a
+    # view rate_reference_fov_deg wide (the H20T zoom camera at 1x); a
+    # narrower view sweeps that much slower (rates divided, timers
+    # multiplied): the same pixel speed, so the same blur, and strips that
+    # still overlap. Unequal timers keep the sweeps out of step with the turn.
+    yaw_rate_deg_s: 10.0
+    tilt_rate_deg_s: 30.0
+    down_max_s: 3.4
+    up_max_s: 3.2
+    rate_reference_fov_deg: 57.0
     tilt_min_deg: -90.0
     tilt_max_deg: 0.0
     # not in the source: a search restarted after a loss first points the

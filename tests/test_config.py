@@ -30,7 +30,14 @@ def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
     p = cfg.policy
     assert p.approach.forward_gain == 2.82 and p.approach.right_gain == 1.41
     assert p.clamps.forward_m_s == (-0.5, 2.0) and p.clamps.yaw_rate_deg_s == (-10.0, 10.0)
-    assert p.search.down_max_s == 10.0 and p.search.up_max_s == 9.5
+    sr = p.search
+    assert (sr.yaw_rate_deg_s, sr.tilt_rate_deg_s, sr.down_max_s, sr.up_max_s) == (10.0, 30.0, 3.4, 3.2)
+    span = sr.tilt_max_deg - sr.tilt_min_deg
+    # every sweep reaches the far tilt limit, the gimbal can move that fast, and the spin is within Table 4's clamp
+    assert min(sr.down_max_s, sr.up_max_s) * sr.tilt_rate_deg_s >= span
+    assert sr.tilt_rate_deg_s <= p.clamps.gimbal_rate_deg_s
+    assert p.clamps.yaw_rate_deg_s[0] <= sr.yaw_rate_deg_s <= p.clamps.yaw_rate_deg_s[1]
+    assert sr.down_max_s != sr.up_max_s  # out of step with the turn
     assert p.descent.commit_max_zoom == 2.0 and p.descent.commit_min_pixel_size == 0.32
 
 

@@ -68,9 +68,9 @@ DOWN = dict(gimbal_tilt_deg=-90.0, pad_tilt_deg=-90.0)
 TRANSITIONS = [
     (Mode.STATIC_SEARCH, {}, unseen(2.1), 2.1, Mode.SEARCH_DOWN),
     (Mode.STATIC_SEARCH, {}, seen(0.5), 0.5, Mode.AIM_CAMERA),
-    (Mode.SEARCH_DOWN, {}, unseen(10.1), 10.1, Mode.SEARCH_UP),
+    (Mode.SEARCH_DOWN, {}, unseen(3.5), 3.5, Mode.SEARCH_UP),
     (Mode.SEARCH_DOWN, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
-    (Mode.SEARCH_UP, {}, unseen(9.6), 9.6, Mode.SEARCH_DOWN),
+    (Mode.SEARCH_UP, {}, unseen(3.3), 3.3, Mode.SEARCH_DOWN),
     (Mode.SEARCH_UP, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
     (Mode.AIM_CAMERA, {}, seen(1.0, offset_u_deg=2.0, offset_v_deg=-2.0), 1.0, Mode.AIM_DRONE),
     (Mode.AIM_CAMERA, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
@@ -148,12 +148,46 @@ def test_stays(ctx, mode, obs, now):
 
 
 def test_search_commands_spin_and_sweep(ctx):
+    sr = ctx.policy.search
     _, cmd, _ = step(state(Mode.SEARCH_DOWN), unseen(1.0), 1.0, ctx)
-    assert cmd.yaw_rate_deg_s == 5.0 and cmd.tilt.control is GimbalControl.RATE and cmd.tilt.value == -10.0
+    assert cmd.yaw_rate_deg_s == pytest.approx(sr.yaw_rate_deg_s, rel=0.01) and cmd.yaw_rate_deg_s > 0
+    assert cmd.tilt.control is GimbalControl.RATE and cmd.tilt.value == pytest.approx(-sr.tilt_rate_deg_s, rel=0.01)
     _, cmd, _ = step(state(Mode.SEARCH_UP), unseen(1.0), 1.0, ctx)
-    assert cmd.tilt.value == 10.0 and (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s) == (0, 0, 0)
+    assert cmd.tilt.value == pytest.approx(sr.tilt_rate_deg_s, rel=0.01) and (
+        cmd.forward_m_s,
+        cmd.right_m_s,
+        cmd.up_m_s,
+    ) == (0, 0, 0)
     _, cmd, _ = step(state(Mode.STATIC_SEARCH), unseen(1.0), 1.0, ctx)
     assert cmd.tilt.control is GimbalControl.ANGLE and cmd.tilt.value == -45.0 and cmd.pan.value == 0.0
+
+
+@pytest.mark.parametrize("zoom", [1.0, 2.0, 4.0])
+def test_search_sweeps_slow_down_with_a_narrower_view(ctx, zoom):
+    """Rates / k and timers * k, k = reference FOV / FOV now: the same pixel speed at any zoom."""
+    from touchdownd.geometry import fov_deg
+
+    sr = ctx.policy.search
+    k = max(1.0, sr.rate_reference_fov_deg / fov_deg(ctx.cameras.by_name["h20t-zoom"], zoom)[0])
+    assert (k > 1.8) == (zoom > 1.5)
+    _, cmd, _ = step(state(Mode.SEARCH_DOWN), unseen(1.0, zoom=zoom), 1.0, ctx)
+    assert cmd.yaw_rate_deg_s == pytest.approx(sr.yaw_rate_deg_s / k)
+    assert cmd.tilt.value == pytest.approx(-sr.tilt_rate_deg_s / k)
+    for mode, timer, nxt in (
+        (Mode.SEARCH_DOWN, sr.down_max_s, Mode.SEARCH_UP),
+        (Mode.SEARCH_UP, sr.up_max_s, Mode.SEARCH_DOWN),
+    ):
+        s, _, _ = step(state(mode), unseen(timer * k - 0.05, zoom=zoom), timer * k - 0.05, ctx)
+        assert s.mode is mode
+        s, _, _ = step(state(mode), unseen(timer * k + 0.05, zoom=zoom), timer * k + 0.05, ctx)
+        assert s.mode is nxt
+    fixed = Context(
+        dataclasses.replace(ctx.policy, search=dataclasses.replace(sr, rate_reference_fov_deg=0.0)), ctx.cameras
+    )
+    _, cmd, _ = step(state(Mode.SEARCH_DOWN), unseen(1.0, zoom=zoom), 1.0, fixed)
+    assert (
+        cmd.yaw_rate_deg_s == sr.yaw_rate_deg_s and cmd.tilt.value == -sr.tilt_rate_deg_s
+    )  # 0: the source's fixed rates
 
 
 def test_aim_camera_steps_the_angle_by_gain_once_per_interval(ctx):

@@ -275,10 +275,11 @@ def _transition(
         # limit meanwhile): the unequal 10 s / 9.5 s periods keep the sweep
         # out of step with the 72 s revolution. Switching at the tilt limits
         # instead gives a 4:1 resonance that never looks at some headings.
-        if m is Mode.SEARCH_DOWN and dt >= s.down_max_s:
-            return Mode.SEARCH_UP, f"search down {s.down_max_s:g} s over"
-        if m is Mode.SEARCH_UP and dt >= s.up_max_s:
-            return Mode.SEARCH_DOWN, f"search up {s.up_max_s:g} s over"
+        k = _search_slowdown(state, obs, ctx)
+        if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
+            return Mode.SEARCH_UP, f"search down {s.down_max_s * k:g} s over"
+        if m is Mode.SEARCH_UP and dt >= s.up_max_s * k:
+            return Mode.SEARCH_DOWN, f"search up {s.up_max_s * k:g} s over"
         return None
     r = p.recovery
     if m is Mode.ZOOM_OUT_1:
@@ -342,6 +343,25 @@ def _transition(
         if aligned and obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
             return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
     return None
+
+
+def _search_slowdown(state: PolicyState, obs: Observation, ctx: Context) -> float:
+    """Factor (>= 1) by which the sweeps slow down (rates divided, timers multiplied).
+
+    The search rates apply to a view ``search.rate_reference_fov_deg`` wide;
+    a narrower view (zoomed in, or a longer lens) sweeps proportionally
+    slower, so the image moves at the same pixel speed (the same motion
+    blur) and each sweep's strip still overlaps the last. 0 disables it
+    (the source's fixed rates).
+    """
+    ref = ctx.policy.search.rate_reference_fov_deg
+    cam = ctx.cameras.by_name.get(state.source)
+    if ref <= 0.0 or cam is None:
+        return 1.0
+    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    if not math.isfinite(zoom):
+        zoom = cam.zoom_min
+    return max(1.0, ref / fov_deg(cam, zoom)[0])
 
 
 def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
@@ -435,12 +455,13 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         return cmd, state
     if m in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
         sign = -1.0 if m is Mode.SEARCH_DOWN else 1.0
+        k = _search_slowdown(state, obs, ctx)
         return (
             replace(
                 cmd,
-                yaw_rate_deg_s=p.search.yaw_rate_deg_s,
+                yaw_rate_deg_s=p.search.yaw_rate_deg_s / k,
                 pan=_angle(0.0),
-                tilt=_rate(sign * p.search.tilt_rate_deg_s),
+                tilt=_rate(sign * p.search.tilt_rate_deg_s / k),
             ),
             state,
         )
