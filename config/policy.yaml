@@ -20,6 +20,12 @@ policy:
     down_max_s: 3.4
     up_max_s: 3.2
     rate_reference_fov_deg: 57.0
+    # not in the source: after its 2 s hold the static search pans the
+    # camera 0 -> -90 -> +90 deg (30 deg/s, slower for a narrower view),
+    # the vehicle still, then the sweeps begin: a pad up to ~118 deg off
+    # either side is found, and turned to the short way. 0 disables it.
+    pan_scan_deg: 90.0
+    pan_scan_rate_deg_s: 30.0
     tilt_min_deg: -90.0
     tilt_max_deg: 0.0
     # not in the source: a search restarted after a loss first points the

@@ -134,6 +134,8 @@ class SearchConfig:
     down_max_s: float = num(10.0, 0.1, 120.0)
     up_max_s: float = num(9.5, 0.1, 120.0)
     rate_reference_fov_deg: float = num(0.0, 0.0, 180.0, "rates apply to this horizontal view; 0: fixed rates")
+    pan_scan_deg: float = num(0.0, 0.0, 90.0, "static search ends panning 0 -> -P -> +P; 0: none (source)")
+    pan_scan_rate_deg_s: float = num(30.0, 0.0, 60.0, "pan scan rate for the reference view")
     tilt_min_deg: float = num(-90.0, -90.0, 0.0)
     tilt_max_deg: float = num(0.0, -90.0, 30.0)
     last_bearing_first: bool = True  # a search after a loss first looks where the pad was last seen

@@ -7,8 +7,9 @@ the daemon and replay.
 Modes and their commands are Table 4; transitions are Fig. 38 with the
 timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 
-* search: static search (2 s) -> search down (<= 10 s) <-> search up
-  (<= 9.5 s); any search mode -> aim camera on detection. Static search
+* search: static search (2 s) -> search down (3.4 s; source 10 s) <-> search
+  up (3.2 s; source 9.5 s), both times k = reference view / view now, at
+  rates / k; any search mode -> aim camera on detection. Static search
   restores the camera and zoom the vehicle was handed over with (our
   choice: after a failed recovery the zoomed-out view may be unable to
   see the pad at all). The first static search after engagement holds
@@ -16,7 +17,8 @@ timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 * aim camera -> aim drone when |phi_u|, |theta_v| < 3 deg;
   aim drone -> approach when |pan to pad| < 3 deg and |phi_u| < 3 deg;
   approach -> yaw alignment when the pad is within 3 deg of the nadir;
-  yaw alignment -> horizontal alignment when |psi| < 1 deg;
+  yaw alignment -> horizontal alignment when |psi| < 1 deg (psi taken to
+  the nearest allowed heading, ``align.heading_modulo_deg``);
   horizontal alignment -> descent when both nadir offsets < 2 deg;
   descent -> horizontal alignment when an offset exceeds ``realign_deg``;
   descent -> commit when zoom <= 2 and S_p >= 32 % while aligned (< 2 deg);
@@ -269,11 +271,12 @@ def _transition(
         if seen:
             return Mode.AIM_CAMERA, "pad detected"
         s = p.search
-        if m is Mode.STATIC_SEARCH and dt >= s.static_duration_s:
-            return Mode.SEARCH_DOWN, f"static search {s.static_duration_s:g} s over"
+        if m is Mode.STATIC_SEARCH:
+            total = s.static_duration_s + _pan_scan_s(state, obs, ctx)
+            return (Mode.SEARCH_DOWN, f"static search {total:g} s over") if dt >= total else None
         # The sweeps switch on their timers only (the gimbal rests at its
-        # limit meanwhile): the unequal 10 s / 9.5 s periods keep the sweep
-        # out of step with the 72 s revolution. Switching at the tilt limits
+        # limit meanwhile): unequal periods keep the sweep out of step with
+        # the revolution. At the source's rates, switching at the tilt limits
         # instead gives a 4:1 resonance that never looks at some headings.
         k = _search_slowdown(state, obs, ctx)
         if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
@@ -417,6 +420,38 @@ def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Contex
     return cmd, state
 
 
+def _pan_scan_s(state: PolicyState, obs: Observation, ctx: Context) -> float:
+    """Length (s) of the pan scan that ends a static search (0: none)."""
+    s = ctx.policy.search
+    if s.pan_scan_deg <= 0.0 or s.pan_scan_rate_deg_s <= 0.0:
+        return 0.0
+    return 3.0 * s.pan_scan_deg / (s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx))
+
+
+def _pan_scan(
+    cmd: Command, state: PolicyState, obs: Observation, ctx: Context, t: float
+) -> tuple[Command, PolicyState]:
+    """Static search, after its hold: the gimbal pans 0 -> -P -> +P, the vehicle still.
+
+    Not in the source (pan 0, the vehicle spinning clockwise in the sweeps):
+    looking both ways first finds a pad up to P + half the view off either
+    side of the nose, and the vehicle then turns to it the short way, where
+    a clockwise spin turns up to 330 deg before the pad comes into view.
+    ``t``: seconds since the hold ended. Same tilt and zoom as the static search.
+    """
+    s = ctx.policy.search
+    rate = s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx)
+    P = s.pan_scan_deg
+    pan = -rate * t if t <= P / rate else _clip(-P + rate * (t - P / rate), -P, P)
+    tilt = state.fix_tilt_deg if math.isfinite(state.fix_tilt_deg) else s.static_tilt_deg
+    c = ctx.policy.clamps
+    cmd = replace(cmd, pan=_angle(pan), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
+    if state.search_source and state.source != state.search_source:
+        cmd = replace(cmd, source=state.search_source)
+        state = replace(state, source=state.search_source)
+    return cmd, state
+
+
 def _yaw_error_deg(obs: Observation, ctx: Context) -> float:
     """psi reduced to the nearest allowed landing heading (deg, clockwise).
 
@@ -437,6 +472,9 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     cmd = Command(t=now, mode=m)
     down = {"pan": _angle(0.0), "tilt": _angle(-90.0)}
     if m is Mode.STATIC_SEARCH:
+        scan_t = now - state.mode_since - p.search.static_duration_s
+        if scan_t >= 0.0 and _pan_scan_s(state, obs, ctx) > 0.0:
+            return _pan_scan(cmd, state, obs, ctx, scan_t)
         if state.engaged_search and p.search.hold_gimbal_at_engage:
             # "holding the camera still": at hand-over the operator has
             # usually aimed (and zoomed) the camera at the pad; keep it there
