@@ -66,7 +66,7 @@ DOWN = dict(gimbal_tilt_deg=-90.0, pad_tilt_deg=-90.0)
 
 # (from, state kwargs, observation, now, to)
 TRANSITIONS = [
-    (Mode.STATIC_SEARCH, {}, unseen(11.1), 11.1, Mode.SEARCH_DOWN),  # 2 s hold + 9 s pan scan
+    (Mode.STATIC_SEARCH, {}, unseen(5.1), 5.1, Mode.SEARCH_DOWN),  # 2 s hold + 3 s pan scan
     (Mode.STATIC_SEARCH, {}, seen(0.5), 0.5, Mode.AIM_CAMERA),
     (Mode.SEARCH_DOWN, {}, unseen(3.5), 3.5, Mode.SEARCH_UP),
     (Mode.SEARCH_DOWN, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
@@ -191,26 +191,29 @@ def test_search_sweeps_slow_down_with_a_narrower_view(ctx, zoom):
 
 
 @pytest.mark.parametrize("zoom", [1.0, 4.0])
-def test_static_search_ends_with_a_pan_scan_both_ways_the_vehicle_still(ctx, zoom):
+@pytest.mark.parametrize("spin", [10.0, -10.0])
+def test_static_search_ends_with_a_pan_scan_against_the_spin_the_vehicle_still(ctx, zoom, spin):
     from touchdownd.geometry import fov_deg
 
-    sr = ctx.policy.search
+    sr = dataclasses.replace(ctx.policy.search, yaw_rate_deg_s=spin)
+    c = Context(dataclasses.replace(ctx.policy, search=sr), ctx.cameras)
     k = max(1.0, sr.rate_reference_fov_deg / fov_deg(ctx.cameras.by_name["h20t-zoom"], zoom)[0])
     r = sr.pan_scan_rate_deg_s / k
     P = sr.pan_scan_deg
+    side = -1.0 if spin > 0 else 1.0  # a clockwise spin comes to the left side last: look there first
     hold = sr.static_duration_s
     st = PolicyState.initial(0.0, "h20t-zoom")
-    _, cmd, _ = step(st, unseen(hold - 0.1, zoom=zoom), hold - 0.1, ctx)
+    _, cmd, _ = step(st, unseen(hold - 0.1, zoom=zoom), hold - 0.1, c)
     assert cmd.pan is None and cmd.tilt is None  # the operator's aim is held first
-    for t, pan in ((P / r / 2, -P / 2), (P / r, -P), (2 * P / r, 0.0), (3 * P / r - 0.01, P - 0.01 * r)):
-        s, cmd, change = step(st, unseen(hold + t, zoom=zoom), hold + t, ctx)
+    for t, pan in ((P / r / 2, side * P / 2), (P / r - 0.01, side * (P - 0.01 * r))):
+        s, cmd, change = step(st, unseen(hold + t, zoom=zoom), hold + t, c)
         assert s.mode is Mode.STATIC_SEARCH and change is None
         assert cmd.pan.control is GimbalControl.ANGLE and cmd.pan.value == pytest.approx(pan, abs=1e-6)
         assert cmd.tilt.value == sr.static_tilt_deg
         assert (cmd.yaw_rate_deg_s, cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s) == (0, 0, 0, 0)
-    s, _, change = step(st, unseen(hold + 3 * P / r + 0.01, zoom=zoom), hold + 3 * P / r + 0.01, ctx)
+    s, _, change = step(st, unseen(hold + P / r + 0.01, zoom=zoom), hold + P / r + 0.01, c)
     assert s.mode is Mode.SEARCH_DOWN and change is not None
-    off = Context(dataclasses.replace(ctx.policy, search=dataclasses.replace(sr, pan_scan_deg=0.0)), ctx.cameras)
+    off = Context(dataclasses.replace(c.policy, search=dataclasses.replace(sr, pan_scan_deg=0.0)), ctx.cameras)
     s, _, _ = step(st, unseen(hold + 0.01, zoom=zoom), hold + 0.01, off)
     assert s.mode is Mode.SEARCH_DOWN  # pan_scan_deg 0: the source's 2 s static search
 

@@ -134,7 +134,7 @@ class SearchConfig:
     down_max_s: float = num(10.0, 0.1, 120.0)
     up_max_s: float = num(9.5, 0.1, 120.0)
     rate_reference_fov_deg: float = num(0.0, 0.0, 180.0, "rates apply to this horizontal view; 0: fixed rates")
-    pan_scan_deg: float = num(0.0, 0.0, 90.0, "static search ends panning 0 -> -P -> +P; 0: none (source)")
+    pan_scan_deg: float = num(0.0, 0.0, 90.0, "static search ends panning to P against the spin; 0: none")
     pan_scan_rate_deg_s: float = num(30.0, 0.0, 60.0, "pan scan rate for the reference view")
     tilt_min_deg: float = num(-90.0, -90.0, 0.0)
     tilt_max_deg: float = num(0.0, -90.0, 30.0)
@@ -184,7 +184,7 @@ class RecoveryConfig:
     detection_hold_s: float = num(0.3, 0.0, 2.0, "a detection this old still steers; older: hold still")
     reacquire_window_s: float = num(3.0, 0.0, 30.0, "zoom out 1: back to the previous mode if seen within")
     zoom_out_max_s: float = num(5.0, 0.1, 60.0)
-    zoom_out_factor_per_s: float = num(0.7, 0.05, 1.0, "zoom out multiplies zoom by this each second")
+    zoom_out_factor_per_s: float = num(0.7, 0.05, 1.0, "zoom out aims at this x the zoom now, each step")
     ascent_up_m_s: float = num(0.5, 0.0, 3.0)
     ascent_max_s: float = num(5.0, 0.1, 60.0)
 

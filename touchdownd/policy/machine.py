@@ -7,9 +7,10 @@ the daemon and replay.
 Modes and their commands are Table 4; transitions are Fig. 38 with the
 timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 
-* search: static search (2 s) -> search down (3.4 s; source 10 s) <-> search
-  up (3.2 s; source 9.5 s), both times k = reference view / view now, at
-  rates / k; any search mode -> aim camera on detection. Static search
+* search: static search (2 s, then a 3 s pan scan against the spin: not in
+  the source) -> search down (3.4 s; source 10 s) <-> search up (3.2 s;
+  source 9.5 s), scan and sweep times x k (k = reference view / view now)
+  at rates / k; any search mode -> aim camera on detection. Static search
   restores the camera and zoom the vehicle was handed over with (our
   choice: after a failed recovery the zoomed-out view may be unable to
   see the pad at all). The first static search after engagement holds
@@ -425,27 +426,28 @@ def _pan_scan_s(state: PolicyState, obs: Observation, ctx: Context) -> float:
     s = ctx.policy.search
     if s.pan_scan_deg <= 0.0 or s.pan_scan_rate_deg_s <= 0.0:
         return 0.0
-    return 3.0 * s.pan_scan_deg / (s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx))
+    return s.pan_scan_deg / (s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx))
 
 
 def _pan_scan(
     cmd: Command, state: PolicyState, obs: Observation, ctx: Context, t: float
 ) -> tuple[Command, PolicyState]:
-    """Static search, after its hold: the gimbal pans 0 -> -P -> +P, the vehicle still.
+    """Static search, after its hold: the gimbal pans against the coming spin, the vehicle still.
 
-    Not in the source (pan 0, the vehicle spinning clockwise in the sweeps):
-    looking both ways first finds a pad up to P + half the view off either
-    side of the nose, and the vehicle then turns to it the short way, where
-    a clockwise spin turns up to 330 deg before the pad comes into view.
-    ``t``: seconds since the hold ended. Same tilt and zoom as the static search.
+    Not in the source (pan 0, the vehicle then spinning clockwise): the
+    camera first looks up to ``pan_scan_deg`` the other way (left for a
+    clockwise spin), where the spin would come last, after turning up to
+    330 deg; a pad found there is turned to the short way. The sweeps then
+    bring the pan back to 0 while they spin. ``t``: seconds since the hold
+    ended. Same tilt and zoom as the static search.
     """
     s = ctx.policy.search
     rate = s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx)
-    P = s.pan_scan_deg
-    pan = -rate * t if t <= P / rate else _clip(-P + rate * (t - P / rate), -P, P)
+    side = -1.0 if s.yaw_rate_deg_s >= 0.0 else 1.0
+    pan = side * min(rate * t, s.pan_scan_deg)
     tilt = state.fix_tilt_deg if math.isfinite(state.fix_tilt_deg) else s.static_tilt_deg
     c = ctx.policy.clamps
-    cmd = replace(cmd, pan=_angle(pan), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
+    cmd = replace(cmd, pan=_angle(_clip(pan, *c.gimbal_pan_deg)), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
     if state.search_source and state.source != state.search_source:
         cmd = replace(cmd, source=state.search_source)
         state = replace(state, source=state.search_source)
