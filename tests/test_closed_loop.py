@@ -43,6 +43,15 @@ def test_scenario_lands(cfg, scenario, seed, max_error_m):
         assert required in seq
 
 
+def test_pan_scan_finds_a_pad_on_the_left_and_the_vehicle_turns_the_short_way(cfg):
+    """close seed 26: the pad is off the left of the nose; the source's clockwise spin found it after 24 s."""
+    res = run(get_scenario("close"), 26, cfg)
+    assert res.success, res.reason
+    seq = res.mode_sequence
+    assert seq[:3] == ["static_search", "aim_camera", "aim_drone"]  # found in the pan scan, before any sweep
+    assert "search_down" not in seq and res.time_s < 50.0
+
+
 def test_antagonistic_recovers_through_loss_modes(cfg):
     res = run(get_scenario("antagonistic"), ANTAGONISTIC_SEED, cfg)
     assert res.success, res.reason
