@@ -25,7 +25,10 @@ policy:
     # clockwise spin; 3 s at zoom 1, slower for a narrower view), the
     # vehicle still; a pad found there is turned to the short way. On 20
     # close starts (seeds 10-29) the median landing took 52.4 s, against
-    # 58.4 s without the scan and 58.3 s scanning both ways. 0 disables it.
+    # 58.4 s without the scan and 58.3 s scanning both ways. A zoomed view
+    # scans with its top edge where the zoom-1 view's was (a pad that needs
+    # the zoom is farther, so nearer the horizon): 50 close starts, median
+    # 61.36 s -> 60.95 s (zoom > 1 starts: 79.6 s -> 73.6 s). 0 disables it.
     pan_scan_deg: 90.0
     pan_scan_rate_deg_s: 30.0
     tilt_min_deg: -90.0

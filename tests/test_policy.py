@@ -209,7 +209,11 @@ def test_static_search_ends_with_a_pan_scan_against_the_spin_the_vehicle_still(c
         s, cmd, change = step(st, unseen(hold + t, zoom=zoom), hold + t, c)
         assert s.mode is Mode.STATIC_SEARCH and change is None
         assert cmd.pan.control is GimbalControl.ANGLE and cmd.pan.value == pytest.approx(pan, abs=1e-6)
-        assert cmd.tilt.value == sr.static_tilt_deg
+        # zoomed, the view is raised so its top edge stays where the zoom-1 view's was
+        cam = ctx.cameras.by_name["h20t-zoom"]
+        raised = (fov_deg(cam, 1.0)[1] - fov_deg(cam, zoom)[1]) / 2.0
+        assert cmd.tilt.value == pytest.approx(sr.static_tilt_deg + raised)
+        assert (raised > 10.0) == (zoom > 2.0)
         assert (cmd.yaw_rate_deg_s, cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s) == (0, 0, 0, 0)
     s, _, change = step(st, unseen(hold + P / r + 0.01, zoom=zoom), hold + P / r + 0.01, c)
     assert s.mode is Mode.SEARCH_DOWN and change is not None

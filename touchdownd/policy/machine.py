@@ -446,6 +446,12 @@ def _pan_scan(
     side = -1.0 if s.yaw_rate_deg_s >= 0.0 else 1.0
     pan = side * min(rate * t, s.pan_scan_deg)
     tilt = state.fix_tilt_deg if math.isfinite(state.fix_tilt_deg) else s.static_tilt_deg
+    cam = ctx.cameras.by_name.get(state.source)
+    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    if not math.isfinite(state.fix_tilt_deg) and cam is not None and math.isfinite(zoom):
+        # a zoomed view keeps its top edge where the widest view's would be:
+        # a pad that needs the zoom is farther, so nearer the horizon
+        tilt += (fov_deg(cam, cam.zoom_min)[1] - fov_deg(cam, zoom)[1]) / 2.0
     c = ctx.policy.clamps
     cmd = replace(cmd, pan=_angle(_clip(pan, *c.gimbal_pan_deg)), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
     if state.search_source and state.source != state.search_source:
