@@ -226,6 +226,11 @@ def main(argv: list[str] | None = None) -> int:
             if gcs.landed() and gcs.mode() == LAND:
                 break
         n, e, _ = gcs.ned()
+        if takeover_t is None and gcs.landed():
+            # touchdownd says "landed" on its next tick after the autopilot does: wait for it
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end and not any("touchdownd: landed" in t for _, t in gcs.texts):
+                gcs.pump()
         modes = []
         for _, t in gcs.texts:
             if t.startswith("touchdownd: ") and " (" in t:
