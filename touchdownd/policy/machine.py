@@ -274,16 +274,16 @@ def _transition(
         s = p.search
         if m is Mode.STATIC_SEARCH:
             total = s.static_duration_s + _pan_scan_s(state, obs, ctx)
-            return (Mode.SEARCH_DOWN, f"static search {total:g} s over") if dt >= total else None
+            return (Mode.SEARCH_DOWN, f"static search {total:.1f} s over") if dt >= total else None
         # The sweeps switch on their timers only (the gimbal rests at its
         # limit meanwhile): unequal periods keep the sweep out of step with
         # the revolution. At the source's rates, switching at the tilt limits
         # instead gives a 4:1 resonance that never looks at some headings.
         k = _search_slowdown(state, obs, ctx)
         if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
-            return Mode.SEARCH_UP, f"search down {s.down_max_s * k:g} s over"
+            return Mode.SEARCH_UP, f"search down {s.down_max_s * k:.1f} s over"
         if m is Mode.SEARCH_UP and dt >= s.up_max_s * k:
-            return Mode.SEARCH_DOWN, f"search up {s.up_max_s * k:g} s over"
+            return Mode.SEARCH_DOWN, f"search up {s.up_max_s * k:.1f} s over"
         return None
     r = p.recovery
     if m is Mode.ZOOM_OUT_1:
