@@ -190,12 +190,23 @@ def zoom_auto(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float
     return None, None
 
 
+def _lens_zoom(obs: Observation) -> float:
+    """The lens's zoom now, else the last frame's (may be NaN): a frame may be seconds old."""
+    return obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+
+
+def _switch_to(cmd: Command, state: PolicyState, source: str) -> tuple[Command, PolicyState]:
+    """Command (and remember) a switch to camera ``source``, unless none is named or it is in use."""
+    if not source or source == state.source:
+        return cmd, state
+    return replace(cmd, source=source), replace(state, source=source)
+
+
 def _zoom_out(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float | None, str | None]:
     cam = ctx.cameras.by_name.get(state.source)
     if cam is None or cam.kind != "zoom":
         return None, None
-    # from the lens's zoom now: the last detection's frame may be seconds old
-    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    zoom = _lens_zoom(obs)
     if zoom <= cam.zoom_min + 1e-6:
         return (1.0, ctx.cameras.wide.name) if ctx.cameras.wide is not None else (None, None)
     return max(cam.zoom_min, zoom * ctx.policy.recovery.zoom_out_factor_per_s), None
@@ -362,7 +373,7 @@ def _search_slowdown(state: PolicyState, obs: Observation, ctx: Context) -> floa
     cam = ctx.cameras.by_name.get(state.source)
     if ref <= 0.0 or cam is None:
         return 1.0
-    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    zoom = _lens_zoom(obs)
     if not math.isfinite(zoom):
         zoom = cam.zoom_min
     return max(1.0, ref / fov_deg(cam, zoom)[0])
@@ -415,10 +426,7 @@ def _look_at_fix(cmd: Command, state: PolicyState, obs: Observation, ctx: Contex
         yaw_rate_deg_s=ctx.policy.aim.drone_yaw_gain * excess,
         zoom=_fix_search_zoom(state),
     )
-    if state.fix_source and state.fix_source != state.source:
-        cmd = replace(cmd, source=state.fix_source)
-        state = replace(state, source=state.fix_source)
-    return cmd, state
+    return _switch_to(cmd, state, state.fix_source)
 
 
 def _pan_scan_s(state: PolicyState, obs: Observation, ctx: Context) -> float:
@@ -447,17 +455,14 @@ def _pan_scan(
     pan = side * min(rate * t, s.pan_scan_deg)
     tilt = state.fix_tilt_deg if math.isfinite(state.fix_tilt_deg) else s.static_tilt_deg
     cam = ctx.cameras.by_name.get(state.source)
-    zoom = obs.zoom_now if math.isfinite(obs.zoom_now) else obs.zoom
+    zoom = _lens_zoom(obs)
     if not math.isfinite(state.fix_tilt_deg) and cam is not None and math.isfinite(zoom):
         # a zoomed view keeps its top edge where the widest view's would be:
         # a pad that needs the zoom is farther, so nearer the horizon
         tilt += (fov_deg(cam, cam.zoom_min)[1] - fov_deg(cam, zoom)[1]) / 2.0
     c = ctx.policy.clamps
     cmd = replace(cmd, pan=_angle(_clip(pan, *c.gimbal_pan_deg)), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
-    if state.search_source and state.source != state.search_source:
-        cmd = replace(cmd, source=state.search_source)
-        state = replace(state, source=state.search_source)
-    return cmd, state
+    return _switch_to(cmd, state, state.search_source)
 
 
 def _yaw_error_deg(obs: Observation, ctx: Context) -> float:
@@ -493,11 +498,8 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         # A search restarted after a loss first restores the camera and zoom
         # the vehicle was handed over with: zoom out leaves a zoom at which the
         # pad, as far as it was at engagement, may be too small to detect.
-        if state.search_source and (state.source != state.search_source or state.search_zoom is not None):
-            if state.source != state.search_source:
-                cmd = replace(cmd, source=state.search_source)
-                state = replace(state, source=state.search_source)
-            cmd = replace(cmd, zoom=state.search_zoom)
+        if state.search_source:
+            cmd, state = _switch_to(replace(cmd, zoom=state.search_zoom), state, state.search_source)
         return cmd, state
     if m in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
         sign = -1.0 if m is Mode.SEARCH_DOWN else 1.0
