@@ -31,6 +31,14 @@ policy:
     # 61.36 s -> 60.95 s (zoom > 1 starts: 79.6 s -> 73.6 s). 0 disables it.
     pan_scan_deg: 90.0
     pan_scan_rate_deg_s: 30.0
+    # not in the source: a slowed sweep (k > 1) tilts in steps instead of
+    # smoothly: each stare_period_s it tilts at tilt_rate_deg_s for 1/k of
+    # the period, then holds still. The same average speed and coverage,
+    # but still frames without tilt blur: windy seed 39 (27 m away, zoom
+    # 1.86, 1/125 s exposure, a 24 px pad smeared ~3.4 px) had the pad in
+    # view in 166 smooth-sweep frames and decoded none (timeout); stepped,
+    # it landed. 0: smooth sweeps.
+    stare_period_s: 1.0
     tilt_min_deg: -90.0
     tilt_max_deg: 0.0
     # not in the source: a search restarted after a loss first points the
@@ -52,6 +60,14 @@ policy:
     forward_gain: 2.82         # 2 / cos 45 deg
     right_gain: 1.41
     close_deg: 3.0
+    # not in the source (which approaches level): the approach's last
+    # stretch is slow (forward ~ 2.82 sin(angle from the nadir), a time
+    # constant of height / 2.82 m/s: 35 s at 100 m), so with the pad within
+    # descend_within_deg of the nadir the vehicle descends at descent.up_m_s
+    # (inside that cone over the pad) until the pad spans
+    # descend_max_pad_deg (the 1 m pad at about 8 m). 0 disables it.
+    descend_within_deg: 10.0
+    descend_max_pad_deg: 7.0
   align:
     yaw_gain: 1.0
     yaw_aligned_deg: 1.0

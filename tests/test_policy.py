@@ -167,7 +167,8 @@ def test_search_sweeps_slow_down_with_a_narrower_view(ctx, zoom):
     """Rates / k and timers * k, k = reference FOV / FOV now: the same pixel speed at any zoom."""
     from touchdownd.geometry import fov_deg
 
-    sr = ctx.policy.search
+    sr = dataclasses.replace(ctx.policy.search, stare_period_s=0.0)  # smooth sweeps
+    ctx = Context(dataclasses.replace(ctx.policy, search=sr), ctx.cameras)
     k = max(1.0, sr.rate_reference_fov_deg / fov_deg(ctx.cameras.by_name["h20t-zoom"], zoom)[0])
     assert (k > 1.8) == (zoom > 1.5)
     _, cmd, _ = step(state(Mode.SEARCH_DOWN), unseen(1.0, zoom=zoom), 1.0, ctx)
@@ -188,6 +189,31 @@ def test_search_sweeps_slow_down_with_a_narrower_view(ctx, zoom):
     assert (
         cmd.yaw_rate_deg_s == sr.yaw_rate_deg_s and cmd.tilt.value == -sr.tilt_rate_deg_s
     )  # 0: the source's fixed rates
+
+
+@pytest.mark.parametrize("zoom", [1.0, 1.5, 4.0])
+@pytest.mark.parametrize("mode", [Mode.SEARCH_DOWN, Mode.SEARCH_UP])
+def test_slowed_sweeps_tilt_in_steps_with_the_same_average_speed(ctx, zoom, mode):
+    """stare_period_s: full tilt rate for 1/k of each period, then still; the spin goes on."""
+    from touchdownd.geometry import fov_deg
+
+    sr = ctx.policy.search
+    assert sr.stare_period_s > 0.0  # on in the shipped config
+    k = max(1.0, sr.rate_reference_fov_deg / fov_deg(ctx.cameras.by_name["h20t-zoom"], zoom)[0])
+    sign = -1.0 if mode is Mode.SEARCH_DOWN else 1.0
+    dt = 0.001
+    ts = [10.0 + i * dt for i in range(round(2 * sr.stare_period_s / dt))]  # two periods into the sweep
+    cmds = [step(state(mode, since=10.0), unseen(t, zoom=zoom), t, ctx)[1] for t in ts]
+    rates = [c.tilt.value for c in cmds]
+    assert all(c.tilt.control is GimbalControl.RATE for c in cmds)
+    assert sum(rates) * dt == pytest.approx(sign * 2 * sr.stare_period_s * sr.tilt_rate_deg_s / k, rel=0.01)
+    assert all(c.yaw_rate_deg_s == pytest.approx(sr.yaw_rate_deg_s / k) for c in cmds)
+    if zoom == 1.0:
+        assert set(rates) == {sign * sr.tilt_rate_deg_s}  # nothing to spare at zoom 1: smooth
+    else:
+        assert set(rates) == {sign * sr.tilt_rate_deg_s, 0.0}
+        still = rates.count(0.0) * dt / 2
+        assert still == pytest.approx(sr.stare_period_s * (1 - 1 / k), abs=2 * dt)
 
 
 @pytest.mark.parametrize("zoom", [1.0, 4.0])
@@ -251,6 +277,26 @@ def test_approach_speed_falls_to_zero_above_the_pad(ctx):
     assert side.right_m_s == pytest.approx(1.41 * 0.5)
     _, horizon, _ = step(state(Mode.APPROACH), seen(1.0, pad_tilt_deg=-5.0, nadir_forward_deg=85.0), 1.0, ctx)
     assert horizon.forward_m_s == 2.0  # clamped
+
+
+def test_approach_descends_only_inside_the_cone_over_a_small_looking_pad(ctx):
+    # zoom 1: the narrower FOV is 2 atan(5.56 / 13.66) = 44.3 deg, so S_p 0.1 = 4.4 deg (< 7)
+    def up(**kw) -> float:
+        obs = seen(1.0, **{"pad_tilt_deg": -82.0, "nadir_forward_deg": 8.0, "pixel_size": 0.1, **kw})
+        _, cmd, _ = step(state(Mode.APPROACH), obs, 1.0, ctx)
+        return cmd.up_m_s
+
+    assert up() == -0.5  # descent.up_m_s
+    assert up(nadir_forward_deg=7.0, nadir_right_deg=8.0) == 0.0  # 10.6 deg off the nadir: outside the cone
+    assert up(pad_tilt_deg=-45.0, nadir_forward_deg=45.0) == 0.0  # far: level, as in the source
+    assert up(pixel_size=0.2) == 0.0  # 8.9 deg: big enough, stop descending
+    assert up(pixel_size=0.2, zoom=2.0) == -0.5  # the same S_p at zoom 2 is half the angle
+    assert up(pixel_size=NAN) == 0.0
+    assert up(source="no-such-camera") == 0.0
+    off = dataclasses.replace(ctx.policy, approach=dataclasses.replace(ctx.policy.approach, descend_within_deg=0.0))
+    obs = seen(1.0, nadir_forward_deg=1.0, pixel_size=0.01)
+    _, cmd, _ = step(state(Mode.APPROACH), obs, 1.0, Context(off, ctx.cameras))
+    assert cmd.up_m_s == 0.0  # 0 disables it
 
 
 @pytest.mark.parametrize("mode,gain", [(Mode.HORIZONTAL_ALIGNMENT, 0.10), (Mode.DESCENT, 0.10)])

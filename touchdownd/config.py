@@ -136,6 +136,7 @@ class SearchConfig:
     rate_reference_fov_deg: float = num(0.0, 0.0, 180.0, "rates apply to this horizontal view; 0: fixed rates")
     pan_scan_deg: float = num(0.0, 0.0, 90.0, "static search ends panning to P against the spin; 0: none")
     pan_scan_rate_deg_s: float = num(30.0, 0.0, 60.0, "pan scan rate for the reference view")
+    stare_period_s: float = num(0.0, 0.0, 10.0, "slowed sweeps tilt in steps (move + still) of this period; 0: smooth")
     tilt_min_deg: float = num(-90.0, -90.0, 0.0)
     tilt_max_deg: float = num(0.0, -90.0, 30.0)
     last_bearing_first: bool = True  # a search after a loss first looks where the pad was last seen
@@ -157,6 +158,10 @@ class ApproachConfig:
     forward_gain: float = num(2.82, 0.0, 10.0, "forward = gain * cos(tilt to pad)")
     right_gain: float = num(1.41, 0.0, 10.0, "right = gain * sin(pan to pad)")
     close_deg: float = num(3.0, 0.1, 30.0, "pad within this of the nadir: above it")
+    descend_within_deg: float = num(
+        10.0, 0.0, 45.0, "descend at descent.up_m_s while the pad is within this of the nadir (0: never)"
+    )
+    descend_max_pad_deg: float = num(7.0, 0.0, 90.0, "... and spans less than this angle (deg)")
 
 
 @dataclass(frozen=True)

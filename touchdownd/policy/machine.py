@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from touchdownd.config import CameraModel, CameraRig, Config, PolicyConfig
+from touchdownd.config import CameraModel, CameraRig, Config, PolicyConfig, SearchConfig
 from touchdownd.geometry import fov_deg, wrap_deg
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
 
@@ -379,6 +379,22 @@ def _search_slowdown(state: PolicyState, obs: Observation, ctx: Context) -> floa
     return max(1.0, ref / fov_deg(cam, zoom)[0])
 
 
+def _sweep_tilt_rate(s: SearchConfig, k: float, t: float) -> float:
+    """Tilt speed (deg/s, >= 0) of a sweep ``t`` s into it, slowed by ``k``.
+
+    Smooth: ``tilt_rate / k``. With ``stare_period_s`` (not in the source) a
+    slowed sweep moves in steps instead: each period it tilts at the full
+    ``tilt_rate`` for 1/k of the period, then holds still for the rest. The
+    average speed, and so the ground covered per sweep, is the same, but the
+    still frames carry no tilt blur: a small pad in a zoomed view, smeared
+    over more pixels than its cells by a moving camera, decodes there.
+    """
+    if s.stare_period_s <= 0.0 or k <= 1.0:
+        return s.tilt_rate_deg_s / k
+    phase = (t % s.stare_period_s) / s.stare_period_s
+    return s.tilt_rate_deg_s if phase < 1.0 / k else 0.0
+
+
 def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
     """Off-nadir angle (deg) that still shows, looking down at the frame's zoom,
     within ``look_down_fill_max`` of the smaller half field of view."""
@@ -394,6 +410,29 @@ def _off_nadir(obs: Observation) -> float:
         math.atan(
             math.hypot(math.tan(math.radians(obs.nadir_forward_deg)), math.tan(math.radians(obs.nadir_right_deg)))
         )
+    )
+
+
+def pad_angle_deg(obs: Observation, ctx: Context) -> float:
+    """The pad's angular extent (deg) along the frame's narrower field of view:
+    ``pixel_size`` x that FOV at the frame's zoom (inf for an unknown source)."""
+    cam = ctx.cameras.by_name.get(obs.source)
+    if cam is None or not math.isfinite(obs.pixel_size):
+        return math.inf
+    return obs.pixel_size * min(fov_deg(cam, obs.zoom))
+
+
+def _descend_in_approach(obs: Observation, ctx: Context) -> bool:
+    """Not in the source (Table 4 approaches level): the approach's last
+    stretch, with the pad within ``descend_within_deg`` of the nadir, is
+    slow (forward ~ 2.82 sin(angle from the nadir): a time constant of
+    height / 2.82 m/s), so the vehicle descends through it, inside that cone
+    over the pad, until the pad spans ``descend_max_pad_deg``."""
+    ap = ctx.policy.approach
+    return (
+        ap.descend_within_deg > 0.0
+        and _off_nadir(obs) < ap.descend_within_deg
+        and pad_angle_deg(obs, ctx) < ap.descend_max_pad_deg
     )
 
 
@@ -509,7 +548,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
                 cmd,
                 yaw_rate_deg_s=p.search.yaw_rate_deg_s / k,
                 pan=_angle(0.0),
-                tilt=_rate(sign * p.search.tilt_rate_deg_s / k),
+                tilt=_rate(sign * _sweep_tilt_rate(p.search, k, now - state.mode_since)),
             ),
             state,
         )
@@ -567,6 +606,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
                 cmd,
                 forward_m_s=ap.forward_gain * math.cos(math.radians(obs.pad_tilt_deg)),
                 right_m_s=ap.right_gain * math.sin(math.radians(obs.pad_pan_deg)),
+                up_m_s=p.descent.up_m_s if _descend_in_approach(obs, ctx) else 0.0,
                 **track,
             ),
             state,
