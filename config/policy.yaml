@@ -65,7 +65,8 @@ policy:
     # constant of height / 2.82 m/s: 35 s at 100 m), so with the pad within
     # descend_within_deg of the nadir the vehicle descends at descent.up_m_s
     # (inside that cone over the pad) until the pad spans
-    # descend_max_pad_deg (the 1 m pad at about 8 m). 0 disables it.
+    # descend_max_pad_deg (its image bounding box: the 1 m pad at 8 m, or
+    # at 11 m turned 45 deg). 0 disables it.
     descend_within_deg: 10.0
     descend_max_pad_deg: 7.0
   align:

@@ -10,14 +10,17 @@ timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 * search: static search (2 s, then a 3 s pan scan against the spin: not in
   the source) -> search down (3.4 s; source 10 s) <-> search up (3.2 s;
   source 9.5 s), scan and sweep times x k (k = reference view / view now)
-  at rates / k; any search mode -> aim camera on detection. Static search
+  at rates / k (a slowed sweep tilts in steps, ``search.stare_period_s``:
+  not in the source); any search mode -> aim camera on detection. Static search
   restores the camera and zoom the vehicle was handed over with (our
   choice: after a failed recovery the zoomed-out view may be unable to
   see the pad at all). The first static search after engagement holds
   the gimbal where the operator left it (``hold_gimbal_at_engage``);
 * aim camera -> aim drone when |phi_u|, |theta_v| < 3 deg;
   aim drone -> approach when |pan to pad| < 3 deg and |phi_u| < 3 deg;
-  approach -> yaw alignment when the pad is within 3 deg of the nadir;
+  approach -> yaw alignment when the pad is within 3 deg of the nadir
+  (the approach descends once the pad is within ``descend_within_deg`` of
+  the nadir, until it spans ``descend_max_pad_deg``: not in the source);
   yaw alignment -> horizontal alignment when |psi| < 1 deg (psi taken to
   the nearest allowed heading, ``align.heading_modulo_deg``);
   horizontal alignment -> descent when both nadir offsets < 2 deg;
