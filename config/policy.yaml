@@ -92,10 +92,9 @@ policy:
     detection_hold_s: 0.3
     reacquire_window_s: 3.0
     zoom_out_max_s: 5.0
-    # zoom out aims at this x the lens's zoom now on every control step, so
-    # in practice the lens zooms out at its own top speed (the name is older
-    # than that behaviour, which the antagonistic and far benches measured)
-    zoom_out_factor_per_s: 0.7
+    # zoom out aims at this x the lens's zoom now on every control step
+    # (20 Hz), so in practice the lens zooms out at its own top speed
+    zoom_out_step_factor: 0.7
     ascent_up_m_s: 0.5
     ascent_max_s: 5.0
   zoom:

@@ -189,7 +189,7 @@ class RecoveryConfig:
     detection_hold_s: float = num(0.3, 0.0, 2.0, "a detection this old still steers; older: hold still")
     reacquire_window_s: float = num(3.0, 0.0, 30.0, "zoom out 1: back to the previous mode if seen within")
     zoom_out_max_s: float = num(5.0, 0.1, 60.0)
-    zoom_out_factor_per_s: float = num(0.7, 0.05, 1.0, "zoom out aims at this x the zoom now, each step")
+    zoom_out_step_factor: float = num(0.7, 0.05, 1.0, "each control step, zoom out aims at this x the zoom now")
     ascent_up_m_s: float = num(0.5, 0.0, 3.0)
     ascent_max_s: float = num(5.0, 0.1, 60.0)
 

@@ -212,7 +212,7 @@ def _zoom_out(obs: Observation, state: PolicyState, ctx: Context) -> tuple[float
     zoom = _lens_zoom(obs)
     if zoom <= cam.zoom_min + 1e-6:
         return (1.0, ctx.cameras.wide.name) if ctx.cameras.wide is not None else (None, None)
-    return max(cam.zoom_min, zoom * ctx.policy.recovery.zoom_out_factor_per_s), None
+    return max(cam.zoom_min, zoom * ctx.policy.recovery.zoom_out_step_factor), None
 
 
 def look_down_zoom_cap(obs: Observation, cam: CameraModel, fill: float) -> float:
