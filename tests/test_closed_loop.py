@@ -52,6 +52,16 @@ def test_pan_scan_finds_a_pad_on_the_left_and_the_vehicle_turns_the_short_way(cf
     assert "search_down" not in seq and res.time_s < 50.0
 
 
+def test_stepped_sweeps_find_a_small_pad_under_a_long_exposure(cfg):
+    """windy seed 39: zoom 1.86, a 24 px pad, 1/125 s. Smoothly swept, its pad was inside 166 frames and
+    decoded in none (timeout after 600 s); the still frames of the stepped sweep decode it."""
+    res = run(get_scenario("windy"), 39, cfg)
+    assert res.success, res.reason
+    swept = [res.in_view.get(m, [0, 0]) for m in ("search_down", "search_up")]
+    assert sum(hits for _, hits in swept) > 0  # found by a sweep, not by luck in the static search
+    assert res.mode_sequence[-2:] == ["commit", "landed"]
+
+
 def test_antagonistic_recovers_through_loss_modes(cfg):
     res = run(get_scenario("antagonistic"), ANTAGONISTIC_SEED, cfg)
     assert res.success, res.reason
