@@ -398,13 +398,19 @@ def _sweep_tilt_rate(s: SearchConfig, k: float, t: float) -> float:
     return s.tilt_rate_deg_s if phase < 1.0 / k else 0.0
 
 
+def _frame_fov_deg(obs: Observation, ctx: Context) -> float | None:
+    """The narrower field of view (deg) of the frame's camera at the frame's zoom (None: unknown camera)."""
+    cam = ctx.cameras.by_name.get(obs.source)
+    return None if cam is None else min(fov_deg(cam, obs.zoom))
+
+
 def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
     """Off-nadir angle (deg) that still shows, looking down at the frame's zoom,
     within ``look_down_fill_max`` of the smaller half field of view."""
-    cam = ctx.cameras.by_name.get(obs.source)
-    if cam is None:
+    fov = _frame_fov_deg(obs, ctx)
+    if fov is None:
         return math.inf
-    half = math.tan(math.radians(min(fov_deg(cam, obs.zoom)) / 2.0))
+    half = math.tan(math.radians(fov / 2.0))
     return math.degrees(math.atan(ctx.policy.zoom.look_down_fill_max * half))
 
 
@@ -419,10 +425,10 @@ def _off_nadir(obs: Observation) -> float:
 def pad_angle_deg(obs: Observation, ctx: Context) -> float:
     """The pad's angular extent (deg) along the frame's narrower field of view:
     ``pixel_size`` x that FOV at the frame's zoom (inf for an unknown source)."""
-    cam = ctx.cameras.by_name.get(obs.source)
-    if cam is None or not math.isfinite(obs.pixel_size):
+    fov = _frame_fov_deg(obs, ctx)
+    if fov is None or not math.isfinite(obs.pixel_size):
         return math.inf
-    return obs.pixel_size * min(fov_deg(cam, obs.zoom))
+    return obs.pixel_size * fov
 
 
 def _descend_in_approach(obs: Observation, ctx: Context) -> bool:
