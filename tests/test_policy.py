@@ -287,6 +287,9 @@ def test_approach_descends_only_inside_the_cone_over_a_small_looking_pad(ctx):
         return cmd.up_m_s
 
     assert up() == -0.5  # descent.up_m_s
+    stale = seen(0.5, pad_tilt_deg=-82.0, nadir_forward_deg=8.0, pixel_size=0.1)
+    _, cmd, _ = step(state(Mode.APPROACH), dataclasses.replace(stale, t=0.9, age_s=0.4), 0.9, ctx)
+    assert cmd.up_m_s == 0.0  # the same view, 0.4 s old: stale data is no data, no descent
     assert up(nadir_forward_deg=7.0, nadir_right_deg=8.0) == 0.0  # 10.6 deg off the nadir: outside the cone
     assert up(pad_tilt_deg=-45.0, nadir_forward_deg=45.0) == 0.0  # far: level, as in the source
     assert up(pixel_size=0.2) == 0.0  # 8.9 deg: big enough, stop descending
