@@ -450,8 +450,18 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
         stderr=subprocess.STDOUT,
         env=env,
     )
+    failed = True
+    notes: list[str] = []
     try:
-        gcs.wait_text("ready", 60.0)
+        # READY=1, not the "ready" STATUSTEXT: a STATUSTEXT reaches only the peers
+        # MAVSDK has heard from, and the GCS heartbeats every 0.5 s; a daemon
+        # ready sooner than that after binding says "ready" to the copter alone
+        # (this failed CI once; a GCS heartbeating every 20 s makes it fail always)
+        end = time.monotonic() + 60.0
+        while "READY=1" not in notes and time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                notes.append(notify.recv(256).decode())
+        assert "READY=1" in notes, f"no READY=1 within 60 s (got {notes})"
         t = gcs.command(NAV_LAND)
         gcs.wait_ack(NAV_LAND, ACCEPTED, 10.0, t)
         copter.wait_for("SET_POSITION_TARGET_LOCAL_NED", None, 5.0, t)
@@ -463,11 +473,11 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
         gcs.wait_text("handed back", 5.0, ts)
         time.sleep(0.3)
         assert not setpoints(copter, c.t + 0.05)
-        notes = []
         with contextlib.suppress(TimeoutError, OSError):
             while True:
                 notes.append(notify.recv(256).decode())
         assert "READY=1" in notes and "STOPPING=1" in notes and notes.count("WATCHDOG=1") >= 2
+        failed = False
     finally:
         notify.close()
         if proc.poll() is None:
@@ -475,6 +485,8 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
         out = proc.stdout.read().decode() if proc.stdout else ""
         gcs.stop()
         copter.stop()
+        if failed:  # the daemon's own account of what went wrong
+            print(f"daemon output (exit {proc.poll()}):\n{out}")
     assert "Traceback" not in out, out
 
 
