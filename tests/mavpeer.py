@@ -211,6 +211,21 @@ class FakeGCS:
         got = [r.fields["result"] for r in self.acks(command, since)]
         raise AssertionError(f"no COMMAND_ACK {command} result {result} within {timeout} s (got {got})")
 
+    def wait_heard_from(self, component: int, timeout: float = 10.0) -> None:
+        """Wait for any message from ``component`` (touchdownd: 191).
+
+        MAVSDK sends broadcasts (STATUSTEXT, HEARTBEAT) over UDP only to the
+        peers it has heard from, so a message from the daemon means it knows
+        this station's address and will send it what it says from now on.
+        """
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if any(r.src[1] == component for r in self.received):
+                    return
+            time.sleep(0.01)
+        raise AssertionError(f"nothing from component {component} within {timeout} s")
+
     def wait_text(self, needle: str, timeout: float = 10.0, since: float = 0.0) -> str:
         end = time.monotonic() + timeout
         while time.monotonic() < end:

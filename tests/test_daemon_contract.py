@@ -109,6 +109,8 @@ class Rig:
         self.task = asyncio.create_task(self.daemon.run())
         await until(lambda: self.daemon.status_server is not None and Path(cfg.daemon.status_socket).exists())
         await until(lambda: math.isfinite(self.vehicle.state().heartbeat_t) and self.camera.latest() is not None)
+        # the daemon must know the GCS's address before a test expects its STATUSTEXTs there
+        await asyncio.to_thread(self.gcs.wait_heard_from, 191, 10.0)
         return self.daemon
 
     async def close(self) -> None:
