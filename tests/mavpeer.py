@@ -14,6 +14,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +23,17 @@ from pymavlink import mavutil  # noqa: E402
 
 COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
+
+
+def poll(find: Callable[[], Any], timeout: float) -> Any:
+    """Call ``find`` every 10 ms until it returns something truthy (returned) or ``timeout`` s pass (None)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = find()
+        if found:
+            return found
+        time.sleep(0.01)
+    return None
 
 
 @dataclass
@@ -70,13 +82,13 @@ class FakeCopter:
             return [r for r in self.received if r.type == kind and r.t >= since]
 
     def wait_for(self, kind: str, pred: Any = None, timeout: float = 10.0, since: float = 0.0) -> Received:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for r in self.messages(kind, since):
-                if pred is None or pred(r.fields):
-                    return r
-            time.sleep(0.01)
-        raise AssertionError(f"no {kind} matching within {timeout} s")
+        def find() -> Received | None:
+            return next((r for r in self.messages(kind, since) if pred is None or pred(r.fields)), None)
+
+        found = poll(find, timeout)
+        if found is None:
+            raise AssertionError(f"no {kind} matching within {timeout} s")
+        return found
 
     # -------------------------------------------------------------- the loop
     def _run(self) -> None:
@@ -202,14 +214,14 @@ class FakeGCS:
             return [r.fields["text"] for r in self.received if r.type == "STATUSTEXT" and r.t >= since]
 
     def wait_ack(self, command: int, result: int, timeout: float = 10.0, since: float = 0.0) -> Received:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for r in self.acks(command, since):
-                if r.fields["result"] == result:
-                    return r
-            time.sleep(0.01)
-        got = [r.fields["result"] for r in self.acks(command, since)]
-        raise AssertionError(f"no COMMAND_ACK {command} result {result} within {timeout} s (got {got})")
+        def find() -> Received | None:
+            return next((r for r in self.acks(command, since) if r.fields["result"] == result), None)
+
+        found = poll(find, timeout)
+        if found is None:
+            got = [r.fields["result"] for r in self.acks(command, since)]
+            raise AssertionError(f"no COMMAND_ACK {command} result {result} within {timeout} s (got {got})")
+        return found
 
     def wait_heard_from(self, component: int, timeout: float = 10.0) -> None:
         """Wait for any message from ``component`` (touchdownd: 191).
@@ -218,22 +230,19 @@ class FakeGCS:
         peers it has heard from, so a message from the daemon means it knows
         this station's address and will send it what it says from now on.
         """
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+
+        def heard() -> bool:
             with self.lock:
-                if any(r.src[1] == component for r in self.received):
-                    return
-            time.sleep(0.01)
-        raise AssertionError(f"nothing from component {component} within {timeout} s")
+                return any(r.src[1] == component for r in self.received)
+
+        if not poll(heard, timeout):
+            raise AssertionError(f"nothing from component {component} within {timeout} s")
 
     def wait_text(self, needle: str, timeout: float = 10.0, since: float = 0.0) -> str:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for txt in self.texts(since):
-                if needle in txt:
-                    return txt
-            time.sleep(0.01)
-        raise AssertionError(f"no STATUSTEXT containing {needle!r} within {timeout} s (got {self.texts(since)})")
+        found = poll(lambda: next((txt for txt in self.texts(since) if needle in txt), None), timeout)
+        if found is None:
+            raise AssertionError(f"no STATUSTEXT containing {needle!r} within {timeout} s (got {self.texts(since)})")
+        return found
 
     def stop(self) -> None:
         self._stop.set()
