@@ -24,6 +24,7 @@ abort was clean), 1 otherwise.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -226,11 +227,14 @@ def main(argv: list[str] | None = None) -> int:
             if gcs.landed() and gcs.mode() == LAND:
                 break
         n, e, _ = gcs.ned()
+
+        def said_landed() -> bool:
+            return any("touchdownd: landed" in t for _, t in gcs.texts)
+
         if takeover_t is None and gcs.landed():
             # touchdownd says "landed" on its next tick after the autopilot does: wait for it
-            end = time.monotonic() + 5.0
-            while time.monotonic() < end and not any("touchdownd: landed" in t for _, t in gcs.texts):
-                gcs.pump()
+            with contextlib.suppress(TimeoutError):
+                gcs.wait(said_landed, 5.0, "touchdownd landed")
         modes = []
         for _, t in gcs.texts:
             if t.startswith("touchdownd: ") and " (" in t:
@@ -250,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
                 error_m=round(err, 3),
                 time_s=round(time.monotonic() - t_engage, 1),
             )
-            if committed and any("touchdownd: landed" in t for _, t in gcs.texts):
+            if committed and said_landed():
                 summary["mode_sequence"].append("landed")
     except (TimeoutError, OSError, ConnectionError) as ex:
         summary["error"] = str(ex)
