@@ -227,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
             if gcs.landed() and gcs.mode() == LAND:
                 break
         n, e, _ = gcs.ned()
+        t_end = time.monotonic()  # the loop's end (touchdown): before any wait for reports
 
         def said_landed() -> bool:
             return any("touchdownd: landed" in t for _, t in gcs.texts)
@@ -252,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
                 landed=True,
                 committed=committed,
                 error_m=round(err, 3),
-                time_s=round(time.monotonic() - t_engage, 1),
+                time_s=round(t_end - t_engage, 1),
             )
             if committed and said_landed():
                 summary["mode_sequence"].append("landed")
