@@ -485,6 +485,24 @@ def _pan_scan_s(state: PolicyState, obs: Observation, ctx: Context) -> float:
     return s.pan_scan_deg / (s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx))
 
 
+def _pan_scan_tilt_deg(state: PolicyState, obs: Observation, ctx: Context) -> float:
+    """Gimbal tilt (deg, 0 level, -90 down) of the pan scan.
+
+    Where the pad was last seen, if a fix is remembered; else
+    ``static_tilt_deg``, raised for a zoomed view so that its top edge is
+    where the widest view's would be (a pad that needs the zoom is farther,
+    so nearer the horizon).
+    """
+    if math.isfinite(state.fix_tilt_deg):
+        return state.fix_tilt_deg
+    tilt = ctx.policy.search.static_tilt_deg
+    cam = ctx.cameras.by_name.get(state.source)
+    zoom = _lens_zoom(obs)
+    if cam is None or not math.isfinite(zoom):
+        return tilt
+    return tilt + (fov_deg(cam, cam.zoom_min)[1] - fov_deg(cam, zoom)[1]) / 2.0
+
+
 def _pan_scan(
     cmd: Command, state: PolicyState, obs: Observation, ctx: Context, t: float
 ) -> tuple[Command, PolicyState]:
@@ -495,19 +513,13 @@ def _pan_scan(
     clockwise spin), where the spin would come last, after turning up to
     330 deg; a pad found there is turned to the short way. The sweeps then
     bring the pan back to 0 while they spin. ``t``: seconds since the hold
-    ended. Same tilt and zoom as the static search.
+    ended. The static search's zoom; its tilt as in ``_pan_scan_tilt_deg``.
     """
     s = ctx.policy.search
     rate = s.pan_scan_rate_deg_s / _search_slowdown(state, obs, ctx)
     side = -1.0 if s.yaw_rate_deg_s >= 0.0 else 1.0
     pan = side * min(rate * t, s.pan_scan_deg)
-    tilt = state.fix_tilt_deg if math.isfinite(state.fix_tilt_deg) else s.static_tilt_deg
-    cam = ctx.cameras.by_name.get(state.source)
-    zoom = _lens_zoom(obs)
-    if not math.isfinite(state.fix_tilt_deg) and cam is not None and math.isfinite(zoom):
-        # a zoomed view keeps its top edge where the widest view's would be:
-        # a pad that needs the zoom is farther, so nearer the horizon
-        tilt += (fov_deg(cam, cam.zoom_min)[1] - fov_deg(cam, zoom)[1]) / 2.0
+    tilt = _pan_scan_tilt_deg(state, obs, ctx)
     c = ctx.policy.clamps
     cmd = replace(cmd, pan=_angle(_clip(pan, *c.gimbal_pan_deg)), tilt=_angle(_clip(tilt, *c.gimbal_tilt_deg)))
     return _switch_to(cmd, state, state.search_source)
