@@ -1,5 +1,7 @@
 """The configuration schema: defaults load; every bad file names key, value, expectation."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -92,3 +94,49 @@ def test_overrides_merge_section_by_section(tmp_path):
     cfg = load_config(write(tmp_path, yaml.safe_dump({"policy": {"descent": {"up_m_s": -0.3}}})))
     assert cfg.policy.descent.up_m_s == -0.3
     assert cfg.policy.descent.horizontal_gain == 0.10  # untouched key keeps its file value
+
+
+# ----------------------------------------------- import layering (issue 8, F)
+def _modules_after(code: str) -> set[str]:
+    """The touchdownd modules a fresh interpreter has imported after ``code``."""
+    script = f"import sys\n{code}\nprint(' '.join(m for m in sys.modules if m.startswith('touchdownd')))"
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
+    return set(r.stdout.split())
+
+
+def test_geometry_does_not_import_the_config_loader():
+    mods = _modules_after("import touchdownd.geometry")
+    assert "touchdownd.geometry" in mods and "touchdownd.config" not in mods, sorted(mods)
+
+
+def test_loading_the_config_does_not_import_the_vehicle_side():
+    mods = _modules_after("import touchdownd.config as c\nc.load_config()")
+    assert not any(m.startswith("touchdownd.vehicle") for m in mods), sorted(mods)
+
+
+def test_camera_model_is_still_importable_from_config():
+    from touchdownd import config, geometry
+
+    assert config.CameraModel is geometry.CameraModel
+
+
+@pytest.mark.parametrize(
+    "safety,message",
+    [
+        ({"handover_mode": ""}, "daemon.safety.handover_mode = '': expected a flight mode name"),
+        ({"land_mode": "land"}, "daemon.safety.land_mode = 'land': expected a flight mode name"),
+        ({"fallback_mode": "POS HOLD"}, "daemon.safety.fallback_mode = 'POS HOLD': expected"),
+    ],
+)
+def test_mode_names_are_checked_for_syntax(tmp_path, safety, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, yaml.safe_dump({"daemon": {"safety": safety}})))
+    assert message in str(e.value)
+
+
+def test_mode_names_are_not_checked_against_an_autopilot(tmp_path):
+    # which autopilot the vehicle runs is known only once it is connected: the vehicle side checks
+    cfg = load_config(write(tmp_path, yaml.safe_dump({"daemon": {"safety": {"fallback_mode": "HOVER"}}})))
+    assert cfg.daemon.safety.fallback_mode == "HOVER"
+    cfg = load_config(write(tmp_path, yaml.safe_dump({"daemon": {"safety": {"fallback_mode": ""}}})))
+    assert cfg.daemon.safety.fallback_mode == ""

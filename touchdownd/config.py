@@ -1,7 +1,9 @@
 """Configuration: YAML under ``config/`` validated against typed dataclasses.
 
-The schema *is* the dataclasses below: every field has a type, and numeric
-fields carry bounds in their metadata. ``load_config`` raises
+The schema *is* the dataclasses below (plus ``CameraModel``, which lives in
+``touchdownd.camera_model`` so that the geometry need not import this loader,
+and is re-exported here): every field has a type, and numeric fields carry
+bounds in their metadata (``touchdownd.schema``). ``load_config`` raises
 ``ConfigError("policy.approach.forward_gain = 'fast': expected a number")``
 naming the key path, the value and what was expected; unknown keys are
 errors too (a typo must not silently fall back to a default).
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -23,6 +26,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from touchdownd.camera_model import CameraModel  # re-exported: from touchdownd.config import CameraModel
+from touchdownd.schema import num
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -32,40 +38,7 @@ class ConfigError(ValueError):
     """A configuration problem: key path, offending value, expectation."""
 
 
-def _range(lo: float | None = None, hi: float | None = None, doc: str = "") -> dict[str, Any]:
-    return {"lo": lo, "hi": hi, "doc": doc}
-
-
-def num(default: float, lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
-    """A bounded float field."""
-    return field(default=default, metadata=_range(lo, hi, doc))
-
-
 # ---------------------------------------------------------------- cameras
-@dataclass(frozen=True)
-class CameraModel:
-    """A camera's optics. FOV_h = 2 atan(w / 2f), f = zoom * focal_length_mm.
-
-    ``resolution`` is the stream as it arrives; ``processing_resolution`` the
-    size detection runs at (the source method resized 1920x1440 to 800x600).
-    ``kind`` wide|zoom|ir; an IR camera gets inversion/equalisation per pad
-    marker spectrum and no zoom policy.
-    """
-
-    name: str
-    kind: str
-    sensor_width_mm: float = num(6.29, 0.1, 100.0)
-    sensor_height_mm: float = num(4.71, 0.1, 100.0)
-    focal_length_mm: float = num(4.5, 0.1, 1000.0)
-    zoom_min: float = num(1.0, 1.0, 200.0)
-    zoom_max: float = num(1.0, 1.0, 200.0)
-    resolution: tuple[int, int] = (1920, 1440)
-    processing_resolution: tuple[int, int] = (800, 600)
-    zoom_rate_per_s: float = num(2.0, 1.0, 100.0, "zoom lens speed: factor per second")
-
-    KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir")
-
-
 @dataclass(frozen=True)
 class CameraRig:
     """Cameras sharing one gimbal (e.g. the H20T). Names refer to ``cameras``.
@@ -264,6 +237,8 @@ class SafetyConfig:
     land_mode: str = "LAND"
     fallback_mode: str = "LOITER"  # LOITER (hold position), RTL, LAND, or "" (stay, stopped)
     worker_timeout_s: float = num(2.0, 0.1, 30.0, "a detection taking longer: the worker is wedged, restart it")
+    mode_retry_s: float = num(0.5, 0.1, 5.0, "a mode change (or LAND) not yet seen in the heartbeat is sent again")
+    mode_confirm_s: float = num(3.0, 0.5, 30.0, "a mode change not seen within this has failed (reported)")
 
 
 @dataclass(frozen=True)
@@ -411,6 +386,9 @@ def _build(cls: Any, data: Any, path: str) -> Any:
     return cls(**kwargs)
 
 
+_MODE_NAME = re.compile(r"[A-Z0-9_]+")
+
+
 def _validate(cfg: Config) -> None:
     from touchdownd.perception.tags import FAMILIES, family_info
 
@@ -490,12 +468,15 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"daemon.camera.zoom_component = {dm.camera.zoom_component}: expected 1..255")
     if dm.recorder.keep < 1:
         raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
-    from touchdownd.vehicle.mavlink import ARDUPILOT_MODE_IDS, PX4_MODE_IDS
-
+    # syntax only: which names exist depends on the autopilot, known once it is connected (the vehicle checks)
     for key in ("handover_mode", "land_mode", "fallback_mode"):
         mode = getattr(dm.safety, key)
-        if mode and mode not in ARDUPILOT_MODE_IDS and mode not in PX4_MODE_IDS:
-            raise ConfigError(f"daemon.safety.{key} = {mode!r}: not an ArduPilot Copter or PX4 mode name")
+        if not _MODE_NAME.fullmatch(mode) and not (key == "fallback_mode" and mode == ""):
+            empty = ', or "" to stay stopped' if key == "fallback_mode" else ""
+            raise ConfigError(
+                f"daemon.safety.{key} = {mode!r}: expected a flight mode name of A-Z, 0-9 and _ "
+                f"(e.g. GUIDED, OFFBOARD, LOITER){empty}"
+            )
     z = cfg.policy.zoom
     if not z.min_pixel_size < z.target_pixel_size < z.max_pixel_size:
         raise ConfigError(

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from touchdownd.config import CameraModel
+from touchdownd.camera_model import CameraModel
 
 
 def wrap_deg(a: float) -> float:

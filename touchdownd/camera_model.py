@@ -1,0 +1,43 @@
+"""A camera's optics (``CameraModel``), apart from the configuration loader.
+
+``CameraModel`` is part of the configuration schema (``cameras.yaml``), but
+the pure core uses it too: ``touchdownd.geometry`` turns pixels into angles
+with it. It lives here, below both, so that importing the geometry does not
+import ``touchdownd.config`` (and, through its checks, the perception side);
+``touchdownd.config`` re-exports it, so ``from touchdownd.config import
+CameraModel`` keeps working. Field bounds come from ``touchdownd.schema``.
+
+Units: millimetres for the sensor and lens, pixels for resolutions, zoom as
+a factor of ``focal_length_mm``.
+"""
+
+from __future__ import annotations
+
+import typing
+from dataclasses import dataclass
+
+from touchdownd.schema import num
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A camera's optics. FOV_h = 2 atan(w / 2f), f = zoom * focal_length_mm.
+
+    ``resolution`` is the stream as it arrives; ``processing_resolution`` the
+    size detection runs at (the source method resized 1920x1440 to 800x600).
+    ``kind`` wide|zoom|ir; an IR camera gets inversion/equalisation per pad
+    marker spectrum and no zoom policy.
+    """
+
+    name: str
+    kind: str
+    sensor_width_mm: float = num(6.29, 0.1, 100.0)
+    sensor_height_mm: float = num(4.71, 0.1, 100.0)
+    focal_length_mm: float = num(4.5, 0.1, 1000.0)
+    zoom_min: float = num(1.0, 1.0, 200.0)
+    zoom_max: float = num(1.0, 1.0, 200.0)
+    resolution: tuple[int, int] = (1920, 1440)
+    processing_resolution: tuple[int, int] = (800, 600)
+    zoom_rate_per_s: float = num(2.0, 1.0, 100.0, "zoom lens speed: factor per second")
+
+    KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir")
