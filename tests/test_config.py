@@ -140,3 +140,88 @@ def test_mode_names_are_not_checked_against_an_autopilot(tmp_path):
     assert cfg.daemon.safety.fallback_mode == "HOVER"
     cfg = load_config(write(tmp_path, yaml.safe_dump({"daemon": {"safety": {"fallback_mode": ""}}})))
     assert cfg.daemon.safety.fallback_mode == ""
+
+
+# ------------------------------------------------ duplicate keys (issue 8, D)
+def test_a_duplicate_top_level_key_is_an_error_naming_key_and_lines(tmp_path):
+    p = write(tmp_path, "daemon:\n  allowed_systems: [1, 255]\nrig: h20t\ndaemon:\n  component_id: 191\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert str(p) in msg and "daemon: duplicate key at line 5 (first at line 2)" in msg, msg
+
+
+def test_a_duplicate_nested_key_names_its_path(tmp_path):
+    p = write(tmp_path, "policy:\n  clamps:\n    max_speed_m_s: 2.0\n    max_speed_m_s: 5.0\n")
+    with pytest.raises(ConfigError, match=r"policy\.clamps\.max_speed_m_s: duplicate key at line 5 \(first at line 4"):
+        load_config(p)
+    p = write(tmp_path, "pads:\n  x:\n    markers:\n      - {family: tag36h11, id: 1, id: 2}\n")
+    with pytest.raises(ConfigError, match=r"pads\.x\.markers\[0\]\.id: duplicate key at line 5"):
+        load_config(p)
+
+
+def test_yaml_merge_keys_and_includes_are_not_duplicates(tmp_path):
+    text = (
+        "daemon:\n  safety: &s {hold_s: 1.0, max_distance_m: 50.0}\n"
+        "policy:\n  recovery:\n    <<: {ascent_max_s: 4.0, zoom_out_max_s: 3.0}\n    ascent_max_s: 6.0\n"
+    )
+    cfg = load_config(write(tmp_path, text))
+    assert cfg.policy.recovery.ascent_max_s == 6.0 and cfg.policy.recovery.zoom_out_max_s == 3.0
+    assert cfg.daemon.safety.max_distance_m == 50.0
+
+
+# -------------------------------------------- tuple element bounds (issue 8, D)
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        (
+            "policy: {clamps: {forward_m_s: [-1, 1.0e+40]}}",
+            "policy.clamps.forward_m_s[1] = 1e+40: expected a number in",
+        ),
+        ("policy: {clamps: {right_m_s: [-25, 1]}}", "policy.clamps.right_m_s[0] = -25.0: expected a number in [-20.0"),
+        ("policy: {clamps: {up_m_s: [-1, 21]}}", "policy.clamps.up_m_s[1] = 21.0: expected a number in"),
+        ("policy: {clamps: {yaw_rate_deg_s: [-200, 10]}}", "policy.clamps.yaw_rate_deg_s[0] = -200.0: expected"),
+        ("policy: {clamps: {gimbal_tilt_deg: [-1.0e+300, 0]}}", "policy.clamps.gimbal_tilt_deg[0] = -1e+300: expected"),
+        ("policy: {clamps: {gimbal_tilt_deg: [-90, 45]}}", "policy.clamps.gimbal_tilt_deg[1] = 45.0: expected"),
+        ("policy: {clamps: {gimbal_pan_deg: [-1.0e+300, 1.0e+300]}}", "policy.clamps.gimbal_pan_deg[0] = -1e+300"),
+        ("pads: {x: {markers: [{family: tag36h11, id: 1, offset_m: [1.0e+9, 0]}]}}", "offset_m[0] = 1000000000.0"),
+        ("cameras: {c: {kind: wide, resolution: [1920, 99999]}}", "cameras.c.resolution[1] = 99999: expected an"),
+        ("policy: {clamps: {up_m_s: [0.2, 1.0]}}", "policy.clamps.up_m_s = [0.2, 1.0]: expected low <= 0 <= high"),
+    ],
+)
+def test_every_numeric_tuple_element_is_bounded(tmp_path, text, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, text))
+    assert message in str(e.value)
+
+
+# ------------------------------------------------ lo/hi pairs (issue 8, D)
+@pytest.mark.parametrize(
+    "data,message",
+    [
+        (
+            {"daemon": {"safety": {"min_altitude_m": 50.0, "max_altitude_m": 40.0}}},
+            "daemon.safety.min_altitude_m = 50.0: expected below daemon.safety.max_altitude_m (40.0)",
+        ),
+        (
+            {"policy": {"search": {"tilt_min_deg": -20.0, "tilt_max_deg": -30.0}}},
+            "policy.search.tilt_min_deg = -20.0: expected <= policy.search.tilt_max_deg (-30.0)",
+        ),
+        (
+            {"policy": {"recovery": {"detection_hold_s": 1.5, "detection_lost_s": 1.0}}},
+            "policy.recovery.detection_hold_s = 1.5: expected <= policy.recovery.detection_lost_s (1.0)",
+        ),
+        (
+            {"policy": {"descent": {"realign_deg": 1.0}, "align": {"horizontal_aligned_deg": 2.0}}},
+            "policy.descent.realign_deg = 1.0: expected >= policy.align.horizontal_aligned_deg (2.0)",
+        ),
+        (
+            {"cameras": {"c": {"kind": "zoom", "zoom_min": 4.0, "zoom_max": 2.0}}},
+            "cameras.c.zoom_max = 2.0: expected >= zoom_min (4.0)",
+        ),
+    ],
+)
+def test_low_high_pairs_are_checked_and_name_both_keys(tmp_path, data, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, yaml.safe_dump(data)))
+    assert message in str(e.value)

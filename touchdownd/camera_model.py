@@ -16,7 +16,7 @@ from __future__ import annotations
 import typing
 from dataclasses import dataclass
 
-from touchdownd.schema import num
+from touchdownd.schema import num, span
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,8 @@ class CameraModel:
     focal_length_mm: float = num(4.5, 0.1, 1000.0)
     zoom_min: float = num(1.0, 1.0, 200.0)
     zoom_max: float = num(1.0, 1.0, 200.0)
-    resolution: tuple[int, int] = (1920, 1440)
-    processing_resolution: tuple[int, int] = (800, 600)
+    resolution: tuple[int, int] = span((1920, 1440), 16, 8192, "width, height (px)")
+    processing_resolution: tuple[int, int] = span((800, 600), 16, 8192, "width, height (px)")
     zoom_rate_per_s: float = num(2.0, 1.0, 100.0, "zoom lens speed: factor per second")
 
     KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir")

@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 
 from touchdownd.camera_model import CameraModel  # re-exported: from touchdownd.config import CameraModel
-from touchdownd.schema import num
+from touchdownd.schema import num, span
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -66,7 +66,7 @@ class MarkerSpec:
     family: str
     id: int
     size_m: float = num(1.0, 0.005, 20.0)
-    offset_m: tuple[float, float] = (0.0, 0.0)
+    offset_m: tuple[float, float] = span((0.0, 0.0), -100.0, 100.0, "forward, right of the pad centre (m)")
     rotation_deg: float = num(0.0, -360.0, 360.0)
     spectrum: str = "visual"
     inverted: bool = False
@@ -180,16 +180,16 @@ class ZoomConfig:
 class ClampConfig:
     """Table 4 clamps (m/s, deg/s), then the outer safety clamps of the flight code."""
 
-    forward_m_s: tuple[float, float] = (-0.5, 2.0)
-    right_m_s: tuple[float, float] = (-1.0, 1.0)
-    up_m_s: tuple[float, float] = (-0.5, 1.0)
-    yaw_rate_deg_s: tuple[float, float] = (-10.0, 10.0)
+    forward_m_s: tuple[float, float] = span((-0.5, 2.0), -20.0, 20.0, "low, high (m/s); low <= 0 <= high")
+    right_m_s: tuple[float, float] = span((-1.0, 1.0), -20.0, 20.0, "low, high (m/s); low <= 0 <= high")
+    up_m_s: tuple[float, float] = span((-0.5, 1.0), -20.0, 20.0, "low, high (m/s); low <= 0 <= high")
+    yaw_rate_deg_s: tuple[float, float] = span((-10.0, 10.0), -180.0, 180.0, "low, high (deg/s); low <= 0 <= high")
     max_speed_m_s: float = num(2.0, 0.1, 20.0, "outer clamp on every velocity axis")
     max_speed_ir_m_s: float = num(1.0, 0.1, 20.0, "outer clamp on the IR camera")
     max_yaw_rate_deg_s: float = num(30.0, 1.0, 180.0)
     gimbal_rate_deg_s: float = num(30.0, 1.0, 360.0)
-    gimbal_tilt_deg: tuple[float, float] = (-90.0, 0.0)
-    gimbal_pan_deg: tuple[float, float] = (-90.0, 90.0)
+    gimbal_tilt_deg: tuple[float, float] = span((-90.0, 0.0), -90.0, 30.0, "low, high (deg; 0 level, -90 down)")
+    gimbal_pan_deg: tuple[float, float] = span((-90.0, 90.0), -360.0, 360.0, "low, high (deg clockwise from the nose)")
 
 
 @dataclass(frozen=True)
@@ -313,7 +313,14 @@ def _describe(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+def _outside(value: float, meta: dict[str, Any] | None) -> str:
+    """``"[lo, hi]"`` if ``value`` lies outside the field's bounds (``touchdownd.schema``), else ``""``."""
+    lo, hi = (meta or {}).get("lo"), (meta or {}).get("hi")
+    return f"[{lo}, {hi}]" if (lo is not None and value < lo) or (hi is not None and value > hi) else ""
+
+
 def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None) -> Any:
+    """``value`` as schema type ``tp``; ``meta`` bounds a number, or each number of a tuple."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         return _build(tp, value, path)
@@ -321,14 +328,14 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None)
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise ConfigError(f"{path} = {value!r}: expected a finite number")
         value = float(value)
-        if meta:
-            lo, hi = meta.get("lo"), meta.get("hi")
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                raise ConfigError(f"{path} = {value!r}: expected a number in [{lo}, {hi}]")
+        if within := _outside(value, meta):
+            raise ConfigError(f"{path} = {value!r}: expected a number in {within}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path} = {value!r}: expected an integer")
+        if within := _outside(value, meta):
+            raise ConfigError(f"{path} = {value!r}: expected an integer in {within}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
@@ -343,10 +350,10 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None)
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{path} = {value!r}: expected a list")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+            return tuple(_convert(v, args[0], f"{path}[{i}]", meta) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{path} = {value!r}: expected a list of {len(args)} items")
-        out = tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        out = tuple(_convert(v, a, f"{path}[{i}]", meta) for i, (v, a) in enumerate(zip(value, args, strict=True)))
         if len(args) == 2 and all(a is float for a in args) and out[0] > out[1]:
             raise ConfigError(f"{path} = {value!r}: expected [low, high] with low <= high")
         return out
@@ -398,10 +405,6 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"{p}.kind = {cam.kind!r}: expected one of {', '.join(CameraModel.KINDS)}")
         if cam.zoom_max < cam.zoom_min:
             raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: expected >= zoom_min ({cam.zoom_min})")
-        for key in ("resolution", "processing_resolution"):
-            w, h = getattr(cam, key)
-            if not (16 <= w <= 8192 and 16 <= h <= 8192):
-                raise ConfigError(f"{p}.{key} = [{w}, {h}]: expected [width, height] in 16..8192 px")
         if cam.kind == "ir" and cam.zoom_max != 1.0:
             raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: an IR camera has no zoom (expected 1)")
     for name, rig in cfg.rigs.items():
@@ -477,6 +480,7 @@ def _validate(cfg: Config) -> None:
                 f"daemon.safety.{key} = {mode!r}: expected a flight mode name of A-Z, 0-9 and _ "
                 f"(e.g. GUIDED, OFFBOARD, LOITER){empty}"
             )
+    _check_pairs(cfg)
     z = cfg.policy.zoom
     if not z.min_pixel_size < z.target_pixel_size < z.max_pixel_size:
         raise ConfigError(
@@ -489,6 +493,108 @@ def _validate(cfg: Config) -> None:
         )
 
 
+def _ordered(key: str, value: float, relation: str, other_key: str, other: float, why: str) -> None:
+    """Raise naming both keys unless ``value relation other`` (``<``, ``<=`` or ``>=``)."""
+    ok = {"<": value < other, "<=": value <= other, ">=": value >= other}[relation]
+    if not ok:
+        words = {"<": "below", "<=": "<=", ">=": ">="}[relation]
+        raise ConfigError(f"{key} = {value}: expected {words} {other_key} ({other}); otherwise {why}")
+
+
+def _check_pairs(cfg: Config) -> None:
+    """Fields that only make sense together: low/high pairs, and zero inside the command clamps."""
+    p, sf = cfg.policy, cfg.daemon.safety
+    _ordered(
+        "daemon.safety.min_altitude_m",
+        sf.min_altitude_m,
+        "<",
+        "daemon.safety.max_altitude_m",
+        sf.max_altitude_m,
+        "no altitude is allowed and every engagement is refused",
+    )
+    _ordered(
+        "policy.search.tilt_min_deg",
+        p.search.tilt_min_deg,
+        "<=",
+        "policy.search.tilt_max_deg",
+        p.search.tilt_max_deg,
+        "the sweep's tilt range is empty",
+    )
+    _ordered(
+        "policy.recovery.detection_hold_s",
+        p.recovery.detection_hold_s,
+        "<=",
+        "policy.recovery.detection_lost_s",
+        p.recovery.detection_lost_s,
+        "a detection of a pad already lost still steers",
+    )
+    _ordered(  # descent starts below horizontal_aligned_deg and stops above realign_deg: hysteresis
+        "policy.descent.realign_deg",
+        p.descent.realign_deg,
+        ">=",
+        "policy.align.horizontal_aligned_deg",
+        p.align.horizontal_aligned_deg,
+        "the descent starts and stops on alternate ticks",
+    )
+    c = p.clamps
+    for key in ("forward_m_s", "right_m_s", "up_m_s", "yaw_rate_deg_s"):
+        low, high = getattr(c, key)
+        if not low <= 0.0 <= high:
+            raise ConfigError(
+                f"policy.clamps.{key} = [{low}, {high}]: expected low <= 0 <= high "
+                "(a zero command, the hold, must pass the clamp unchanged)"
+            )
+
+
+def _node_paths(root: yaml.Node) -> dict[int, str]:
+    """Key-path prefix (``policy.clamps.``, ``pads.x.markers[0].``) of every node, by ``id``."""
+    paths: dict[int, str] = {}
+    todo: list[tuple[yaml.Node, str]] = [(root, "")]
+    while todo:
+        node, prefix = todo.pop()
+        if id(node) in paths:  # an alias: named where it was first reached
+            continue
+        paths[id(node)] = prefix
+        if isinstance(node, yaml.MappingNode):
+            todo.extend((v, f"{prefix}{k.value}.") for k, v in node.value if isinstance(k, yaml.ScalarNode))
+        elif isinstance(node, yaml.SequenceNode):
+            todo.extend((v, f"{prefix.rstrip('.')}[{i}].") for i, v in enumerate(node.value))
+    return paths
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` whose mappings reject a key given twice.
+
+    Plain YAML keeps the last value silently: a second ``daemon:`` block
+    replaced the first, and with it ``allowed_systems``. Keys brought in by a
+    merge key (``<<: *anchor``) may be overridden, as YAML means them to be;
+    so may keys of an included file (``include:`` merges files on purpose).
+    """
+
+    _MERGE_TAG = "tag:yaml.org,2002:merge"
+
+    def construct_document(self, node: yaml.Node) -> Any:
+        self._paths = _node_paths(node)
+        return super().construct_document(node)
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            prefix = getattr(self, "_paths", {}).get(id(node), "")
+            first_line: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == self._MERGE_TAG:
+                    continue
+                key = self.construct_object(key_node)
+                line = key_node.start_mark.line + 1
+                if key in first_line:
+                    raise ConfigError(
+                        f"{prefix}{key}: duplicate key at line {line} (first at line {first_line[key]}); "
+                        "expected each key once per mapping (the second would silently replace the first)"
+                    )
+                first_line[key] = line
+        return super().construct_mapping(node, deep)
+
+
 def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
     if path in stack:
         raise ConfigError(f"{path}: include cycle through {' -> '.join(map(str, stack))}")
@@ -497,9 +603,11 @@ def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"{path}: cannot read config file ({e.strerror or e})") from e
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({e})") from e
+    except ConfigError as e:  # a duplicate key
+        raise ConfigError(f"{path}: {e}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

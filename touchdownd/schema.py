@@ -1,7 +1,8 @@
 """Field helpers of the configuration schema: bounds kept in dataclass field metadata.
 
 The schema is a set of frozen dataclasses; a numeric field states its bounds
-with ``num``, and ``touchdownd.config`` checks them when it loads YAML.
+with ``num`` (a number) or ``span`` (a tuple of numbers, each element
+bounded), and ``touchdownd.config`` checks them when it loads YAML.
 
 This module sits below ``touchdownd.config`` and ``touchdownd.camera_model``
 and imports nothing from touchdownd, so a schema dataclass that the pure core
@@ -23,4 +24,9 @@ def bounds(lo: float | None = None, hi: float | None = None, doc: str = "") -> d
 
 def num(default: float, lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
     """A bounded number field (units as the field's name says)."""
+    return field(default=default, metadata=bounds(lo, hi, doc))
+
+
+def span(default: tuple[float, ...], lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
+    """A tuple field of numbers, each element in [lo, hi] (units as the field's name says)."""
     return field(default=default, metadata=bounds(lo, hi, doc))
