@@ -1,10 +1,13 @@
 # `touchdownd run`: the vehicle link, ground-station commands, status socket,
 # flight recorder and safety limits. Units: m, s, percent.
 daemon:
-  # MAVSDK connection URL: udpin://0.0.0.0:14540 pairs with mavlink-router's
-  # `[UdpEndpoint] Mode=Normal Address=127.0.0.1 Port=14540`; also udpout://,
+  # MAVSDK connection URL: udpin://127.0.0.1:14540 pairs with mavlink-router on
+  # this machine (`[UdpEndpoint] Mode=Normal Address=127.0.0.1 Port=14540`) and
+  # listens on loopback only: 0.0.0.0 would take MAVLink (engage, abort) from
+  # every interface. A link from another host must name that interface's own
+  # address and be allowed in the systemd unit (IPAddressAllow). Also udpout://,
   # tcpin://, tcpout://, serial:///dev/ttyAMA0:921600
-  connection: udpin://0.0.0.0:14540
+  connection: udpin://127.0.0.1:14540
   connect_timeout_s: 30.0
   # touchdownd is this MAVLink component; a ground station engages it with
   # COMMAND_LONG MAV_CMD_NAV_LAND (21) to this component (or to 0) and aborts

@@ -225,3 +225,11 @@ def test_low_high_pairs_are_checked_and_name_both_keys(tmp_path, data, message):
     with pytest.raises(ConfigError) as e:
         load_config(write(tmp_path, yaml.safe_dump(data)))
     assert message in str(e.value)
+
+
+def test_the_default_connection_listens_on_loopback_only(cfg):
+    # mavlink-router on the same machine sends to 127.0.0.1:14540; 0.0.0.0 took commands from every interface
+    from touchdownd.config import DaemonConfig
+
+    assert DaemonConfig().connection == "udpin://127.0.0.1:14540"
+    assert cfg.daemon.connection == "udpin://127.0.0.1:14540"

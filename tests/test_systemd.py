@@ -40,3 +40,13 @@ def test_systemd_analyze_verify_passes(tmp_path):
     r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
     problems = [ln for ln in (r.stdout + r.stderr).splitlines() if "touchdownd.service" in ln]
     assert r.returncode == 0 and not problems, r.stdout + r.stderr
+
+
+def test_unit_limits_the_network_to_localhost_and_sets_the_descriptor_limit():
+    s = _unit()["Service"]
+    assert s["IPAddressDeny"] == "any"
+    assert s["IPAddressAllow"].split() == ["localhost"]
+    assert int(s["LimitNOFILE"]) >= 256
+    text = UNIT.read_text()
+    # the user is told how to let a UDP radio link's peers in
+    assert "IPAddressAllow=192.168." in text

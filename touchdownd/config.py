@@ -265,7 +265,8 @@ class RecorderConfig:
 class DaemonConfig:
     """``touchdownd run``: the vehicle link, commands, socket, recorder, safety."""
 
-    connection: str = "udpin://0.0.0.0:14540"
+    # loopback only: mavlink-router on this machine sends to 127.0.0.1:14540 (0.0.0.0 listened on every interface)
+    connection: str = "udpin://127.0.0.1:14540"
     connect_timeout_s: float = num(30.0, 1.0, 600.0)
     component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: commands must be addressed here (or to 0)
     allowed_systems: tuple[int, ...] = (255,)  # ground-station system ids whose commands are obeyed
