@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-from mavpeer import FakeCopter, FakeGCS
+from mavpeer import FakeCopter, FakeGCS, poll
 
 from touchdownd.camera import OpenCVCamera
 from touchdownd.daemon import Daemon
@@ -464,6 +464,9 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
             with contextlib.suppress(TimeoutError):
                 notes.append(notify.recv(256).decode())
         assert "READY=1" in notes, f"no READY=1 within 60 s (got {notes})"
+        # ready is not "has a camera frame": an engage before the first frame is refused
+        sock = str(tmp_path / "s.sock")
+        assert poll(lambda: asyncio.run(request(sock, {"cmd": "status"}))["camera"]["valid_frame_age_s"], 20.0)
         t = gcs.command(NAV_LAND)
         gcs.wait_ack(NAV_LAND, ACCEPTED, 10.0, t)
         copter.wait_for("SET_POSITION_TARGET_LOCAL_NED", None, 5.0, t)
@@ -522,7 +525,12 @@ def test_bad_input_fails_before_anything_is_commanded(tmp_path, pad_video, cfg, 
         )
         assert r.returncode != 0
         assert needle in r.stderr.decode(), r.stderr.decode()
-        assert not copter.received or all(m.type in ("HEARTBEAT",) for m in copter.received)
+        # nothing but heartbeats and MAVSDK's own discovery (REQUEST_MESSAGE AUTOPILOT_VERSION):
+        # mode names are checked at the autopilot's first heartbeat, before any stream request
+        def harmless(m) -> bool:
+            return m.type == "HEARTBEAT" or (m.type == "COMMAND_LONG" and m.fields["command"] in (512, 520))
+
+        assert all(harmless(m) for m in copter.received), [m for m in copter.received if not harmless(m)]
     finally:
         copter.stop()
 

@@ -127,10 +127,12 @@ def test_faults_hold_still_then_fall_back_once(kw, why):
     assert d.action is Action.ZERO and d.set_mode is None  # holding for hold_s
     s, d = supervise(s, healthy(2.6, **kw, flight_mode="GUIDED"), 2.6, L)
     assert d.action is Action.ZERO and d.set_mode == "LOITER"
-    s, d = supervise(s, healthy(2.7, **kw, flight_mode="LOITER"), 2.7, L)
-    # LOITER was our own request: not mistaken for the pilot
+    # (the hand-back is confirmed only by fresh telemetry: stale data says nothing)
+    fresh = {k: v for k, v in kw.items() if k != "telemetry_t"}
+    s, d = supervise(s, healthy(2.7, **fresh, flight_mode="LOITER"), 2.7, L)
+    # LOITER was our own request: not mistaken for the pilot; released once it shows
     assert d.action is Action.STOP and d.release_gimbal and s.engagement is Engagement.IDLE
-    assert why in s.reason
+    assert why in s.reason and d.events == ("released (LOITER confirmed)",)
 
 
 def test_stale_telemetry_holds_even_though_the_mode_cannot_be_checked():
@@ -162,9 +164,10 @@ def test_abort_when_idle_is_refused_and_unknown_requests_are_errors():
 
 
 def test_commit_makes_land_ours_and_touchdown_finishes():
-    s = mark_committed(engaged(), L)
+    s = mark_committed(engaged(), L, 0.5)
     s, d = supervise(s, healthy(1.0, flight_mode="LAND", altitude_m=-0.5), 1.0, L)
     assert d.action is Action.POLICY and s.engagement is Engagement.ENGAGED  # LAND is ours now
+    assert s.request is None  # and confirmed
     s, d = supervise(s, healthy(5.0, flight_mode="LAND", in_air=False), 5.0, L)
     assert s.engagement is Engagement.IDLE and s.reason == "landed" and d.action is Action.STOP
     # before commit LAND is the pilot's
@@ -197,3 +200,93 @@ def test_px4_offboard_handover_streams_zero_setpoints_while_switching():
     # ArduPilot: nothing is sent until GUIDED shows
     s, d = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
     assert d.action is Action.STOP
+
+
+# ------------------------------------------------------------------ mode changes are confirmed
+def test_the_handover_request_is_sent_again_until_it_shows():
+    s, d = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    assert d.set_mode == "GUIDED"
+    s, d = supervise(s, healthy(1.2, flight_mode="LOITER"), 1.2, L)
+    assert d.set_mode is None  # not yet due
+    s, d = supervise(s, healthy(1.55, flight_mode="LOITER"), 1.55, L)
+    assert d.set_mode == "GUIDED" and d.action is Action.STOP  # lost? ask again
+    s, d = supervise(s, healthy(1.7, flight_mode="GUIDED"), 1.7, L)
+    assert d.engaged_now and s.request is None
+
+
+def test_a_refused_handover_fails_the_engage_at_once_with_the_reason():
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    h = healthy(1.1, flight_mode="LOITER", mode_refused_t=1.05, refusal="DENIED")
+    s, d = supervise(s, h, 1.1, L)
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP
+    assert "refused GUIDED (DENIED)" in d.events[0] and "refused GUIDED" in s.mode_failure
+    # a refusal of an earlier request does not count
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    s, d = supervise(s, healthy(1.1, flight_mode="LOITER", mode_refused_t=0.5), 1.1, L)
+    assert s.engagement is Engagement.ENGAGING
+
+
+def test_a_late_guided_after_a_failed_engage_is_held_and_handed_back():
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    s, d = supervise(s, healthy(6.5, flight_mode="LOITER"), 6.5, L)
+    assert s.engagement is Engagement.IDLE and "engage failed" in d.events[0]
+    s, d = supervise(s, healthy(7.0, flight_mode="GUIDED"), 7.0, L)  # the request took effect late
+    assert s.engagement is Engagement.HOLDING and d.action is Action.ZERO and "arrived after" in s.reason
+    s, d = supervise(s, healthy(9.1, flight_mode="GUIDED"), 9.1, L)
+    assert d.set_mode == "LOITER"
+    s, d = supervise(s, healthy(9.3, flight_mode="LOITER"), 9.3, L)
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP
+    # a GUIDED long after the failure is somebody else's
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    s, _ = supervise(s, healthy(6.5, flight_mode="LOITER"), 6.5, L)
+    s, d = supervise(s, healthy(30.0, flight_mode="GUIDED"), 30.0, L)
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP
+
+
+def test_a_lost_land_is_sent_again_holding_still_then_is_a_fault():
+    s = mark_committed(engaged(), L, 1.0)
+    s, d = supervise(s, healthy(1.2), 1.2, L)
+    assert d.action is Action.ZERO and not d.land  # still GUIDED: hold still
+    s, d = supervise(s, healthy(1.6), 1.6, L)
+    assert d.action is Action.ZERO and d.land  # asked again
+    s, d = supervise(s, healthy(4.1), 4.1, L)
+    assert s.engagement is Engagement.HOLDING and "LAND not confirmed within 3 s" in s.reason
+    assert "LAND not confirmed" in s.mode_failure
+    s, d = supervise(s, healthy(6.2), 6.2, L)
+    assert d.set_mode == "LOITER"
+    # a refused LAND is a fault at once
+    s = mark_committed(engaged(), L, 1.0)
+    s, d = supervise(s, healthy(1.1, land_refused_t=1.05, refusal="DENIED"), 1.1, L)
+    assert s.engagement is Engagement.HOLDING and "refused LAND (DENIED)" in s.reason
+
+
+def test_a_lost_fallback_keeps_the_vehicle_stopped_and_is_reported_not_released():
+    s = _hold_to_fallback()
+    sent = 0
+    events: list[str] = []
+    t = 2.6
+    while t < 7.0:
+        t += 0.05
+        s, d = supervise(s, healthy(t), t, L)  # the vehicle stays in GUIDED
+        assert d.action is Action.ZERO and s.engagement is Engagement.HOLDING
+        sent += d.set_mode == "LOITER"
+        events += d.events
+    assert sent >= 7  # every 0.5 s
+    assert not any("released" in e for e in events)
+    assert sum("not confirmed" in e for e in events) == 1 and "holding still" in s.mode_failure
+    s, d = supervise(s, healthy(7.1, flight_mode="LOITER"), 7.1, L)
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP and "LOITER confirmed" in d.events[0]
+
+
+def test_a_refused_fallback_is_reported_and_the_vehicle_stays_stopped():
+    s = _hold_to_fallback()
+    s, d = supervise(s, healthy(2.7, mode_refused_t=2.65, refusal="DENIED"), 2.7, L)
+    assert d.action is Action.ZERO and "refused (DENIED)" in d.events[0]
+    assert s.engagement is Engagement.HOLDING
+
+
+def _hold_to_fallback() -> SupervisorState:
+    s, _ = supervise(engaged(), healthy(0.5, worker_alive=False), 0.5, L)
+    s, d = supervise(s, healthy(2.6), 2.6, L)
+    assert d.set_mode == "LOITER"
+    return s

@@ -101,6 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     from touchdownd.camera import CameraUnavailable, OpenCVCamera
     from touchdownd.daemon import Daemon, install_signal_handlers
     from touchdownd.perception.worker import DetectionWorker
+    from touchdownd.vehicle.mavlink import UnknownMode
     from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
     from touchdownd.vehicle.port import BadConnectionUrl
 
@@ -133,8 +134,16 @@ def _run(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         print(f"touchdownd: connecting to {dm.connection} ...", flush=True)
+        # mode names are checked against the autopilot's own set at its first
+        # heartbeat, before anything but our heartbeat is sent
+        sf = dm.safety
+        modes = {f"daemon.safety.{k}": getattr(sf, k) for k in ("handover_mode", "land_mode", "fallback_mode")}
         try:
-            await vehicle.connect(dm.connect_timeout_s)
+            await vehicle.connect(dm.connect_timeout_s, modes)
+        except UnknownMode as e:
+            print(f"touchdownd: config error: {e}", file=sys.stderr)
+            await vehicle.close()
+            return 2
         except (ConnectionError, OSError) as e:
             print(f"touchdownd: error: {e}", file=sys.stderr)
             await vehicle.close()

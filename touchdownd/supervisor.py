@@ -9,7 +9,23 @@ tick *before* the policy, and does what the decision says:
   the instant the pilot changes the flight mode.
 * ``Action.POLICY``: send the policy's command.
 * ``Action.ZERO``: send zero velocity and zero yaw rate (hold still).
-* ``Decision.set_mode``: ask the autopilot for this flight mode, once.
+* ``Decision.set_mode``: ask the autopilot for this flight mode (DO_SET_MODE);
+  ``Decision.land``: send the autopilot's LAND command (NAV_LAND).
+
+Every mode change touchdownd asks for is *confirmed from the heartbeat*: a
+request not yet seen is sent again every ``mode_retry_s``; one the autopilot
+refuses (a DENIED/FAILED/UNSUPPORTED COMMAND_ACK) or that has not shown after
+``mode_confirm_s`` has failed, which is reported (an event and
+``SupervisorState.mode_failure``) and never taken for success:
+
+* the hand-over mode: the engage fails (FAILED to the ground station); if it
+  still shows within ``engage_timeout_s`` after that (a late GUIDED), the
+  vehicle is ours with nobody flying it, so it is held still and handed to
+  the fallback like any fault;
+* LAND at commit: a fault (hold still, then the fallback);
+* the fallback mode: the vehicle stays held still (zero velocity) and the
+  request keeps being sent until the autopilot shows it or the pilot takes
+  over; "released" is said only once the hand-back is confirmed.
 
 Ownership is explicit: touchdownd commands only after an engage, and only
 while the autopilot stays in a mode touchdownd itself asked for (the
@@ -71,6 +87,25 @@ class Health:
     battery_pct: float = math.nan
     worker_alive: bool = True
     camera_frame_t: float = -math.inf
+    # arrival of the newest refusal (DENIED/FAILED/UNSUPPORTED COMMAND_ACK) of a
+    # mode request (DO_SET_MODE) and of a LAND (NAV_LAND), and its words
+    mode_refused_t: float = -math.inf
+    land_refused_t: float = -math.inf
+    refusal: str = ""
+
+
+@dataclass(frozen=True)
+class ModeRequest:
+    """A mode touchdownd asked for and has not yet seen in the heartbeat.
+
+    ``via`` "mode" (DO_SET_MODE) or "land" (NAV_LAND). Times in s.
+    """
+
+    mode: str
+    via: str
+    first_t: float
+    sent_t: float
+    failed: bool = False
 
 
 @dataclass(frozen=True)
@@ -83,6 +118,11 @@ class SupervisorState:
     reason: str = ""
     fallback_sent: bool = False
     committed: bool = False
+    request: ModeRequest | None = None  # a mode change not yet confirmed
+    mode_failure: str = ""  # the last mode change that failed, in words ("" = none)
+    # after a failed engage: the hand-over mode, and until when its late arrival is taken as ours
+    late_mode: str = ""
+    late_until: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -90,6 +130,7 @@ class Decision:
     action: Action
     set_mode: str | None = None
     release_gimbal: bool = False
+    land: bool = False
     events: tuple[str, ...] = ()  # human-readable, for STATUSTEXT and the log
     # answer to this tick's request: (accepted, reason); None = no request
     answer: tuple[bool, str] | None = None
@@ -176,12 +217,26 @@ def supervise(
             if health.flight_mode == limits.handover_mode:
                 new = replace(new, engagement=Engagement.ENGAGED)
                 return new, Decision(Action.POLICY, answer=(True, "engaged"), events=("engaged",), engaged_now=True)
+            new = replace(new, request=ModeRequest(limits.handover_mode, "mode", now, now))
             return new, Decision(
                 _engaging_action(limits),
                 set_mode=limits.handover_mode,
                 answer=(True, f"switching to {limits.handover_mode}"),
                 events=(f"engaging: asking for {limits.handover_mode}",),
             )
+        if state.late_mode and fresh and health.flight_mode == state.late_mode and now <= state.late_until:
+            # our hand-over request took effect after the engage had failed: the
+            # vehicle is in a mode we asked for and nobody flies it
+            why = f"{state.late_mode} arrived after the engage had failed"
+            held = SupervisorState(
+                engagement=Engagement.HOLDING,
+                since=now,
+                engaged_t=now,
+                origin_ne=(health.north_m, health.east_m),
+                modes=(state.late_mode,),
+                reason=why,
+            )
+            return held, Decision(Action.ZERO, events=(f"fault: {why}; holding",))
         return state, Decision(Action.STOP)
 
     # from here on touchdownd owns (or is taking) the vehicle
@@ -196,12 +251,25 @@ def supervise(
                 Action.STOP, answer=(True, "aborted"), events=("aborted: operator (while engaging)",)
             )
         if fresh and health.flight_mode == limits.handover_mode:
-            new = replace(state, engagement=Engagement.ENGAGED, since=now, engaged_t=now)
+            new = replace(state, engagement=Engagement.ENGAGED, since=now, engaged_t=now, request=None)
             return new, Decision(Action.POLICY, events=("engaged",), engaged_now=True)
-        if now - state.since > limits.engage_timeout_s:
+        req = state.request
+        why = None
+        if req is not None and _refused(req, health):
+            why = f"engage failed: the autopilot refused {req.mode} ({health.refusal or 'refused'})"
+        elif now - state.since > limits.engage_timeout_s:
             why = f"engage failed: still in {health.flight_mode or 'unknown mode'} after {limits.engage_timeout_s:g} s"
-            return _idle(now, why), Decision(Action.STOP, events=(why,))
-        return state, Decision(_engaging_action(limits), answer=(True, "engaging") if kind == "engage" else None)
+        if why is not None:
+            failed = replace(
+                _idle(now, why),
+                mode_failure=why,
+                late_mode=limits.handover_mode,
+                late_until=now + limits.engage_timeout_s,
+            )
+            return failed, Decision(Action.STOP, events=(why,))
+        state, resend = _resend(state, now, limits)
+        answer = (True, "engaging") if kind == "engage" else None
+        return state, Decision(_engaging_action(limits), set_mode=resend, answer=answer)
 
     if e is Engagement.ENGAGED:
         if kind == "engage":
@@ -213,25 +281,77 @@ def supervise(
         if state.committed and fresh and (not health.armed or not health.in_air):
             return _idle(now, "landed"), Decision(Action.STOP, release_gimbal=True, events=("landed",))
         why = _fault(state, health, now, limits)
+        if why is None and state.request is not None:
+            req = state.request
+            if fresh and health.flight_mode == req.mode:
+                state = replace(state, request=None)  # LAND confirmed: the autopilot lands
+            elif _refused(req, health):
+                why = f"the autopilot refused {req.mode} ({health.refusal or 'refused'})"
+            elif now - req.first_t > limits.mode_confirm_s:
+                why = f"{req.mode} not confirmed within {limits.mode_confirm_s:g} s"
+            else:
+                # committed, LAND not yet seen: hold still (the vehicle is still in
+                # GUIDED) and ask again
+                state, resend = _resend(state, now, limits)
+                return state, Decision(Action.ZERO, land=resend is not None)
         if why is not None:
-            return _hold(state, now, why), Decision(Action.ZERO, events=(f"fault: {why}; holding",))
+            held = replace(_hold(state, now, why), request=None)
+            if state.request is not None:
+                held = replace(held, mode_failure=why)
+            return held, Decision(Action.ZERO, events=(f"fault: {why}; holding",))
         return state, Decision(Action.POLICY)
 
-    # HOLDING: zero velocity for hold_s, then the fallback mode once
+    # HOLDING: zero velocity for hold_s, then the fallback mode, until it is confirmed
     if kind == "engage":
         return state, Decision(Action.ZERO, answer=(False, f"holding after: {state.reason}"))
-    if kind == "abort":
-        ans: tuple[bool, str] | None = (True, "already stopping")
-    else:
-        ans = None
+    ans: tuple[bool, str] | None = (True, "already stopping") if kind == "abort" else None
     if now - state.since < limits.hold_s:
         return state, Decision(Action.ZERO, answer=ans)
-    if not state.fallback_sent and limits.fallback_mode:
-        new = replace(state, fallback_sent=True, modes=(*state.modes, limits.fallback_mode))
+    if not limits.fallback_mode:
+        return _released(now, state), Decision(Action.STOP, release_gimbal=True, answer=ans, events=("released",))
+    if not state.fallback_sent:
+        new = replace(
+            state,
+            fallback_sent=True,
+            modes=(*state.modes, limits.fallback_mode),
+            request=ModeRequest(limits.fallback_mode, "mode", now, now),
+        )
         return new, Decision(
             Action.ZERO, set_mode=limits.fallback_mode, answer=ans, events=(f"fallback: {limits.fallback_mode}",)
         )
-    return _idle(now, state.reason), Decision(Action.STOP, release_gimbal=True, answer=ans, events=("released",))
+    if fresh and health.flight_mode == limits.fallback_mode:
+        done = f"released ({limits.fallback_mode} confirmed)"
+        return _released(now, state), Decision(Action.STOP, release_gimbal=True, answer=ans, events=(done,))
+    events: tuple[str, ...] = ()
+    req = state.request
+    if req is not None and not req.failed and (_refused(req, health) or now - req.first_t > limits.mode_confirm_s):
+        words = f"refused ({health.refusal or 'refused'})" if _refused(req, health) else "not confirmed"
+        why = (
+            f"fallback {req.mode} {words} after {now - req.first_t:.1f} s; vehicle in "
+            f"{health.flight_mode or 'unknown mode'}: holding still, asking again"
+        )
+        state = replace(state, request=replace(req, failed=True), mode_failure=why)
+        events = (why,)
+    state, resend = _resend(state, now, limits)
+    return state, Decision(Action.ZERO, set_mode=resend, answer=ans, events=events)
+
+
+def _refused(req: ModeRequest, health: Health) -> bool:
+    """The autopilot answered a request sent at or after ``req.first_t`` with a refusal."""
+    t = health.land_refused_t if req.via == "land" else health.mode_refused_t
+    return t >= req.first_t
+
+
+def _resend(state: SupervisorState, now: float, limits: Limits) -> tuple[SupervisorState, str | None]:
+    """Send the pending mode request again once ``mode_retry_s`` has passed (None: not due)."""
+    req = state.request
+    if req is None or now - req.sent_t < limits.mode_retry_s:
+        return state, None
+    return replace(state, request=replace(req, sent_t=now)), req.mode
+
+
+def _released(now: float, state: SupervisorState) -> SupervisorState:
+    return replace(_idle(now, state.reason), mode_failure=state.mode_failure)
 
 
 def _engaging_action(limits: Limits) -> Action:
@@ -241,11 +361,13 @@ def _engaging_action(limits: Limits) -> Action:
     return Action.ZERO if limits.handover_mode == "OFFBOARD" else Action.STOP
 
 
-def mark_committed(state: SupervisorState, limits: Limits) -> SupervisorState:
-    """Call before sending the autopilot's LAND at commit: that mode is then ours too."""
+def mark_committed(state: SupervisorState, limits: Limits, now: float) -> SupervisorState:
+    """Call when sending the autopilot's LAND at commit: that mode is then ours
+    too, and it must show in the heartbeat within ``mode_confirm_s``."""
     if state.committed or state.engagement is not Engagement.ENGAGED:
         return state
-    return replace(state, committed=True, modes=(*state.modes, limits.land_mode))
+    req = ModeRequest(limits.land_mode, "land", now, now)
+    return replace(state, committed=True, modes=(*state.modes, limits.land_mode), request=req)
 
 
 def _idle(now: float, reason: str) -> SupervisorState:

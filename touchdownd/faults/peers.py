@@ -1,11 +1,18 @@
-"""A scripted MAVLink peer (pymavlink): a fake ArduPilot Copter and ground stations.
+"""A scripted MAVLink peer (pymavlink): a fake ArduPilot Copter (or PX4) and ground stations.
 
-The autopilot (system 1, component 1) heartbeats with a Copter custom_mode,
+The autopilot (system 1, component 1) heartbeats with a Copter custom_mode
+(or PX4's main/sub mode with ``px4=True``),
 streams ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, EXTENDED_SYS_STATE,
 SYS_STATUS and GIMBAL_DEVICE_ATTITUDE_STATUS, obeys DO_SET_MODE and NAV_LAND
 like Copter (mode changes; LAND lands after ``land_s``), moves its servo
 gimbal to GIMBAL_MANAGER_SET_PITCHYAW targets, and records every message it
 receives with its arrival time. Everything goes over UDP on 127.0.0.1.
+
+Faults it can script (each a plain attribute, changeable while it runs):
+``lose_commands`` {command id: n} drops the next n such COMMAND_LONGs
+unanswered (a lost LAND or DO_SET_MODE); ``refuse_modes`` answers DO_SET_MODE
+to those mode names DENIED; ``mode_delay_s`` applies an accepted mode change
+that much later (a late GUIDED).
 """
 
 from __future__ import annotations
@@ -23,6 +30,9 @@ from pymavlink import mavutil  # noqa: E402
 
 COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
+# PX4 (main, sub) mode numbers as DO_SET_MODE param2/param3 carry them
+PX4 = {"POSCTL": (3, 0), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0), "ALTCTL": (2, 0)}
+PX4_NAMES = {v: k for k, v in PX4.items()}
 
 
 def poll(find: Callable[[], Any], timeout: float) -> Any:
@@ -55,6 +65,10 @@ class FakeCopter:
     land_s: float = 1.0
     send_attitude: bool = True
     send_heartbeat: bool = True
+    px4: bool = False
+    lose_commands: dict[int, int] = field(default_factory=dict)
+    refuse_modes: set[str] = field(default_factory=set)
+    mode_delay_s: float = 0.0
     gimbal_pitch_deg: float = -45.0
     gimbal_yaw_deg: float = 0.0
     received: list[Received] = field(default_factory=list)
@@ -65,6 +79,7 @@ class FakeCopter:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=1, source_component=1)
         self._land_at: float | None = None
         self._gimbal_rates = (0.0, 0.0)
+        self._mode_at: tuple[float, str] | None = None
         self.thread = threading.Thread(target=self._run, daemon=True, name="fake-copter")
 
     def start(self) -> FakeCopter:
@@ -99,10 +114,16 @@ class FakeCopter:
             now = time.monotonic()
             if self._land_at is not None and now >= self._land_at:
                 self.in_air, self.armed, self._land_at = False, False, None
+            if self._mode_at is not None and now >= self._mode_at[0]:
+                self.mode, self._mode_at = self._mode_at[1], None
             if self.send_heartbeat and now - last_hb >= 0.2:
                 base = 1 | (128 if self.armed else 0)
                 status = 4 if self.armed else 3
-                m.heartbeat_send(2, 3, base, COPTER[self.mode], status)
+                if self.px4:
+                    main, sub = PX4[self.mode]
+                    m.heartbeat_send(2, 12, base, (main << 16) | (sub << 24), status)
+                else:
+                    m.heartbeat_send(2, 3, base, COPTER[self.mode], status)
                 last_hb = now
             if now - last_fast >= 0.05:
                 dt = now - last_fast if last_fast else 0.0
@@ -136,11 +157,19 @@ class FakeCopter:
         f = rec.fields
         if kind == "COMMAND_LONG" and f["target_component"] in (0, 1):
             cmd = f["command"]
+            if self.lose_commands.get(cmd, 0) > 0:
+                self.lose_commands[cmd] -= 1
+                return  # lost on the link: no effect, no answer
             result = 0
             if cmd == 176:
-                name = COPTER_NAMES.get(int(f["param2"]))
-                if name is None:
+                if self.px4:
+                    name = PX4_NAMES.get((int(f["param2"]), int(f["param3"])))
+                else:
+                    name = COPTER_NAMES.get(int(f["param2"]))
+                if name is None or name in self.refuse_modes:
                     result = 2
+                elif self.mode_delay_s > 0:
+                    self._mode_at = (now + self.mode_delay_s, name)
                 else:
                     self.mode = name
             elif cmd == 21:

@@ -111,6 +111,24 @@ class UnknownMode(ValueError):
     """A flight-mode name this autopilot does not have."""
 
 
+# the same role under the other autopilot's name, for the error message
+_COUNTERPART = {"LOITER": "HOLD", "HOLD": "LOITER", "GUIDED": "OFFBOARD", "OFFBOARD": "GUIDED"}
+
+
+def check_mode(autopilot: int, mode: str, key: str = "mode") -> None:
+    """Raise UnknownMode naming ``key`` if ``autopilot`` (MAV_AUTOPILOT) has no mode ``mode``."""
+    px4 = autopilot == MAV_AUTOPILOT_PX4
+    names = PX4_MODE_IDS if px4 else ARDUPILOT_MODE_IDS
+    if mode in names:
+        return
+    who = "PX4" if px4 else "ArduPilot Copter"
+    hint = ""
+    other = _COUNTERPART.get(mode)
+    if other in names:
+        hint = f" (its counterpart on {who} is {other})"
+    raise UnknownMode(f"{key} = {mode!r}: {who} has no such mode{hint}; expected one of {', '.join(names)}")
+
+
 def mode_name(autopilot: int, custom_mode: int) -> str:
     """HEARTBEAT.custom_mode of ``autopilot`` (MAV_AUTOPILOT) -> mode name."""
     if autopilot == MAV_AUTOPILOT_PX4:
@@ -121,14 +139,11 @@ def mode_name(autopilot: int, custom_mode: int) -> str:
 
 def set_mode(autopilot: int, mode: str, armed: bool, target_system: int, target_component: int = 1) -> dict[str, Any]:
     """COMMAND_LONG MAV_CMD_DO_SET_MODE for ``mode`` (a name of ``mode_name``)."""
+    check_mode(autopilot, mode)
     if autopilot == MAV_AUTOPILOT_PX4:
-        if mode not in PX4_MODE_IDS:
-            raise UnknownMode(f"PX4 has no mode {mode!r}; expected one of {', '.join(PX4_MODE_IDS)}")
         main, sub = PX4_MODE_IDS[mode]
         p2, p3 = float(main), float(sub)
     else:
-        if mode not in ARDUPILOT_MODE_IDS:
-            raise UnknownMode(f"ArduPilot Copter has no mode {mode!r}")
         p2, p3 = float(ARDUPILOT_MODE_IDS[mode]), 0.0
     flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     return command_long(target_system, target_component, MAV_CMD_DO_SET_MODE, float(flags), p2, p3)

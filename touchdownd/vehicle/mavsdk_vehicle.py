@@ -18,6 +18,21 @@ Why MavlinkDirect rather than MAVSDK's Offboard, Action and Gimbal plugins
 So MAVSDK does the link (every URL kind, heartbeats as component 191, the
 server component that receives commands addressed to us) and raw messages
 go through its MavlinkDirect plugins; pymavlink is not needed on the link.
+
+Whom we believe:
+
+* vehicle telemetry (HEARTBEAT, ATTITUDE, positions, SYS_STATUS, landed
+  state, rangefinder, MOUNT_ORIENTATION, COMMAND_ACK) only from the
+  autopilot's own component (1): an ATTITUDE from a gimbal or a SYS_STATUS
+  from a camera on the same system is not the vehicle's;
+* gimbal attitude from the autopilot or a gimbal component (154, 171-175);
+  zoom reports from the configured zoom component or a camera (100-105).
+
+Commands: every COMMAND_LONG/COMMAND_INT that reaches the server component
+is handed, as it arrives and without a queue, to the handler the daemon set
+with ``on_command`` (its source is checked before anything is queued, so a
+flood from another system cannot push an abort out). MAVSDK answers none of
+them itself, so every one addressed to our component is ours to ACK.
 """
 
 from __future__ import annotations
@@ -28,7 +43,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import AsyncIterator
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -50,7 +65,13 @@ STREAMS: dict[str, tuple[int, float]] = {
     "MOUNT_ORIENTATION": (265, 0.0),  # read when present; not requested
     "CAMERA_SETTINGS": (260, 0.0),
     "DISTANCE_SENSOR": (132, 0.0),
+    "COMMAND_ACK": (77, 0.0),  # the autopilot's answers to our mode and LAND requests
 }
+AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
+GIMBAL_COMPONENTS = frozenset({AUTOPILOT_COMPONENT, 154, 171, 172, 173, 174, 175})
+CAMERA_COMPONENTS = frozenset({AUTOPILOT_COMPONENT, 100, 101, 102, 103, 104, 105})
+# COMMAND_ACK results that mean "no": DENIED, UNSUPPORTED, FAILED (not TEMPORARILY_REJECTED: retried)
+REFUSALS = {2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED"}
 MAV_SENSOR_ROTATION_PITCH_270 = 25  # facing down
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_STATE_ACTIVE = 4
@@ -105,14 +126,28 @@ class MavsdkVehicle:
         self._target_system = 1
         self._autopilot_id = mv.MAV_AUTOPILOT_ARDUPILOTMEGA
         self._tasks: list[asyncio.Task[None]] = []
-        self._cmd_queue: asyncio.Queue[IncomingCommand] = asyncio.Queue(maxsize=32)
+        self._on_command: Callable[[IncomingCommand], None] | None = None
+        self._own_system = 1  # MAVSDK's system id for us (read at connect)
+        self.commands_seen = 0  # every COMMAND_LONG/INT that reached us, whoever it was for
         self._boot = clock()
         self.sent_count = 0
         self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
 
     # ---------------------------------------------------------------- link
-    async def connect(self, timeout_s: float = 10.0) -> None:
-        """Open the link, wait for the autopilot, start the subscriptions."""
+    def on_command(self, handler: Callable[[IncomingCommand], None]) -> None:
+        """Hand every command addressed to this system to ``handler`` (called on
+        the event loop as each arrives; it must not block)."""
+        self._on_command = handler
+
+    async def connect(self, timeout_s: float = 10.0, modes: Mapping[str, str] | None = None) -> None:
+        """Open the link, wait for the autopilot's first heartbeat, check
+        ``modes`` ({config key: mode name}) exist on this autopilot, then ask for
+        the telemetry streams and listen for commands.
+
+        Raises ConnectionError (no autopilot within ``timeout_s``) or
+        mv.UnknownMode naming the config key (before anything but our own
+        heartbeat has been sent).
+        """
         from mavsdk import ComponentType, Configuration
         from mavsdk.asyncio import Mavsdk
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -131,13 +166,23 @@ class MavsdkVehicle:
         self._target_system = await system.get_system_id()
         self._direct = MavlinkDirectAsync(system)
         self._msg_cls = MavlinkMessage
+        self._own_system = int(cfg.system_id)
         server = await self._mavsdk.server_component()
         self._server = MavlinkDirectServerAsync(server)
         self._srv_msg_cls = ServerMessage
         for name in STREAMS:
             self._tasks.append(asyncio.create_task(self._subscribe(name), name=f"mavlink-{name}"))
-        for cmd in (mv.MAV_CMD_NAV_LAND, mv.MAV_CMD_USER_1):
-            self._tasks.append(asyncio.create_task(self._listen(cmd), name=f"command-{cmd}"))
+        end = self._clock() + timeout_s
+        while not self._state.autopilot:
+            if self._clock() > end:
+                raise ConnectionError(
+                    f"no heartbeat from the autopilot's component 1 on {self.url} within {timeout_s:g} s"
+                )
+            await asyncio.sleep(0.02)
+        for key, mode in (modes or {}).items():
+            if mode:
+                mv.check_mode(self._autopilot_id, mode, key)
+        self._tasks.append(asyncio.create_task(self._listen(), name="commands"))
         await self._request_streams()
 
     async def _request_streams(self) -> None:
@@ -175,9 +220,17 @@ class MavsdkVehicle:
                     log.warning("ignoring malformed %s: %s", name, e)
 
     def _apply(self, name: str, component: int, f: dict[str, Any], now: float) -> None:
+        if name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            if component not in GIMBAL_COMPONENTS:
+                return
+        elif name == "CAMERA_SETTINGS":
+            if component not in CAMERA_COMPONENTS and component != self.zoom_component:
+                return
+        elif component != AUTOPILOT_COMPONENT:
+            return  # the vehicle's state comes from the autopilot only
         s = self._state
         if name == "HEARTBEAT":
-            if component != 1 or int(f["type"]) in (6, 18, 26, 27, 30):  # GCS, companion, gimbal, camera...
+            if int(f["type"]) in (6, 18, 26, 27, 30):  # GCS, companion, gimbal, camera...
                 return
             ap = int(f["autopilot"])
             self._autopilot_id = ap
@@ -215,6 +268,14 @@ class MavsdkVehicle:
         elif name == "DISTANCE_SENSOR":
             if int(f["orientation"]) == MAV_SENSOR_ROTATION_PITCH_270:
                 s = replace(s, height_agl_m=float(f["current_distance"]) / 100.0)
+        elif name == "COMMAND_ACK":
+            if int(f.get("target_component", self.component_id)) not in (0, self.component_id):
+                return
+            cmd, result = int(f["command"]), int(f["result"])
+            if result in REFUSALS and cmd == mv.MAV_CMD_DO_SET_MODE:
+                s = replace(s, mode_refused_t=now, refusal=REFUSALS[result])
+            elif result in REFUSALS and cmd == mv.MAV_CMD_NAV_LAND:
+                s = replace(s, land_refused_t=now, refusal=REFUSALS[result])
         elif name == "CAMERA_SETTINGS":
             if not math.isfinite(s.zoom_t):
                 log.info("zoom reports (CAMERA_SETTINGS) from component %d: %s", component, f)
@@ -224,25 +285,35 @@ class MavsdkVehicle:
                 s = replace(s, zoom_t=now, zoom=lo + (hi - lo) * lvl / 100.0)
         self._state = s
 
-    async def _listen(self, command: int) -> None:
-        async with contextlib.aclosing(self._server.subscribe_command(command)) as stream:
+    async def _listen(self) -> None:
+        """Every COMMAND_LONG/INT for this system -> the daemon's handler, at once.
+
+        MAVSDK's per-command subscription would leave commands nobody
+        subscribed to unanswered; the server component's all-message stream
+        lets every command addressed to us be answered (UNSUPPORTED included).
+        """
+        async with contextlib.aclosing(self._server.subscribe_message("")) as stream:
             async for msg in stream:
+                if msg.message_name not in ("COMMAND_LONG", "COMMAND_INT"):
+                    continue
+                if msg.target_system_id not in (0, self._own_system):
+                    continue  # for another system
+                self.commands_seen += 1
                 try:
                     f = json.loads(msg.fields_json)
                     # NaN arrives as null: keep it as NaN so the daemon answers DENIED with a reason
                     params = tuple(_param(f.get(f"param{i}", 0.0)) for i in range(1, 8))
-                except (ValueError, TypeError) as e:
-                    log.warning("ignoring malformed command %s: %s", command, e)
+                    ic = IncomingCommand(
+                        int(f["command"]), params, msg.system_id, msg.component_id, int(msg.target_component_id)
+                    )
+                except (ValueError, TypeError, KeyError) as e:
+                    log.warning("ignoring malformed command from %d: %s", msg.system_id, e)
                     continue
-                ic = IncomingCommand(command, params, msg.system_id, msg.component_id)
-                try:
-                    self._cmd_queue.put_nowait(ic)
-                except asyncio.QueueFull:
-                    log.warning("command queue full: dropping command %d from %d", command, msg.system_id)
-
-    async def commands(self) -> AsyncIterator[IncomingCommand]:
-        while True:
-            yield await self._cmd_queue.get()
+                if self._on_command is not None:
+                    try:
+                        self._on_command(ic)
+                    except Exception:  # a handler bug must not end the listener
+                        log.exception("command handler failed on %s", ic)
 
     # ---------------------------------------------------------------- sending
     async def _send(self, name: str, fields: dict[str, Any]) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import AsyncIterator
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -46,20 +46,30 @@ class VehicleState:
     zoom_t: float = -math.inf
     zoom: float = math.nan
     autopilot: str = ""  # "ardupilot", "px4", or "" until the first heartbeat
+    # the autopilot's newest refusal (COMMAND_ACK DENIED/UNSUPPORTED/FAILED) of a
+    # DO_SET_MODE and of a NAV_LAND we sent: arrival times and the result's name
+    mode_refused_t: float = -math.inf
+    land_refused_t: float = -math.inf
+    refusal: str = ""
 
 
 @dataclass(frozen=True)
 class IncomingCommand:
-    """A COMMAND_LONG/INT addressed to touchdownd's component."""
+    """A COMMAND_LONG/INT that reached touchdownd: ``target_component`` says
+    whether it was for us (our component id), a broadcast (0) or another
+    component of this system (never obeyed)."""
 
     command: int
     params: tuple[float, ...]
     source_system: int
     source_component: int
+    target_component: int = 0
 
 
 class Vehicle(Protocol):
-    async def connect(self, timeout_s: float) -> None: ...
+    async def connect(self, timeout_s: float, modes: Mapping[str, str] | None = None) -> None: ...
+
+    def on_command(self, handler: Callable[[IncomingCommand], None]) -> None: ...
 
     def state(self) -> VehicleState: ...
 
@@ -78,8 +88,6 @@ class Vehicle(Protocol):
     async def release_gimbal(self) -> None: ...
 
     async def status_text(self, text: str, severity: int = 6) -> None: ...
-
-    def commands(self) -> AsyncIterator[IncomingCommand]: ...
 
     async def ack(self, cmd: IncomingCommand, result: int, reason: int = 0) -> None: ...
 

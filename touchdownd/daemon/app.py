@@ -1,0 +1,290 @@
+"""``touchdownd run``: the daemon on a real (or SITL) autopilot: the wiring.
+
+Where things enter and leave:
+
+* a command enters at ``commands.CommandIntake.on_mavlink`` (called by the
+  vehicle adapter as each COMMAND_LONG/INT arrives) or at ``Daemon.control``
+  (the status socket); both are checked there and queued for the tick;
+* a setpoint leaves from ``control.Controller.tick`` (20 Hz): supervisor
+  first, then the policy, then the vehicle;
+* frames go camera -> ``detection.DetectLoop`` -> worker subprocess.
+
+``run`` opens the status socket server, then one ``asyncio.TaskGroup`` runs
+the detect loop and the intake's reply sender, and its body runs the control
+loop (tick, then the systemd watchdog ping). The vehicle adapter's
+subscriptions are tasks of the adapter (started by its ``connect``,
+cancelled by its ``close``) and the camera reads in its own thread; both are
+closed by ``touchdownd run`` after the group ends.
+
+Clock: ``time.monotonic`` (s) for everything the daemon decides on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from touchdownd import sdnotify
+from touchdownd.config import Config
+from touchdownd.daemon.commands import CommandIntake, Pending
+from touchdownd.daemon.control import Controller
+from touchdownd.daemon.detection import DetectLoop
+from touchdownd.perception.worker import DetectionWorker
+from touchdownd.recorder import Recorder
+from touchdownd.status import StatusServer
+from touchdownd.supervisor import Engagement, Request
+from touchdownd.vehicle.port import Vehicle
+
+log = logging.getLogger("touchdownd")
+
+SOCKET_WAIT_S = 10.0  # a socket engage/abort is answered within this, or cancelled
+
+
+class Daemon:
+    def __init__(
+        self,
+        cfg: Config,
+        vehicle: Vehicle,
+        camera: Any,
+        worker_factory: Callable[[str], DetectionWorker],
+        recorder: Recorder | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.camera = camera
+        self.clock = clock
+        self.errors: deque[str] = deque(maxlen=10)
+        dm = cfg.daemon
+        self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, self._ack, self.say, clock)
+        self.detect = DetectLoop(cfg, camera, worker_factory, clock, self._pair, self._record, self.errors)
+        self.controller = Controller(
+            cfg,
+            vehicle,
+            self.detect,
+            self.intake,
+            recorder or Recorder(dm.recorder.dir, dm.recorder.keep),
+            clock,
+            self.say,
+            self.errors,
+        )
+        vehicle.on_command(self.intake.on_mavlink)
+        self.period_s = 1.0 / cfg.policy.control_rate_hz
+        self.stop_event = asyncio.Event()
+        self.status_server: StatusServer | None = None
+
+    # the parts tests and the status read most
+    @property
+    def sup(self) -> Any:
+        return self.controller.sup
+
+    @property
+    def ticks(self) -> int:
+        return self.controller.ticks
+
+    @property
+    def worker(self) -> DetectionWorker | None:
+        return self.detect.worker
+
+    @property
+    def worker_alive(self) -> bool:
+        return self.detect.alive
+
+    @property
+    def worker_restarts(self) -> int:
+        return self.detect.restarts
+
+    @property
+    def detection(self) -> Any:
+        return self.detect.detection
+
+    @property
+    def drops(self) -> Any:
+        return self.detect.drops
+
+    def _pair(self, t: float) -> Any:
+        return self.controller.at(t)
+
+    def _record(self, rec: Any) -> None:
+        self.controller.record(rec)
+
+    async def _ack(self, ic: Any, result: int, reason: int) -> None:
+        await self.vehicle.ack(ic, result, reason)
+
+    async def say(self, text: str, severity: int = 6) -> None:
+        log.info("%s", text)
+        try:
+            await self.vehicle.status_text(f"touchdownd: {text}", severity)
+        except Exception as e:  # a failing link must not stop the control loop
+            self.errors.append(f"statustext: {e}")
+
+    def pad_choice(self, n: int) -> tuple[str | None, str]:
+        pads = self.cfg.daemon.pads
+        if n == 0:
+            return self.cfg.pad, ""
+        if 1 <= n <= len(pads):
+            return pads[n - 1], ""
+        return None, f"unknown pad {n}: expected 0 (default {self.cfg.pad}) or 1..{len(pads)} ({', '.join(pads)})"
+
+    # ------------------------------------------------------------ status socket
+    def snapshot(self) -> dict[str, Any]:
+        now = self.clock()
+        c = self.controller
+        vs = self.vehicle.state()
+        cam = self.camera.status()
+        det = self.detect.detection
+        obs = c.last_obs
+        cmd = c.last_command
+        sup = c.sup
+        st = self.intake.stats
+        req = sup.request
+        return {
+            "class": "STATUS",
+            "engagement": sup.engagement.value,
+            "engaged": sup.engagement in (Engagement.ENGAGED, Engagement.HOLDING),
+            "mode": c.policy.mode.value if c.policy is not None else None,
+            "reason": sup.reason,
+            "pad": self.detect.pad,
+            "mode_request": None
+            if req is None
+            else {"mode": req.mode, "age_s": now - req.first_t, "failed": req.failed},
+            "mode_failure": sup.mode_failure or None,
+            "vehicle": {
+                "link": now - min(vs.t, vs.heartbeat_t) <= c.limits.telemetry_timeout_s,
+                "telemetry_age_s": now - vs.t if math.isfinite(vs.t) else None,
+                "heartbeat_age_s": now - vs.heartbeat_t if math.isfinite(vs.heartbeat_t) else None,
+                "flight_mode": vs.flight_mode,
+                "armed": vs.armed,
+                "in_air": vs.in_air,
+                "autopilot": vs.autopilot,
+                "altitude_m": vs.altitude_m,
+                "height_agl_m": vs.height_agl_m,
+                "velocity_ned_m_s": list(vs.velocity_ned_m_s),
+                "battery_pct": vs.battery_pct,
+            },
+            "detection": None
+            if det is None
+            else {
+                "age_s": now - det.t,
+                "pad_pan_deg": obs.pad_pan_deg if obs is not None else None,
+                "pad_tilt_deg": obs.pad_tilt_deg if obs is not None else None,
+                "pixel_size": det.pixel_size,
+            },
+            "command": None
+            if cmd is None
+            else {
+                "forward_m_s": cmd.forward_m_s,
+                "right_m_s": cmd.right_m_s,
+                "up_m_s": cmd.up_m_s,
+                "yaw_rate_deg_s": cmd.yaw_rate_deg_s,
+                "land": cmd.land,
+                "age_s": now - cmd.t,
+            },
+            "commands": {
+                "ignored_not_ours": st.ignored_not_ours,
+                "denied_source": st.denied_source,
+                "replies_suppressed": st.replies_suppressed,
+                "unsupported": st.unsupported,
+                "busy": st.busy,
+                "expired": st.expired,
+            },
+            "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
+            "camera": {
+                "open": cam.open,
+                "fps": cam.fps,
+                "frames": cam.frames,
+                "error": cam.error,
+                "valid_frame_age_s": now - self.detect.last_valid_frame_t
+                if math.isfinite(self.detect.last_valid_frame_t)
+                else None,
+            },
+            "frames_dropped": self.detect.drops.total,
+            "errors": list(self.errors),
+        }
+
+    async def control(self, cmd: str, req: dict[str, Any]) -> dict[str, Any]:
+        """Local engage/abort from the status socket: answered when decided (or cancelled after 10 s)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[dict[str, Any]] = loop.create_future()
+
+        def reply(ok: bool, reason: str, final: bool, late: bool = False) -> None:
+            if not fut.done() and (final or not ok):
+                fut.set_result({"ok": ok, "reason": reason})
+
+        pad = self.detect.pad
+        if cmd == "engage":
+            chosen, why = self.pad_choice(int(req.get("pad", 0)))
+            if chosen is None:
+                return {"ok": False, "reason": why}
+            pad = chosen
+        p = Pending(Request(cmd, "socket"), pad, reply, self.clock() + SOCKET_WAIT_S)
+        if not self.intake.submit(p):
+            return {"ok": False, "reason": "busy: too many requests waiting; try again"}
+        try:
+            return await asyncio.wait_for(fut, SOCKET_WAIT_S)
+        except TimeoutError:
+            p.cancelled = True  # never acted on after the caller gave up
+            return {"ok": False, "reason": f"no answer within {SOCKET_WAIT_S:g} s (cancelled)"}
+
+    # ------------------------------------------------------------ loops
+    async def _control_loop(self) -> None:
+        wd = sdnotify.watchdog_period_s()
+        next_ping = 0.0
+        nxt = self.clock()
+        while not self.stop_event.is_set():
+            nxt += self.period_s
+            await self.controller.tick()
+            now = self.clock()
+            if wd is not None and now >= next_ping:
+                sdnotify.notify("WATCHDOG=1")
+                next_ping = now + wd
+            delay = nxt - self.clock()
+            if delay < -self.period_s:
+                nxt = self.clock()  # fell behind: do not burst to catch up
+                delay = 0.0
+            try:
+                await asyncio.wait_for(self.stop_event.wait(), max(0.0, delay))
+            except TimeoutError:
+                pass
+
+    async def tick(self) -> None:
+        await self.controller.tick()
+
+    async def shutdown(self) -> None:
+        await self.controller.shutdown()
+
+    async def run(self) -> int:
+        """Run until ``stop_event``; returns the exit code."""
+        dm = self.cfg.daemon
+        await self.detect.start()
+        self.status_server = StatusServer(dm.status_socket, self.snapshot, self.control, dm.socket_group)
+        await self.status_server.start()
+        sdnotify.notify("READY=1")
+        await self.say("ready")
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [
+                    tg.create_task(self.detect.run(), name="detect"),
+                    tg.create_task(self.intake.serve(), name="command-replies"),
+                ]
+                await self._control_loop()
+                for t in tasks:
+                    t.cancel()
+        finally:
+            sdnotify.notify("STOPPING=1")
+            await self.shutdown()
+            await self.status_server.close()
+            await self.detect.close()
+        return 0
+
+
+def install_signal_handlers(daemon: Daemon) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, daemon.stop_event.set)

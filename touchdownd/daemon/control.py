@@ -1,0 +1,386 @@
+"""The control tick: supervisor first, then (maybe) the policy, then setpoints.
+
+Ordering inside one tick is the safety argument: the supervisor's decision is
+taken on this tick's telemetry before the policy runs; its stopping actions
+(zero velocity, the fallback mode) go out before any reply or report; and a
+STOP decision sends nothing at all (not even a zero setpoint), so a pilot's
+mode change is never overridden. Nothing here arms, takes off, or changes
+mode except the hand-over mode at engage, LAND at commit, and the configured
+fallback after a fault, each confirmed from the heartbeat by the supervisor
+(resent while unconfirmed; a failure is reported and the vehicle held).
+
+Clock: ``time.monotonic`` (s) for everything decided on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections import deque
+from collections.abc import Awaitable, Callable
+from dataclasses import replace
+from typing import Any
+
+from touchdownd.config import Config
+from touchdownd.daemon.commands import CommandIntake, Pending
+from touchdownd.daemon.detection import DetectLoop
+from touchdownd.flightlog import FlightLog
+from touchdownd.geometry import lens_step
+from touchdownd.observe import observe
+from touchdownd.policy.machine import Cameras, Context, PolicyState, step
+from touchdownd.recorder import Recorder
+from touchdownd.records import Command, Mode, Observation, Telemetry
+from touchdownd.supervisor import (
+    Action,
+    Engagement,
+    Health,
+    Limits,
+    SupervisorState,
+    engage_refusal,
+    mark_committed,
+    supervise,
+)
+from touchdownd.vehicle import mavlink as mv
+from touchdownd.vehicle.port import Vehicle, VehicleState
+
+log = logging.getLogger("touchdownd")
+
+PAD_SWITCH_S = 15.0  # an engage naming another pad waits this long for its detector to start
+
+
+class Controller:
+    """Owns the engagement: supervisor and policy state, setpoints, the flight log."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        vehicle: Vehicle,
+        detect: DetectLoop,
+        intake: CommandIntake,
+        recorder: Recorder,
+        clock: Callable[[], float],
+        say: Callable[[str, int], Awaitable[None]],
+        errors: deque[str],
+    ) -> None:
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.detect = detect
+        self.intake = intake
+        self.recorder = recorder
+        self.clock = clock
+        self.say = say
+        self.errors = errors
+        self.limits: Limits = cfg.daemon.safety
+        self.model = cfg.cameras[cfg.daemon.camera.model]
+        self.ctx = Context(cfg.policy, Cameras.single(self.model))
+        self.sup = SupervisorState()
+        self.policy: PolicyState | None = None
+        self.history: deque[Telemetry] = deque(maxlen=200)  # ~10 s at 20 Hz, to pair frames with telemetry
+        self.engage_reply: Callable[..., Any] | None = None
+        self.parked: tuple[Pending, float] | None = None  # an engage waiting for its pad's detector (deadline)
+        self.log: FlightLog | None = None
+        self.last_command: Command | None = None
+        self.last_obs: Observation | None = None
+        self.land_sent = False
+        self.released = True
+        self.zoom_sent: float | None = None
+        self.zoom_est = cfg.daemon.camera.fixed_zoom  # the lens's zoom as far as we know
+        self.zoom_est_t = clock()
+        self.ticks = 0
+
+    # ------------------------------------------------------------ what we know
+    def telemetry(self, vs: VehicleState, now: float) -> Telemetry:
+        dm = self.cfg.daemon.camera
+        zoom = dm.fixed_zoom
+        if dm.zoom_control:
+            if now - vs.zoom_t <= self.limits.gimbal_timeout_s and math.isfinite(vs.zoom):
+                zoom = self.zoom_est = vs.zoom
+            else:
+                # no zoom report: the lens is assumed to move toward the last
+                # command at its rated speed (zoom_rate_per_s, a factor per second)
+                zoom = self.zoom_est = lens_step(
+                    self.zoom_est, self.zoom_sent, self.model.zoom_rate_per_s, now - self.zoom_est_t
+                )
+            self.zoom_est_t = now
+        return Telemetry(
+            t=now,
+            gimbal_pan_deg=vs.gimbal_pan_deg,
+            gimbal_tilt_deg=vs.gimbal_tilt_deg,
+            zoom=zoom,
+            source=self.model.name,
+            heading_deg=vs.heading_deg,
+            flight_mode=vs.flight_mode,
+            armed=vs.armed,
+            landed=not vs.in_air,
+            altitude_m=vs.altitude_m,
+            yaw_rate_deg_s=vs.yaw_rate_deg_s,
+        )
+
+    def health(self, vs: VehicleState, now: float) -> Health:
+        return Health(
+            t=now,
+            # fresh = the attitude *and* the heartbeat (the mode) within telemetry_timeout_s
+            telemetry_t=min(vs.t, vs.heartbeat_t),
+            flight_mode=vs.flight_mode,
+            armed=vs.armed,
+            in_air=vs.in_air,
+            north_m=vs.north_m,
+            east_m=vs.east_m,
+            altitude_m=vs.altitude_m,
+            battery_pct=vs.battery_pct,
+            worker_alive=self.detect.alive,
+            # frames that fail validation do not count: a camera sending only
+            # wrong-sized or corrupt frames is a lost camera
+            camera_frame_t=self.detect.last_valid_frame_t,
+            mode_refused_t=vs.mode_refused_t,
+            land_refused_t=vs.land_refused_t,
+            refusal=vs.refusal,
+        )
+
+    def at(self, t: float) -> Telemetry | None:
+        """The recorded telemetry nearest before ``t`` (frame capture time)."""
+        return next((tel for tel in reversed(self.history) if tel.t <= t), None)
+
+    def observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
+        det = self.detect.detection
+        gimbal_fresh = now - vs.gimbal_t <= self.limits.gimbal_timeout_s
+        if not gimbal_fresh or not math.isfinite(tel.heading_deg):
+            last = det.t if det is not None else -math.inf
+            return Observation.nothing(now, tel, last)
+        return observe(det, self.detect.detection_at, tel, self.model)
+
+    def record(self, rec: Any) -> None:
+        if self.log is not None:
+            self.log.write(rec)
+
+    # ------------------------------------------------------------ requests
+    async def _next_request(self, now: float, health: Health) -> Pending | None:
+        """This tick's request: an abort first; an engage naming another pad is
+        parked (answered "in progress") while the detect loop loads that pad."""
+        if self.parked is not None:
+            p, deadline = self.parked
+            abort = self.intake.take(now, engages=False)
+            if abort is not None or p.cancelled:
+                self.parked = None
+                await _maybe_await(p.reply(False, "aborted while loading the pad", True, True))
+                return abort
+            if self.detect.ready_for(p.pad):
+                self.parked = None
+                return p
+            if now > deadline:
+                self.parked = None
+                why = f"engage failed: the detector for pad {p.pad} did not start within {PAD_SWITCH_S:g} s"
+                await _maybe_await(p.reply(False, why, True, True))
+                await self.say(why, 4)
+            return None
+        p = self.intake.take(now)
+        if p is None or p.request.kind != "engage" or p.pad == self.detect.pad:
+            return p
+        if self.sup.engagement is not Engagement.IDLE:
+            return p  # the supervisor answers (already engaged, holding)
+        why = engage_refusal(replace(health, worker_alive=True), self.limits)
+        if why is not None:
+            await _maybe_await(p.reply(False, why, True))
+            await self.say(f"engage refused: {why}", 4)
+            return None
+        self.detect.want_pad(p.pad)
+        self.parked = (p, now + PAD_SWITCH_S)
+        await _maybe_await(p.reply(True, f"loading pad {p.pad}", False))
+        return None
+
+    # ------------------------------------------------------------ the tick
+    async def tick(self) -> None:
+        """One control period: supervisor, then (maybe) policy and setpoints."""
+        now = self.clock()
+        vs = self.vehicle.state()
+        tel = self.telemetry(vs, now)
+        self.history.append(tel)
+        health = self.health(vs, now)
+        pending = await self._next_request(now, health)
+        req = pending.request if pending is not None else None
+        was = self.sup.engagement
+        self.sup, dec = supervise(self.sup, health, now, self.limits, req)
+        # 1. the safety actions first
+        if dec.action is Action.STOP:
+            if dec.release_gimbal and not self.released:
+                await self._release()
+        elif dec.action is Action.ZERO:
+            await self._zero()
+        if dec.set_mode is not None:
+            await self._set_mode(dec.set_mode)
+        if dec.land:
+            await self._land()
+        # 2. answers and reports
+        if pending is not None and dec.answer is not None:
+            ok, reason = dec.answer
+            # an accepted engage that still waits for the hand-over mode is answered again when it shows
+            waiting = ok and pending.request.kind == "engage" and self.sup.engagement is Engagement.ENGAGING
+            await _maybe_await(pending.reply(ok, reason, not waiting))
+            if not ok:
+                await self.say(f"{pending.request.kind} refused: {reason}", 4)
+            if waiting:
+                self.engage_reply = pending.reply
+        for e in dec.events:
+            await self.say(
+                e, 6 if not any(w in e for w in ("fault", "aborted", "failed", "refused", "not confirmed")) else 4
+            )
+        if dec.engaged_now:
+            self._start_engagement(now)
+            if self.engage_reply is not None:
+                await _maybe_await(self.engage_reply(True, "engaged", True))
+                self.engage_reply = None
+        if was is Engagement.ENGAGING and self.sup.engagement is Engagement.IDLE and self.engage_reply is not None:
+            await _maybe_await(self.engage_reply(False, self.sup.reason, True, True))
+            self.engage_reply = None
+        if self.sup.engagement is Engagement.HOLDING and self.log is None:
+            self._start_log(now)  # a late hand-over mode: held without an engagement log yet
+        if self.sup.engagement is Engagement.IDLE and was is not Engagement.IDLE:
+            self._end_engagement()
+        # 3. the policy, only when the supervisor allows it
+        if dec.action is Action.POLICY and self.policy is not None:
+            obs = self.observation(tel, now, vs)
+            self.policy, cmd, change = step(self.policy, obs, now, self.ctx)
+            self.last_obs, self.last_command = obs, cmd
+            if change is not None:
+                await self.say(f"{change.mode.value} ({change.reason})", 6)
+            await self._execute(cmd, vs, now)
+            if self.log is not None:
+                self.log.write(tel)
+                self.log.write(obs)
+                self.log.write(cmd)
+                if change is not None:
+                    self.log.write(change)
+        elif self.log is not None and dec.action is Action.ZERO:
+            self.log.write(tel)
+        self.ticks += 1
+
+    # ------------------------------------------------------------ output
+    async def _zero(self) -> None:
+        try:
+            await self.vehicle.send_velocity(0.0, 0.0, 0.0, 0.0)
+        except Exception as e:
+            self.errors.append(f"zero setpoint: {e}")
+            log.error("zero setpoint failed: %s", e)
+
+    async def _set_mode(self, mode: str) -> None:
+        """Ask for ``mode``; an error is reported and the vehicle is held still (the supervisor retries)."""
+        try:
+            await self.vehicle.set_mode(mode)
+        except Exception as e:
+            await self._zero()
+            why = f"cannot ask for {mode}: {e}"
+            self.errors.append(why)
+            await self.say(why, 3)
+
+    async def _land(self) -> None:
+        try:
+            await self.vehicle.land()
+        except Exception as e:
+            await self._zero()
+            why = f"cannot send LAND: {e}"
+            self.errors.append(why)
+            await self.say(why, 3)
+
+    async def _execute(self, cmd: Command, vs: VehicleState, now: float) -> None:
+        if cmd.land or cmd.mode is Mode.COMMIT:
+            self.sup = mark_committed(self.sup, self.limits, now)
+            if not self.land_sent:
+                self.land_sent = True
+                await self._land()
+            return
+        if cmd.mode is Mode.LANDED:
+            return
+        await self.vehicle.send_velocity(cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s)
+        pan = vs.gimbal_pan_deg if math.isfinite(vs.gimbal_pan_deg) else 0.0
+        tilt = vs.gimbal_tilt_deg if math.isfinite(vs.gimbal_tilt_deg) else -45.0
+        target = mv.gimbal_target(cmd.pan, cmd.tilt, pan, tilt)
+        if target is not None:
+            await self.vehicle.send_gimbal(target)
+            self.released = False
+        if cmd.zoom is not None and self.cfg.daemon.camera.zoom_control:
+            z = min(max(cmd.zoom, self.model.zoom_min), self.model.zoom_max)
+            if self.zoom_sent is None or abs(z - self.zoom_sent) > 1e-3:
+                await self.vehicle.send_zoom(z)
+                self.zoom_sent = z
+
+    # ------------------------------------------------------------ engagement
+    def _start_engagement(self, now: float) -> None:
+        zoom = self.cfg.daemon.camera.fixed_zoom if not self.cfg.daemon.camera.zoom_control else None
+        self.policy = PolicyState.initial(now, self.model.name, zoom)
+        self.land_sent = False
+        self.detect.reset()
+        if self.log is None:
+            self._start_log(now)
+        if self.log is not None:
+            self.log.write_raw(
+                {
+                    "type": "policy_start",
+                    "t": now,
+                    "source": self.model.name,
+                    "zoom": zoom,
+                    "cameras": [self.model.name],
+                }
+            )
+
+    def _start_log(self, now: float) -> None:
+        try:
+            self.log = self.recorder.open(
+                {
+                    "kind": "daemon",
+                    "pad": self.detect.pad,
+                    "camera": self.model.name,
+                    "connection": self.cfg.daemon.connection,
+                }
+            )
+        except OSError as e:
+            self.errors.append(f"flight recorder: {e}")
+            self.log = None
+
+    def _end_engagement(self) -> None:
+        if self.log is not None:
+            self.log.write_raw({"type": "end", "t": self.clock(), "reason": self.sup.reason})
+            self.log.close()
+            self.log = None
+        self.policy = None
+
+    async def _release(self) -> None:
+        with contextlib.suppress(Exception):
+            await self.vehicle.release_gimbal()
+        self.released = True
+
+    async def shutdown(self) -> None:
+        """SIGTERM: stop, hand an owned vehicle to the fallback mode (confirmed, bounded), release the gimbal."""
+        if self.sup.engagement is Engagement.IDLE:
+            return
+        lim = self.limits
+        vs = self.vehicle.state()
+        mine = vs.flight_mode in self.sup.modes
+        landing = self.sup.committed and self.sup.request is None  # LAND confirmed: let it land
+        if mine and not landing:
+            await self._zero()
+        words = "vehicle handed back"
+        if mine and not landing and lim.fallback_mode:
+            end = self.clock() + lim.mode_confirm_s
+            next_ask = self.clock()
+            while self.vehicle.state().flight_mode != lim.fallback_mode and self.clock() < end:
+                if self.clock() >= next_ask:
+                    await self._set_mode(lim.fallback_mode)
+                    next_ask = self.clock() + lim.mode_retry_s
+                await self._zero()
+                await asyncio.sleep(0.05)
+            now_mode = self.vehicle.state().flight_mode
+            if now_mode == lim.fallback_mode:
+                words = f"vehicle handed back ({lim.fallback_mode} confirmed)"
+            else:
+                words = f"{lim.fallback_mode} NOT confirmed within {lim.mode_confirm_s:g} s (vehicle in {now_mode})"
+        await self._release()
+        await self.say(f"stopped: daemon shutting down; {words}", 4)
+        self.sup = replace(self.sup, engagement=Engagement.IDLE, reason="daemon stopped")
+        self._end_engagement()
+
+
+async def _maybe_await(x: Any) -> None:
+    if asyncio.iscoroutine(x) or isinstance(x, asyncio.Future):
+        await x

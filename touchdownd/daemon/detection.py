@@ -1,0 +1,154 @@
+"""The detect loop: newest camera frame -> detection worker -> newest detection.
+
+Frames that fail validation are counted and logged, never detected; stale
+frames are skipped, never queued. A worker that dies, raises, or takes longer
+than ``safety.worker_timeout_s`` is replaced; a failed start is retried 1 s
+later. Changing the pad (an accepted engage naming another pad) happens
+here too, off the control tick: the tick asks with ``want_pad`` and waits for
+``ready_for(pad)``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from touchdownd.config import Config
+from touchdownd.perception.markers import validate_frame
+from touchdownd.perception.worker import DetectionWorker
+from touchdownd.records import Detection, DropCounter, FrameDropped, Telemetry
+
+log = logging.getLogger("touchdownd")
+
+
+class DetectLoop:
+    """Owns the detection worker and the newest detection.
+
+    ``pair(t)``: the telemetry recorded nearest before capture time ``t`` (s);
+    ``record(rec)``: write a record to the current flight log (if any).
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        camera: Any,
+        worker_factory: Callable[[str], DetectionWorker],
+        clock: Callable[[], float],
+        pair: Callable[[float], Telemetry | None],
+        record: Callable[[Any], None],
+        errors: deque[str],
+    ) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.worker_factory = worker_factory
+        self.clock = clock
+        self.pair = pair
+        self.record = record
+        self.errors = errors
+        model = cfg.cameras[cfg.daemon.camera.model]
+        self.sizes = (model.processing_resolution, model.resolution)
+        self.pad = cfg.pad
+        self.wanted_pad = cfg.pad
+        self.worker: DetectionWorker | None = None
+        self.alive = False
+        self.restarts = 0
+        self.detection: Detection | None = None
+        self.detection_at: Telemetry | None = None
+        self.drops = DropCounter()
+        self.last_valid_frame_t = -math.inf
+        self._lock = asyncio.Lock()  # one start/replace at a time
+
+    def want_pad(self, pad: str) -> None:
+        """Ask for a worker for ``pad`` (the loop switches at its next turn)."""
+        self.wanted_pad = pad
+
+    def ready_for(self, pad: str) -> bool:
+        return self.pad == pad and self.worker is not None and self.alive and not self._lock.locked()
+
+    def reset(self) -> None:
+        """A new engagement: forget the last detection and the worker's tracking state."""
+        self.detection = None
+        if self.worker is not None:
+            with contextlib.suppress(Exception):
+                self.worker.reset()
+
+    async def start(self) -> None:
+        self.worker = await asyncio.to_thread(self.worker_factory, self.pad)
+        self.alive = True
+
+    async def close(self) -> None:
+        if self.worker is not None:
+            await asyncio.to_thread(self.worker.close)
+
+    async def run(self) -> None:
+        timeout = self.cfg.daemon.safety.worker_timeout_s
+        last_seq = -1
+        while True:
+            if (self.worker is None or self.wanted_pad != self.pad) and not self._lock.locked():
+                await self.restart(self.wanted_pad)  # a failed start is retried (1 s apart)
+                continue
+            frame = self.camera.latest()
+            if frame is None or frame.seq == last_seq or self.worker is None:
+                await asyncio.sleep(0.005)
+                continue
+            last_seq = frame.seq
+            bad = validate_frame(frame.image, self.sizes)
+            if bad is not None:
+                n = self.drops.add(bad.split(" (")[0])
+                if n == 1 or n % 100 == 0:
+                    self.errors.append(f"frame dropped ({n}x): {bad}")
+                    log.warning("dropped frame %d: %s (%d so far)", frame.seq, bad, n)
+                self.record(FrameDropped(frame.t, frame.seq, frame.source, bad))
+                continue
+            self.last_valid_frame_t = frame.t
+            worker = self.worker
+            try:
+                await asyncio.to_thread(worker.submit, frame)
+                t0 = self.clock()
+                res = None
+                while res is None:
+                    res = await asyncio.to_thread(worker.result, 0.05)
+                    if res is None and self.clock() - t0 > timeout:
+                        raise RuntimeError(f"detection took over {timeout:g} s: worker wedged")
+            except Exception as e:  # whatever the worker did, the daemon goes on (and the supervisor holds)
+                if worker is not self.worker or self._lock.locked():
+                    continue  # it was being replaced while we used it
+                self.alive = False
+                self.errors.append(str(e))
+                log.error("detection worker: %s; restarting it", e)
+                await self.restart(self.wanted_pad)
+                continue
+            if res.detection is not None and self.pad == self.wanted_pad:
+                at = self.pair(frame.t)
+                if at is not None:
+                    self.detection, self.detection_at = res.detection, at
+                    self.record(res.detection)
+
+    async def restart(self, pad: str | None = None) -> None:
+        """Close the current worker (if any) and start one for ``pad``; on failure wait 1 s and leave none.
+
+        With no worker the supervisor refuses engagement / holds, and the loop
+        calls this again.
+        """
+        async with self._lock:
+            if pad is not None:
+                self.pad = pad
+            old = self.worker
+            self.worker = None
+            self.alive = False
+            if old is not None:
+                with contextlib.suppress(Exception):
+                    await asyncio.to_thread(old.close)
+            try:
+                self.worker = await asyncio.to_thread(self.worker_factory, self.pad)
+                self.alive = True
+                self.restarts += 1
+            except Exception as e:
+                self.errors.append(f"worker start failed: {e}")
+                log.error("worker start failed: %s", e)
+                await asyncio.sleep(1.0)
