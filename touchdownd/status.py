@@ -7,7 +7,8 @@ Requests (one JSON object per line)::
     {"cmd": "engage", "pad": 0}       -> {"ok": true|false, "reason": ...}
     {"cmd": "abort"}                  -> {"ok": true|false, "reason": ...}
 
-A malformed request gets ``{"error": "..."}`` and the connection stays up.
+A malformed request (bad JSON, nested too deeply, over ``MAX_LINE`` bytes)
+gets ``{"error": "..."}`` and the connection stays up.
 Each client is its own task and only reads a snapshot the daemon publishes,
 so a slow or stuck client never blocks the daemon (a watcher whose writes
 stall for ``stall_s`` is dropped). The socket file is mode 0660, group
@@ -45,6 +46,8 @@ def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
         req = json.loads(line.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"not a JSON object: {e}") from None
+    except RecursionError:  # b"[" * 1000: json recurses per level
+        raise ValueError('nested too deeply: expected one flat JSON object like {"cmd": "status"}') from None
     if not isinstance(req, dict):
         raise ValueError('expected a JSON object like {"cmd": "status"}')
     cmd = req.get("cmd")
