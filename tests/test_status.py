@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from touchdownd.status import StatusServer, parse_request
+from touchdownd.status import StatusServer, parse_request, request
 
 SNAPSHOT = {"class": "STATUS", "engagement": "idle"}
 
@@ -39,6 +40,10 @@ async def ask(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, line: 
     return dict(json.loads(await asyncio.wait_for(reader.readline(), 5.0)))
 
 
+def open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
 # ------------------------------------------------ A: deeply nested JSON (item 12)
 @pytest.mark.parametrize(
     "line",
@@ -61,6 +66,117 @@ def test_a_deeply_nested_request_gets_an_error_and_the_connection_stays(tmp_path
                 assert "nested too deeply" in ans["error"], ans
             assert await ask(reader, writer, b'{"cmd": "status"}\n') == SNAPSHOT
             writer.close()
+        finally:
+            await srv.close()
+
+    run(go())
+
+
+# ------------------------------------- B: client limit and timeouts (item 7)
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="counts descriptors in /proc/self/fd")
+def test_hundreds_of_idle_clients_are_capped_dropped_and_a_new_request_is_answered(tmp_path):
+    n, cap = 300, 16
+
+    async def go() -> None:
+        srv = server(tmp_path / "s.sock", max_clients=cap, line_timeout_s=1.0, idle_timeout_s=2.0)
+        await srv.start()
+        try:
+            # a watcher, in first: it is one of the cap and must outlive every timeout
+            w_reader, w_writer = await asyncio.open_unix_connection(str(srv.path))
+            w_writer.write(b'{"cmd": "watch", "rate_hz": 20}\n')
+            await w_writer.drain()
+            watched = 0
+
+            async def watch() -> None:
+                nonlocal watched
+                while await w_reader.readline():
+                    watched += 1
+
+            watcher = asyncio.create_task(watch())
+            await asyncio.sleep(0.2)
+            fds0 = open_fds()
+            conns = []
+            peak = 0
+            for i in range(n):  # half send a partial line, half nothing at all; none ever ends a line
+                r, w = await asyncio.open_unix_connection(str(srv.path))
+                if i % 2:
+                    w.write(b'{"cmd": "sta')
+                conns.append((r, w))
+                peak = max(peak, srv.clients)
+            await asyncio.sleep(0.2)
+            peak = max(peak, srv.clients)
+            assert peak <= cap, f"{peak} clients served at once"
+            # the server side holds at most cap connections: the test's own n ends plus <= cap
+            assert open_fds() - fds0 <= n + cap + 4, open_fds() - fds0
+
+            async def first_line_then_eof(r: asyncio.StreamReader) -> tuple[bytes, bool]:
+                line = await asyncio.wait_for(r.readline(), 10.0)
+                return line, await asyncio.wait_for(r.read(), 10.0) == b""
+
+            answers = await asyncio.gather(*(first_line_then_eof(r) for r, _ in conns))
+            refused = [a for a, eof in answers if b"too many clients" in a and eof]
+            timed_out = [a for a, eof in answers if b"incomplete" in a or b"no request" in a]
+            # every one was either turned away at once or served and then timed out (a slot freed by a
+            # timeout while the test was still connecting was taken by a later one)
+            assert len(refused) == srv.refused >= n - 2 * cap and len(refused) + len(timed_out) == n
+            assert all(eof for _, eof in answers)
+            assert srv.clients == 1  # the watcher only
+            # a new client is served, and the watcher still gets snapshots after all of that
+            seen = watched
+            assert await request(str(srv.path), {"cmd": "status"}) == SNAPSHOT
+            await asyncio.sleep(0.3)
+            assert watched > seen and not watcher.done()
+            for _, w in conns:
+                w.close()
+            w_writer.close()
+            watcher.cancel()
+        finally:
+            await srv.close()
+
+    run(go())
+
+
+def test_an_incomplete_line_is_dropped_after_the_line_timeout_even_as_a_slow_drip(tmp_path):
+    async def go() -> None:
+        srv = server(tmp_path / "s.sock", line_timeout_s=0.5, idle_timeout_s=30.0)
+        await srv.start()
+        try:
+            loop = asyncio.get_running_loop()
+            reader, writer = await asyncio.open_unix_connection(str(srv.path))
+            t0 = loop.time()
+
+            async def answer() -> tuple[bytes, bytes, float]:
+                line = await reader.readline()
+                return line, await reader.read(), loop.time() - t0
+
+            answered = asyncio.create_task(answer())
+            for ch in b'{"cmd": "status"' * 4:  # one byte every 0.1 s, never the newline
+                if answered.done():
+                    break
+                writer.write(bytes([ch]))
+                await asyncio.sleep(0.1)
+            line, rest, after_s = await asyncio.wait_for(answered, 5.0)
+            assert b"request line incomplete for 0.5 s" in line and rest == b""
+            assert 0.4 < after_s < 3.0, after_s
+            assert srv.clients == 0
+        finally:
+            await srv.close()
+
+    run(go())
+
+
+def test_a_client_asking_more_often_than_the_idle_timeout_stays_connected(tmp_path):
+    async def go() -> None:
+        srv = server(tmp_path / "s.sock", line_timeout_s=0.5, idle_timeout_s=1.0)
+        await srv.start()
+        try:
+            reader, writer = await asyncio.open_unix_connection(str(srv.path))
+            for _ in range(8):  # 2.4 s in all, over twice the idle timeout
+                assert await ask(reader, writer, b'{"cmd": "status"}\n') == SNAPSHOT
+                await asyncio.sleep(0.3)
+            # then silence: dropped, with the reason
+            assert b"no request for 1 s" in await asyncio.wait_for(reader.readline(), 5.0)
+            assert await asyncio.wait_for(reader.read(), 5.0) == b""
         finally:
             await srv.close()
 

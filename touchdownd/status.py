@@ -8,11 +8,27 @@ Requests (one JSON object per line)::
     {"cmd": "abort"}                  -> {"ok": true|false, "reason": ...}
 
 A malformed request (bad JSON, nested too deeply, over ``MAX_LINE`` bytes)
-gets ``{"error": "..."}`` and the connection stays up.
-Each client is its own task and only reads a snapshot the daemon publishes,
-so a slow or stuck client never blocks the daemon (a watcher whose writes
-stall for ``stall_s`` is dropped). The socket file is mode 0660, group
-configurable. Try it: ``socat - UNIX-CONNECT:/run/touchdownd/status.sock``.
+gets ``{"error": "..."}`` and the connection stays up. Each client is its own
+task and only reads a snapshot the daemon publishes, so a slow or stuck
+client never blocks the daemon (a watcher whose writes stall for ``stall_s``
+is dropped). The socket file is mode 0660, group configurable. Try it:
+``socat - UNIX-CONNECT:/run/touchdownd/status.sock``.
+
+Clients cannot use up the daemon's file descriptors (issue 8: ~1,000 idle
+connections left none for restarting the detection worker):
+
+* at most ``MAX_CLIENTS`` (16) at once; one more gets a single
+  ``{"error": "too many clients ..."}`` line and is closed;
+* a request line must be complete within ``LINE_TIMEOUT_S`` (10 s) of its
+  first byte, or the client is dropped (also a slow drip of bytes);
+* a client waiting between requests is dropped after ``IDLE_TIMEOUT_S``
+  (60 s) without a complete line: ``touchdownctl`` sends its request at once,
+  a program polling ``status`` less often than that reconnects;
+* a ``watch`` client is never timed out: once watching, the server only
+  writes to it, for as long as it reads (it is dropped when a write stalls
+  for ``stall_s``, or when it goes).
+
+Each dropped client first gets an ``{"error": ...}`` line saying why.
 """
 
 from __future__ import annotations
@@ -31,7 +47,10 @@ from touchdownd.flightlog import json_ready
 
 log = logging.getLogger(__name__)
 
-MAX_LINE = 4096
+MAX_LINE = 4096  # bytes per request line
+MAX_CLIENTS = 16  # connections served at once
+LINE_TIMEOUT_S = 10.0  # a request line must be complete within this of its first byte
+IDLE_TIMEOUT_S = 60.0  # a client that is not watching: at most this between complete lines
 Snapshot = Callable[[], dict[str, Any]]
 Control = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
@@ -65,16 +84,35 @@ def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
 
 
 class StatusServer:
-    """Serves ``snapshot()`` to clients; hands engage/abort to ``control``."""
+    """Serves ``snapshot()`` to clients; hands engage/abort to ``control``.
 
-    def __init__(self, path: str, snapshot: Snapshot, control: Control, group: str = "", stall_s: float = 2.0) -> None:
+    ``max_clients``, ``line_timeout_s`` and ``idle_timeout_s`` bound what
+    clients hold (see the module docstring); ``stall_s`` is how long a write
+    may wait for a client to read (s).
+    """
+
+    def __init__(
+        self,
+        path: str,
+        snapshot: Snapshot,
+        control: Control,
+        group: str = "",
+        stall_s: float = 2.0,
+        max_clients: int = MAX_CLIENTS,
+        line_timeout_s: float = LINE_TIMEOUT_S,
+        idle_timeout_s: float = IDLE_TIMEOUT_S,
+    ) -> None:
         self.path = Path(path)
         self.snapshot = snapshot
         self.control = control
         self.group = group
         self.stall_s = stall_s
+        self.max_clients = max_clients
+        self.line_timeout_s = line_timeout_s
+        self.idle_timeout_s = idle_timeout_s
         self._server: asyncio.AbstractServer | None = None
-        self.clients = 0
+        self.clients = 0  # connections being served now (at most max_clients)
+        self.refused = 0  # connections turned away because max_clients were being served
 
     async def start(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,13 +141,35 @@ class StatusServer:
         await asyncio.wait_for(writer.drain(), self.stall_s)
 
     async def _lines(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> AsyncIterator[bytes]:
-        """Request lines; a line over MAX_LINE bytes is answered with an error and skipped."""
+        """Request lines; a line over MAX_LINE bytes is answered with an error and skipped.
+
+        Ends (after an error line saying why) when a line stays incomplete for
+        ``line_timeout_s`` from its first byte, or no line completes within
+        ``idle_timeout_s`` of the previous one (or of the connection); the
+        time the caller spends on a line does not count.
+        """
+        loop = asyncio.get_running_loop()
         buf = b""
         discarding = False
+        idle_since = loop.time()  # the last complete line, or the connection
+        line_since = idle_since  # the first byte of the incomplete line in buf (or being discarded)
         while True:
-            chunk = await reader.read(4096)
+            partial = bool(buf) or discarding
+            deadline = line_since + self.line_timeout_s if partial else idle_since + self.idle_timeout_s
+            try:
+                async with asyncio.timeout_at(deadline):
+                    chunk = await reader.read(4096)
+            except TimeoutError:
+                if partial:
+                    why = f"request line incomplete for {self.line_timeout_s:g} s"
+                else:
+                    why = f"no request for {self.idle_timeout_s:g} s"
+                await self._send(writer, {"error": f"{why}: closing"})
+                return
             if not chunk:
                 return
+            if not partial or b"\n" in chunk:
+                line_since = loop.time()  # what stays in buf after this chunk began with it
             buf += chunk
             while True:
                 i = buf.find(b"\n")
@@ -127,8 +187,24 @@ class StatusServer:
                     await self._send(writer, {"error": f"request longer than {MAX_LINE} bytes"})
                     continue
                 yield line
+                idle_since = loop.time()
+
+    async def _refuse(self, writer: asyncio.StreamWriter) -> None:
+        """One error line to a client over ``max_clients``, then close it."""
+        self.refused += 1
+        try:
+            await self._send(writer, {"error": f"too many clients (at most {self.max_clients} at once); try later"})
+        except Exception:
+            pass  # it is being closed anyway
+        finally:
+            writer.close()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(writer.wait_closed(), 1.0)
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if self.clients >= self.max_clients:
+            await self._refuse(writer)
+            return
         self.clients += 1
         try:
             async for line in self._lines(reader, writer):
