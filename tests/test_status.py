@@ -7,13 +7,18 @@ canned snapshot; each test is bounded by ``run`` and stops by itself.
 from __future__ import annotations
 
 import asyncio
+import grp
 import json
 import os
+import socket
 from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
+from touchdownd import cli, status
+from touchdownd.config import CONFIG_DIR
 from touchdownd.status import StatusServer, parse_request, request
 
 SNAPSHOT = {"class": "STATUS", "engagement": "idle"}
@@ -181,3 +186,114 @@ def test_a_client_asking_more_often_than_the_idle_timeout_stays_connected(tmp_pa
             await srv.close()
 
     run(go())
+
+
+# ------------------------------------------------- D: the socket path
+def test_a_regular_file_at_the_socket_path_is_an_error_and_is_kept(tmp_path):
+    f = tmp_path / "status.sock"
+    f.write_text("precious\n")
+
+    async def go() -> None:
+        srv = server(f)
+        with pytest.raises(ValueError, match=r"status.sock'?: a regular file is there; expected a socket path"):
+            await srv.start()
+        await srv.close()
+
+    run(go())
+    assert f.read_text() == "precious\n"
+    with pytest.raises(ValueError, match="a directory is there"):
+        status.check_socket_path(tmp_path)
+
+
+def test_a_socket_a_live_daemon_serves_is_not_stolen(tmp_path):
+    path = tmp_path / "s.sock"
+
+    async def go() -> None:
+        first = server(path)
+        await first.start()
+        try:
+            second = server(path)
+            with pytest.raises(ValueError, match="another touchdownd is running on it"):
+                await second.start()
+            await second.close()
+            assert await request(str(path), {"cmd": "status"}) == SNAPSHOT  # the first still serves
+        finally:
+            await first.close()
+
+    run(go())
+
+
+def test_a_stale_socket_is_replaced(tmp_path):
+    path = tmp_path / "s.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.bind(str(path))  # bound, never listening: a daemon that died
+    status.check_socket_path(path)
+
+    async def go() -> None:
+        srv = server(path)
+        await srv.start()
+        try:
+            assert await request(str(path), {"cmd": "status"}) == SNAPSHOT
+        finally:
+            await srv.close()
+
+    run(go())
+
+
+def test_socket_group_and_parent_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="daemon.socket_group = 'no-such-group-td8': no such group"):
+        status.check_socket_path(tmp_path / "s.sock", "no-such-group-td8")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="is not a directory"):
+        status.check_socket_path(tmp_path / "file" / "s.sock")
+    with pytest.raises(ValueError, match="expected at most 107"):
+        status.check_socket_path(tmp_path / ("x" * 120) / "s.sock")
+    status.check_socket_path(tmp_path / "new" / "dir" / "s.sock")  # created by start()
+
+
+def test_an_unwritable_parent_or_a_group_not_ours_is_an_error(tmp_path, monkeypatch):
+    # as a non-root daemon would see it (the tests may run as root, who may do both)
+    group = grp.getgrgid(os.getegid()).gr_name
+    monkeypatch.setattr(status.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(status.os, "getegid", lambda: 424242)
+    monkeypatch.setattr(status.os, "getgroups", lambda: [424243])
+    with pytest.raises(ValueError, match=f"daemon.socket_group = '{group}': this process .* is not in that group"):
+        status.check_socket_path(tmp_path / "s.sock", group)
+    monkeypatch.setattr(status.os, "access", lambda p, mode: Path(p) != tmp_path)
+    with pytest.raises(ValueError, match="cannot write in"):
+        status.check_socket_path(tmp_path / "s.sock")
+    with pytest.raises(ValueError, match="cannot create the directory in"):
+        status.check_socket_path(tmp_path / "run" / "s.sock")
+
+
+# ------------------------- D: `touchdownd run` checks the socket before the vehicle
+class _Untouchable:
+    made = 0
+
+    def __init__(self, *a: object, **kw: object) -> None:
+        type(self).made += 1
+        raise AssertionError("constructed before the socket was checked")
+
+
+@pytest.mark.parametrize("bad", ["group", "file"])
+def test_run_refuses_a_bad_socket_before_anything_talks_to_the_vehicle(tmp_path, monkeypatch, capsys, bad):
+    import touchdownd.camera
+    import touchdownd.vehicle.mavsdk_vehicle
+
+    monkeypatch.setattr(touchdownd.vehicle.mavsdk_vehicle, "MavsdkVehicle", _Untouchable)
+    monkeypatch.setattr(touchdownd.camera, "OpenCVCamera", _Untouchable)
+    _Untouchable.made = 0
+    sock = tmp_path / "s.sock"
+    daemon: dict[str, Any] = {"status_socket": str(sock), "recorder": {"dir": str(tmp_path / "flights")}}
+    if bad == "group":
+        daemon["socket_group"] = "no-such-group-td8"
+    else:
+        sock.write_text("not a socket\n")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"include": [str(CONFIG_DIR / "default.yaml")], "daemon": daemon}))
+    assert cli.main(["--config", str(cfg), "run"]) == 2
+    err = capsys.readouterr().err
+    assert ("no such group" if bad == "group" else "a regular file is there") in err, err
+    assert _Untouchable.made == 0
+    if bad == "file":
+        assert sock.read_text() == "not a socket\n"

@@ -101,6 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     from touchdownd.camera import CameraUnavailable, OpenCVCamera
     from touchdownd.daemon import Daemon, install_signal_handlers
     from touchdownd.perception.worker import DetectionWorker
+    from touchdownd.status import check_socket_path
     from touchdownd.vehicle.mavlink import UnknownMode
     from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
     from touchdownd.vehicle.port import BadConnectionUrl
@@ -113,6 +114,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.socket:
         dm = dataclasses.replace(dm, status_socket=args.socket)
     cfg = dataclasses.replace(cfg, daemon=dm)
+    check_socket_path(dm.status_socket, dm.socket_group)  # ValueError: group, path, another daemon on it
     model = cfg.cameras[dm.camera.model]
     try:
         camera = OpenCVCamera(dm.camera.source, model.name, dm.camera.retry_s, loop_file=args.loop_camera_file)

@@ -29,6 +29,10 @@ connections left none for restarting the detection worker):
   for ``stall_s``, or when it goes).
 
 Each dropped client first gets an ``{"error": ...}`` line saying why.
+
+``start`` binds only where ``check_socket_path`` allows: nothing at the path
+but, at most, a stale socket (never a regular file), and no other daemon
+serving it; ``touchdownd run`` checks the same before it connects.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ import grp
 import json
 import logging
 import os
+import socket
+import stat
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 from typing import Any
@@ -51,6 +57,7 @@ MAX_LINE = 4096  # bytes per request line
 MAX_CLIENTS = 16  # connections served at once
 LINE_TIMEOUT_S = 10.0  # a request line must be complete within this of its first byte
 IDLE_TIMEOUT_S = 60.0  # a client that is not watching: at most this between complete lines
+SUN_PATH_MAX = 107  # bytes of a Unix socket path (sockaddr_un.sun_path, less the NUL)
 Snapshot = Callable[[], dict[str, Any]]
 Control = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
@@ -81,6 +88,75 @@ def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
         if isinstance(pad, bool) or not isinstance(pad, int) or pad < 0:
             raise ValueError(f"pad = {pad!r}: expected a pad number >= 0")
     return cmd, req
+
+
+def _kind(mode: int) -> str:
+    """What a non-socket ``st_mode`` is, for error messages."""
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    return "not a socket"
+
+
+def check_socket_path(path: str | Path, group: str = "") -> None:
+    """Raise ``ValueError`` unless the status socket can be made at ``path`` for ``group``.
+
+    ``touchdownd run`` calls this before anything talks to the vehicle, and
+    ``StatusServer.start`` again before it binds:
+
+    * ``group`` ("" = the daemon's own) exists, and this process may give the
+      socket to it (a member of it, or root);
+    * ``path`` fits a Unix socket address, and its parent is a directory this
+      process can write in (or the nearest existing ancestor is, to create it);
+    * whatever is at ``path`` already is a socket, never a file or a
+      directory (only a stale socket is ever removed), and no live process
+      accepts connections on it (that would be another touchdownd).
+    """
+    p = Path(path)
+    where = f"daemon.status_socket = {str(p)!r}"
+    if group:
+        try:
+            gid = grp.getgrnam(group).gr_gid
+        except KeyError:
+            raise ValueError(f"daemon.socket_group = {group!r}: no such group") from None
+        if os.geteuid() != 0 and gid != os.getegid() and gid not in os.getgroups():
+            raise ValueError(
+                f"daemon.socket_group = {group!r}: this process (uid {os.geteuid()}) is not in that group, "
+                'so it cannot give the socket to it; expected one of its groups, or ""'
+            )
+    if len(os.fsencode(p)) > SUN_PATH_MAX:
+        raise ValueError(f"{where}: {len(os.fsencode(p))} bytes; expected at most {SUN_PATH_MAX} (a Unix socket path)")
+    ancestor = p.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{where}: {str(ancestor)!r} is not a directory; expected a path in a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        verb = "write in" if ancestor == p.parent else "create the directory in"
+        raise ValueError(f"{where}: cannot {verb} {str(ancestor)!r} (permission denied)")
+    try:
+        mode = os.lstat(p).st_mode
+    except FileNotFoundError:
+        return
+    if not stat.S_ISSOCK(mode):
+        raise ValueError(
+            f"{where}: {_kind(mode)} is there; expected a socket path (only a stale socket is replaced: "
+            "remove that file yourself, or choose another path)"
+        )
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+        probe.settimeout(1.0)
+        try:
+            probe.connect(str(p))
+        except ConnectionRefusedError:
+            return  # stale: nothing listens; start() replaces it
+        except TimeoutError:
+            raise ValueError(f"{where}: another touchdownd is running on it (its connection queue is full)") from None
+        except OSError as e:
+            raise ValueError(f"{where}: an existing socket there cannot be checked ({e.strerror or e})") from None
+    raise ValueError(f"{where}: another touchdownd is running on it (it accepts connections); stop it first")
 
 
 class StatusServer:
@@ -115,24 +191,23 @@ class StatusServer:
         self.refused = 0  # connections turned away because max_clients were being served
 
     async def start(self) -> None:
+        """Bind the socket; ``ValueError`` (from ``check_socket_path``) if the path or group will not do."""
+        await asyncio.to_thread(check_socket_path, self.path, self.group)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists() or self.path.is_symlink():
-            self.path.unlink()  # a stale socket from a previous run
+        with contextlib.suppress(FileNotFoundError):
+            if stat.S_ISSOCK(os.lstat(self.path).st_mode):
+                self.path.unlink()  # a stale socket from a previous run: nothing accepted on it
         self._server = await asyncio.start_unix_server(self._client, path=str(self.path), limit=MAX_LINE)
-        gid = -1
-        if self.group:
-            try:
-                gid = grp.getgrnam(self.group).gr_gid
-            except KeyError:
-                raise ValueError(f"daemon.socket_group = {self.group!r}: no such group") from None
+        gid = grp.getgrnam(self.group).gr_gid if self.group else -1
         os.chown(self.path, -1, gid)
         os.chmod(self.path, 0o660)
 
     async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(self._server.wait_closed(), 2.0)
+        if self._server is None:
+            return  # never bound: whatever is at the path is not ours to remove
+        self._server.close()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self._server.wait_closed(), 2.0)
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
 
