@@ -64,6 +64,142 @@ def test_pad_centre_size_and_rotation_match_truth(cfg, pad_name, cam_name, dist,
         assert 2 not in det.marker_ids and 1 in det.marker_ids  # recognised from the inner markers
 
 
+# Detection regression: seeded renders and what the detector found on them
+# with pyapriltags 3.4.3.1 (libapriltag 3.4.3). Per frame: a whole-frame
+# search at quad_decimate 1, the tracking window search that follows (ROI,
+# rescaled), and after reset() the whole-frame search at quad_decimate 2.
+# Entries: (pad centre u, v px, pixel_size, rotation deg, markers), markers as
+# (family, id, hamming, corners u0 v0 .. u3 v3 px). The pupil-apriltags 1.0.4
+# (libapriltag 3.1) this replaced found the same markers with the same
+# hamming, corners up to 0.32 px away (libapriltag 3.4's bilinear
+# refine_edges), nearer the truth (README "Detector notes").
+REGRESSION_FRAMES = {
+    # name: pad, camera, zoom, pose, pad heading deg, noise DN, ground
+    "visual-30m": ("visual-concentric", "h20t-zoom", 3.0, look_at(30, 15), 20.0, 2.0, "grass"),
+    "visual-close": ("visual-concentric", "h20t-wide", 1.0, CameraPose(0.02, -0.03, 0.6, 0, -90), 300.0, 2.0, "grass"),
+    "visual-3m-gravel": ("visual-concentric", "h20t-wide", 1.0, CameraPose(0.3, -0.2, 3, 10, -80), 37.0, 4.0, "gravel"),
+    "visual-oblique": ("visual-concentric", "h20t-zoom", 2.0, CameraPose(3, -25, 15.3, -5, -30), 0.0, 2.0, "grass"),
+    "ir-active-12m": ("ir-active", "h20t-ir", 1.0, look_at(12, 10), 45.0, 2.0, "grass"),
+    "ir-passive-6m": ("ir-passive", "h20t-ir", 1.0, CameraPose(0, 0, 6, 0, -90), 0.0, 3.0, "grass"),
+}
+
+
+def regression_detections(cfg, name: str) -> list[tuple]:
+    """The three searches on one REGRESSION_FRAMES render, as REGRESSION_EXPECTED stores them."""
+    pad_name, cam_name, zoom, pose, heading, noise, ground = REGRESSION_FRAMES[name]
+    cam = cfg.cameras[cam_name]
+    img = scene(cfg, pad_name, ground, noise).render(cam, zoom, pose, PadPlacement(0.0, 0.0, heading))
+    detector = PadDetector(cfg.pads[pad_name], cfg.detector)
+    out = []
+    for t, reset in ((0.0, False), (0.1, False), (0.2, True)):
+        if reset:
+            detector.reset()
+        det, markers = detector.detect(img, cam, t, 1, cam_name)
+        assert det is not None, f"{name} t={t}: pad not found"
+        ms = sorted(
+            (m.family, m.tag_id, m.hamming, tuple(round(c, 3) for uv in m.corners_px for c in uv)) for m in markers
+        )
+        out.append((*(round(c, 3) for c in det.center_px), round(det.pixel_size, 5), round(det.rotation_deg, 3), ms))
+    return out
+
+
+REGRESSION_EXPECTED = {
+    "visual-30m": [
+        (400.449, 300.488, 0.10684, 39.185, [
+            ("tagCustom48h12", 2, 0, (374.7, 305.833, 412.517, 312.096, 425.984, 295.188, 388.633, 289.122)),
+        ]),
+        (400.437, 300.479, 0.10691, 39.181, [
+            ("tagCustom48h12", 2, 0, (374.707, 305.822, 412.53, 312.109, 426.023, 295.166, 388.628, 289.121)),
+        ]),
+        (400.414, 300.488, 0.10677, 39.117, [
+            ("tagCustom48h12", 2, 0, (374.749, 305.82, 412.513, 312.105, 426.0, 295.172, 388.593, 289.136)),
+        ]),
+    ],
+    "visual-close": [
+        (380.773, 272.014, 2.17537, -59.952, [
+            ("tagCustom48h12", 0, 0, (384.973, 287.674, 396.417, 267.806, 376.565, 256.361, 365.143, 276.221)),
+            ("tagCustom48h12", 1, 0, (401.711, 350.327, 458.949, 251.042, 359.829, 193.698, 302.587, 292.979)),
+        ]),
+        (380.781, 271.999, 2.17528, -59.945, [
+            ("tagCustom48h12", 0, 0, (384.99, 287.673, 396.27, 267.803, 376.621, 256.404, 365.214, 276.113)),
+            ("tagCustom48h12", 1, 0, (401.718, 350.321, 458.927, 251.034, 359.872, 193.69, 302.556, 293.001)),
+        ]),
+        (380.775, 272.014, 2.17549, -59.952, [
+            ("tagCustom48h12", 0, 0, (384.967, 287.683, 396.409, 267.814, 376.577, 256.356, 365.146, 276.206)),
+            ("tagCustom48h12", 1, 0, (401.716, 350.326, 458.945, 251.038, 359.832, 193.691, 302.583, 292.992)),
+        ]),
+    ],
+    "visual-3m-gravel": [
+        (337.038, 373.147, 0.43465, 27.64, [
+            ("tagCustom48h12", 1, 0, (321.37, 378.226, 341.807, 388.825, 352.637, 368.064, 332.363, 357.621)),
+            ("tagCustom48h12", 2, 0, (258.485, 398.739, 361.361, 453.22, 414.341, 347.975, 313.847, 296.906)),
+        ]),
+        (337.068, 373.152, 0.4345, 27.697, [
+            ("tagCustom48h12", 1, 0, (321.477, 378.124, 341.602, 388.794, 352.738, 368.129, 332.474, 357.703)),
+            ("tagCustom48h12", 2, 0, (258.421, 398.803, 361.355, 453.134, 414.487, 347.917, 313.872, 296.838)),
+        ]),
+        (337.051, 373.142, 0.43478, 27.65, [
+            ("tagCustom48h12", 1, 0, (321.407, 378.228, 341.787, 388.846, 352.655, 368.072, 332.336, 357.622)),
+            ("tagCustom48h12", 2, 0, (258.474, 398.757, 361.364, 453.184, 414.42, 347.892, 313.897, 296.814)),
+        ]),
+    ],
+    "visual-oblique": [
+        (359.734, 333.767, 0.07038, 12.16, [
+            ("tagCustom48h12", 2, 0, (342.731, 340.997, 373.414, 342.355, 376.509, 326.634, 346.384, 325.385)),
+        ]),
+        (359.647, 333.727, 0.07024, 12.003, [
+            ("tagCustom48h12", 2, 0, (342.748, 340.997, 373.427, 342.405, 376.464, 326.494, 346.401, 325.385)),
+        ]),
+        (359.738, 333.75, 0.07045, 12.223, [
+            ("tagCustom48h12", 2, 0, (342.68, 341.008, 373.428, 342.332, 376.489, 326.623, 346.402, 325.389)),
+        ]),
+    ],
+    "ir-active-12m": [
+        (320.506, 256.446, 0.12727, 57.371, [
+            ("tag36h11", 564, 0, (287.912, 256.446, 320.503, 277.761, 353.074, 256.447, 320.509, 236.019)),
+        ]),
+        (320.5, 256.439, 0.12725, 57.35, [
+            ("tag36h11", 564, 0, (287.919, 256.441, 320.5, 277.777, 353.069, 256.438, 320.5, 236.014)),
+        ]),
+        (320.48, 256.429, 0.12736, 57.394, [
+            ("tag36h11", 564, 0, (287.92, 256.43, 320.475, 277.775, 353.131, 256.428, 320.484, 236.036)),
+        ]),
+    ],
+    "ir-passive-6m": [
+        (320.255, 256.241, 0.293, 0.004, [
+            ("tag36h11", 564, 0, (260.246, 316.255, 380.246, 316.236, 380.245, 196.245, 260.265, 196.246)),
+        ]),
+        (320.243, 256.226, 0.29302, 0.004, [
+            ("tag36h11", 564, 0, (260.229, 316.248, 380.241, 316.22, 380.235, 196.227, 260.253, 196.24)),
+        ]),
+        (320.258, 256.243, 0.293, 0.004, [
+            ("tag36h11", 564, 0, (260.249, 316.258, 380.248, 316.238, 380.247, 196.247, 260.268, 196.247)),
+        ]),
+    ],
+}
+
+
+@pytest.mark.parametrize("name", list(REGRESSION_FRAMES))
+def test_detections_match_the_recorded_ones(cfg, name):
+    """Same markers, hamming, corners and pad fit as recorded (corners and centre to 0.02 px).
+
+    A libapriltag whose corners move (3.1/3.3 -> 3.4.3 moved them by 0.03-0.32
+    px per frame), a changed pixel convention (0.5 px) or a broken ROI/scale
+    mapping fails here even where the truth tests (1 px) still pass.
+    """
+    got = regression_detections(cfg, name)
+    expected = REGRESSION_EXPECTED[name]
+    assert len(got) == len(expected)
+    for step, (g, e) in enumerate(zip(got, expected, strict=True)):
+        where = f"{name} search {step}"
+        assert [m[:3] for m in g[4]] == [m[:3] for m in e[4]], where
+        for gm, em in zip(g[4], e[4], strict=True):
+            assert gm[3] == pytest.approx(em[3], abs=0.02), f"{where}: {gm[0]} {gm[1]} corners"
+        assert g[:2] == pytest.approx(e[:2], abs=0.02), f"{where}: pad centre"
+        assert g[2] == pytest.approx(e[2], rel=1e-3), f"{where}: pixel size"
+        assert g[3] == pytest.approx(e[3], abs=0.05), f"{where}: rotation"
+
+
 def test_passive_pad_needs_inversion_and_is_occluded_close_up(cfg):
     cam = cfg.cameras["h20t-ir"]
     r = scene(cfg, "ir-passive", noise=3.0)
@@ -139,7 +275,11 @@ def test_good_frames_pass():
 
 def test_detector_struct_layout_matches_libapriltag_defaults():
     """Our ctypes view of apriltag_detector_t reads the library's documented defaults."""
-    c = detector_struct(make_detector("tag36h11", 1, 1))
+    det = make_detector("tag36h11", 1, 1)  # kept: the view reads the C struct this Detector owns
+    c = detector_struct(det)
+    assert c.nthreads == 1 and c.quad_decimate == 1.0 and c.refine_edges is True and c.debug is False
+    # pyapriltags 3.4.3.1 writes int(0.25) = 0; make_detector restores the library's 0.25
+    assert c.decode_sharpening == 0.25
     assert c.qtp.min_cluster_pixels == 5
     assert c.qtp.max_nmaxima == 10
     assert c.qtp.max_line_fit_mse == pytest.approx(10.0)

@@ -1,11 +1,14 @@
 """Marker images built from libapriltag's codes decode to the intended id."""
 
+import ctypes
+
 import cv2
 import numpy as np
 import pytest
+from pyapriltags.apriltags import _ApriltagFamily
 
 from touchdownd.perception.markers import make_detector
-from touchdownd.perception.tags import family_info, hole_fraction, tag_cells
+from touchdownd.perception.tags import family_info, family_struct, hole_fraction, libapriltag, tag_cells
 
 
 @pytest.mark.parametrize(
@@ -41,3 +44,58 @@ def test_bad_family_and_id_are_rejected():
         tag_cells("tag25h9", 0)
     with pytest.raises(ValueError, match="out of range"):
         tag_cells("tag36h11", 587)
+
+
+class _ImageU8(ctypes.Structure):
+    _fields_ = [
+        ("width", ctypes.c_int),
+        ("height", ctypes.c_int),
+        ("stride", ctypes.c_int),
+        ("buf", ctypes.POINTER(ctypes.c_uint8)),
+    ]
+
+
+@pytest.mark.parametrize(
+    "family,tag_id", [("tag36h11", 564), ("tag36h11", 0), ("tagCustom48h12", 0), ("tagCustom48h12", 2)]
+)
+def test_cells_agree_with_the_librarys_own_drawing(family, tag_id):
+    """libapriltag 3.4.3's apriltag_to_image (3.1's drew the 36h11 border wrong) matches every opaque cell."""
+    lib = libapriltag()
+    lib.apriltag_to_image.restype = ctypes.POINTER(_ImageU8)
+    lib.image_u8_destroy.restype = None
+    im = lib.apriltag_to_image(family_struct(family), tag_id)
+    try:
+        c = im.contents
+        drawn = np.ctypeslib.as_array(c.buf, shape=(c.height, c.stride))[:, : c.width].copy()
+    finally:
+        lib.image_u8_destroy(im)
+    cells, opaque = tag_cells(family, tag_id)
+    assert drawn.shape == cells.shape
+    assert np.array_equal(drawn[opaque], cells[opaque])
+
+
+class _FamilyWithImpl(ctypes.Structure):
+    # apriltag_family_t as pyapriltags declares it, plus the decoder's ``impl``
+    _fields_ = [*_ApriltagFamily._fields_, ("impl", ctypes.c_void_p)]
+
+
+@pytest.mark.parametrize("family,bits", [("tagCustom48h12", 1), ("tag36h11", 1), ("tag36h11", 0)])
+def test_decoder_table_is_built_for_the_bits_asked(family, bits):
+    """The family is registered with ``bits`` corrected bits, not pyapriltags' 2 (4.6 GB for 48h12).
+
+    libapriltag 3.4.3's table has 3 x ncodes x (1 + nbits) 16-byte entries
+    for 1 bit: ~99 MB for tagCustom48h12.
+    """
+    det = make_detector(family, bits, 1)
+    fam = ctypes.cast(det.tag_families[family], ctypes.POINTER(_FamilyWithImpl)).contents
+    assert fam.impl
+    nentries = ctypes.c_int.from_address(fam.impl).value  # struct quick_decode { int nentries; ... }
+    info = family_info(family)
+    nbits = int(fam.nbits)
+    assert nentries == 3 * int(info["ncodes"]) * (1 + (nbits if bits >= 1 else 0))
+    assert len(det.tag_families) == 1
+
+
+def test_make_detector_rejects_unknown_families():
+    with pytest.raises(ValueError, match="unknown tag family"):
+        make_detector("tag25h9", 1, 1)

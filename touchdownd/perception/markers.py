@@ -24,15 +24,16 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import pupil_apriltags
-import pupil_apriltags.bindings as _b
+import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
-from touchdownd.perception.tags import family_info
+from touchdownd.perception.tags import FAMILIES, family_info
 from touchdownd.records import Detection, MarkerDetection
 
 
 class _QuadThreshParams(ctypes.Structure):
+    """``struct apriltag_quad_thresh_params`` of libapriltag 3.4.3."""
+
     _fields_ = [
         ("min_cluster_pixels", ctypes.c_int),
         ("max_nmaxima", ctypes.c_int),
@@ -45,71 +46,52 @@ class _QuadThreshParams(ctypes.Structure):
 
 
 class _DetectorStruct(ctypes.Structure):
-    """``apriltag_detector_t`` of the libapriltag 3.1 in pupil-apriltags, up to ``qtp``.
+    """``apriltag_detector_t`` of the libapriltag 3.4.3 in pyapriltags 3.4.3.1, up to ``qtp``.
 
-    pupil's own binding stops before ``qtp``; the layout is checked in
-    ``tests/test_perception.py`` by reading the library's documented defaults.
+    pyapriltags' own view stops before ``qtp`` and declares ``refine_edges``
+    and ``debug`` ``int`` (they are ``bool`` since apriltag 3.3; the offsets
+    are the same). The layout is checked in ``tests/test_perception.py`` by
+    reading the library's documented defaults.
     """
 
     _fields_ = [
         ("nthreads", ctypes.c_int),
         ("quad_decimate", ctypes.c_float),
         ("quad_sigma", ctypes.c_float),
-        ("refine_edges", ctypes.c_int),
+        ("refine_edges", ctypes.c_bool),
         ("decode_sharpening", ctypes.c_double),
-        ("debug", ctypes.c_int),
+        ("debug", ctypes.c_bool),
         ("qtp", _QuadThreshParams),
     ]
 
 
-def detector_struct(det: pupil_apriltags.Detector) -> _DetectorStruct:
-    """The C detector's parameters, including the quad thresholds."""
+def detector_struct(det: pyapriltags.Detector) -> _DetectorStruct:
+    """The C detector's parameters, including the quad thresholds (valid while ``det`` lives)."""
     return ctypes.cast(det.tag_detector_ptr, ctypes.POINTER(_DetectorStruct)).contents
 
 
-class _Detector(pupil_apriltags.Detector):
-    """pupil's Detector with a teardown in the right order.
+def make_detector(family: str, bits_corrected: int, threads: int) -> pyapriltags.Detector:
+    """A pyapriltags Detector for one family, correcting up to ``bits_corrected`` bits.
 
-    pupil-apriltags 1.0.4 destroys the family structs *before* the detector,
-    whose destroy then frees those families' decode tables: a use-after-free
-    that segfaults at interpreter exit. The detector goes first here.
+    pyapriltags registers each family it is given with 2 corrected bits; for
+    tagCustom48h12 that decoder table takes 4.6 GB (measured peak RSS, 12 s
+    to build on a desktop CPU), far beyond a Raspberry Pi; with 1 bit it is
+    ~100 MB. So the Detector is created with no family and
+    the wanted one is registered through libapriltag's own
+    ``apriltag_detector_add_family_bits``. Listed in ``tag_families``, it is
+    destroyed by pyapriltags' ``__del__``, after the detector (3.4.3.1 tears
+    down in that order; libapriltag frees the decode table with the detector).
+
+    pyapriltags writes ``int(decode_sharpening)``, i.e. 0: the library's
+    intended 0.25 is restored here.
     """
-
-    def __del__(self) -> None:
-        ptr = getattr(self, "tag_detector_ptr", None)
-        if ptr is None:
-            return
-        self.libc.apriltag_detector_destroy.restype = None
-        self.libc.apriltag_detector_destroy(ptr)
-        for name, fam in self.tag_families.items():
-            destroy = getattr(self.libc, f"{name}_destroy")
-            destroy.restype = None
-            destroy(fam)
-        self.tag_detector_ptr = None
-
-
-def make_detector(family: str, bits_corrected: int, threads: int) -> pupil_apriltags.Detector:
-    """A pupil-apriltags Detector for one family, correcting up to ``bits_corrected`` bits.
-
-    pupil-apriltags always registers its family with 2 corrected bits; for
-    tagCustom48h12 the decoder table is then 4.6 GB (and takes seconds to
-    build), far beyond a Raspberry Pi. We start it with the small tag36h11
-    and re-register the wanted family through libapriltag's own
-    ``apriltag_detector_clear_families`` / ``apriltag_detector_add_family_bits``.
-    """
-    det = _Detector(families="tag36h11", nthreads=threads, quad_decimate=1.0, refine_edges=1)
-    lib = det.libc
-    lib.apriltag_detector_clear_families.restype = None
-    lib.apriltag_detector_clear_families(det.tag_detector_ptr)
-    if family == "tag36h11":
-        fam = det.tag_families["tag36h11"]
-    else:
-        create = getattr(lib, f"{family}_create")
-        create.restype = ctypes.POINTER(_b._ApriltagFamily)
-        fam = create()
-        det.tag_families[family] = fam  # pupil's __del__ destroys what it lists here
-    lib.apriltag_detector_add_family_bits.restype = None
-    lib.apriltag_detector_add_family_bits(det.tag_detector_ptr, fam, int(bits_corrected))
+    if family not in FAMILIES:
+        raise ValueError(f"unknown tag family {family!r}; expected one of {', '.join(FAMILIES)}")
+    det = pyapriltags.Detector(families="", nthreads=threads, quad_decimate=1.0, refine_edges=1)
+    fam = getattr(det.libc, f"{family}_create")()  # restype set by pyapriltags for its families
+    det.tag_families[family] = fam
+    det.libc.apriltag_detector_add_family_bits(det.tag_detector_ptr, fam, int(bits_corrected))
+    detector_struct(det).decode_sharpening = 0.25
     return det
 
 
@@ -193,16 +175,13 @@ class PadDetector:
         self.pad = pad
         self.config = config
         families = sorted({m.family for m in pad.markers})
-        # pupil-apriltags registers one family per Detector.
-        # One detector per family (building a tagCustom48h12 decoder takes
-        # seconds); quad_decimate is switched per call on the C struct, the
-        # same field pupil-apriltags writes at construction.
+        # One detector per family, so that a frame is decoded only against
+        # the families of the markers looked for in it; quad_decimate is
+        # switched per call on the C struct, the same field pyapriltags
+        # writes at construction.
         self._detectors = {f: make_detector(f, config.max_hamming, config.threads) for f in families}
         for det in self._detectors.values():
             c = detector_struct(det)
-            # pupil-apriltags 1.0.4 writes int(decode_sharpening), i.e. 0:
-            # restore the library's intended 0.25.
-            c.decode_sharpening = 0.25
             # Ignore image tiles with less local contrast than this (DN):
             # noise on smooth ground otherwise becomes thousands of clusters.
             c.qtp.min_white_black_diff = int(config.min_white_black_diff)

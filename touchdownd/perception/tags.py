@@ -2,18 +2,20 @@
 
 The simulator must render the *real* marker bit patterns, not look-alikes, so
 that passing it means the detector works on the real pad. The codes and the
-bit layout come from the family structures of the ``libapriltag`` that ships
-inside ``pupil-apriltags``.
+bit layout come from the family structures of the ``libapriltag`` (3.4.3)
+that ships inside ``pyapriltags`` 3.4.3.1.
 
-Family structs come straight from ``<family>_create()``: a pupil
+Family structs come straight from ``<family>_create()``: a pyapriltags
 ``Detector`` would also build the decoding tables, which for
-tagCustom48h12 at pupil's fixed 2 corrected bits take 4.6 GB.
+tagCustom48h12 at its fixed 2 corrected bits take 4.6 GB.
 
-Why not ``apriltag_to_image``: the build shipped in pupil-apriltags 1.0.4
-draws the white outer border of classic (non-reversed) families one cell too
-far in, over the black border, so its 36h11 images do not decode. We apply
-the same layout rules ourselves and ``tests/test_tags.py`` proves, by
-detection, that the result decodes to the intended id.
+We draw the cells ourselves rather than call ``apriltag_to_image`` because
+the renderer also needs to know which cells belong to the tag (``opaque``:
+a reversed-border tag has no cells outside its outer ring nor in its hole).
+(The libapriltag 3.1 in pupil-apriltags, used before, drew the 36h11 border
+one cell too far in; 3.4.3's ``apriltag_to_image`` agrees with ``cells`` on
+every opaque cell, and ``tests/test_tags.py`` checks that and, by
+detection, that each image decodes to the intended id.)
 
 Layout (apriltag 3 "bit_x/bit_y" convention): bit coordinates are signed
 cells relative to the top-left corner of the border square of width
@@ -32,25 +34,24 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import sys
 from pathlib import Path
 
 import numpy as np
-import pupil_apriltags
-import pupil_apriltags.bindings as _b
+import pyapriltags
+from pyapriltags.apriltags import _ApriltagFamily
 
 FAMILIES: tuple[str, ...] = ("tag36h11", "tagCustom48h12")
 
 
 @functools.cache
 def libapriltag() -> ctypes.CDLL:
-    """The libapriltag shipped inside pupil-apriltags (found as pupil finds it)."""
-    root = Path(pupil_apriltags.__file__).parent
-    for sub in ("lib", "lib64"):
-        for pattern in ("libapriltag.so*", "libapriltag.dylib", "apriltag.dll"):
-            hits = sorted((root / sub).glob(pattern))
-            if hits:
-                return ctypes.CDLL(str(hits[0]))
-    raise RuntimeError(f"libapriltag not found under {root}")
+    """The libapriltag shipped inside pyapriltags (the file its ``Detector`` loads)."""
+    ext = ".dylib" if sys.platform == "darwin" else ".dll" if sys.platform == "win32" else ".so"
+    path = Path(pyapriltags.__file__).parent / f"libapriltag{ext}"
+    if not path.exists():
+        raise RuntimeError(f"libapriltag not found at {path}")
+    return ctypes.CDLL(str(path))
 
 
 @functools.cache
@@ -59,7 +60,7 @@ def family_struct(family: str) -> ctypes._Pointer:  # type: ignore[type-arg]
     if family not in FAMILIES:
         raise ValueError(f"unknown tag family {family!r}; expected one of {', '.join(FAMILIES)}")
     create = getattr(libapriltag(), f"{family}_create")
-    create.restype = ctypes.POINTER(_b._ApriltagFamily)
+    create.restype = ctypes.POINTER(_ApriltagFamily)
     return create()
 
 
@@ -72,10 +73,6 @@ def family_info(family: str) -> dict[str, int | bool]:
         "width_at_border": int(f.width_at_border),
         "reversed_border": bool(f.reversed_border),
     }
-
-
-def _signed(v: int) -> int:
-    return v - (1 << 32) if v >= 1 << 31 else v
 
 
 @functools.cache
@@ -102,8 +99,10 @@ def tag_cells(family: str, tag_id: int) -> tuple[np.ndarray, np.ndarray]:
         cells[:, :] = 255
         cells[b : b + wb, b : b + wb] = 0
     for i in range(nbits):
-        x = _signed(int(f.bit_x[i])) + b
-        y = _signed(int(f.bit_y[i])) + b
+        # pyapriltags declares bit_x/bit_y int32 (the C header: uint32_t
+        # holding small negative offsets), so they read back signed
+        x = int(f.bit_x[i]) + b
+        y = int(f.bit_y[i]) + b
         opaque[y, x] = True
         cells[y, x] = 255 if code & (1 << (nbits - i - 1)) else 0
     return cells, opaque
