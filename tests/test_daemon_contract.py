@@ -475,9 +475,12 @@ def test_sigterm_stops_setpoints_hands_back_and_exits_0(cfg, tmp_path, pad_video
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20.0) == 0
         c = copter.wait_for("COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 5, 5.0, ts)
-        gcs.wait_text("handed back", 5.0, ts)
+        gcs.wait_text("handed back (LOITER confirmed)", 5.0, ts)
         time.sleep(0.3)
-        assert not setpoints(copter, c.t + 0.05)
+        # held still until the heartbeat showed LOITER (at 5 Hz: within ~0.25 s), then nothing
+        after = setpoints(copter, c.t)
+        assert all(s.fields["vx"] == s.fields["vy"] == s.fields["vz"] == 0.0 for s in after)
+        assert not [s for s in after if s.t > c.t + 0.5]
         with contextlib.suppress(TimeoutError, OSError):
             while True:
                 notes.append(notify.recv(256).decode())

@@ -246,13 +246,13 @@ class CommandIntake:
 
         self._wake = asyncio.Event()
         while True:
+            self._summaries(self.clock())
             while self._outbox:
                 job = self._outbox.popleft()
                 try:
                     await job()
                 except Exception as e:  # a failing link must not stop the intake
                     log.warning("command reply failed: %s", e)
-            self._summaries(self.clock())
             self._wake.clear()
             try:
                 await asyncio.wait_for(self._wake.wait(), 1.0)

@@ -71,12 +71,15 @@ class FakeCopter:
     mode_delay_s: float = 0.0
     gimbal_pitch_deg: float = -45.0
     gimbal_yaw_deg: float = 0.0
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign what it sends, drop unsigned
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
     def __post_init__(self) -> None:
         self.lock = threading.Lock()
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=1, source_component=1)
+        if self.signing_key is not None:
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=lambda m, i: False)
         self._land_at: float | None = None
         self._gimbal_rates = (0.0, 0.0)
         self._mode_at: tuple[float, str] | None = None
@@ -152,14 +155,14 @@ class FakeCopter:
         if kind == "BAD_DATA":
             return
         rec = Received(now, kind, (msg.get_srcSystem(), msg.get_srcComponent()), msg.to_dict())
+        f = rec.fields
+        if kind == "COMMAND_LONG" and self.lose_commands.get(f["command"], 0) > 0:
+            self.lose_commands[f["command"]] -= 1
+            return  # lost on the link: never arrives (not recorded), no effect, no answer
         with self.lock:
             self.received.append(rec)
-        f = rec.fields
         if kind == "COMMAND_LONG" and f["target_component"] in (0, 1):
             cmd = f["command"]
-            if self.lose_commands.get(cmd, 0) > 0:
-                self.lose_commands[cmd] -= 1
-                return  # lost on the link: no effect, no answer
             result = 0
             if cmd == 176:
                 if self.px4:
@@ -169,7 +172,8 @@ class FakeCopter:
                 if name is None or name in self.refuse_modes:
                     result = 2
                 elif self.mode_delay_s > 0:
-                    self._mode_at = (now + self.mode_delay_s, name)
+                    if self._mode_at is None or self._mode_at[1] != name:  # a repeat does not push it back
+                        self._mode_at = (now + self.mode_delay_s, name)
                 else:
                     self.mode = name
             elif cmd == 21:
@@ -202,8 +206,10 @@ def _quat(roll_deg: float, pitch_deg: float, yaw_deg: float) -> list[float]:
 class FakeGCS:
     """A ground station (any system id) that sends COMMAND_LONG and collects answers."""
 
-    def __init__(self, port: int, sysid: int = 255) -> None:
+    def __init__(self, port: int, sysid: int = 255, signing_key: bytes | None = None) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190)
+        if signing_key is not None:  # MAVLink 2 signing: sign what it sends, drop unsigned
+            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda m, i: False)
         self.received: list[Received] = []
         self.lock = threading.Lock()
         self._stop = threading.Event()
@@ -239,8 +245,22 @@ class FakeGCS:
             ]
 
     def texts(self, since: float = 0.0) -> list[str]:
+        """STATUSTEXTs received since ``since``, chunked ones reassembled (by source and id)."""
         with self.lock:
-            return [r.fields["text"] for r in self.received if r.type == "STATUSTEXT" and r.t >= since]
+            recs = [r for r in self.received if r.type == "STATUSTEXT" and r.t >= since]
+        out: list[str] = []
+        parts: dict[tuple[tuple[int, int], int], list[str]] = {}
+        for r in recs:
+            text, mid = r.fields["text"], int(r.fields.get("id", 0))
+            if mid == 0:
+                out.append(text)
+                continue
+            chunks = parts.setdefault((r.src, mid), [])
+            chunks.append(text)
+            if len(text) < 50:  # the last chunk
+                out.append("".join(chunks))
+                del parts[(r.src, mid)]
+        return out
 
     def wait_ack(self, command: int, result: int, timeout: float = 10.0, since: float = 0.0) -> Received:
         def find() -> Received | None:

@@ -320,9 +320,25 @@ def command_ack(command: int, result: int, target_system: int, target_component:
 
 
 def split_statustext(text: str) -> list[str]:
-    """STATUSTEXT carries 50 characters: longer texts go as several messages."""
+    """STATUSTEXT carries 50 characters: longer texts go as several chunks.
+
+    A chunk shorter than 50 characters ends the text (the receiver sees its
+    NUL); a text whose length is a multiple of 50 gets an empty last chunk.
+    """
     text = text.encode("ascii", "replace").decode("ascii")
-    return [text[i : i + STATUSTEXT_MAX] for i in range(0, max(len(text), 1), STATUSTEXT_MAX)]
+    chunks = [text[i : i + STATUSTEXT_MAX] for i in range(0, max(len(text), 1), STATUSTEXT_MAX)]
+    if len(chunks) > 1 and len(chunks[-1]) == STATUSTEXT_MAX:
+        chunks.append("")
+    return chunks
+
+
+def statustexts(text: str, severity: int, text_id: int) -> list[dict[str, Any]]:
+    """STATUSTEXT fields for ``text``: one message with id 0 if it fits, else
+    chunks sharing ``text_id`` (1..65535) with chunk_seq 0, 1, ... (MAVLink 2
+    reassembly, as QGroundControl and Mission Planner do it)."""
+    chunks = split_statustext(text)
+    mid = 0 if len(chunks) == 1 else text_id
+    return [{"severity": severity, "text": c, "id": mid, "chunk_seq": k} for k, c in enumerate(chunks)]
 
 
 def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

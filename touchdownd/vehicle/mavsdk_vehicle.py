@@ -129,6 +129,7 @@ class MavsdkVehicle:
         self._on_command: Callable[[IncomingCommand], None] | None = None
         self._own_system = 1  # MAVSDK's system id for us (read at connect)
         self.commands_seen = 0  # every COMMAND_LONG/INT that reached us, whoever it was for
+        self._text_id = 0  # STATUSTEXT.id of the last chunked text
         self._boot = clock()
         self.sent_count = 0
         self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
@@ -363,8 +364,9 @@ class MavsdkVehicle:
         await self._send("COMMAND_LONG", mv.command_long(self._target_system, 1, 1001, -3.0, -3.0, -1.0, -1.0))
 
     async def status_text(self, text: str, severity: int = 6) -> None:
-        for chunk in mv.split_statustext(text):
-            await self._send("STATUSTEXT", {"severity": severity, "text": chunk, "id": 0, "chunk_seq": 0})
+        self._text_id = self._text_id % 65535 + 1
+        for fields in mv.statustexts(text, severity, self._text_id):
+            await self._send("STATUSTEXT", fields)
 
     async def ack(self, cmd: IncomingCommand, result: int, reason: int = 0) -> None:
         f = mv.command_ack(cmd.command, result, cmd.source_system, cmd.source_component, reason)
