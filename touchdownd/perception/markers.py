@@ -76,10 +76,10 @@ def make_detector(family: str, bits_corrected: int, threads: int) -> pyapriltags
     pyapriltags registers each family it is given with 2 corrected bits; for
     tagCustom48h12 that decoder table takes 4.6 GB (measured peak RSS, 12 s
     to build on a desktop CPU), far beyond a Raspberry Pi; with 1 bit it is
-    ~100 MB. So the Detector is created with no family and
-    the wanted one is registered through libapriltag's own
+    ~100 MB. So the Detector is created with no family (``families=""``)
+    and the wanted one is registered through libapriltag's own
     ``apriltag_detector_add_family_bits``. Listed in ``tag_families``, it is
-    destroyed by pyapriltags' ``__del__``, after the detector (3.4.3.1 tears
+    destroyed by pyapriltags' ``__del__`` after the detector (3.4.3.1 tears
     down in that order; libapriltag frees the decode table with the detector).
 
     pyapriltags writes ``int(decode_sharpening)``, i.e. 0: the library's
