@@ -10,8 +10,10 @@ daemon:
   connection: udpin://127.0.0.1:14540
   connect_timeout_s: 30.0
   # touchdownd is this MAVLink component; a ground station engages it with
-  # COMMAND_LONG MAV_CMD_NAV_LAND (21) to this component (or to 0) and aborts
-  # with MAV_CMD_USER_1 (31010). Only these source system ids are obeyed.
+  # COMMAND_LONG MAV_CMD_NAV_LAND (21) addressed to this component and aborts
+  # with MAV_CMD_USER_1 (31010). A NAV_LAND to component 0 (a ground station's
+  # "land now" to the whole vehicle) is the autopilot's: touchdownd ignores
+  # it. Only these source system ids are obeyed.
   component_id: 191
   allowed_systems: [255]
   gimbal_protocol: v2        # v2: GIMBAL_MANAGER_SET_PITCHYAW; mount: DO_MOUNT_CONTROL
@@ -42,5 +44,9 @@ daemon:
     min_battery_pct: 20.0
     handover_mode: GUIDED     # PX4: OFFBOARD
     land_mode: LAND
-    fallback_mode: LOITER     # after a fault's hold: LOITER, RTL, LAND, or "" to stay stopped
+    fallback_mode: LOITER     # after a fault's hold: LOITER, RTL, LAND, or "" to stay stopped (PX4: HOLD)
     worker_timeout_s: 2.0
+    # every mode change touchdownd asks for must show in the heartbeat: it is
+    # sent again every mode_retry_s and has failed (reported) after mode_confirm_s
+    mode_retry_s: 0.5
+    mode_confirm_s: 3.0

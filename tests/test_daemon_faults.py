@@ -22,6 +22,7 @@ import yaml
 from mavpeer import FakeCopter, FakeGCS
 from test_daemon_contract import (
     ACCEPTED,
+    CAMERA,
     DENIED,
     FAILED,
     IN_PROGRESS,
@@ -29,6 +30,7 @@ from test_daemon_contract import (
     USER_1,
     Rig,
     _write_config,
+    daemon_config,
     free_udp_port,
     run,
     setpoints,
@@ -36,6 +38,7 @@ from test_daemon_contract import (
 )
 from test_daemon_contract import pad_video as pad_video  # noqa: F401  (the fixture)
 
+from touchdownd.camera import OpenCVCamera
 from touchdownd.records import Mode
 from touchdownd.status import request
 
@@ -353,6 +356,54 @@ def test_an_engage_naming_another_pad_loads_it_off_the_tick_and_a_refused_one_lo
             assert d.detect.pad == cfg.daemon.pads[1] and d.worker_restarts == restarts + 1
             assert d.ticks - ticks >= 3  # the tick went on while the worker started
         finally:
+            await rig.close()
+
+    run(go())
+
+
+# ------------------------------------------------------------------ MAVLink 2 signing
+def test_with_signing_forged_unsigned_heartbeats_and_commands_never_reach_the_daemon(cfg, tmp_path, pad_video):
+    from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
+    from touchdownd.vehicle.signed_link import SignedLink
+
+    key = bytes(range(32))
+
+    async def go():
+        port = free_udp_port()
+        rig = Rig.__new__(Rig)
+        rig.port = port
+        rig.cfg = daemon_config(cfg, tmp_path, port, pad_video)
+        rig.copter = FakeCopter(port, mode="GUIDED", signing_key=key).start()
+        rig.gcs = FakeGCS(port, 255, signing_key=key)
+        rig.model = rig.cfg.cameras[CAMERA]
+        rig.camera = OpenCVCamera(str(pad_video), CAMERA, 0.5, loop_file=True)
+        url = rig.cfg.daemon.connection
+        rig.vehicle = MavsdkVehicle(url, signing=SignedLink(url, key, 1))
+        rig.daemon, rig.task, rig.fail_starts = None, None, 0
+        forger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+        stranger = FakeGCS(port, 255)  # the allowed system id, but no key
+        try:
+            await rig.start()
+            # an unsigned engage from a station claiming the allowed id: never seen, never answered
+            t = stranger.command(NAV_LAND)
+            await asyncio.sleep(1.0)
+            assert not acks_from_us(stranger, NAV_LAND, t) and rig.daemon.sup.engagement.value == "idle"
+            # the signed station engages
+            await rig.engage()
+            # a forged autopilot heartbeat (LOITER) while engaged: dropped, no "pilot" abort
+            t = time.monotonic()
+            for _ in range(10):
+                forger.mav.heartbeat_send(2, 3, 1 | 128, 5, 4)
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(0.3)
+            assert rig.daemon.sup.engagement.value == "engaged"
+            assert not [x for x in rig.gcs.texts(t) if "aborted" in x]
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            sg = st["link"]["signing"]
+            assert sg["drop_unsigned"] >= 10, sg
+        finally:
+            forger.close()
+            stranger.stop()
             await rig.close()
 
     run(go())

@@ -105,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     from touchdownd.vehicle.mavlink import UnknownMode
     from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
     from touchdownd.vehicle.port import BadConnectionUrl
+    from touchdownd.vehicle.signed_link import SignedLink, SigningKeyError, load_key
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_config(args.config)
@@ -119,6 +120,17 @@ def _run(args: argparse.Namespace) -> int:
     try:
         camera = OpenCVCamera(dm.camera.source, model.name, dm.camera.retry_s, loop_file=args.loop_camera_file)
         zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
+        signing = None
+        if dm.signing.key_file:
+            sg = dm.signing
+            signing = SignedLink(
+                dm.connection,
+                load_key(sg.key_file),
+                sg.link_id,
+                require_signed=sg.require_signed,
+                allow_unsigned=sg.allow_unsigned,
+                timestamp_file=sg.timestamp_file or None,
+            )
         vehicle = MavsdkVehicle(
             dm.connection,
             dm.component_id,
@@ -126,8 +138,9 @@ def _run(args: argparse.Namespace) -> int:
             zoom,
             1.0 / cfg.policy.control_rate_hz,
             dm.camera.zoom_component,
+            signing=signing,
         )
-    except (CameraUnavailable, BadConnectionUrl) as e:
+    except (CameraUnavailable, BadConnectionUrl, SigningKeyError) as e:
         print(f"touchdownd: error: {e}", file=sys.stderr)
         return 2
 

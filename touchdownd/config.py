@@ -256,6 +256,28 @@ class CameraSourceConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 message signing of the autopilot link (``docs/signing.md``).
+
+    ``key_file`` "" = signing off. The file holds 64 hex digits or
+    ``passphrase:...`` (key = SHA-256 of it, as MAVProxy's ``signing setup``),
+    readable by the daemon only; ``$VARS`` are expanded (systemd:
+    ``${CREDENTIALS_DIRECTORY}/signing.key`` with ``LoadCredential=``).
+    ``link_id``: the id our signatures carry (0..255). ``timestamp_file``: where
+    the signing timestamp persists across restarts ("" = wall clock only).
+    ``allow_unsigned``: message names accepted unsigned (e.g. RADIO_STATUS
+    from a SiK radio). ``require_signed`` false accepts unsigned frames (bench
+    only: a forged heartbeat or command is then obeyed again).
+    """
+
+    key_file: str = ""
+    link_id: int = 0
+    timestamp_file: str = ""
+    allow_unsigned: tuple[str, ...] = ()
+    require_signed: bool = True
+
+
+@dataclass(frozen=True)
 class RecorderConfig:
     dir: str = "/var/lib/touchdownd/flights"
     keep: int = 50  # newest engagements kept
@@ -268,7 +290,7 @@ class DaemonConfig:
     # loopback only: mavlink-router on this machine sends to 127.0.0.1:14540 (0.0.0.0 listened on every interface)
     connection: str = "udpin://127.0.0.1:14540"
     connect_timeout_s: float = num(30.0, 1.0, 600.0)
-    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: commands must be addressed here (or to 0)
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: commands must be addressed here (broadcasts: ignored)
     allowed_systems: tuple[int, ...] = (255,)  # ground-station system ids whose commands are obeyed
     gimbal_protocol: str = "v2"  # v2 (GIMBAL_MANAGER_SET_PITCHYAW) or mount (DO_MOUNT_CONTROL)
     pads: tuple[str, ...] = ()  # NAV_LAND param3 = N picks pads[N-1]; 0 or empty list: the top-level pad
@@ -277,6 +299,7 @@ class DaemonConfig:
     camera: CameraSourceConfig = field(default_factory=CameraSourceConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
 
 
 @dataclass(frozen=True)
@@ -472,6 +495,12 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"daemon.camera.zoom_component = {dm.camera.zoom_component}: expected 1..255")
     if dm.recorder.keep < 1:
         raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
+    sg = dm.signing
+    if not 0 <= sg.link_id <= 255:
+        raise ConfigError(f"daemon.signing.link_id = {sg.link_id}: expected 0..255")
+    for i, name in enumerate(sg.allow_unsigned):
+        if not name or not name.replace("_", "").isalnum() or name != name.upper():
+            raise ConfigError(f"daemon.signing.allow_unsigned[{i}] = {name!r}: expected a MAVLink message name")
     # syntax only: which names exist depends on the autopilot, known once it is connected (the vehicle checks)
     for key in ("handover_mode", "land_mode", "fallback_mode"):
         mode = getattr(dm.safety, key)

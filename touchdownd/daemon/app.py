@@ -194,6 +194,7 @@ class Daemon:
                 "busy": st.busy,
                 "expired": st.expired,
             },
+            "link": self.vehicle.link_stats(),
             "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
             "camera": {
                 "open": cam.open,

@@ -96,7 +96,10 @@ class MavsdkVehicle:
     ``zoom_range``: the camera's (min, max) zoom factor for the percent
     mapping of MAV_CMD_SET_CAMERA_ZOOM; None = no zoom control.
     ``gimbal_protocol``: "v2" (GIMBAL_MANAGER_SET_PITCHYAW) or "mount"
-    (MAV_CMD_DO_MOUNT_CONTROL, angles only).
+    (MAV_CMD_DO_MOUNT_CONTROL, angles only). ``signing``: a
+    ``signed_link.SignedLink`` for the same URL, which then owns the link
+    (MAVLink 2 signing; MAVSDK gets a ``raw://`` connection); None: MAVSDK
+    opens ``url`` itself, unsigned.
     """
 
     def __init__(
@@ -108,8 +111,10 @@ class MavsdkVehicle:
         control_period_s: float = 0.05,
         zoom_component: int = 1,
         clock: Any = time.monotonic,
+        signing: Any = None,
     ) -> None:
         self.url = check_connection_url(url)
+        self.signing = signing
         self.component_id = component_id
         self.gimbal_protocol = gimbal_protocol
         self.zoom_range = zoom_range
@@ -159,7 +164,10 @@ class MavsdkVehicle:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         cfg.component_id = self.component_id
         self._mavsdk = Mavsdk(cfg)
-        await self._mavsdk.add_any_connection(self.url)
+        if self.signing is not None:
+            await self.signing.attach(self._mavsdk)
+        else:
+            await self._mavsdk.add_any_connection(self.url)
         system = await self._mavsdk.first_autopilot(timeout_s)
         if system is None:
             raise ConnectionError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
@@ -199,13 +207,23 @@ class MavsdkVehicle:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
+        if self.signing is not None:
+            with contextlib.suppress(Exception):
+                await self.signing.close()
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
-                await self._mavsdk.destroy()
+                self._mavsdk.destroy()  # not a coroutine (awaiting it raised, and hid that nothing was destroyed)
             self._mavsdk = None
 
     def state(self) -> VehicleState:
         return self._state
+
+    def link_stats(self) -> dict[str, Any]:
+        """For the status socket: commands seen and, with signing, its counters."""
+        out: dict[str, Any] = {"commands_seen": self.commands_seen, "signing": None}
+        if self.signing is not None:
+            out["signing"] = self.signing.stats()
+        return out
 
     # ---------------------------------------------------------------- receiving
     async def _subscribe(self, name: str) -> None:

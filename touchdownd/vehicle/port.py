@@ -13,7 +13,7 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,8 @@ class Vehicle(Protocol):
     def on_command(self, handler: Callable[[IncomingCommand], None]) -> None: ...
 
     def state(self) -> VehicleState: ...
+
+    def link_stats(self) -> dict[str, Any]: ...
 
     async def send_velocity(
         self, forward_m_s: float, right_m_s: float, up_m_s: float, yaw_rate_deg_s: float
