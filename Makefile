@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-fast lint setup clean
+.PHONY: demo test test-fast lint setup clean reference-logs
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ test: lint
 # everything but the slow closed-loop scenarios
 test-fast: lint
 	$(BIN)/pytest -n 2 -q -m "not slow"
+
+# after an intended change of behaviour: fly the reference runs again (say so in the commit)
+reference-logs: $(BIN)/.installed
+	$(BIN)/touchdownd reference --regenerate
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache

@@ -85,6 +85,17 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference(args: argparse.Namespace) -> int:
+    from touchdownd.sim import reference
+
+    if args.regenerate:
+        print(json.dumps(reference.regenerate(), indent=2))
+        return 0
+    results = reference.check()
+    print(json.dumps([{k: r[k] for k in ("log", "identical", "commands", "differing")} for r in results], indent=2))
+    return 0 if all(r["identical"] for r in results) else 1
+
+
 def _replay(args: argparse.Namespace) -> int:
     from touchdownd.replay import replay
 
@@ -211,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("replay", help="re-run a flight log's observations through the policy; report differences")
     rp.add_argument("log")
     rp.set_defaults(func=_replay)
+    rf = sub.add_parser("reference", help="replay the reference flight logs (tests/reference); --regenerate them")
+    rf.add_argument("--regenerate", action="store_true", help="fly the reference runs again and replace the logs")
+    rf.set_defaults(func=_reference)
     pl = sub.add_parser("plot", help="PNG of a flight log's control signals by mode")
     pl.add_argument("log")
     pl.add_argument("--out")

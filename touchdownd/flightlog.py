@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import gzip
 import json
 import math
 from collections.abc import Iterator
@@ -123,8 +124,11 @@ class FlightLog:
 
 
 def read_log(path: Path) -> Iterator[dict[str, Any]]:
-    """Yield the log's records as dicts; a malformed line raises with its number."""
-    with path.open() as f:
+    """Yield the log's records as dicts; a malformed line raises with its number.
+
+    A name ending in ``.gz`` is read through gzip (the reference logs).
+    """
+    with gzip.open(path, "rt") if path.suffix == ".gz" else path.open() as f:
         for n, line in enumerate(f, 1):
             line = line.strip()
             if not line:

@@ -1,0 +1,41 @@
+"""Process replay in CI: the reference flight logs through today's policy.
+
+A failure here means the policy now commands something else on the same
+observations. If that is intended, run ``make reference-logs`` and say so in
+the commit; if not, it is a regression.
+"""
+
+from __future__ import annotations
+
+import gzip
+import re
+import shutil
+
+import pytest
+
+from touchdownd.sim import reference
+
+
+@pytest.mark.parametrize("scenario,seed", reference.RUNS)
+def test_a_reference_log_replays_to_the_same_commands(scenario, seed):
+    p = reference.path_of(scenario, seed)
+    assert p.exists(), f"{p} missing: run make reference-logs"
+    (res,) = [r for r in reference.check() if r["log"] == p.name]
+    assert res["commands"] > 500
+    assert res["identical"], res["first_differences"] if "first_differences" in res else res
+
+
+def test_a_changed_command_in_a_reference_log_is_caught(tmp_path):
+    """The replay can fail: alter one recorded command and it is reported."""
+    scenario, seed = reference.RUNS[0]
+    with gzip.open(reference.path_of(scenario, seed), "rt") as f:
+        lines = f.read().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"type":"command"' in line and '"mode":"approach"' in line)
+    lines[k] = re.sub(r'"forward_m_s":[-0-9.e]+', '"forward_m_s":1.234', lines[k])
+    for s2, n in reference.RUNS[1:]:
+        shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
+    with gzip.open(reference.path_of(scenario, seed, tmp_path), "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    results = {r["log"]: r for r in reference.check(tmp_path)}
+    res = results[reference.path_of(scenario, seed).name]
+    assert not res["identical"] and res["differing"] == 1
