@@ -81,10 +81,10 @@ def daemon_config(cfg, tmp_path: Path, port: int, video: Path):
 class Rig:
     """Daemon + fake copter + ground station, all live."""
 
-    def __init__(self, cfg, tmp_path: Path, video: Path, mode: str = "LOITER") -> None:
+    def __init__(self, cfg, tmp_path: Path, video: Path, mode: str = "LOITER", px4: bool = False) -> None:
         self.port = free_udp_port()
         self.cfg = daemon_config(cfg, tmp_path, self.port, video)
-        self.copter = FakeCopter(self.port, mode=mode).start()
+        self.copter = FakeCopter(self.port, mode=mode, px4=px4).start()
         self.gcs = FakeGCS(self.port, 255)
         model = self.cfg.cameras[CAMERA]
         self.camera = OpenCVCamera(str(video), CAMERA, 0.5, loop_file=True)

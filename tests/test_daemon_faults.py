@@ -407,3 +407,37 @@ def test_with_signing_forged_unsigned_heartbeats_and_commands_never_reach_the_da
             await rig.close()
 
     run(go())
+
+
+# ------------------------------------------------------------------ PX4 (scripted peer only: no PX4 SITL here)
+def test_px4_offboard_handover_and_hold_fallback_against_the_scripted_peer(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="POSCTL", px4=True)
+        rig.cfg = dataclasses.replace(
+            rig.cfg,
+            daemon=dataclasses.replace(
+                rig.cfg.daemon,
+                safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
+            ),
+        )
+        try:
+            await rig.start()
+            assert rig.vehicle.state().autopilot == "px4"
+            t = rig.gcs.command(NAV_LAND)
+            c = await asyncio.to_thread(rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176, 5.0, t)
+            assert (c.fields["param2"], c.fields["param3"]) == (6, 0)  # OFFBOARD
+            before = [s for s in setpoints(rig.copter, t) if s.t < c.t + 0.01]
+            assert before and all(is_zero(s) for s in before)  # PX4 takes OFFBOARD only while setpoints stream
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, ACCEPTED, 5.0, t)
+            ta = rig.gcs.command(USER_1)
+            await asyncio.to_thread(rig.gcs.wait_ack, USER_1, ACCEPTED, 5.0, ta)
+            h = await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 4, 5.0, ta
+            )
+            assert h.fields["param3"] == 3  # AUTO.LOITER: PX4's HOLD
+            await asyncio.to_thread(rig.gcs.wait_text, "released (HOLD confirmed)", 5.0, ta)
+            assert rig.copter.mode == "HOLD"
+        finally:
+            await rig.close()
+
+    run(go())
