@@ -207,13 +207,7 @@ def supervise(
             why = engage_refusal(health, limits)
             if why is not None:
                 return state, Decision(Action.STOP, answer=(False, why), events=(f"engage refused: {why}",))
-            new = SupervisorState(
-                engagement=Engagement.ENGAGING,
-                since=now,
-                engaged_t=now,
-                origin_ne=(health.north_m, health.east_m),
-                modes=(limits.handover_mode,),
-            )
+            new = _taken(Engagement.ENGAGING, now, health, limits.handover_mode)
             if health.flight_mode == limits.handover_mode:
                 new = replace(new, engagement=Engagement.ENGAGED)
                 return new, Decision(Action.POLICY, answer=(True, "engaged"), events=("engaged",), engaged_now=True)
@@ -228,14 +222,7 @@ def supervise(
             # our hand-over request took effect after the engage had failed: the
             # vehicle is in a mode we asked for and nobody flies it
             why = f"{state.late_mode} arrived after the engage had failed"
-            held = SupervisorState(
-                engagement=Engagement.HOLDING,
-                since=now,
-                engaged_t=now,
-                origin_ne=(health.north_m, health.east_m),
-                modes=(state.late_mode,),
-                reason=why,
-            )
+            held = _taken(Engagement.HOLDING, now, health, state.late_mode, why)
             return held, Decision(Action.ZERO, events=(f"fault: {why}; holding",))
         return state, Decision(Action.STOP)
 
@@ -334,6 +321,13 @@ def supervise(
         events = (why,)
     state, resend = _resend(state, now, limits)
     return state, Decision(Action.ZERO, set_mode=resend, answer=ans, events=events)
+
+
+def _taken(e: Engagement, now: float, health: Health, mode: str, reason: str = "") -> SupervisorState:
+    """The vehicle becomes ours (in ``mode``) at ``now``: limits count from here."""
+    return SupervisorState(
+        engagement=e, since=now, engaged_t=now, origin_ne=(health.north_m, health.east_m), modes=(mode,), reason=reason
+    )
 
 
 def _refused(req: ModeRequest, health: Health) -> bool:
