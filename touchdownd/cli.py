@@ -76,6 +76,27 @@ def _bench_pipeline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_faults(args: argparse.Namespace) -> int:
+    """``touchdownd bench faults``: the fault/fuzz campaign against the scripted peers (one row per line
+    on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed."""
+    from touchdownd.faults.campaign import run_campaign
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    rows = [r for r in args.rows.split(",") if r] if args.rows else None
+    summary = run_campaign(args.seed, args.short, rows, progress)
+    _print_json(summary, args.json)
+    missed = (
+        summary["crashes"]
+        or summary["engages_disallowed"]
+        or summary["setpoints_idle"]
+        or summary["aborts_lost"]
+        or summary["unsafe_rows"]
+    )
+    return 1 if missed else 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from touchdownd.plot import plot_log
 
@@ -212,6 +233,12 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seed", type=int, default=0)
     bp.add_argument("--json", help="also write the summary here")
     bp.set_defaults(func=_bench_pipeline)
+    bf = bsub.add_parser("faults", help="fault and fuzz campaign against scripted MAVLink peers (a few minutes)")
+    bf.add_argument("--json", help="also write the summary here")
+    bf.add_argument("--seed", type=int, default=0)
+    bf.add_argument("--short", action="store_true", help="fewer flood rates and trials (what CI runs)")
+    bf.add_argument("--rows", help="comma-separated row names (default: every row)")
+    bf.set_defaults(func=_bench_faults)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")
