@@ -290,3 +290,45 @@ def _hold_to_fallback() -> SupervisorState:
     s, d = supervise(s, healthy(2.6), 2.6, L)
     assert d.set_mode == "LOITER"
     return s
+
+
+# ------------------------------------------------------------------ the mode is as fresh as the heartbeat
+def test_with_the_attitude_lost_but_heartbeats_fresh_the_fallback_is_confirmed():
+    s, d = supervise(engaged(), healthy(0.5), 0.5, L)
+    lost = dict(telemetry_t=0.4)  # attitude stopped at 0.4 s; heartbeats go on
+    s, d = supervise(s, healthy(1.5, **lost, heartbeat_t=1.5), 1.5, L)
+    assert s.engagement is Engagement.HOLDING and "stale telemetry" in s.reason
+    s, d = supervise(s, healthy(3.6, **lost, heartbeat_t=3.6), 3.6, L)
+    assert d.set_mode == "LOITER"
+    s, d = supervise(s, healthy(3.8, **lost, heartbeat_t=3.8, flight_mode="LOITER"), 3.8, L)
+    assert s.engagement is Engagement.IDLE and "LOITER confirmed" in d.events[0]
+
+
+def test_with_the_attitude_lost_a_pilot_mode_change_is_seen_and_never_overridden():
+    s, _ = supervise(engaged(), healthy(0.5), 0.5, L)
+    lost = dict(telemetry_t=0.4)
+    s, _ = supervise(s, healthy(1.5, **lost, heartbeat_t=1.5), 1.5, L)
+    s, d = supervise(s, healthy(3.6, **lost, heartbeat_t=3.6), 3.6, L)
+    assert d.set_mode == "LOITER"
+    s, d = supervise(s, healthy(3.9, **lost, heartbeat_t=3.9, flight_mode="POSHOLD"), 3.9, L)
+    assert s.reason == "aborted: pilot" and d.action is Action.STOP
+    for t in (4.5, 5.0, 6.0):
+        s, d = supervise(s, healthy(t, **lost, heartbeat_t=t, flight_mode="POSHOLD"), t, L)
+        assert d.set_mode is None and d.action is Action.STOP
+
+
+def test_a_mode_request_is_never_repeated_blind():
+    s = _hold_to_fallback()
+    # the whole link goes stale after the first request: no repeats while we cannot see the mode
+    for t in (3.2, 3.8, 4.4, 6.0):
+        s, d = supervise(s, healthy(t, telemetry_t=2.1, heartbeat_t=2.1), t, L)
+        assert d.set_mode is None and d.action is Action.ZERO
+    # seen again, still GUIDED (ours): asked again
+    s, d = supervise(s, healthy(6.1), 6.1, L)
+    assert d.set_mode == "LOITER"
+
+
+def test_an_engage_stops_asking_when_the_pilot_picks_another_mode_meanwhile():
+    s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
+    s, d = supervise(s, healthy(1.6, flight_mode="POSHOLD"), 1.6, L)
+    assert s.engagement is Engagement.IDLE and d.set_mode is None and "changed to POSHOLD" in d.events[0]

@@ -73,11 +73,16 @@ class Health:
     """What the supervisor knows at ``t`` (s, daemon monotonic clock).
 
     ``telemetry_t``: arrival time of the newest vehicle telemetry (-inf: none
-    yet). ``camera_frame_t``: of the newest frame. NaN fields: not reported.
+    yet), attitude and heartbeat together; ``heartbeat_t``: of the heartbeat
+    alone, which is what the flight mode is as fresh as. ``camera_frame_t``:
+    of the newest frame. NaN fields: not reported.
     """
 
     t: float
     telemetry_t: float = -math.inf
+    # arrival of the newest autopilot heartbeat: the flight mode and armed state
+    # are as fresh as it (None: the same as telemetry_t)
+    heartbeat_t: float | None = None
     flight_mode: str = ""
     armed: bool = False
     in_air: bool = False
@@ -98,7 +103,10 @@ class Health:
 class ModeRequest:
     """A mode touchdownd asked for and has not yet seen in the heartbeat.
 
-    ``via`` "mode" (DO_SET_MODE) or "land" (NAV_LAND). Times in s.
+    ``via`` "mode" (DO_SET_MODE) or "land" (NAV_LAND). Times in s. It is sent
+    again only while a fresh heartbeat shows the vehicle still in ``from_mode``
+    or a mode touchdownd owns: a request is never repeated blind, so it can
+    never override a mode change the pilot made while the link was stale.
     """
 
     mode: str
@@ -106,6 +114,7 @@ class ModeRequest:
     first_t: float
     sent_t: float
     failed: bool = False
+    from_mode: str = ""  # the mode the vehicle was in when asked (it may be sent again only from there or ours)
 
 
 @dataclass(frozen=True)
@@ -196,6 +205,9 @@ def supervise(
     """One supervisor tick (call it before the policy, every control period)."""
     e = state.engagement
     fresh = now - health.telemetry_t <= limits.telemetry_timeout_s
+    # the flight mode is as fresh as the heartbeat, whatever the attitude stream does
+    hb_t = health.telemetry_t if health.heartbeat_t is None else health.heartbeat_t
+    mode_fresh = now - hb_t <= limits.telemetry_timeout_s
     kind = request.kind if request is not None else None
     if kind not in (None, "engage", "abort"):
         return state, Decision(Action.STOP if e is Engagement.IDLE else Action.ZERO, answer=(False, "unknown request"))
@@ -211,14 +223,16 @@ def supervise(
             if health.flight_mode == limits.handover_mode:
                 new = replace(new, engagement=Engagement.ENGAGED)
                 return new, Decision(Action.POLICY, answer=(True, "engaged"), events=("engaged",), engaged_now=True)
-            new = replace(new, request=ModeRequest(limits.handover_mode, "mode", now, now))
+            new = replace(
+                new, request=ModeRequest(limits.handover_mode, "mode", now, now, from_mode=health.flight_mode)
+            )
             return new, Decision(
                 _engaging_action(limits),
                 set_mode=limits.handover_mode,
                 answer=(True, f"switching to {limits.handover_mode}"),
                 events=(f"engaging: asking for {limits.handover_mode}",),
             )
-        if state.late_mode and fresh and health.flight_mode == state.late_mode and now <= state.late_until:
+        if state.late_mode and mode_fresh and health.flight_mode == state.late_mode and now <= state.late_until:
             # our hand-over request took effect after the engage had failed: the
             # vehicle is in a mode we asked for and nobody flies it
             why = f"{state.late_mode} arrived after the engage had failed"
@@ -227,7 +241,7 @@ def supervise(
         return state, Decision(Action.STOP)
 
     # from here on touchdownd owns (or is taking) the vehicle
-    if fresh and health.flight_mode and health.flight_mode not in state.modes and e is not Engagement.ENGAGING:
+    if mode_fresh and health.flight_mode and health.flight_mode not in state.modes and e is not Engagement.ENGAGING:
         return _idle(now, "aborted: pilot"), Decision(
             Action.STOP, release_gimbal=True, events=(f"aborted: pilot (mode {health.flight_mode})",)
         )
@@ -242,7 +256,10 @@ def supervise(
             return new, Decision(Action.POLICY, events=("engaged",), engaged_now=True)
         req = state.request
         why = None
-        if req is not None and _refused(req, health):
+        if req is not None and mode_fresh and health.flight_mode not in (req.from_mode, limits.handover_mode):
+            # the pilot chose another mode while we waited: theirs, not ours to override
+            why = f"engage failed: the mode changed to {health.flight_mode} while asking for {req.mode}"
+        elif req is not None and _refused(req, health):
             why = f"engage failed: the autopilot refused {req.mode} ({health.refusal or 'refused'})"
         elif now - state.since > limits.engage_timeout_s:
             why = f"engage failed: still in {health.flight_mode or 'unknown mode'} after {limits.engage_timeout_s:g} s"
@@ -254,7 +271,7 @@ def supervise(
                 late_until=now + limits.engage_timeout_s,
             )
             return failed, Decision(Action.STOP, events=(why,))
-        state, resend = _resend(state, now, limits)
+        state, resend = _resend(state, health, now, limits, mode_fresh)
         answer = (True, "engaging") if kind == "engage" else None
         return state, Decision(_engaging_action(limits), set_mode=resend, answer=answer)
 
@@ -265,12 +282,12 @@ def supervise(
             return _hold(state, now, "aborted: operator"), Decision(
                 Action.ZERO, answer=(True, "aborted"), events=("aborted: operator",)
             )
-        if state.committed and fresh and (not health.armed or not health.in_air):
+        if state.committed and mode_fresh and (not health.armed or not health.in_air):
             return _idle(now, "landed"), Decision(Action.STOP, release_gimbal=True, events=("landed",))
         why = _fault(state, health, now, limits)
         if why is None and state.request is not None:
             req = state.request
-            if fresh and health.flight_mode == req.mode:
+            if mode_fresh and health.flight_mode == req.mode:
                 state = replace(state, request=None)  # LAND confirmed: the autopilot lands
             elif _refused(req, health):
                 why = f"the autopilot refused {req.mode} ({health.refusal or 'refused'})"
@@ -279,7 +296,7 @@ def supervise(
             else:
                 # committed, LAND not yet seen: hold still (the vehicle is still in
                 # GUIDED) and ask again
-                state, resend = _resend(state, now, limits)
+                state, resend = _resend(state, health, now, limits, mode_fresh)
                 return state, Decision(Action.ZERO, land=resend is not None)
         if why is not None:
             held = replace(_hold(state, now, why), request=None)
@@ -301,12 +318,14 @@ def supervise(
             state,
             fallback_sent=True,
             modes=(*state.modes, limits.fallback_mode),
-            request=ModeRequest(limits.fallback_mode, "mode", now, now),
+            request=ModeRequest(
+                limits.fallback_mode, "mode", now, now, from_mode=health.flight_mode if mode_fresh else ""
+            ),
         )
         return new, Decision(
             Action.ZERO, set_mode=limits.fallback_mode, answer=ans, events=(f"fallback: {limits.fallback_mode}",)
         )
-    if fresh and health.flight_mode == limits.fallback_mode:
+    if mode_fresh and health.flight_mode == limits.fallback_mode:
         done = f"released ({limits.fallback_mode} confirmed)"
         return _released(now, state), Decision(Action.STOP, release_gimbal=True, answer=ans, events=(done,))
     events: tuple[str, ...] = ()
@@ -319,7 +338,7 @@ def supervise(
         )
         state = replace(state, request=replace(req, failed=True), mode_failure=why)
         events = (why,)
-    state, resend = _resend(state, now, limits)
+    state, resend = _resend(state, health, now, limits, mode_fresh)
     return state, Decision(Action.ZERO, set_mode=resend, answer=ans, events=events)
 
 
@@ -336,10 +355,19 @@ def _refused(req: ModeRequest, health: Health) -> bool:
     return t >= req.first_t
 
 
-def _resend(state: SupervisorState, now: float, limits: Limits) -> tuple[SupervisorState, str | None]:
-    """Send the pending mode request again once ``mode_retry_s`` has passed (None: not due)."""
+def _resend(
+    state: SupervisorState, health: Health, now: float, limits: Limits, mode_fresh: bool
+) -> tuple[SupervisorState, str | None]:
+    """Send the pending mode request again once ``mode_retry_s`` has passed (None: not now).
+
+    Never blind: only while a fresh heartbeat shows the vehicle still where it
+    was asked from, or in a mode touchdownd owns (a pilot's choice is never
+    overridden, also not one made while telemetry was stale).
+    """
     req = state.request
     if req is None or now - req.sent_t < limits.mode_retry_s:
+        return state, None
+    if not mode_fresh or health.flight_mode not in (req.from_mode, *state.modes):
         return state, None
     return replace(state, request=replace(req, sent_t=now)), req.mode
 

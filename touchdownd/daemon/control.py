@@ -123,6 +123,7 @@ class Controller:
             t=now,
             # fresh = the attitude *and* the heartbeat (the mode) within telemetry_timeout_s
             telemetry_t=min(vs.t, vs.heartbeat_t),
+            heartbeat_t=vs.heartbeat_t,
             flight_mode=vs.flight_mode,
             armed=vs.armed,
             in_air=vs.in_air,
