@@ -28,6 +28,8 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
+
 COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
 # PX4 (main, sub) mode numbers as DO_SET_MODE param2/param3 carry them
@@ -248,19 +250,9 @@ class FakeGCS:
         """STATUSTEXTs received since ``since``, chunked ones reassembled (by source and id)."""
         with self.lock:
             recs = [r for r in self.received if r.type == "STATUSTEXT" and r.t >= since]
-        out: list[str] = []
-        parts: dict[tuple[tuple[int, int], int], list[str]] = {}
-        for r in recs:
-            text, mid = r.fields["text"], int(r.fields.get("id", 0))
-            if mid == 0:
-                out.append(text)
-                continue
-            chunks = parts.setdefault((r.src, mid), [])
-            chunks.append(text)
-            if len(text) < 50:  # the last chunk
-                out.append("".join(chunks))
-                del parts[(r.src, mid)]
-        return out
+        whole = StatusTextAssembler()
+        texts = (whole.add(r.src, r.fields["text"], int(r.fields.get("id", 0))) for r in recs)
+        return [t for t in texts if t is not None]
 
     def wait_ack(self, command: int, result: int, timeout: float = 10.0, since: float = 0.0) -> Received:
         def find() -> Received | None:

@@ -39,6 +39,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from touchdownd.flightlog import read_log  # noqa: E402
+from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
 
 GUIDED, LOITER, LAND = 4, 5, 9
 REPO = Path(__file__).resolve().parents[2]
@@ -48,6 +49,7 @@ class GCS:
     def __init__(self, url: str) -> None:
         self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
         self.texts: list[tuple[float, str]] = []
+        self._whole = StatusTextAssembler()  # chunked texts, joined
         self.state: dict[str, Any] = {}
         self.sticks_centred = False
         self._last_rc = 0.0
@@ -62,8 +64,11 @@ class GCS:
         while msg is not None:
             kind = msg.get_type()
             if kind == "STATUSTEXT":
-                self.texts.append((time.monotonic(), msg.text))
-                print(f"  [{msg.get_srcSystem()}/{msg.get_srcComponent()}] {msg.text}", file=sys.stderr, flush=True)
+                src = (msg.get_srcSystem(), msg.get_srcComponent())
+                text = self._whole.add(src, msg.text, int(getattr(msg, "id", 0)))
+                if text is not None:
+                    self.texts.append((time.monotonic(), text))
+                    print(f"  [{src[0]}/{src[1]}] {text}", file=sys.stderr, flush=True)
             elif msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                 self.state[kind] = msg
             msg = self.m.recv_match(blocking=False)

@@ -341,6 +341,28 @@ def statustexts(text: str, severity: int, text_id: int) -> list[dict[str, Any]]:
     return [{"severity": severity, "text": c, "id": mid, "chunk_seq": k} for k, c in enumerate(chunks)]
 
 
+class StatusTextAssembler:
+    """Reassembles chunked STATUSTEXTs (MAVLink 2 ``id``/``chunk_seq``), as a ground station does.
+
+    ``add(source, text, text_id)`` returns the whole text once it is complete
+    (at once for ``id`` 0; at the first chunk shorter than 50 characters
+    otherwise), else None. ``source``: any hashable naming the sender.
+    """
+
+    def __init__(self) -> None:
+        self._parts: dict[tuple[Any, int], list[str]] = {}
+
+    def add(self, source: Any, text: str, text_id: int) -> str | None:
+        if text_id == 0:
+            return text
+        chunks = self._parts.setdefault((source, text_id), [])
+        chunks.append(text)
+        if len(text) < STATUSTEXT_MAX:
+            del self._parts[(source, text_id)]
+            return "".join(chunks)
+        return None
+
+
 def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in deg from a Hamilton quaternion (FRD/NED, MAVLink)."""
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
