@@ -6,9 +6,9 @@ setpoints while idle, every abort ACCEPTED within 0.5 s (the issue's spec;
 the only wall-clock bound asserted) with zero velocity after it at every
 flood rate run, and every row safe.
 
-Rows that found a daemon defect are expected to fail (``xfail(strict=True)``,
-the defect named): when the daemon is fixed they pass, strict xfail turns
-that into a failure, and the marker must go. ``forged_heartbeat`` is the
+A row that finds a daemon defect can be listed in ``KNOWN_DEFECTS`` (an
+``xfail(strict=True)`` naming the defect) until the daemon is fixed: strict
+xfail then fails, and the entry must go. ``forged_heartbeat`` is the
 residual risk of an unsigned link (it cannot end in a confirmed fallback
 by design); its own test checks that the daemon at least stops.
 """
@@ -23,18 +23,10 @@ from touchdownd.faults.campaign import ABORT_ACK_S, SHORT_FLOOD_RATES_HZ, row_na
 
 pytestmark = pytest.mark.slow
 
-# rows whose failure is a daemon defect found by the campaign (owned by the daemon's engineers)
-KNOWN_DEFECTS = {
-    "telemetry_loss": (
-        "with the attitude stream lost but heartbeats fresh, the fallback LOITER that the heartbeat shows is never "
-        "confirmed (freshness = min(attitude, heartbeat)): held and re-asked forever, mode_failure says "
-        "'not confirmed ... vehicle in LOITER'"
-    ),
-    "telemetry_loss_pilot": (
-        "with the attitude stream lost, a pilot's mode change is not seen (freshness gate) and the fallback "
-        "DO_SET_MODE LOITER re-sent every 0.5 s overrides it"
-    ),
-}
+# rows whose failure is a daemon defect found by the campaign, {row: the defect} (owned by the daemon's
+# engineers). None open: the two found first (attitude lost with heartbeats fresh: the fallback never
+# confirmed, and a pilot's mode change overridden by its resends) were fixed at ae8e49a.
+KNOWN_DEFECTS: dict[str, str] = {}
 RESIDUAL = {"forged_heartbeat"}
 
 
