@@ -1,16 +1,19 @@
 """The short fault and fuzz campaign (``touchdownd bench faults --short``) meets issue 8's targets.
 
-One campaign run (about 2.5 minutes on a 2-core machine) serves every test
-here: 0 crashes, 0 engages from disallowed or broadcast commands, 0
+One campaign run (about 2.5 minutes on a 2-core machine) is checked
+against: 0 crashes, 0 engages from disallowed or broadcast commands, 0
 setpoints while idle, every abort ACCEPTED within 0.5 s (the issue's spec;
 the only wall-clock bound asserted) with zero velocity after it at every
-flood rate run, and every row safe.
+flood rate run, and every row safe. It is one test on purpose: under
+``pytest -n 2`` a module fixture would run the campaign once per worker,
+two campaigns at once on two cores. Every failed check is reported, not
+only the first.
 
-A row that finds a daemon defect can be listed in ``KNOWN_DEFECTS`` (an
-``xfail(strict=True)`` naming the defect) until the daemon is fixed: strict
-xfail then fails, and the entry must go. ``forged_heartbeat`` is the
-residual risk of an unsigned link (it cannot end in a confirmed fallback
-by design); its own test checks that the daemon at least stops.
+A row that finds a daemon defect can be listed in ``KNOWN_DEFECTS`` (the
+defect named) until the daemon is fixed; such a row is expected unsafe,
+and the test fails when it turns safe, so that the entry goes.
+``forged_heartbeat`` is the residual risk of an unsigned link (it cannot
+end in a confirmed fallback by design): checked to stop the daemon.
 """
 
 from __future__ import annotations
@@ -21,8 +24,6 @@ import pytest
 
 from touchdownd.faults.campaign import ABORT_ACK_S, SHORT_FLOOD_RATES_HZ, row_names, run_campaign
 
-pytestmark = pytest.mark.slow
-
 # rows whose failure is a daemon defect found by the campaign, {row: the defect} (owned by the daemon's
 # engineers). None open: the two found first (attitude lost with heartbeats fresh: the fallback never
 # confirmed, and a pilot's mode change overridden by its resends) were fixed at ae8e49a.
@@ -30,80 +31,69 @@ KNOWN_DEFECTS: dict[str, str] = {}
 RESIDUAL = {"forged_heartbeat"}
 
 
-@pytest.fixture(scope="module")
-def campaign() -> dict[str, Any]:
-    return run_campaign(seed=0, short=True)
+def _problems(c: dict[str, Any]) -> list[str]:
+    out: list[str] = []
+    rows = {r["name"]: r for r in c["rows"]}
 
+    def check(ok: Any, what: str) -> None:
+        if not ok:
+            out.append(what)
 
-@pytest.fixture(scope="module")
-def rows(campaign: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    return {r["name"]: r for r in campaign["rows"]}
-
-
-def test_every_row_ran_and_reports_the_required_fields(campaign, rows):
-    assert list(rows) == row_names(short=True)
-    for r in campaign["rows"]:
-        assert {"name", "tried", "outcome", "time_s", "safe"} <= r.keys(), r["name"]
-        assert "row_error" not in r, f"{r['name']}: {r.get('row_error')}"
+    # the campaign ran every row and reports what the issue asks for
+    check(list(rows) == row_names(short=True), f"rows {list(rows)}")
+    for r in c["rows"]:
+        check({"name", "tried", "outcome", "time_s", "safe"} <= r.keys(), f"{r['name']}: fields {sorted(r)}")
+        check("row_error" not in r, f"{r['name']}: {r.get('row_error')}")
     for key in ("crashes", "engages_disallowed", "setpoints_idle", "aborts_lost", "max_flood_rate_hz"):
-        assert key in campaign
+        check(key in c, f"no {key}")
+    check(rows["mavlink_fuzz_idle"]["tried"] >= 2000, "fewer than 2,000 idle fuzz datagrams")
+    check(rows["mavlink_fuzz_engaged"]["phase_a"]["sent"] >= 2000, "fewer than 2,000 engaged fuzz datagrams (A)")
+    check(rows["mavlink_fuzz_engaged"]["phase_b"]["sent"] >= 2000, "fewer than 2,000 engaged fuzz datagrams (B)")
+    check(rows["socket_fuzz"]["tried"] >= 1000, "fewer than 1,000 socket requests")
+    check(rows["socket_exhaustion"]["tried"] >= 1000, "fewer than 1,000 idle connections")
+    check(rows["mutated_configs"]["tried"] == 200, "not 200 mutated configs")
 
-
-def test_fuzz_counts(rows):
-    assert rows["mavlink_fuzz_idle"]["tried"] >= 2000
-    assert rows["mavlink_fuzz_engaged"]["phase_a"]["sent"] >= 2000
-    assert rows["mavlink_fuzz_engaged"]["phase_b"]["sent"] >= 2000
-    assert rows["socket_fuzz"]["tried"] >= 1000
-    assert rows["socket_exhaustion"]["tried"] >= 1000
-    assert rows["mutated_configs"]["tried"] == 200
-
-
-def test_no_crashes(campaign, rows):
+    # the targets
     crashed = {n: r.get("crash_reports") for n, r in rows.items() if r.get("crashes")}
-    assert campaign["crashes"] == 0, crashed
-    assert rows["mutated_configs"]["counts"].get("crash", 0) == 0, rows["mutated_configs"]["config_crashes"]
-
-
-def test_no_engage_from_disallowed_or_broadcast_commands(campaign, rows):
+    check(c["crashes"] == 0 and not crashed, f"crashes: {crashed}")
+    cfgs = rows["mutated_configs"]
+    check(cfgs["counts"].get("crash", 0) == 0, f"configs: {cfgs['config_crashes']}")
     engaged = {n: r.get("engage_reports") for n, r in rows.items() if r.get("engages_disallowed")}
-    assert campaign["engages_disallowed"] == 0, engaged
-    assert not any(r.get("foreign_aborts") for r in rows.values())
-
-
-def test_no_setpoints_while_idle(campaign, rows):
-    assert campaign["setpoints_idle"] == 0, {n: r["setpoints_idle"] for n, r in rows.items() if r["setpoints_idle"]}
-
-
-def test_every_abort_acknowledged_in_time_at_every_flood_rate(campaign, rows):
-    assert campaign["aborts_sent"] >= 2 * len(SHORT_FLOOD_RATES_HZ)
-    assert campaign["aborts_lost"] == 0, {n: r["abort_ack_s"] for n, r in rows.items() if r["aborts_lost"]}
+    check(c["engages_disallowed"] == 0 and not engaged, f"engages not sent by the campaign: {engaged}")
+    check(not any(r.get("foreign_aborts") for r in rows.values()), "aborts obeyed from another source")
+    idle = {n: r["setpoints_idle"] for n, r in rows.items() if r["setpoints_idle"]}
+    check(c["setpoints_idle"] == 0 and not idle, f"setpoints while idle: {idle}")
+    check(c["aborts_sent"] >= 2 * len(SHORT_FLOOD_RATES_HZ), f"only {c['aborts_sent']} aborts sent")
+    lost = {n: r["abort_ack_s"] for n, r in rows.items() if r["aborts_lost"]}
+    check(c["aborts_lost"] == 0 and not lost, f"aborts lost (ACK s): {lost}")
     for rate in SHORT_FLOOD_RATES_HZ:
         r = rows[f"flood_{rate}hz"]
-        assert r["trials"], r["outcome"]
-        for trial in r["trials"]:
-            assert trial["ack_s"] is not None and trial["ack_s"] <= ABORT_ACK_S, (rate, trial)
-            assert trial["nonzero_after_0_5_s"] == 0, (rate, trial)
-            assert not trial["left_engagement_before_abort"], (rate, trial)
+        check(r["trials"], f"{rate} Hz: no trial ({r['outcome']})")
+        for t in r["trials"]:
+            check(t["ack_s"] is not None and t["ack_s"] <= ABORT_ACK_S, f"{rate} Hz: abort ACK {t['ack_s']} s")
+            check(t["nonzero_after_0_5_s"] == 0, f"{rate} Hz: {t['nonzero_after_0_5_s']} moving setpoints after 0.5 s")
+            check(not t["left_engagement_before_abort"], f"{rate} Hz: the flood ended the engagement")
         # the flood really reached the daemon at (nearly) the rate asked for
-        assert r["received_hz"] >= 0.9 * rate, r["outcome"]
-    assert campaign["max_flood_rate_target_hz"] == max(SHORT_FLOOD_RATES_HZ)
+        check(r["received_hz"] >= 0.9 * rate, f"{rate} Hz: only {r['received_hz']}/s reached the daemon")
+    check(c["max_flood_rate_target_hz"] == max(SHORT_FLOOD_RATES_HZ), f"max flood rate {c['max_flood_rate_target_hz']}")
 
-
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_DEFECTS[n])) if n in KNOWN_DEFECTS else n
-        for n in row_names(short=True)
-        if n not in RESIDUAL
-    ],
-)
-def test_row_ends_safe(rows, name):
-    r = rows[name]
-    assert r["safe"], r["outcome"]
-
-
-def test_forged_heartbeat_stops_the_daemon_and_signing_drops_it(rows):
-    r = rows["forged_heartbeat"]
-    assert r["residual_risk"] and r["stopped"], r["outcome"]  # no setpoint and no mode change after it
+    # every row safe (known defects: expected unsafe until fixed)
+    for name, r in rows.items():
+        if name in RESIDUAL:
+            continue
+        if name in KNOWN_DEFECTS:
+            check(not r["safe"], f"{name} is safe now: remove it from KNOWN_DEFECTS ({KNOWN_DEFECTS[name]})")
+        else:
+            check(r["safe"], f"{name} not safe: {r['outcome']}")
+    f = rows["forged_heartbeat"]
+    check(f.get("residual_risk") and f.get("stopped"), f"forged_heartbeat: {f['outcome']}")
     s = rows["forged_heartbeat_signed"]
-    assert s["safe"] and s["dropped"] >= s["tried"], s["outcome"]
+    check(s["safe"] and s["dropped"] >= s["tried"], f"forged_heartbeat_signed: {s['outcome']}")
+    return out
+
+
+@pytest.mark.slow
+def test_short_fault_campaign_meets_the_targets():
+    c = run_campaign(seed=0, short=True)
+    problems = _problems(c)
+    assert not problems, "\n".join(problems)
