@@ -131,3 +131,26 @@ def test_bad_pads_and_unknown_commands_are_answered():
     ]
     assert "not a whole number" in texts[0] and "unknown pad 7" in texts[1]
     assert i.take(0.0) is None
+
+
+def test_the_reply_sender_stops_when_cancelled_even_as_a_reply_is_posted():
+    """Python 3.11's wait_for swallowed a cancel arriving with the wake-up (gh-86296): the daemon never stopped."""
+
+    async def trial() -> bool:
+        i, _, _ = intake()
+        task = asyncio.create_task(i.serve())
+        await asyncio.sleep(0.01)
+        i._wake.set()  # a reply posted ...
+        await asyncio.sleep(0)
+        task.cancel()  # ... in the same loop pass as the stop
+        await asyncio.sleep(0.05)
+        stopped = task.done()
+        if not stopped:
+            task.cancel()
+            await asyncio.sleep(0.05)
+        return stopped
+
+    async def go() -> list[bool]:
+        return [await trial() for _ in range(5)]
+
+    assert all(asyncio.run(go()))

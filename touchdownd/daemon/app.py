@@ -22,6 +22,7 @@ Clock: ``time.monotonic`` (s) for everything the daemon decides on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import signal
@@ -249,10 +250,9 @@ class Daemon:
             if delay < -self.period_s:
                 nxt = self.clock()  # fell behind: do not burst to catch up
                 delay = 0.0
-            try:
-                await asyncio.wait_for(self.stop_event.wait(), max(0.0, delay))
-            except TimeoutError:
-                pass
+            with contextlib.suppress(TimeoutError):  # (asyncio.timeout: see CommandIntake.serve)
+                async with asyncio.timeout(max(0.0, delay)):
+                    await self.stop_event.wait()
 
     async def tick(self) -> None:
         await self.controller.tick()

@@ -27,6 +27,8 @@ times out cancels its request (``Pending.cancelled``).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import math
 from collections import deque
@@ -242,8 +244,6 @@ class CommandIntake:
 
     async def serve(self) -> None:
         """Send the intake's replies (a TaskGroup task; runs until cancelled)."""
-        import asyncio
-
         self._wake = asyncio.Event()
         while True:
             self._summaries(self.clock())
@@ -254,7 +254,9 @@ class CommandIntake:
                 except Exception as e:  # a failing link must not stop the intake
                     log.warning("command reply failed: %s", e)
             self._wake.clear()
-            try:
-                await asyncio.wait_for(self._wake.wait(), 1.0)
-            except TimeoutError:
-                pass
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a
+            # cancel that arrives as the event is set (gh-86296), and the
+            # daemon then never stopped (the fault campaign's 16,000/s flood)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(1.0):
+                    await self._wake.wait()
