@@ -121,9 +121,11 @@ def test_hundreds_of_idle_clients_are_capped_dropped_and_a_new_request_is_answer
             answers = await asyncio.gather(*(first_line_then_eof(r) for r, _ in conns))
             refused = [a for a, eof in answers if b"too many clients" in a and eof]
             timed_out = [a for a, eof in answers if b"incomplete" in a or b"no request" in a]
-            # every one was either turned away at once or served and then timed out (a slot freed by a
-            # timeout while the test was still connecting was taken by a later one)
-            assert len(refused) == srv.refused >= n - 2 * cap and len(refused) + len(timed_out) == n
+            evicted = [a for a, eof in answers if b"idle while all" in a and eof]
+            # every one was turned away at once, closed (idle) to make room for a later one, or
+            # served and then timed out (a slot freed by a timeout was taken by a later one)
+            assert len(refused) == srv.refused >= n - 2 * cap and len(evicted) == srv.evicted
+            assert len(refused) + len(timed_out) + len(evicted) == n
             assert all(eof for _, eof in answers)
             assert srv.clients == 1  # the watcher only
             # a new client is served, and the watcher still gets snapshots after all of that
@@ -297,3 +299,28 @@ def test_run_refuses_a_bad_socket_before_anything_talks_to_the_vehicle(tmp_path,
     assert _Untouchable.made == 0
     if bad == "file":
         assert sock.read_text() == "not a socket\n"
+
+
+def test_idle_clients_make_room_so_they_cannot_lock_the_operator_out(tmp_path):
+    cap = 4
+
+    async def go() -> None:
+        srv = server(tmp_path / "s.sock", max_clients=cap, idle_timeout_s=60.0)
+        await srv.start()
+        try:
+            idle = [await asyncio.open_unix_connection(str(srv.path)) for _ in range(cap)]
+            await asyncio.sleep(0.1)
+            assert srv.clients == cap
+            # all slots held by idle connections: a new request is still answered ...
+            assert await request(str(srv.path), {"cmd": "status"}) == SNAPSHOT
+            # ... and the idle client that waited longest was told and closed
+            r0, _ = idle[0]
+            assert b"idle while all 4 slots were taken" in await asyncio.wait_for(r0.readline(), 5.0)
+            assert await asyncio.wait_for(r0.read(), 5.0) == b""
+            assert srv.evicted == 1 and srv.refused == 0 and srv.clients <= cap
+            for _, w in idle:
+                w.close()
+        finally:
+            await srv.close()
+
+    run(go())

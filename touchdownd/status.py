@@ -17,8 +17,11 @@ is dropped). The socket file is mode 0660, group configurable. Try it:
 Clients cannot use up the daemon's file descriptors (issue 8: ~1,000 idle
 connections left none for restarting the detection worker):
 
-* at most ``MAX_CLIENTS`` (16) at once; one more gets a single
-  ``{"error": "too many clients ..."}`` line and is closed;
+* at most ``MAX_CLIENTS`` (16) at once; when all are taken, the client
+  idle longest (connected, waiting, no request under way) is closed to make
+  room, so idle connections cannot lock the operator out; only when none is
+  idle does the new client get a single ``{"error": "too many clients ..."}``
+  line and is closed;
 * a request line must be complete within ``LINE_TIMEOUT_S`` (10 s) of its
   first byte, or the client is dropped (also a slow drip of bytes);
 * a client waiting between requests is dropped after ``IDLE_TIMEOUT_S``
@@ -189,6 +192,9 @@ class StatusServer:
         self._server: asyncio.AbstractServer | None = None
         self.clients = 0  # connections being served now (at most max_clients)
         self.refused = 0  # connections turned away because max_clients were being served
+        self.evicted = 0  # idle connections closed to make room for a new one
+        # clients waiting between requests: since when (loop time), and their connection
+        self._idle: dict[asyncio.Task[Any], tuple[float, asyncio.StreamWriter]] = {}
 
     async def start(self) -> None:
         """Bind the socket; ``ValueError`` (from ``check_socket_path``) if the path or group will not do."""
@@ -231,6 +237,9 @@ class StatusServer:
         while True:
             partial = bool(buf) or discarding
             deadline = line_since + self.line_timeout_s if partial else idle_since + self.idle_timeout_s
+            task = asyncio.current_task()
+            if not partial and task is not None:
+                self._idle[task] = (idle_since, writer)  # may be closed to make room for another client
             try:
                 async with asyncio.timeout_at(deadline):
                     chunk = await reader.read(4096)
@@ -241,6 +250,9 @@ class StatusServer:
                     why = f"no request for {self.idle_timeout_s:g} s"
                 await self._send(writer, {"error": f"{why}: closing"})
                 return
+            finally:
+                if task is not None:
+                    self._idle.pop(task, None)
             if not chunk:
                 return
             if not partial or b"\n" in chunk:
@@ -277,9 +289,17 @@ class StatusServer:
                 await asyncio.wait_for(writer.wait_closed(), 1.0)
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        if self.clients >= self.max_clients:
-            await self._refuse(writer)
-            return
+        while self.clients >= self.max_clients:  # checked again after each wait: others connect meanwhile
+            if not self._idle:
+                await self._refuse(writer)
+                return
+            oldest = min(self._idle, key=lambda t: self._idle[t][0])
+            _, old_writer = self._idle.pop(oldest)
+            with contextlib.suppress(Exception):
+                await self._send(old_writer, {"error": f"closed: idle while all {self.max_clients} slots were taken"})
+            oldest.cancel()  # it closes its connection on the way out
+            await asyncio.wait({oldest}, timeout=1.0)
+            self.evicted += 1
         self.clients += 1
         try:
             async for line in self._lines(reader, writer):
