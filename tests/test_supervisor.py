@@ -275,7 +275,8 @@ def test_a_lost_fallback_keeps_the_vehicle_stopped_and_is_reported_not_released(
     assert not any("released" in e for e in events)
     assert sum("not confirmed" in e for e in events) == 1 and "holding still" in s.mode_failure
     s, d = supervise(s, healthy(7.1, flight_mode="LOITER"), 7.1, L)
-    assert s.engagement is Engagement.IDLE and d.action is Action.STOP and "LOITER confirmed" in d.events[0]
+    assert s.engagement is Engagement.IDLE and d.action is Action.STOP
+    assert d.events == ("released (LOITER confirmed after 4.5 s)",) and s.mode_failure == ""  # resolved
 
 
 def test_a_refused_fallback_is_reported_and_the_vehicle_stays_stopped():

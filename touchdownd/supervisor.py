@@ -327,7 +327,11 @@ def supervise(
         )
     if mode_fresh and health.flight_mode == limits.fallback_mode:
         done = f"released ({limits.fallback_mode} confirmed)"
-        return _released(now, state), Decision(Action.STOP, release_gimbal=True, answer=ans, events=(done,))
+        released = _released(now, state)
+        if state.request is not None and state.request.failed:
+            released = replace(released, mode_failure="")  # it was reported failed, and has shown after all
+            done = f"released ({limits.fallback_mode} confirmed after {now - state.request.first_t:.1f} s)"
+        return released, Decision(Action.STOP, release_gimbal=True, answer=ans, events=(done,))
     events: tuple[str, ...] = ()
     req = state.request
     if req is not None and not req.failed and (_refused(req, health) or now - req.first_t > limits.mode_confirm_s):
