@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from touchdownd.camera import CameraUnavailable, OpenCVCamera, check_source
+from touchdownd.daemon.camera import CameraUnavailable, OpenCVCamera, check_source
 
 
 @pytest.mark.parametrize("source", ["/dev/video99", "/nonexistent/clip.mp4", "clip-that-is-not-here.avi"])

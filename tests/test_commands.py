@@ -7,7 +7,7 @@ import math
 
 from touchdownd.daemon import commands as cm
 from touchdownd.daemon.commands import CommandIntake, Pending
-from touchdownd.supervisor import Request
+from touchdownd.daemon.supervisor import Request
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand
 

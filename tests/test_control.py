@@ -7,7 +7,7 @@ from collections import deque
 from types import SimpleNamespace
 
 from touchdownd.daemon.control import Controller
-from touchdownd.supervisor import Action, Engagement, Request, SupervisorState, supervise
+from touchdownd.daemon.supervisor import Action, Engagement, Request, SupervisorState, supervise
 from touchdownd.vehicle.port import VehicleState
 
 

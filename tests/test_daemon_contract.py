@@ -27,12 +27,12 @@ import pytest
 import yaml
 from mavpeer import FakeCopter, FakeGCS, poll
 
-from touchdownd.camera import OpenCVCamera
-from touchdownd.daemon import Daemon
+from touchdownd.daemon.app import Daemon
+from touchdownd.daemon.camera import OpenCVCamera
+from touchdownd.daemon.status import request
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.sim.render import Appearance, CameraPose, Renderer
 from touchdownd.sim.world import PadPlacement, make_pad_textures
-from touchdownd.status import request
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
 

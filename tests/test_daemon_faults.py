@@ -38,9 +38,9 @@ from test_daemon_contract import (
 )
 from test_daemon_contract import pad_video as pad_video  # noqa: F401  (the fixture)
 
-from touchdownd.camera import OpenCVCamera
+from touchdownd.daemon.camera import OpenCVCamera
+from touchdownd.daemon.status import request
 from touchdownd.records import Mode
-from touchdownd.status import request
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 
-from touchdownd.recorder import Recorder
+from touchdownd.daemon.recorder import Recorder
 
 
 def test_recorder_keeps_the_newest_logs(tmp_path):

@@ -17,9 +17,10 @@ from typing import Any
 import pytest
 import yaml
 
-from touchdownd import cli, status
+from touchdownd import cli
 from touchdownd.config import CONFIG_DIR
-from touchdownd.status import StatusServer, parse_request, request
+from touchdownd.daemon import status
+from touchdownd.daemon.status import StatusServer, parse_request, request
 
 SNAPSHOT = {"class": "STATUS", "engagement": "idle"}
 
@@ -279,11 +280,11 @@ class _Untouchable:
 
 @pytest.mark.parametrize("bad", ["group", "file"])
 def test_run_refuses_a_bad_socket_before_anything_talks_to_the_vehicle(tmp_path, monkeypatch, capsys, bad):
-    import touchdownd.camera
+    import touchdownd.daemon.camera
     import touchdownd.vehicle.mavsdk_vehicle
 
     monkeypatch.setattr(touchdownd.vehicle.mavsdk_vehicle, "MavsdkVehicle", _Untouchable)
-    monkeypatch.setattr(touchdownd.camera, "OpenCVCamera", _Untouchable)
+    monkeypatch.setattr(touchdownd.daemon.camera, "OpenCVCamera", _Untouchable)
     _Untouchable.made = 0
     sock = tmp_path / "s.sock"
     daemon: dict[str, Any] = {"status_socket": str(sock), "recorder": {"dir": str(tmp_path / "flights")}}

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from touchdownd.supervisor import (
+from touchdownd.daemon.supervisor import (
     Action,
     Engagement,
     Health,

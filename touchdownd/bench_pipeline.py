@@ -32,8 +32,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.camera import OpenCVCamera
 from touchdownd.config import load_config
+from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.observe import observe
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step

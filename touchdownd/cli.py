@@ -130,10 +130,10 @@ def _run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
-    from touchdownd.camera import CameraUnavailable, OpenCVCamera
-    from touchdownd.daemon import Daemon, install_signal_handlers
+    from touchdownd.daemon.app import Daemon, install_signal_handlers
+    from touchdownd.daemon.camera import CameraUnavailable, OpenCVCamera
+    from touchdownd.daemon.status import check_socket_path
     from touchdownd.perception.worker import DetectionWorker
-    from touchdownd.status import check_socket_path
     from touchdownd.vehicle.mavlink import UnknownMode
     from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
     from touchdownd.vehicle.port import BadConnectionUrl

@@ -221,7 +221,7 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Engagement limits (see ``touchdownd.supervisor``). m, s, percent."""
+    """Engagement limits (see ``touchdownd.daemon.supervisor``). m, s, percent."""
 
     telemetry_timeout_s: float = num(1.0, 0.1, 10.0, "older telemetry is no telemetry: hold")
     camera_timeout_s: float = num(2.0, 0.1, 30.0, "no frames this long: camera lost, hold")

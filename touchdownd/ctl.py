@@ -13,7 +13,7 @@ import asyncio
 import json
 import sys
 
-from touchdownd.status import encode, request
+from touchdownd.daemon.status import encode, request
 
 DEFAULT_SOCKET = "/run/touchdownd/status.sock"
 

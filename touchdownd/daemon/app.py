@@ -31,15 +31,15 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from touchdownd import sdnotify
 from touchdownd.config import Config
+from touchdownd.daemon import sdnotify
 from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.control import Controller
 from touchdownd.daemon.detection import DetectLoop
+from touchdownd.daemon.recorder import Recorder
+from touchdownd.daemon.status import StatusServer
+from touchdownd.daemon.supervisor import Engagement, Request
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.recorder import Recorder
-from touchdownd.status import StatusServer
-from touchdownd.supervisor import Engagement, Request
 from touchdownd.vehicle.port import Vehicle
 
 log = logging.getLogger("touchdownd")

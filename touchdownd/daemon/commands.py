@@ -36,7 +36,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from touchdownd.supervisor import Request
+from touchdownd.daemon.supervisor import Request
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand
 

@@ -26,13 +26,8 @@ from typing import Any
 from touchdownd.config import Config
 from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.detection import DetectLoop
-from touchdownd.flightlog import FlightLog
-from touchdownd.geometry import lens_step
-from touchdownd.observe import observe
-from touchdownd.policy.machine import Cameras, Context, PolicyState, step
-from touchdownd.recorder import Recorder
-from touchdownd.records import Command, Mode, Observation, Telemetry
-from touchdownd.supervisor import (
+from touchdownd.daemon.recorder import Recorder
+from touchdownd.daemon.supervisor import (
     Action,
     Engagement,
     Health,
@@ -42,6 +37,11 @@ from touchdownd.supervisor import (
     mark_committed,
     supervise,
 )
+from touchdownd.flightlog import FlightLog
+from touchdownd.geometry import lens_step
+from touchdownd.observe import observe
+from touchdownd.policy.machine import Cameras, Context, PolicyState, step
+from touchdownd.records import Command, Mode, Observation, Telemetry
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import Vehicle, VehicleState
 

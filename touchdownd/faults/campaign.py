@@ -234,8 +234,8 @@ class CampaignRig:
     """Daemon + fake copter + ground station (system 255), instrumented (see the module docstring)."""
 
     def __init__(self, ctx: RowContext, mode: str = "LOITER", signing_key: bytes | None = None, **copter: Any) -> None:
-        from touchdownd.camera import OpenCVCamera
         from touchdownd.config import load_config
+        from touchdownd.daemon.camera import OpenCVCamera
         from touchdownd.faults.peers import FakeCopter, FakeGCS
         from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
 
@@ -266,7 +266,7 @@ class CampaignRig:
 
     # ------------------------------------------------------------ life
     async def start(self) -> Any:
-        from touchdownd.daemon import Daemon
+        from touchdownd.daemon.app import Daemon
         from touchdownd.perception.worker import DetectionWorker
 
         await self.vehicle.connect(10.0)
@@ -371,7 +371,7 @@ class CampaignRig:
 
     async def ensure_engaged(self, tries: int = 3) -> float:
         """Engaged (the policy flying); the engage's seconds to ACCEPTED. Raises if it cannot be."""
-        from touchdownd.supervisor import Engagement
+        from touchdownd.daemon.supervisor import Engagement
 
         d = self.daemon
         for _ in range(tries):
@@ -386,7 +386,7 @@ class CampaignRig:
 
     async def status(self) -> dict[str, Any]:
         """The status socket's answer (an ``{"error": ...}`` when it turns the request away)."""
-        from touchdownd.status import request
+        from touchdownd.daemon.status import request
 
         return await request(self.cfg.daemon.status_socket, {"cmd": "status"})
 
@@ -1276,8 +1276,8 @@ async def row_mavlink_fuzz_engaged(ctx: RowContext) -> dict:
     engagement (a fault or a "pilot" mode): re-engaged before each burst;
     every exit must be to zero velocity or silence, never a non-zero setpoint.
     """
+    from touchdownd.daemon.supervisor import Engagement
     from touchdownd.faults.fuzz import MavlinkFuzzer
-    from touchdownd.supervisor import Engagement
 
     n = 2000 if ctx.short else 5000
     rig = CampaignRig(ctx, mode="GUIDED")

@@ -287,7 +287,7 @@ def _heading(gcs: GCS) -> float:
 def _camera_ready(sock: Path) -> bool:
     import asyncio
 
-    from touchdownd.status import request
+    from touchdownd.daemon.status import request
 
     try:
         st = asyncio.run(request(str(sock), {"cmd": "status"}, 2.0))

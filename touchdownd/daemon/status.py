@@ -297,7 +297,9 @@ class StatusServer:
             _, old_writer = self._idle.pop(oldest)
             with contextlib.suppress(Exception):
                 await self._send(old_writer, {"error": f"closed: idle while all {self.max_clients} slots were taken"})
-            oldest.cancel()  # it closes its connection on the way out
+            # closing its transport ends its read with EOF: it finishes as any client that
+            # went away (a cancelled server callback would be logged by asyncio as an error)
+            old_writer.close()
             await asyncio.wait({oldest}, timeout=1.0)
             self.evicted += 1
         self.clients += 1
