@@ -94,7 +94,7 @@ class Rig:
         self.model = model
         self.fail_starts = 0  # the next this many worker starts raise, as a broken install would
 
-    async def start(self) -> Daemon:
+    async def start(self, valid_frames: bool = True) -> Daemon:
         await self.vehicle.connect(10.0)
         self.camera.start()
         cfg, model = self.cfg, self.model
@@ -109,6 +109,9 @@ class Rig:
         self.task = asyncio.create_task(self.daemon.run())
         await until(lambda: self.daemon.status_server is not None and Path(cfg.daemon.status_socket).exists())
         await until(lambda: math.isfinite(self.vehicle.state().heartbeat_t) and self.camera.latest() is not None)
+        # an engage needs a frame the detect loop has taken (a loaded machine takes a while)
+        if valid_frames:
+            await until(lambda: math.isfinite(self.daemon.detect.last_valid_frame_t), 15.0, "a valid frame")
         # the daemon must know the GCS's address before a test expects its STATUSTEXTs there
         await asyncio.to_thread(self.gcs.wait_heard_from, 191, 10.0)
         return self.daemon
@@ -661,7 +664,7 @@ def test_a_camera_sending_only_bad_frames_counts_as_no_camera(cfg, tmp_path):
     async def go():
         rig = Rig(cfg, tmp_path, path, mode="GUIDED")
         try:
-            d = await rig.start()
+            d = await rig.start(valid_frames=False)
             await until(lambda: d.drops.total > 5, 10.0, "frames dropped")
             t = rig.gcs.command(NAV_LAND)
             await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 5.0, t)

@@ -213,6 +213,8 @@ class Controller:
             await self._set_mode(dec.set_mode)
         if dec.land:
             await self._land()
+        if dec.engaged_now:
+            self._start_engagement(now)  # ready before anyone is told "engaged"
         # 2. answers and reports
         if pending is not None and dec.answer is not None:
             ok, reason = dec.answer
@@ -228,7 +230,6 @@ class Controller:
                 e, 6 if not any(w in e for w in ("fault", "aborted", "failed", "refused", "not confirmed")) else 4
             )
         if dec.engaged_now:
-            self._start_engagement(now)
             if self.engage_reply is not None:
                 await _maybe_await(self.engage_reply(True, "engaged", True))
                 self.engage_reply = None
