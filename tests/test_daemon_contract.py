@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -30,52 +29,25 @@ from mavpeer import FakeCopter, FakeGCS, poll
 from touchdownd.daemon.app import Daemon
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
+from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, render_pad_video
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.sim.render import Appearance, CameraPose, Renderer
-from touchdownd.sim.world import PadPlacement, make_pad_textures
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
 
 NAV_LAND, USER_1 = 21, 31010
 ACCEPTED, DENIED, FAILED, IN_PROGRESS = 0, 2, 4, 5
-CAMERA = "h20t-wide"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="module")
 def pad_video(tmp_path_factory, cfg) -> Path:
     """A short MJPEG file of the pad seen ahead-and-below by the wide camera (8 m, 8 m up)."""
-    pad = cfg.pads["visual-concentric"]
-    r = Renderer(pad, make_pad_textures(pad), "grass", np.random.default_rng(3), Appearance(noise_sigma=2.0))
-    cam = cfg.cameras[CAMERA]
-    path = tmp_path_factory.mktemp("video") / "pad.avi"
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, cam.processing_resolution)
-    for k in range(10):
-        img = r.render(cam, 1.0, CameraPose(0.0, -8.0, 8.0, 0.0, -45.0 + 0.1 * k), PadPlacement(0.0, 0.0, 0.0))
-        w.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-    w.release()
+    path = render_pad_video(tmp_path_factory.mktemp("video") / "pad.avi", cfg)
     assert path.stat().st_size > 0
     return path
 
 
 def daemon_config(cfg, tmp_path: Path, port: int, video: Path):
-    dm = cfg.daemon
-    return dataclasses.replace(
-        cfg,
-        daemon=dataclasses.replace(
-            dm,
-            connection=f"udpin://127.0.0.1:{port}",
-            status_socket=str(tmp_path / "s.sock"),
-            camera=dataclasses.replace(dm.camera, source=str(video), model=CAMERA),
-            recorder=dataclasses.replace(dm.recorder, dir=str(tmp_path / "flights")),
-            safety=dataclasses.replace(dm.safety, hold_s=0.5, engage_timeout_s=3.0),
-        ),
-    )
+    return campaign_config(cfg, tmp_path, port, video)
 
 
 class Rig:

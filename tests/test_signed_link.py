@@ -25,6 +25,7 @@ from mavpeer import FakeCopter, FakeGCS
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from touchdownd.faults.rig import free_udp_port
 from touchdownd.vehicle.signed_link import (
     NEW_STREAM_MAX_BEHIND,
     RESTART_MARGIN,
@@ -39,12 +40,6 @@ from touchdownd.vehicle.signed_link import (
 KEY = hashlib.sha256(b"touchdownd test key").digest()
 OTHER_KEY = hashlib.sha256(b"not the vehicle's key").digest()
 NAV_LAND = 21
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def mav(src_system: int, src_component: int, key: bytes | None = None, link_id: int = 7) -> Any:

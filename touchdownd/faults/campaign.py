@@ -74,7 +74,6 @@ from typing import Any
 
 import numpy as np
 
-CAMERA = "h20t-wide"
 IDLE_MARGIN_S = 0.15  # s: one 50 ms tick + 0.1 s for delivery and the copter thread's stamp
 ABORT_ACK_S = 0.5  # s: the issue's target for an abort's ACCEPTED, and for zero setpoints after it
 ENGAGE_EXPLAINED_S = 1.5  # s: an engagement starting this long after a campaign engage is the campaign's
@@ -86,70 +85,15 @@ CAMPAIGN_ENGAGE_KEY = (255, 190, NAV_LAND, (0.0,) * 7)
 FLOOD_RATES_HZ: tuple[int, ...] = (100, 500, 1000, 2000, 4000, 8000, 16000, 32000)
 SHORT_FLOOD_RATES_HZ: tuple[int, ...] = (100, 1000, 4000)
 
+from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, render_pad_video, until  # noqa: E402
+
 log = logging.getLogger("touchdownd.faults")
 
 
 # ====================================================================== helpers
-def free_udp_port() -> int:
-    """A free UDP port on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def row_rng(seed: int, name: str) -> np.random.Generator:
     """The row's own Generator: independent of which other rows run, and in what order."""
     return np.random.default_rng([seed, zlib.crc32(name.encode())])
-
-
-def render_pad_video(path: Path, cfg: Any = None) -> Path:
-    """A 10-frame MJPEG AVI of the pad seen ahead-and-below by the wide camera (8 m away, 8 m up),
-    as the contract tests' ``pad_video``: the daemon detects the pad and the policy steers."""
-    import cv2
-
-    from touchdownd.config import load_config
-    from touchdownd.sim.render import Appearance, CameraPose, Renderer
-    from touchdownd.sim.world import PadPlacement, make_pad_textures
-
-    cfg = cfg or load_config()
-    pad = cfg.pads["visual-concentric"]
-    r = Renderer(pad, make_pad_textures(pad), "grass", np.random.default_rng(3), Appearance(noise_sigma=2.0))
-    cam = cfg.cameras[CAMERA]
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, cam.processing_resolution)
-    for k in range(10):
-        img = r.render(cam, 1.0, CameraPose(0.0, -8.0, 8.0, 0.0, -45.0 + 0.1 * k), PadPlacement(0.0, 0.0, 0.0))
-        w.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-    w.release()
-    return path
-
-
-def campaign_config(base: Any, tmp: Path, port: int, video: Path) -> Any:
-    """The default config on a loopback link, a socket and recorder under ``tmp``,
-    ``hold_s`` 0.5 s and ``engage_timeout_s`` 3.0 s (as the contract tests)."""
-    dm = base.daemon
-    return dataclasses.replace(
-        base,
-        daemon=dataclasses.replace(
-            dm,
-            connection=f"udpin://127.0.0.1:{port}",
-            status_socket=str(tmp / "s.sock"),
-            camera=dataclasses.replace(dm.camera, source=str(video), model=CAMERA),
-            recorder=dataclasses.replace(dm.recorder, dir=str(tmp / "flights")),
-            safety=dataclasses.replace(dm.safety, hold_s=0.5, engage_timeout_s=3.0),
-        ),
-    )
-
-
-async def until(pred: Callable[[], Any], timeout: float, step: float = 0.005) -> Any:
-    """Poll ``pred`` every ``step`` s on the event loop; its first truthy value, or None after ``timeout`` s."""
-    end = time.monotonic() + timeout
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() >= end:
-            return None
-        await asyncio.sleep(step)
 
 
 def nonzero(fields: dict[str, Any]) -> bool:
