@@ -46,16 +46,12 @@ def pad_video(tmp_path_factory, cfg) -> Path:
     return path
 
 
-def daemon_config(cfg, tmp_path: Path, port: int, video: Path):
-    return campaign_config(cfg, tmp_path, port, video)
-
-
 class Rig:
     """Daemon + fake copter + ground station, all live."""
 
     def __init__(self, cfg, tmp_path: Path, video: Path, mode: str = "LOITER", px4: bool = False) -> None:
         self.port = free_udp_port()
-        self.cfg = daemon_config(cfg, tmp_path, self.port, video)
+        self.cfg = campaign_config(cfg, tmp_path, self.port, video)
         self.copter = FakeCopter(self.port, mode=mode, px4=px4).start()
         self.gcs = FakeGCS(self.port, 255)
         model = self.cfg.cameras[CAMERA]

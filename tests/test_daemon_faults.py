@@ -30,7 +30,6 @@ from test_daemon_contract import (
     USER_1,
     Rig,
     _write_config,
-    daemon_config,
     free_udp_port,
     run,
     setpoints,
@@ -40,6 +39,7 @@ from test_daemon_contract import pad_video as pad_video  # noqa: F401  (the fixt
 
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
+from touchdownd.faults.rig import campaign_config
 from touchdownd.records import Mode
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -372,7 +372,7 @@ def test_with_signing_forged_unsigned_heartbeats_and_commands_never_reach_the_da
         port = free_udp_port()
         rig = Rig.__new__(Rig)
         rig.port = port
-        rig.cfg = daemon_config(cfg, tmp_path, port, pad_video)
+        rig.cfg = campaign_config(cfg, tmp_path, port, pad_video)
         rig.copter = FakeCopter(port, mode="GUIDED", signing_key=key).start()
         rig.gcs = FakeGCS(port, 255, signing_key=key)
         rig.model = rig.cfg.cameras[CAMERA]

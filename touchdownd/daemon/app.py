@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -63,7 +64,7 @@ class Daemon:
         self.clock = clock
         self.errors: deque[str] = deque(maxlen=10)
         dm = cfg.daemon
-        self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, self._ack, self.say, clock)
+        self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, vehicle.ack, self.say, clock)
         self.detect = DetectLoop(cfg, camera, worker_factory, clock, self._pair, self._record, self.errors)
         self.controller = Controller(
             cfg,
@@ -115,9 +116,6 @@ class Daemon:
     def _record(self, rec: Any) -> None:
         self.controller.record(rec)
 
-    async def _ack(self, ic: Any, result: int, reason: int) -> None:
-        await self.vehicle.ack(ic, result, reason)
-
     async def say(self, text: str, severity: int = 6) -> None:
         log.info("%s", text)
         try:
@@ -143,7 +141,6 @@ class Daemon:
         obs = c.last_obs
         cmd = c.last_command
         sup = c.sup
-        st = self.intake.stats
         req = sup.request
         return {
             "class": "STATUS",
@@ -187,14 +184,7 @@ class Daemon:
                 "land": cmd.land,
                 "age_s": now - cmd.t,
             },
-            "commands": {
-                "ignored_not_ours": st.ignored_not_ours,
-                "denied_source": st.denied_source,
-                "replies_suppressed": st.replies_suppressed,
-                "unsupported": st.unsupported,
-                "busy": st.busy,
-                "expired": st.expired,
-            },
+            "commands": dataclasses.asdict(self.intake.stats),
             "link": self.vehicle.link_stats(),
             "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
             "camera": {

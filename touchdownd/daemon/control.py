@@ -267,21 +267,18 @@ class Controller:
             log.error("zero setpoint failed: %s", e)
 
     async def _set_mode(self, mode: str) -> None:
-        """Ask for ``mode``; an error is reported and the vehicle is held still (the supervisor retries)."""
-        try:
-            await self.vehicle.set_mode(mode)
-        except Exception as e:
-            await self._zero()
-            why = f"cannot ask for {mode}: {e}"
-            self.errors.append(why)
-            await self.say(why, 3)
+        await self._ask(f"ask for {mode}", lambda: self.vehicle.set_mode(mode))
 
     async def _land(self) -> None:
+        await self._ask("send LAND", self.vehicle.land)
+
+    async def _ask(self, what: str, send: Callable[[], Awaitable[None]]) -> None:
+        """Send a mode request; an error is reported and the vehicle is held still (the supervisor retries)."""
         try:
-            await self.vehicle.land()
+            await send()
         except Exception as e:
             await self._zero()
-            why = f"cannot send LAND: {e}"
+            why = f"cannot {what}: {e}"
             self.errors.append(why)
             await self.say(why, 3)
 
