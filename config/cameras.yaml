@@ -1,6 +1,8 @@
 # Camera models. FOV = 2 atan(sensor / (2 f)), f = zoom * focal_length_mm.
-# resolution: the stream as delivered; processing_resolution: what detection
-# runs on (the source method resized 1920x1440 to 800x600 on a Raspberry Pi 4).
+# resolution: the stream as delivered, and the size the detector decodes at;
+# processing_resolution: the size its whole-frame quad search is decimated to
+# (the source method resized 1920x1440 to 800x600 on a Raspberry Pi 4 and
+# detected there; touchdownd decodes the bits at full resolution).
 cameras:
   # DJI Zenmuse H20T (source dissertation; optics read from the author's flight code)
   h20t-wide:
@@ -36,6 +38,23 @@ cameras:
     focal_length_mm: 4.4
     resolution: [1920, 1080]
     processing_resolution: [960, 540]
+  # Fixed-lens 1080p gimbal cameras (no zoom) as most ArduPilot/PX4 vehicles
+  # carry: a 1/2.3-inch 16:9 sensor behind a 62 deg and an 81 deg (horizontal)
+  # lens. f = 6.17 mm / (2 tan(FOV / 2)). Example values: measure your own camera.
+  fixed-62-1080p:
+    kind: wide
+    sensor_width_mm: 6.17
+    sensor_height_mm: 3.47
+    focal_length_mm: 5.134
+    resolution: [1920, 1080]
+    processing_resolution: [960, 540]
+  fixed-81-1080p:
+    kind: wide
+    sensor_width_mm: 6.17
+    sensor_height_mm: 3.47
+    focal_length_mm: 3.615
+    resolution: [1920, 1080]
+    processing_resolution: [960, 540]
 
 rigs:
   h20t:
@@ -46,3 +65,9 @@ rigs:
   generic-1080p:
     cameras: [generic-1080p]
     wide: generic-1080p
+  fixed-62-1080p:
+    cameras: [fixed-62-1080p]
+    wide: fixed-62-1080p
+  fixed-81-1080p:
+    cameras: [fixed-81-1080p]
+    wide: fixed-81-1080p

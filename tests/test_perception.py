@@ -9,7 +9,14 @@ import pytest
 
 from touchdownd.geometry import pad_direction
 from touchdownd.observe import observe
-from touchdownd.perception.markers import PadDetector, detector_struct, make_detector, validate_frame
+from touchdownd.perception.markers import (
+    PadDetector,
+    detector_struct,
+    make_detector,
+    quad_decimates,
+    search_tiles,
+    validate_frame,
+)
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.records import Frame, Telemetry
 from touchdownd.sim.render import Appearance, CameraPose, Renderer, intrinsics, project, sky_mask, world_to_camera
@@ -47,14 +54,15 @@ def test_pad_centre_size_and_rotation_match_truth(cfg, pad_name, cam_name, dist,
     det, markers = PadDetector(cfg.pads[pad_name], cfg.detector).detect(img, cam, 0.0, 1, cam_name)
     assert det is not None, "pad not found"
     uv, _ = project(np.array([[0.0, 0.0, 0.0]]), pose, intrinsics(cam, zoom))
-    assert math.dist(det.center_px, uv[0]) < 1.0
+    # 1 px at the processing resolution (the frame is the stream's, larger)
+    assert math.dist(det.center_px, uv[0]) < cam.resolution[0] / cam.processing_resolution[0]
     # pad size: the projected extent of the pad's outer square
     e = cfg.pads[pad_name].extent_m / 2
     corners = np.array([[x, y, 0.0] for x in (-e, e) for y in (-e, e)])
     h = math.radians(heading)
     rot = np.array([[math.cos(h), math.sin(h), 0], [-math.sin(h), math.cos(h), 0], [0, 0, 1]])
     cuv, _ = project(corners @ rot.T, pose, intrinsics(cam, zoom))
-    w, hh = cam.processing_resolution
+    w, hh = cam.resolution
     truth_size = max(np.ptp(cuv[:, 0]) / w, np.ptp(cuv[:, 1]) / hh)
     assert det.pixel_size == pytest.approx(truth_size, rel=0.05)
     if abs(pose.tilt_deg + 90) < 1e-6:
@@ -65,9 +73,13 @@ def test_pad_centre_size_and_rotation_match_truth(cfg, pad_name, cam_name, dist,
 
 
 # Detection regression: seeded renders and what the detector found on them
-# with pyapriltags 3.4.3.1 (libapriltag 3.4.3). Per frame: a whole-frame
-# search at quad_decimate 1, the tracking window search that follows (ROI,
-# rescaled), and after reset() the whole-frame search at quad_decimate 2.
+# with pyapriltags 3.4.3.1 (libapriltag 3.4.3), on frames at the stream's
+# full resolution (re-recorded when the detector stopped shrinking frames to
+# 800x600 first). Per frame: a whole-frame search at the first
+# search_decimate (quad_decimate 2 on a 1920x1440 H20T frame, 1 on the
+# 640x512 IR), the tracking window search that follows (ROI, rescaled), the
+# whole-frame search at the second (4, or 2 on the IR) and the
+# full-resolution search tile holding the pad (the IR frame is one tile).
 # Entries: (pad centre u, v px, pixel_size, rotation deg, markers), markers as
 # (family, id, hamming, corners u0 v0 .. u3 v3 px). The pupil-apriltags 1.0.4
 # (libapriltag 3.1) this replaced found the same markers with the same
@@ -85,17 +97,36 @@ REGRESSION_FRAMES = {
 
 
 def regression_detections(cfg, name: str) -> list[tuple]:
-    """The three searches on one REGRESSION_FRAMES render, as REGRESSION_EXPECTED stores them."""
+    """The searches on one REGRESSION_FRAMES render, as REGRESSION_EXPECTED stores them:
+    the first whole-frame search, the tracking window after it, the whole
+    frame at the second decimation, and the full-resolution tile holding the
+    whole pad, if one does."""
     pad_name, cam_name, zoom, pose, heading, noise, ground = REGRESSION_FRAMES[name]
     cam = cfg.cameras[cam_name]
     img = scene(cfg, pad_name, ground, noise).render(cam, zoom, pose, PadPlacement(0.0, 0.0, heading))
     detector = PadDetector(cfg.pads[pad_name], cfg.detector)
+    size = (img.shape[1], img.shape[0])
+    decs = quad_decimates(size[0], cam, cfg.detector.search_decimate)
     out = []
-    for t, reset in ((0.0, False), (0.1, False), (0.2, True)):
-        if reset:
-            detector.reset()
+    searches = []
+    for t in (0.0, 0.1):
         det, markers = detector.detect(img, cam, t, 1, cam_name)
-        assert det is not None, f"{name} t={t}: pad not found"
+        searches.append(markers)
+    searches.append(detector.detect_frame(img, cam, decs[1 % len(decs)]))
+    # a tile holding the whole pad (none when the pad lies across tiles: the
+    # decimated whole-frame search is the one for such a large pad)
+    pts = np.vstack([np.array(m.corners_px) for m in searches[0]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    tiles = [
+        b
+        for b in search_tiles(size, cam, cfg.detector)
+        if b[0] <= lo[0] and b[1] <= lo[1] and hi[0] < b[2] and hi[1] < b[3]
+    ]
+    if tiles:
+        searches.append(detector.detect_tile(img, cam, tiles[0]))
+    for step, markers in enumerate(searches):
+        det = detector.recognise(markers, size, 0.0, 1, cam_name)
+        assert det is not None, f"{name} search {step}: pad not found"
         ms = sorted(
             (m.family, m.tag_id, m.hamming, tuple(round(c, 3) for uv in m.corners_px for c in uv)) for m in markers
         )
@@ -105,76 +136,221 @@ def regression_detections(cfg, name: str) -> list[tuple]:
 
 REGRESSION_EXPECTED = {
     "visual-30m": [
-        (400.449, 300.488, 0.10684, 39.185, [
-            ("tagCustom48h12", 2, 0, (374.7, 305.833, 412.517, 312.096, 425.984, 295.188, 388.633, 289.122)),
-        ]),
-        (400.437, 300.479, 0.10691, 39.181, [
-            ("tagCustom48h12", 2, 0, (374.707, 305.822, 412.53, 312.109, 426.023, 295.166, 388.628, 289.121)),
-        ]),
-        (400.414, 300.488, 0.10677, 39.117, [
-            ("tagCustom48h12", 2, 0, (374.749, 305.82, 412.513, 312.105, 426.0, 295.172, 388.593, 289.136)),
-        ]),
+        (
+            960.442,
+            720.454,
+            0.10623,
+            39.053,
+            [
+                ("tagCustom48h12", 2, 0, (899.018, 733.279, 989.34, 748.107, 1021.391, 707.727, 932.116, 693.348)),
+            ],
+        ),
+        (
+            960.489,
+            720.451,
+            0.10632,
+            39.12,
+            [
+                ("tagCustom48h12", 2, 0, (898.885, 733.321, 989.365, 748.089, 1021.363, 707.733, 932.193, 693.368)),
+            ],
+        ),
+        (
+            960.45,
+            720.451,
+            0.10627,
+            39.11,
+            [
+                ("tagCustom48h12", 2, 0, (899.016, 733.254, 989.272, 748.103, 1021.432, 707.744, 932.145, 693.296)),
+            ],
+        ),
     ],
     "visual-close": [
-        (380.773, 272.014, 2.17537, -59.952, [
-            ("tagCustom48h12", 0, 0, (384.973, 287.674, 396.417, 267.806, 376.565, 256.361, 365.143, 276.221)),
-            ("tagCustom48h12", 1, 0, (401.711, 350.327, 458.949, 251.042, 359.829, 193.698, 302.587, 292.979)),
-        ]),
-        (380.781, 271.999, 2.17528, -59.945, [
-            ("tagCustom48h12", 0, 0, (384.99, 287.673, 396.27, 267.803, 376.621, 256.404, 365.214, 276.113)),
-            ("tagCustom48h12", 1, 0, (401.718, 350.321, 458.927, 251.034, 359.872, 193.69, 302.556, 293.001)),
-        ]),
-        (380.775, 272.014, 2.17549, -59.952, [
-            ("tagCustom48h12", 0, 0, (384.967, 287.683, 396.409, 267.814, 376.577, 256.356, 365.146, 276.206)),
-            ("tagCustom48h12", 1, 0, (401.716, 350.326, 458.945, 251.038, 359.832, 193.691, 302.583, 292.992)),
-        ]),
+        (
+            913.151,
+            652.134,
+            2.17514,
+            -59.963,
+            [
+                ("tagCustom48h12", 0, 0, (923.218, 689.71, 950.665, 642.054, 903.104, 614.548, 875.616, 662.221)),
+                ("tagCustom48h12", 1, 0, (963.435, 840.066, 1100.79, 601.775, 862.866, 464.199, 725.517, 702.494)),
+            ],
+        ),
+        (
+            913.153,
+            652.108,
+            2.17532,
+            -59.952,
+            [
+                ("tagCustom48h12", 0, 0, (923.219, 689.745, 950.373, 642.062, 903.184, 614.64, 875.823, 661.914)),
+                ("tagCustom48h12", 1, 0, (963.442, 840.077, 1100.805, 601.775, 862.863, 464.168, 725.513, 702.521)),
+            ],
+        ),
+        (
+            913.154,
+            652.132,
+            2.17529,
+            -59.959,
+            [
+                ("tagCustom48h12", 0, 0, (923.21, 689.735, 950.665, 642.058, 903.107, 614.553, 875.634, 662.179)),
+                ("tagCustom48h12", 1, 0, (963.433, 840.071, 1100.787, 601.776, 862.872, 464.182, 725.515, 702.493)),
+            ],
+        ),
     ],
     "visual-3m-gravel": [
-        (337.038, 373.147, 0.43465, 27.64, [
-            ("tagCustom48h12", 1, 0, (321.37, 378.226, 341.807, 388.825, 352.637, 368.064, 332.363, 357.621)),
-            ("tagCustom48h12", 2, 0, (258.485, 398.739, 361.361, 453.22, 414.341, 347.975, 313.847, 296.906)),
-        ]),
-        (337.068, 373.152, 0.4345, 27.697, [
-            ("tagCustom48h12", 1, 0, (321.477, 378.124, 341.602, 388.794, 352.738, 368.129, 332.474, 357.703)),
-            ("tagCustom48h12", 2, 0, (258.421, 398.803, 361.355, 453.134, 414.487, 347.917, 313.872, 296.838)),
-        ]),
-        (337.051, 373.142, 0.43478, 27.65, [
-            ("tagCustom48h12", 1, 0, (321.407, 378.228, 341.787, 388.846, 352.655, 368.072, 332.336, 357.622)),
-            ("tagCustom48h12", 2, 0, (258.474, 398.757, 361.364, 453.184, 414.42, 347.892, 313.897, 296.814)),
-        ]),
+        (
+            808.195,
+            894.849,
+            0.43483,
+            27.676,
+            [
+                ("tagCustom48h12", 1, 0, (770.697, 907.08, 819.611, 932.505, 845.592, 882.688, 796.862, 857.523)),
+                ("tagCustom48h12", 2, 0, (619.567, 956.258, 866.423, 1086.943, 993.949, 834.367, 752.663, 711.61)),
+            ],
+        ),
+        (
+            808.128,
+            894.831,
+            0.43488,
+            27.687,
+            [
+                ("tagCustom48h12", 1, 0, (770.792, 906.966, 819.301, 932.412, 845.815, 882.688, 797.05, 857.721)),
+                ("tagCustom48h12", 2, 0, (619.745, 956.112, 866.097, 1087.136, 993.906, 834.206, 752.547, 711.727)),
+            ],
+        ),
+        (
+            808.201,
+            894.865,
+            0.43486,
+            27.669,
+            [
+                ("tagCustom48h12", 1, 0, (770.698, 907.087, 819.634, 932.553, 845.575, 882.702, 796.889, 857.518)),
+                ("tagCustom48h12", 2, 0, (619.597, 956.281, 866.414, 1086.938, 993.919, 834.376, 752.66, 711.59)),
+            ],
+        ),
+        (
+            808.192,
+            894.861,
+            0.43415,
+            27.695,
+            [
+                ("tagCustom48h12", 0, 0, (800.659, 897.388, 810.478, 902.126, 815.672, 892.447, 805.993, 887.515)),
+                ("tagCustom48h12", 1, 0, (770.705, 907.066, 819.603, 932.531, 845.574, 882.66, 796.854, 857.537)),
+            ],
+        ),
     ],
     "visual-oblique": [
-        (359.734, 333.767, 0.07038, 12.16, [
-            ("tagCustom48h12", 2, 0, (342.731, 340.997, 373.414, 342.355, 376.509, 326.634, 346.384, 325.385)),
-        ]),
-        (359.647, 333.727, 0.07024, 12.003, [
-            ("tagCustom48h12", 2, 0, (342.748, 340.997, 373.427, 342.405, 376.464, 326.494, 346.401, 325.385)),
-        ]),
-        (359.738, 333.75, 0.07045, 12.223, [
-            ("tagCustom48h12", 2, 0, (342.68, 341.008, 373.428, 342.332, 376.489, 326.623, 346.402, 325.389)),
-        ]),
+        (
+            862.946,
+            800.591,
+            0.0696,
+            12.077,
+            [
+                ("tagCustom48h12", 2, 0, (822.697, 817.815, 895.496, 821.294, 902.879, 783.502, 831.367, 780.505)),
+            ],
+        ),
+        (
+            862.945,
+            800.598,
+            0.06963,
+            12.085,
+            [
+                ("tagCustom48h12", 2, 0, (822.685, 817.831, 895.482, 821.279, 902.9, 783.495, 831.334, 780.505)),
+            ],
+        ),
+        (
+            862.976,
+            800.593,
+            0.06958,
+            12.055,
+            [
+                ("tagCustom48h12", 2, 0, (822.717, 817.806, 895.497, 821.293, 902.869, 783.537, 831.368, 780.474)),
+            ],
+        ),
+        (
+            862.938,
+            800.597,
+            0.06963,
+            12.085,
+            [
+                ("tagCustom48h12", 2, 0, (822.685, 817.824, 895.481, 821.29, 902.894, 783.497, 831.339, 780.504)),
+            ],
+        ),
     ],
     "ir-active-12m": [
-        (320.506, 256.446, 0.12727, 57.371, [
-            ("tag36h11", 564, 0, (287.912, 256.446, 320.503, 277.761, 353.074, 256.447, 320.509, 236.019)),
-        ]),
-        (320.5, 256.439, 0.12725, 57.35, [
-            ("tag36h11", 564, 0, (287.919, 256.441, 320.5, 277.777, 353.069, 256.438, 320.5, 236.014)),
-        ]),
-        (320.48, 256.429, 0.12736, 57.394, [
-            ("tag36h11", 564, 0, (287.92, 256.43, 320.475, 277.775, 353.131, 256.428, 320.484, 236.036)),
-        ]),
+        (
+            320.506,
+            256.446,
+            0.12727,
+            57.371,
+            [
+                ("tag36h11", 564, 0, (287.912, 256.446, 320.503, 277.761, 353.074, 256.447, 320.509, 236.019)),
+            ],
+        ),
+        (
+            320.5,
+            256.439,
+            0.12725,
+            57.35,
+            [
+                ("tag36h11", 564, 0, (287.919, 256.441, 320.5, 277.777, 353.069, 256.438, 320.5, 236.014)),
+            ],
+        ),
+        (
+            320.48,
+            256.429,
+            0.12736,
+            57.394,
+            [
+                ("tag36h11", 564, 0, (287.92, 256.43, 320.475, 277.775, 353.131, 256.428, 320.484, 236.036)),
+            ],
+        ),
+        (
+            320.506,
+            256.446,
+            0.12727,
+            57.371,
+            [
+                ("tag36h11", 564, 0, (287.912, 256.446, 320.503, 277.761, 353.074, 256.447, 320.509, 236.019)),
+            ],
+        ),
     ],
     "ir-passive-6m": [
-        (320.255, 256.241, 0.293, 0.004, [
-            ("tag36h11", 564, 0, (260.246, 316.255, 380.246, 316.236, 380.245, 196.245, 260.265, 196.246)),
-        ]),
-        (320.243, 256.226, 0.29302, 0.004, [
-            ("tag36h11", 564, 0, (260.229, 316.248, 380.241, 316.22, 380.235, 196.227, 260.253, 196.24)),
-        ]),
-        (320.258, 256.243, 0.293, 0.004, [
-            ("tag36h11", 564, 0, (260.249, 316.258, 380.248, 316.238, 380.247, 196.247, 260.268, 196.247)),
-        ]),
+        (
+            320.255,
+            256.241,
+            0.293,
+            0.004,
+            [
+                ("tag36h11", 564, 0, (260.246, 316.255, 380.246, 316.236, 380.245, 196.245, 260.265, 196.246)),
+            ],
+        ),
+        (
+            320.243,
+            256.226,
+            0.29302,
+            0.004,
+            [
+                ("tag36h11", 564, 0, (260.229, 316.248, 380.241, 316.22, 380.235, 196.227, 260.253, 196.24)),
+            ],
+        ),
+        (
+            320.258,
+            256.243,
+            0.293,
+            0.004,
+            [
+                ("tag36h11", 564, 0, (260.249, 316.258, 380.248, 316.238, 380.247, 196.247, 260.268, 196.247)),
+            ],
+        ),
+        (
+            320.255,
+            256.241,
+            0.293,
+            0.004,
+            [
+                ("tag36h11", 564, 0, (260.246, 316.255, 380.246, 316.236, 380.245, 196.245, 260.265, 196.246)),
+            ],
+        ),
     ],
 }
 
@@ -315,17 +491,21 @@ def test_worker_detects_survives_crash_and_restarts(cfg):
         assert res is not None and res.detection is not None
 
 
-def test_worker_rescales_stream_resolution_frames(cfg):
+def test_worker_detects_at_the_frame_size_it_is_given(cfg):
+    """Frames are not shrunk before detection: a stream-resolution frame gives
+    stream-resolution pixels, a processing-resolution one its own."""
     cam = cfg.cameras["h20t-zoom"]
     img = scene(cfg, "visual-concentric").render(cam, 3.0, look_at(30, 15), PadPlacement(0, 0, 0))
     import cv2
 
-    full = cv2.resize(img, cam.resolution, interpolation=cv2.INTER_LINEAR)
+    small = cv2.resize(img, cam.processing_resolution, interpolation=cv2.INTER_AREA)
     with DetectionWorker(cfg.pads["visual-concentric"], cfg.detector, dict(cfg.cameras)) as w:
-        w.submit(Frame(0.0, 1, "h20t-zoom", full))
-        res = w.result(30.0)
-        assert res is not None and res.detection is not None
-        assert res.detection.frame_size == (800, 600)
+        for frame, size in ((img, cam.resolution), (small, cam.processing_resolution)):
+            w.reset()
+            w.submit(Frame(0.0, 1, "h20t-zoom", frame))
+            res = w.result(30.0)
+            assert res is not None and res.detection is not None
+            assert res.detection.frame_size == size
 
 
 def test_sky_corner_shortcut_agrees_with_the_per_pixel_test(cfg):
@@ -340,7 +520,7 @@ def test_sky_corner_shortcut_agrees_with_the_per_pixel_test(cfg):
             0.0, 0.0, float(rng.uniform(1, 150)), float(rng.uniform(-180, 180)), float(rng.uniform(-90, 5))
         )
         K = intrinsics(cam, float(rng.uniform(1, 17)))
-        K = np.diag([w / cam.processing_resolution[0], h / cam.processing_resolution[1], 1.0]) @ K
+        K = np.diag([w / cam.resolution[0], h / cam.resolution[1], 1.0]) @ K
         A = world_to_camera(pose).T @ np.linalg.inv(K)
         ray_z = A[2, 0] * u + A[2, 1] * v + A[2, 2]
         ray_n = np.hypot(A[0, 0] * u + A[0, 1] * v + A[0, 2], A[1, 0] * u + A[1, 1] * v + A[1, 2])
@@ -352,3 +532,49 @@ def test_sky_corner_shortcut_agrees_with_the_per_pixel_test(cfg):
         else:
             assert got is None
     assert seen[True] > 20 and seen[False] > 20  # both kinds of frame were tried
+
+
+def test_a_pad_too_small_for_800x600_decodes_at_full_resolution(cfg):
+    """The 1 m pad 44 m below the H20T wide (~31 px): a frame shrunk to 800x600
+    (the old path) never finds it; the full-resolution search does within
+    one round of tiles, and the tracking window keeps it."""
+    import cv2
+
+    cam = cfg.cameras["h20t-wide"]
+    pad = cfg.pads["visual-concentric"]
+    img = scene(cfg, "visual-concentric").render(cam, 1.0, CameraPose(3.0, -2.0, 44.0, 0, -90), PadPlacement(0, 0, 20))
+    old = PadDetector(pad, cfg.detector)
+    small = cv2.resize(img, cam.processing_resolution, interpolation=cv2.INTER_AREA)
+    assert all(old.detect(small, cam, 0.1 * k, k, cam.name)[0] is None for k in range(4))
+    det = PadDetector(pad, cfg.detector)
+    tiles = len(search_tiles(cam.resolution, cam, cfg.detector))
+    found = [det.detect(img, cam, 0.05 * k, k, cam.name)[0] for k in range(2 * tiles)]
+    first = next(k for k, d in enumerate(found) if d is not None)
+    d2, _ = det.detect(img, cam, 0.05 * (2 * tiles), 99, cam.name)
+    assert d2 is not None and det.last_path == "window", first
+    assert 0.02 < d2.pixel_size < 0.032  # a 31 px pad turned 20 deg: a 40 px box in 1440 rows
+
+
+def test_the_tracking_window_follows_the_pad_by_its_pixel_velocity(cfg):
+    """The window is centred where the last two hits say the pad will be: a pad
+    moving 120 px per frame (a panning gimbal) stays inside a window that,
+    centred on its last position, would have missed it."""
+    cam = cfg.cameras["h20t-wide"]
+    pad = cfg.pads["visual-concentric"]
+    r = scene(cfg, "visual-concentric")
+    det = PadDetector(pad, cfg.detector)
+    fx = cam.resolution[0] / (2 * math.tan(math.radians(69.9 / 2)))
+    centres = []
+    for k in range(4):
+        # the camera moves east so that the pad moves ~120 px left per frame
+        img = r.render(cam, 1.0, CameraPose(k * 120.0 * 8.0 / fx, 0.0, 8.0, 0.0, -90), PadPlacement(0, 0, 0))
+        d, _ = det.detect(img, cam, 0.1 * k, k, cam.name)
+        assert d is not None, k
+        centres.append(d.center_px[0])
+        if k >= 2:
+            assert det.last_path == "window", k
+    assert centres[0] - centres[1] > 100  # it did move
+    # without the velocity the window would be centred 120 px behind the pad
+    assert det.window(0.4, cam.resolution) is not None
+    x0, _, x1, _ = det.window(0.4, cam.resolution)
+    assert x0 < centres[-1] - 120 < x1

@@ -76,6 +76,13 @@ def _bench_pipeline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_decode(args: argparse.Namespace) -> int:
+    from touchdownd.bench_decode import bench_decode_range
+
+    _print_json(bench_decode_range(args.trials, args.seed), args.json)
+    return 0
+
+
 def _bench_faults(args: argparse.Namespace) -> int:
     """``touchdownd bench faults``: the fault/fuzz campaign against the scripted peers (one row per line
     on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed."""
@@ -233,6 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seed", type=int, default=0)
     bp.add_argument("--json", help="also write the summary here")
     bp.set_defaults(func=_bench_pipeline)
+    bd = bsub.add_parser("decode-range", help="smallest pad extent that decodes per family and path; ranges per lens")
+    bd.add_argument("--trials", type=int, default=10, help="renders per extent, family and view")
+    bd.add_argument("--seed", type=int, default=0)
+    bd.add_argument("--json", help="also write the summary here")
+    bd.set_defaults(func=_bench_decode)
     bf = bsub.add_parser("faults", help="fault and fuzz campaign against scripted MAVLink peers (a few minutes)")
     bf.add_argument("--json", help="also write the summary here")
     bf.add_argument("--seed", type=int, default=0)

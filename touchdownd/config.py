@@ -216,6 +216,9 @@ class DetectorConfig:
     min_decision_margin: float = num(20.0, 0.0, 255.0)
     roi_scale: float = num(3.0, 1.5, 20.0, "track in a window this many marker sizes around the last hit")
     track_px: float = num(100.0, 30.0, 400.0, "tracking window rescaled so the largest marker spans this")
+    track_min_half_px: float = num(64.0, 16.0, 2000.0, "tracking window: at least this half-width (full-res px)")
+    search_tile_overlap_px: float = num(96.0, 0.0, 1000.0, "whole-frame search tiles overlap by this (full-res px)")
+    track_timeout_s: float = num(1.0, 0.05, 10.0, "a track older than this is forgotten: search the whole frame")
     ir_equalize: bool = True
 
 

@@ -10,10 +10,23 @@ no 6-DoF pose (and so no orientation ambiguity) is ever computed.
 IR frames are preprocessed per marker spectrum: inverted for a passive
 (reflective) pad, histogram-equalised (source Fig. 39).
 
-Tracking: after a hit the next frame is searched first in a window around
-the last pad position (``DetectorConfig.roi_scale`` pad sizes), upsampled
-when the pad is small, which is both faster and reaches smaller pads; the
-whole frame is searched when the window misses.
+Frames arrive at the stream's full resolution (``CameraModel.resolution``,
+e.g. 1920x1440 for the H20T) and are never shrunk before decoding:
+
+* **tracking**: after a hit, the next frame is searched first in a window
+  around the pad's predicted position (its last position moved on by its
+  pixel velocity over the last two hits), ``DetectorConfig.roi_scale``
+  marker sizes wide plus the distance that velocity may carry it, cut from
+  the full-resolution frame and rescaled so that the largest marker spans
+  about ``track_px`` pixels (up for a small pad, down for a large one);
+* **search** (no track, or the window missed), alternating: the whole
+  frame with apriltag's quad search decimated to about the camera's
+  ``processing_resolution`` (``search_decimate`` factors apply to that
+  size: 1 = a quad search at the processing resolution), and one
+  processing-sized tile of the full-resolution frame, undecimated, the
+  tiles taken in turn. ``touchdownd bench decode-range`` measured why:
+  a decimated quad search loses small pads as a shrunk frame does (both
+  need ~50 px), full-resolution pixels decode ~30 px.
 """
 
 from __future__ import annotations
@@ -158,17 +171,72 @@ def _pad_to_image(points_fr: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Track:
-    """Where the pad's markers were last seen: centre of their box, largest marker side (px)."""
+    """Where the pad's markers were last seen (full-resolution pixels).
+
+    ``center``: centre of the decoded markers' box; ``size_px``: the largest
+    marker's side; ``velocity``: the centre's pixel velocity (px/s) over the
+    last two hits, (0, 0) when unknown.
+    """
 
     t: float
     center: tuple[float, float]
     size_px: float
+    velocity: tuple[float, float] = (0.0, 0.0)
+
+
+# a pad moving faster than this across the image (px/s at full resolution)
+# is not extrapolated: the two hits were probably not the same pad position
+_MAX_TRACK_SPEED_PX_S = 4000.0
+
+
+def quad_decimates(frame_width: int, camera: CameraModel, factors: tuple[float, ...]) -> tuple[float, ...]:
+    """apriltag ``quad_decimate`` values for whole-frame searches of a frame ``frame_width`` px wide.
+
+    ``factors`` are relative to the camera's ``processing_resolution``: 1 is
+    a quad search at about that size. libapriltag decimates by an integer
+    factor (or exactly 1.5) and scales the quads back by the float it was
+    given, so other values would misplace every corner: each is rounded
+    down to the nearest it supports (at least 1).
+    """
+    scale = frame_width / float(camera.processing_resolution[0])
+    out = []
+    for f in factors:
+        d = f * scale
+        out.append(1.0 if d < 1.5 else 1.5 if d < 2.0 else float(math.floor(d)))
+    return tuple(out)
+
+
+def search_tiles(
+    frame_size: tuple[int, int], camera: CameraModel, config: DetectorConfig
+) -> list[tuple[int, int, int, int]]:
+    """The full-resolution tiles (x0, y0, x1, y1) a whole-frame search visits in turn.
+
+    About ``processing_resolution`` each (the cost of one processing-size
+    search), overlapping by ``search_tile_overlap_px`` so that a pad too
+    small for the decimated whole-frame search lies whole inside one tile.
+    One tile (the frame itself) when the frame is no larger than that.
+    """
+    w, h = frame_size
+    pw, ph = camera.processing_resolution
+    nx, ny = max(1, round(w / pw)), max(1, round(h / ph))
+    if nx * ny == 1:
+        return [(0, 0, w, h)]
+    ov = int(config.search_tile_overlap_px)
+    out = []
+    for j in range(ny):
+        for i in range(nx):
+            x0, x1 = i * w // nx, (i + 1) * w // nx
+            y0, y1 = j * h // ny, (j + 1) * h // ny
+            out.append((max(0, x0 - ov // 2), max(0, y0 - ov // 2), min(w, x1 + ov // 2), min(h, y1 + ov // 2)))
+    return out
 
 
 class PadDetector:
     """Finds one configured pad in frames from one camera rig.
 
     Stateful only for window tracking; ``reset()`` forgets the track.
+    ``last_path`` says how the last frame was searched: ``"window"``,
+    ``"tile"`` or ``"frame"``.
     """
 
     def __init__(self, pad: PadSpec, config: DetectorConfig) -> None:
@@ -188,6 +256,7 @@ class PadDetector:
         self._search_count = 0
         self._by_key = {(m.family, m.id): m for m in pad.markers}
         self._track: _Track | None = None
+        self.last_path = ""
 
     def reset(self) -> None:
         self._track = None
@@ -247,48 +316,104 @@ class PadDetector:
                 )
         return found
 
-    def _search(self, gray: np.ndarray, camera: CameraModel, t: float) -> list[MarkerDetection]:
-        h, w = gray.shape
-        variants = self._variants(gray, camera)
+    def window(self, t: float, frame_size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+        """The tracking window (x0, y0, x1, y1) for a frame at ``t`` (s), or None (no recent track).
+
+        Centred on the predicted position; half-width ``roi_scale`` / 2
+        marker sizes (at least ``track_min_half_px``) plus the distance
+        the pad's pixel velocity carries it since the last hit.
+        """
         tr = self._track
-        if tr is not None and t - tr.t < 1.0:
-            half = max(48.0, tr.size_px * self.config.roi_scale / 2.0)
-            x0, x1 = int(max(0, tr.center[0] - half)), int(min(w, tr.center[0] + half))
-            y0, y1 = int(max(0, tr.center[1] - half)), int(min(h, tr.center[1] + half))
-            if x1 - x0 >= 16 and y1 - y0 >= 16:
-                # rescale so the largest marker seen spans ~track_px: small
-                # pads decode better upsampled, large ones as fast downsampled
-                scale = float(np.clip(self.config.track_px / max(tr.size_px, 1.0), 0.2, 4.0))
-                hits: list[MarkerDetection] = []
-                for img, markers in variants:
-                    roi = img[y0:y1, x0:x1]
-                    if abs(scale - 1.0) > 0.05:
-                        interp = cv2.INTER_LINEAR if scale > 1.0 else cv2.INTER_AREA
-                        roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=interp)
-                    else:
-                        scale = 1.0
-                    hits += self._decode(roi, markers, (x0, y0), scale)
-                if hits:
-                    return hits
-        # Whole-frame search: cycle through the configured decimations. A
-        # decimated quad search is several times faster but misses pads
-        # smaller than ~40 px; every other attempt looks at full resolution.
-        dec = self.config.search_decimate[self._search_count % len(self.config.search_decimate)]
-        self._search_count += 1
-        hits = []
+        if tr is None or not 0.0 <= t - tr.t < self.config.track_timeout_s:
+            return None
+        dt = t - tr.t
+        cx, cy = tr.center[0] + tr.velocity[0] * dt, tr.center[1] + tr.velocity[1] * dt
+        drift = math.hypot(*tr.velocity) * dt
+        half = max(self.config.track_min_half_px, tr.size_px * self.config.roi_scale / 2.0) + drift
+        w, h = frame_size
+        x0, x1 = int(max(0, cx - half)), int(min(w, cx + half))
+        y0, y1 = int(max(0, cy - half)), int(min(h, cy + half))
+        if x1 - x0 < 16 or y1 - y0 < 16:
+            return None
+        return x0, y0, x1, y1
+
+    def detect_window(
+        self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int], size_px: float
+    ) -> list[MarkerDetection]:
+        """Decode the markers inside ``box`` of a full-resolution frame.
+
+        The window is rescaled so that a marker ``size_px`` wide spans about
+        ``track_px`` (x0.2 .. x4): a small pad decodes better upsampled, a
+        large one as well and faster downsampled.
+        """
+        x0, y0, x1, y1 = box
+        scale = float(np.clip(self.config.track_px / max(size_px, 1.0), 0.2, 4.0))
+        if abs(scale - 1.0) <= 0.05:
+            scale = 1.0
+        hits: list[MarkerDetection] = []
+        for img, markers in self._variants(gray, camera):
+            roi = img[y0:y1, x0:x1]
+            if scale != 1.0:
+                interp = cv2.INTER_LINEAR if scale > 1.0 else cv2.INTER_AREA
+                roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=interp)
+            hits += self._decode(roi, markers, (x0, y0), scale)
+        return hits
+
+    def detect_tile(
+        self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int]
+    ) -> list[MarkerDetection]:
+        """Decode the markers inside ``box`` at full resolution, undecimated, not rescaled."""
+        x0, y0, x1, y1 = box
+        hits: list[MarkerDetection] = []
+        for img, markers in self._variants(gray, camera):
+            hits += self._decode(img[y0:y1, x0:x1], markers, (x0, y0), 1.0)
+        return hits
+
+    def detect_frame(self, gray: np.ndarray, camera: CameraModel, decimate: float) -> list[MarkerDetection]:
+        """Decode the whole frame with apriltag's quad search decimated by ``decimate``
+        (an integer or 1.5); IR frames get the equalised second try."""
+        variants = self._variants(gray, camera)
+        hits: list[MarkerDetection] = []
         for img, markers in variants:
-            hits += self._decode(img, markers, (0.0, 0.0), 1.0, dec)
+            hits += self._decode(img, markers, (0.0, 0.0), 1.0, decimate)
         if not hits and camera.kind == "ir" and self.config.ir_equalize:
             for img, markers in self._equalized(variants):
-                hits += self._decode(img, markers, (0.0, 0.0), 1.0, dec)
+                hits += self._decode(img, markers, (0.0, 0.0), 1.0, decimate)
         return hits
+
+    def _search(self, gray: np.ndarray, camera: CameraModel, t: float) -> list[MarkerDetection]:
+        h, w = gray.shape
+        box = self.window(t, (w, h))
+        if box is not None:
+            assert self._track is not None
+            self.last_path = "window"
+            hits = self.detect_window(gray, camera, box, self._track.size_px)
+            if hits:
+                return hits
+        # Whole-frame search. Every other frame: the whole frame with the quad
+        # search decimated (cycling through search_decimate), which finds a
+        # pad of ~50 px and more; in between, one tile of the frame at full
+        # resolution, undecimated, in turn, which finds pads down to ~30 px
+        # (``touchdownd bench decode-range``) at the cost of one tile.
+        k = self._search_count
+        self._search_count += 1
+        tiles = search_tiles((w, h), camera, self.config)
+        if len(tiles) > 1 and k % 2 == 1:
+            self.last_path = "tile"
+            return self.detect_tile(gray, camera, tiles[(k // 2) % len(tiles)])
+        decs = quad_decimates(w, camera, self.config.search_decimate)
+        self.last_path = "frame"
+        return self.detect_frame(gray, camera, decs[(k // 2) % len(decs)])
 
     def detect(
         self, image: np.ndarray, camera: CameraModel, t: float, seq: int, source: str
     ) -> tuple[Detection | None, list[MarkerDetection]]:
-        """Find the pad in a validated frame at ``camera.processing_resolution``.
+        """Find the pad in a validated frame, at the size it arrived in (the
+        stream's full resolution, or the processing resolution).
 
-        Returns (pad detection or None, the pad's markers that decoded).
+        ``t``: the frame's capture time (s), used for the track's motion.
+        Returns (pad detection or None, the pad's markers that decoded);
+        pixel coordinates are the frame's.
         """
         gray = to_gray(image)
         markers = self._search(gray, camera, t)
@@ -299,7 +424,14 @@ class PadDetector:
         corners = np.vstack([np.array(m.corners_px) for m in own])
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         largest = max(float(np.ptp(np.array(m.corners_px), axis=0).max()) for m in own)
-        self._track = _Track(t=t, center=(float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)), size_px=largest)
+        center = (float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2))
+        velocity = (0.0, 0.0)
+        prev = self._track
+        if prev is not None and 0.0 < t - prev.t <= 0.5:
+            vx, vy = (center[0] - prev.center[0]) / (t - prev.t), (center[1] - prev.center[1]) / (t - prev.t)
+            if math.hypot(vx, vy) <= _MAX_TRACK_SPEED_PX_S:
+                velocity = (vx, vy)
+        self._track = _Track(t=t, center=center, size_px=largest, velocity=velocity)
         return det, markers
 
     def recognise(

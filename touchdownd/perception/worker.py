@@ -8,9 +8,12 @@ gets frames faster than the worker keeps just the newest and drops the rest
 (stale results are never computed, let alone queued).
 
 The worker process validates nothing itself; frames are validated before
-``submit`` (``touchdownd.perception.markers.validate_frame``). It rescales a
-stream-resolution frame to the camera's processing resolution. A worker
-that dies is reported by ``alive`` and replaced by ``restart()``.
+``submit`` (``touchdownd.perception.markers.validate_frame``). Frames are
+detected at the size they arrive in (the stream's full resolution: the
+detector decimates its whole-frame search itself and tracks the pad in
+full-resolution windows). The shared slot holds the largest stream of the
+cameras it serves. A worker that dies is reported by ``alive`` and
+replaced by ``restart()``.
 """
 
 from __future__ import annotations
@@ -28,7 +31,12 @@ import numpy as np
 from touchdownd.config import CameraModel, DetectorConfig, PadSpec
 from touchdownd.records import Detection, Frame
 
-MAX_FRAME_BYTES = 1920 * 1440 * 3
+MAX_FRAME_BYTES = 1920 * 1440 * 3  # the slot's least size: an H20T BGR frame
+
+
+def slot_bytes(cameras: dict[str, CameraModel]) -> int:
+    """Shared-memory slot size (bytes) for BGR frames of the largest stream among ``cameras``."""
+    return max([MAX_FRAME_BYTES, *(c.resolution[0] * c.resolution[1] * 3 for c in cameras.values())])
 
 
 @dataclass(frozen=True)
@@ -44,8 +52,6 @@ class WorkerResult:
 
 def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
     import signal
-
-    import cv2
 
     from touchdownd.perception.markers import PadDetector
 
@@ -68,11 +74,7 @@ def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, c
             try:
                 n = int(np.prod(shape))
                 img = np.ndarray(shape, dtype=np.uint8, buffer=shm.buf[:n]).copy()
-                cam = cameras[source]
-                w, h = cam.processing_resolution
-                if (img.shape[1], img.shape[0]) != (w, h):
-                    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-                det, markers = detector.detect(img, cam, t, seq, source)
+                det, markers = detector.detect(img, cameras[source], t, seq, source)
                 conn.send(("result", WorkerResult(seq, det, len(markers), time.perf_counter() - t0)))
             except (BrokenPipeError, EOFError):
                 raise
@@ -91,7 +93,8 @@ class DetectionWorker:
     def __init__(self, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
         self._args = (pad, cfg, cameras)
         self._ctx = mp.get_context("spawn")
-        self._shm = SharedMemory(create=True, size=MAX_FRAME_BYTES)
+        self.slot_bytes = slot_bytes(cameras)
+        self._shm = SharedMemory(create=True, size=self.slot_bytes)
         self._proc: Any = None
         self._conn: Connection | None = None
         self.busy = False
@@ -140,8 +143,8 @@ class DetectionWorker:
         if self.busy:
             raise RuntimeError("worker busy: submit only when idle (keep the newest frame instead)")
         img = np.ascontiguousarray(frame.image)
-        if img.nbytes > MAX_FRAME_BYTES:
-            raise ValueError(f"frame of {img.nbytes} bytes exceeds the {MAX_FRAME_BYTES}-byte slot")
+        if img.nbytes > self.slot_bytes:
+            raise ValueError(f"frame of {img.nbytes} bytes exceeds the {self.slot_bytes}-byte slot")
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
         assert self._conn is not None
         try:

@@ -4,9 +4,11 @@ Each frame is built from two homographies (ground tile -> image, pad ->
 image) drawn with ``cv2.warpPerspective`` from mip levels that match the
 on-screen scale, then sky above the horizon, exposure (auto exposure for
 visual, AGC for IR), motion blur along the pad's pixel velocity, and sensor
-noise. The image is rendered at the camera's ``processing_resolution``, the
-size the detector works on, which is what the source method fed its
-detector after resizing the 1920x1440 stream.
+noise. The image is rendered at the camera's stream resolution
+(``CameraModel.resolution``, e.g. 1920x1440 for the H20T), the frame as it
+arrives from the camera: the detector decimates its own whole-frame search
+and tracks the pad in full-resolution windows (the source method resized
+the stream to 800x600 before detecting).
 
 Camera pose: position (x east, y north, z up), yaw ``a`` = vehicle heading +
 gimbal pan (clockwise from north), tilt ``t`` (0 level, -90 down), no roll.
@@ -46,7 +48,8 @@ def world_to_camera(pose: CameraPose) -> np.ndarray:
 
 
 def intrinsics(camera: CameraModel, zoom: float) -> np.ndarray:
-    w, h = camera.processing_resolution
+    """Pinhole matrix (px) of the camera's stream-resolution frame at ``zoom``."""
+    w, h = camera.resolution
     fx, fy = focal_px(camera, zoom, (w, h))
     return np.array([[fx, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
 
@@ -125,8 +128,8 @@ class Renderer:
         placement: PadPlacement,
         pad_velocity_px_s: tuple[float, float] = (0.0, 0.0),
     ) -> np.ndarray:
-        """Render one uint8 grayscale frame; see the module docstring."""
-        w, h = camera.processing_resolution
+        """Render one uint8 grayscale frame at ``camera.resolution``; see the module docstring."""
+        w, h = camera.resolution
         K = intrinsics(camera, zoom)
         R = world_to_camera(pose)
         C = np.array([pose.x, pose.y, pose.z])

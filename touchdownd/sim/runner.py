@@ -287,7 +287,7 @@ def run(
                         acc = detect_cost.setdefault(state.mode.value, [0.0, 0])
                         acc[0] += res.compute_s
                         acc[1] += 1
-                        w_, h_ = cam.processing_resolution
+                        w_, h_ = cam.resolution
                         if placement.visible and depth[0] > 0 and 0 <= uv[0][0] < w_ and 0 <= uv[0][1] < h_:
                             iv = in_view.setdefault(state.mode.value, [0, 0])
                             iv[0] += 1
