@@ -84,12 +84,30 @@ policy:
     # 0.216/0.184/0.298 m -> 0.200/0.159/0.228 m); nominal seed 16 unchanged
     horizontal_gain: 0.10
     up_m_s: -0.5
+    # not in the source (one speed, 0.5 m/s): while the pad spans less than
+    # fast_max_pad_deg (the 1 m pad from ~8 m up: the pad's angular size is
+    # the altitude proxy, no altitude is read) the descent, and the
+    # approach's descent over the pad, go at fast_up_m_s, as ArduPilot's own
+    # LAND descends faster above LAND_ALT_LOW. Fixed-lens seed 3 (40 m away,
+    # 25 m up) spent 52 s descending from 24 m at 0.5 m/s.
+    fast_up_m_s: -1.0
+    fast_max_pad_deg: 7.0
     realign_deg: 3.0
     commit_max_zoom: 2.0
     commit_min_pixel_size: 0.32
   recovery:
     detection_lost_s: 1.0
     detection_hold_s: 0.3
+    # not in the source: far from the pad (aim camera, aim drone, approach) a
+    # pad that decodes only in some frames still steers the vehicle: its last
+    # bearing, carried forward by the yaw and gimbal motion since, for
+    # memory_s; only then is it lost (zoom out 1). Transitions still need a
+    # fresh detection (<= detection_hold_s), the remembered bearing neither
+    # zooms nor descends, so after its last detection the vehicle moves at
+    # most memory_s x the clamped horizontal speed (2 m/s forward, 1 m/s
+    # right: 6.7 m) before it stops.
+    # The looking-down modes keep detection_lost_s.
+    memory_s: 3.0
     reacquire_window_s: 3.0
     zoom_out_max_s: 5.0
     # zoom out aims at this x the lens's zoom now on every control step
@@ -111,7 +129,7 @@ policy:
   clamps:
     forward_m_s: [-0.5, 2.0]
     right_m_s: [-1.0, 1.0]
-    up_m_s: [-0.5, 1.0]
+    up_m_s: [-1.0, 1.0]        # Table 4: -0.5; -1.0 for the fast descent high above the pad
     yaw_rate_deg_s: [-10.0, 10.0]
     max_speed_m_s: 2.0
     max_speed_ir_m_s: 1.0

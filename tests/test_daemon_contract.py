@@ -499,6 +499,7 @@ def test_bad_input_fails_before_anything_is_commanded(tmp_path, pad_video, cfg, 
         )
         assert r.returncode != 0
         assert needle in r.stderr.decode(), r.stderr.decode()
+
         # nothing but heartbeats and MAVSDK's own discovery (REQUEST_MESSAGE AUTOPILOT_VERSION):
         # mode names are checked at the autopilot's first heartbeat, before any stream request
         def harmless(m) -> bool:

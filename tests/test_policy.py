@@ -73,12 +73,12 @@ TRANSITIONS = [
     (Mode.SEARCH_UP, {}, unseen(3.3), 3.3, Mode.SEARCH_DOWN),
     (Mode.SEARCH_UP, {}, seen(3.0), 3.0, Mode.AIM_CAMERA),
     (Mode.AIM_CAMERA, {}, seen(1.0, offset_u_deg=2.0, offset_v_deg=-2.0), 1.0, Mode.AIM_DRONE),
-    (Mode.AIM_CAMERA, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.AIM_CAMERA, {}, unseen(3.2, last=0.1), 3.2, Mode.ZOOM_OUT_1),  # memory_s
     (Mode.AIM_CAMERA, {}, seen(1.0, gimbal_pan_deg=90.0, offset_u_deg=40.0, offset_v_deg=1.0), 1.0, Mode.AIM_DRONE),
     (Mode.AIM_DRONE, {}, seen(1.0, pad_pan_deg=2.0, offset_u_deg=1.0), 1.0, Mode.APPROACH),
-    (Mode.AIM_DRONE, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.AIM_DRONE, {}, unseen(3.2, last=0.1), 3.2, Mode.ZOOM_OUT_1),  # memory_s
     (Mode.APPROACH, {}, seen(1.0, nadir_forward_deg=2.0, nadir_right_deg=1.0), 1.0, Mode.YAW_ALIGNMENT),
-    (Mode.APPROACH, {}, unseen(1.2, last=0.1), 1.2, Mode.ZOOM_OUT_1),
+    (Mode.APPROACH, {}, unseen(3.2, last=0.1), 3.2, Mode.ZOOM_OUT_1),  # memory_s
     (
         Mode.YAW_ALIGNMENT,
         {},
@@ -286,14 +286,14 @@ def test_approach_descends_only_inside_the_cone_over_a_small_looking_pad(ctx):
         _, cmd, _ = step(state(Mode.APPROACH), obs, 1.0, ctx)
         return cmd.up_m_s
 
-    assert up() == -0.5  # descent.up_m_s
+    assert up() == -1.0  # descent.fast_up_m_s: the pad spans < fast_max_pad_deg
     stale = seen(0.5, pad_tilt_deg=-82.0, nadir_forward_deg=8.0, pixel_size=0.1)
     _, cmd, _ = step(state(Mode.APPROACH), dataclasses.replace(stale, t=0.9, age_s=0.4), 0.9, ctx)
     assert cmd.up_m_s == 0.0  # the same view, 0.4 s old: stale data is no data, no descent
     assert up(nadir_forward_deg=7.0, nadir_right_deg=8.0) == 0.0  # 10.6 deg off the nadir: outside the cone
     assert up(pad_tilt_deg=-45.0, nadir_forward_deg=45.0) == 0.0  # far: level, as in the source
     assert up(pixel_size=0.2) == 0.0  # 8.9 deg: big enough, stop descending
-    assert up(pixel_size=0.2, zoom=2.0) == -0.5  # the same S_p at zoom 2 is half the angle
+    assert up(pixel_size=0.2, zoom=2.0) == -1.0  # the same S_p at zoom 2 is half the angle
     assert up(pixel_size=NAN) == 0.0
     assert up(source="no-such-camera") == 0.0
     off = dataclasses.replace(ctx.policy, approach=dataclasses.replace(ctx.policy.approach, descend_within_deg=0.0))
@@ -311,7 +311,10 @@ def test_alignment_moves_toward_the_pad(ctx, mode, gain):
     assert cmd.forward_m_s == pytest.approx(gain * 2.5)  # pad ahead: forward
     assert cmd.right_m_s == pytest.approx(gain * -2.8)  # pad to the left: left
     assert cmd.pan.value == 0.0 and cmd.tilt.value == -90.0 and cmd.tilt.control is GimbalControl.ANGLE
-    assert cmd.up_m_s == (-0.5 if mode is Mode.DESCENT else 0.0)
+    # zoom 3: S_p 0.4 spans 0.4 x 15.1 deg = 6.0 deg (< fast_max_pad_deg 7): the fast descent
+    assert cmd.up_m_s == (-1.0 if mode is Mode.DESCENT else 0.0)
+    big = dataclasses.replace(obs, pixel_size=0.5)  # 7.5 deg: the slow descent
+    assert step(state(mode), big, 1.0, ctx)[1].up_m_s == (-0.5 if mode is Mode.DESCENT else 0.0)
 
 
 def test_yaw_alignment_turns_by_psi_only_when_looking_down(ctx):
@@ -345,9 +348,9 @@ def test_commit_hands_to_autopilot_land(ctx):
     assert cmd.land and cmd.up_m_s == -0.5 and cmd.forward_m_s == 0 and cmd.right_m_s == 0
 
 
-@pytest.mark.parametrize("mode", [Mode.AIM_DRONE, Mode.APPROACH, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT])
+@pytest.mark.parametrize("mode", [Mode.YAW_ALIGNMENT, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT])
 def test_stale_detection_holds_still(ctx, mode):
-    """A detection older than detection_hold_s does not steer: zero velocity, no descent."""
+    """Looking down, a detection older than detection_hold_s does not steer: zero velocity, no descent."""
     obs = seen(0.5, nadir_forward_deg=2.5, pad_pan_deg=8.0, offset_u_deg=2.0, **DOWN)
     stale = dataclasses.replace(obs, t=0.9, age_s=0.4)
     _, cmd, change = step(state(mode), stale, 0.9, ctx)
@@ -396,7 +399,7 @@ def test_clamps_apply_table_4_then_outer_and_ir_limits(ctx):
     c = clamp(wild, ctx, ir=True)
     assert (c.forward_m_s, c.right_m_s, c.up_m_s) == (1.0, -1.0, 1.0)
     down = clamp(dataclasses.replace(wild, forward_m_s=-9, up_m_s=-9), ctx, ir=False)
-    assert (down.forward_m_s, down.up_m_s) == (-0.5, -0.5)
+    assert (down.forward_m_s, down.up_m_s) == (-0.5, -1.0)  # Table 4's -0.5, widened for the fast descent
 
 
 def test_policy_is_pure_and_deterministic(ctx):
@@ -517,3 +520,72 @@ def test_search_after_a_loss_looks_at_the_last_fix_first(ctx):
     )
     _, cmd, _ = step(s, lost, 8.5, off)
     assert cmd.pan.value == 0.0 and cmd.tilt.value == -45.0 and cmd.zoom == 3.0
+
+
+@pytest.mark.parametrize("mode", [Mode.AIM_DRONE, Mode.APPROACH])
+def test_far_away_a_remembered_bearing_steers_for_memory_s_then_the_pad_is_lost(ctx, mode):
+    """A pad that decoded 2 s ago still steers aim drone / approach (no zoom, no
+    descent); 3 s after it the pad is lost and the vehicle stops."""
+    obs = seen(0.0, pad_pan_deg=8.0, offset_u_deg=2.0, pad_tilt_deg=-30.0, nadir_forward_deg=5.0, pixel_size=0.05)
+    old = dataclasses.replace(obs, t=2.0, age_s=2.0)
+    _, cmd, change = step(state(mode), old, 2.0, ctx)
+    assert change is None
+    assert cmd.yaw_rate_deg_s > 0 or cmd.forward_m_s > 0
+    assert cmd.up_m_s == 0.0 and cmd.zoom is None
+    if mode is Mode.APPROACH:
+        assert cmd.forward_m_s > 0
+    gone = dataclasses.replace(obs, t=3.1, age_s=3.1)
+    nxt, cmd, change = step(state(mode), gone, 3.1, ctx)
+    assert change is not None and change.mode is Mode.ZOOM_OUT_1 and "3 s" in change.reason
+    assert (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s) == (0, 0, 0, 0)
+
+
+def _fly(ctx, st, observations, t_end, dt=0.05):
+    """Step the policy at 20 Hz; ``observations(t)`` gives each step's observation.
+    Returns (final state, horizontal distance flown in m, modes visited)."""
+    t, dist, modes = 0.0, 0.0, [st.mode]
+    while t < t_end:
+        st, cmd, change = step(st, observations(t), t, ctx)
+        dist += math.hypot(cmd.forward_m_s, cmd.right_m_s) * dt
+        if change is not None:
+            modes.append(change.mode)
+        t += dt
+    return st, dist, modes
+
+
+def test_a_single_false_detection_in_search_never_moves_the_vehicle(ctx):
+    """One detection (a false one: it never comes again), carried forward as the
+    pipeline carries it: the camera looks, nothing flies, and the policy is back
+    to searching within memory_s + zoom_out_max_s."""
+    r = ctx.policy.recovery
+    false = seen(1.0, pad_pan_deg=60.0, offset_u_deg=60.0, offset_v_deg=10.0, pixel_size=0.02)
+
+    def obs(t):
+        if t < 1.0:
+            return unseen(t)
+        return dataclasses.replace(false, t=t, age_s=t - 1.0)
+
+    st, dist, modes = _fly(ctx, state(Mode.STATIC_SEARCH), obs, 1.0 + r.memory_s + r.zoom_out_max_s + 0.2)
+    assert dist == 0.0
+    assert modes[:3] == [Mode.STATIC_SEARCH, Mode.AIM_CAMERA, Mode.ZOOM_OUT_1]
+    assert st.mode is Mode.STATIC_SEARCH
+
+
+def test_a_single_false_detection_in_approach_moves_the_vehicle_at_most_the_bound(ctx):
+    """Approaching, one detection at a wrong bearing then nothing: the vehicle
+    goes on at most memory_s at the largest horizontal speed the clamps allow
+    (2 m/s forward and 1 m/s right: 6.7 m), then stops (lost)."""
+    r, c = ctx.policy.recovery, ctx.policy.clamps
+    false = seen(
+        0.0, pad_pan_deg=-40.0, offset_u_deg=-40.0, pad_tilt_deg=-20.0, nadir_forward_deg=70.0, pixel_size=0.02
+    )
+
+    def obs(t):
+        return dataclasses.replace(false, t=t, age_s=t)
+
+    st, dist, modes = _fly(ctx, state(Mode.APPROACH), obs, 20.0)
+    vmax = math.hypot(min(c.forward_m_s[1], c.max_speed_m_s), min(c.right_m_s[1], c.max_speed_m_s))
+    assert 0.0 < dist <= (r.memory_s + 0.05) * vmax
+    assert Mode.ZOOM_OUT_1 in modes and st.mode in (Mode.ZOOM_OUT_1, Mode.STATIC_SEARCH, Mode.SEARCH_DOWN)
+    _, cmd, _ = step(st, obs(20.0), 20.0, ctx)
+    assert (cmd.forward_m_s, cmd.right_m_s) == (0, 0)

@@ -20,7 +20,6 @@ import numpy as np
 
 from touchdownd.config import Config, load_config
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.policy.machine import Cameras
 from touchdownd.sim.runner import RunResult, run, scenario_config
 from touchdownd.sim.scenarios import get_scenario
 
@@ -35,7 +34,7 @@ def _run_one(scenario_name: str, seed: int, config_path: str | None) -> dict[str
         _cfg = load_config(config_path)
     if _worker is None:
         cfg = scenario_config(_cfg, scenario)
-        _worker = DetectionWorker(cfg.landing_pad, cfg.detector, Cameras.from_config(cfg).by_name)
+        _worker = DetectionWorker(cfg.landing_pad, cfg.detector, dict(cfg.cameras))  # every rig's cameras
     try:
         res: RunResult = run(scenario, seed, _cfg, worker=_worker)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench

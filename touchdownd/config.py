@@ -151,6 +151,8 @@ class AlignConfig:
 class DescentConfig:
     horizontal_gain: float = num(0.10, 0.0, 2.0, "m/s per deg of nadir offset while descending (source 0.05)")
     up_m_s: float = num(-0.5, -3.0, 0.0)
+    fast_up_m_s: float = num(-1.0, -3.0, 0.0, "descent (and the approach's) while the pad spans < fast_max_pad_deg")
+    fast_max_pad_deg: float = num(7.0, 0.0, 90.0, "0: always up_m_s (the source's single speed)")
     realign_deg: float = num(3.0, 0.05, 30.0, "offset that stops the descent (source: 2; a little hysteresis)")
     commit_max_zoom: float = num(2.0, 1.0, 200.0, "commit needs zoom <= this (OCR: 'Z = 2')")
     commit_min_pixel_size: float = num(0.32, 0.01, 1.0, "and S_p >= this (OCR: 'S_p = 32%')")
@@ -160,6 +162,9 @@ class DescentConfig:
 class RecoveryConfig:
     detection_lost_s: float = num(1.0, 0.05, 10.0, "no detection for this long = lost")
     detection_hold_s: float = num(0.3, 0.0, 2.0, "a detection this old still steers; older: hold still")
+    memory_s: float = num(
+        3.0, 0.0, 10.0, "aim camera, aim drone, approach: the last bearing steers this long; then the pad is lost"
+    )
     reacquire_window_s: float = num(3.0, 0.0, 30.0, "zoom out 1: back to the previous mode if seen within")
     zoom_out_max_s: float = num(5.0, 0.1, 60.0)
     zoom_out_step_factor: float = num(0.7, 0.05, 1.0, "each control step, zoom out aims at this x the zoom now")

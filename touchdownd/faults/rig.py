@@ -75,5 +75,3 @@ async def until(pred: Callable[[], Any], timeout: float, step: float = 0.005) ->
         if time.monotonic() >= end:
             return None
         await asyncio.sleep(step)
-
-

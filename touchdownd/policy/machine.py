@@ -37,7 +37,18 @@ timers and objectives of the author's flight code (``SPEC.md`` §2, §6):
 Between detections (frames where the pad was not decoded) a detection up to
 ``detection_hold_s`` old still steers; older, the vehicle holds still (zero
 velocity, gimbal rates zero) until it is re-detected or declared lost:
-stale data is no data.
+stale data is no data. Not in the source: far from the pad (aim camera, aim
+drone, approach) a pad that decodes only in some frames is still steered
+to: its last bearing (gimbal attitude + pixel at the frame's capture,
+carried forward by the yaw and gimbal motion since: ``observe``) keeps
+steering for ``recovery.memory_s`` (3 s), and only then is the pad lost
+(zoom out 1). What bounds it: transitions still need a detection at most
+``detection_hold_s`` old, the remembered bearing neither zooms nor
+descends, and a vehicle approaching on it moves at most ``memory_s`` x the
+clamped horizontal speed (2 m/s forward, 1 m/s right: 6.7 m) after its
+last detection before it stops. In the looking-down modes the vehicle is
+close above the pad, where a stale bearing is wrong within a second: they
+keep the 1 s loss and the hold.
 
 Well-posed forms we use where the text's are not (documented choices):
 "pad below" (|pan| < 3 and |tilt + 90| < 3) is tested as the angle from the
@@ -59,6 +70,9 @@ from touchdownd.geometry import fov_deg, wrap_deg
 from touchdownd.records import Command, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
 
 SEARCH_MODES = (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
+# modes that steer on the last bearing for up to recovery.memory_s (the pad
+# far away: its bearing barely moves while the vehicle does)
+MEMORY_MODES = (Mode.AIM_CAMERA, Mode.AIM_DRONE, Mode.APPROACH)
 # modes whose detection loss goes to zoom out 1 (and may come back)
 TRACKING_MODES = (
     Mode.AIM_CAMERA,
@@ -323,7 +337,8 @@ def _transition(
     if lost:
         if m is Mode.DESCENT:
             return Mode.ZOOM_OUT_2, f"pad lost for {r.detection_lost_s:g} s"
-        return Mode.ZOOM_OUT_1, f"pad lost for {r.detection_lost_s:g} s"
+        window = max(r.detection_lost_s, r.memory_s) if m in MEMORY_MODES else r.detection_lost_s
+        return Mode.ZOOM_OUT_1, f"pad lost for {window:g} s"
     if not seen:
         return None
     a, al, d = p.aim, p.align, p.descent
@@ -361,6 +376,11 @@ def _transition(
         if aligned and obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
             return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
     return None
+
+
+def remembered(obs: Observation, ctx: Context) -> bool:
+    """The observation's detection is at most ``recovery.memory_s`` old (its bearing may steer far from the pad)."""
+    return obs.detected and obs.age_s <= ctx.policy.recovery.memory_s and math.isfinite(obs.offset_u_deg)
 
 
 def _search_slowdown(state: PolicyState, obs: Observation, ctx: Context) -> float:
@@ -443,6 +463,16 @@ def _descend_in_approach(obs: Observation, ctx: Context) -> bool:
         and _off_nadir(obs) < ap.descend_within_deg
         and pad_angle_deg(obs, ctx) < ap.descend_max_pad_deg
     )
+
+
+def _descent_rate(obs: Observation, ctx: Context) -> float:
+    """Descent speed (m/s, negative down): ``fast_up_m_s`` while the pad spans
+    less than ``fast_max_pad_deg`` (high above it), else ``up_m_s``. Not in
+    the source, which descends at one speed."""
+    d = ctx.policy.descent
+    if d.fast_max_pad_deg > 0.0 and pad_angle_deg(obs, ctx) < d.fast_max_pad_deg:
+        return d.fast_up_m_s
+    return d.up_m_s
 
 
 def _looking_down(obs: Observation) -> bool:
@@ -585,20 +615,22 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         return replace(cmd, zoom=zoom, source=source, **g), state
     if m is Mode.ASCENT:
         return replace(cmd, up_m_s=p.recovery.ascent_up_m_s), state
-    # tracking modes: steer only on a fresh detection, else hold still
+    # tracking modes: steer on a fresh detection (far away: or on the
+    # remembered bearing), else hold still
     looks_down = m in (Mode.YAW_ALIGNMENT, Mode.HORIZONTAL_ALIGNMENT, Mode.DESCENT)
-    if not seen:
+    if not seen and not (m in MEMORY_MODES and remembered(obs, ctx)):
         if looks_down:
             return replace(cmd, **down), state
         if m is Mode.AIM_CAMERA:
             return cmd, state
         return replace(cmd, pan=_rate(0.0), tilt=_rate(0.0)), state
-    zoom, source = zoom_auto(obs, state, ctx)
-    if source is not None:
-        state = replace(state, source=source)
-    elif looks_down:
-        zoom = _capped_zoom(zoom, obs, state, ctx)
-    cmd = replace(cmd, zoom=zoom, source=source)
+    if seen:  # the zoom follows fresh pixel sizes only
+        zoom, source = zoom_auto(obs, state, ctx)
+        if source is not None:
+            state = replace(state, source=source)
+        elif looks_down:
+            zoom = _capped_zoom(zoom, obs, state, ctx)
+        cmd = replace(cmd, zoom=zoom, source=source)
     a = p.aim
     # the pan is body-relative: cancel the vehicle's own yaw rate
     ff = obs.yaw_rate_deg_s if a.yaw_feedforward and math.isfinite(obs.yaw_rate_deg_s) else 0.0
@@ -627,7 +659,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
                 cmd,
                 forward_m_s=ap.forward_gain * math.cos(math.radians(obs.pad_tilt_deg)),
                 right_m_s=ap.right_gain * math.sin(math.radians(obs.pad_pan_deg)),
-                up_m_s=p.descent.up_m_s if _descend_in_approach(obs, ctx) else 0.0,
+                up_m_s=_descent_rate(obs, ctx) if seen and _descend_in_approach(obs, ctx) else 0.0,
                 **track,
             ),
             state,
@@ -650,7 +682,13 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         return replace(cmd, forward_m_s=al.horizontal_gain * nf, right_m_s=al.horizontal_gain * nr, **down), state
     d = p.descent
     return (
-        replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=d.up_m_s, **down),
+        replace(
+            cmd,
+            forward_m_s=d.horizontal_gain * nf,
+            right_m_s=d.horizontal_gain * nr,
+            up_m_s=_descent_rate(obs, ctx),
+            **down,
+        ),
         state,
     )
 
@@ -668,7 +706,8 @@ def step(
     if obs.detected and obs.detection_t > last_seen:
         last_seen = obs.detection_t
     fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
-    lost = now - last_seen > r.detection_lost_s
+    window = max(r.detection_lost_s, r.memory_s) if state.mode in MEMORY_MODES else r.detection_lost_s
+    lost = now - last_seen > window
     # a re-detection only counts as "seen" if it is newer than the mode's start
     seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
     state = replace(state, last_seen_t=last_seen)

@@ -116,8 +116,12 @@ def _textures(cfg: Config) -> PadTextures:
     return _TEXTURES[pad.name]
 
 
-def scenario_config(cfg: Config, scenario: Scenario) -> Config:
-    return dataclasses.replace(cfg, pad=scenario.pad)
+def scenario_config(cfg: Config, scenario: Scenario, seed: int = 0) -> Config:
+    """``cfg`` with the scenario's pad and, if it flies several, seed's camera rig."""
+    cfg = dataclasses.replace(cfg, pad=scenario.pad)
+    if scenario.rigs:
+        cfg = dataclasses.replace(cfg, rig=scenario.rigs[seed % len(scenario.rigs)])
+    return cfg
 
 
 class _Annotator:
@@ -177,7 +181,7 @@ def run(
 ) -> RunResult:
     """Fly one seeded closed-loop landing; write a run folder if ``out_dir``."""
     wall0 = time.perf_counter()
-    cfg = scenario_config(cfg or load_config(), scenario)
+    cfg = scenario_config(cfg or load_config(), scenario, seed)
     rng = np.random.default_rng(seed)
     start: Start = scenario.sample(rng, cfg)
     cams = Cameras.from_config(cfg)
@@ -185,7 +189,7 @@ def run(
     pad = cfg.landing_pad
     own_worker = worker is None
     if worker is None:
-        worker = DetectionWorker(pad, cfg.detector, cams.by_name)
+        worker = DetectionWorker(pad, cfg.detector, dict(cfg.cameras))
     else:
         worker.reset()
     renderer = Renderer(pad, _textures(cfg), start.ground, np.random.default_rng(seed + 7_000_003), scenario.appearance)

@@ -6,15 +6,15 @@ together (elevation 25-60 deg, height clipped to 5-102 m) because a pad seen
 at a grazing angle from far away is invisible to any camera.
 
 The operator's zoom: the source pilots set the zoom so the pad showed in
-the frame before handing over. We apply one rule to every start: the
-smallest zoom at which the pad spans at least ``min_start_px`` pixels in
-its foreshortened (smaller) image extent at the detector's 800x600, about
-3 px per cell of a 10-cell tag. This is zoom 1 for close starts; the issue
-asked for zoom 1 for every start within 50 m, but at 800x600 a 1 m pad is
-decodable at zoom 1 only within about 20 m of range, so starts between that
-and 50 m get the smallest zoom that works, with any heading, as written in
-the README. Starts beyond 50 m face the pad within +-30 deg with the gimbal
-on it (the operator looked at the pad to set the zoom).
+the frame before handing over. Starts within ``far_m`` (50 m) use zoom 1,
+with any heading; beyond, the smallest zoom at which the pad spans at
+least ``min_start_px`` pixels in its foreshortened (smaller) image extent
+in the full-resolution frame (a 1 m pad decodes from ~30-40 px there:
+``touchdownd bench decode-range``), facing the pad within +-30 deg with the
+gimbal on it (the operator looked at the pad to set the zoom).
+
+A scenario may fly several camera rigs (``rigs``): seed ``n`` flies
+``rigs[n % len(rigs)]``.
 """
 
 from __future__ import annotations
@@ -63,7 +63,8 @@ class Scenario:
     elevation_deg: tuple[float, float] = (25.0, 60.0)
     far_m: float = 50.0
     far_heading_spread_deg: float = 30.0
-    min_start_px: float = 24.0
+    min_start_px: float = 40.0
+    rigs: tuple[str, ...] = ()  # camera rigs flown in turn by seed (empty: the config's rig)
     wind: WindParams = field(default_factory=WindParams)
     latency_s: float = 0.05
     detect_rate_hz: float = 15.0
@@ -103,7 +104,7 @@ class Scenario:
             heading = (to_pad + float(rng.uniform(-self.far_heading_spread_deg, self.far_heading_spread_deg))) % 360.0
         else:
             heading = float(rng.uniform(0, 360))
-        zoom = operator_zoom(cam, d, z_cam, cfg.landing_pad.extent_m, self.min_start_px)
+        zoom = 1.0 if d <= self.far_m else operator_zoom(cam, d, z_cam, cfg.landing_pad.extent_m, self.min_start_px)
         if d > self.far_m and off is None:
             pan = ((to_pad - heading + 180.0) % 360.0) - 180.0
             pan_g, tilt_g = pan, tilt_to_pad
@@ -118,7 +119,7 @@ def operator_zoom(cam: CameraModel, distance_m: float, camera_height_m: float, p
         return 1.0
     rng_m = math.hypot(distance_m, camera_height_m)
     foreshortening = camera_height_m / rng_m
-    fx, _ = focal_px(cam, 1.0, cam.processing_resolution)
+    fx, _ = focal_px(cam, 1.0, cam.resolution)
     px_at_1 = fx * pad_m / rng_m * foreshortening
     return float(np.clip(min_px / px_at_1, cam.zoom_min, cam.zoom_max))
 
@@ -169,6 +170,13 @@ SCENARIOS: dict[str, Scenario] = {
             height_m=(5.0, 15.0),
             appearance=Appearance(noise_sigma=3.0, exposure_s=1.0 / 60.0),
             grounds=("grass", "gravel"),
+        ),
+        Scenario(
+            name="fixed-lens",
+            description="fixed 1080p cameras (62 and 81 deg, no zoom), 1 m pad, 20-45 m away, 10-25 m up, any heading",
+            rigs=("fixed-62-1080p", "fixed-81-1080p"),
+            distance_m=(20.0, 45.0),
+            height_m=(10.0, 25.0),
         ),
         Scenario(
             name="bad-frames",
