@@ -17,6 +17,19 @@ daemon:
   component_id: 191
   allowed_systems: [255]
   gimbal_protocol: v2        # v2: GIMBAL_MANAGER_SET_PITCHYAW; mount: DO_MOUNT_CONTROL
+  # Who finishes the landing after touchdownd's commit (aligned over the pad,
+  # low): touchdownd (default) asks for the autopilot's LAND, a blind vertical
+  # descent; precland asks for LAND too and streams MAVLink LANDING_TARGET
+  # (angle-only, MAV_FRAME_BODY_FRD, one per fresh pad detection, from the
+  # policy's descent on) so that ArduPilot's precision landing steers the LAND
+  # onto the pad. The autopilot needs PLND_ENABLED 1, PLND_TYPE 1 (MAVLink),
+  # a downward rangefinder (RNGFNDn_ORIENT 25: touchdownd sends no distance),
+  # and PLND_STRICT 0 is advised (a lost target: land vertically, as the
+  # plain commit does). touchdownd reads PLND_ENABLED/PLND_TYPE at start and at
+  # each engage; if they are not 1/1 (or do not answer) it commits with the
+  # plain LAND and says so by STATUSTEXT. ArduPilot only (PX4 ignores
+  # angle-only LANDING_TARGET). See sitl/copter-precland.parm.
+  commit: touchdownd
   # NAV_LAND param3 = N lands on pads[N-1]; 0 (or an empty list) on `pad`
   pads: [visual-concentric, ir-active, ir-passive]
   status_socket: /run/touchdownd/status.sock

@@ -41,6 +41,7 @@ def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
     assert p.clamps.yaw_rate_deg_s[0] <= sr.yaw_rate_deg_s <= p.clamps.yaw_rate_deg_s[1]
     assert sr.down_max_s != sr.up_max_s  # out of step with the turn
     assert p.descent.commit_max_zoom == 2.0 and p.descent.commit_min_pixel_size == 0.32
+    assert cfg.daemon.commit == "touchdownd"  # today's plain LAND unless precland is asked for
 
 
 @pytest.mark.parametrize(
@@ -61,6 +62,8 @@ def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
         ("detector: {max_hamming: true}", "detector.max_hamming = True: expected an integer"),
         ("policy: {zoom: {look_down_fill: 0.9}}", "policy.zoom.look_down_fill = 0.9: expected <= look_down_fill_max"),
         ("daemon: {camera: {fixed_zoom: 3.0}}", "daemon.camera.fixed_zoom = 3.0: a fixed zoom above"),
+        ("daemon: {commit: arducopter}", "daemon.commit = 'arducopter': expected one of touchdownd, precland"),
+        ("daemon: {commit: 1}", "daemon.commit = 1: expected a string"),
     ],
 )
 def test_bad_values_name_key_value_and_expectation(tmp_path, text, message):

@@ -300,6 +300,13 @@ class DaemonConfig:
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
+    # who finishes the landing after the policy's commit: "touchdownd" asks for the
+    # autopilot's LAND (a blind vertical descent); "precland" does the same and
+    # streams LANDING_TARGET (from the descent on) for ArduPilot's precision
+    # landing, which needs PLND_ENABLED 1, PLND_TYPE 1 and a downward rangefinder
+    commit: str = "touchdownd"
+
+    COMMITS: typing.ClassVar[tuple[str, ...]] = ("touchdownd", "precland")
 
 
 @dataclass(frozen=True)
@@ -479,6 +486,8 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"daemon.allowed_systems[{i}] = {sysid}: expected a system id 1..255")
     if dm.gimbal_protocol not in ("v2", "mount"):
         raise ConfigError(f"daemon.gimbal_protocol = {dm.gimbal_protocol!r}: expected v2 or mount")
+    if dm.commit not in DaemonConfig.COMMITS:
+        raise ConfigError(f"daemon.commit = {dm.commit!r}: expected one of {', '.join(DaemonConfig.COMMITS)}")
     for i, name in enumerate(dm.pads):
         if name not in cfg.pads:
             raise ConfigError(f"daemon.pads[{i}] = {name!r}: unknown pad; expected one of {', '.join(cfg.pads)}")
