@@ -89,6 +89,10 @@ class Telemetry:
     landed: bool = False
     altitude_m: float = float("nan")
     yaw_rate_deg_s: float = float("nan")  # body yaw rate, clockwise positive; NaN: not reported
+    # the vehicle's attitude (deg, MAVLink ATTITUDE: roll right wing down +, pitch nose up +);
+    # used only to express a pad direction in body axes (LANDING_TARGET); NaN: not reported
+    roll_deg: float = float("nan")
+    pitch_deg: float = float("nan")
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,12 @@ Faults it can script (each a plain attribute, changeable while it runs):
 unanswered (a lost LAND or DO_SET_MODE); ``refuse_modes`` answers DO_SET_MODE
 to those mode names DENIED; ``mode_delay_s`` applies an accepted mode change
 that much later (a late GUIDED).
+
+Parameters: ``params`` {name: value} are answered to PARAM_REQUEST_READ by
+name as ArduPilot does (PARAM_VALUE, type INT8, the value as a float); a
+name not there gets no answer (ArduPilot hides PLND_TYPE and the other
+PLND_* while PLND_ENABLED is 0). LANDING_TARGET (like every message) is
+recorded with its arrival time.
 """
 
 from __future__ import annotations
@@ -74,6 +80,7 @@ class FakeCopter:
     gimbal_pitch_deg: float = -45.0
     gimbal_yaw_deg: float = 0.0
     signing_key: bytes | None = None  # MAVLink 2 signing: sign what it sends, drop unsigned
+    params: dict[str, float] = field(default_factory=lambda: {"PLND_ENABLED": 0.0})
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -186,6 +193,13 @@ class FakeCopter:
             else:
                 result = 3
             self.conn.mav.command_ack_send(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        elif kind == "PARAM_REQUEST_READ" and f["target_component"] in (0, 1):
+            name = f["param_id"]
+            if name in self.params:
+                names = sorted(self.params)
+                self.conn.mav.param_value_send(
+                    name.encode(), float(self.params[name]), 2, len(names), names.index(name)
+                )
         elif kind == "GIMBAL_MANAGER_SET_PITCHYAW":
             if not math.isnan(f["pitch"]) and not math.isnan(f["yaw"]):
                 self.gimbal_pitch_deg, self.gimbal_yaw_deg = math.degrees(f["pitch"]), math.degrees(f["yaw"])

@@ -307,6 +307,34 @@ def camera_zoom(zoom: float, zoom_min: float, zoom_max: float, target_system: in
     return command_long(target_system, target_component, MAV_CMD_SET_CAMERA_ZOOM, float(ZOOM_TYPE_RANGE), pct)
 
 
+def landing_target(capture_t: float, angle_x_rad: float, angle_y_rad: float) -> dict[str, Any]:
+    """LANDING_TARGET fields: angle-only (position_valid 0), MAV_FRAME_BODY_FRD (12), distance 0 (unknown).
+
+    ``time_usec`` = ``capture_t`` (s, the daemon's monotonic clock: CLOCK_MONOTONIC,
+    the companion computer's time since boot) in microseconds; ArduPilot maps it
+    onto its own clock by its jitter correction (``touchdownd.precland``).
+    ``target_num`` 0, ``type`` 2 (LANDING_TARGET_TYPE_VISION_FIDUCIAL), size
+    unknown (0), q the identity. LANDING_TARGET has no target fields (it is
+    broadcast); the frame's header names the autopilot (1/1).
+    """
+    return {
+        "time_usec": max(0, int(round(capture_t * 1e6))),
+        "target_num": 0,
+        "frame": 12,
+        "angle_x": float(angle_x_rad),
+        "angle_y": float(angle_y_rad),
+        "distance": 0.0,
+        "size_x": 0.0,
+        "size_y": 0.0,
+        "x": 0.0,
+        "y": 0.0,
+        "z": 0.0,
+        "q": [1.0, 0.0, 0.0, 0.0],
+        "type": 2,
+        "position_valid": 0,
+    }
+
+
 def command_ack(command: int, result: int, target_system: int, target_component: int, reason: int = 0) -> dict:
     """COMMAND_ACK fields (``result_param2`` carries our numeric reason code)."""
     return {

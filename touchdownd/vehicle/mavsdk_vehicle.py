@@ -137,6 +137,8 @@ class MavsdkVehicle:
         self._text_id = 0  # STATUSTEXT.id of the last chunked text
         self._boot = clock()
         self.sent_count = 0
+        self.landing_targets_sent = 0
+        self._param: Any = None  # MAVSDK's param plugin, made at the first parameter read
         self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
 
     # ---------------------------------------------------------------- link
@@ -266,7 +268,14 @@ class MavsdkVehicle:
                 s = replace(s, in_air=armed and int(f["system_status"]) == MAV_STATE_ACTIVE)
         elif name == "ATTITUDE":
             yaw = math.degrees(float(f["yaw"])) % 360.0
-            s = replace(s, t=now, heading_deg=yaw, yaw_rate_deg_s=math.degrees(float(f["yawspeed"])))
+            s = replace(
+                s,
+                t=now,
+                heading_deg=yaw,
+                yaw_rate_deg_s=math.degrees(float(f["yawspeed"])),
+                roll_deg=math.degrees(float(f["roll"])),
+                pitch_deg=math.degrees(float(f["pitch"])),
+            )
         elif name == "GLOBAL_POSITION_INT":
             s = replace(s, altitude_m=float(f["relative_alt"]) / 1000.0)
         elif name == "LOCAL_POSITION_NED":
@@ -380,6 +389,29 @@ class MavsdkVehicle:
     async def release_gimbal(self) -> None:
         """Give the gimbal back: MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE with -3 (release) for primary control."""
         await self._send("COMMAND_LONG", mv.command_long(self._target_system, 1, 1001, -3.0, -3.0, -1.0, -1.0))
+
+    async def landing_target(self, capture_t: float, angle_x_rad: float, angle_y_rad: float) -> None:
+        """LANDING_TARGET through MavlinkDirect (the same raw path as every setpoint): see ``mv.landing_target``."""
+        await self._send("LANDING_TARGET", mv.landing_target(capture_t, angle_x_rad, angle_y_rad))
+        self.landing_targets_sent += 1
+
+    async def param_int(self, name: str) -> int | None:
+        """The autopilot's integer parameter ``name`` through MAVSDK's param plugin (PARAM_REQUEST_READ;
+        MAVSDK decodes ArduPilot's and PX4's encodings); None when it does not answer or has no such one.
+
+        Blocks one executor thread for MAVSDK's own timeout and retries at most: call it off the control tick.
+        """
+        from mavsdk.asyncio.plugins.param import ParamAsync
+
+        if self._system is None:
+            return None
+        if self._param is None:
+            self._param = ParamAsync(self._system)
+        try:
+            return int(await self._param.get_param_int(name))
+        except Exception as e:  # ParamError (timeout, no such parameter, wrong type): not known
+            log.warning("parameter %s: %s", name, e)
+            return None
 
     async def status_text(self, text: str, severity: int = 6) -> None:
         self._text_id = self._text_id % 65535 + 1

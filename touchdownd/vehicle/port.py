@@ -25,6 +25,8 @@ class VehicleState:
     the gimbal attitude; ``zoom_t`` of a zoom report (NaN zoom: none).
     ``north_m``/``east_m``: local position (NED origin), for limits only.
     ``altitude_m``: above home. ``yaw_rate_deg_s``: body yaw rate.
+    ``roll_deg``/``pitch_deg``: attitude (right wing down / nose up positive),
+    from the same ATTITUDE as the heading.
     """
 
     t: float = -math.inf
@@ -34,6 +36,8 @@ class VehicleState:
     in_air: bool = False
     heading_deg: float = math.nan
     yaw_rate_deg_s: float = math.nan
+    roll_deg: float = math.nan
+    pitch_deg: float = math.nan
     altitude_m: float = math.nan
     height_agl_m: float = math.nan  # a downward rangefinder (DISTANCE_SENSOR), if fitted
     north_m: float = math.nan
@@ -88,6 +92,19 @@ class Vehicle(Protocol):
     async def land(self) -> None: ...
 
     async def release_gimbal(self) -> None: ...
+
+    async def landing_target(self, capture_t: float, angle_x_rad: float, angle_y_rad: float) -> None:
+        """One LANDING_TARGET (angle-only, MAV_FRAME_BODY_FRD) for ArduPilot's precision landing.
+
+        ``capture_t``: the frame's capture time (s, daemon monotonic clock);
+        ``angle_x_rad``: the target's angle to the right of the body's down
+        axis, ``angle_y_rad``: behind it (rad, ArduPilot's convention).
+        """
+        ...
+
+    async def param_int(self, name: str) -> int | None:
+        """An integer parameter of the autopilot, or None when it does not answer (or has no such one)."""
+        ...
 
     async def status_text(self, text: str, severity: int = 6) -> None: ...
 
