@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -687,3 +688,127 @@ def test_touchdownctl_without_a_daemon_says_so(tmp_path):
         timeout=30,
     )
     assert r.returncode == 2 and "cannot reach touchdownd" in r.stderr
+
+
+# ------------------------------------------------------------------ daemon.commit: precland
+PLND_OK = {"PLND_ENABLED": 1.0, "PLND_TYPE": 1.0}
+
+
+def _precland(cfg):
+    return dataclasses.replace(cfg, daemon=dataclasses.replace(cfg.daemon, commit="precland"))
+
+
+async def _forced_commit(rig: Rig) -> float:
+    """Engage, force the policy's commit (as the fault campaign's lost_land row does), then fix the
+    copter's gimbal 45 deg down, straight ahead: the pose the pad video was rendered from (the pad
+    45 deg ahead of the nadir, in the middle of the frame). Returns when the gimbal was fixed."""
+    from touchdownd.records import Mode
+
+    rig.copter.land_s = 30.0  # stays in the air (in LAND) for the test
+    await rig.engage()
+    await asyncio.sleep(0.5)
+    d = rig.daemon
+    d.controller.policy = dataclasses.replace(d.controller.policy, mode=Mode.COMMIT, mode_since=time.monotonic())
+    await asyncio.to_thread(rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == NAV_LAND, 5.0)
+    await asyncio.sleep(0.2)  # gimbal commands from before the commit have arrived
+    c = rig.copter
+    c._gimbal_rates = (0.0, 0.0)
+    c.gimbal_pitch_deg, c.gimbal_yaw_deg = -45.0, 0.0
+    return time.monotonic()
+
+
+def _targets(copter: FakeCopter, captured_after: float):
+    """LANDING_TARGETs whose frame was captured after ``captured_after`` (time_usec is the daemon's monotonic clock)."""
+    return [m for m in copter.messages("LANDING_TARGET") if m.fields["time_usec"] / 1e6 > captured_after]
+
+
+def test_precland_streams_landing_target_after_commit_pointing_at_the_pad(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(_precland(cfg), tmp_path, pad_video, mode="GUIDED")
+        rig.copter.params = dict(PLND_OK)
+        try:
+            await rig.start()
+            assert not rig.copter.messages("LANDING_TARGET")  # nothing before an engage
+            t_fix = await _forced_commit(rig)
+            await asyncio.to_thread(rig.gcs.wait_text, "precision landing", 5.0)
+            await asyncio.sleep(0.5)  # the fixed gimbal reaches telemetry and frames
+            t0 = time.monotonic()
+            await asyncio.sleep(2.0)
+            lts = [m for m in _targets(rig.copter, t_fix + 0.3) if t0 <= m.t < t0 + 2.0]
+            assert len(lts) >= 20, f"{len(lts)} LANDING_TARGET in 2 s (< 10 Hz)"
+            gaps = np.diff([m.t for m in lts])
+            assert gaps.max() < 0.5, f"a {gaps.max():.2f} s gap in the stream"
+            for m in lts:
+                f = m.fields
+                assert m.src == (1, 191) and f["frame"] == 12 and f["position_valid"] == 0 and f["distance"] == 0.0
+                # the pad 45 deg ahead of the nadir, straight ahead (roll and pitch 0): in front, not to the side
+                assert math.degrees(f["angle_y"]) == pytest.approx(-45.0, abs=2.0), f
+                assert abs(math.degrees(f["angle_x"])) < 2.0, f
+            # each frame once; time_usec is the frame's capture time, before it was sent
+            stamps = [m.fields["time_usec"] for m in lts]
+            assert len(set(stamps)) == len(stamps)
+            assert all(0.0 < m.t - m.fields["time_usec"] / 1e6 < 0.5 for m in lts)
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["precland"]["ready"] and st["precland"]["landing_targets_sent"] >= len(lts)
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_precland_stops_within_half_a_second_of_a_pilot_takeover(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(_precland(cfg), tmp_path, pad_video, mode="GUIDED")
+        rig.copter.params = dict(PLND_OK)
+        try:
+            await rig.start()
+            t_fix = await _forced_commit(rig)
+            await until(lambda: len(_targets(rig.copter, t_fix)) >= 5, 5.0, "LANDING_TARGET streaming")
+            t = time.monotonic()
+            rig.copter.mode = "LOITER"  # the pilot takes over during the precision landing
+            await asyncio.to_thread(rig.gcs.wait_text, "aborted: pilot", 5.0, t)
+            await asyncio.sleep(1.0)
+            late = [m for m in rig.copter.messages("LANDING_TARGET", t) if m.t > t + 0.5]
+            assert not late, f"{len(late)} LANDING_TARGET more than 0.5 s after the pilot's mode change"
+            assert not [s for s in setpoints(rig.copter, t) if s.t > t + 0.5]
+            assert rig.copter.mode == "LOITER"
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_commit_touchdownd_sends_no_landing_target(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        rig.copter.params = dict(PLND_OK)  # even with the autopilot set up for it
+        try:
+            await rig.start()
+            await _forced_commit(rig)
+            await asyncio.sleep(1.5)
+            assert rig.copter.mode == "LAND"
+            assert not rig.copter.messages("LANDING_TARGET")
+            assert not rig.copter.messages("PARAM_REQUEST_READ")  # and never asks for PLND_*
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_precland_on_an_autopilot_without_it_commits_with_a_plain_land_and_says_so(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(_precland(cfg), tmp_path, pad_video, mode="GUIDED")
+        rig.copter.params = {"PLND_ENABLED": 0.0}  # ArduPilot's default (PLND_TYPE then hidden)
+        try:
+            await rig.start()
+            t = time.monotonic()
+            await _forced_commit(rig)
+            await asyncio.to_thread(rig.gcs.wait_text, "precland: autopilot not set up (PLND_ENABLED=0", 5.0, t)
+            await asyncio.to_thread(rig.gcs.wait_text, "commit: plain LAND, precland not set up", 5.0, t)
+            await asyncio.sleep(1.0)
+            assert rig.copter.mode == "LAND"
+            assert not rig.copter.messages("LANDING_TARGET")
+        finally:
+            await rig.close()
+
+    run(go())

@@ -196,6 +196,14 @@ class Daemon:
                 if math.isfinite(self.detect.last_valid_frame_t)
                 else None,
             },
+            "precland": None
+            if not c.precland
+            else {
+                "autopilot": dict(c.plnd_params),
+                "ready": c.precland_ready,
+                "landing_targets_sent": c.lt_sent,
+                "last_age_s": c.last_lt.age_s if c.last_lt is not None else None,
+            },
             "frames_dropped": self.detect.drops.total,
             "errors": list(self.errors),
         }
@@ -258,6 +266,7 @@ class Daemon:
         await self.status_server.start()
         sdnotify.notify("READY=1")
         await self.say("ready")
+        self.controller.check_precland_soon()  # daemon.commit: precland: is the autopilot set up for it?
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [
@@ -270,6 +279,7 @@ class Daemon:
         finally:
             sdnotify.notify("STOPPING=1")
             await self.shutdown()
+            await self.controller.stop_background()
             await self.status_server.close()
             await self.detect.close()
         return 0

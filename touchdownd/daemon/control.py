@@ -9,6 +9,13 @@ mode except the hand-over mode at engage, LAND at commit, and the configured
 fallback after a fault, each confirmed from the heartbeat by the supervisor
 (resent while unconfirmed; a failure is reported and the vehicle held).
 
+``daemon.commit: precland``: from the policy's descent on, while the
+supervisor keeps the vehicle ours (ENGAGED, not STOP) and the autopilot's
+PLND_ENABLED/PLND_TYPE read 1/1, each fresh pad detection goes out once as
+LANDING_TARGET (``touchdownd.precland``), after the tick's setpoint. The
+same decisions that stop setpoints stop it: a pilot's mode (STOP), stale
+telemetry or any fault (HOLDING), the landing, the daemon's end.
+
 Clock: ``time.monotonic`` (s) for everything decided on.
 """
 
@@ -41,6 +48,7 @@ from touchdownd.flightlog import FlightLog
 from touchdownd.geometry import lens_step
 from touchdownd.observe import observe
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
+from touchdownd.precland import STREAM_MODES, LandingTarget, landing_target
 from touchdownd.records import Command, Mode, Observation, Telemetry
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import Vehicle, VehicleState
@@ -89,6 +97,14 @@ class Controller:
         self.zoom_est = cfg.daemon.camera.fixed_zoom  # the lens's zoom as far as we know
         self.zoom_est_t = clock()
         self.ticks = 0
+        # precision landing (daemon.commit: precland)
+        self.precland = cfg.daemon.commit == "precland"
+        self.plnd_params: dict[str, int | None] = {}  # the autopilot's PLND_ENABLED/PLND_TYPE as last read
+        self.plnd_commit: bool | None = None  # this engagement's commit: True precland, False plain, None not yet
+        self.lt_seq = -1  # the frame of the last LANDING_TARGET sent
+        self.lt_sent = 0
+        self.last_lt: LandingTarget | None = None
+        self._param_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------ what we know
     def telemetry(self, vs: VehicleState, now: float) -> Telemetry:
@@ -116,6 +132,8 @@ class Controller:
             landed=not vs.in_air,
             altitude_m=vs.altitude_m,
             yaw_rate_deg_s=vs.yaw_rate_deg_s,
+            roll_deg=vs.roll_deg,
+            pitch_deg=vs.pitch_deg,
         )
 
     def health(self, vs: VehicleState, now: float) -> Health:
@@ -215,6 +233,7 @@ class Controller:
             await self._land()
         if dec.engaged_now:
             self._start_engagement(now)  # ready before anyone is told "engaged"
+            self.check_precland_soon()  # parameters may have changed since the last look (off the tick)
         # 2. answers and reports
         if pending is not None and dec.answer is not None:
             ok, reason = dec.answer
@@ -256,7 +275,101 @@ class Controller:
                     self.log.write(change)
         elif self.log is not None and dec.action is Action.ZERO:
             self.log.write(tel)
+        # 4. precision landing: after the setpoint, while the vehicle is ours and the policy descends or has committed
+        if self._streaming(dec.action):
+            await self._landing_target(now, vs)
         self.ticks += 1
+
+    # ------------------------------------------------------------ precision landing
+    @property
+    def precland_ready(self) -> bool:
+        """The autopilot said PLND_ENABLED 1 and PLND_TYPE 1 (MAVLink) at the last look."""
+        return self.plnd_params.get("PLND_ENABLED") == 1 and self.plnd_params.get("PLND_TYPE") == 1
+
+    def precland_words(self) -> str:
+        """The autopilot's precland parameters, in words ("?" = no answer)."""
+        return ", ".join(f"{k}={'?' if v is None else v}" for k, v in self.plnd_params.items()) or "not read yet"
+
+    async def check_precland(self) -> None:
+        """Read PLND_ENABLED (and, when 1, PLND_TYPE: ArduPilot hides it otherwise) and say when a
+        precland commit will not be possible. Slow (a missing answer takes MAVSDK's ~3 s): never on the tick."""
+        if not self.precland:
+            return
+        got: dict[str, int | None] = {"PLND_ENABLED": await self.vehicle.param_int("PLND_ENABLED")}
+        if got["PLND_ENABLED"] == 1:
+            got["PLND_TYPE"] = await self.vehicle.param_int("PLND_TYPE")
+        self.plnd_params = got
+        if not self.precland_ready:
+            await self.say(
+                f"precland: autopilot not set up ({self.precland_words()}; needs PLND_ENABLED=1, PLND_TYPE=1): "
+                "the commit will be a plain LAND",
+                4,
+            )
+
+    def check_precland_soon(self) -> None:
+        """Start ``check_precland`` in the background (one at a time; errors are reported, never raised)."""
+        if not self.precland or (self._param_task is not None and not self._param_task.done()):
+            return
+
+        async def run() -> None:
+            try:
+                await self.check_precland()
+            except Exception as e:
+                self.errors.append(f"precland parameters: {e}")
+                log.error("precland parameters: %s", e)
+
+        self._param_task = asyncio.create_task(run(), name="precland-params")
+
+    async def stop_background(self) -> None:
+        """End a parameter read still under way (the daemon is stopping)."""
+        t = self._param_task
+        if t is not None and not t.done():
+            t.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+
+    def _streaming(self, action: Action) -> bool:
+        if not self.precland or self.policy is None or self.plnd_commit is False:
+            return False
+        if self.sup.engagement is not Engagement.ENGAGED or action is Action.STOP:
+            return False
+        return self.policy.mode.value in STREAM_MODES and self.precland_ready
+
+    async def _landing_target(self, now: float, vs: VehicleState) -> None:
+        """The freshest detection, once, as LANDING_TARGET; nothing for a stale one or a stale gimbal."""
+        if now - vs.gimbal_t > self.limits.gimbal_timeout_s:
+            return
+        lt = landing_target(
+            self.detect.detection,
+            self.detect.detection_at,
+            self.model,
+            now,
+            self.cfg.policy.recovery.detection_hold_s,
+            self.lt_seq,
+        )
+        if lt is None:
+            return
+        self.lt_seq = lt.seq
+        try:
+            await self.vehicle.landing_target(lt.capture_t, lt.angle_x_rad, lt.angle_y_rad)
+        except Exception as e:
+            self.errors.append(f"landing target: {e}")
+            log.error("landing target failed: %s", e)
+            return
+        self.lt_sent += 1
+        self.last_lt = lt
+        if self.log is not None:
+            self.log.write_raw(
+                {
+                    "type": "landing_target",
+                    "t": now,
+                    "capture_t": lt.capture_t,
+                    "age_s": lt.age_s,
+                    "seq": lt.seq,
+                    "angle_x_deg": math.degrees(lt.angle_x_rad),
+                    "angle_y_deg": math.degrees(lt.angle_y_rad),
+                }
+            )
 
     # ------------------------------------------------------------ output
     async def _zero(self) -> None:
@@ -287,6 +400,14 @@ class Controller:
             self.sup = mark_committed(self.sup, self.limits, now)
             if not self.land_sent:
                 self.land_sent = True
+                if self.precland:
+                    self.plnd_commit = self.precland_ready
+                    if self.plnd_commit:
+                        await self.say("commit: LAND with the autopilot's precision landing (LANDING_TARGET)", 6)
+                    else:
+                        await self.say(
+                            f"commit: plain LAND, precland not set up on the autopilot ({self.precland_words()})", 4
+                        )
                 await self._land()
             return
         if cmd.mode is Mode.LANDED:
@@ -309,6 +430,8 @@ class Controller:
         zoom = self.cfg.daemon.camera.fixed_zoom if not self.cfg.daemon.camera.zoom_control else None
         self.policy = PolicyState.initial(now, self.model.name, zoom)
         self.land_sent = False
+        self.plnd_commit = None
+        self.lt_seq = -1
         self.detect.reset()
         if self.log is None:
             self._start_log(now)
