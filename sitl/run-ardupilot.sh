@@ -2,7 +2,11 @@
 # One touchdownd landing against ArduPilot Copter SITL, in a private network
 # namespace where only loopback exists (SITL listens on 0.0.0.0).
 #
-#   sitl/run-ardupilot.sh [--pilot-takeover-s S] [fly.py options...]
+#   sitl/run-ardupilot.sh [--pilot-takeover-s S] [--commit touchdownd|precland] [fly.py options...]
+#
+# --commit precland (passed on to fly.py, which sets daemon.commit) also loads
+# copter-precland.parm on top of copter-touchdownd.parm (PLND_*, a simulated
+# downward rangefinder), so the autopilot and touchdownd always agree.
 #
 # The binary: $ARDUPILOT_SITL, else `arducopter` on PATH. Prints the JSON
 # summary of touchdownd.sitl.fly (landed, error_m, time_s, mode_sequence).
@@ -29,7 +33,15 @@ ip link set lo up
 work="$(mktemp -d /tmp/touchdownd-sitl.XXXXXX)"
 home="${SITL_HOME:--35.363261,149.165230,584,0}"   # lat,lon,alt,heading (deg)
 cd "$work"
-"$bin" --model + --speedup 1 --defaults "$here/copter-touchdownd.parm" -I0 --home "$home" --wipe \
+defaults="$here/copter-touchdownd.parm"
+prev=""
+for arg in "$@"; do
+    if [[ "$arg" == "--commit=precland" || ( "$prev" == "--commit" && "$arg" == "precland" ) ]]; then
+        defaults="$defaults,$here/copter-precland.parm"
+    fi
+    prev="$arg"
+done
+"$bin" --model + --speedup 1 --defaults "$defaults" -I0 --home "$home" --wipe \
     > "$work/arducopter.log" 2>&1 &
 sitl=$!
 trap 'kill $sitl 2>/dev/null || true; wait $sitl 2>/dev/null || true' EXIT
@@ -38,4 +50,4 @@ for _ in $(seq 100); do   # SITL opens its TCP ports after a moment
     sleep 0.1
 done
 cd "$repo"
-PYTHONPATH="$repo${PYTHONPATH:+:$PYTHONPATH}" "$python" -m touchdownd.sitl.fly --workdir "$work/fly" "$@"
+PYTHONPATH="$repo${PYTHONPATH:+:$PYTHONPATH}" "$python" -m touchdownd.sitl.fly --workdir "$work/fly" --sitl-logs "$work/logs" "$@"

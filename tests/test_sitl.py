@@ -41,3 +41,17 @@ def test_sitl_pilot_takeover_stops_setpoints_within_half_a_second():
     s = _run("--pilot-takeover-s", "15")
     t = s["pilot_takeover"]
     assert t["ok"] and t["setpoints_after_takeover_s"] <= 0.5 and t["log_reason"] == "aborted: pilot", s
+
+
+def test_sitl_precland_landing_within_0_3_m_through_ardupilot_precision_landing():
+    """``--commit precland``: LAND steered by LANDING_TARGET. That ArduPilot used them shows in its
+    STATUSTEXT ("PrecLand: Target Found" / "Init Complete") and in its dataflash log (PL records with
+    the target acquired during the final LAND)."""
+    s = _run("--commit", "precland")
+    assert s["landed"] and s["committed"] and s["error_m"] <= 0.3, s
+    assert s["mode_sequence"][-2:] == ["commit", "landed"], s
+    p = s["precland"]
+    assert any("precision landing" in t for t in p["touchdownd_texts"]), s  # not the plain-LAND fallback
+    assert p["landing_targets_sent"] > 0 and p["used"], s
+    assert p["pl_log"]["acquired_fraction"] >= 0.5, s
+    assert not any("Frame not supported" in t for t in p["autopilot_texts"]), s

@@ -15,7 +15,14 @@ camera bridge, 5763 = touchdownd). Steps:
 5. wait for touchdown (landed state on ground, or disarmed), read the true
    position from SITL, and print the summary: ``landed``, ``error_m``
    (horizontal distance to the pad centre), ``time_s`` (engage to touchdown),
-   ``mode_sequence`` (from touchdownd's STATUSTEXTs).
+   ``mode_sequence`` (from touchdownd's STATUSTEXTs), ``commit``.
+
+``--commit precland`` sets ``daemon.commit: precland`` (run-ardupilot.sh then
+loads copter-precland.parm too); the summary's ``precland`` says whether
+ArduPilot used the LANDING_TARGETs: its "PrecLand: ..." STATUSTEXTs, how
+many touchdownd sent and how old their detections were (flight log), and,
+from SITL's own dataflash log (``--sitl-logs``), the PL records during the
+final LAND with the target acquired (TAcq).
 
 Exit status 0 when it landed within 0.5 m (or, with a takeover, when the
 abort was clean), 1 otherwise.
@@ -124,6 +131,7 @@ daemon:
             zoom_control: true, zoom_component: 100, fixed_zoom: {args.zoom}}}
   recorder: {{dir: {flights}}}
   safety: {{max_distance_m: 100, max_altitude_m: 60}}
+  commit: {args.commit}
 pad: {args.pad}
 """
     path.write_text(text)
@@ -146,11 +154,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=400.0, help="engage to touchdown (s)")
     p.add_argument("--pilot-takeover-s", type=float, default=None)
     p.add_argument("--workdir", default=None)
+    p.add_argument(
+        "--commit",
+        choices=("touchdownd", "precland"),
+        default="touchdownd",
+        help="daemon.commit: the plain LAND, or LAND with ArduPilot's precision landing from LANDING_TARGET",
+    )
+    p.add_argument("--sitl-logs", default=None, help="SITL's dataflash log directory (for the PL records)")
     a = p.parse_args(argv)
     work = Path(a.workdir or tempfile.mkdtemp(prefix="touchdownd-sitl-"))
     work.mkdir(parents=True, exist_ok=True)
     procs: list[subprocess.Popen[bytes]] = []
-    summary: dict[str, Any] = {"landed": False, "error_m": None, "time_s": None, "mode_sequence": []}
+    summary: dict[str, Any] = {
+        "landed": False,
+        "error_m": None,
+        "time_s": None,
+        "mode_sequence": [],
+        "commit": a.commit,
+    }
     try:
         gcs = GCS(a.gcs)
         gcs.m.wait_heartbeat(timeout=60)
@@ -262,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
             )
             if committed and said_landed():
                 summary["mode_sequence"].append("landed")
+        if a.commit == "precland":
+            summary["precland"] = _precland(flights, gcs, t_engage, Path(a.sitl_logs) if a.sitl_logs else None)
     except (TimeoutError, OSError, ConnectionError) as ex:
         summary["error"] = str(ex)
     finally:
@@ -277,6 +300,60 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if summary["pilot_takeover"].get("ok") else 1
     ok = summary["landed"] and summary.get("committed") and summary["error_m"] is not None
     return 0 if ok and summary["error_m"] <= 0.5 else 1
+
+
+def _precland(flights: Path, gcs: GCS, t_engage: float, sitl_logs: Path | None) -> dict[str, Any]:
+    """Whether ArduPilot used touchdownd's LANDING_TARGETs (see the module docstring)."""
+    out: dict[str, Any] = {
+        "autopilot_texts": [t for ts, t in gcs.texts if ts >= t_engage and ("PrecLand" in t or "Plnd" in t)],
+        "touchdownd_texts": [t for ts, t in gcs.texts if ts >= t_engage and t.startswith("touchdownd") and "prec" in t],
+    }
+    logs = sorted(flights.glob("flight-*.jsonl"))
+    ages = []
+    if logs:
+        ages = sorted(float(r["age_s"]) for r in read_log(logs[-1]) if r["type"] == "landing_target")
+    out["landing_targets_sent"] = len(ages)
+    if ages:
+        out["detection_age_s"] = {
+            "p50": round(ages[len(ages) // 2], 3),
+            "p99": round(ages[min(len(ages) - 1, int(0.99 * len(ages)))], 3),
+            "max": round(ages[-1], 3),
+        }
+    out["pl_log"] = _pl_records(sitl_logs) if sitl_logs is not None else None
+    out["used"] = bool(
+        any("PrecLand: Init Complete" in t or "PrecLand: Target Found" in t for t in out["autopilot_texts"])
+        and out["pl_log"]
+        and out["pl_log"].get("acquired_in_land", 0) > 0
+    )
+    return out
+
+
+def _pl_records(logs: Path) -> dict[str, Any]:
+    """SITL's newest dataflash log: PL records (25 Hz) after the last switch to LAND, and how many had TAcq."""
+    bins = sorted(logs.glob("*.BIN"), key=lambda q: q.stat().st_mtime)
+    if not bins:
+        return {"error": f"no dataflash log in {logs}"}
+    try:
+        r = mavutil.mavlink_connection(str(bins[-1]))
+        land_us = None
+        pl: list[tuple[int, int]] = []
+        while True:
+            m = r.recv_match(type=["MODE", "PL"])
+            if m is None:
+                break
+            if m.get_type() == "MODE":
+                land_us = int(m.TimeUS) if int(m.Mode) == LAND else land_us
+            else:
+                pl.append((int(m.TimeUS), int(m.TAcq)))
+    except Exception as e:  # a log still being written may end mid-record
+        return {"error": f"{bins[-1].name}: {e}"}
+    in_land = [acq for t, acq in pl if land_us is not None and t >= land_us]
+    return {
+        "log": bins[-1].name,
+        "records_in_land": len(in_land),
+        "acquired_in_land": sum(in_land),
+        "acquired_fraction": round(sum(in_land) / len(in_land), 3) if in_land else None,
+    }
 
 
 def _heading(gcs: GCS) -> float:
