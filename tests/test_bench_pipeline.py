@@ -18,7 +18,9 @@ def test_bench_pipeline_prints_and_writes_its_summary(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads(out.read_text())
     assert s == json.loads(r.stdout)
-    assert s["stream"].startswith("1920x1080") and s["processing"] == "800x600"
+    assert s["stream"].startswith("1920x1440") and s["camera"] == "h20t-wide"
+    assert set(s["detector_hz"]) == set(s["recall"]) == {"full_frame", "tracking"}
+    assert s["recall"]["full_frame"] > 0.9 and s["recall"]["tracking"] > 0.9  # the pad is in every frame
     assert s["fps_in"] > 0 and s["fps_out"] > 0 and s["detected"] > 0.5  # the pad is in every frame
     assert set(s["latency_ms"]) == {"p50", "p99", "max", "mean"} and s["latency_ms"]["p50"] > 0
     rss = s["rss_mb"]

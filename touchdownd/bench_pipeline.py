@@ -1,15 +1,25 @@
 """``touchdownd bench pipeline``: the daemon's frame path on a synthetic stream.
 
-A seeded synthetic 1920x1080 stream (the pad on textured ground, seen by a
-slowly moving camera) is encoded once to an MJPEG file, then played at 30 FPS
-through the daemon's own parts: ``OpenCVCamera`` (decode, newest frame
-only) -> ``DetectionWorker`` (shared memory, rescale to 800x600, detect) ->
-``observe`` -> policy ``step`` -> command. Reported (JSON):
+A seeded synthetic 1920x1440 stream (the H20T's; the pad on textured
+ground, seen by a slowly moving camera) is encoded once to an MJPEG file,
+then:
+
+1. **detectors on the same frames** (in this process, one thread): every
+   frame through the full-resolution whole-frame detector
+   (``PadDetector.detect_frame`` at quad_decimate 1) and through the
+   tracking detector (``PadDetector.detect``: full-resolution windows around
+   the predicted pad, whole-frame search only when it has no track).
+   ``detector_hz`` = frames / compute seconds of each, ``recall`` = the
+   fraction of frames in which each found the pad (it is in every frame);
+2. **the live path**, played at 30 FPS through the daemon's own parts:
+   ``OpenCVCamera`` (decode, newest frame only) -> ``DetectionWorker``
+   (shared memory, full-resolution tracking detector) -> ``observe`` ->
+   policy ``step`` -> command. Reported (JSON):
 
 * ``fps_in``/``fps_out``: frames the camera delivered / frames that reached a
   command, per second of wall time (sustained over ``duration_s``), and
   ``processed_fraction`` = out / in (1.0: the pipeline skipped no frame);
-* ``latency_ms``: capture to command, p50/p99/max;
+* ``latency_ms``: frame arrival (decoded) to command, p50/p99/max;
 * ``detected``: fraction of processed frames with the pad found;
 * ``rss_mb``: peak resident memory (VmHWM) of the daemon process and of the
   worker, and their sum.
@@ -32,15 +42,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.config import load_config
+from touchdownd.config import CameraModel, load_config
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.observe import observe
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Telemetry
 
-STREAM = (1920, 1080)
-PROCESS = (800, 600)
+STREAM = (1920, 1440)
+CAMERA = "h20t-wide"
 
 
 def _vm_hwm_mb(pid: int | str) -> float:
@@ -63,7 +73,7 @@ def make_stream(path: Path, config: str | None, seconds: float, fps: float, seed
     from touchdownd.sim.world import PadPlacement, make_pad_textures
 
     cfg = load_config(config)
-    cam = dataclasses.replace(cfg.cameras["generic-1080p"], processing_resolution=STREAM)
+    cam = dataclasses.replace(cfg.cameras[CAMERA], resolution=STREAM)
     pad = cfg.pads[cfg.pad]
     r = Renderer(pad, make_pad_textures(pad), "gravel", np.random.default_rng(seed), Appearance(noise_sigma=3.0))
     n = int(seconds * fps)
@@ -78,14 +88,52 @@ def make_stream(path: Path, config: str | None, seconds: float, fps: float, seed
     return n
 
 
+def detector_rates(video: Path, config: str | None, model: CameraModel, max_frames: int = 150) -> dict[str, Any]:
+    """Both detectors on the same decoded frames: rate (frames per compute second) and recall."""
+    from touchdownd.perception.markers import PadDetector, to_gray
+
+    cfg = load_config(config)
+    cap = cv2.VideoCapture(str(video))
+    frames = []
+    while len(frames) < max_frames:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(to_gray(img).copy())
+    cap.release()
+    full = PadDetector(cfg.landing_pad, cfg.detector)
+    track = PadDetector(cfg.landing_pad, cfg.detector)
+    found = {"full_frame": 0, "tracking": 0}
+    spent = {"full_frame": 0.0, "tracking": 0.0}
+    for k, gray in enumerate(frames):
+        t0 = time.perf_counter()
+        hit = full.recognise(full.detect_frame(gray, model, 1.0), STREAM, k / 30.0, k, model.name)
+        spent["full_frame"] += time.perf_counter() - t0
+        found["full_frame"] += hit is not None
+        t0 = time.perf_counter()
+        det, _ = track.detect(gray, model, k / 30.0, k, model.name)
+        spent["tracking"] += time.perf_counter() - t0
+        found["tracking"] += det is not None
+    n = len(frames)
+    hz = {k: round(n / v, 2) if v > 0 else None for k, v in spent.items()}
+    return {
+        "frames": n,
+        "detector_hz": hz,
+        "recall": {k: round(v / n, 3) if n else None for k, v in found.items()},
+        "tracking_speedup": round(hz["tracking"] / hz["full_frame"], 2) if hz["full_frame"] else None,
+    }
+
+
 def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
     cfg = load_config(config)
-    model = dataclasses.replace(cfg.cameras["generic-1080p"], resolution=STREAM, processing_resolution=PROCESS)
+    model = dataclasses.replace(cfg.cameras[CAMERA], resolution=STREAM)
     ctx = Context(cfg.policy, Cameras.single(model))
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "stream.avi"
         with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
             frames_in_file = pool.submit(make_stream, video, config, min(duration_s, 10.0), 30.0, seed).result()
+            # in its own process too: its memory is not the daemon's
+            detectors = pool.submit(detector_rates, video, config, model).result()
         worker = DetectionWorker(cfg.landing_pad, cfg.detector, {model.name: model})
         camera = OpenCVCamera(str(video), model.name, 0.5, loop_file=True)
         lat: list[float] = []
@@ -137,7 +185,9 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
         "bench": "pipeline",
         "seed": seed,
         "stream": f"{STREAM[0]}x{STREAM[1]} MJPEG 30 FPS ({frames_in_file} frames, looped)",
-        "processing": f"{PROCESS[0]}x{PROCESS[1]}",
+        "camera": CAMERA,
+        "detection": "full resolution: tracking windows, whole-frame search when lost",
+        **detectors,
         "duration_s": round(wall, 2),
         "fps_in": round(frames_in / wall, 2),
         "fps_out": round(processed / wall, 2),

@@ -29,14 +29,15 @@ from typing import Any
 import numpy as np
 
 from touchdownd.config import CameraModel, DetectorConfig, PadSpec
+from touchdownd.perception.markers import to_gray
 from touchdownd.records import Detection, Frame
 
-MAX_FRAME_BYTES = 1920 * 1440 * 3  # the slot's least size: an H20T BGR frame
+MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
 
 
 def slot_bytes(cameras: dict[str, CameraModel]) -> int:
-    """Shared-memory slot size (bytes) for BGR frames of the largest stream among ``cameras``."""
-    return max([MAX_FRAME_BYTES, *(c.resolution[0] * c.resolution[1] * 3 for c in cameras.values())])
+    """Shared-memory slot size (bytes) for grayscale frames of the largest stream among ``cameras``."""
+    return max([MAX_FRAME_BYTES, *(c.resolution[0] * c.resolution[1] for c in cameras.values())])
 
 
 @dataclass(frozen=True)
@@ -139,10 +140,10 @@ class DetectionWorker:
         self._conn.send(("reset",))
 
     def submit(self, frame: Frame) -> None:
-        """Hand a validated frame to the idle worker."""
+        """Hand a validated frame to the idle worker (as grayscale: a third of a BGR frame's bytes to copy)."""
         if self.busy:
             raise RuntimeError("worker busy: submit only when idle (keep the newest frame instead)")
-        img = np.ascontiguousarray(frame.image)
+        img = np.ascontiguousarray(to_gray(frame.image))
         if img.nbytes > self.slot_bytes:
             raise ValueError(f"frame of {img.nbytes} bytes exceeds the {self.slot_bytes}-byte slot")
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
