@@ -4,11 +4,13 @@ Each frame is built from two homographies (ground tile -> image, pad ->
 image) drawn with ``cv2.warpPerspective`` from mip levels that match the
 on-screen scale, then sky above the horizon, exposure (auto exposure for
 visual, AGC for IR), motion blur along the pad's pixel velocity, and sensor
-noise. The image is rendered at the camera's stream resolution
-(``CameraModel.resolution``, e.g. 1920x1440 for the H20T), the frame as it
-arrives from the camera: the detector decimates its own whole-frame search
-and tracks the pad in full-resolution windows (the source method resized
-the stream to 800x600 before detecting).
+noise. The image is the camera's stream resolution (``CameraModel.resolution``,
+e.g. 1920x1440 for the H20T), the frame as it arrives from the camera: the
+detector decimates its own whole-frame search and tracks the pad in
+full-resolution windows (the source method resized the stream to 800x600
+before detecting). The pad, the motion blur and the noise are drawn at that
+resolution; the ground and sky at the processing resolution, scaled up (see
+``Renderer.render``).
 
 Camera pose: position (x east, y north, z up), yaw ``a`` = vehicle heading +
 gimbal pan (clockwise from north), tilt ``t`` (0 level, -90 down), no roll.
@@ -144,11 +146,22 @@ class Renderer:
         top_ray /= np.linalg.norm(top_ray)
         rng_c = pose.z / max(-centre_ray[2], 0.05)
         rng_t = pose.z / max(-top_ray[2], 0.05) if top_ray[2] < -1e-3 else 4.0 * rng_c
-        footprint = min(max(rng_c, rng_t), 4.0 * rng_c) / K[0, 0]
-        img = self._warp_ground(self.ground_ir if ir else self.ground_visual, H_world, footprint, (w, h))
-        sky = sky_mask(R.T @ np.linalg.inv(K), pose.z, w, h, self._grid(w, h))
+        # The ground and sky are drawn at the processing resolution and scaled
+        # up (the pad below is drawn at the stream's full resolution): a
+        # full-resolution ground warp costs 5-15x a processing-sized one
+        # (texture cache misses), which would make the simulator slower than
+        # real time, and the ground texture's finest level (2.5 cm) is
+        # coarser than a full-resolution pixel at the ranges that matter.
+        gw, gh = camera.processing_resolution if camera.processing_resolution[0] < w else (w, h)
+        S = np.diag([gw / w, gh / h, 1.0])
+        Kg = S @ K
+        footprint = min(max(rng_c, rng_t), 4.0 * rng_c) / Kg[0, 0]
+        img = self._warp_ground(self.ground_ir if ir else self.ground_visual, S @ H_world, footprint, (gw, gh))
+        sky = sky_mask(R.T @ np.linalg.inv(Kg), pose.z, gw, gh, self._grid(gw, gh))
         if sky is not None:
             img[sky] = ap.sky_ir if ir else ap.sky_visual
+        if (gw, gh) != (w, h):
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_LINEAR)
         if placement.visible:
             self._draw_pad(img, camera, pose, placement, K, ir)
         return self._finish(img, ir, pad_velocity_px_s)
