@@ -28,6 +28,15 @@ daemon:
     zoom_component: 1        # 1: the autopilot's camera driver (ArduPilot CAMn_TYPE); 100: a MAVLink camera
     fixed_zoom: 1.0
     retry_s: 2.0
+    # capture -> arrival (s): a frame's time is its arrival minus this. null: V4L2
+    # buffer timestamps where the driver gives plausible ones, else a default per
+    # source kind (V4L2 0.05, http(s) MJPEG 0.15, rtsp/rtp/udp 0.3, GStreamer 0.1,
+    # file 0). Defaults only: measure your camera (e.g. film a clock) and set it.
+    latency_s: null
+    # +- uncertainty of that capture time (s); null: max(latency / 2, one frame
+    # period). A detection whose frame may straddle a gimbal/heading move larger
+    # than the pad's own angular size within it is not used (README).
+    latency_jitter_s: null
   recorder:
     dir: /var/lib/touchdownd/flights
     keep: 50

@@ -61,6 +61,8 @@ def test_default_config_has_h20t_cameras_pads_and_policy(cfg):
         ("detector: {max_hamming: true}", "detector.max_hamming = True: expected an integer"),
         ("policy: {zoom: {look_down_fill: 0.9}}", "policy.zoom.look_down_fill = 0.9: expected <= look_down_fill_max"),
         ("daemon: {camera: {fixed_zoom: 3.0}}", "daemon.camera.fixed_zoom = 3.0: a fixed zoom above"),
+        ("daemon: {camera: {latency_s: -0.1}}", "daemon.camera.latency_s = -0.1: expected a number in [0.0, 2.0]"),
+        ("daemon: {camera: {latency_jitter_s: soon}}", "daemon.camera.latency_jitter_s = 'soon': expected a finite"),
     ],
 )
 def test_bad_values_name_key_value_and_expectation(tmp_path, text, message):
@@ -233,3 +235,9 @@ def test_the_default_connection_listens_on_loopback_only(cfg):
 
     assert DaemonConfig().connection == "udpin://127.0.0.1:14540"
     assert cfg.daemon.connection == "udpin://127.0.0.1:14540"
+
+
+def test_camera_latency_is_null_by_default_and_takes_a_number(cfg, tmp_path):
+    assert cfg.daemon.camera.latency_s is None and cfg.daemon.camera.latency_jitter_s is None
+    c = load_config(write(tmp_path, "daemon: {camera: {latency_s: 0.12, latency_jitter_s: null}}"))
+    assert c.daemon.camera.latency_s == 0.12 and c.daemon.camera.latency_jitter_s is None

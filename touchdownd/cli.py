@@ -150,7 +150,14 @@ def _run(args: argparse.Namespace) -> int:
     check_socket_path(dm.status_socket, dm.socket_group)  # ValueError: group, path, another daemon on it
     model = cfg.cameras[dm.camera.model]
     try:
-        camera = OpenCVCamera(dm.camera.source, model.name, dm.camera.retry_s, loop_file=args.loop_camera_file)
+        camera = OpenCVCamera(
+            dm.camera.source,
+            model.name,
+            dm.camera.retry_s,
+            loop_file=args.loop_camera_file,
+            latency_s=dm.camera.latency_s,
+            jitter_s=dm.camera.latency_jitter_s,
+        )
         zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
         signing = None
         if dm.signing.key_file:

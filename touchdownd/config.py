@@ -245,7 +245,16 @@ class SafetyConfig:
 class CameraSourceConfig:
     """Where frames come from: ``source`` is a V4L2 device (/dev/video0 or 0),
     an OpenCV/FFmpeg URL or file, or a GStreamer pipeline (contains '!');
-    ``model`` names the camera model in ``cameras``."""
+    ``model`` names the camera model in ``cameras``.
+
+    ``latency_s`` (s): capture -> arrival at the daemon; a frame's time is its
+    arrival minus this. Null: V4L2 buffer timestamps where the driver gives
+    plausible ones, else a default per source kind
+    (``touchdownd.daemon.camera.DEFAULT_LATENCY_S``), to be measured per
+    camera. ``latency_jitter_s`` (s): how far off that capture time may be
+    (either way); a detection whose frame may straddle a gimbal or heading
+    move within it is not used (``touchdownd.observe.straddle``).
+    """
 
     source: str = "/dev/video0"
     model: str = "generic-1080p"
@@ -253,6 +262,12 @@ class CameraSourceConfig:
     zoom_component: int = 1  # who takes the zoom command: 1 = the autopilot's own camera driver, 100 = a MAVLink camera
     fixed_zoom: float = num(1.0, 1.0, 200.0)
     retry_s: float = num(2.0, 0.1, 60.0, "reopen a missing or dead camera this often")
+    latency_s: float | None = num(
+        None, 0.0, 2.0, "capture -> arrival (s); null: the default for the source kind (daemon.camera)"
+    )
+    latency_jitter_s: float | None = num(
+        None, 0.0, 1.0, "uncertainty of the capture time (s, +-); null: max(latency / 2, one frame period)"
+    )
 
 
 @dataclass(frozen=True)
@@ -392,6 +407,11 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None)
             out_d[str(k)] = _convert({"name": str(k), **v}, vt, f"{path}.{k}")
         return out_d
     if isinstance(tp, types.UnionType):
+        args = typing.get_args(tp)
+        if len(args) == 2 and type(None) in args:  # ``X | None``: null (or absent) means "not set"
+            if value is None:
+                return None
+            return _convert(value, next(a for a in args if a is not type(None)), path, meta)
         raise ConfigError(f"{path}: unsupported schema type {tp}")
     raise ConfigError(f"{path}: unsupported schema type {tp}")
 

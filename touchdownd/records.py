@@ -24,6 +24,7 @@ Conventions used everywhere in touchdownd (see also README "Conventions"):
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,13 +61,22 @@ class Frame:
     """One camera image as it left the camera.
 
     ``image`` is uint8, grayscale (H, W) or BGR (H, W, 3). ``t`` is the
-    capture time (s). ``source`` names the camera model in the config.
+    capture time (s): in the daemon an estimate, the driver's buffer
+    timestamp or the arrival minus the source's latency
+    (``touchdownd.daemon.camera``). ``arrival_t`` is when the daemon got the
+    decoded frame (s, same clock); it defaults to ``t`` (no latency known).
+    ``source`` names the camera model in the config.
     """
 
     t: float
     seq: int
     source: str
     image: np.ndarray
+    arrival_t: float = math.nan
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.arrival_t):
+            object.__setattr__(self, "arrival_t", self.t)
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,8 @@ def bounds(lo: float | None = None, hi: float | None = None, doc: str = "") -> d
     return {"lo": lo, "hi": hi, "doc": doc}
 
 
-def num(default: float, lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
-    """A bounded number field (units as the field's name says)."""
+def num(default: float | None, lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
+    """A bounded number field (units as the field's name says); a ``float | None`` field may default to None."""
     return field(default=default, metadata=bounds(lo, hi, doc))
 
 

@@ -9,12 +9,31 @@ reported (``status``) and reopened every ``retry_s``; meanwhile there are
 no frames, which the policy treats as no detection and the supervisor, after
 ``camera_timeout_s``, as a lost camera.
 
-Frame times are the daemon's monotonic clock at capture (s).
+Frame times (s, the daemon's monotonic clock): ``Frame.arrival_t`` is when
+the decoded frame reached us, ``Frame.t`` the estimated *capture* time, which
+the daemon pairs with telemetry. The capture time is, in order of preference:
+
+1. a V4L2 device's buffer timestamp (OpenCV's V4L2 backend returns it from
+   ``CAP_PROP_POS_MSEC``: ``timestamp.tv_sec * 1000 + tv_usec / 1000``, 0
+   before the first frame; UVC stamps on CLOCK_MONOTONIC, which is
+   ``time.monotonic()`` on Linux), used only while plausible: within
+   [arrival - 1 s, arrival];
+2. arrival - ``daemon.camera.latency_s`` when configured;
+3. arrival - the default latency of the source's kind (``DEFAULT_LATENCY_S``).
+
+The defaults are typical values, not measurements: measure each camera (and
+``touchdownd.sitl.fly`` measures the SITL bridge's MJPEG path) and configure
+``latency_s``. The capture time's uncertainty (``jitter_s``, either way) is
+``daemon.camera.latency_jitter_s`` when set, else max(latency / 2, one frame
+period) (with buffer timestamps: one frame period, as a driver may stamp the
+start or the end of the frame's readout); the detect loop uses it to refuse
+detections whose frame may straddle a gimbal or heading move.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -43,13 +62,67 @@ def check_source(source: str) -> None:
             raise CameraUnavailable(f"camera {source!r}: no such file (expected a device, URL, file or pipeline)")
 
 
+# Default capture -> arrival latency (s) per source kind, used when
+# daemon.camera.latency_s is null and no buffer timestamps are available.
+# Typical values to be measured per camera, not guarantees:
+DEFAULT_LATENCY_S: dict[str, float] = {
+    # USB UVC: exposure + readout + USB transfer, ~1-2 frame periods at 30 fps
+    "v4l2": 0.05,
+    # MJPEG over HTTP from a companion computer or IP camera: encode, TCP, decode (0.1-0.2 s)
+    "http": 0.15,
+    # RTSP / RTP / UDP, usually H.264/H.265: encoder lookahead + jitter buffer (0.2-0.5 s)
+    "rtsp": 0.3,
+    "rtp": 0.3,
+    "udp": 0.3,
+    # another URL scheme (srt, tcp, ...): as a network stream
+    "stream": 0.3,
+    # a GStreamer pipeline: anything from a local v4l2src to a network decoder; a middle value
+    "gstreamer": 0.1,
+    # a file (tests, replays): a frame counts as captured when it is read
+    "file": 0.0,
+}
+ASSUMED_FPS = 30.0  # the frame period for the default jitter when the source reports no rate
+BUFFER_TS_WINDOW_S = 1.0  # a buffer timestamp is plausible within [arrival - this, arrival]
+
+
+def source_kind(source: str) -> str:
+    """The key of ``DEFAULT_LATENCY_S`` for a camera ``source`` string."""
+    if "!" in source:
+        return "gstreamer"
+    if source.isdigit() or source.startswith("/dev/"):
+        return "v4l2"
+    if "://" in source:
+        scheme = source.split("://", 1)[0].lower()
+        if scheme in ("http", "https"):
+            return "http"
+        if scheme in ("rtsp", "rtsps", "rtspt"):
+            return "rtsp"
+        if scheme in ("rtp", "udp"):
+            return scheme
+        return "file" if scheme == "file" else "stream"
+    return "file"
+
+
+def default_jitter_s(latency_s: float, fps: float) -> float:
+    """The capture time's default uncertainty (s): max(latency / 2, one frame period)."""
+    period = 1.0 / fps if math.isfinite(fps) and 1.0 <= fps <= 240.0 else 1.0 / ASSUMED_FPS
+    return max(latency_s / 2.0, period)
+
+
 @dataclass(frozen=True)
 class CameraStatus:
+    """``last_frame_t``: the newest frame's capture time (s). ``timing``: how
+    capture times are found ("v4l2 buffer timestamps", "configured latency
+    0.12 s", "default latency for http (0.15 s)"); ``jitter_s``: their
+    uncertainty (s, either way)."""
+
     open: bool
     frames: int
     last_frame_t: float
     fps: float
     error: str
+    timing: str = ""
+    jitter_s: float = 0.0
 
 
 class OpenCVCamera:
@@ -62,13 +135,28 @@ class OpenCVCamera:
         retry_s: float = 2.0,
         loop_file: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        latency_s: float | None = None,
+        jitter_s: float | None = None,
     ) -> None:
+        """``latency_s``/``jitter_s`` (s): ``daemon.camera.latency_s`` /
+        ``latency_jitter_s`` (None: the defaults in the module docstring)."""
         check_source(source)
         self.source = source
         self.name = name
         self.retry_s = retry_s
         self.loop_file = loop_file
         self._clock = clock
+        self.kind = source_kind(source)
+        self.latency_s = latency_s if latency_s is not None else DEFAULT_LATENCY_S[self.kind]
+        self._latency_words = (
+            f"configured latency {latency_s:g} s"
+            if latency_s is not None
+            else f"default latency for {self.kind} ({self.latency_s:g} s)"
+        )
+        self._jitter_cfg = jitter_s
+        self._fps_reported = math.nan
+        self._timing = self._latency_words
+        self._buffer_ts = False
         self._lock = threading.Lock()
         self._latest: Frame | None = None
         self._seq = 0
@@ -104,6 +192,7 @@ class OpenCVCamera:
             self._open = True
             self._error = ""
             fps = cap.get(cv2.CAP_PROP_FPS)
+            self._fps_reported = float(fps) if fps else math.nan
             pace = 1.0 / fps if self.loop_file and fps and 1.0 <= fps <= 240.0 else 0.0
             due = time.monotonic()
             while not self._stop.is_set():
@@ -113,7 +202,7 @@ class OpenCVCamera:
                         continue
                     self._set_error(f"{self.source} stopped giving frames; reopening")
                     break
-                self._publish(img)
+                self._publish(img, cap.get(cv2.CAP_PROP_POS_MSEC) if self.kind == "v4l2" else math.nan)
                 if pace:  # a file plays at its frame rate, like a camera (decode time included)
                     due = max(due + pace, time.monotonic() - pace)
                     self._stop.wait(max(0.0, due - time.monotonic()))
@@ -126,13 +215,37 @@ class OpenCVCamera:
             log.warning("camera %s: %s", self.name, msg)
         self._error = msg
 
-    def _publish(self, img: np.ndarray) -> None:
-        t = self._clock()
+    def capture_time(self, arrival: float, buffer_ms: float = math.nan) -> float:
+        """The capture time (s) of a frame that arrived at ``arrival`` (s), given
+        the driver's buffer timestamp ``buffer_ms`` (ms, NaN: none); updates the
+        timing reported in ``status``."""
+        ts = buffer_ms / 1000.0 if math.isfinite(buffer_ms) and buffer_ms > 0.0 else math.nan
+        plausible = arrival - BUFFER_TS_WINDOW_S <= ts <= arrival
+        if plausible != self._buffer_ts:
+            log.info(
+                "camera %s: capture times from %s",
+                self.name,
+                "v4l2 buffer timestamps" if plausible else f"{self._latency_words} (no plausible buffer timestamps)",
+            )
+        self._buffer_ts = plausible
+        self._timing = "v4l2 buffer timestamps" if plausible else self._latency_words
+        return ts if plausible else arrival - self.latency_s
+
+    @property
+    def jitter_s(self) -> float:
+        """The capture time's uncertainty (s, either way): configured, or the default (module docstring)."""
+        if self._jitter_cfg is not None:
+            return self._jitter_cfg
+        return default_jitter_s(0.0 if self._buffer_ts else self.latency_s, self._fps_reported)
+
+    def _publish(self, img: np.ndarray, buffer_ms: float = math.nan) -> None:
+        arrival = self._clock()
+        t = self.capture_time(arrival, buffer_ms)
         with self._lock:
             self._seq += 1
             self._frames += 1
-            self._latest = Frame(t=t, seq=self._seq, source=self.name, image=img)
-            self._times.append(t)
+            self._latest = Frame(t=t, seq=self._seq, source=self.name, image=img, arrival_t=arrival)
+            self._times.append(arrival)
             if len(self._times) > 30:
                 del self._times[0]
 
@@ -145,4 +258,4 @@ class OpenCVCamera:
             ts = list(self._times)
             last = self._latest.t if self._latest is not None else float("-inf")
         fps = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
-        return CameraStatus(self._open, self._frames, last, round(fps, 1), self._error)
+        return CameraStatus(self._open, self._frames, last, round(fps, 1), self._error, self._timing, self.jitter_s)
