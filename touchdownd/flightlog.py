@@ -3,7 +3,7 @@
 One line per record: ``{"type": "<record>", ...fields}`` with the record's
 dataclass fields (SI units, degrees as named). Types: ``telemetry``,
 ``detection``, ``observation``, ``command``, ``mode_change``,
-``frame_dropped``, plus ``meta`` (run description, first line) and, in the
+``frame_dropped``, ``detection_discarded``, plus ``meta`` (run description, first line) and, in the
 simulator, ``truth`` (vehicle and pad ground truth, for analysis only; the
 policy never sees it). NaN is written as null.
 """
@@ -22,6 +22,7 @@ from typing import IO, Any
 from touchdownd.records import (
     Command,
     Detection,
+    DetectionDiscarded,
     FrameDropped,
     GimbalControl,
     GimbalSetpoint,
@@ -38,6 +39,7 @@ RECORD_TYPES: dict[type, str] = {
     Command: "command",
     ModeChange: "mode_change",
     FrameDropped: "frame_dropped",
+    DetectionDiscarded: "detection_discarded",
 }
 
 

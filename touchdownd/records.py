@@ -253,6 +253,20 @@ class FrameDropped:
     reason: str
 
 
+@dataclass(frozen=True)
+class DetectionDiscarded:
+    """A detection not used to aim, with why (e.g. its frame may straddle a gimbal move).
+
+    ``t`` is the frame's capture time (s), ``seq`` its sequence number,
+    ``source`` the camera model.
+    """
+
+    t: float
+    seq: int
+    source: str
+    reason: str
+
+
 @dataclass
 class DropCounter:
     """Counts dropped frames by reason (mutable: belongs to an adapter)."""

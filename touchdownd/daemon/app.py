@@ -65,7 +65,9 @@ class Daemon:
         self.errors: deque[str] = deque(maxlen=10)
         dm = cfg.daemon
         self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, vehicle.ack, self.say, clock)
-        self.detect = DetectLoop(cfg, camera, worker_factory, clock, self._pair, self._record, self.errors)
+        self.detect = DetectLoop(
+            cfg, camera, worker_factory, clock, self._pair, self._record, self.errors, lambda: self.controller.history
+        )
         self.controller = Controller(
             cfg,
             vehicle,
@@ -192,11 +194,14 @@ class Daemon:
                 "fps": cam.fps,
                 "frames": cam.frames,
                 "error": cam.error,
+                "timing": cam.timing,
+                "jitter_s": cam.jitter_s,
                 "valid_frame_age_s": now - self.detect.last_valid_frame_t
                 if math.isfinite(self.detect.last_valid_frame_t)
                 else None,
             },
             "frames_dropped": self.detect.drops.total,
+            "detections_discarded": self.detect.discarded,
             "errors": list(self.errors),
         }
 

@@ -39,7 +39,7 @@ from touchdownd.daemon.supervisor import (
 )
 from touchdownd.flightlog import FlightLog
 from touchdownd.geometry import lens_step
-from touchdownd.observe import observe
+from touchdownd.observe import observe, telemetry_at
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Command, Mode, Observation, Telemetry
 from touchdownd.vehicle import mavlink as mv
@@ -141,8 +141,10 @@ class Controller:
         )
 
     def at(self, t: float) -> Telemetry | None:
-        """The recorded telemetry nearest before ``t`` (frame capture time)."""
-        return next((tel for tel in reversed(self.history) if tel.t <= t), None)
+        """The recorded telemetry interpolated to ``t`` (s, a frame's capture time;
+        ``touchdownd.observe.telemetry_at``: nearest-before lagged a moving gimbal
+        by up to one tick)."""
+        return telemetry_at(self.history, t)
 
     def observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
         det = self.detect.detection

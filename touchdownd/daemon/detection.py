@@ -6,6 +6,15 @@ than ``safety.worker_timeout_s`` is replaced; a failed start is retried 1 s
 later. Changing the pad (an accepted engage naming another pad) happens
 here too, off the control tick: the tick asks with ``want_pad`` and waits for
 ``ready_for(pad)``.
+
+A detection is paired with the telemetry at its frame's capture time
+(``Frame.t``, an estimate +- the camera's ``jitter_s``). When the gimbal pan,
+tilt or the heading may have moved by more than the pad's own angular size
+within that window (``touchdownd.observe.straddle``), the detection is not
+used: it is counted (``discarded``) and logged as ``DetectionDiscarded``. A
+frame so fresh that the window reaches past the newest telemetry waits (at
+most ``jitter_s`` + ``COVER_WAIT_S``) for the telemetry to catch up; still
+uncovered, it is discarded.
 """
 
 from __future__ import annotations
@@ -15,22 +24,26 @@ import contextlib
 import logging
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from touchdownd.config import Config
+from touchdownd.observe import pad_angular_size_deg, straddle
 from touchdownd.perception.markers import validate_frame
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.records import Detection, DropCounter, FrameDropped, Telemetry
+from touchdownd.records import Detection, DetectionDiscarded, DropCounter, Frame, FrameDropped, Telemetry
 
 log = logging.getLogger("touchdownd")
+
+COVER_WAIT_S = 0.15  # beyond the jitter, how long a fresh frame waits for telemetry past its window (3 ticks)
 
 
 class DetectLoop:
     """Owns the detection worker and the newest detection.
 
-    ``pair(t)``: the telemetry recorded nearest before capture time ``t`` (s);
-    ``record(rec)``: write a record to the current flight log (if any).
+    ``pair(t)``: the telemetry at capture time ``t`` (s); ``history()``: the
+    recorded telemetry samples, oldest first; ``record(rec)``: write a record
+    to the current flight log (if any).
     """
 
     def __init__(
@@ -42,12 +55,14 @@ class DetectLoop:
         pair: Callable[[float], Telemetry | None],
         record: Callable[[Any], None],
         errors: deque[str],
+        history: Callable[[], Sequence[Telemetry]],
     ) -> None:
         self.cfg = cfg
         self.camera = camera
         self.worker_factory = worker_factory
         self.clock = clock
         self.pair = pair
+        self.history = history
         self.record = record
         self.errors = errors
         model = cfg.cameras[cfg.daemon.camera.model]
@@ -60,6 +75,7 @@ class DetectLoop:
         self.detection: Detection | None = None
         self.detection_at: Telemetry | None = None
         self.drops = DropCounter()
+        self.discarded = 0  # detections not used: the frame may straddle a move
         self.last_valid_frame_t = -math.inf
         self._lock = asyncio.Lock()  # one start/replace at a time
 
@@ -124,10 +140,31 @@ class DetectLoop:
                 await self.restart(self.wanted_pad)
                 continue
             if res.detection is not None and self.pad == self.wanted_pad:
-                at = self.pair(frame.t)
-                if at is not None:
-                    self.detection, self.detection_at = res.detection, at
-                    self.record(res.detection)
+                await self.use(frame, res.detection)
+
+    async def use(self, frame: Frame, det: Detection) -> None:
+        """Pair ``det`` (from ``frame``) with the telemetry at its capture time,
+        unless the frame may straddle a move (module docstring)."""
+        jitter = self.camera.status().jitter_s
+        end = frame.t + jitter
+        for _ in range(int((jitter + COVER_WAIT_S) / 0.01) + 1):  # real time, whatever the clock
+            hist = self.history()
+            if hist and hist[-1].t >= end:
+                break
+            await asyncio.sleep(0.01)
+        at = self.pair(frame.t)
+        if at is None:
+            return
+        camera = self.cfg.cameras.get(det.source, self.cfg.cameras[self.cfg.daemon.camera.model])
+        why = straddle(list(self.history()), frame.t, jitter, pad_angular_size_deg(det, camera, at.zoom))
+        if why is not None:
+            self.discarded += 1
+            if self.discarded == 1 or self.discarded % 100 == 0:
+                log.info("detection in frame %d not used: %s (%d so far)", frame.seq, why, self.discarded)
+            self.record(DetectionDiscarded(frame.t, frame.seq, frame.source, why))
+            return
+        self.detection, self.detection_at = det, at
+        self.record(det)
 
     async def restart(self, pad: str | None = None) -> None:
         """Close the current worker (if any) and start one for ``pad``; on failure wait 1 s and leave none.
