@@ -687,3 +687,89 @@ def test_touchdownctl_without_a_daemon_says_so(tmp_path):
         timeout=30,
     )
     assert r.returncode == 2 and "cannot reach touchdownd" in r.stderr
+
+
+# ------------------------------------------------------------------ frame timing
+class _DelayedStream:
+    """A ``cv2.VideoCapture`` stand-in for a network camera whose frames arrive ``delay_s``
+    after capture, at 20 Hz: each shows the pad as the gimbal's pan at its *capture* time saw it."""
+
+    def __init__(self, images: dict[float, np.ndarray], pan_at, delay_s: float) -> None:
+        self.images, self.pan_at, self.delay_s = images, pan_at, delay_s
+        self.due = time.monotonic()
+
+    def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
+        return True
+
+    def read(self) -> tuple[bool, np.ndarray]:
+        self.due += 0.05
+        time.sleep(max(0.0, self.due - time.monotonic()))
+        captured = time.monotonic() - self.delay_s
+        return True, self.images[self.pan_at(captured)].copy()
+
+    def get(self, prop: int) -> float:
+        return 20.0 if prop == cv2.CAP_PROP_FPS else 0.0
+
+    def set(self, prop: int, value: float) -> bool:
+        return False
+
+    def release(self) -> None:
+        pass
+
+
+def test_a_frame_captured_before_a_gimbal_jump_is_not_paired_with_the_attitude_after_it(cfg, tmp_path, pad_video):
+    """Issue 9 item 4, as seen on SITL: the servo gimbal jumps 0 -> 40 deg pan between two telemetry
+    ticks while frames arrive 0.3 s after capture. The pad stays 20 deg right of the nose throughout,
+    so every observation the policy gets must say so; pairing a frame rendered before the jump with
+    the attitude after it (arrival time, nearest-before) said ~60 deg."""
+    from touchdownd.sim.render import Appearance, CameraPose, Renderer
+    from touchdownd.sim.world import PadPlacement, make_pad_textures
+
+    heading, bearing, delay = 30.0, 20.0, 0.3
+    pad = cfg.pads["visual-concentric"]
+    r = Renderer(pad, make_pad_textures(pad), "grass", np.random.default_rng(5), Appearance(noise_sigma=2.0))
+    world = math.radians(heading + bearing)  # the pad 8 m away (and 8 m below) at this compass bearing
+    x, y = -8.0 * math.sin(world), -8.0 * math.cos(world)
+    images = {}
+    for pan in (0.0, 40.0):
+        img = r.render(cfg.cameras[CAMERA], 1.0, CameraPose(x, y, 8.0, heading + pan, -45.0), PadPlacement(0, 0, 0))
+        images[pan] = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    jump_t = [math.inf]
+
+    def pan_at(t: float) -> float:
+        return 0.0 if t < jump_t[0] else 40.0
+
+    class DelayedCamera(OpenCVCamera):
+        def _capture(self):
+            return _DelayedStream(images, pan_at, delay)
+
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        rig.copter.gimbal_script = lambda now: (-45.0, pan_at(now))
+        rig.camera = DelayedCamera("http://127.0.0.1:9/delayed.mjpg", CAMERA, 0.5, latency_s=delay, jitter_s=0.15)
+        try:
+            await rig.start()
+            await rig.engage()
+            await until(lambda: rig.daemon.detection is not None, 15.0, "a detection")
+            await asyncio.sleep(1.0)
+            jump_t[0] = time.monotonic() + 0.1
+            await asyncio.sleep(2.5)
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["camera"]["timing"] == "configured latency 0.3 s" and st["camera"]["jitter_s"] == 0.15
+            assert st["detections_discarded"] >= 1
+        finally:
+            await rig.close()
+        return jump_t[0]
+
+    jump = run(go())
+    (log,) = Path(tmp_path / "flights").glob("flight-*.jsonl")
+    recs = [json.loads(line) for line in log.read_text().splitlines()]
+    seen = [(o["detection_t"], o["pad_pan_deg"]) for o in recs if o["type"] == "observation" and o["detected"]]
+    before = [p for t, p in seen if t < jump - 0.2]
+    after = [p for t, p in seen if t > jump + 0.5]
+    assert before and after, f"{len(before)} observations from before the jump, {len(after)} from after"
+    wrong = [(round(t - jump, 2), round(p, 1)) for t, p in seen if abs(p - bearing) > 6.0]
+    assert not wrong, f"pad bearing off by more than 6 deg (s after the jump, deg): {wrong[:10]}"
+    # the frames around the jump were refused for it (others only while the telemetry began)
+    moved = [d for d in recs if d["type"] == "detection_discarded" and "gimbal pan moved" in d["reason"]]
+    assert moved and all(abs(d["t"] - jump) < 0.5 for d in moved), [(round(d["t"] - jump, 2)) for d in moved]

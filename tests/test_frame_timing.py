@@ -86,7 +86,8 @@ def test_where_the_telemetry_does_not_reach_the_change_counts_as_unknown():
     hist = jumping(until=1.0)
     sp = attitude_spread(hist, 0.97, 1.03)  # past the newest sample (1.0)
     assert not sp.covered and math.isinf(sp.pan_deg)
-    assert "does not cover" in (straddle(hist, 0.98, 0.05, 90.0) or "")
+    assert "no telemetry yet after" in (straddle(hist, 0.98, 0.05, 90.0) or "")
+    assert "no telemetry before" in (straddle(hist[3:], 0.17, 0.05, 90.0) or "")  # the history starts at 0.15
     nan_pan = [tel(0.0, pan=math.nan), tel(0.05, pan=math.nan)]
     assert "gimbal pan unknown" in (straddle(nan_pan, 0.02, 0.01, 90.0) or "")
 
@@ -156,7 +157,7 @@ def test_a_fresh_frame_waits_for_the_telemetry_to_pass_its_window(cfg):
         await task
         assert loop.discarded == 1 and "gimbal pan moved" in recs[-1].reason  # seen once the tick came
         await loop.use(_frame(1.04, 2), detection(1.04, 0.05, 2))  # nothing newer ever comes
-        assert loop.discarded == 2 and "does not cover" in recs[-1].reason
+        assert loop.discarded == 2 and "no telemetry yet after" in recs[-1].reason
 
     asyncio.run(go())
 

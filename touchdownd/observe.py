@@ -138,7 +138,8 @@ def straddle(samples: Sequence[Telemetry], t: float, jitter_s: float, pad_deg: f
     sp = attitude_spread(samples, t - jitter_s, t + jitter_s)
     window = f"within +-{jitter_s * 1000:.0f} ms of the frame's capture"
     if not sp.covered:
-        return f"the telemetry does not cover {window}"
+        side = "before" if not samples or samples[0].t > t - jitter_s else "yet after"
+        return f"no telemetry {side} the frame's capture window (+-{jitter_s * 1000:.0f} ms)"
     for name, d in (("gimbal pan", sp.pan_deg), ("gimbal tilt", sp.tilt_deg), ("heading", sp.heading_deg)):
         if not math.isfinite(d):
             return f"{name} unknown {window}"

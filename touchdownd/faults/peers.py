@@ -12,7 +12,9 @@ Faults it can script (each a plain attribute, changeable while it runs):
 ``lose_commands`` {command id: n} drops the next n such COMMAND_LONGs
 unanswered (a lost LAND or DO_SET_MODE); ``refuse_modes`` answers DO_SET_MODE
 to those mode names DENIED; ``mode_delay_s`` applies an accepted mode change
-that much later (a late GUIDED).
+that much later (a late GUIDED); ``gimbal_script`` (a function of
+``time.monotonic()`` giving (pitch, yaw) in degrees) reports that gimbal
+attitude instead of the commanded one (a servo gimbal that jumps).
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ class FakeCopter:
     gimbal_pitch_deg: float = -45.0
     gimbal_yaw_deg: float = 0.0
     signing_key: bytes | None = None  # MAVLink 2 signing: sign what it sends, drop unsigned
+    gimbal_script: Callable[[float], tuple[float, float]] | None = None  # monotonic s -> reported (pitch, yaw) deg
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -138,7 +141,10 @@ class FakeCopter:
                 ms = int((now - t0) * 1000)
                 if self.send_attitude:
                     m.attitude_send(ms, 0.0, 0.0, math.radians(self.heading_deg), 0.0, 0.0, 0.0)
-                    q = _quat(0.0, self.gimbal_pitch_deg, self.gimbal_yaw_deg)
+                    pitch, yaw = self.gimbal_pitch_deg, self.gimbal_yaw_deg
+                    if self.gimbal_script is not None:
+                        pitch, yaw = self.gimbal_script(now)
+                    q = _quat(0.0, pitch, yaw)
                     m.gimbal_device_attitude_status_send(0, 0, ms, 44, q, 0.0, 0.0, 0.0, 0, math.nan, math.nan)
                 last_fast = now
             if now - last_slow >= 0.2:
