@@ -7,11 +7,13 @@ import socket
 import time
 
 import cv2
+import numpy as np
 import pytest
 from mavpeer import FakeCopter
 
 from touchdownd.perception.markers import PadDetector
-from touchdownd.sitl.bridge import Bridge, TelemetryReader, serve
+from touchdownd.sitl.bridge import JPEG_QUALITY, Bridge, Pose, TelemetryReader, read_stamp, serve, stamp
+from touchdownd.sitl.fly import JITTER_FLOOR_S, _config, latency_summary, measure_mjpeg_latency
 
 
 def free_port(kind: int) -> int:
@@ -39,9 +41,12 @@ def test_bridge_renders_what_the_gimbal_sees_and_serves_it_as_a_camera(cfg):
         assert cap.isOpened()
         ok, img = cap.read()
         cap.release()
-        assert ok and img.shape[:2] == (600, 800)
+        assert ok and img.shape[:2] == (1440, 1920)  # the camera's stream resolution, as the real one delivers
+        stamped = read_stamp(img)
+        assert stamped is not None and stamped[1] >= 1 and 0.0 < time.monotonic() - stamped[0] < 5.0
+        small = cv2.resize(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (800, 600), interpolation=cv2.INTER_AREA)
         det, _ = PadDetector(cfg.pads["visual-concentric"], cfg.detector).detect(
-            cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cfg.cameras["h20t-wide"], 0.0, 1, "h20t-wide"
+            small, cfg.cameras["h20t-wide"], 0.0, 1, "h20t-wide"
         )
         assert det is not None, "the pad on the optical axis was not found in the served frame"
         assert det.center_px[0] == pytest.approx(400, abs=20) and det.center_px[1] == pytest.approx(300, abs=20)
@@ -54,3 +59,69 @@ def test_bridge_renders_what_the_gimbal_sees_and_serves_it_as_a_camera(cfg):
         bridge.stop.set()
         httpd.shutdown()
         reader.stop.set()
+
+
+@pytest.mark.parametrize("shape", [(1440, 1920), (512, 640), (600, 800, 3)])
+def test_the_frame_stamp_survives_the_bridges_jpeg(shape, rng):
+    img = rng.integers(0, 256, shape, dtype=np.uint8)  # worst case: noise right up to the code
+    assert read_stamp(img) is None  # no stamp, no false reading
+    t, seq = 86_400.123456, 4_000_000_123
+    stamp(img, t, seq)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    back = cv2.imdecode(buf, cv2.IMREAD_COLOR)  # as the daemon decodes it (BGR)
+    got = read_stamp(back)
+    assert got is not None and got[0] == pytest.approx(t, abs=1e-6) and got[1] == seq
+    back[4, 8 * 40 + 4] = 255 - back[4, 8 * 40 + 4]  # one pixel at a block's edge: still read
+    assert read_stamp(back) is not None
+    back[0:8, 8 * 30 : 8 * 31] = 255 - back[0:8, 8 * 30 : 8 * 31]  # a whole block flipped: refused (CRC)
+    assert read_stamp(back) is None
+    assert read_stamp(np.zeros((10, 100), np.uint8)) is None  # too small to hold one
+
+
+def test_latency_summary_gives_the_median_and_a_floored_spread():
+    s = latency_summary([0.1 + 0.001 * k for k in range(100)])
+    assert s["count"] == 100 and s["p50_ms"] == pytest.approx(149.0) and s["p95_ms"] == pytest.approx(194.0)
+    assert s["max_ms"] == pytest.approx(199.0) and s["latency_s"] == pytest.approx(0.149)
+    assert s["latency_jitter_s"] == pytest.approx(0.045 if 0.045 > JITTER_FLOOR_S else JITTER_FLOOR_S)
+    assert latency_summary([]) == {"count": 0}
+    wide = latency_summary([0.1] * 50 + [0.4] * 10)
+    assert wide["latency_jitter_s"] == pytest.approx(0.3)
+
+
+class _StillReader:
+    """The bridge's telemetry reader without MAVLink: a fresh pose, always the same."""
+
+    zoom_range = None
+    camera_height_m = 0.0
+
+    def snapshot(self) -> Pose:
+        return Pose(t=time.monotonic(), north=0.0, east=0.0, down=-15.0, heading_deg=0.0, pan_deg=0.0, tilt_deg=-45.0)
+
+    def current_zoom(self) -> float:
+        return 1.0
+
+
+def test_the_mjpeg_latency_is_measured_with_the_daemons_camera_reader(cfg, tmp_path):
+    bridge = Bridge(_StillReader(), "h20t-wide", "visual-concentric", (15.0, 0.0), 0.0, "grass", 10.0)
+    http = free_port(socket.SOCK_STREAM)
+    httpd = serve(bridge, "127.0.0.1", http)
+    try:
+        lat = measure_mjpeg_latency(f"http://127.0.0.1:{http}/stream.mjpg", 2.0, 30.0)
+    finally:
+        bridge.stop.set()
+        httpd.shutdown()
+    assert lat["count"] >= 5, lat
+    # on loopback: encode, send, decode a 1920x1440 JPEG; positive and well under a second
+    assert 0.0 < lat["p50_ms"] <= lat["p95_ms"] <= lat["max_ms"] < 1000.0, lat
+    assert lat["latency_s"] == pytest.approx(lat["p50_ms"] / 1000, abs=1e-3)
+    assert lat["latency_jitter_s"] >= JITTER_FLOOR_S
+    # the generated daemon config carries them and loads
+    from argparse import Namespace
+
+    from touchdownd.config import load_config
+
+    args = Namespace(daemon_connection="udpin://127.0.0.1:5763", bridge_port=http, camera="h20t-zoom", zoom=3.0)
+    args.pad = "visual-concentric"
+    _config(tmp_path / "d.yaml", args, tmp_path / "s.sock", tmp_path / "flights", lat)
+    cam = load_config(tmp_path / "d.yaml").daemon.camera
+    assert cam.latency_s == lat["latency_s"] and cam.latency_jitter_s == lat["latency_jitter_s"]

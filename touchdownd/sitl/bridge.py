@@ -10,14 +10,23 @@ opens like any network camera (``daemon.camera.source:
 http://127.0.0.1:PORT/stream.mjpg``).
 
 Frames: ``rate_hz`` (default 15), grayscale rendered at the camera model's
-processing resolution, JPEG quality 90. Telemetry older than 1 s renders
-nothing (the stream pauses), so a dead SITL looks like a dead camera.
-Ground truth for the SITL summary is the same LOCAL_POSITION_NED stream.
+stream ``resolution`` (as the real camera delivers it: the daemon's worker
+rescales to the processing resolution), JPEG quality 90. Telemetry older
+than 1 s renders nothing (the stream pauses), so a dead SITL looks like a
+dead camera. Ground truth for the SITL summary is the same
+LOCAL_POSITION_NED stream.
+
+Each frame carries its render time (``time.monotonic()``, the clock the
+daemon uses on the same machine) and sequence number in its top-left
+corner (``stamp`` / ``read_stamp``), so the MJPEG path's latency can be
+measured from the daemon's side (``touchdownd.sitl.fly``).
 """
 
 from __future__ import annotations
 
 import argparse
+import binascii
+import dataclasses
 import math
 import os
 import socketserver
@@ -38,6 +47,63 @@ from touchdownd.sim.world import PadPlacement, make_pad_textures
 from touchdownd.vehicle.mavlink import gimbal_from_device_status
 
 BOUNDARY = b"touchdownd-frame"
+JPEG_QUALITY = 90
+
+# The frame stamp: 2 rows of 56 blocks of 8x8 px (448 x 16 px), each block
+# black (0) or white (1), aligned to JPEG's 8x8 grid so that a block is one
+# flat DCT block and survives compression. Bits, most significant first:
+# 16 sync (a fixed pattern), 48 render time (microseconds of
+# time.monotonic()), 32 sequence number, 16 CRC-16/CCITT of time and
+# sequence.
+STAMP_BLOCK = 8
+STAMP_COLS = 56
+STAMP_ROWS = 2
+STAMP_SYNC = 0xB38E
+STAMP_SIZE_PX = (STAMP_COLS * STAMP_BLOCK, STAMP_ROWS * STAMP_BLOCK)  # width, height
+
+
+def _stamp_payload(t: float, seq: int) -> bytes:
+    return int(round(t * 1e6)).to_bytes(6, "big") + (seq & 0xFFFFFFFF).to_bytes(4, "big")
+
+
+def stamp(img: np.ndarray, t: float, seq: int) -> None:
+    """Write render time ``t`` (s, >= 0, ``time.monotonic()``) and ``seq`` into
+    ``img`` (uint8, gray or BGR, at least 448 x 16 px) in place.
+
+    The code takes the top-left 448 x 16 px: in normal flight that is far
+    ground or sky at the top of the view, never the pad, which the policy
+    keeps near the image centre (a pad seen only in that corner, at the very
+    start of a search, may be partly hidden: harmless in SITL).
+    """
+    data = _stamp_payload(t, seq)
+    word = (STAMP_SYNC << 96) | (int.from_bytes(data, "big") << 16) | binascii.crc_hqx(data, 0xFFFF)
+    n = STAMP_COLS * STAMP_ROWS  # 112 bits
+    bits = [(word >> (n - 1 - k)) & 1 for k in range(n)]
+    b = STAMP_BLOCK
+    for k, bit in enumerate(bits):
+        r, c = divmod(k, STAMP_COLS)
+        img[r * b : (r + 1) * b, c * b : (c + 1) * b] = 255 if bit else 0
+
+
+def read_stamp(img: np.ndarray) -> tuple[float, int] | None:
+    """The (render time s, sequence) ``stamp`` wrote into ``img``, or None when
+    there is none (no sync pattern, a bad checksum, too small an image)."""
+    w, h = STAMP_SIZE_PX
+    if img.ndim not in (2, 3) or img.shape[0] < h or img.shape[1] < w:
+        return None
+    gray = img[:h, :w] if img.ndim == 2 else img[:h, :w].mean(axis=2)
+    b = STAMP_BLOCK
+    # the centre 4x4 px of each block (its edges may ring after JPEG), thresholded at mid grey
+    cells = gray.reshape(STAMP_ROWS, b, STAMP_COLS, b)[:, 2:6, :, 2:6].mean(axis=(1, 3))
+    word = 0
+    for bit in (cells.reshape(-1) > 127.5).tolist():
+        word = (word << 1) | int(bit)
+    if word >> 96 != STAMP_SYNC:
+        return None
+    data = ((word >> 16) & ((1 << 80) - 1)).to_bytes(10, "big")
+    if binascii.crc_hqx(data, 0xFFFF) != word & 0xFFFF:
+        return None
+    return int.from_bytes(data[:6], "big") / 1e6, int.from_bytes(data[6:], "big")
 
 
 @dataclass
@@ -178,6 +244,8 @@ class Bridge:
     ) -> None:
         cfg = load_config(config)
         self.cam = cfg.cameras[camera]
+        # rendered as the camera streams it, not at the size detection runs at
+        self.stream_cam = dataclasses.replace(self.cam, processing_resolution=self.cam.resolution)
         pad_spec = cfg.pads[pad]
         self.renderer = Renderer(
             pad_spec, make_pad_textures(pad_spec), ground, np.random.default_rng(seed), Appearance(noise_sigma=2.0)
@@ -204,8 +272,9 @@ class Bridge:
             max(-90.0, min(0.0, p.tilt_deg)),
         )
         zoom = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
-        img = self.renderer.render(self.cam, zoom, pose, self.placement)
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        img = self.renderer.render(self.stream_cam, zoom, pose, self.placement)
+        stamp(img, now, self.seq + 1)  # the pose's time: what the frame shows
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         return buf.tobytes() if ok else None
 
     def run(self) -> None:

@@ -7,7 +7,11 @@ camera bridge, 5763 = touchdownd). Steps:
 1. wait for the EKF, GUIDED, arm, take off to ``--alt`` at home (the start
    point: the pad lies ``--pad-north``/``--pad-east`` m from home), then hand
    the vehicle to LOITER as a pilot would before engaging;
-2. start the camera bridge and ``touchdownd run`` (a generated config);
+2. start the camera bridge, measure its MJPEG path's latency with the
+   daemon's own camera reader (``measure_mjpeg_latency``: each frame carries
+   its render time; ``mjpeg_latency_ms`` in the summary), and start
+   ``touchdownd run`` with a generated config whose ``daemon.camera``
+   ``latency_s`` / ``latency_jitter_s`` are the measured ones;
 3. engage with COMMAND_LONG MAV_CMD_NAV_LAND to component 191, exactly as a
    ground station does, and wait for the ACK;
 4. optionally (``--pilot-takeover-s S``) switch to LOITER S s after engage
@@ -38,11 +42,70 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.flightlog import read_log  # noqa: E402
+from touchdownd.sitl.bridge import read_stamp  # noqa: E402
 from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
 
 GUIDED, LOITER, LAND = 4, 5, 9
 REPO = Path(__file__).resolve().parents[2]
+# The floor of the measured capture-time uncertainty (s): the bridge renders
+# the newest pose it has, which is up to one 20 Hz telemetry message older
+# than the render time it stamps, and the daemon samples the same 20 Hz
+# stream; neither is visible in arrival - stamp.
+JITTER_FLOOR_S = 0.05
+
+
+def latency_summary(latencies_s: list[float]) -> dict[str, Any]:
+    """``mjpeg_latency_ms`` of the summary (count, p50/p95/max in ms) and, when
+    there are samples, the daemon's ``latency_s`` (the median, s) and
+    ``latency_jitter_s`` (max(p95 - p50, JITTER_FLOOR_S), s)."""
+    out: dict[str, Any] = {"count": len(latencies_s)}
+    if not latencies_s:
+        return out
+    x = sorted(latencies_s)
+
+    def q(f: float) -> float:  # nearest-rank quantile
+        return x[min(len(x) - 1, max(0, math.ceil(f * len(x)) - 1))]
+
+    p50, p95 = q(0.5), q(0.95)
+    out.update(
+        p50_ms=round(p50 * 1000, 1),
+        p95_ms=round(p95 * 1000, 1),
+        max_ms=round(x[-1] * 1000, 1),
+        latency_s=round(max(0.0, p50), 4),
+        latency_jitter_s=round(max(p95 - p50, JITTER_FLOOR_S), 4),
+    )
+    return out
+
+
+def measure_mjpeg_latency(url: str, seconds: float = 5.0, wait_s: float = 30.0) -> dict[str, Any]:
+    """Open ``url`` with the daemon's own ``OpenCVCamera`` (no latency model:
+    ``arrival_t`` is when a decoded frame reached us) for ``seconds`` of frames
+    (after waiting up to ``wait_s`` for the first), read each frame's render
+    stamp and summarise arrival - render (``latency_summary``)."""
+    cam = OpenCVCamera(url, "latency-probe", retry_s=0.5, latency_s=0.0)
+    cam.start()
+    latencies: list[float] = []
+    seen: set[int] = set()
+    last = -1
+    start = time.monotonic()
+    end = start + wait_s
+    try:
+        while time.monotonic() < end:
+            f = cam.latest()
+            if f is not None and f.seq != last:
+                last = f.seq
+                st = read_stamp(f.image)
+                if st is not None and st[1] not in seen:
+                    seen.add(st[1])
+                    if not latencies:
+                        end = time.monotonic() + seconds  # measure for `seconds` from the first frame
+                    latencies.append(f.arrival_t - st[0])
+            time.sleep(0.002)
+    finally:
+        cam.close()
+    return latency_summary(latencies)
 
 
 class GCS:
@@ -112,8 +175,14 @@ class GCS:
         return (e is not None and e.landed_state == 1) or not self.armed()
 
 
-def _config(path: Path, args: argparse.Namespace, socket_path: Path, flights: Path) -> None:
+def _config(
+    path: Path, args: argparse.Namespace, socket_path: Path, flights: Path, latency: dict[str, Any] | None = None
+) -> None:
+    """Write the daemon's config; ``latency`` (``latency_summary``) sets the camera's measured latency."""
     default = REPO / "config"
+    timing = ""
+    if latency and "latency_s" in latency:
+        timing = f", latency_s: {latency['latency_s']}, latency_jitter_s: {latency['latency_jitter_s']}"
     text = f"""include: [{default / "default.yaml"}]
 daemon:
   connection: {args.daemon_connection}
@@ -121,7 +190,7 @@ daemon:
   allowed_systems: [255]
   status_socket: {socket_path}
   camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera},
-            zoom_control: true, zoom_component: 100, fixed_zoom: {args.zoom}}}
+            zoom_control: true, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
   recorder: {{dir: {flights}}}
   safety: {{max_distance_m: 100, max_altitude_m: 60}}
 pad: {args.pad}
@@ -196,8 +265,12 @@ def main(argv: list[str] | None = None) -> int:
             stderr=subprocess.STDOUT,
         )
         procs.append(bridge)
+        # the MJPEG path's real latency, as the daemon will see it (no latency model: arrival - render)
+        latency = measure_mjpeg_latency(f"http://127.0.0.1:{a.bridge_port}/stream.mjpg", 5.0)
+        summary["mjpeg_latency_ms"] = {k: v for k, v in latency.items() if not k.startswith("latency")}
+        print(f"bridge MJPEG latency: {latency}", file=sys.stderr, flush=True)
         cfg_path, sock, flights = work / "touchdownd.yaml", work / "status.sock", work / "flights"
-        _config(cfg_path, a, sock, flights)
+        _config(cfg_path, a, sock, flights, latency)
         daemon = subprocess.Popen(
             [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg_path), "run"],
             stdout=(work / "touchdownd.log").open("wb"),
