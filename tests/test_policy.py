@@ -589,3 +589,23 @@ def test_a_single_false_detection_in_approach_moves_the_vehicle_at_most_the_boun
     assert Mode.ZOOM_OUT_1 in modes and st.mode in (Mode.ZOOM_OUT_1, Mode.STATIC_SEARCH, Mode.SEARCH_DOWN)
     _, cmd, _ = step(st, obs(20.0), 20.0, ctx)
     assert (cmd.forward_m_s, cmd.right_m_s) == (0, 0)
+
+
+def test_a_detection_that_cannot_aim_stops_the_search_and_holds_the_camera_still(ctx):
+    """Observation.glimpse_t (a detection whose frame may straddle a gimbal move):
+    the sweep stops and aim camera holds the camera still (zero rates, no angle
+    step) until a detection it can aim by; it steers nothing else."""
+    obs = dataclasses.replace(unseen(3.0), glimpse_t=2.9)
+    st, cmd, change = step(state(Mode.SEARCH_DOWN, since=1.0), obs, 3.0, ctx)
+    assert change is not None and change.mode is Mode.AIM_CAMERA and "not used to aim" in change.reason
+    assert cmd.pan.control is GimbalControl.RATE and cmd.pan.value == 0.0 and cmd.tilt.value == 0.0
+    assert (cmd.forward_m_s, cmd.right_m_s, cmd.yaw_rate_deg_s) == (0, 0, 0)
+    # more glimpses keep it there (the pad is not lost) without a step
+    st, cmd, change = step(st, dataclasses.replace(unseen(4.5), glimpse_t=4.45), 4.5, ctx)
+    assert change is None and cmd.pan.control is GimbalControl.RATE and cmd.pan.value == 0.0
+    # an old glimpse neither stops a search nor keeps a track
+    _, _, change = step(state(Mode.SEARCH_DOWN, since=1.0), dataclasses.replace(unseen(3.0), glimpse_t=2.0), 3.0, ctx)
+    assert change is None
+    # a usable detection then aims as usual
+    st, cmd, change = step(st, seen(5.0, offset_u_deg=10.0, offset_v_deg=-5.0, gimbal_tilt_deg=-40.0), 5.0, ctx)
+    assert cmd.pan.control is GimbalControl.ANGLE and cmd.pan.value == pytest.approx(12.0)

@@ -120,7 +120,9 @@ def test_the_mjpeg_latency_is_measured_with_the_daemons_camera_reader(cfg, tmp_p
 
     from touchdownd.config import load_config
 
-    args = Namespace(daemon_connection="udpin://127.0.0.1:5763", bridge_port=http, camera="h20t-zoom", zoom=3.0, commit="touchdownd")
+    args = Namespace(
+        daemon_connection="udpin://127.0.0.1:5763", bridge_port=http, camera="h20t-zoom", zoom=3.0, commit="touchdownd"
+    )
     args.pad = "visual-concentric"
     _config(tmp_path / "d.yaml", args, tmp_path / "s.sock", tmp_path / "flights", lat)
     cam = load_config(tmp_path / "d.yaml").daemon.camera

@@ -101,7 +101,7 @@ def observation_from_json(d: dict[str, Any]) -> Observation:
         elif name == "source":
             kw[name] = str(v)
         else:
-            kw[name] = _num(v) if name != "detection_t" or v is not None else float("-inf")
+            kw[name] = _num(v) if name not in ("detection_t", "glimpse_t") or v is not None else float("-inf")
     return Observation(**kw)
 
 

@@ -176,6 +176,10 @@ class Observation:
     heading_deg: float = float("nan")
     yaw_rate_deg_s: float = float("nan")
     zoom_now: float = float("nan")  # the lens's zoom at ``t`` (``zoom`` is the detection frame's)
+    # capture time (s) of the newest detection *not* used to aim, because its
+    # frame may straddle a gimbal or yaw move (touchdownd.observe.straddle):
+    # the pad is there, its bearing unknown; it may stop a search, never steer
+    glimpse_t: float = float("-inf")
 
     @staticmethod
     def nothing(t: float, telemetry: Telemetry, last_detection_t: float = float("-inf")) -> Observation:

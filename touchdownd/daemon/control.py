@@ -170,7 +170,7 @@ class Controller:
         if not gimbal_fresh or not math.isfinite(tel.heading_deg):
             last = det.t if det is not None else -math.inf
             return Observation.nothing(now, tel, last)
-        return observe(det, self.detect.detection_at, tel, self.model)
+        return replace(observe(det, self.detect.detection_at, tel, self.model), glimpse_t=self.detect.glimpse_t)
 
     def record(self, rec: Any) -> None:
         if self.log is not None:

@@ -76,6 +76,7 @@ class DetectLoop:
         self.detection_at: Telemetry | None = None
         self.drops = DropCounter()
         self.discarded = 0  # detections not used: the frame may straddle a move
+        self.glimpse_t = -math.inf  # capture time of the newest of them (Observation.glimpse_t)
         self.last_valid_frame_t = -math.inf
         self._lock = asyncio.Lock()  # one start/replace at a time
 
@@ -89,6 +90,7 @@ class DetectLoop:
     def reset(self) -> None:
         """A new engagement: forget the last detection and the worker's tracking state."""
         self.detection = None
+        self.glimpse_t = -math.inf
         if self.worker is not None:
             with contextlib.suppress(Exception):
                 self.worker.reset()
@@ -159,6 +161,7 @@ class DetectLoop:
         why = straddle(list(self.history()), frame.t, jitter, pad_angular_size_deg(det, camera, at.zoom))
         if why is not None:
             self.discarded += 1
+            self.glimpse_t = max(self.glimpse_t, frame.t)
             if self.discarded == 1 or self.discarded % 100 == 0:
                 log.info("detection in frame %d not used: %s (%d so far)", frame.seq, why, self.discarded)
             self.record(DetectionDiscarded(frame.t, frame.seq, frame.source, why))

@@ -299,6 +299,8 @@ def _transition(
     if m in SEARCH_MODES:
         if seen:
             return Mode.AIM_CAMERA, "pad detected"
+        if glimpsed(obs, state, now, ctx):
+            return Mode.AIM_CAMERA, "pad detected while the camera moved (not used to aim)"
         s = p.search
         if m is Mode.STATIC_SEARCH:
             total = s.static_duration_s + _pan_scan_s(state, obs, ctx)
@@ -376,6 +378,14 @@ def _transition(
         if aligned and obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
             return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
     return None
+
+
+def glimpsed(obs: Observation, state: PolicyState, now: float, ctx: Context) -> bool:
+    """A detection not used to aim (``Observation.glimpse_t``) is fresh and newer than the mode:
+    the pad is in view but its bearing unknown. It stops a search; aim camera
+    then holds the camera still until a detection it can aim by."""
+    hold = ctx.policy.recovery.detection_hold_s
+    return now - obs.glimpse_t <= hold and obs.glimpse_t >= state.mode_since - hold
 
 
 def remembered(obs: Observation, ctx: Context) -> bool:
@@ -621,8 +631,9 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     if not seen and not (m in MEMORY_MODES and remembered(obs, ctx)):
         if looks_down:
             return replace(cmd, **down), state
-        if m is Mode.AIM_CAMERA:
-            return cmd, state
+        if m is Mode.AIM_CAMERA and math.isfinite(state.last_aim_t):
+            return cmd, state  # the last angle step's target holds
+        # no step yet (entered on a detection it could not aim by): stop the search's sweep
         return replace(cmd, pan=_rate(0.0), tilt=_rate(0.0)), state
     if seen:  # the zoom follows fresh pixel sizes only
         zoom, source = zoom_auto(obs, state, ctx)
@@ -705,6 +716,8 @@ def step(
     last_seen = state.last_seen_t
     if obs.detected and obs.detection_t > last_seen:
         last_seen = obs.detection_t
+    if obs.glimpse_t > last_seen and now - obs.glimpse_t <= r.detection_hold_s:
+        last_seen = obs.glimpse_t  # the pad is still there (bearing unknown): not lost
     fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
     window = max(r.detection_lost_s, r.memory_s) if state.mode in MEMORY_MODES else r.detection_lost_s
     lost = now - last_seen > window
