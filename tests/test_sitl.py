@@ -55,3 +55,12 @@ def test_sitl_precland_landing_within_0_3_m_through_ardupilot_precision_landing(
     assert p["landing_targets_sent"] > 0 and p["used"], s
     assert p["pl_log"]["acquired_fraction"] >= 0.5, s
     assert not any("Frame not supported" in t for t in p["autopilot_texts"]), s
+
+
+def test_sitl_fixed_62_deg_camera_from_30_m_facing_away_lands_within_0_3_m():
+    """Issue 9's flight: a fixed 62 deg 1080p camera (no zoom) streamed at full resolution,
+    the pad 30 m behind the vehicle at 15 m up, the camera not aimed before the hand-over."""
+    s = _run("--camera", "fixed-62-1080p", "--zoom", "1", "--pad-north", "-30", "--no-aim")
+    assert s["landed"] and s["committed"] and s["error_m"] <= 0.3, s
+    assert s["mode_sequence"][-2:] == ["commit", "landed"], s
+    assert s["mjpeg_latency_ms"]["count"] > 0, s

@@ -182,6 +182,14 @@ class GCS:
         return (e is not None and e.landed_state == 1) or not self.armed()
 
 
+def _has_zoom(args: argparse.Namespace) -> bool:
+    """The camera model has a zoom range (the bridge then plays the vehicle's MAVLink zoom camera)."""
+    from touchdownd.config import load_config
+
+    cam = load_config().cameras[args.camera]
+    return cam.zoom_max > cam.zoom_min
+
+
 def _config(
     path: Path, args: argparse.Namespace, socket_path: Path, flights: Path, latency: dict[str, Any] | None = None
 ) -> None:
@@ -197,7 +205,7 @@ daemon:
   allowed_systems: [255]
   status_socket: {socket_path}
   camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera},
-            zoom_control: true, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
+            zoom_control: {str(_has_zoom(args)).lower()}, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
   recorder: {{dir: {flights}}}
   safety: {{max_distance_m: 100, max_altitude_m: 60}}
   commit: {args.commit}
@@ -222,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--alt", type=float, default=15.0)
     p.add_argument("--timeout", type=float, default=400.0, help="engage to touchdown (s)")
     p.add_argument("--pilot-takeover-s", type=float, default=None)
+    p.add_argument(
+        "--no-aim", action="store_true", help="hand over with the camera as it is (do not aim it at the pad first)"
+    )
     p.add_argument("--workdir", default=None)
     p.add_argument(
         "--commit",
@@ -302,9 +313,10 @@ def main(argv: list[str] | None = None) -> int:
         # as an operator would: engage once the status shows camera frames and a worker
         gcs.wait(lambda: _camera_ready(sock), 60, "touchdownd camera frames")
         # the operator aims the camera at the pad before handing over (as in the source's flights)
-        aim_pitch = -math.degrees(math.atan2(a.alt, math.hypot(a.pad_north, a.pad_east)))
-        aim_yaw = math.degrees(math.atan2(a.pad_east, a.pad_north)) - _heading(gcs)
-        gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
+        if not a.no_aim:
+            aim_pitch = -math.degrees(math.atan2(a.alt, math.hypot(a.pad_north, a.pad_east)))
+            aim_yaw = math.degrees(math.atan2(a.pad_east, a.pad_north)) - _heading(gcs)
+            gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
         gcs.idle(2.0)
         t_engage = time.monotonic()
         gcs.command(21, 0, 0, 0, comp=191)
