@@ -31,6 +31,8 @@ ANTAGONISTIC_SEED = 0
         ("windy", 16, 0.5),
         ("ir-active", 0, 0.5),
         ("ir-passive", 0, 0.5),
+        ("fixed-lens", 0, 0.1),  # the 62 deg 1080p rig, 21 m away
+        ("fixed-lens", 3, 0.1),  # the 81 deg rig, 40 m away, 25 m up: the pad ~26 px wide at the start
     ],
 )
 def test_scenario_lands(cfg, scenario, seed, max_error_m):
