@@ -171,7 +171,7 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
                 at = dataclasses.replace(tel, t=frame.t)
                 obs = observe(res.detection, at if res.detection else None, dataclasses.replace(tel, t=now), model)
                 state, _cmd, _ = step(state, obs, now, ctx)
-                lat.append((time.monotonic() - frame.t) * 1000.0)
+                lat.append((time.monotonic() - frame.arrival_t) * 1000.0)  # arrival (decoded) to command
                 processed += 1
                 detected += res.detection is not None
             wall = time.monotonic() - start
