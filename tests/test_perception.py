@@ -578,3 +578,26 @@ def test_the_tracking_window_follows_the_pad_by_its_pixel_velocity(cfg):
     assert det.window(0.4, cam.resolution) is not None
     x0, _, x1, _ = det.window(0.4, cam.resolution)
     assert x0 < centres[-1] - 120 < x1
+
+
+def test_search_decimates_are_ones_libapriltag_can_do_and_tiles_cover_the_frame(cfg):
+    """quad_decimate must be an integer or 1.5 (libapriltag truncates any other
+    factor but scales the quads back by the float: every corner misplaced), and the
+    full-resolution tiles must cover every pixel with the configured overlap."""
+    h20t = cfg.cameras["h20t-wide"]
+    assert quad_decimates(1920, h20t, (1.0, 2.0)) == (2.0, 4.0)  # 1920 / 800 = 2.4 -> 2, 4.8 -> 4
+    assert quad_decimates(800, h20t, (1.0, 2.0)) == (1.0, 2.0)  # a processing-sized frame: as configured
+    assert quad_decimates(1920, h20t, (0.7,)) == (1.5,)  # 1.68 -> 1.5
+    assert quad_decimates(640, cfg.cameras["h20t-ir"], (1.0, 2.0)) == (1.0, 2.0)
+    for cam, size in ((h20t, (1920, 1440)), (cfg.cameras["fixed-62-1080p"], (1920, 1080))):
+        tiles = search_tiles(size, cam, cfg.detector)
+        assert len(tiles) == 4
+        covered = np.zeros((size[1], size[0]), bool)
+        for x0, y0, x1, y1 in tiles:
+            covered[y0:y1, x0:x1] = True
+            assert (x1 - x0) <= size[0] // 2 + cfg.detector.search_tile_overlap_px
+        assert covered.all()
+        # neighbours overlap by the configured margin: a pad that small lies whole inside one
+        (a, b) = tiles[0], tiles[1]
+        assert a[2] - b[0] == cfg.detector.search_tile_overlap_px
+    assert search_tiles((640, 512), cfg.cameras["h20t-ir"], cfg.detector) == [(0, 0, 640, 512)]
