@@ -40,7 +40,7 @@ def render_pad_video(path: Path, cfg: Any = None) -> Path:
     pad = cfg.pads["visual-concentric"]
     r = Renderer(pad, make_pad_textures(pad), "grass", np.random.default_rng(3), Appearance(noise_sigma=2.0))
     cam = cfg.cameras[CAMERA]
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, cam.processing_resolution)
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, cam.resolution)  # as the camera streams
     for k in range(10):
         img = r.render(cam, 1.0, CameraPose(0.0, -8.0, 8.0, 0.0, -45.0 + 0.1 * k), PadPlacement(0.0, 0.0, 0.0))
         w.write(img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
