@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import binascii
-import dataclasses
 import math
 import os
 import socketserver
@@ -244,8 +243,6 @@ class Bridge:
     ) -> None:
         cfg = load_config(config)
         self.cam = cfg.cameras[camera]
-        # rendered as the camera streams it, not at the size detection runs at
-        self.stream_cam = dataclasses.replace(self.cam, processing_resolution=self.cam.resolution)
         pad_spec = cfg.pads[pad]
         self.renderer = Renderer(
             pad_spec, make_pad_textures(pad_spec), ground, np.random.default_rng(seed), Appearance(noise_sigma=2.0)
@@ -272,7 +269,7 @@ class Bridge:
             max(-90.0, min(0.0, p.tilt_deg)),
         )
         zoom = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
-        img = self.renderer.render(self.stream_cam, zoom, pose, self.placement)
+        img = self.renderer.render(self.cam, zoom, pose, self.placement)  # at the stream's resolution
         stamp(img, now, self.seq + 1)  # the pose's time: what the frame shows
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         return buf.tobytes() if ok else None
