@@ -23,8 +23,11 @@ from touchdownd.schema import num, span
 class CameraModel:
     """A camera's optics. FOV_h = 2 atan(w / 2f), f = zoom * focal_length_mm.
 
-    ``resolution`` is the stream as it arrives; ``processing_resolution`` the
-    size detection runs at (the source method resized 1920x1440 to 800x600).
+    ``resolution`` is the stream as it arrives, and the size the detector
+    decodes at (full-resolution tracking windows and search tiles);
+    ``processing_resolution`` the size its whole-frame quad search is
+    decimated to, and of its search tiles (the source method resized
+    1920x1440 to 800x600 and detected there).
     ``kind`` wide|zoom|ir; an IR camera gets inversion/equalisation per pad
     marker spectrum and no zoom policy.
     """
