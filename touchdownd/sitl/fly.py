@@ -35,6 +35,7 @@ abort was clean), 1 otherwise.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import contextlib
 import json
 import math
@@ -298,7 +299,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         procs.append(bridge)
         # the MJPEG path's real latency, as the daemon will see it (no latency model: arrival - render)
-        latency = measure_mjpeg_latency(f"http://127.0.0.1:{a.bridge_port}/stream.mjpg", 5.0)
+        # measured in a thread while the ground station goes on pumping: its
+        # centred-sticks RC override stops, LOITER reads a low throttle and descends
+        with cf.ThreadPoolExecutor(1) as ex:
+            fut = ex.submit(measure_mjpeg_latency, f"http://127.0.0.1:{a.bridge_port}/stream.mjpg", 5.0)
+            while not fut.done():
+                gcs.pump()
+            latency = fut.result()
         summary["mjpeg_latency_ms"] = {k: v for k, v in latency.items() if not k.startswith("latency")}
         print(f"bridge MJPEG latency: {latency}", file=sys.stderr, flush=True)
         cfg_path, sock, flights = work / "touchdownd.yaml", work / "status.sock", work / "flights"
