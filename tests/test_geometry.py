@@ -48,7 +48,7 @@ def test_exact_direction_recovers_a_projected_point(cfg, pan, tilt, heading, x, 
     uv, depth = project(np.array([[x, y, 0.0]]), pose, intrinsics(cam, zoom))
     if depth[0] <= 0:
         return
-    d = pad_direction(uv[0, 0], uv[0, 1], cam.processing_resolution, cam, zoom, pan, tilt)
+    d = pad_direction(uv[0, 0], uv[0, 1], cam.resolution, cam, zoom, pan, tilt)
     # truth in the heading frame (forward, right, down)
     hd = math.radians(heading)
     fwd = x * math.sin(hd) + y * math.cos(hd)
