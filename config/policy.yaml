@@ -39,6 +39,13 @@ policy:
     # view in 166 smooth-sweep frames and decoded none (timeout); stepped,
     # it landed. 0: smooth sweeps.
     stare_period_s: 1.0
+    # not in the source: after slow_after_turns turns of the sweeps without
+    # the pad, they slow to at least slow_min_k (so they are stepped, above),
+    # the spin too: windy seed 39 (27 m away at zoom 1, 1/125 s exposure) had
+    # its 53 px pad smeared 7 px by the 30 deg/s tilt in all 485 frames it was
+    # in view. The first turn keeps the full speed. 0 turns: never.
+    slow_after_turns: 1.0
+    slow_min_k: 1.5
     tilt_min_deg: -90.0
     tilt_max_deg: 0.0
     # not in the source: a search restarted after a loss first points the

@@ -55,8 +55,10 @@ def test_pan_scan_finds_a_pad_on_the_left_and_the_vehicle_turns_the_short_way(cf
 
 
 def test_stepped_sweeps_find_a_small_pad_under_a_long_exposure(cfg):
-    """windy seed 39: zoom 1.86, a 24 px pad, 1/125 s. Smoothly swept, its pad was inside 166 frames and
-    decoded in none (timeout after 600 s); the still frames of the stepped sweep decode it."""
+    """windy seed 39: 27 m away, 1/125 s. At zoom 1.86 (800x600) smoothly swept, its pad was inside 166
+    frames and decoded in none (timeout after 600 s); at zoom 1 (full resolution) the 30 deg/s tilt
+    smears its 53 px pad by 7 px (485 frames in view, none decoded). The stepped sweeps (slowed after a
+    turn without the pad) have still frames, and decode it."""
     res = run(get_scenario("windy"), 39, cfg)
     assert res.success, res.reason
     swept = [res.in_view.get(m, [0, 0]) for m in ("search_down", "search_up")]

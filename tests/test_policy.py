@@ -609,3 +609,28 @@ def test_a_detection_that_cannot_aim_stops_the_search_and_holds_the_camera_still
     # a usable detection then aims as usual
     st, cmd, change = step(st, seen(5.0, offset_u_deg=10.0, offset_v_deg=-5.0, gimbal_tilt_deg=-40.0), 5.0, ctx)
     assert cmd.pan.control is GimbalControl.ANGLE and cmd.pan.value == pytest.approx(12.0)
+
+
+def test_sweeps_slow_and_step_after_a_whole_turn_without_the_pad(ctx):
+    """At zoom 1 the sweeps spin at 10 deg/s and tilt smoothly; one turn (36 s of
+    sweeping) later they spin at 10 / 1.5 deg/s and tilt in steps with still frames."""
+    s = ctx.policy.search
+    st = state(Mode.STATIC_SEARCH)
+    t = 0.0
+    rates = []
+    while t < 60.0:
+        st, cmd, _ = step(st, unseen(t), t, ctx)
+        if st.mode in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
+            rates.append((t - st.search_since, cmd.yaw_rate_deg_s, cmd.tilt.value))
+        t += 0.05
+    early = [r for r in rates if r[0] < 35.0]
+    late = [r for r in rates if r[0] > 37.0]
+    assert early and late
+    # (the zoom camera at 1x is 56.96 deg wide against the 57 deg reference: k = 1.0008)
+    assert all(y == pytest.approx(s.yaw_rate_deg_s, rel=1e-3) for _, y, _ in early)
+    assert sum(tr == 0.0 for _, _, tr in early) <= 0.02 * len(early)  # smooth: tilting (almost) all along
+    assert all(y == pytest.approx(s.yaw_rate_deg_s / s.slow_min_k, rel=1e-3) for _, y, _ in late)
+    assert sum(tr == 0.0 for _, _, tr in late) >= 0.25 * len(late)  # stepped: a third of the frames still
+    # a new search (after a detection) starts fast again
+    st, _, change = step(st, seen(t), t, ctx)
+    assert change.mode is Mode.AIM_CAMERA and math.isnan(st.search_since)

@@ -112,6 +112,8 @@ class SearchConfig:
     stare_period_s: float = num(0.0, 0.0, 10.0, "slowed sweeps tilt in steps (move + still) of this period; 0: smooth")
     tilt_min_deg: float = num(-90.0, -90.0, 0.0)
     tilt_max_deg: float = num(0.0, -90.0, 30.0)
+    slow_after_turns: float = num(1.0, 0.0, 100.0, "sweep turns without the pad before slowing; 0: never")
+    slow_min_k: float = num(1.5, 1.0, 10.0, "... slowed (and stepped) by at least this factor")
     last_bearing_first: bool = True  # a search after a loss first looks where the pad was last seen
 
 

@@ -148,6 +148,8 @@ class PolicyState:
     fix_tilt_deg: float = float("nan")
     fix_zoom: float | None = None
     fix_source: str = ""
+    # when the sweeps of this search began (s; NaN: not sweeping)
+    search_since: float = float("nan")
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> PolicyState:
@@ -309,7 +311,7 @@ def _transition(
         # limit meanwhile): unequal periods keep the sweep out of step with
         # the revolution. At the source's rates, switching at the tilt limits
         # instead gives a 4:1 resonance that never looks at some headings.
-        k = _search_slowdown(state, obs, ctx)
+        k = _sweep_slowdown(state, obs, ctx, now)
         if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
             return Mode.SEARCH_UP, f"search down {s.down_max_s * k:.1f} s over"
         if m is Mode.SEARCH_UP and dt >= s.up_max_s * k:
@@ -410,6 +412,27 @@ def _search_slowdown(state: PolicyState, obs: Observation, ctx: Context) -> floa
     if not math.isfinite(zoom):
         zoom = cam.zoom_min
     return max(1.0, ref / fov_deg(cam, zoom)[0])
+
+
+def _sweep_slowdown(state: PolicyState, obs: Observation, ctx: Context, now: float) -> float:
+    """The sweeps' slowdown factor: ``_search_slowdown``, raised to at least
+    ``search.slow_min_k`` once the sweeps have turned the vehicle
+    ``slow_after_turns`` times without finding the pad (not in the source).
+
+    A fast sweep blurs a small pad under a long exposure (windy seed 39: 27 m
+    away at zoom 1, 1/125 s: 7 px of tilt blur on a 53 px pad, in view in 485
+    frames, decoded in none); slowed by k > 1 the sweep is stepped
+    (``stare_period_s``), its still frames blurred only by the slower spin.
+    The first turn keeps the full speed: most pads are found in it.
+    """
+    k = _search_slowdown(state, obs, ctx)
+    s = ctx.policy.search
+    if s.slow_after_turns <= 0.0 or not math.isfinite(state.search_since) or s.yaw_rate_deg_s == 0.0:
+        return k
+    turn_s = 360.0 * k / abs(s.yaw_rate_deg_s)
+    if now - state.search_since >= s.slow_after_turns * turn_s:
+        return max(k, s.slow_min_k)
+    return k
 
 
 def _sweep_tilt_rate(s: SearchConfig, k: float, t: float) -> float:
@@ -603,7 +626,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         return cmd, state
     if m in (Mode.SEARCH_DOWN, Mode.SEARCH_UP):
         sign = -1.0 if m is Mode.SEARCH_DOWN else 1.0
-        k = _search_slowdown(state, obs, ctx)
+        k = _sweep_slowdown(state, obs, ctx, now)
         return (
             replace(
                 cmd,
@@ -740,8 +763,16 @@ def step(
         if mode is Mode.ZOOM_OUT_1:
             previous = state.mode
         change = ModeChange(t=now, previous=state.mode, mode=mode, reason=reason)
+        sweeps = (Mode.SEARCH_DOWN, Mode.SEARCH_UP)
+        since = state.search_since if state.mode in sweeps else now
         state = replace(
-            state, mode=mode, mode_since=now, previous=previous, last_aim_t=float("-inf"), engaged_search=False
+            state,
+            mode=mode,
+            mode_since=now,
+            previous=previous,
+            last_aim_t=float("-inf"),
+            engaged_search=False,
+            search_since=since if mode in sweeps else float("nan"),
         )
     cmd, state = _command(state, obs, now, ctx, seen)
     ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
