@@ -39,7 +39,7 @@ import numpy as np
 
 from touchdownd.config import CameraModel, MarkerSpec, PadSpec, load_config
 from touchdownd.geometry import focal_px
-from touchdownd.perception.markers import PadDetector
+from touchdownd.perception.markers import PadDetector, track_window
 from touchdownd.perception.tags import family_info
 from touchdownd.sim.render import Appearance, CameraPose, Renderer, intrinsics, project
 from touchdownd.sim.world import PadPlacement, make_pad_textures
@@ -92,13 +92,8 @@ def _paths(
     info = family_info(family)
     marker_px = extent_px * int(info["width_at_border"]) / int(info["total_width"])
     h, w = img.shape
-    half = max(det.config.track_min_half_px, marker_px * det.config.roi_scale / 2.0)
-    box = (
-        int(max(0, centre[0] - half)),
-        int(max(0, centre[1] - half)),
-        int(min(w, centre[0] + half)),
-        int(min(h, centre[1] + half)),
-    )
+    box = track_window(centre, marker_px, 0.0, (w, h), det.config)
+    assert box is not None, "the pad's centre lies inside the frame"
     out = {"window": bool(det.detect_window(img, cam, box, marker_px))}
     for d in (1.0, 2.0, 3.0, 4.0):
         out[f"frame_dec{int(d)}"] = bool(det.detect_frame(img, cam, d))

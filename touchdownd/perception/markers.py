@@ -206,6 +206,29 @@ def quad_decimates(frame_width: int, camera: CameraModel, factors: tuple[float, 
     return tuple(out)
 
 
+def track_window(
+    centre: tuple[float, float],
+    size_px: float,
+    drift_px: float,
+    frame_size: tuple[int, int],
+    config: DetectorConfig,
+) -> tuple[int, int, int, int] | None:
+    """The tracking window (x0, y0, x1, y1), full-resolution px, around ``centre`` (px).
+
+    Half-width ``roi_scale`` / 2 marker sizes (``size_px``, the largest
+    marker's side; at least ``track_min_half_px``) plus ``drift_px``, the
+    distance the pad may have moved since it was seen; clipped to the frame.
+    None when less than 16 px of it lies inside the frame.
+    """
+    half = max(config.track_min_half_px, size_px * config.roi_scale / 2.0) + drift_px
+    w, h = frame_size
+    x0, x1 = int(max(0, centre[0] - half)), int(min(w, centre[0] + half))
+    y0, y1 = int(max(0, centre[1] - half)), int(min(h, centre[1] + half))
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return x0, y0, x1, y1
+
+
 def search_tiles(
     frame_size: tuple[int, int], camera: CameraModel, config: DetectorConfig
 ) -> list[tuple[int, int, int, int]]:
@@ -319,23 +342,16 @@ class PadDetector:
     def window(self, t: float, frame_size: tuple[int, int]) -> tuple[int, int, int, int] | None:
         """The tracking window (x0, y0, x1, y1) for a frame at ``t`` (s), or None (no recent track).
 
-        Centred on the predicted position; half-width ``roi_scale`` / 2
-        marker sizes (at least ``track_min_half_px``) plus the distance
-        the pad's pixel velocity carries it since the last hit.
+        Centred on the predicted position (the last hit carried on by its
+        pixel velocity), sized by :func:`track_window` with the distance
+        that velocity carries the pad since the last hit as drift.
         """
         tr = self._track
         if tr is None or not 0.0 <= t - tr.t < self.config.track_timeout_s:
             return None
         dt = t - tr.t
-        cx, cy = tr.center[0] + tr.velocity[0] * dt, tr.center[1] + tr.velocity[1] * dt
-        drift = math.hypot(*tr.velocity) * dt
-        half = max(self.config.track_min_half_px, tr.size_px * self.config.roi_scale / 2.0) + drift
-        w, h = frame_size
-        x0, x1 = int(max(0, cx - half)), int(min(w, cx + half))
-        y0, y1 = int(max(0, cy - half)), int(min(h, cy + half))
-        if x1 - x0 < 16 or y1 - y0 < 16:
-            return None
-        return x0, y0, x1, y1
+        centre = (tr.center[0] + tr.velocity[0] * dt, tr.center[1] + tr.velocity[1] * dt)
+        return track_window(centre, tr.size_px, math.hypot(*tr.velocity) * dt, frame_size, self.config)
 
     def detect_window(
         self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int], size_px: float
@@ -346,10 +362,20 @@ class PadDetector:
         ``track_px`` (x0.2 .. x4): a small pad decodes better upsampled, a
         large one as well and faster downsampled.
         """
-        x0, y0, x1, y1 = box
         scale = float(np.clip(self.config.track_px / max(size_px, 1.0), 0.2, 4.0))
-        if abs(scale - 1.0) <= 0.05:
-            scale = 1.0
+        return self._decode_box(gray, camera, box, 1.0 if abs(scale - 1.0) <= 0.05 else scale)
+
+    def detect_tile(
+        self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int]
+    ) -> list[MarkerDetection]:
+        """Decode the markers inside ``box`` at full resolution, undecimated, not rescaled."""
+        return self._decode_box(gray, camera, box, 1.0)
+
+    def _decode_box(
+        self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int], scale: float
+    ) -> list[MarkerDetection]:
+        """Decode the markers inside ``box`` (full-resolution px), the box resized by ``scale`` first."""
+        x0, y0, x1, y1 = box
         hits: list[MarkerDetection] = []
         for img, markers in self._variants(gray, camera):
             roi = img[y0:y1, x0:x1]
@@ -357,16 +383,6 @@ class PadDetector:
                 interp = cv2.INTER_LINEAR if scale > 1.0 else cv2.INTER_AREA
                 roi = cv2.resize(roi, None, fx=scale, fy=scale, interpolation=interp)
             hits += self._decode(roi, markers, (x0, y0), scale)
-        return hits
-
-    def detect_tile(
-        self, gray: np.ndarray, camera: CameraModel, box: tuple[int, int, int, int]
-    ) -> list[MarkerDetection]:
-        """Decode the markers inside ``box`` at full resolution, undecimated, not rescaled."""
-        x0, y0, x1, y1 = box
-        hits: list[MarkerDetection] = []
-        for img, markers in self._variants(gray, camera):
-            hits += self._decode(img[y0:y1, x0:x1], markers, (x0, y0), 1.0)
         return hits
 
     def detect_frame(self, gray: np.ndarray, camera: CameraModel, decimate: float) -> list[MarkerDetection]:
