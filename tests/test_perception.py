@@ -601,3 +601,45 @@ def test_search_decimates_are_ones_libapriltag_can_do_and_tiles_cover_the_frame(
         (a, b) = tiles[0], tiles[1]
         assert a[2] - b[0] == cfg.detector.search_tile_overlap_px
     assert search_tiles((640, 512), cfg.cameras["h20t-ir"], cfg.detector) == [(0, 0, 640, 512)]
+
+
+def test_region_blur_equals_the_whole_frame_blur_around_the_pad():
+    """The renderer blurs only the pad's grown box at full resolution: there it must be the whole-frame blur."""
+    from touchdownd.sim.render import _blur_region, _motion_blur
+
+    rng = np.random.default_rng(5)
+    img = rng.random((300, 400)).astype(np.float32)
+    for box, vel, length in (((150, 100, 210, 160), (900.0, -300.0), 9.0), ((0, 250, 60, 300), (0.0, 500.0), 25.0)):
+        whole = _motion_blur(img, vel, length)
+        part = img.copy()
+        _blur_region(part, box, vel, length)
+        n = int(length) | 1
+        x0, y0, x1, y1 = max(box[0] - n, 0), max(box[1] - n, 0), min(box[2] + n, 400), min(box[3] + n, 300)
+        inner = (slice(max(y0, n), min(y1, 300 - n)), slice(max(x0, n), min(x1, 400 - n)))  # away from the frame edge
+        np.testing.assert_allclose(part[inner], whole[inner], atol=1e-5)
+        outside = np.ones(img.shape, bool)
+        outside[y0:y1, x0:x1] = False
+        assert np.array_equal(part[outside], img[outside])  # the rest untouched
+        assert not np.allclose(part[inner], img[inner])  # and the box was blurred
+
+
+@pytest.mark.parametrize("ir", [False, True])
+def test_exposure_and_noise_in_one_pass_match_the_float_formula(cfg, ir):
+    """Gain, bias and noise fused into cv2.addWeighted truncate to uint8 as ``clip(x).astype(uint8)`` does."""
+    cam = cfg.cameras["h20t-ir" if ir else "h20t-wide"]
+    r = scene(cfg, "ir-active" if ir else "visual-concentric")
+    img = np.random.default_rng(1).random(cam.resolution[::-1]).astype(np.float32)
+    gain, bias = r._exposure(img, ir)
+    gain, bias = gain * 1.3, bias - 20.0  # over-exposed: saturates at both ends
+    w, h = cam.resolution
+    r._noise_bank(w, h)  # drawn once, from the renderer's rng: before the state is kept
+    state = r.rng.bit_generator.state
+    got = r._finish(img, gain, bias)
+    r.rng.bit_generator.state = state
+    oy, ox = r.rng.integers(0, 64, size=2)
+    noise = r.appearance.noise_sigma * r._noise_bank(w, h)[oy : oy + h, ox : ox + w]
+    want = np.clip(img * gain + bias + noise, 0, 255).astype(np.uint8)
+    assert got.dtype == np.uint8 and got.shape == want.shape
+    diff = np.abs(got.astype(int) - want)
+    assert diff.max() <= 1 and (diff > 0).mean() < 1e-4  # float rounding at integer boundaries only
+    assert (want == 255).any() and (want == 0).any()  # clipping was exercised

@@ -102,6 +102,7 @@ class Renderer:
         self.ground_ir = make_pyramid(ir.astype(np.float32), None, 0.025, min_size=16)
         self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._noise: dict[tuple[int, int], np.ndarray] = {}
+        self._noise_scaled: dict[tuple[int, int, float], np.ndarray] = {}
 
     # ------------------------------------------------------------------
     def _grid(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
@@ -114,6 +115,13 @@ class Renderer:
         if (w, h) not in self._noise:
             self._noise[(w, h)] = self.rng.standard_normal((h + 64, w + 64)).astype(np.float32)
         return self._noise[(w, h)]
+
+    def _noise_bank_scaled(self, w: int, h: int, sigma: float) -> np.ndarray:
+        """The noise bank times ``sigma`` (DN), kept so that a frame adds it in one pass."""
+        key = (w, h, sigma)
+        if key not in self._noise_scaled:
+            self._noise_scaled[key] = sigma * self._noise_bank(w, h)
+        return self._noise_scaled[key]
 
     @staticmethod
     def _warp_ground(pyr: Pyramid, H_world: np.ndarray, footprint_m: float, size: tuple[int, int]) -> np.ndarray:
@@ -160,18 +168,49 @@ class Renderer:
         sky = sky_mask(R.T @ np.linalg.inv(Kg), pose.z, gw, gh, self._grid(gw, gh))
         if sky is not None:
             img[sky] = ap.sky_ir if ir else ap.sky_visual
+        # Motion blur along the pad's pixel velocity over the exposure: the
+        # ground at its own (processing) resolution, the pad below at full
+        # resolution in its own region (a whole-frame full-resolution blur
+        # cost 9 ms a frame, most of a frame's rendering).
+        blur = math.hypot(*pad_velocity_px_s) * ap.exposure_s
+        if blur * gw / w >= 1.5:
+            img = _motion_blur(img, pad_velocity_px_s, blur * gw / w)
         if (gw, gh) != (w, h):
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_LINEAR)
-        if placement.visible:
-            self._draw_pad(img, camera, pose, placement, K, ir)
-        return self._finish(img, ir, pad_velocity_px_s)
+        box = self._draw_pad(img, camera, pose, placement, K, ir) if placement.visible else None
+        gain, bias = self._exposure(img, ir)
+        if blur >= 1.5 and box is not None:
+            _blur_region(img, box, pad_velocity_px_s, blur)
+        return self._finish(img, gain, bias)
+
+    def _exposure(self, img: np.ndarray, ir: bool) -> tuple[float, float]:
+        """Gain and bias (DN) mapping scene radiance to digital numbers: auto exposure or IR AGC."""
+        if ir:
+            # span the whole (noise-free) scene: a small cold or hot pad keeps its contrast
+            lo, hi = float(img.min()), float(img.max())
+            # AGC with a floor on the span: a flat night scene is not stretched into noise
+            gain = 235.0 / max(hi - lo, 0.35)
+            return gain, 10.0 - lo * gain
+        return 110.0 / max(float(img[::8, ::8].mean()), 0.02), 0.0
+
+    def _finish(self, img: np.ndarray, gain: float, bias: float) -> np.ndarray:
+        """Exposure, sensor noise, saturation to uint8 in one pass (truncating, as a cast does)."""
+        h, w = img.shape
+        sigma = self.appearance.noise_sigma
+        if sigma > 0:
+            bank = self._noise_bank_scaled(w, h, sigma)
+            oy, ox = self.rng.integers(0, 64, size=2)
+            noise = bank[oy : oy + h, ox : ox + w]
+            return cv2.addWeighted(img, gain, noise, 1.0, bias - 0.5, dtype=cv2.CV_8U)
+        return cv2.addWeighted(img, gain, img, 0.0, bias - 0.5, dtype=cv2.CV_8U)
 
     def _draw_pad(
         self, img: np.ndarray, camera: CameraModel, pose: CameraPose, placement: PadPlacement, K: np.ndarray, ir: bool
-    ) -> None:
+    ) -> tuple[int, int, int, int] | None:
+        """Draw the pad into ``img`` (in place); its pixel box (x0, y0, x1, y1), or None if not drawn."""
         pyr = self.pads.ir if ir else self.pads.visual
         if pyr is None:
-            return
+            return None
         h, w = img.shape
         ph = math.radians(placement.heading_deg)
         fwd = np.array([math.sin(ph), math.cos(ph), 0.0])
@@ -184,12 +223,12 @@ class Renderer:
         )
         uv, z = project(corners, pose, K)
         if np.any(z < 0.05):
-            return
+            return None
         x0, y0 = np.floor(uv.min(axis=0)).astype(int)
         x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 1
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
         if x1 - x0 < 1 or y1 - y0 < 1:
-            return
+            return None
         size_px = float(np.max(np.ptp(uv, axis=0)))
         k = pyr.level_for(2 * half / max(size_px, 1.0))
         tex, alpha = pyr.levels[k], pyr.alphas[k]
@@ -204,6 +243,7 @@ class Renderer:
         a = cv2.warpPerspective(alpha, Hp, roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         patch = img[y0:y1, x0:x1]
         patch[...] = patch * (1.0 - a) + col * a
+        return x0, y0, x1, y1
 
     def _reflection(
         self, tex: np.ndarray, placement: PadPlacement, pose: CameraPose, n: int, half: float
@@ -223,27 +263,6 @@ class Renderer:
         out = tex.copy()
         cv2.circle(out, (int(col), int(row)), max(1, int(radius)), float(self.appearance.drone_ir_radiance), -1)
         return out
-
-    def _finish(self, img: np.ndarray, ir: bool, pad_velocity_px_s: tuple[float, float]) -> np.ndarray:
-        ap = self.appearance
-        h, w = img.shape
-        small = img[::8, ::8]
-        if ir:
-            # span the whole (noise-free) scene: a small cold or hot pad keeps its contrast
-            lo, hi = float(img.min()), float(img.max())
-            # AGC with a floor on the span: a flat night scene is not stretched into noise
-            gain, offset = 235.0 / max(hi - lo, 0.35), lo
-        else:
-            gain, offset = 110.0 / max(float(small.mean()), 0.02), 0.0
-        out = (img - offset) * gain + (10.0 if ir else 0.0)
-        blur = math.hypot(*pad_velocity_px_s) * ap.exposure_s
-        if blur >= 1.5:
-            out = _motion_blur(out, pad_velocity_px_s, blur)
-        if ap.noise_sigma > 0:
-            bank = self._noise_bank(w, h)
-            oy, ox = self.rng.integers(0, 64, size=2)
-            out += ap.noise_sigma * bank[oy : oy + h, ox : ox + w]
-        return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def sky_mask(
@@ -278,3 +297,20 @@ def _motion_blur(img: np.ndarray, velocity: tuple[float, float], length_px: floa
         kernel[int(round(c + r * math.sin(ang))), int(round(c + r * math.cos(ang)))] = 1.0
     kernel /= kernel.sum()
     return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
+
+
+def _blur_region(
+    img: np.ndarray, box: tuple[int, int, int, int], velocity: tuple[float, float], length_px: float
+) -> None:
+    """Motion-blur ``img`` in place around the pixel box ``box`` (x0, y0, x1, y1).
+
+    The box is grown by the kernel size so that the blurred pad's smear is
+    kept; the pixels written are blurred exactly as a whole-frame blur would
+    blur them (the kernel reads a further margin), except at the frame edge.
+    """
+    h, w = img.shape
+    n = int(min(length_px, 41)) | 1
+    x0, y0, x1, y1 = max(box[0] - n, 0), max(box[1] - n, 0), min(box[2] + n, w), min(box[3] + n, h)
+    X0, Y0, X1, Y1 = max(x0 - n, 0), max(y0 - n, 0), min(x1 + n, w), min(y1 + n, h)
+    blurred = _motion_blur(img[Y0:Y1, X0:X1], velocity, length_px)
+    img[y0:y1, x0:x1] = blurred[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
