@@ -53,6 +53,25 @@ def _demo(args: argparse.Namespace) -> int:
     return 0 if res.success else 1
 
 
+def _terrain_build(args: argparse.Namespace) -> int:
+    from touchdownd.terrain.model import BuildParams, build_terrain
+    from touchdownd.terrain.survey import read_orthophoto, read_points, read_water
+
+    if (args.ortho is None) != (args.ortho_world is None):
+        raise ValueError("--ortho and --ortho-world go together (the image and its world file)")
+    points = read_points(args.survey, unit=args.units, crs_wkt=args.crs_wkt)
+    ortho = read_orthophoto(args.ortho, args.ortho_world) if args.ortho else None
+    water = read_water(args.water) if args.water else None
+    model = build_terrain(points, ortho, water, BuildParams(resolution_m=args.resolution))
+    out = Path(args.out)
+    model.save(out)
+    model.write_previews(out)
+    summary = {k: v for k, v in model.meta.items() if k != "crs_wkt"}
+    summary["out"] = str(out.resolve())
+    _print_json(summary, None)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
@@ -258,6 +277,18 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--short", action="store_true", help="fewer flood rates and trials (what CI runs)")
     bf.add_argument("--rows", help="comma-separated row names (default: every row)")
     bf.set_defaults(func=_bench_faults)
+    te = sub.add_parser("terrain", help="terrain surveys for unmarked ground: build a labelled terrain model")
+    tsub = te.add_subparsers(dest="terrain", required=True)
+    tb = tsub.add_parser("build", help="survey (LAS/LAZ) -> gridded, labelled terrain model + PNG previews")
+    tb.add_argument("survey", help="LAS/LAZ point cloud")
+    tb.add_argument("--ortho", help="orthophoto image (grey from it; else from the points' colour)")
+    tb.add_argument("--ortho-world", help="the orthophoto's world file (.wld/.jgw)")
+    tb.add_argument("--water", help="GeoJSON FeatureCollection of water polygons, in the survey's CRS units")
+    tb.add_argument("--units", choices=["m", "ft", "us-ft"], help="the survey's CRS unit, if the file does not say")
+    tb.add_argument("--crs-wkt", help="the survey's CRS as a WKT file, if the file carries none")
+    tb.add_argument("--resolution", type=float, default=0.25, help="grid cell (m), default 0.25")
+    tb.add_argument("--out", required=True, help="output directory (terrain.npz, terrain.json, *.png)")
+    tb.set_defaults(func=_terrain_build)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")
@@ -288,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"touchdownd: config error: {e}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError) as e:  # SurveyError is a ValueError
         print(f"touchdownd: error: {e}", file=sys.stderr)
         return 2
 

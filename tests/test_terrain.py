@@ -1,0 +1,240 @@
+"""Terrain model and the safety-labelling rule, on synthetic surfaces with known answers."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from touchdownd.terrain.labels import LabelRule, label_grid, surface_variation, verticality
+from touchdownd.terrain.model import BuildParams, TerrainModel, build_terrain, fill_holes
+from touchdownd.terrain.survey import (
+    US_SURVEY_FOOT_M,
+    SurveyError,
+    SurveyPoints,
+    read_points,
+    read_water,
+    unit_from_wkt,
+)
+
+RES = 0.25
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "terrain"
+
+
+def grid(size_m: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """East and north coordinates (m) of a square grid's cells, row 0 north."""
+    n = int(size_m / RES)
+    c, r = np.meshgrid(np.arange(n), np.arange(n))
+    return c * RES, -r * RES
+
+
+def interior(a: np.ndarray, margin_m: float = 2.5) -> np.ndarray:
+    m = int(margin_m / RES)
+    return a[m:-m, m:-m]
+
+
+def labels_of(height: np.ndarray):
+    return label_grid(height.astype(np.float32), np.ones(height.shape, bool), RES)
+
+
+@pytest.mark.parametrize(("tilt_deg", "safe"), [(0.0, True), (5.0, True), (12.0, False), (30.0, False)])
+def test_a_tilted_plane_is_safe_up_to_about_8_degrees(tilt_deg, safe):
+    east, north = grid()
+    # tilted along a diagonal: the rule must not depend on the grid's axes
+    d = (east + north) / math.sqrt(2)
+    lab = labels_of(d * math.tan(math.radians(tilt_deg)))
+    vert = interior(lab.verticality)
+    assert vert == pytest.approx(1 - math.cos(math.radians(tilt_deg)), abs=2e-4)
+    assert float(interior(lab.surface_variation).max()) < 1e-6  # a plane is not rough, however tilted
+    assert bool(interior(lab.safe).all()) is safe
+    assert bool(interior(lab.unsafe).any()) is not safe
+
+
+def test_a_step_is_unsafe_beside_it_and_safe_3_m_away():
+    east, north = grid()
+    step_e = 15.0
+    lab = labels_of(np.where(east >= step_e, 0.3, 0.0))
+    dist = np.abs(east - step_e + RES / 2)  # from the step's edge, between two columns
+    band = np.abs(north + 15.0) < 12.0  # away from the grid's north and south edges
+    near = (dist < 0.5) & band
+    far = (dist > 3.0) & (np.abs(north + 15.0) < 12.0) & (east > 2.5) & (east < 27.5)
+    assert lab.unsafe[near].all() and (~lab.safe[near]).all()
+    assert lab.safe[far].all()
+    # the unsafe band reaches no farther than the variation disc (2 m) and the smoothing
+    row = lab.unsafe[60]
+    unsafe_cols = np.flatnonzero(row[10:-10]) + 10
+    assert unsafe_cols.size and (np.abs(east[60, unsafe_cols] - step_e) <= 2.25).all()
+
+
+def test_a_2_m_wide_ditch_is_unsafe_and_the_field_beside_it_safe():
+    east, north = grid()
+    ditch = np.abs(east - 15.0) < 1.0
+    lab = labels_of(np.where(ditch, -0.5, 0.0))
+    rows = slice(20, -20)
+    assert lab.unsafe[rows][ditch[rows]].all()
+    assert lab.safe[rows][(np.abs(east - 15.0) > 4.0)[rows] & (east > 2.5)[rows] & (east < 27.5)[rows]].all()
+
+
+def test_water_and_unknown_ground_are_unsafe_whatever_their_shape():
+    east, north = grid(20.0)
+    flat = np.zeros(east.shape, np.float32)
+    water = (east > 8) & (east < 12) & (north < -5) & (north > -15)
+    valid = ~((east > 2) & (east < 5) & (north < -14) & (north > -17))
+    lab = label_grid(flat, valid, RES, water)
+    assert lab.unsafe[water].all() and lab.unsafe[~valid].all()
+    assert not lab.safe[water].any()
+    far = (np.abs(east - 10) > 3) & ((east - 3.5) ** 2 + (north + 15.5) ** 2 > 16) & (east > 2.5) & (east < 17.5)
+    far &= (north < -2.5) & (north > -17.5)
+    assert lab.safe[far].all()
+
+
+def test_verticality_and_variation_need_their_radius():
+    """A kerb-high step 1.2 m away: inside the 2 m variation disc, outside the 0.5 m normal disc."""
+    east, north = grid(12.0)
+    h = np.where(east >= 6.0, 0.15, 0.0).astype(np.float32)
+    ones = np.ones(h.shape, bool)
+    col = int(round((6.0 - 1.2) / RES))
+    assert verticality(h, ones, RES, 0.5)[24, col] < 1e-9
+    assert surface_variation(h, ones, RES, 2.0)[24, col] > 0.0005
+    assert surface_variation(h, ones, RES, 0.5)[24, col] < 1e-9
+
+
+def test_fill_holes_keeps_data_and_fills_from_neighbours():
+    g = np.full((9, 9), np.nan)
+    g[:, :4] = 1.0
+    g[:, 5:] = 3.0
+    f = fill_holes(g)
+    assert np.all(np.isfinite(f)) and f[0, 0] == 1.0 and f[0, 8] == 3.0
+    assert 1.0 <= f[4, 4] <= 3.0
+    with pytest.raises(SurveyError):
+        fill_holes(np.full((3, 3), np.nan))
+
+
+def points_in_feet(rng: np.random.Generator) -> SurveyPoints:
+    """A 40 x 40 m field, in US survey feet, with a 6 x 6 m, 5 m high building and a gap."""
+    n = 40 * 40 * 7
+    e, nn = rng.uniform(0, 40, n), rng.uniform(0, 40, n)
+    keep = ~((e > 30) & (e < 36) & (nn > 2) & (nn < 8))  # no returns there (a hole)
+    e, nn = e[keep], nn[keep]
+    z = 100.0 + rng.normal(0, 0.005, e.size) + np.where((e > 10) & (e < 16) & (nn > 20) & (nn < 26), 5.0, 0.0)
+    f = 1.0 / US_SURVEY_FOOT_M
+    grey = np.where(e < 20, 0.2, 0.8).astype(np.float32)
+    return SurveyPoints(
+        x=1000 + e * f, y=5000 + nn * f, z=z * f, grey=grey, unit="us-ft", unit_source="test", crs_wkt=None, path="t"
+    )
+
+
+def test_build_converts_feet_grids_fills_labels_and_round_trips(tmp_path):
+    pts = points_in_feet(np.random.default_rng(0))
+    water_poly = [
+        np.array(
+            [[1000 + 2 / US_SURVEY_FOOT_M * k, 5000 + 30 / US_SURVEY_FOOT_M] for k in (0, 4)]
+            + [[1000 + 8 / US_SURVEY_FOOT_M, 5000 + 36 / US_SURVEY_FOOT_M]]
+        )
+    ]
+    m = build_terrain(pts, water=[water_poly], params=BuildParams())
+    h, w = m.shape
+    assert abs(w * RES - 40) <= 1.0 and abs(h * RES - 40) <= 1.0  # metres, not feet
+    # the building stands 5 m above the field, in metres
+    c, r = m.cell_of(1000 + 13 / US_SURVEY_FOOT_M, 5000 + 23 / US_SURVEY_FOOT_M)
+    assert m.height_m[int(r), int(c)] == pytest.approx(105.0, abs=0.05)
+    c, r = m.cell_of(1000 + 5 / US_SURVEY_FOOT_M, 5000 + 10 / US_SURVEY_FOOT_M)
+    assert m.height_m[int(r), int(c)] == pytest.approx(100.0, abs=0.05)
+    assert m.safe[int(r), int(c)]
+    # the building's edges are unsafe, its roof middle is a flat 6 x 6 m: safe
+    c, r = m.cell_of(1000 + 10 / US_SURVEY_FOOT_M, 5000 + 23 / US_SURVEY_FOOT_M)
+    assert not m.safe[int(r), int(c)]
+    # the 6 x 6 m gap is filled but not valid in its middle, and unsafe
+    c, r = m.cell_of(1000 + 33 / US_SURVEY_FOOT_M, 5000 + 5 / US_SURVEY_FOOT_M)
+    assert not m.valid[int(r), int(c)] and not m.safe[int(r), int(c)]
+    assert np.isfinite(m.height_m).all()
+    # grey from the points: dark west, bright east
+    assert m.grey[h // 2, w // 8] == pytest.approx(0.2, abs=0.02) and m.grey[h // 2, 7 * w // 8] == pytest.approx(
+        0.8, abs=0.02
+    )
+    # the water triangle
+    c, r = m.cell_of(1000 + 4 / US_SURVEY_FOOT_M, 5000 + 31 / US_SURVEY_FOOT_M)
+    assert m.water[int(r), int(c)] and not m.safe[int(r), int(c)]
+    assert m.meta["points_per_m2"] == pytest.approx(7.0, rel=0.1)
+    m.save(tmp_path)
+    m.write_previews(tmp_path)
+    assert {p.name for p in tmp_path.iterdir()} >= {
+        "terrain.npz",
+        "terrain.json",
+        "height.png",
+        "grey.png",
+        "labels.png",
+    }
+    back = TerrainModel.load(tmp_path)
+    assert np.abs(back.height_m - m.height_m).max() <= 0.006
+    assert np.array_equal(back.valid, m.valid) and np.array_equal(back.water, m.water)
+    assert np.array_equal(back.safe, m.safety >= 0.5 - 1 / 510) or np.mean(back.safe != m.safe) < 1e-3
+    assert back.origin == m.origin and back.unit_m == m.unit_m
+    assert json.loads((tmp_path / "terrain.json").read_text())["unit"] == "us-ft"
+
+
+def test_units_are_read_never_guessed(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    las = laspy.create(point_format=3, file_version="1.2")
+    las.x, las.y, las.z = np.array([0.0, 10.0, 0.0]), np.array([0.0, 0.0, 10.0]), np.array([1.0, 1.0, 1.0])
+    p = tmp_path / "bare.las"
+    las.write(str(p))
+    with pytest.raises(SurveyError, match="names no linear unit"):
+        read_points(p)
+    assert read_points(p, unit="m").unit_m == 1.0
+    wkt = tmp_path / "crs.wkt"
+    wkt.write_text(
+        'PROJCS["x",GEOGCS["y",UNIT["degree",0.0174532925199433]],UNIT["US survey foot",0.3048006096012192]]'
+    )
+    assert read_points(p, crs_wkt=wkt).unit == "us-ft"
+    with pytest.raises(SurveyError, match="unit 'yards'"):
+        read_points(p, unit="yards")
+    with pytest.raises(SurveyError, match="no such survey file"):
+        read_points(tmp_path / "missing.laz")
+    (tmp_path / "junk.laz").write_bytes(b"not a las file")
+    with pytest.raises(SurveyError, match="not a readable LAS/LAZ"):
+        read_points(tmp_path / "junk.laz")
+
+
+def test_the_autzen_wkt_says_feet():
+    wkt = SHARED / "autzen-2010.srs.wkt"
+    if not wkt.is_file():
+        pytest.skip(f"{wkt} not present")
+    # its UNIT is "foot", 0.3048 (EPSG 9002: the international foot, 2 ppm from the US survey foot)
+    assert unit_from_wkt(wkt.read_text()) == "ft"
+
+
+@pytest.mark.parametrize(
+    ("doc", "match"),
+    [
+        ("[]", "FeatureCollection"),
+        (
+            '{"type": "FeatureCollection", "features": [{"geometry": {"type": "Point", "coordinates": [1, 2]}}]}',
+            "Point",
+        ),
+        (
+            '{"type": "FeatureCollection", "features": '
+            '[{"geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 1]]]}}]}',
+            "at least 3",
+        ),
+        ("{not json", "not a readable GeoJSON"),
+    ],
+)
+def test_bad_water_files_are_named(tmp_path, doc, match):
+    p = tmp_path / "water.geojson"
+    p.write_text(doc)
+    with pytest.raises(SurveyError, match=match):
+        read_water(p)
+
+
+def test_rule_thresholds_are_the_sources():
+    r = LabelRule()
+    assert (r.verticality_max, r.surface_variation_max, r.normal_radius_m, r.variation_radius_m) == (
+        0.01,
+        0.002,
+        0.5,
+        2.0,
+    )
