@@ -238,3 +238,104 @@ def test_rule_thresholds_are_the_sources():
         0.5,
         2.0,
     )
+
+
+# -- rendering -----------------------------------------------------------------
+
+
+def box_world(size_m: float = 60.0) -> TerrainModel:
+    """Flat ground at 100 m with a 6 x 6 m, 5 m tall box at (30, -30) and a checker texture."""
+    from touchdownd.terrain.model import TerrainModel as TM
+
+    east, north = grid(size_m)
+    box = (np.abs(east - 30) < 3) & (np.abs(north + 30) < 3)
+    height = np.where(box, 105.0, 100.0).astype(np.float32)
+    grey = (0.3 + 0.4 * ((np.floor(east) + np.floor(north)) % 2)).astype(np.float32)
+    lab = label_grid(height, np.ones(height.shape, bool), RES)
+    return TM(
+        height_m=height,
+        grey=grey,
+        valid=np.ones(height.shape, bool),
+        water=np.zeros(height.shape, bool),
+        safety=lab.safety,
+        resolution_m=RES,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+    )
+
+
+def brute_depth(model: TerrainModel, pose, rays: np.ndarray, step: float = 0.004, t_max: float = 120.0) -> np.ndarray:
+    """First crossing of each ray with the bilinear height, by a dense march (slow, exact to ``step``)."""
+    h, w = model.shape
+    out = np.full(rays.shape[0], np.inf)
+    t = np.zeros(rays.shape[0])
+    alive = np.ones(rays.shape[0], bool)
+    hm = model.height_m.astype(np.float64)
+    while alive.any() and t.min() < t_max:
+        a = np.flatnonzero(alive)
+        t[a] += step
+        e, n, z = pose.x + t[a] * rays[a, 0], pose.y + t[a] * rays[a, 1], pose.z + t[a] * rays[a, 2]
+        c, r = e / model.resolution_m, -n / model.resolution_m
+        inside = (c >= 0) & (c <= w - 1) & (r >= 0) & (r <= h - 1)
+        alive[a[~inside]] = False
+        a, c, r, z = a[inside], c[inside], r[inside], z[inside]
+        c0, r0 = np.minimum(c.astype(int), w - 2), np.minimum(r.astype(int), h - 2)
+        fc, fr = c - c0, r - r0
+        hb = (
+            hm[r0, c0] * (1 - fc) * (1 - fr)
+            + hm[r0, c0 + 1] * fc * (1 - fr)
+            + hm[r0 + 1, c0] * (1 - fc) * fr
+            + hm[r0 + 1, c0 + 1] * fc * fr
+        )
+        hit = z <= hb
+        out[a[hit]] = t[a[hit]]
+        alive[a[hit]] = False
+    return out
+
+
+@pytest.mark.parametrize(
+    "pose_args",
+    [(30.0, -30.0, 120.0, 0.0, -90.0), (30.0, -52.0, 112.0, 0.0, -45.0), (8.0, -8.0, 108.0, 135.0, -20.0)],
+)
+def test_rays_stop_at_the_first_surface_they_meet(cfg, pose_args):
+    """Depth from the stepped ray cast equals a dense march's, the box hiding what is behind it."""
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.render import TerrainRenderer, view_intrinsics
+
+    model = box_world()
+    pose = CameraPose(*pose_args)
+    r = TerrainRenderer(model)
+    size = (64, 48)
+    K = view_intrinsics(cfg.cameras["h20t-wide"], 1.0, size)
+    dist, rays = r.cast(pose, K, size)
+    want = brute_depth(model, pose, rays.reshape(-1, 3).astype(np.float64)).reshape(dist.shape)
+    both = np.isfinite(want) & np.isfinite(dist)
+    # the same rays see ground (but for a ray meeting it right at the grid's far edge)
+    assert np.mean(np.isfinite(want) != np.isfinite(dist)) <= 0.001
+    err = np.abs(dist[both] - want[both])
+    # within the dense march's step on (nearly) every ray; a ray grazing the box's edge may differ
+    assert np.mean(err <= 0.02) >= 0.99 and both.sum() > 0.5 * dist.size
+    box_hits = np.isfinite(dist) & (pose.z + dist * rays[..., 2] > 102.5)
+    assert box_hits.any()  # the box is in view, and occludes: those rays end on it
+
+
+def test_render_gives_grey_mask_and_depth_from_one_projection(cfg):
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.render import TerrainRenderer
+
+    model = box_world()
+    view = TerrainRenderer(model).render(
+        cfg.cameras["h20t-wide"], 1.0, CameraPose(30.0, -30.0, 120.0, 0.0, -90.0), (128, 96), np.random.default_rng(0)
+    )
+    assert view.grey.dtype == np.uint8 and view.grey.shape == (96, 128)
+    assert view.ground.all()
+    # straight down: the centre sees the box's roof 15 m below; the roof's middle is safe, its edge not
+    assert view.depth_m[48, 64] == pytest.approx(15.0, abs=0.02)
+    assert view.safe[48, 64]
+    col = np.flatnonzero(~view.safe[48])
+    assert col.size > 0  # the roof's edges
+    # the checker: bright and dark ground both present
+    assert view.grey.min() < 90 < 130 < view.grey.max()
+    # sky above the horizon
+    up = TerrainRenderer(model).render(cfg.cameras["h20t-wide"], 1.0, CameraPose(30.0, -50.0, 102.0, 0.0, 0.0), (64, 48))
+    assert not up.ground[:10].any() and up.ground[-5:].all() and (up.safety[:10] == 0).all()

@@ -1,0 +1,274 @@
+"""Rendering a camera's view of a terrain model: grey image, safety mask and depth, with relief.
+
+Each pixel's ray is intersected with the height field, so roofs and
+canopies hide what is behind them. No GPU: the rays are marched together in
+NumPy, with ``cv2.remap`` sampling the grids:
+
+1. **Safe steps on max maps.** ``max_r`` is the terrain's maximum within a
+   square of half-width r (m) around each cell. A ray point that is above
+   ``max_r`` at its own position can move r horizontally, or down to that
+   height, whichever comes first, without passing through anything. The
+   rays start where they cross the highest point of the terrain and step
+   with r = 8 m, then 2 m, then 0.5 m until they come within a level's
+   height of it (near-nadir rays arrive in one or two steps).
+2. **Fine march** on the bilinear height, a cell at a time (or straight to
+   the surface height where that is nearer), until the ray is below the
+   surface, then **regula falsi** (3 steps) between the last point above and
+   the first below for the crossing: exact where the surface is planar along
+   the step.
+
+The rest is per hit: grey and safety sampled bilinearly at the hit's
+position, depth = distance along the ray (m). Rays that leave the terrain,
+or reach no ground within ``max_range_m``, see sky: grey ``sky_grey``,
+safety 0 (not ground to land on), depth inf.
+
+The camera model is the project's own (``CameraModel``, ``intrinsics`` at
+any output size, ``CameraPose``: position in the terrain's local metric
+frame, east = col * res, north = -row * res, up = height; yaw clockwise
+from north, tilt 0 level, -90 down). Output sizes other than the camera's
+own aspect squash the image as resizing the stream would (the classifier
+sees 512x512).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from touchdownd.camera_model import CameraModel
+from touchdownd.geometry import focal_px
+from touchdownd.sim.render import CameraPose, world_to_camera
+from touchdownd.terrain.model import TerrainModel
+
+_LEVELS_M = (8.0, 2.0, 0.5)
+_GAP_M = 0.05  # a ray this close above a level's max height goes on to the next level
+_MAX_STEPS = 400  # a ray not down by then (grazing the terrain far away) is counted as sky
+_REMAP_W = 1024  # remap's maps must be narrower than 32767 px: rays are sampled in rows of this
+
+
+@dataclass(frozen=True)
+class TerrainView:
+    """One rendered view; arrays are (H, W)."""
+
+    grey: np.ndarray  # uint8, exposed and noisy, as a camera delivers
+    safety: np.ndarray  # float32 [0, 1]: the label texture at each pixel's ground (0 for sky)
+    depth_m: np.ndarray  # float32, distance along the ray to the ground (inf: sky)
+    ground: np.ndarray  # bool: the ray hit the terrain
+
+    @property
+    def safe(self) -> np.ndarray:
+        """bool: the pixel's ground is safe by the label."""
+        return self.safety >= 0.5
+
+
+def view_intrinsics(camera: CameraModel, zoom: float, size: tuple[int, int]) -> np.ndarray:
+    """Pinhole matrix of ``camera`` at ``zoom`` for an output image of ``size`` = (w, h) px."""
+    fx, fy = focal_px(camera, zoom, size)
+    return np.array([[fx, 0.0, size[0] / 2.0], [0.0, fy, size[1] / 2.0], [0.0, 0.0, 1.0]])
+
+
+class TerrainRenderer:
+    """Renders views of one terrain model (its max maps are built once)."""
+
+    def __init__(self, model: TerrainModel, sky_grey: float = 0.9, max_range_m: float = 400.0) -> None:
+        self.model = model
+        self.res = model.resolution_m
+        self.height = np.ascontiguousarray(model.height_m, np.float32)
+        self.grey = np.ascontiguousarray(model.grey, np.float32)
+        self.safety = np.ascontiguousarray(model.safety, np.float32)
+        self.top = float(self.height.max())
+        self.sky_grey = sky_grey
+        self.max_range_m = max_range_m
+        # The max maps and the height, stacked in one atlas so that each ray samples its own
+        # level in one remap. A max map is sampled bilinearly: each of the four cells it mixes
+        # must hold the max of the square around the point, so its square is r + one cell wide.
+        h, w = self.height.shape
+        self._rows = h + 4  # a level's row offset in the atlas (4 rows apart: no bleeding)
+        atlas = np.full(((len(_LEVELS_M) + 1) * self._rows, w), self.top, np.float32)
+        for i, r in enumerate(_LEVELS_M):
+            k = 2 * int(math.ceil(r / self.res + 1.0)) + 1
+            atlas[i * self._rows : i * self._rows + h] = cv2.dilate(
+                self.height, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE
+            )
+        atlas[len(_LEVELS_M) * self._rows : len(_LEVELS_M) * self._rows + h] = self.height
+        self._atlas = atlas
+        self._ray_cache: dict[tuple[object, ...], np.ndarray] = {}
+
+    # -- sampling -----------------------------------------------------------
+    def _sample(self, grid: np.ndarray, e: np.ndarray, n: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """Grid values at local (east, north) points (m), any shape; outside the grid: -inf for
+        height-like grids is not wanted, so the caller masks those rays."""
+        shape = e.shape
+        if e.size == 0:
+            return np.empty(shape, np.float32)
+        col = (e / self.res).astype(np.float32).ravel()
+        row = (-n / self.res).astype(np.float32).ravel()
+        m = col.size
+        pad = (-m) % _REMAP_W
+        if pad:
+            col = np.concatenate([col, np.zeros(pad, np.float32)])
+            row = np.concatenate([row, np.zeros(pad, np.float32)])
+        col, row = col.reshape(-1, _REMAP_W), row.reshape(-1, _REMAP_W)
+        out = cv2.remap(
+            grid, col, row, cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
+        return out.ravel()[:m].reshape(shape)
+
+    def _remap_atlas(self, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+        """Bilinear samples of the atlas at float32 (col, row) cells (1-D arrays)."""
+        m = col.size
+        if m == 0:
+            return np.empty(0, np.float32)
+        pad = (-m) % _REMAP_W
+        if pad:
+            col = np.concatenate([col, np.zeros(pad, np.float32)])
+            row = np.concatenate([row, np.zeros(pad, np.float32)])
+        out = cv2.remap(
+            self._atlas,
+            col.reshape(-1, _REMAP_W),
+            row.reshape(-1, _REMAP_W),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        return out.ravel()[:m]
+
+    def _inside(self, e: np.ndarray, n: np.ndarray) -> np.ndarray:
+        h, w = self.height.shape
+        return (e >= 0) & (e <= (w - 1) * self.res) & (n <= 0) & (n >= -(h - 1) * self.res)
+
+    # -- ray casting ----------------------------------------------------------
+    def _camera_rays(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """Unit rays (H*W, 3) of each pixel centre in the camera frame (right, down, forward)."""
+        key = (size, tuple(np.round(K.ravel(), 9)))
+        if key not in self._ray_cache:
+            w, h = size
+            u, v = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
+            cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+            cam /= np.linalg.norm(cam, axis=-1, keepdims=True)
+            if len(self._ray_cache) > 8:
+                self._ray_cache.clear()
+            self._ray_cache[key] = cam.reshape(-1, 3).astype(np.float32)
+        return self._ray_cache[key]
+
+    def cast(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Distance along each pixel's ray to the terrain (m; inf where none) and the unit rays
+        (H, W, 3) in the local frame (east, north, up)."""
+        w, h = size
+        f32 = np.float32
+        # world = R^T cam: rows of R are the camera axes in world coordinates
+        rays = self._camera_rays(K, size) @ world_to_camera(pose).astype(f32)
+        dist = np.full(h * w, np.inf, f32)
+        idx = np.flatnonzero(rays[:, 2] < -1e-6)
+        if idx.size == 0:
+            return dist.reshape(h, w), rays.reshape(h, w, 3)
+        d = rays[idx]
+        ce, cn, cz = f32(pose.x), f32(pose.y), f32(pose.z)
+        de, dn = d[:, 0].copy(), d[:, 1].copy()
+        inv_dz = f32(1.0) / -d[:, 2]
+        horiz = np.hypot(de, dn)
+        # t per metre moved horizontally (huge for a vertical ray: any horizontal step is free)
+        tph = f32(1.0) / np.maximum(horiz, f32(1e-6))
+        # where the ray leaves the grid (or max_range_m): past it, sky
+        gh, gw = self.height.shape
+        e_max, n_min = f32((gw - 1) * self.res), f32(-(gh - 1) * self.res)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            te = np.where(de > 0, (e_max - ce) / de, np.where(de < 0, -ce / de, np.inf))
+            tn = np.where(dn > 0, -cn / dn, np.where(dn < 0, (n_min - cn) / dn, np.inf))
+        t_exit = np.minimum(np.minimum(te, tn), f32(self.max_range_m)).astype(f32)
+        if not (0 <= pose.x <= e_max and n_min <= pose.y <= 0):
+            t_exit[:] = -1.0  # a camera outside the terrain's grid sees none of it (kept simple)
+        radius = np.array([*_LEVELS_M, self.res], f32)  # the fine march: a cell at a time
+        rows = np.arange(len(radius), dtype=f32) * f32(self._rows)
+        fine = len(_LEVELS_M)
+        # start where the ray crosses the terrain's highest point (or at the camera, if below it)
+        t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
+        t_prev = t.copy()
+        g_prev = np.zeros(idx.size, f32)  # the ray's height above the surface at t_prev (fine march)
+        level = np.zeros(idx.size, np.int32)
+        ray = np.arange(idx.size)
+        hit_lo, hit_hi, hit_glo, hit_ghi, hit_ray = [], [], [], [], []
+        inv_res = f32(1.0 / self.res)
+        nudge = f32(_GAP_M / 5)
+        for _ in range(_MAX_STEPS):
+            if ray.size == 0:
+                break
+            pz = cz - t / inv_dz
+            col = (ce + t * de) * inv_res
+            row = (cn + t * dn) * -inv_res + rows[level]
+            gap = pz - self._remap_atlas(col, row)
+            at_fine = level == fine
+            below = at_fine & (gap <= 0.0)
+            # move: a max-map level's radius or down to its max; at the surface level a cell,
+            # or to the surface height (+1 cm, so that it is crossed, not approached)
+            go = (gap > _GAP_M) | (at_fine & ~below)
+            step = np.minimum(radius[level] * tph, (np.maximum(gap, f32(0.0)) + at_fine * nudge) * inv_dz)
+            t_prev = np.where(go, t, t_prev)
+            g_prev = np.where(go, gap, g_prev)
+            t = t + step * go
+            # close above a level's max: look closer; far above the surface in the fine march:
+            # back to the finest max map (past an edge, over a hollow)
+            level = level + (~go & ~at_fine)
+            level[at_fine & (gap > 4.0 * radius[fine - 1])] = fine - 1
+            out = t > t_exit
+            done = below | out
+            if done.any():
+                hb = below & ~out
+                hit_lo.append(t_prev[hb])
+                hit_hi.append(t[hb])
+                hit_glo.append(g_prev[hb])
+                hit_ghi.append(gap[hb])
+                hit_ray.append(ray[hb])
+                keep = ~done
+                t, t_prev, g_prev, level, ray = t[keep], t_prev[keep], g_prev[keep], level[keep], ray[keep]
+                de, dn, inv_dz, tph, t_exit = de[keep], dn[keep], inv_dz[keep], tph[keep], t_exit[keep]
+        if hit_ray:
+            got = np.concatenate(hit_ray)
+            lo, hi = np.concatenate(hit_lo), np.concatenate(hit_hi)
+            glo, ghi = np.concatenate(hit_glo), np.concatenate(hit_ghi)
+            ge, gn, gz = d[got, 0], d[got, 1], -d[got, 2]
+            hrow = f32(fine * self._rows)
+            # The crossing lies between the last point above (height glo > 0 over the
+            # surface) and the first below (ghi <= 0), less than a cell apart horizontally:
+            # regula falsi, exact where the surface is a plane along the step.
+            for _ in range(3):
+                mid = lo + (hi - lo) * (glo / np.maximum(glo - ghi, f32(1e-9)))
+                surf = self._remap_atlas((ce + mid * ge) * inv_res, (cn + mid * gn) * -inv_res + hrow)
+                g = cz - mid * gz - surf
+                under = g <= 0.0
+                hi, ghi = np.where(under, mid, hi), np.where(under, g, ghi)
+                lo, glo = np.where(under, lo, mid), np.where(under, glo, g)
+            dist[idx[got]] = np.where(-ghi < glo, hi, lo)  # the end nearer the surface
+        return dist.reshape(h, w), rays.reshape(h, w, 3)
+
+    def render(
+        self,
+        camera: CameraModel,
+        zoom: float,
+        pose: CameraPose,
+        size: tuple[int, int] = (512, 512),
+        rng: np.random.Generator | None = None,
+        noise_sigma: float = 2.0,
+        blur_px: float = 0.0,
+    ) -> TerrainView:
+        """Render one view; ``rng`` draws the sensor noise (none without one)."""
+        K = view_intrinsics(camera, zoom, size)
+        dist, rays = self.cast(pose, K, size)
+        ground = np.isfinite(dist)
+        t = np.where(ground, dist, np.float32(0.0))
+        pe = np.float32(pose.x) + t * rays[..., 0]
+        pn = np.float32(pose.y) + t * rays[..., 1]
+        grey = np.where(ground, self._sample(self.grey, pe, pn), self.sky_grey).astype(np.float32)
+        safety = np.where(ground, self._sample(self.safety, pe, pn), 0.0).astype(np.float32)
+        if blur_px > 0:
+            grey = cv2.GaussianBlur(grey, (0, 0), blur_px)
+        # auto exposure: the mean to 110 DN, as the pad renderer's
+        gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
+        if rng is not None and noise_sigma > 0:
+            noise = rng.standard_normal(grey.shape, dtype=np.float32) * np.float32(noise_sigma)
+            img = cv2.addWeighted(grey, gain, noise, 1.0, -0.5, dtype=cv2.CV_8U)
+        else:
+            img = cv2.addWeighted(grey, gain, grey, 0.0, -0.5, dtype=cv2.CV_8U)
+        return TerrainView(grey=img, safety=safety, depth_m=dist, ground=ground)
