@@ -337,5 +337,61 @@ def test_render_gives_grey_mask_and_depth_from_one_projection(cfg):
     # the checker: bright and dark ground both present
     assert view.grey.min() < 90 < 130 < view.grey.max()
     # sky above the horizon
-    up = TerrainRenderer(model).render(cfg.cameras["h20t-wide"], 1.0, CameraPose(30.0, -50.0, 102.0, 0.0, 0.0), (64, 48))
+    up = TerrainRenderer(model).render(
+        cfg.cameras["h20t-wide"], 1.0, CameraPose(30.0, -50.0, 102.0, 0.0, 0.0), (64, 48)
+    )
     assert not up.ground[:10].any() and up.ground[-5:].all() and (up.safety[:10] == 0).all()
+
+
+def test_training_views_are_split_by_space(cfg, tmp_path):
+    """Every rendered view's ground lies (98 %) in its own split's blocks; masks follow the labels."""
+    from touchdownd.terrain.dataset import make_split, render_dataset
+    from touchdownd.terrain.model import TerrainModel as TM
+
+    east, north = grid(240.0)
+    rng = np.random.default_rng(2)
+    height = (100.0 + 0.4 * np.sin(east / 7.0) + np.where((east % 40 < 6) & (north % 40 > -6), 3.0, 0.0)).astype(
+        np.float32
+    )
+    lab = label_grid(height, np.ones(height.shape, bool), RES)
+    model = TM(
+        height_m=height,
+        grey=rng.random(height.shape).astype(np.float32) * 0.5 + 0.25,
+        valid=np.ones(height.shape, bool),
+        water=np.zeros(height.shape, bool),
+        safety=lab.safety,
+        resolution_m=RES,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+    )
+    model.save(tmp_path / "terrain")
+    split = make_split(model, 60.0, 0.25, seed=0)
+    assert 0 < split.val.sum() < split.val.size
+    summary = render_dataset(tmp_path / "terrain", tmp_path / "data", 6, 0, cfg.cameras["h20t-wide"], 60.0, 0.25)
+    assert summary["train"] + summary["val"] == 6
+    index = json.loads((tmp_path / "data" / "index.json").read_text())
+    assert {v["kind"] for v in index} == {"survey", "landing"}
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.render import TerrainRenderer
+
+    renderer = TerrainRenderer(model)
+    for v in index:
+        img = (tmp_path / "data" / v["split"] / f"{v['name']}.png").is_file()
+        assert img and (tmp_path / "data" / v["split"] / f"{v['name']}_mask.png").is_file()
+        p = v["pose"]
+        tgt = v["target_local_m"]
+        dist = math.dist((p["x"], p["y"], p["z"]), tgt)
+        if v["kind"] == "landing":
+            assert 5.0 - 1e-3 <= dist <= 20.0 + 1e-3 and -90.0 <= p["tilt_deg"] <= -45.0
+        else:
+            assert 15.0 - 1e-3 <= p["z"] - tgt[2] <= 45.0 + 1e-3 and p["tilt_deg"] <= -45.0
+        tc, tr = np.array([tgt[0] / RES]), np.array([-tgt[1] / RES])
+        assert bool(split.is_val(model, tc, tr)[0]) == (v["split"] == "val")
+        view = renderer.render(cfg.cameras["h20t-wide"], 1.0, CameraPose(**p), (128, 128))
+        g = view.ground
+        other = split.is_val(model, view.east_m[g] / RES, -view.north_m[g] / RES) != (v["split"] == "val")
+        assert other.mean() <= 0.03  # 2 % at the render's 1-in-8 sampling, here every pixel of a smaller one
+    import cv2
+
+    m = cv2.imread(str(tmp_path / "data" / index[0]["split"] / f"{index[0]['name']}_mask.png"), cv2.IMREAD_GRAYSCALE)
+    assert set(np.unique(m)) <= {0, 255} and 0 < (m == 255).mean() < 1

@@ -72,6 +72,43 @@ def _terrain_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _terrain_render(args: argparse.Namespace) -> int:
+    from touchdownd.terrain.dataset import render_dataset
+
+    cfg = load_config(args.config)
+    if args.camera not in cfg.cameras:
+        raise ValueError(f"--camera {args.camera!r}: not in cameras.yaml ({', '.join(sorted(cfg.cameras))})")
+    if args.images < 1:
+        raise ValueError("--images must be at least 1")
+    summary = render_dataset(
+        args.terrain, args.out, args.images, args.seed, cfg.cameras[args.camera], args.block_m, args.val_fraction
+    )
+    _print_json(summary, None)
+    return 0
+
+
+def _train_classifier(args: argparse.Namespace) -> int:
+    from touchdownd.train.classifier import train_classifier
+
+    cmd = "touchdownd train classifier " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else None
+    card = train_classifier(
+        args.data,
+        args.out,
+        seed=args.seed,
+        base=args.base,
+        depth=args.depth,
+        epochs=args.epochs,
+        steps_per_epoch=args.steps,
+        batch=args.batch,
+        budget_s=args.budget_s,
+        limit=args.limit,
+        size=args.size,
+        command=cmd,
+    )
+    _print_json({k: v for k, v in card.items() if k not in ("data",)}, None)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
@@ -289,6 +326,30 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--resolution", type=float, default=0.25, help="grid cell (m), default 0.25")
     tb.add_argument("--out", required=True, help="output directory (terrain.npz, terrain.json, *.png)")
     tb.set_defaults(func=_terrain_build)
+    tr = tsub.add_parser("render", help="terrain model -> training images + safety masks, split by spatial blocks")
+    tr.add_argument("terrain", help="a terrain model directory (touchdownd terrain build)")
+    tr.add_argument("--out", required=True, help="data set directory")
+    tr.add_argument("--images", type=int, required=True)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--camera", default="h20t-wide", help="camera model from cameras.yaml (zoom 1)")
+    tr.add_argument("--block-m", type=float, default=100.0, help="spatial split block side (m)")
+    tr.add_argument("--val-fraction", type=float, default=0.2)
+    tr.set_defaults(func=_terrain_render)
+    tn = sub.add_parser("train", help="offline training (needs pip install -e '.[train]')")
+    tnsub = tn.add_subparsers(dest="train", required=True)
+    tc = tnsub.add_parser("classifier", help="train the terrain U-Net, export int8 TFLite + model card")
+    tc.add_argument("data", help="a data set directory (touchdownd terrain render)")
+    tc.add_argument("--out", required=True, help="the int8 model (.tflite); the float one and the card go beside it")
+    tc.add_argument("--seed", type=int, default=0)
+    tc.add_argument("--base", type=int, default=4, help="channels of the first step (doubling per step)")
+    tc.add_argument("--depth", type=int, default=4, help="encoder/decoder steps")
+    tc.add_argument("--epochs", type=int, default=100)
+    tc.add_argument("--steps", type=int, default=50, help="batches per epoch")
+    tc.add_argument("--batch", type=int, default=8)
+    tc.add_argument("--budget-s", type=float, default=3000.0, help="stop after this much training time (s)")
+    tc.add_argument("--limit", type=int, default=None, help="use only this many training images (smoke tests)")
+    tc.add_argument("--size", type=int, default=512, help="the exported model's input side (px)")
+    tc.set_defaults(func=_train_classifier)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")

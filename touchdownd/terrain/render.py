@@ -57,6 +57,8 @@ class TerrainView:
     safety: np.ndarray  # float32 [0, 1]: the label texture at each pixel's ground (0 for sky)
     depth_m: np.ndarray  # float32, distance along the ray to the ground (inf: sky)
     ground: np.ndarray  # bool: the ray hit the terrain
+    east_m: np.ndarray  # float32, the ground point's local east (m; NaN for sky)
+    north_m: np.ndarray  # float32, its local north (m; NaN for sky)
 
     @property
     def safe(self) -> np.ndarray:
@@ -271,4 +273,12 @@ class TerrainRenderer:
             img = cv2.addWeighted(grey, gain, noise, 1.0, -0.5, dtype=cv2.CV_8U)
         else:
             img = cv2.addWeighted(grey, gain, grey, 0.0, -0.5, dtype=cv2.CV_8U)
-        return TerrainView(grey=img, safety=safety, depth_m=dist, ground=ground)
+        nan = np.float32(np.nan)
+        return TerrainView(
+            grey=img,
+            safety=safety,
+            depth_m=dist,
+            ground=ground,
+            east_m=np.where(ground, pe, nan),
+            north_m=np.where(ground, pn, nan),
+        )
