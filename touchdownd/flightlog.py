@@ -3,7 +3,8 @@
 One line per record: ``{"type": "<record>", ...fields}`` with the record's
 dataclass fields (SI units, degrees as named). Types: ``telemetry``,
 ``detection``, ``observation``, ``command``, ``mode_change``,
-``frame_dropped``, ``detection_discarded``, plus ``meta`` (run description, first line) and, in the
+``frame_dropped``, ``detection_discarded``, ``site_estimate`` (the terrain
+classifier's verdict on a frame), plus ``meta`` (run description, first line) and, in the
 simulator, ``truth`` (vehicle and pad ground truth, for analysis only; the
 policy never sees it). NaN is written as null.
 """
@@ -29,6 +30,7 @@ from touchdownd.records import (
     Mode,
     ModeChange,
     Observation,
+    SiteEstimate,
     Telemetry,
 )
 
@@ -40,6 +42,7 @@ RECORD_TYPES: dict[type, str] = {
     ModeChange: "mode_change",
     FrameDropped: "frame_dropped",
     DetectionDiscarded: "detection_discarded",
+    SiteEstimate: "site_estimate",
 }
 
 

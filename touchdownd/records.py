@@ -145,6 +145,60 @@ class Detection:
 
 
 @dataclass(frozen=True)
+class SiteEstimate:
+    """The terrain classifier's verdict on one frame (result of the classifier worker).
+
+    ``central_safe``: the central region (100x100 px of a 512x512 map) is
+    safe in this frame (more than half of it; SPEC.md §4.2), after the box
+    blur, the 5-frame history and the 0.6/0.4 thresholds; ``central_share``:
+    its safe share; ``safe_share``: the whole frame's. ``grid``: the safe
+    share (percent, 0-100) of each cell of a ``grid_size`` x ``grid_size``
+    grid over the frame, row-major from the top-left: where safe ground is,
+    coarse enough for the flight log.
+    """
+
+    t: float
+    seq: int
+    source: str
+    frame_size: tuple[int, int]
+    model: str
+    central_safe: bool
+    central_share: float
+    safe_share: float
+    grid_size: int
+    grid: tuple[int, ...]
+
+    @classmethod
+    def from_mask(
+        cls,
+        t: float,
+        seq: int,
+        source: str,
+        frame_size: tuple[int, int],
+        model: str,
+        central_safe: bool,
+        central_share: float,
+        safe: np.ndarray,
+        grid_size: int = 16,
+    ) -> SiteEstimate:
+        h, w = safe.shape
+        gh, gw = h // grid_size, w // grid_size
+        cells = safe[: gh * grid_size, : gw * grid_size].reshape(grid_size, gh, grid_size, gw).mean(axis=(1, 3))
+        return cls(
+            t=t,
+            seq=seq,
+            source=source,
+            frame_size=frame_size,
+            model=model,
+            central_safe=bool(central_safe),
+            central_share=round(float(central_share), 4),
+            safe_share=round(float(safe.mean()), 4),
+            grid_size=grid_size,
+            grid=tuple(int(round(100 * v)) for v in cells.ravel()),
+        )
+
+
+@dataclass(frozen=True)
 class Observation:
     """Angles from the vehicle to the pad, as the policy sees them at ``t``.
 

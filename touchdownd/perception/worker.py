@@ -1,6 +1,9 @@
-"""Detection in a worker subprocess: frames in through shared memory.
+"""Perception in worker subprocesses: frames in through shared memory, one mechanism for every kind.
 
-The caller owns one ``DetectionWorker``: ``submit(frame)`` copies the image
+A ``FrameWorker`` runs one *processor* in a subprocess: ``markers`` (the
+pad detector, ``DetectionWorker``) or ``terrain`` (the terrain classifier
+and its post-processing, ``ClassifierWorker``). The caller owns the worker:
+``submit(frame)`` copies the image
 into a shared-memory slot and sends a small header down a pipe;
 ``result(timeout)`` waits for the answer. There is one slot and the caller
 submits only when the worker is idle, so nothing queues up: a caller that
@@ -18,9 +21,11 @@ replaced by ``restart()``.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -29,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from touchdownd.config import CameraModel, DetectorConfig, PadSpec
+from touchdownd.perception.classifier import PostProcessing
 from touchdownd.perception.markers import to_gray
-from touchdownd.records import Detection, Frame
+from touchdownd.records import Detection, Frame, SiteEstimate
 
 MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
 
@@ -42,41 +48,84 @@ def slot_bytes(cameras: dict[str, CameraModel]) -> int:
 
 @dataclass(frozen=True)
 class WorkerResult:
-    """Answer for frame ``seq``: the detection (or None) and how long it took (s)."""
+    """Answer for frame ``seq`` and how long it took (s).
+
+    Markers: ``detection`` (or None) and the markers decoded. Terrain:
+    ``site`` (the classifier's verdict) and ``safe_mask``, the safe-pixel
+    mask at the model's input size, bit-packed (``np.unpackbits``, row-major).
+    """
 
     seq: int
     detection: Detection | None
     marker_count: int
     compute_s: float
     error: str | None = None
+    site: SiteEstimate | None = None
+    safe_mask: np.ndarray | None = None
 
 
-def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
+Process = Callable[[np.ndarray, int, float, str], WorkerResult]
+
+
+def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], None], dict[str, Any]]:
+    """(process a frame, reset state, what it runs on) for a worker of ``kind``: built in the subprocess."""
+    if kind == "markers":
+        from touchdownd.perception.markers import PadDetector
+
+        pad, cfg, cameras = args
+        detector = PadDetector(pad, cfg)
+
+        def markers(img: np.ndarray, seq: int, t: float, source: str) -> WorkerResult:
+            det, found = detector.detect(img, cameras[source], t, seq, source)
+            return WorkerResult(seq, det, len(found), 0.0)
+
+        return markers, detector.reset, {"kind": kind, "pad": pad.name}
+    if kind == "terrain":
+        from touchdownd.perception.classifier import FrameDecider, TerrainClassifier
+
+        model_path, edgetpu, threads, post = args
+        clf = TerrainClassifier(model_path, edgetpu, threads)
+        decide = FrameDecider(post)
+
+        def terrain(img: np.ndarray, seq: int, t: float, source: str) -> WorkerResult:
+            p_safe = clf.predict(img)
+            ok, share, safe = decide(p_safe)
+            site = SiteEstimate.from_mask(t, seq, source, (img.shape[1], img.shape[0]), clf.path.name, ok, share, safe)
+            return WorkerResult(seq, None, 0, 0.0, site=site, safe_mask=np.packbits(safe))
+
+        info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
+        return terrain, decide.reset, info
+    raise ValueError(f"worker kind {kind!r}: expected markers or terrain")
+
+
+def _serve(conn: Connection, shm_name: str, kind: str, args: tuple[Any, ...]) -> None:
     import signal
-
-    from touchdownd.perception.markers import PadDetector
 
     # a Ctrl-C to the terminal's process group is the daemon's to handle: it
     # stops the worker through the pipe once the vehicle is safe
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     shm = SharedMemory(name=shm_name)
     try:
-        detector = PadDetector(pad, cfg)
-        conn.send(("ready",))
+        try:
+            process, reset, info = _processor(kind, args)
+        except Exception as e:  # a model that will not load: say why, then end
+            conn.send(("failed", f"{type(e).__name__}: {e}"))
+            return
+        conn.send(("ready", info))
         while True:
             msg = conn.recv()
             if msg[0] == "stop":
                 return
             if msg[0] == "reset":
-                detector.reset()
+                reset()
                 continue
             _, seq, t, source, shape = msg
             t0 = time.perf_counter()
             try:
                 n = int(np.prod(shape))
                 img = np.ndarray(shape, dtype=np.uint8, buffer=shm.buf[:n]).copy()
-                det, markers = detector.detect(img, cameras[source], t, seq, source)
-                conn.send(("result", WorkerResult(seq, det, len(markers), time.perf_counter() - t0)))
+                res = process(img, seq, t, source)
+                conn.send(("result", dataclasses.replace(res, compute_s=time.perf_counter() - t0)))
             except (BrokenPipeError, EOFError):
                 raise
             except Exception as e:  # report, keep serving: one bad frame is not fatal
@@ -88,13 +137,15 @@ def _serve(conn: Connection, shm_name: str, pad: PadSpec, cfg: DetectorConfig, c
         shm.close()
 
 
-class DetectionWorker:
-    """A marker-detection subprocess behind submit/result."""
+class FrameWorker:
+    """A perception subprocess of one ``kind`` behind submit/result (see the module docstring)."""
 
-    def __init__(self, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
-        self._args = (pad, cfg, cameras)
+    def __init__(self, kind: str, args: tuple[Any, ...], slot: int) -> None:
+        self.kind = kind
+        self._args = args
         self._ctx = mp.get_context("spawn")
-        self.slot_bytes = slot_bytes(cameras)
+        self.slot_bytes = slot
+        self.info: dict[str, Any] = {}
         self._shm = SharedMemory(create=True, size=self.slot_bytes)
         self._proc: Any = None
         self._conn: Connection | None = None
@@ -105,7 +156,10 @@ class DetectionWorker:
     def _start(self) -> None:
         parent, child = self._ctx.Pipe()
         self._proc = self._ctx.Process(
-            target=_serve, args=(child, self._shm.name, *self._args), daemon=True, name="touchdownd-markers"
+            target=_serve,
+            args=(child, self._shm.name, self.kind, self._args),
+            daemon=True,
+            name=f"touchdownd-{self.kind}",
         )
         self._proc.start()
         child.close()
@@ -113,12 +167,14 @@ class DetectionWorker:
         self.busy = False
         try:
             if not parent.poll(60.0):
-                raise RuntimeError("marker worker did not start within 60 s")
+                raise RuntimeError(f"{self.kind} worker did not start within 60 s")
             msg = parent.recv()
         except (EOFError, OSError) as e:
-            raise RuntimeError(f"marker worker exited during start-up (exit code {self._proc.exitcode})") from e
+            raise RuntimeError(f"{self.kind} worker exited during start-up (exit code {self._proc.exitcode})") from e
         if msg[0] != "ready":
-            raise RuntimeError(f"marker worker failed to start: {msg!r}")
+            self._proc.join(5.0)
+            raise RuntimeError(f"{self.kind} worker failed to start: {msg[1] if len(msg) > 1 else msg!r}")
+        self.info = dict(msg[1]) if len(msg) > 1 else {}
 
     @property
     def alive(self) -> bool:
@@ -154,7 +210,7 @@ class DetectionWorker:
             if self._proc is not None:
                 self._proc.join(2.0)
             code = None if self._proc is None else self._proc.exitcode
-            raise RuntimeError(f"marker worker died (exit code {code}; {e})") from e
+            raise RuntimeError(f"{self.kind} worker died (exit code {code}; {e})") from e
         self.busy = True
 
     def result(self, timeout: float) -> WorkerResult | None:
@@ -166,14 +222,14 @@ class DetectionWorker:
         try:
             if not self._conn.poll(timeout):
                 if not self.alive:
-                    raise RuntimeError(f"marker worker died (exit code {self._proc.exitcode})")
+                    raise RuntimeError(f"{self.kind} worker died (exit code {self._proc.exitcode})")
                 return None
             msg = self._conn.recv()
         except (EOFError, OSError) as e:
             if self._proc is not None:
                 self._proc.join(2.0)  # reap it, so `alive` is truthful at once
             code = None if self._proc is None else self._proc.exitcode
-            raise RuntimeError(f"marker worker died (exit code {code}; {e or 'pipe closed'})") from e
+            raise RuntimeError(f"{self.kind} worker died (exit code {code}; {e or 'pipe closed'})") from e
         self.busy = False
         return msg[1]
 
@@ -205,8 +261,42 @@ class DetectionWorker:
         except FileNotFoundError:
             pass
 
-    def __enter__(self) -> DetectionWorker:
+    def __enter__(self) -> FrameWorker:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class DetectionWorker(FrameWorker):
+    """The marker-detection worker: the pad detector for ``cameras``' frames."""
+
+    def __init__(self, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
+        super().__init__("markers", (pad, cfg, cameras), slot_bytes(cameras))
+
+    def __enter__(self) -> DetectionWorker:
+        return self
+
+
+class ClassifierWorker(FrameWorker):
+    """The terrain-classifier worker: the TFLite model, then the post-processing, per frame.
+
+    ``model_path`` None: the model shipped in the package. ``info`` says which
+    runtime and device it runs on (``device`` is ``cpu`` when an asked-for
+    Edge TPU did not load).
+    """
+
+    def __init__(
+        self,
+        model_path: str | None = None,
+        edgetpu: bool = False,
+        threads: int = 1,
+        post: PostProcessing | None = None,
+        max_frame: tuple[int, int] = (1920, 1440),
+    ) -> None:
+        super().__init__(
+            "terrain", (model_path, edgetpu, threads, post or PostProcessing()), max_frame[0] * max_frame[1]
+        )
+
+    def __enter__(self) -> ClassifierWorker:
+        return self
