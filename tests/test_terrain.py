@@ -395,3 +395,22 @@ def test_training_views_are_split_by_space(cfg, tmp_path):
 
     m = cv2.imread(str(tmp_path / "data" / index[0]["split"] / f"{index[0]['name']}_mask.png"), cv2.IMREAD_GRAYSCALE)
     assert set(np.unique(m)) <= {0, 255} and 0 < (m == 255).mean() < 1
+
+
+def test_bench_sites_are_discs_wholly_safe_or_not_and_areas_are_checked():
+    from touchdownd.bench_terrain import _parse_area, site_masks
+
+    model = box_world()
+    safe, unsafe = site_masks(model, 1.0)
+    assert not (safe & unsafe).any()
+    # a cell 0.5 m from the box's edge: its 1 m disc reaches the unsafe edge
+    c, r = int(round(26.5 / RES)), int(round(30.0 / RES))
+    assert unsafe[r, c] and not safe[r, c]
+    c, r = int(round(15.0 / RES)), int(round(15.0 / RES))
+    assert safe[r, c]
+    inside = _parse_area("10,-20,20,-10", model)
+    cols = np.flatnonzero(inside.any(axis=0))
+    assert cols.min() * RES == pytest.approx(10.0, abs=RES) and cols.max() * RES == pytest.approx(20.0, abs=RES)
+    for bad, match in (("1,2,3", "xmin,ymin"), ("5,5,1,1", "xmin < xmax"), ("1000,1000,2000,2000", "no part")):
+        with pytest.raises(ValueError, match=match):
+            _parse_area(bad, model)

@@ -109,6 +109,33 @@ def _train_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_terrain(args: argparse.Namespace) -> int:
+    from touchdownd.bench_terrain import bench_terrain
+
+    summary = bench_terrain(
+        args.survey,
+        args.sites,
+        args.seed,
+        ortho=args.ortho,
+        ortho_world=args.ortho_world,
+        water=args.water,
+        area=args.area,
+        model_path=args.model,
+        units=args.units,
+        val_of=args.val_of,
+        rate_hz=args.classifier_rate,
+    )
+    _print_json(summary, args.json)
+    return 0
+
+
+def _classify(args: argparse.Namespace) -> int:
+    from touchdownd.perception.overlay import classify_path
+
+    _print_json(classify_path(args.input, args.out, args.model, args.edgetpu), None)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
@@ -308,6 +335,20 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--seed", type=int, default=0)
     bd.add_argument("--json", help="also write the summary here")
     bd.set_defaults(func=_bench_decode)
+    bt = bsub.add_parser("terrain", help="the terrain classifier on sites of a survey, as approach clips (JSON)")
+    bt.add_argument("--survey", required=True, help="LAS/LAZ survey")
+    bt.add_argument("--ortho", help="its orthophoto")
+    bt.add_argument("--ortho-world", help="the orthophoto's world file")
+    bt.add_argument("--water", help="GeoJSON water polygons (survey CRS units)")
+    bt.add_argument("--area", help="xmin,ymin,xmax,ymax (survey CRS units): sample sites only there")
+    bt.add_argument("--val-of", help="a data set directory: sample sites only in its validation blocks")
+    bt.add_argument("--units", choices=["m", "ft", "us-ft"], help="the survey's CRS unit, if the file does not say")
+    bt.add_argument("--sites", type=int, required=True)
+    bt.add_argument("--seed", type=int, default=0)
+    bt.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
+    bt.add_argument("--classifier-rate", type=float, default=5.0, help="frames per second the classifier takes")
+    bt.add_argument("--json", help="also write the summary here")
+    bt.set_defaults(func=_bench_terrain)
     bf = bsub.add_parser("faults", help="fault and fuzz campaign against scripted MAVLink peers (a few minutes)")
     bf.add_argument("--json", help="also write the summary here")
     bf.add_argument("--seed", type=int, default=0)
@@ -350,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--limit", type=int, default=None, help="use only this many training images (smoke tests)")
     tc.add_argument("--size", type=int, default=512, help="the exported model's input side (px)")
     tc.set_defaults(func=_train_classifier)
+    cl = sub.add_parser("classify", help="terrain classifier overlay on a video or a folder of images")
+    cl.add_argument("input", help="a video file or a directory of images")
+    cl.add_argument("--out", help="output: a video (for a video) or a directory of PNGs (default beside the input)")
+    cl.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
+    cl.add_argument("--edgetpu", action="store_true", help="try the Coral Edge TPU delegate (falls back to the CPU)")
+    cl.set_defaults(func=_classify)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")

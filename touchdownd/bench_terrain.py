@@ -1,0 +1,245 @@
+"""``touchdownd bench terrain``: the terrain classifier on sites of a real survey, as a landing would see them.
+
+It builds the terrain model of the survey (cached under ``$TOUCHDOWND_CACHE``,
+default ``~/.cache/touchdownd/terrain``, keyed by the input files and the
+build parameters), samples ``sites`` sites inside ``--area`` (survey CRS
+units; default: all of it), half safe and half unsafe by the labels (a
+site is safe when the whole 1 m-radius disc around it is safe; sites need
+survey data in that disc), and flies for each a 10 s clip at 15 FPS toward
+it: the camera from 12-20 m at 45-60 deg below the horizon to 5-10 m at
+60-90 deg, the gimbal on the target with a slow random drift (<= 1.5 deg).
+
+The classifier takes the newest frame whenever it is free, as in flight: at
+``--classifier-hz`` (default 5 Hz, below what one core sustains, see
+``classifier_hz``) that is every third frame of the clip, only those are
+rendered. Each goes through the shipped (or ``--model``) int8 model and the
+post-processing (E1 blur, E2 history, thresholds, central region); the
+site's verdict is the fraction of its frames whose central region is safe
+(> 0.5: safe).
+
+JSON: ``sites``, ``safe_sites``, ``appearance`` {``accuracy``,
+``false_safe`` (unsafe sites called safe), ``false_unsafe``}, ``pixel``
+{``accuracy``, ``iou_unsafe``} over every evaluated frame (at the 0.6
+threshold after post-processing, against the rendered label mask),
+``classifier_hz`` (the int8 model, one thread, 512x512, in this process),
+``failures`` (site coordinates, truth, the fraction it got) and
+``per_site``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from touchdownd.config import load_config
+from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier, site_safe
+from touchdownd.terrain.dataset import look_at
+from touchdownd.terrain.model import BuildParams, TerrainModel, build_terrain
+from touchdownd.terrain.render import TerrainRenderer
+from touchdownd.terrain.survey import SurveyError, read_orthophoto, read_points, read_water
+
+CLIP_S = 10.0
+FPS = 15.0
+SITE_RADIUS_M = 1.0
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("TOUCHDOWND_CACHE", Path.home() / ".cache" / "touchdownd")) / "terrain"
+
+
+def cached_terrain(
+    survey: str,
+    ortho: str | None,
+    ortho_world: str | None,
+    water: str | None,
+    units: str | None = None,
+    params: BuildParams | None = None,
+) -> TerrainModel:
+    """The terrain model of these inputs, built once and kept in the cache."""
+    params = params or BuildParams()
+    h = hashlib.sha256()
+    for p in (survey, ortho, ortho_world, water):
+        if p is None:
+            h.update(b"-")
+            continue
+        st = Path(p).stat()
+        h.update(f"{Path(p).resolve()}|{st.st_size}|{st.st_mtime_ns}".encode())
+    h.update(repr((units, params)).encode())
+    d = cache_dir() / h.hexdigest()[:16]
+    if (d / "terrain.json").is_file():
+        return TerrainModel.load(d)
+    pts = read_points(survey, unit=units)
+    orth = read_orthophoto(ortho, ortho_world) if ortho and ortho_world else None
+    wat = read_water(water) if water else None
+    model = build_terrain(pts, orth, wat, params)
+    model.save(d)
+    model.write_previews(d)
+    return model
+
+
+def site_masks(model: TerrainModel, radius_m: float = SITE_RADIUS_M) -> tuple[np.ndarray, np.ndarray]:
+    """(safe sites, unsafe sites): cells whose whole disc is safe, and cells whose disc is not
+    but holds survey data throughout."""
+    r = int(math.ceil(radius_m / model.resolution_m))
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    all_safe = cv2.erode(model.safe.astype(np.uint8), k, borderValue=0).astype(bool)
+    all_valid = cv2.erode(model.valid.astype(np.uint8), k, borderValue=0).astype(bool)
+    return all_safe & all_valid, ~all_safe & all_valid
+
+
+def _parse_area(area: str | None, model: TerrainModel) -> np.ndarray:
+    """bool grid: cells inside the area (CRS xmin,ymin,xmax,ymax)."""
+    h, w = model.shape
+    if area is None:
+        return np.ones((h, w), bool)
+    try:
+        xmin, ymin, xmax, ymax = (float(v) for v in area.split(","))
+    except ValueError as e:
+        raise ValueError(f"--area {area!r}: expected xmin,ymin,xmax,ymax in the survey's CRS units") from e
+    if not (xmin < xmax and ymin < ymax):
+        raise ValueError(f"--area {area!r}: expected xmin < xmax and ymin < ymax")
+    cc, rr = np.meshgrid(np.arange(w), np.arange(h))
+    x, y = model.crs_of(cc, rr)
+    inside = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+    if not inside.any():
+        raise ValueError(f"--area {area!r}: no part of the survey lies inside it")
+    return inside
+
+
+def _val_blocks(data_dir: str, model: TerrainModel) -> np.ndarray:
+    """bool grid: cells in a data set's validation blocks (its split.json)."""
+    doc = json.loads((Path(data_dir) / "split.json").read_text())
+    cells = int(round(doc["block_m"] / model.resolution_m))
+    val = np.zeros(doc["blocks"], bool)
+    for r, c in doc["val_blocks"]:
+        val[r, c] = True
+    h, w = model.shape
+    rr, cc = np.arange(h) // cells, np.arange(w) // cells
+    return val[np.minimum(rr, val.shape[0] - 1)][:, np.minimum(cc, val.shape[1] - 1)]
+
+
+def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30) -> float:
+    """Frames per second of the model alone on 512x512 grey frames (after a warm-up)."""
+    img = rng.integers(0, 256, (clf.input_size[1], clf.input_size[0]), dtype=np.uint8)
+    clf.predict(img)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        clf.predict(img)
+    return n / (time.perf_counter() - t0)
+
+
+def bench_terrain(
+    survey: str,
+    sites: int,
+    seed: int,
+    ortho: str | None = None,
+    ortho_world: str | None = None,
+    water: str | None = None,
+    area: str | None = None,
+    model_path: str | None = None,
+    units: str | None = None,
+    val_of: str | None = None,
+    camera_name: str = "h20t-wide",
+    rate_hz: float = 5.0,
+) -> dict[str, Any]:
+    if sites < 2:
+        raise ValueError("--sites must be at least 2 (half safe, half unsafe)")
+    if (ortho is None) != (ortho_world is None):
+        raise ValueError("--ortho and --ortho-world go together")
+    cam = load_config().cameras[camera_name]
+    model = cached_terrain(survey, ortho, ortho_world, water, units)
+    inside = _parse_area(area, model)
+    if val_of is not None:
+        inside &= _val_blocks(val_of, model)
+    safe_cells, unsafe_cells = site_masks(model)
+    rng = np.random.default_rng(seed)
+    picks = []
+    for want_safe, n in ((True, sites // 2), (False, sites - sites // 2)):
+        pool = np.flatnonzero((safe_cells if want_safe else unsafe_cells) & inside)
+        if pool.size < n:
+            raise SurveyError(f"only {pool.size} {'safe' if want_safe else 'unsafe'} sites in the area, {n} asked")
+        for i in rng.choice(pool, n, replace=False):
+            picks.append((int(i), want_safe))
+    order = rng.permutation(len(picks))
+    clf = TerrainClassifier(model_path, threads=1)
+    hz = classifier_hz(clf, rng)
+    renderer = TerrainRenderer(model)
+    pp = PostProcessing()
+    step = max(1, int(round(FPS / rate_hz)))
+    per_site = []
+    pix_ok = pix_n = 0
+    inter = union = 0
+    for k in order:
+        cell, truth = picks[k]
+        r, c = divmod(cell, model.shape[1])
+        target = (c * model.resolution_m, -r * model.resolution_m, float(model.height_m[r, c]))
+        az = float(rng.uniform(0, 360))
+        r0, r1 = float(rng.uniform(12, 20)), float(rng.uniform(5, 10))
+        e0, e1 = float(rng.uniform(45, 60)), float(rng.uniform(60, 90))
+        drift = rng.normal(0, 0.15, (int(CLIP_S * FPS), 2)).cumsum(axis=0)
+        drift = np.clip(drift, -1.5, 1.5)
+        decide = FrameDecider(pp)
+        flags = []
+        for f in range(0, int(CLIP_S * FPS), step):
+            a = f / (CLIP_S * FPS - 1)
+            pose = look_at(target, az, min(e0 + a * (e1 - e0), 89.999), r0 + a * (r1 - r0))
+            pose = type(pose)(
+                pose.x, pose.y, pose.z, pose.yaw_deg + drift[f, 0], max(-90.0, pose.tilt_deg + drift[f, 1])
+            )
+            view = renderer.render(cam, 1.0, pose, clf.input_size, rng)
+            ok, _, safe = decide(clf.predict(view.grey))
+            flags.append(ok)
+            truth_safe = view.safe
+            pix_ok += int((safe == truth_safe).sum())
+            pix_n += safe.size
+            inter += int((~safe & ~truth_safe).sum())
+            union += int((~safe | ~truth_safe).sum())
+        said, frac = site_safe(flags, pp)
+        x, y = model.crs_of(c, r)
+        per_site.append(
+            {
+                "x": round(float(x), 2),
+                "y": round(float(y), 2),
+                "truth_safe": truth,
+                "said_safe": said,
+                "safe_frame_fraction": round(frac, 3),
+                "frames": len(flags),
+            }
+        )
+    n_safe = sum(1 for s in per_site if s["truth_safe"])
+    right = sum(1 for s in per_site if s["truth_safe"] == s["said_safe"])
+    false_safe = sum(1 for s in per_site if s["said_safe"] and not s["truth_safe"])
+    false_unsafe = sum(1 for s in per_site if not s["said_safe"] and s["truth_safe"])
+    return {
+        "bench": "terrain",
+        "survey": str(Path(survey).resolve()),
+        "area": area,
+        "val_of": val_of,
+        "seed": seed,
+        "model": str(clf.path),
+        "camera": camera_name,
+        "sites": len(per_site),
+        "safe_sites": n_safe,
+        "appearance": {
+            "accuracy": round(right / len(per_site), 4),
+            "false_safe": false_safe,
+            "false_unsafe": false_unsafe,
+        },
+        "pixel": {
+            "accuracy": round(pix_ok / pix_n, 4) if pix_n else None,
+            "iou_unsafe": round(inter / union, 4) if union else None,
+        },
+        "classifier_hz": round(hz, 2),
+        "classifier_rate_hz": rate_hz,
+        "terrain": {k: model.meta.get(k) for k in ("points", "points_per_m2", "dsm_cell_m", "stats")},
+        "failures": [s for s in per_site if s["truth_safe"] != s["said_safe"]],
+        "per_site": per_site,
+    }
