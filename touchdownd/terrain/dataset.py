@@ -175,7 +175,8 @@ def render_dataset(
     rejected = 0
     for i in range(images):
         kind = "survey" if i % 2 == 0 else "landing"
-        want_val = bool(rng.random() < val_fraction)
+        # exactly round(images * val_fraction) validation views, spread through the set
+        want_val = math.floor((i + 1) * val_fraction + 1e-9) > math.floor(i * val_fraction + 1e-9)
         for _ in range(max_tries):
             target, pose = sample_view(model, rng, kind, sampling)
             tc, tr = target[0] / model.resolution_m, -target[1] / model.resolution_m

@@ -9,13 +9,15 @@ NumPy, with ``cv2.remap`` sampling the grids:
    ``max_r`` at its own position can move r horizontally, or down to that
    height, whichever comes first, without passing through anything. The
    rays start where they cross the highest point of the terrain and step
-   with r = 8 m, then 2 m, then 0.5 m until they come within a level's
-   height of it (near-nadir rays arrive in one or two steps).
-2. **Fine march** on the bilinear height, a cell at a time (or straight to
-   the surface height where that is nearer), until the ray is below the
-   surface, then **regula falsi** (3 steps) between the last point above and
-   the first below for the crossing: exact where the surface is planar along
-   the step.
+   with r = 8 m, then 2 m, until they come within 5 cm of a level's height
+   (near-nadir rays arrive in one or two steps).
+2. **Fine march** on the bilinear height in steps of the survey's own
+   surface cell (``dsm_cell_m``, 0.5 m for Autzen: the grid is that surface
+   resampled, nothing narrower stands on it), or straight to the surface
+   height where that is nearer, back to the 2 m level when far above it,
+   until the ray is below the surface; then **regula falsi** (3 steps)
+   between the last point above and the first below for the crossing:
+   exact where the surface is planar along the step.
 
 The rest is per hit: grey and safety sampled bilinearly at the hit's
 position, depth = distance along the ray (m). Rays that leave the terrain,
@@ -43,7 +45,7 @@ from touchdownd.geometry import focal_px
 from touchdownd.sim.render import CameraPose, world_to_camera
 from touchdownd.terrain.model import TerrainModel
 
-_LEVELS_M = (8.0, 2.0, 0.5)
+_LEVELS_M = (8.0, 2.0)
 _GAP_M = 0.05  # a ray this close above a level's max height goes on to the next level
 _MAX_STEPS = 400  # a ray not down by then (grazing the terrain far away) is counted as sky
 _REMAP_W = 1024  # remap's maps must be narrower than 32767 px: rays are sampled in rows of this
@@ -83,6 +85,9 @@ class TerrainRenderer:
         self.safety = np.ascontiguousarray(model.safety, np.float32)
         self.top = float(self.height.max())
         self.sky_grey = sky_grey
+        # The fine march's step: the surface's own cell (the survey's, before resampling to the
+        # grid): nothing narrower than it stands on the bilinear surface to be stepped over.
+        self.fine_step_m = float(model.meta.get("dsm_cell_m") or self.res)
         self.max_range_m = max_range_m
         # The max maps and the height, stacked in one atlas so that each ray samples its own
         # level in one remap. A max map is sampled bilinearly: each of the four cells it mixes
@@ -182,7 +187,7 @@ class TerrainRenderer:
         t_exit = np.minimum(np.minimum(te, tn), f32(self.max_range_m)).astype(f32)
         if not (0 <= pose.x <= e_max and n_min <= pose.y <= 0):
             t_exit[:] = -1.0  # a camera outside the terrain's grid sees none of it (kept simple)
-        radius = np.array([*_LEVELS_M, self.res], f32)  # the fine march: a cell at a time
+        radius = np.array([*_LEVELS_M, self.fine_step_m], f32)
         rows = np.arange(len(radius), dtype=f32) * f32(self._rows)
         fine = len(_LEVELS_M)
         # start where the ray crosses the terrain's highest point (or at the camera, if below it)
@@ -213,7 +218,7 @@ class TerrainRenderer:
             # close above a level's max: look closer; far above the surface in the fine march:
             # back to the finest max map (past an edge, over a hollow)
             level = level + (~go & ~at_fine)
-            level[at_fine & (gap > 4.0 * radius[fine - 1])] = fine - 1
+            level[at_fine & (gap > radius[fine - 1])] = fine - 1
             out = t > t_exit
             done = below | out
             if done.any():

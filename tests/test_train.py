@@ -1,0 +1,67 @@
+"""Training smoke test: a few steps on small renders; the loss falls and the int8 export runs in LiteRT.
+
+Needs the optional training extra (TensorFlow CPU); skipped, saying so, without it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+tf = pytest.importorskip("tensorflow", reason="the [train] extra (TensorFlow CPU) is not installed")
+
+
+def test_a_few_steps_lower_the_loss_and_the_int8_export_agrees_with_the_float(cfg, tmp_path):
+    from touchdownd.perception.classifier import TerrainClassifier
+    from touchdownd.terrain.dataset import render_dataset
+    from touchdownd.terrain.labels import label_grid
+    from touchdownd.terrain.model import TerrainModel
+    from touchdownd.train.classifier import train_classifier
+
+    res = 0.25
+    n = int(240 / res)
+    c, r = np.meshgrid(np.arange(n), np.arange(n))
+    east, north = c * res, -r * res
+    # bright smooth fields (safe) and dark rough blocks (unsafe): learnable from appearance
+    rough = ((east // 20) + (north // 20)) % 2 == 0
+    rng = np.random.default_rng(0)
+    height = (100.0 + np.where(rough, rng.normal(0, 0.3, east.shape), 0.0)).astype(np.float32)
+    grey = np.where(rough, 0.25, 0.7).astype(np.float32) + rng.normal(0, 0.03, east.shape).astype(np.float32)
+    lab = label_grid(height, np.ones(height.shape, bool), res)
+    TerrainModel(
+        height_m=height,
+        grey=grey,
+        valid=np.ones(height.shape, bool),
+        water=np.zeros(height.shape, bool),
+        safety=lab.safety,
+        resolution_m=res,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+    ).save(tmp_path / "terrain")
+    render_dataset(tmp_path / "terrain", tmp_path / "data", 8, 0, cfg.cameras["h20t-wide"], 60.0, 0.25)
+    card = train_classifier(
+        tmp_path / "data",
+        tmp_path / "m" / "tiny-int8.tflite",
+        seed=0,
+        base=2,
+        depth=2,
+        epochs=6,
+        steps_per_epoch=4,
+        batch=4,
+        crop=64,
+        size=64,
+        patience=50,
+        learning_rate=3e-3,
+        command="test",
+    )
+    hist = card["training"]["history"]
+    assert hist[-1]["loss"] < hist[0]["loss"]
+    assert (tmp_path / "m" / "tiny-int8.tflite").is_file() and (tmp_path / "m" / "tiny-float.tflite").is_file()
+    assert json.loads((tmp_path / "m" / "tiny-int8.json").read_text())["architecture"]["depth"] == 2
+    assert card["int8_vs_float"]["pixel_agreement_at_0.5"] >= 0.9
+    q = TerrainClassifier(tmp_path / "m" / "tiny-int8.tflite")
+    assert q.input_size == (64, 64)
+    p = q.predict(np.full((512, 512), 128, np.uint8))
+    assert p.shape == (64, 64) and 0.0 <= float(p.min()) <= float(p.max()) <= 1.0
