@@ -36,6 +36,7 @@ import multiprocessing as mp
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,9 +46,9 @@ import numpy as np
 from touchdownd.config import CameraModel, load_config
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.observe import observe
-from touchdownd.perception.worker import DetectionWorker
+from touchdownd.perception.worker import ClassifierWorker, DetectionWorker, FrameWorker, WorkerResult
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
-from touchdownd.records import Telemetry
+from touchdownd.records import Frame, Telemetry
 
 STREAM = (1920, 1440)
 CAMERA = "h20t-wide"
@@ -124,6 +125,113 @@ def detector_rates(video: Path, config: str | None, model: CameraModel, max_fram
     }
 
 
+def _live_path(
+    video: Path,
+    model: CameraModel,
+    worker: FrameWorker,
+    duration_s: float,
+    handle: Callable[[Frame, WorkerResult, float], None],
+) -> dict[str, Any]:
+    """Play ``video`` at 30 FPS through the camera adapter into ``worker``, newest frame only;
+    ``handle(frame, result, now)`` turns each result into what the daemon does with it."""
+    camera = OpenCVCamera(str(video), model.name, 0.5, loop_file=True)
+    lat: list[float] = []
+    processed = 0
+    try:
+        camera.start()
+        t_end = time.monotonic() + 2.0
+        while camera.latest() is None and time.monotonic() < t_end:
+            time.sleep(0.01)
+        start = time.monotonic()
+        frames0 = camera.status().frames
+        last_seq = -1
+        while time.monotonic() - start < duration_s:
+            frame = camera.latest()
+            if frame is None or frame.seq == last_seq:
+                time.sleep(0.001)
+                continue
+            last_seq = frame.seq
+            worker.submit(frame)
+            res = None
+            while res is None:
+                res = worker.result(1.0)
+            if res.error is not None:
+                raise RuntimeError(f"{worker.kind} worker: {res.error}")
+            handle(frame, res, time.monotonic())
+            lat.append((time.monotonic() - frame.arrival_t) * 1000.0)  # arrival (decoded) to decision
+            processed += 1
+        wall = time.monotonic() - start
+        frames_in = camera.status().frames - frames0
+        rss_main, rss_worker = _vm_hwm_mb("self"), _vm_hwm_mb(worker.pid or 0)
+    finally:
+        camera.close()
+    return {
+        "latency": lat,
+        "processed": processed,
+        "wall": wall,
+        "frames_in": frames_in,
+        "rss_main": rss_main,
+        "rss_worker": rss_worker,
+    }
+
+
+def _latency(lat: list[float]) -> dict[str, float | None]:
+    q = np.percentile(lat, [50, 99]) if lat else [math.nan, math.nan]
+    return {
+        "p50": round(float(q[0]), 2),
+        "p99": round(float(q[1]), 2),
+        "max": round(max(lat), 2) if lat else None,
+        "mean": round(statistics.fmean(lat), 2) if lat else None,
+    }
+
+
+def bench_pipeline_classifier(
+    duration_s: float = 20.0, seed: int = 0, config: str | None = None, model_path: str | None = None
+) -> dict[str, Any]:
+    """camera -> terrain-classifier worker (model + post-processing) -> site decision, with the
+    marker worker alive beside it (idle), as the daemon runs them."""
+    cfg = load_config(config)
+    model = dataclasses.replace(cfg.cameras[CAMERA], resolution=STREAM)
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp) / "stream.avi"
+        with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            frames_in_file = pool.submit(make_stream, video, config, min(duration_s, 10.0), 30.0, seed).result()
+        markers = DetectionWorker(cfg.landing_pad, cfg.detector, {model.name: model})
+        worker = ClassifierWorker(model_path, threads=1)
+        verdicts: list[bool] = []
+
+        def decide(frame: Frame, res: WorkerResult, now: float) -> None:
+            assert res.site is not None
+            verdicts.append(res.site.central_safe)
+
+        try:
+            live = _live_path(video, model, worker, duration_s, decide)
+            rss_markers = _vm_hwm_mb(markers.pid or 0)
+            info = dict(worker.info)
+        finally:
+            worker.close()
+            markers.close()
+    wall, processed, frames_in = live["wall"], live["processed"], live["frames_in"]
+    return {
+        "bench": "pipeline-classifier",
+        "seed": seed,
+        "stream": f"{STREAM[0]}x{STREAM[1]} MJPEG 30 FPS ({frames_in_file} frames, looped)",
+        "classifier": info,
+        "duration_s": round(wall, 2),
+        "fps_in": round(frames_in / wall, 2),
+        "fps_out": round(processed / wall, 2),
+        "processed_fraction": round(processed / frames_in, 4) if frames_in else 0.0,
+        "central_safe_fraction": round(float(np.mean(verdicts)), 3) if verdicts else None,
+        "latency_ms": _latency(live["latency"]),
+        "rss_mb": {
+            "daemon": round(live["rss_main"], 1),
+            "classifier_worker": round(live["rss_worker"], 1),
+            "marker_worker_idle": round(rss_markers, 1),
+            "total": round(live["rss_main"] + live["rss_worker"] + rss_markers, 1),
+        },
+    }
+
+
 def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
     cfg = load_config(config)
     model = dataclasses.replace(cfg.cameras[CAMERA], resolution=STREAM)
@@ -135,52 +243,33 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
             # in its own process too: its memory is not the daemon's
             detectors = pool.submit(detector_rates, video, config, model).result()
         worker = DetectionWorker(cfg.landing_pad, cfg.detector, {model.name: model})
-        camera = OpenCVCamera(str(video), model.name, 0.5, loop_file=True)
-        lat: list[float] = []
-        detected = processed = 0
+        state = PolicyState.initial(time.monotonic(), model.name, 1.0)
+        # the camera's fixed pose in the synthetic stream, as telemetry would report it
+        tel = Telemetry(
+            t=0.0,
+            gimbal_pan_deg=0.0,
+            gimbal_tilt_deg=-50.0,
+            zoom=1.0,
+            source=model.name,
+            heading_deg=0.0,
+            yaw_rate_deg_s=0.0,
+        )
+        detected = 0
+
+        def to_command(frame: Frame, res: WorkerResult, now: float) -> None:
+            nonlocal state, detected
+            at = dataclasses.replace(tel, t=frame.t)
+            obs = observe(res.detection, at if res.detection else None, dataclasses.replace(tel, t=now), model)
+            state, _cmd, _ = step(state, obs, now, ctx)
+            detected += res.detection is not None
+
         try:
-            camera.start()
-            state = PolicyState.initial(time.monotonic(), model.name, 1.0)
-            # the camera's fixed pose in the synthetic stream, as telemetry would report it
-            tel = Telemetry(
-                t=0.0,
-                gimbal_pan_deg=0.0,
-                gimbal_tilt_deg=-50.0,
-                zoom=1.0,
-                source=model.name,
-                heading_deg=0.0,
-                yaw_rate_deg_s=0.0,
-            )
-            t_end = time.monotonic() + 2.0
-            while camera.latest() is None and time.monotonic() < t_end:
-                time.sleep(0.01)
-            start = time.monotonic()
-            frames0 = camera.status().frames
-            last_seq = -1
-            while time.monotonic() - start < duration_s:
-                frame = camera.latest()
-                if frame is None or frame.seq == last_seq:
-                    time.sleep(0.001)
-                    continue
-                last_seq = frame.seq
-                worker.submit(frame)
-                res = None
-                while res is None:
-                    res = worker.result(1.0)
-                now = time.monotonic()
-                at = dataclasses.replace(tel, t=frame.t)
-                obs = observe(res.detection, at if res.detection else None, dataclasses.replace(tel, t=now), model)
-                state, _cmd, _ = step(state, obs, now, ctx)
-                lat.append((time.monotonic() - frame.arrival_t) * 1000.0)  # arrival (decoded) to command
-                processed += 1
-                detected += res.detection is not None
-            wall = time.monotonic() - start
-            frames_in = camera.status().frames - frames0
-            rss_main, rss_worker = _vm_hwm_mb("self"), _vm_hwm_mb(worker.pid or 0)
+            live = _live_path(video, model, worker, duration_s, to_command)
         finally:
-            camera.close()
             worker.close()
-    q = np.percentile(lat, [50, 99]) if lat else [math.nan, math.nan]
+    lat = live["latency"]
+    processed, wall, frames_in = live["processed"], live["wall"], live["frames_in"]
+    rss_main, rss_worker = live["rss_main"], live["rss_worker"]
     return {
         "bench": "pipeline",
         "seed": seed,
@@ -194,12 +283,7 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
         # frames that reached a command / frames the camera delivered (1.0: none skipped)
         "processed_fraction": round(processed / frames_in, 4) if frames_in else 0.0,
         "detected": round(detected / processed, 3) if processed else 0.0,
-        "latency_ms": {
-            "p50": round(float(q[0]), 2),
-            "p99": round(float(q[1]), 2),
-            "max": round(max(lat), 2) if lat else None,
-            "mean": round(statistics.fmean(lat), 2) if lat else None,
-        },
+        "latency_ms": _latency(lat),
         "rss_mb": {
             "daemon": round(rss_main, 1),
             "worker": round(rss_worker, 1),

@@ -153,9 +153,12 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
 
 
 def _bench_pipeline(args: argparse.Namespace) -> int:
-    from touchdownd.bench_pipeline import bench_pipeline
+    from touchdownd.bench_pipeline import bench_pipeline, bench_pipeline_classifier
 
-    _print_json(bench_pipeline(args.duration, args.seed, args.config), args.json)
+    if args.classifier:
+        _print_json(bench_pipeline_classifier(args.duration, args.seed, args.config, args.model), args.json)
+    else:
+        _print_json(bench_pipeline(args.duration, args.seed, args.config), args.json)
     return 0
 
 
@@ -329,6 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--duration", type=float, default=20.0, help="seconds of sustained streaming")
     bp.add_argument("--seed", type=int, default=0)
     bp.add_argument("--json", help="also write the summary here")
+    bp.add_argument(
+        "--classifier", action="store_true", help="the terrain classifier's path instead (camera -> worker -> decision)"
+    )
+    bp.add_argument("--model", help="with --classifier: TFLite model (default: the shipped one)")
     bp.set_defaults(func=_bench_pipeline)
     bd = bsub.add_parser("decode-range", help="smallest pad extent that decodes per family and path; ranges per lens")
     bd.add_argument("--trials", type=int, default=10, help="renders per extent, family and view")
