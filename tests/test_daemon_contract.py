@@ -899,3 +899,45 @@ def test_a_frame_captured_before_a_gimbal_jump_is_not_paired_with_the_attitude_a
     # the frames around the jump were refused for it (others only while the telemetry began)
     moved = [d for d in recs if d["type"] == "detection_discarded" and "gimbal pan moved" in d["reason"]]
     assert moved and all(abs(d["t"] - jump) < 0.5 for d in moved), [(round(d["t"] - jump, 2)) for d in moved]
+
+
+# ------------------------------------------------------------------ terrain classifier
+def test_the_classifier_worker_logs_site_estimates_shows_them_and_survives_a_crash(cfg, tmp_path, pad_video):
+    """daemon.classifier.enabled: estimates reach the status socket and the flight log; a killed
+    classifier worker is replaced while the marker landing goes on commanding."""
+    from touchdownd.perception.classifier import DEFAULT_MODEL
+
+    if not DEFAULT_MODEL.is_file():
+        pytest.skip(f"no shipped classifier model at {DEFAULT_MODEL}")
+
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        dm = rig.cfg.daemon
+        rig.cfg = dataclasses.replace(
+            rig.cfg, daemon=dataclasses.replace(dm, classifier=dataclasses.replace(dm.classifier, enabled=True))
+        )
+        try:
+            d = await rig.start()
+            assert d.classify is not None
+            await until(lambda: d.classify.frames >= 3, 30.0, "three classified frames")
+            st = d.snapshot()["classifier"]
+            assert st["alive"] and st["device"] == "cpu" and st["model"] == DEFAULT_MODEL.name
+            assert st["last"] is not None and 0.0 <= st["last"]["safe_share"] <= 1.0
+            await rig.engage()
+            n0 = d.classify.frames
+            await until(lambda: d.classify.frames >= n0 + 3, 30.0, "classified frames while engaged")
+            restarts = d.classify.restarts
+            d.classify.worker.crash_for_test()
+            await until(lambda: d.classify.restarts > restarts and d.classify.alive, 30.0, "classifier restart")
+            t_crash = time.monotonic()
+            await until(lambda: len(setpoints(rig.copter, t_crash)) > 5, 5.0, "setpoints after the crash")
+            await until(lambda: d.classify.frames >= n0 + 6, 30.0, "classified frames after the restart")
+            assert any("classifier" in e for e in d.errors)
+        finally:
+            await rig.close()
+        logs = sorted(Path(rig.cfg.daemon.recorder.dir).rglob("flight.jsonl"))
+        assert logs, "no flight log"
+        kinds = [json.loads(line)["type"] for line in logs[-1].read_text().splitlines()]
+        assert "site_estimate" in kinds and "command" in kinds
+
+    run(go())

@@ -309,6 +309,24 @@ class RecorderConfig:
 
 
 @dataclass(frozen=True)
+class ClassifierConfig:
+    """The terrain classifier worker (``touchdownd.perception.classifier``), off unless ``enabled``.
+
+    ``model`` "" = the model shipped in the package (``touchdownd/models``);
+    ``edgetpu`` tries a Coral Edge TPU and runs on the CPU, saying so once,
+    when it cannot load; ``threads``: the CPU interpreter's; ``max_rate_hz``:
+    frames per second it takes at most (the newest frame whenever it is
+    free, never a queue).
+    """
+
+    enabled: bool = False
+    model: str = ""
+    edgetpu: bool = False
+    threads: int = 1
+    max_rate_hz: float = num(5.0, 0.1, 60.0, "frames per second the classifier takes at most")
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     """``touchdownd run``: the vehicle link, commands, socket, recorder, safety."""
 
@@ -325,6 +343,7 @@ class DaemonConfig:
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
+    classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     # who finishes the landing after the policy's commit: "touchdownd" asks for the
     # autopilot's LAND (a blind vertical descent); "precland" does the same and
     # streams LANDING_TARGET (from the descent on) for ArduPilot's precision
@@ -532,6 +551,10 @@ def _validate(cfg: Config) -> None:
         )
     if not 1 <= dm.camera.zoom_component <= 255:
         raise ConfigError(f"daemon.camera.zoom_component = {dm.camera.zoom_component}: expected 1..255")
+    if not 1 <= dm.classifier.threads <= 8:
+        raise ConfigError(f"daemon.classifier.threads = {dm.classifier.threads}: expected 1..8")
+    if dm.classifier.model and not Path(dm.classifier.model).is_file():
+        raise ConfigError(f"daemon.classifier.model = {dm.classifier.model!r}: no such file")
     if dm.recorder.keep < 1:
         raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
     sg = dm.signing

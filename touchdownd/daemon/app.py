@@ -34,13 +34,14 @@ from typing import Any
 
 from touchdownd.config import Config
 from touchdownd.daemon import sdnotify
+from touchdownd.daemon.classify import ClassifyLoop
 from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.control import Controller
 from touchdownd.daemon.detection import DetectLoop
 from touchdownd.daemon.recorder import Recorder
 from touchdownd.daemon.status import StatusServer
 from touchdownd.daemon.supervisor import Engagement, Request
-from touchdownd.perception.worker import DetectionWorker
+from touchdownd.perception.worker import ClassifierWorker, DetectionWorker
 from touchdownd.vehicle.port import Vehicle
 
 log = logging.getLogger("touchdownd")
@@ -57,6 +58,7 @@ class Daemon:
         worker_factory: Callable[[str], DetectionWorker],
         recorder: Recorder | None = None,
         clock: Callable[[], float] = time.monotonic,
+        classifier_factory: Callable[[], ClassifierWorker] | None = None,
     ) -> None:
         self.cfg = cfg
         self.vehicle = vehicle
@@ -67,6 +69,11 @@ class Daemon:
         self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, vehicle.ack, self.say, clock)
         self.detect = DetectLoop(
             cfg, camera, worker_factory, clock, self._pair, self._record, self.errors, lambda: self.controller.history
+        )
+        self.classify = (
+            ClassifyLoop(cfg, camera, clock, self._record, self.errors, classifier_factory)
+            if dm.classifier.enabled
+            else None
         )
         self.controller = Controller(
             cfg,
@@ -189,6 +196,7 @@ class Daemon:
             "commands": dataclasses.asdict(self.intake.stats),
             "link": self.vehicle.link_stats(),
             "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
+            "classifier": None if self.classify is None else self.classify.status(now),
             "camera": {
                 "open": cam.open,
                 "fps": cam.fps,
@@ -267,6 +275,8 @@ class Daemon:
         """Run until ``stop_event``; returns the exit code."""
         dm = self.cfg.daemon
         await self.detect.start()
+        if self.classify is not None:
+            await self.classify.start()
         self.status_server = StatusServer(dm.status_socket, self.snapshot, self.control, dm.socket_group)
         await self.status_server.start()
         sdnotify.notify("READY=1")
@@ -278,6 +288,8 @@ class Daemon:
                     tg.create_task(self.detect.run(), name="detect"),
                     tg.create_task(self.intake.serve(), name="command-replies"),
                 ]
+                if self.classify is not None:
+                    tasks.append(tg.create_task(self.classify.run(), name="classify"))
                 await self._control_loop()
                 for t in tasks:
                     t.cancel()
@@ -287,6 +299,8 @@ class Daemon:
             await self.controller.stop_background()
             await self.status_server.close()
             await self.detect.close()
+            if self.classify is not None:
+                await self.classify.close()
         return 0
 
 
