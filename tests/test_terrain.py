@@ -414,3 +414,18 @@ def test_bench_sites_are_discs_wholly_safe_or_not_and_areas_are_checked():
     for bad, match in (("1,2,3", "xmin,ymin"), ("5,5,1,1", "xmin < xmax"), ("1000,1000,2000,2000", "no part")):
         with pytest.raises(ValueError, match=match):
             _parse_area(bad, model)
+
+
+def test_banded_features_equal_the_whole_grid_ones():
+    from touchdownd.terrain.labels import _banded, disc_covariance
+    from touchdownd.terrain.labels import _eig_features as eig
+
+    rng = np.random.default_rng(4)
+    h = (rng.normal(0, 0.2, (90, 70)).cumsum(axis=0) * 0.1).astype(np.float32)
+    valid = rng.random(h.shape) > 0.1
+    cov, sup = disc_covariance(h, valid, RES, 2.0)
+    v, s = eig(cov)
+    bv, bs, bsup = _banded(h, valid, RES, 2.0, band_rows=16)
+    np.testing.assert_allclose(bv, v, atol=1e-6)
+    np.testing.assert_allclose(bs, s, atol=1e-7)
+    np.testing.assert_allclose(bsup, sup, atol=1e-12)

@@ -133,6 +133,26 @@ def _eig_features(cov: np.ndarray, rows_per_chunk: int = 256) -> tuple[np.ndarra
     return vert, var
 
 
+def _banded(
+    height_m: np.ndarray, valid: np.ndarray, resolution_m: float, radius_m: float, band_rows: int = 512
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Verticality, surface variation and disc support, computed in bands of rows (each with the
+    disc's radius of rows above and below, so the band's own rows are exact) to bound memory:
+    the (H, W, 3, 3) float64 covariances of a whole survey are gigabytes."""
+    h = height_m.shape[0]
+    margin = int(math.floor(radius_m / resolution_m)) + 1
+    vert = np.empty(height_m.shape, np.float32)
+    var = np.empty(height_m.shape, np.float32)
+    support = np.empty(height_m.shape, np.float64)
+    for r0 in range(0, h, band_rows):
+        r1 = min(h, r0 + band_rows)
+        a, b = max(0, r0 - margin), min(h, r1 + margin)
+        cov, sup = disc_covariance(height_m[a:b], valid[a:b], resolution_m, radius_m)
+        v, s = _eig_features(cov)
+        vert[r0:r1], var[r0:r1], support[r0:r1] = v[r0 - a : r1 - a], s[r0 - a : r1 - a], sup[r0 - a : r1 - a]
+    return vert, var, support
+
+
 def verticality(height_m: np.ndarray, valid: np.ndarray, resolution_m: float, radius_m: float) -> np.ndarray:
     """1 - |n_z| of the disc's PCA normal at every cell (float32)."""
     cov, _ = disc_covariance(height_m, valid, resolution_m, radius_m)
@@ -156,12 +176,8 @@ def label_grid(
     rule = rule or LabelRule()
     if height_m.shape != valid.shape or (water is not None and water.shape != height_m.shape):
         raise ValueError(f"label_grid: height {height_m.shape}, valid {valid.shape} and water must be one shape")
-    cov_n, support_n = disc_covariance(height_m, valid, resolution_m, rule.normal_radius_m)
-    vert, _ = _eig_features(cov_n)
-    del cov_n
-    cov_v, support_v = disc_covariance(height_m, valid, resolution_m, rule.variation_radius_m)
-    _, var = _eig_features(cov_v)
-    del cov_v
+    vert, _, support_n = _banded(height_m, valid, resolution_m, rule.normal_radius_m)
+    _, var, support_v = _banded(height_m, valid, resolution_m, rule.variation_radius_m)
     geometric = (vert > rule.verticality_max) | (var > rule.surface_variation_max)
     # water and ground without survey are unsafe outright, not by degree:
     # they are applied after the smoothing, which would round their corners
