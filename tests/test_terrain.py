@@ -429,3 +429,41 @@ def test_banded_features_equal_the_whole_grid_ones():
     np.testing.assert_allclose(bv, v, atol=1e-6)
     np.testing.assert_allclose(bs, s, atol=1e-7)
     np.testing.assert_allclose(bsup, sup, atol=1e-12)
+
+
+def test_the_coarse_pass_never_starts_a_ray_past_its_first_surface(cfg):
+    """Conservative by construction: on rough random relief with posts, every pixel's block start
+    lies before its first hit (by a 1 cm dense march)."""
+    import cv2
+
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.model import TerrainModel as TM
+    from touchdownd.terrain.render import TerrainRenderer, view_intrinsics
+
+    rng = np.random.default_rng(7)
+    n = 240
+    h = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 3) * 25 + 50
+    h += (rng.random((n, n)) < 0.002) * rng.uniform(2, 12, (n, n)).astype(np.float32)  # posts and trees
+    ones = np.ones(h.shape, bool)
+    model = TM(h, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)
+    r = TerrainRenderer(model)
+    cam = cfg.cameras["h20t-wide"]
+    size = (64, 48)
+    K = view_intrinsics(cam, 1.0, size)
+    for _ in range(6):
+        pose = CameraPose(
+            float(rng.uniform(15, 45)),
+            float(rng.uniform(-45, -15)),
+            float(h.max() + rng.uniform(2, 20)),
+            float(rng.uniform(0, 360)),
+            float(rng.uniform(-90, -15)),
+        )
+        start = r._block_starts(pose, K, size, None).reshape(size[1], size[0])
+        dist, rays = r.cast(pose, K, size)
+        want = brute_depth(model, pose, rays.reshape(-1, 3).astype(np.float64), step=0.01).reshape(dist.shape)
+        seen = np.isfinite(want)
+        assert (start[seen] <= want[seen] + 0.011).all()
+        # the fine march samples the surface once a step: a ray grazing a one-cell post's tip
+        # can pass between two samples (2.4 % of rays here, on this deliberately spiky relief)
+        both = seen & np.isfinite(dist)
+        assert np.mean(np.abs(dist[both] - want[both]) <= 0.03) >= 0.95

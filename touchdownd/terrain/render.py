@@ -46,6 +46,7 @@ from touchdownd.sim.render import CameraPose, world_to_camera
 from touchdownd.terrain.model import TerrainModel
 
 _LEVELS_M = (8.0, 2.0)
+_BLOCK = 8  # pixels per side of a coarse pre-pass block
 _GAP_M = 0.05  # a ray this close above a level's max height goes on to the next level
 _MAX_STEPS = 400  # a ray not down by then (grazing the terrain far away) is counted as sky
 _REMAP_W = 1024  # remap's maps must be narrower than 32767 px: rays are sampled in rows of this
@@ -91,12 +92,14 @@ class TerrainRenderer:
         self.max_range_m = max_range_m
         # The max maps and the height, stacked in one atlas so that each ray samples its own
         # level in one remap. A max map is sampled bilinearly: each of the four cells it mixes
-        # must hold the max of the square around the point, so its square is r + one cell wide.
+        # must hold the max of the bilinear surface in the square around the point: the
+        # surface within r of the point mixes cells within r + 1 cell of it, which lie within
+        # r + 2 cells of each of the four.
         h, w = self.height.shape
         self._rows = h + 4  # a level's row offset in the atlas (4 rows apart: no bleeding)
         atlas = np.full(((len(_LEVELS_M) + 1) * self._rows, w), self.top, np.float32)
         for i, r in enumerate(_LEVELS_M):
-            k = 2 * int(math.ceil(r / self.res + 1.0)) + 1
+            k = 2 * int(math.ceil(r / self.res + 2.0)) + 1
             atlas[i * self._rows : i * self._rows + h] = cv2.dilate(
                 self.height, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE
             )
@@ -160,6 +163,54 @@ class TerrainRenderer:
             self._ray_cache[key] = cam.reshape(-1, 3).astype(np.float32)
         return self._ray_cache[key]
 
+    def _block_starts(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int], _: np.float32) -> np.ndarray:
+        """Per pixel, a distance (m) along its ray before which it cannot meet the terrain.
+
+        One coarse ray per ``_BLOCK`` x ``_BLOCK`` block of pixels (its centre) marches the max
+        maps with a slack: every ray of the block is within ``k * t`` of it at distance t
+        (k: the block's angular radius), so the coarse ray keeps ``k * t`` clear of a level's
+        max height and ``k * t`` inside its square, and moves only while both hold. Where it
+        stops, the block's rays start: most of their empty way down is done in 1/64 of the rays.
+        """
+        w, h = size
+        f32 = np.float32
+        bw, bh = math.ceil(w / _BLOCK), math.ceil(h / _BLOCK)
+        u = (np.arange(bw, dtype=np.float64) * _BLOCK + _BLOCK / 2.0).clip(0, w)
+        v = (np.arange(bh, dtype=np.float64) * _BLOCK + _BLOCK / 2.0).clip(0, h)
+        uu, vv = np.meshgrid(u, v)
+        cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1).reshape(-1, 3)
+        cam /= np.linalg.norm(cam, axis=-1, keepdims=True)
+        d = (cam @ world_to_camera(pose)).astype(f32)
+        # the block's angular radius (rad), with a margin: its corner rays' angle from its centre ray
+        k = f32(1.05 * math.hypot(_BLOCK / K[0, 0], _BLOCK / K[1, 1]) / 2.0)
+        start = np.zeros(bw * bh, f32)
+        down = d[:, 2] < -1e-6
+        if down.any():
+            dd = d[down]
+            de, dn, dz = dd[:, 0], dd[:, 1], -dd[:, 2]
+            horiz = np.hypot(de, dn)
+            ce, cn, cz = f32(pose.x), f32(pose.y), f32(pose.z)
+            # where the block's steepest ray (dz + k) reaches the terrain's highest point
+            t = np.maximum((cz - f32(self.top)) / (dz + k), f32(0.0))
+            inv_res = f32(1.0 / self.res)
+            for lv, r in enumerate(_LEVELS_M):
+                r = f32(r)
+                for _ in range(64):
+                    col = (ce + t * de) * inv_res
+                    row = (cn + t * dn) * -inv_res + f32(lv * self._rows)
+                    gap = (cz - t * dz) - self._remap_atlas(col, row)
+                    slack = k * t
+                    # the step s that keeps every ray of the block inside the square and above the max
+                    s = np.minimum((r - slack) / (horiz + k), (gap - slack - _GAP_M) / (dz + k))
+                    go = s > f32(0.01)
+                    if not go.any():
+                        break
+                    t = t + np.where(go, s, f32(0.0))
+            start[down] = t
+        # back to pixels: each pixel takes its block's start
+        grid = start.reshape(bh, bw)
+        return np.repeat(np.repeat(grid, _BLOCK, axis=0), _BLOCK, axis=1)[:h, :w].ravel()
+
     def cast(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """Distance along each pixel's ray to the terrain (m; inf where none) and the unit rays
         (H, W, 3) in the local frame (east, north, up)."""
@@ -190,8 +241,10 @@ class TerrainRenderer:
         radius = np.array([*_LEVELS_M, self.fine_step_m], f32)
         rows = np.arange(len(radius), dtype=f32) * f32(self._rows)
         fine = len(_LEVELS_M)
-        # start where the ray crosses the terrain's highest point (or at the camera, if below it)
+        # start where the ray crosses the terrain's highest point (or at the camera, if below it),
+        # or later: where its block's coarse ray says nothing can be met before
         t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
+        t = np.maximum(t, self._block_starts(pose, K, size, np.float32(pose.z - self.top))[idx])
         t_prev = t.copy()
         g_prev = np.zeros(idx.size, f32)  # the ray's height above the surface at t_prev (fine march)
         level = np.zeros(idx.size, np.int32)
