@@ -395,6 +395,9 @@ def test_training_views_are_split_by_space(cfg, tmp_path):
 
     m = cv2.imread(str(tmp_path / "data" / index[0]["split"] / f"{index[0]['name']}_mask.png"), cv2.IMREAD_GRAYSCALE)
     assert set(np.unique(m)) <= {0, 255} and 0 < (m == 255).mean() < 1
+    # the same set whatever the number of processes
+    render_dataset(tmp_path / "terrain", tmp_path / "data2", 6, 0, cfg.cameras["h20t-wide"], 60.0, 0.25, jobs=2)
+    assert json.loads((tmp_path / "data2" / "index.json").read_text()) == index
 
 
 def test_bench_sites_are_discs_wholly_safe_or_not_and_areas_are_checked():

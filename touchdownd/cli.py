@@ -81,7 +81,14 @@ def _terrain_render(args: argparse.Namespace) -> int:
     if args.images < 1:
         raise ValueError("--images must be at least 1")
     summary = render_dataset(
-        args.terrain, args.out, args.images, args.seed, cfg.cameras[args.camera], args.block_m, args.val_fraction
+        args.terrain,
+        args.out,
+        args.images,
+        args.seed,
+        cfg.cameras[args.camera],
+        args.block_m,
+        args.val_fraction,
+        jobs=args.jobs,
     )
     _print_json(summary, None)
     return 0
@@ -382,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--camera", default="h20t-wide", help="camera model from cameras.yaml (zoom 1)")
     tr.add_argument("--block-m", type=float, default=100.0, help="spatial split block side (m)")
     tr.add_argument("--val-fraction", type=float, default=0.2)
+    tr.add_argument("--jobs", type=int, default=1, help="rendering processes (the set is the same for any number)")
     tr.set_defaults(func=_terrain_render)
     tn = sub.add_parser("train", help="offline training (needs pip install -e '.[train]')")
     tnsub = tn.add_subparsers(dest="train", required=True)

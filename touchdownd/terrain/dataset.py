@@ -115,14 +115,14 @@ def look_at(target: tuple[float, float, float], az_deg: float, elev_deg: float, 
 
 
 def sample_view(
-    model: TerrainModel, rng: np.random.Generator, kind: str, sampling: CameraSampling
+    model: TerrainModel, rng: np.random.Generator, kind: str, sampling: CameraSampling, cells: np.ndarray | None = None
 ) -> tuple[tuple[float, float, float], CameraPose]:
-    """A random target on valid ground and a camera looking at it."""
+    """A random target (one of ``cells``, flat grid indices; default any valid cell) and a camera
+    looking at it."""
     h, w = model.shape
-    while True:
-        r, c = int(rng.integers(h)), int(rng.integers(w))
-        if model.valid[r, c]:
-            break
+    if cells is None:
+        cells = np.flatnonzero(model.valid)
+    r, c = divmod(int(cells[rng.integers(cells.size)]), w)
     target = (c * model.resolution_m, -r * model.resolution_m, float(model.height_m[r, c]))
     az = float(rng.uniform(0.0, 360.0))
     if kind == "survey":
@@ -151,6 +151,60 @@ def view_ok(model: TerrainModel, view: TerrainView, split: Split, want_val: bool
     return float(other.mean()) <= MAX_OTHER_SPLIT
 
 
+_job: dict[str, Any] = {}
+
+
+def _job_init(terrain_dir: str, block_m: float, val_fraction: float, seed: int) -> None:
+    model = TerrainModel.load(terrain_dir)
+    split = make_split(model, block_m, val_fraction, seed)
+    h, w = model.shape
+    cc, rr = np.meshgrid(np.arange(w), np.arange(h))
+    in_val = split.is_val(model, cc, rr)
+    _job.update(
+        model=model,
+        split=split,
+        renderer=TerrainRenderer(model),
+        cells={True: np.flatnonzero(model.valid & in_val), False: np.flatnonzero(model.valid & ~in_val)},
+    )
+
+
+def _render_view(
+    i: int, out: str, seed: int, camera: CameraModel, val_fraction: float, sampling: CameraSampling, max_tries: int
+) -> tuple[dict[str, Any], int]:
+    """Render view ``i`` (its own seeded generator: the set does not depend on how it is split
+    among processes); returns its index entry and the views rejected on the way."""
+    model, split, renderer = _job["model"], _job["split"], _job["renderer"]
+    rng = np.random.default_rng([seed, i])
+    kind = "survey" if i % 2 == 0 else "landing"
+    # exactly round(images * val_fraction) validation views, spread through the set
+    want_val = math.floor((i + 1) * val_fraction + 1e-9) > math.floor(i * val_fraction + 1e-9)
+    cells = _job["cells"][want_val]
+    if cells.size == 0:
+        raise RuntimeError(f"no valid ground in the {'validation' if want_val else 'training'} blocks")
+    rejected = 0
+    for _ in range(max_tries):
+        target, pose = sample_view(model, rng, kind, sampling, cells)
+        view = renderer.render(camera, 1.0, pose, SIZE, rng)
+        if view_ok(model, view, split, want_val, sampling):
+            break
+        rejected += 1
+    else:
+        raise RuntimeError(f"view {i}: no acceptable {kind} camera in {max_tries} tries (terrain too small?)")
+    sub = "val" if want_val else "train"
+    name = f"{i:06d}"
+    cv2.imwrite(str(Path(out) / sub / f"{name}.png"), view.grey)
+    cv2.imwrite(str(Path(out) / sub / f"{name}_mask.png"), np.where(view.safe, 255, 0).astype(np.uint8))
+    entry = {
+        "name": name,
+        "split": sub,
+        "kind": kind,
+        "target_local_m": [round(v, 3) for v in target],
+        "pose": {k: round(v, 4) for k, v in asdict(pose).items()},
+        "safe_fraction": round(float(view.safe.mean()), 4),
+    }
+    return entry, rejected
+
+
 def render_dataset(
     terrain_dir: str | Path,
     out_dir: str | Path,
@@ -161,47 +215,31 @@ def render_dataset(
     val_fraction: float = 0.2,
     sampling: CameraSampling | None = None,
     max_tries: int = 50,
+    jobs: int = 1,
 ) -> dict[str, Any]:
-    """Render the data set (see the module docstring); returns its summary."""
+    """Render the data set (see the module docstring) in ``jobs`` processes; returns its summary."""
     sampling = sampling or CameraSampling()
-    model = TerrainModel.load(terrain_dir)
     out = Path(out_dir)
     for sub in ("train", "val"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    split = make_split(model, block_m, val_fraction, seed)
-    renderer = TerrainRenderer(model)
-    rng = np.random.default_rng(seed)
-    index = []
-    rejected = 0
-    for i in range(images):
-        kind = "survey" if i % 2 == 0 else "landing"
-        # exactly round(images * val_fraction) validation views, spread through the set
-        want_val = math.floor((i + 1) * val_fraction + 1e-9) > math.floor(i * val_fraction + 1e-9)
-        for _ in range(max_tries):
-            target, pose = sample_view(model, rng, kind, sampling)
-            tc, tr = target[0] / model.resolution_m, -target[1] / model.resolution_m
-            if bool(split.is_val(model, np.array([tc]), np.array([tr]))[0]) != want_val:
-                continue
-            view = renderer.render(camera, 1.0, pose, SIZE, rng)
-            if view_ok(model, view, split, want_val, sampling):
-                break
-            rejected += 1
-        else:
-            raise RuntimeError(f"view {i}: no acceptable {kind} camera in {max_tries} tries (terrain too small?)")
-        sub = "val" if want_val else "train"
-        name = f"{i:06d}"
-        cv2.imwrite(str(out / sub / f"{name}.png"), view.grey)
-        cv2.imwrite(str(out / sub / f"{name}_mask.png"), np.where(view.safe, 255, 0).astype(np.uint8))
-        index.append(
-            {
-                "name": name,
-                "split": sub,
-                "kind": kind,
-                "target_local_m": [round(v, 3) for v in target],
-                "pose": {k: round(v, 4) for k, v in asdict(pose).items()},
-                "safe_fraction": round(float(view.safe.mean()), 4),
-            }
-        )
+    init = (str(terrain_dir), block_m, val_fraction, seed)
+    args = (str(out), seed, camera, val_fraction, sampling, max_tries)
+    if jobs <= 1:
+        _job_init(*init)
+        results = [_render_view(i, *args) for i in range(images)]
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        with cf.ProcessPoolExecutor(
+            jobs, mp_context=mp.get_context("spawn"), initializer=_job_init, initargs=init
+        ) as ex:
+            futs = [ex.submit(_render_view, i, *args) for i in range(images)]
+            results = [f.result() for f in futs]
+        _job_init(*init)  # for the split's preview below
+    index = [r[0] for r in results]
+    rejected = sum(r[1] for r in results)
+    model, split = _job["model"], _job["split"]
     split_doc = {
         "block_m": block_m,
         "blocks": list(split.blocks),
