@@ -470,3 +470,18 @@ def test_the_coarse_pass_never_starts_a_ray_past_its_first_surface(cfg):
         # can pass between two samples (2.4 % of rays here, on this deliberately spiky relief)
         both = seen & np.isfinite(dist)
         assert np.mean(np.abs(dist[both] - want[both]) <= 0.03) >= 0.95
+
+
+def test_a_crs_file_beside_the_survey_gives_its_unit(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    from touchdownd.terrain.survey import sidecar_wkt
+
+    las = laspy.create(point_format=3, file_version="1.2")
+    las.x, las.y, las.z = np.array([0.0, 10.0, 0.0]), np.array([0.0, 0.0, 10.0]), np.array([1.0, 1.0, 1.0])
+    p = tmp_path / "site-2010-test.las"
+    las.write(str(p))
+    (tmp_path / "other.srs.wkt").write_text('PROJCS["x",UNIT["metre",1]]')
+    assert sidecar_wkt(p) is None
+    (tmp_path / "site-2010.srs.wkt").write_text('PROJCS["x",GEOGCS["y",UNIT["degree",0.01745]],UNIT["foot",0.3048]]')
+    pts = read_points(p)
+    assert pts.unit == "ft" and pts.unit_source.endswith("site-2010.srs.wkt")

@@ -243,3 +243,50 @@ def bench_terrain(
         "failures": [s for s in per_site if s["truth_safe"] != s["said_safe"]],
         "per_site": per_site,
     }
+
+
+def bench_render(
+    survey: str,
+    frames: int,
+    seed: int,
+    ortho: str | None = None,
+    ortho_world: str | None = None,
+    water: str | None = None,
+    units: str | None = None,
+    camera_name: str = "h20t-wide",
+    size: int = 512,
+) -> dict[str, Any]:
+    """Frames per second of the terrain renderer on one core, at the training cameras' poses
+    (half survey-style, half landing-style, as ``touchdownd terrain render`` draws them)."""
+    from touchdownd.terrain.dataset import CameraSampling, sample_view
+
+    cv2.setNumThreads(1)  # one core: OpenCV's remap would otherwise use every core
+    cam = load_config().cameras[camera_name]
+    model = cached_terrain(survey, ortho, ortho_world, water, units)
+    renderer = TerrainRenderer(model)
+    rng = np.random.default_rng(seed)
+    sampling = CameraSampling()
+    poses = [sample_view(model, rng, "survey" if i % 2 == 0 else "landing", sampling)[1] for i in range(frames)]
+    renderer.render(cam, 1.0, poses[0], (size, size), rng)  # warm-up: the pixel rays are cached per size
+    times = []
+    ground = []
+    for pose in poses:
+        t0 = time.perf_counter()
+        view = renderer.render(cam, 1.0, pose, (size, size), rng)
+        times.append(time.perf_counter() - t0)
+        ground.append(float(view.ground.mean()))
+    return {
+        "bench": "terrain-render",
+        "survey": str(Path(survey).resolve()),
+        "frames": frames,
+        "size": [size, size],
+        "seed": seed,
+        "fps": round(frames / sum(times), 2),
+        "ms": {
+            "p50": round(1e3 * float(np.percentile(times, 50)), 1),
+            "p95": round(1e3 * float(np.percentile(times, 95)), 1),
+            "max": round(1e3 * max(times), 1),
+        },
+        "ground_fraction": round(float(np.mean(ground)), 4),
+        "threads": 1,
+    }

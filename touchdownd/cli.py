@@ -136,6 +136,16 @@ def _bench_terrain(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_render(args: argparse.Namespace) -> int:
+    from touchdownd.bench_terrain import bench_render
+
+    _print_json(
+        bench_render(args.survey, args.frames, args.seed, args.ortho, args.ortho_world, args.water, args.units),
+        args.json,
+    )
+    return 0
+
+
 def _classify(args: argparse.Namespace) -> int:
     from touchdownd.perception.overlay import classify_path
 
@@ -363,6 +373,16 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--classifier-rate", type=float, default=5.0, help="frames per second the classifier takes")
     bt.add_argument("--json", help="also write the summary here")
     bt.set_defaults(func=_bench_terrain)
+    br = bsub.add_parser("terrain-render", help="frames/s of the terrain renderer on one core, 512x512 (JSON)")
+    br.add_argument("--survey", required=True, help="LAS/LAZ survey")
+    br.add_argument("--ortho", help="its orthophoto")
+    br.add_argument("--ortho-world", help="the orthophoto's world file")
+    br.add_argument("--water", help="GeoJSON water polygons (survey CRS units)")
+    br.add_argument("--units", choices=["m", "ft", "us-ft"], help="the survey's CRS unit, if the file does not say")
+    br.add_argument("--frames", type=int, default=60)
+    br.add_argument("--seed", type=int, default=0)
+    br.add_argument("--json", help="also write the summary here")
+    br.set_defaults(func=_bench_render)
     bf = bsub.add_parser("faults", help="fault and fuzz campaign against scripted MAVLink peers (a few minutes)")
     bf.add_argument("--json", help="also write the summary here")
     bf.add_argument("--seed", type=int, default=0)

@@ -4,7 +4,8 @@ Everything here stays in the survey's coordinate reference system (CRS)
 units (US survey feet for the Autzen survey); ``SurveyPoints.unit_m`` says
 how many metres one unit is, and ``touchdownd.terrain.model`` converts.
 The unit is read from the file's GeoTIFF keys (LAS 1.0-1.3) or its WKT
-(LAS 1.4), from a WKT file given beside it, or given explicitly; an unknown
+(LAS 1.4), from a WKT file given or found beside it (``sidecar_wkt``), or
+given explicitly; an unknown
 unit is an error, never a guess: feet taken for metres would put the
 labelling rule's radii and every camera height 3.3 times off.
 """
@@ -86,9 +87,26 @@ def _unit_from_header(las: Any) -> tuple[str | None, str, str | None]:
     return None, "", wkt
 
 
+def sidecar_wkt(path: Path) -> Path | None:
+    """A CRS file beside the survey: ``.prj``, ``.wkt`` or ``.srs.wkt`` whose name (less those
+    suffixes) is the survey's own or a prefix of it (``autzen-2010.srs.wkt`` for
+    ``autzen-2010-train.laz``); the longest such name, or None."""
+    stem = path.name.split(".")[0]
+    best: Path | None = None
+    for p in path.parent.iterdir():
+        name = p.name
+        for suffix in (".srs.wkt", ".wkt", ".prj"):
+            if name.endswith(suffix):
+                base = name[: -len(suffix)]
+                if base and stem.startswith(base) and (best is None or len(base) > len(best.name.split(".")[0])):
+                    best = p
+                break
+    return best
+
+
 def read_points(path: str | Path, unit: str | None = None, crs_wkt: str | Path | None = None) -> SurveyPoints:
     """Read a LAS/LAZ survey. ``unit`` ("m", "ft", "us-ft") overrides what the file says;
-    ``crs_wkt``: a WKT file for files that carry no CRS."""
+    ``crs_wkt``: a WKT file for files that carry no CRS (default: a sidecar, see ``sidecar_wkt``)."""
     import laspy
 
     path = Path(path)
@@ -101,6 +119,8 @@ def read_points(path: str | Path, unit: str | None = None, crs_wkt: str | Path |
     if len(las.points) == 0:
         raise SurveyError(f"{path}: the survey holds no points")
     found, source, wkt = _unit_from_header(las)
+    if found is None and crs_wkt is None:
+        crs_wkt = sidecar_wkt(path)
     if crs_wkt is not None:
         wkt = Path(crs_wkt).read_text()
         if found is None:
