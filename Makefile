@@ -5,15 +5,21 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test test-fast lint setup clean reference-logs
 
-$(BIN)/.installed: pyproject.toml
+# the runtime set (what the demo and the daemon need)
+$(BIN)/.installed-run: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e .
+	touch $@
+
+# plus the test tools and the training extra (TensorFlow CPU: the training smoke test)
+$(BIN)/.installed: $(BIN)/.installed-run
+	$(BIN)/pip install -q -e '.[test,train]'
 	touch $@
 
 setup: $(BIN)/.installed
 
-demo: $(BIN)/.installed
+demo: $(BIN)/.installed-run
 	$(BIN)/touchdownd demo
 
 lint: $(BIN)/.installed
@@ -28,7 +34,7 @@ test-fast: lint
 	$(BIN)/pytest -n 2 -q -m "not slow"
 
 # after an intended change of behaviour: fly the reference runs again (say so in the commit)
-reference-logs: $(BIN)/.installed
+reference-logs: $(BIN)/.installed-run
 	$(BIN)/touchdownd reference --regenerate
 
 clean:
