@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from touchdownd.config import Config
-from touchdownd.perception.markers import to_gray, validate_frame
+from touchdownd.perception.markers import validate_frame
 from touchdownd.perception.worker import ClassifierWorker
 from touchdownd.records import Frame, SiteEstimate
 
@@ -122,9 +122,8 @@ class ClassifyLoop:
                 continue  # the detect loop counts and logs bad frames
             next_t = now + self.period_s
             worker = self.worker
-            gray = Frame(frame.t, frame.seq, frame.source, to_gray(frame.image))
             try:
-                await asyncio.to_thread(worker.submit, gray)
+                await asyncio.to_thread(worker.submit, frame)  # (grey conversion in submit, off the loop)
                 t0 = self.clock()
                 res = None
                 while res is None:
