@@ -14,7 +14,8 @@ Inputs are grey images scaled once to [0, 1]. Training: Adam, categorical
 cross-entropy, random 256x256 crops with flips from the 512x512 renders
 (the net is fully convolutional; evaluated on whole 512x512 validation
 images), early stopping on the validation loss (patience 15 epochs, the
-source's), a wall-clock budget. Export: full-integer TFLite (uint8 input and
+source's; measured each epoch on 160 validation images spread through the
+set), a wall-clock budget. Export: full-integer TFLite (uint8 input and
 output, int8 weights and activations) calibrated on a representative set of
 training images, plus the float TFLite for the agreement check, and a model
 card (``MODEL.md`` beside the model) with the data, the split, the epochs,
@@ -138,6 +139,7 @@ def train_classifier(
     limit: int | None = None,
     size: int = 512,
     command: str | None = None,
+    val_epoch_images: int = 160,
 ) -> dict[str, Any]:
     """Train, export (int8 + float TFLite) and write the model card; returns the card's figures."""
     tf = _tf()
@@ -151,8 +153,11 @@ def train_classifier(
     crop = min(crop, tr_x.shape[1], tr_x.shape[2])
     model = build_unet(base, depth)
     model.compile(optimizer=keras.optimizers.Adam(learning_rate), loss="categorical_crossentropy")
-    va_in = va_x[..., None].astype(np.float32) / 255.0
-    va_t = np.stack([va_y, ~va_y], axis=-1).astype(np.float32)
+    # the per-epoch validation loss (early stopping) on an evenly spread subset; the card's
+    # metrics use every validation image
+    pick = np.linspace(0, len(va_x) - 1, min(len(va_x), val_epoch_images)).astype(int)
+    va_in = va_x[pick][..., None].astype(np.float32) / 255.0
+    va_t = np.stack([va_y[pick], ~va_y[pick]], axis=-1).astype(np.float32)
     history: list[dict[str, float]] = []
     best = (math.inf, -1)
     best_weights = model.get_weights()
