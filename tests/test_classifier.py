@@ -66,3 +66,89 @@ def test_central_region_and_site_decision():
     assert site_safe([True] * 6 + [False] * 4) == (True, 0.6)
     assert site_safe([True] * 5 + [False] * 5) == (False, 0.5)
     assert site_safe([]) == (False, 0.0)
+
+
+# -- the shipped model, through the runtime the daemon uses ----------------------------------
+
+
+def _shipped():
+    from touchdownd.perception.classifier import DEFAULT_MODEL
+
+    if not DEFAULT_MODEL.is_file():
+        pytest.skip(f"no shipped classifier model at {DEFAULT_MODEL}")
+    return DEFAULT_MODEL
+
+
+def _frames(n: int = 6) -> list[np.ndarray]:
+    """Grey frames with structure: bright smooth fields, dark textured blocks, a road."""
+    rng = np.random.default_rng(11)
+    out = []
+    for k in range(n):
+        img = np.full((512, 512), 150, np.float32)
+        img[:, 200 + 20 * k : 260 + 20 * k] = 90  # a road
+        for _ in range(6):
+            y, x = rng.integers(0, 450, 2)
+            img[y : y + 60, x : x + 60] = rng.normal(60, 25, (60, 60))  # bushes
+        out.append(np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8))
+    return out
+
+
+def test_the_int8_model_agrees_with_its_float_twin():
+    from touchdownd.perception.classifier import TerrainClassifier
+
+    path = _shipped()
+    q, f = TerrainClassifier(path), TerrainClassifier(path.with_name(path.name.replace("-int8", "-float")))
+    assert q.runtime in ("ai_edge_litert", "tflite_runtime") and q.device == "cpu"
+    agree, diff = [], []
+    for img in _frames():
+        pq, pf = q.predict(img), f.predict(img)
+        assert pq.shape == pf.shape == (512, 512)
+        agree.append(np.mean((pq >= 0.5) == (pf >= 0.5)))
+        diff.append(np.mean(np.abs(pq - pf)))
+    assert np.mean(agree) >= 0.95 and np.mean(diff) <= 0.05
+
+
+def test_an_edgetpu_that_will_not_load_falls_back_to_the_cpu_and_says_so(caplog):
+    from touchdownd.perception.classifier import TerrainClassifier
+
+    with caplog.at_level("WARNING"):
+        clf = TerrainClassifier(_shipped(), edgetpu=True)
+    assert clf.device == "cpu"
+    assert any("Edge TPU" in r.message and "CPU" in r.message for r in caplog.records)
+    assert clf.predict(_frames(1)[0]).shape == (512, 512)
+
+
+def test_bad_models_and_frames_are_named(tmp_path):
+    from touchdownd.perception.classifier import TerrainClassifier
+
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        TerrainClassifier(tmp_path / "none.tflite")
+    junk = tmp_path / "junk.tflite"
+    junk.write_bytes(b"not a flatbuffer")
+    with pytest.raises(ValueError, match="not a model"):
+        TerrainClassifier(junk)
+    clf = TerrainClassifier(_shipped())
+    with pytest.raises(ValueError, match="2-D uint8"):
+        clf.predict(np.zeros((512, 512, 3), np.uint8))
+
+
+def test_the_classifier_worker_answers_restarts_and_reports_its_device():
+    from touchdownd.perception.worker import ClassifierWorker
+    from touchdownd.records import Frame
+
+    _shipped()
+    with ClassifierWorker() as w:
+        assert w.info["device"] == "cpu" and w.info["kind"] == "terrain"
+        img = _frames(1)[0]
+        w.submit(Frame(1.0, 7, "h20t-wide", img))
+        res = w.result(30.0)
+        assert res is not None and res.error is None and res.site is not None
+        assert res.site.seq == 7 and len(res.site.grid) == 256 and 0.0 <= res.site.safe_share <= 1.0
+        assert np.unpackbits(res.safe_mask)[: 512 * 512].mean() == pytest.approx(res.site.safe_share, abs=1e-3)
+        w.crash_for_test()
+        with pytest.raises(RuntimeError, match="terrain worker died"):
+            w.submit(Frame(1.1, 8, "h20t-wide", img))
+            w.result(5.0)
+        w.restart()
+        w.submit(Frame(1.2, 9, "h20t-wide", img))
+        assert w.result(30.0).site.seq == 9
