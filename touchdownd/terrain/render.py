@@ -106,6 +106,15 @@ class TerrainRenderer:
         atlas[len(_LEVELS_M) * self._rows : len(_LEVELS_M) * self._rows + h] = self.height
         self._atlas = atlas
         self._ray_cache: dict[tuple[object, ...], np.ndarray] = {}
+        self._texture = cv2.merge([self.grey, self.safety])
+        self._noise: dict[tuple[int, int], np.ndarray] = {}
+
+    def _noise_bank(self, w: int, h: int) -> np.ndarray:
+        """Unit Gaussian noise a little larger than a frame (fixed); each frame takes a window of it
+        at an offset its own generator draws."""
+        if (w, h) not in self._noise:
+            self._noise[(w, h)] = np.random.default_rng(0x5EED).standard_normal((h + 64, w + 64), dtype=np.float32)
+        return self._noise[(w, h)]
 
     # -- sampling -----------------------------------------------------------
     def _sample(self, grid: np.ndarray, e: np.ndarray, n: np.ndarray, nearest: bool = False) -> np.ndarray:
@@ -320,15 +329,20 @@ class TerrainRenderer:
         t = np.where(ground, dist, np.float32(0.0))
         pe = np.float32(pose.x) + t * rays[..., 0]
         pn = np.float32(pose.y) + t * rays[..., 1]
-        grey = np.where(ground, self._sample(self.grey, pe, pn), self.sky_grey).astype(np.float32)
-        safety = np.where(ground, self._sample(self.safety, pe, pn), 0.0).astype(np.float32)
+        inv = np.float32(1.0 / self.res)
+        # grey and safety in one bilinear lookup (a two-channel texture)
+        gs = cv2.remap(self._texture, pe * inv, pn * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        grey = np.where(ground, gs[..., 0], np.float32(self.sky_grey))
+        safety = np.where(ground, gs[..., 1], np.float32(0.0))
         if blur_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), blur_px)
         # auto exposure: the mean to 110 DN, as the pad renderer's
         gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
         if rng is not None and noise_sigma > 0:
-            noise = rng.standard_normal(grey.shape, dtype=np.float32) * np.float32(noise_sigma)
-            img = cv2.addWeighted(grey, gain, noise, 1.0, -0.5, dtype=cv2.CV_8U)
+            h, w = grey.shape
+            oy, ox = rng.integers(0, 64, size=2)
+            noise = self._noise_bank(w, h)[oy : oy + h, ox : ox + w]
+            img = cv2.addWeighted(grey, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
         else:
             img = cv2.addWeighted(grey, gain, grey, 0.0, -0.5, dtype=cv2.CV_8U)
         nan = np.float32(np.nan)
