@@ -254,45 +254,61 @@ class TerrainRenderer:
         # or later: where its block's coarse ray says nothing can be met before
         t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
         t = np.maximum(t, self._block_starts(pose, K, size, np.float32(pose.z - self.top))[idx])
+        n_down = idx.size
         t_prev = t.copy()
-        g_prev = np.zeros(idx.size, f32)  # the ray's height above the surface at t_prev (fine march)
-        level = np.zeros(idx.size, np.int32)
-        ray = np.arange(idx.size)
+        g_prev = np.zeros(n_down, f32)  # the ray's height above the surface at t_prev (fine march)
+        level = np.zeros(n_down, np.int32)
+        ray = np.arange(n_down)
+        fin = np.zeros(n_down, bool)  # finished (hit or gone) but not yet compacted away
         hit_lo, hit_hi, hit_glo, hit_ghi, hit_ray = [], [], [], [], []
         inv_res = f32(1.0 / self.res)
         nudge = f32(_GAP_M / 5)
+        dz = f32(1.0) / inv_dz
+        # positions in atlas cells: col = c0 + t * dc, row = r0 + t * dr (+ the level's rows)
+        c0, r0 = ce * inv_res, cn * -inv_res
+        dc, dr = de * inv_res, dn * -inv_res
+        live = n_down
         for _ in range(_MAX_STEPS):
-            if ray.size == 0:
+            if live == 0:
                 break
-            pz = cz - t / inv_dz
-            col = (ce + t * de) * inv_res
-            row = (cn + t * dn) * -inv_res + rows[level]
-            gap = pz - self._remap_atlas(col, row)
+            gap = (cz - t * dz) - self._remap_atlas(c0 + t * dc, r0 + t * dr + rows[level])
             at_fine = level == fine
             below = at_fine & (gap <= 0.0)
             # move: a max-map level's radius or down to its max; at the surface level a cell,
             # or to the surface height (+1 cm, so that it is crossed, not approached)
-            go = (gap > _GAP_M) | (at_fine & ~below)
+            go = ((gap > _GAP_M) | (at_fine & ~below)) & ~fin
             step = np.minimum(radius[level] * tph, (np.maximum(gap, f32(0.0)) + at_fine * nudge) * inv_dz)
             t_prev = np.where(go, t, t_prev)
             g_prev = np.where(go, gap, g_prev)
             t = t + step * go
             # close above a level's max: look closer; far above the surface in the fine march:
             # back to the finest max map (past an edge, over a hollow)
-            level = level + (~go & ~at_fine)
-            level[at_fine & (gap > radius[fine - 1])] = fine - 1
+            level = level + (~go & ~at_fine & ~fin)
+            level[at_fine & (gap > radius[fine - 1]) & ~fin] = fine - 1
             out = t > t_exit
-            done = below | out
-            if done.any():
-                hb = below & ~out
+            newly = (below | out) & ~fin
+            if newly.any():
+                hb = newly & below & ~out
                 hit_lo.append(t_prev[hb])
                 hit_hi.append(t[hb])
                 hit_glo.append(g_prev[hb])
                 hit_ghi.append(gap[hb])
                 hit_ray.append(ray[hb])
-                keep = ~done
-                t, t_prev, g_prev, level, ray = t[keep], t_prev[keep], g_prev[keep], level[keep], ray[keep]
-                de, dn, inv_dz, tph, t_exit = de[keep], dn[keep], inv_dz[keep], tph[keep], t_exit[keep]
+                fin |= newly
+                live -= int(newly.sum())
+                # compact once a quarter of the arrays is finished rays (not every step)
+                if live < 0.75 * fin.size:
+                    keep = ~fin
+                    t, t_prev, g_prev, level, ray = t[keep], t_prev[keep], g_prev[keep], level[keep], ray[keep]
+                    dc, dr, dz, inv_dz, tph, t_exit = (
+                        dc[keep],
+                        dr[keep],
+                        dz[keep],
+                        inv_dz[keep],
+                        tph[keep],
+                        t_exit[keep],
+                    )
+                    fin = fin[keep]
         if hit_ray:
             got = np.concatenate(hit_ray)
             lo, hi = np.concatenate(hit_lo), np.concatenate(hit_hi)
