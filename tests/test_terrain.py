@@ -485,3 +485,19 @@ def test_a_crs_file_beside_the_survey_gives_its_unit(tmp_path):
     (tmp_path / "site-2010.srs.wkt").write_text('PROJCS["x",GEOGCS["y",UNIT["degree",0.01745]],UNIT["foot",0.3048]]')
     pts = read_points(p)
     assert pts.unit == "ft" and pts.unit_source.endswith("site-2010.srs.wkt")
+
+
+def test_ground_the_orthophoto_does_not_show_is_not_valid():
+    from touchdownd.terrain.survey import Orthophoto
+
+    pts = points_in_feet(np.random.default_rng(1))
+    f = 1.0 / US_SURVEY_FOOT_M
+    # a 1 ft/px photo of the west 30 m of the field, its south-west 10 x 10 m blacked out
+    img = np.full((int(40 * f), int(30 * f)), 0.5, np.float32)
+    img[-int(10 * f) :, : int(10 * f)] = 0.0
+    ortho = Orthophoto(img, 1.0, 0.0, 1000.0 + 0.5, 0.0, -1.0, 5000 + 40 * f - 0.5)
+    m = build_terrain(pts, ortho, params=BuildParams())
+    for e_m, n_m, shown in ((15, 20, True), (35, 20, False), (5, 5, False), (15, 5, True)):
+        c, r = m.cell_of(1000 + e_m * f, 5000 + n_m * f)
+        assert m.valid[int(r), int(c)] is np.bool_(shown), (e_m, n_m)
+    assert m.meta["grey_source"] == "orthophoto"

@@ -55,6 +55,7 @@ class CameraSampling:
     landing_range_m: tuple[float, float] = (5.0, 20.0)
     landing_elevation_deg: tuple[float, float] = (45.0, 90.0)
     max_sky_fraction: float = 0.02
+    max_invalid_fraction: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,8 @@ def sample_view(
 
 
 def view_ok(model: TerrainModel, view: TerrainView, split: Split, want_val: bool, sampling: CameraSampling) -> bool:
-    """Little sky, and no more than 2 % of the ground in the other split's blocks."""
+    """Little sky, little ground without survey (no image to learn from), and no more than 2 %
+    of the ground in the other split's blocks."""
     if 1.0 - float(view.ground.mean()) > sampling.max_sky_fraction:
         return False
     g = view.ground[::8, ::8]
@@ -147,6 +149,10 @@ def view_ok(model: TerrainModel, view: TerrainView, split: Split, want_val: bool
         return False
     col = view.east_m[::8, ::8][g] / model.resolution_m
     row = -view.north_m[::8, ::8][g] / model.resolution_m
+    h, w = model.shape
+    ci, ri = np.clip(col.astype(int), 0, w - 1), np.clip(row.astype(int), 0, h - 1)
+    if 1.0 - float(model.valid[ri, ci].mean()) > sampling.max_invalid_fraction:
+        return False
     other = split.is_val(model, col, row) != want_val
     return float(other.mean()) <= MAX_OTHER_SPLIT
 

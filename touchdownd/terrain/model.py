@@ -13,7 +13,8 @@ Built from a survey (``touchdownd.terrain.survey``) in three steps:
    call it unsafe).
 2. **Grid** (``resolution_m``, 0.25 m): the surface resampled bilinearly, so
    that the labelling rule's 0.5 m disc spans ~13 cells; grey from the
-   orthophoto where one is given (its 0.3 m pixels sampled bilinearly) else
+   orthophoto where one is given (its 0.3 m pixels sampled bilinearly; ground
+   it does not show, beyond its edges or blacked out, is not ``valid``) else
    from the points' colour, gridded and filled like the surface.
 3. **Labels** (``touchdownd.terrain.labels``) on that grid, water polygons
    included.
@@ -292,9 +293,13 @@ def build_terrain(
         cc, rr = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         x, y = model.crs_of(cc, rr)
         oc, orow = ortho.pixel_of(x, y)
-        model.grey = cv2.remap(
-            ortho.grey, oc.astype(np.float32), orow.astype(np.float32), cv2.INTER_LINEAR, borderValue=0.0
-        )
+        oc, orow = oc.astype(np.float32), orow.astype(np.float32)
+        model.grey = cv2.remap(ortho.grey, oc, orow, cv2.INTER_LINEAR, borderValue=0.0)
+        # Ground the orthophoto does not show (beyond its edges, or blacked out as the withheld
+        # quarter is) has no appearance to learn or to render: not valid, as a hole in the survey.
+        shown = cv2.medianBlur(np.round(ortho.grey * 255).astype(np.uint8), 5) > 5
+        covered = cv2.remap(shown.astype(np.uint8), oc, orow, cv2.INTER_NEAREST, borderValue=0).astype(bool)
+        model.valid = valid = valid & covered
         grey_source = "orthophoto"
     elif points.grey is not None:
         g = fill_holes(_grid_mean(col, row, points.grey.astype(np.float64), (hd, wd)))
