@@ -69,12 +69,16 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
     keras = tf.keras
     layers = keras.layers
 
+    # He initialisation: without batch normalisation, Keras's default (Glorot) let the signal
+    # fade through the ReLU stack and the first Autzen run sat at ln 2 (a constant 0.5) for 10 epochs
+    init = "he_normal"
+
     def block(x: Any, f: int, name: str) -> Any:
-        x = layers.Conv2D(f, 3, padding="same", activation="relu", name=f"{name}_conv1")(x)
-        return layers.Conv2D(f, 3, padding="same", activation="relu", name=f"{name}_conv2")(x)
+        x = layers.Conv2D(f, 3, padding="same", activation="relu", kernel_initializer=init, name=f"{name}_conv1")(x)
+        return layers.Conv2D(f, 3, padding="same", activation="relu", kernel_initializer=init, name=f"{name}_conv2")(x)
 
     inp = keras.Input((size, size, 1), name="grey")
-    x = inp
+    x = layers.Rescaling(2.0, offset=-1.0, name="centre")(inp)  # [0, 1] -> [-1, 1]: zero-mean input
     skips = []
     for i in range(depth):
         x = block(x, base * 2**i, f"enc{i}")
@@ -82,7 +86,9 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
         x = layers.MaxPooling2D(2, name=f"enc{i}_pool")(x)
     x = block(x, base * 2**depth, "bridge")
     for i in reversed(range(depth)):
-        x = layers.Conv2DTranspose(base * 2**i, 2, strides=2, padding="same", name=f"dec{i}_up")(x)
+        x = layers.Conv2DTranspose(
+            base * 2**i, 2, strides=2, padding="same", kernel_initializer=init, name=f"dec{i}_up"
+        )(x)
         x = layers.Concatenate(name=f"dec{i}_cat")([x, skips[i]])
         x = block(x, base * 2**i, f"dec{i}")
     out = layers.Conv2D(2, 1, activation="softmax", name="classes")(x)
