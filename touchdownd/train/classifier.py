@@ -141,7 +141,7 @@ def train_classifier(
     crop: int = 256,
     patience: int = 15,
     budget_s: float = 3000.0,
-    learning_rate: float = 1e-3,
+    learning_rate: float = 5e-4,
     limit: int | None = None,
     size: int = 512,
     command: str | None = None,
