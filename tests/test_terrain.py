@@ -461,7 +461,7 @@ def test_the_coarse_pass_never_starts_a_ray_past_its_first_surface(cfg):
             float(rng.uniform(0, 360)),
             float(rng.uniform(-90, -15)),
         )
-        start = r._block_starts(pose, K, size, None).reshape(size[1], size[0])
+        start = r._block_starts(pose, K, size).reshape(size[1], size[0])
         dist, rays = r.cast(pose, K, size)
         want = brute_depth(model, pose, rays.reshape(-1, 3).astype(np.float64), step=0.01).reshape(dist.shape)
         seen = np.isfinite(want)

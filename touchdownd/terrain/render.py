@@ -75,6 +75,14 @@ def view_intrinsics(camera: CameraModel, zoom: float, size: tuple[int, int]) -> 
     return np.array([[fx, 0.0, size[0] / 2.0], [0.0, fy, size[1] / 2.0], [0.0, 0.0, 1.0]])
 
 
+def _unit_rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Unit rays (len(v) * len(u), 3), row-major, through pixel positions ``u`` x ``v`` (px) in the
+    camera frame (right, down, forward)."""
+    uu, vv = np.meshgrid(np.asarray(u, np.float64), np.asarray(v, np.float64))
+    cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1).reshape(-1, 3)
+    return cam / np.linalg.norm(cam, axis=-1, keepdims=True)
+
+
 class TerrainRenderer:
     """Renders views of one terrain model (its max maps are built once)."""
 
@@ -82,8 +90,6 @@ class TerrainRenderer:
         self.model = model
         self.res = model.resolution_m
         self.height = np.ascontiguousarray(model.height_m, np.float32)
-        self.grey = np.ascontiguousarray(model.grey, np.float32)
-        self.safety = np.ascontiguousarray(model.safety, np.float32)
         self.top = float(self.height.max())
         self.sky_grey = sky_grey
         # The fine march's step: the surface's own cell (the survey's, before resampling to the
@@ -106,7 +112,7 @@ class TerrainRenderer:
         atlas[len(_LEVELS_M) * self._rows : len(_LEVELS_M) * self._rows + h] = self.height
         self._atlas = atlas
         self._ray_cache: dict[tuple[object, ...], np.ndarray] = {}
-        self._texture = cv2.merge([self.grey, self.safety])
+        self._texture = cv2.merge([model.grey.astype(np.float32), model.safety.astype(np.float32)])
         self._noise: dict[tuple[int, int], np.ndarray] = {}
 
     def _noise_bank(self, w: int, h: int) -> np.ndarray:
@@ -117,25 +123,6 @@ class TerrainRenderer:
         return self._noise[(w, h)]
 
     # -- sampling -----------------------------------------------------------
-    def _sample(self, grid: np.ndarray, e: np.ndarray, n: np.ndarray, nearest: bool = False) -> np.ndarray:
-        """Grid values at local (east, north) points (m), any shape; outside the grid: -inf for
-        height-like grids is not wanted, so the caller masks those rays."""
-        shape = e.shape
-        if e.size == 0:
-            return np.empty(shape, np.float32)
-        col = (e / self.res).astype(np.float32).ravel()
-        row = (-n / self.res).astype(np.float32).ravel()
-        m = col.size
-        pad = (-m) % _REMAP_W
-        if pad:
-            col = np.concatenate([col, np.zeros(pad, np.float32)])
-            row = np.concatenate([row, np.zeros(pad, np.float32)])
-        col, row = col.reshape(-1, _REMAP_W), row.reshape(-1, _REMAP_W)
-        out = cv2.remap(
-            grid, col, row, cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-        )
-        return out.ravel()[:m].reshape(shape)
-
     def _remap_atlas(self, col: np.ndarray, row: np.ndarray) -> np.ndarray:
         """Bilinear samples of the atlas at float32 (col, row) cells (1-D arrays)."""
         m = col.size
@@ -154,25 +141,18 @@ class TerrainRenderer:
         )
         return out.ravel()[:m]
 
-    def _inside(self, e: np.ndarray, n: np.ndarray) -> np.ndarray:
-        h, w = self.height.shape
-        return (e >= 0) & (e <= (w - 1) * self.res) & (n <= 0) & (n >= -(h - 1) * self.res)
-
     # -- ray casting ----------------------------------------------------------
     def _camera_rays(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """Unit rays (H*W, 3) of each pixel centre in the camera frame (right, down, forward)."""
         key = (size, tuple(np.round(K.ravel(), 9)))
         if key not in self._ray_cache:
             w, h = size
-            u, v = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
-            cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-            cam /= np.linalg.norm(cam, axis=-1, keepdims=True)
             if len(self._ray_cache) > 8:
                 self._ray_cache.clear()
-            self._ray_cache[key] = cam.reshape(-1, 3).astype(np.float32)
+            self._ray_cache[key] = _unit_rays(K, np.arange(w) + 0.5, np.arange(h) + 0.5).astype(np.float32)
         return self._ray_cache[key]
 
-    def _block_starts(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int], _: np.float32) -> np.ndarray:
+    def _block_starts(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """Per pixel, a distance (m) along its ray before which it cannot meet the terrain.
 
         One coarse ray per ``_BLOCK`` x ``_BLOCK`` block of pixels (its centre) marches the max
@@ -186,10 +166,7 @@ class TerrainRenderer:
         bw, bh = math.ceil(w / _BLOCK), math.ceil(h / _BLOCK)
         u = (np.arange(bw, dtype=np.float64) * _BLOCK + _BLOCK / 2.0).clip(0, w)
         v = (np.arange(bh, dtype=np.float64) * _BLOCK + _BLOCK / 2.0).clip(0, h)
-        uu, vv = np.meshgrid(u, v)
-        cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1).reshape(-1, 3)
-        cam /= np.linalg.norm(cam, axis=-1, keepdims=True)
-        d = (cam @ world_to_camera(pose)).astype(f32)
+        d = (_unit_rays(K, u, v) @ world_to_camera(pose)).astype(f32)
         # the block's angular radius (rad), with a margin: its corner rays' angle from its centre ray
         k = f32(1.05 * math.hypot(_BLOCK / K[0, 0], _BLOCK / K[1, 1]) / 2.0)
         start = np.zeros(bw * bh, f32)
@@ -253,7 +230,7 @@ class TerrainRenderer:
         # start where the ray crosses the terrain's highest point (or at the camera, if below it),
         # or later: where its block's coarse ray says nothing can be met before
         t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
-        t = np.maximum(t, self._block_starts(pose, K, size, np.float32(pose.z - self.top))[idx])
+        t = np.maximum(t, self._block_starts(pose, K, size)[idx])
         n_down = idx.size
         t_prev = t.copy()
         g_prev = np.zeros(n_down, f32)  # the ray's height above the surface at t_prev (fine march)
