@@ -42,9 +42,9 @@ import numpy as np
 from touchdownd.config import load_config
 from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier, site_safe
 from touchdownd.terrain.dataset import look_at
-from touchdownd.terrain.model import BuildParams, TerrainModel, build_terrain
+from touchdownd.terrain.model import BuildParams, TerrainModel, build_from_files
 from touchdownd.terrain.render import TerrainRenderer
-from touchdownd.terrain.survey import SurveyError, read_orthophoto, read_points, read_water
+from touchdownd.terrain.survey import SurveyError
 
 CLIP_S = 10.0
 FPS = 15.0
@@ -76,10 +76,7 @@ def cached_terrain(
     d = cache_dir() / h.hexdigest()[:16]
     if (d / "terrain.json").is_file():
         return TerrainModel.load(d)
-    pts = read_points(survey, unit=units)
-    orth = read_orthophoto(ortho, ortho_world) if ortho and ortho_world else None
-    wat = read_water(water) if water else None
-    model = build_terrain(pts, orth, wat, params)
+    model = build_from_files(survey, ortho, ortho_world, water, units, params=params)
     model.save(d)
     model.write_previews(d)
     return model

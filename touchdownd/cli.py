@@ -54,15 +54,17 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _terrain_build(args: argparse.Namespace) -> int:
-    from touchdownd.terrain.model import BuildParams, build_terrain
-    from touchdownd.terrain.survey import read_orthophoto, read_points, read_water
+    from touchdownd.terrain.model import BuildParams, build_from_files
 
-    if (args.ortho is None) != (args.ortho_world is None):
-        raise ValueError("--ortho and --ortho-world go together (the image and its world file)")
-    points = read_points(args.survey, unit=args.units, crs_wkt=args.crs_wkt)
-    ortho = read_orthophoto(args.ortho, args.ortho_world) if args.ortho else None
-    water = read_water(args.water) if args.water else None
-    model = build_terrain(points, ortho, water, BuildParams(resolution_m=args.resolution))
+    model = build_from_files(
+        args.survey,
+        args.ortho,
+        args.ortho_world,
+        args.water,
+        args.units,
+        args.crs_wkt,
+        BuildParams(resolution_m=args.resolution),
+    )
     out = Path(args.out)
     model.save(out)
     model.write_previews(out)

@@ -334,3 +334,24 @@ def build_terrain(
         },
     }
     return model
+
+
+def build_from_files(
+    survey: str | Path,
+    ortho: str | Path | None = None,
+    ortho_world: str | Path | None = None,
+    water: str | Path | None = None,
+    unit: str | None = None,
+    crs_wkt: str | Path | None = None,
+    params: BuildParams | None = None,
+) -> TerrainModel:
+    """``build_terrain`` from the files ``touchdownd terrain build`` takes (the orthophoto and its
+    world file go together)."""
+    from touchdownd.terrain.survey import read_orthophoto, read_points, read_water
+
+    if (ortho is None) != (ortho_world is None):
+        raise ValueError("--ortho and --ortho-world go together (the image and its world file)")
+    points = read_points(survey, unit=unit, crs_wkt=crs_wkt)
+    orth = read_orthophoto(ortho, ortho_world) if ortho is not None and ortho_world is not None else None
+    wat = read_water(water) if water else None
+    return build_terrain(points, orth, wat, params)
