@@ -1,12 +1,13 @@
 """``touchdownd train classifier DATA --out MODEL.tflite --seed S``: the terrain U-Net, trained and quantised.
 
 The network is the source's U-Net (SPEC.md §4.2) in its Edge-TPU-friendly
-form: ``depth`` encoder steps (two 3x3 convolutions + ReLU, 2x2 max pool),
-a bridge, ``depth`` decoder steps (a 2x2 stride-2 transposed convolution,
-concatenation with the encoder's skip, two 3x3 convolutions + ReLU), a 1x1
-convolution to two softmax classes (safe, danger). No batch normalisation
-(the Edge TPU compiler cannot fold it everywhere), ReLU as the fixed
-activation, transposed convolutions for upsampling. ``base`` channels in the
+form: ``depth`` encoder steps (two 3x3 convolutions + ReLU6, 2x2 max pool),
+a bridge, ``depth`` decoder steps (a 2x2 stride-2 transposed convolution +
+ReLU6, concatenation with the encoder's skip, two 3x3 convolutions + ReLU6),
+a 1x1 convolution to two softmax classes (safe, danger). No batch
+normalisation (the Edge TPU compiler cannot fold it everywhere), ReLU6 as the
+fixed activation (bounded, so that int8 scales stay fine), transposed
+convolutions for upsampling. ``base`` channels in the
 first step, doubling per step (the source found its smallest net, 2-4 first
 channels, as good as the large ones).
 
@@ -73,9 +74,15 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
     # fade through the ReLU stack and the first Autzen run sat at ln 2 (a constant 0.5) for 10 epochs
     init = "he_normal"
 
+    # ReLU6 everywhere, the transposed convolutions included: int8 export gives a CONCATENATION's
+    # inputs one shared scale, and with a linear upsampling (outputs in about [-14, 12] on the
+    # Autzen renders) that scale left the skip features (mostly < 0.1) a level or two; the first
+    # model's int8 export agreed with its float one on only 56 % of the validation pixels
+    act = "relu6"
+
     def block(x: Any, f: int, name: str) -> Any:
-        x = layers.Conv2D(f, 3, padding="same", activation="relu", kernel_initializer=init, name=f"{name}_conv1")(x)
-        return layers.Conv2D(f, 3, padding="same", activation="relu", kernel_initializer=init, name=f"{name}_conv2")(x)
+        x = layers.Conv2D(f, 3, padding="same", activation=act, kernel_initializer=init, name=f"{name}_conv1")(x)
+        return layers.Conv2D(f, 3, padding="same", activation=act, kernel_initializer=init, name=f"{name}_conv2")(x)
 
     inp = keras.Input((size, size, 1), name="grey")
     x = layers.Rescaling(2.0, offset=-1.0, name="centre")(inp)  # [0, 1] -> [-1, 1]: zero-mean input
@@ -87,7 +94,7 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
     x = block(x, base * 2**depth, "bridge")
     for i in reversed(range(depth)):
         x = layers.Conv2DTranspose(
-            base * 2**i, 2, strides=2, padding="same", kernel_initializer=init, name=f"dec{i}_up"
+            base * 2**i, 2, strides=2, padding="same", activation=act, kernel_initializer=init, name=f"dec{i}_up"
         )(x)
         x = layers.Concatenate(name=f"dec{i}_cat")([x, skips[i]])
         x = block(x, base * 2**i, f"dec{i}")
