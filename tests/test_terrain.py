@@ -501,3 +501,49 @@ def test_ground_the_orthophoto_does_not_show_is_not_valid():
         c, r = m.cell_of(1000 + e_m * f, 5000 + n_m * f)
         assert m.valid[int(r), int(c)] is np.bool_(shown), (e_m, n_m)
     assert m.meta["grey_source"] == "orthophoto"
+
+
+def test_the_half_resolution_cast_matches_the_full_one_and_keeps_edges_exact(cfg):
+    """A view cast at half resolution first agrees with the full cast: depth within 5 cm on
+    >= 99 % of the pixels, the same pixels see ground, and on the box's edges (where the
+    depth jumps) it is as right as the full cast."""
+    import cv2
+
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.model import TerrainModel as TM
+    from touchdownd.terrain.render import TerrainRenderer, view_intrinsics
+
+    rng = np.random.default_rng(3)
+    n = 240
+    rough = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 3) * 10 + 50
+    rough += (rng.random((n, n)) < 0.002) * rng.uniform(2, 12, (n, n)).astype(np.float32)
+    ones = np.ones(rough.shape, bool)
+    worlds = [box_world(), TM(rough, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)]
+    size = (256, 192)
+    K = view_intrinsics(cfg.cameras["h20t-wide"], 1.0, size)
+    for model, pose in [
+        (worlds[0], CameraPose(30.0, -52.0, 112.0, 0.0, -45.0)),
+        (worlds[0], CameraPose(30.0, -30.0, 125.0, 30.0, -90.0)),
+        (worlds[1], CameraPose(30.0, -30.0, 85.0, 60.0, -75.0)),
+    ]:
+        r = TerrainRenderer(model)
+        fast, rays = r.cast(pose, K, size)
+        full, _ = r.cast(pose, K, size, exact=True)
+        assert (np.isfinite(fast) == np.isfinite(full)).mean() >= 0.999
+        both = np.isfinite(fast) & np.isfinite(full)
+        assert both.mean() > 0.5
+        # (on Autzen views: 99.9 %; this rough relief with posts is harsher)
+        assert np.mean(np.abs(fast[both] - full[both]) <= 0.05) >= 0.99
+        # where the depth jumps by > 1 m between neighbours (a roof's edge), the fast cast is as
+        # close to a 4 mm dense march as the full one (both can step past a grazed corner)
+        jump = np.zeros(full.shape, bool)
+        fz = np.where(np.isfinite(full), full, 1e6)
+        jump[:, 1:] |= np.abs(np.diff(fz, axis=1)) > 1.0
+        jump[1:] |= np.abs(np.diff(fz, axis=0)) > 1.0
+        edge = np.flatnonzero((jump & both).ravel())
+        if model is worlds[0]:
+            assert edge.size > 20
+            want = brute_depth(model, pose, rays.reshape(-1, 3)[edge].astype(np.float64))
+            near_fast = np.mean(np.abs(fast.ravel()[edge] - want) <= 0.02)
+            near_full = np.mean(np.abs(full.ravel()[edge] - want) <= 0.02)
+            assert near_fast >= min(near_full, 0.98) - 0.02

@@ -8,9 +8,10 @@ NumPy, with ``cv2.remap`` sampling the grids:
    square of half-width r (m) around each cell. A ray point that is above
    ``max_r`` at its own position can move r horizontally, or down to that
    height, whichever comes first, without passing through anything. The
-   rays start where they cross the highest point of the terrain and step
-   with r = 8 m, then 2 m, until they come within 5 cm of a level's height
-   (near-nadir rays arrive in one or two steps).
+   rays start where they cross the highest point of the terrain; one coarse
+   ray per 8x8-pixel block steps with r = 8 m, then 2 m (keeping clear by
+   the block's angular radius), until it comes within 5 cm of a level's
+   height; the block's pixel rays start there and go on at the 2 m level.
 2. **Fine march** on the bilinear height in steps of the survey's own
    surface cell (``dsm_cell_m``, 0.5 m for Autzen: the grid is that surface
    resampled, nothing narrower stands on it), or straight to the surface
@@ -18,6 +19,16 @@ NumPy, with ``cv2.remap`` sampling the grids:
    until the ray is below the surface; then **regula falsi** (3 steps)
    between the last point above and the first below for the crossing:
    exact where the surface is planar along the step.
+3. **Half resolution first.** An even view of 128x128 or more is cast at
+   half its resolution; a pixel whose 3x3 half-resolution neighbourhood is
+   all ground, with depths within 3 % of each other, takes that grid's
+   bilinear depth if the point it gives lies within 5 cm (along the ray) of
+   the surface; the rest (roof and canopy edges, the horizon, ground seen
+   edge-on: about 12 % of the pixels of the Autzen training views) are cast
+   in full. On those views the depth agrees with the full cast within 5 cm
+   on 99.9 % of the pixels; a feature narrower than two pixels that no
+   half-resolution ray meets can be missed. ``cast(..., exact=True)`` casts
+   every pixel.
 
 The rest is per hit: grey and safety sampled bilinearly at the hit's
 position, depth = distance along the ray (m). Rays that leave the terrain,
@@ -48,6 +59,9 @@ from touchdownd.terrain.model import TerrainModel
 _LEVELS_M = (8.0, 2.0)
 _BLOCK = 8  # pixels per side of a coarse pre-pass block
 _GAP_M = 0.05  # a ray this close above a level's max height goes on to the next level
+_FALSI_STEPS = 3  # regula falsi steps for the crossing (the fine march lands within 1 cm of it)
+_SMOOTH_DEPTH = 0.03  # a half-resolution neighbourhood whose depths span less (relative) is interpolated
+_SMOOTH_TOL_M = 0.05  # ... and its interpolated point is this close to the surface (along the ray)
 _MAX_STEPS = 400  # a ray not down by then (grazing the terrain far away) is counted as sky
 _REMAP_W = 1024  # remap's maps must be narrower than 32767 px: rays are sampled in rows of this
 
@@ -197,17 +211,67 @@ class TerrainRenderer:
         grid = start.reshape(bh, bw)
         return np.repeat(np.repeat(grid, _BLOCK, axis=0), _BLOCK, axis=1)[:h, :w].ravel()
 
-    def cast(self, pose: CameraPose, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    def cast(
+        self, pose: CameraPose, K: np.ndarray, size: tuple[int, int], exact: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Distance along each pixel's ray to the terrain (m; inf where none) and the unit rays
-        (H, W, 3) in the local frame (east, north, up)."""
+        (H, W, 3) in the local frame (east, north, up).
+
+        Unless ``exact``, an even-sized view of at least 128x128 is cast at half its resolution
+        first: where a pixel's 3x3 half-resolution neighbourhood is all ground and its depths
+        lie within ``_SMOOTH_DEPTH`` of each other, the depth is that grid's bilinear
+        interpolation (the surface there is smooth at two pixels' scale); every other pixel
+        (edges of roofs and canopies, the horizon, steep ground seen edge-on) is cast at full
+        resolution. A feature narrower than two pixels that no half-resolution ray meets can
+        be missed.
+        """
         w, h = size
         f32 = np.float32
         # world = R^T cam: rows of R are the camera axes in world coordinates
-        rays = self._camera_rays(K, size) @ world_to_camera(pose).astype(f32)
-        dist = np.full(h * w, np.inf, f32)
+        R = world_to_camera(pose).astype(f32)
+        rays = self._camera_rays(K, size) @ R
+        if exact or w % 2 or h % 2 or min(w, h) < 128:
+            start = self._block_starts(pose, K, size)
+            return self._march(pose, rays, start).reshape(h, w), rays.reshape(h, w, 3)
+        wc, hc = w // 2, h // 2
+        Kc = K.copy()
+        Kc[:2] *= 0.5  # the same camera at half the pixels (continuous pixel coordinates)
+        start_c = self._block_starts(pose, Kc, (wc, hc))
+        dist_c = self._march(pose, self._camera_rays(Kc, (wc, hc)) @ R, start_c).reshape(hc, wc)
+        ground_c = np.isfinite(dist_c)
+        d0 = np.where(ground_c, dist_c, f32(0.0))
+        k3 = np.ones((3, 3), np.uint8)
+        all_ground = cv2.erode(ground_c.view(np.uint8), k3, borderType=cv2.BORDER_REPLICATE).astype(bool)
+        lo = cv2.erode(d0, k3, borderType=cv2.BORDER_REPLICATE)
+        hi = cv2.dilate(d0, k3, borderType=cv2.BORDER_REPLICATE)
+        smooth_c = all_ground & (hi <= lo * f32(1.0 + _SMOOTH_DEPTH))
+        smooth = cv2.resize(smooth_c.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool).ravel()
+        dist = cv2.resize(d0, (w, h), interpolation=cv2.INTER_LINEAR).ravel()
+        # and the interpolated point must lie on the surface: within _SMOOTH_TOL_M along its ray
+        cand = np.flatnonzero(smooth)
+        t, r = dist[cand], rays[cand]
+        inv_res = f32(1.0 / self.res)
+        surf = self._remap_atlas(
+            (f32(pose.x) + t * r[:, 0]) * inv_res,
+            (f32(pose.y) + t * r[:, 1]) * -inv_res + f32(len(_LEVELS_M) * self._rows),
+        )
+        off = np.abs(f32(pose.z) + t * r[:, 2] - surf) > f32(_SMOOTH_TOL_M) * np.abs(r[:, 2])
+        smooth[cand[off]] = False
+        redo = np.flatnonzero(~smooth)
+        if redo.size:
+            # a full-resolution pixel lies inside its half-resolution pixel's block (same angles)
+            start = np.repeat(np.repeat(start_c.reshape(hc, wc), 2, axis=0), 2, axis=1).ravel()
+            dist[redo] = self._march(pose, rays[redo], start[redo])
+        return dist.reshape(h, w), rays.reshape(h, w, 3)
+
+    def _march(self, pose: CameraPose, rays: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """Distance (m; inf: none) along each of ``rays`` (N, 3 unit, local frame) to the
+        terrain, each starting at ``start`` (m, before which it cannot meet it)."""
+        f32 = np.float32
+        dist = np.full(len(rays), np.inf, f32)
         idx = np.flatnonzero(rays[:, 2] < -1e-6)
         if idx.size == 0:
-            return dist.reshape(h, w), rays.reshape(h, w, 3)
+            return dist
         d = rays[idx]
         ce, cn, cz = f32(pose.x), f32(pose.y), f32(pose.z)
         de, dn = d[:, 0].copy(), d[:, 1].copy()
@@ -224,22 +288,28 @@ class TerrainRenderer:
         t_exit = np.minimum(np.minimum(te, tn), f32(self.max_range_m)).astype(f32)
         if not (0 <= pose.x <= e_max and n_min <= pose.y <= 0):
             t_exit[:] = -1.0  # a camera outside the terrain's grid sees none of it (kept simple)
-        radius = np.array([*_LEVELS_M, self.fine_step_m], f32)
-        rows = np.arange(len(radius), dtype=f32) * f32(self._rows)
+        # per level: the horizontal radius a step may cover (m), the gap (m) at or below which
+        # a ray stops stepping at it (the fine level: once below the surface), the nudge (m)
+        # added to a step down to the surface height (so that it is crossed, not approached)
         fine = len(_LEVELS_M)
+        radius = np.array([*_LEVELS_M, self.fine_step_m], f32)
+        stop_gap = np.array([_GAP_M] * fine + [0.0], f32)
+        nudge = np.array([0.0] * fine + [_GAP_M / 5], f32)
+        rows = np.arange(fine + 1, dtype=f32) * f32(self._rows)
+        back_gap = f32(_LEVELS_M[-1])  # far above the surface in the fine march: back to the finest max map
         # start where the ray crosses the terrain's highest point (or at the camera, if below it),
-        # or later: where its block's coarse ray says nothing can be met before
+        # or later: where its block's coarse ray says nothing can be met before; the block's
+        # march ended on the finest max map, so the pixel's starts there too
         t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
-        t = np.maximum(t, self._block_starts(pose, K, size)[idx])
+        t = np.maximum(t, start[idx])
         n_down = idx.size
         t_prev = t.copy()
-        g_prev = np.zeros(n_down, f32)  # the ray's height above the surface at t_prev (fine march)
-        level = np.zeros(n_down, np.int32)
+        g_prev = np.zeros(n_down, f32)
+        level = np.full(n_down, fine - 1, np.intp)
         ray = np.arange(n_down)
         fin = np.zeros(n_down, bool)  # finished (hit or gone) but not yet compacted away
         hit_lo, hit_hi, hit_glo, hit_ghi, hit_ray = [], [], [], [], []
         inv_res = f32(1.0 / self.res)
-        nudge = f32(_GAP_M / 5)
         dz = f32(1.0) / inv_dz
         # positions in atlas cells: col = c0 + t * dc, row = r0 + t * dr (+ the level's rows)
         c0, r0 = ce * inv_res, cn * -inv_res
@@ -248,54 +318,70 @@ class TerrainRenderer:
         for _ in range(_MAX_STEPS):
             if live == 0:
                 break
-            gap = (cz - t * dz) - self._remap_atlas(c0 + t * dc, r0 + t * dr + rows[level])
+            col = t * dc
+            col += c0
+            row = t * dr
+            row += r0
+            row += rows[level]
+            gap = self._remap_atlas(col, row)
+            np.subtract(cz - t * dz, gap, out=gap)  # the ray's height above the level's surface
+            go = gap > stop_gap[level]
+            go &= ~fin
+            step = radius[level]
+            step *= tph
+            down = gap + nudge[level]
+            down *= inv_dz
+            np.minimum(step, down, out=step)
+            step *= go
             at_fine = level == fine
-            below = at_fine & (gap <= 0.0)
-            # move: a max-map level's radius or down to its max; at the surface level a cell,
-            # or to the surface height (+1 cm, so that it is crossed, not approached)
-            go = ((gap > _GAP_M) | (at_fine & ~below)) & ~fin
-            step = np.minimum(radius[level] * tph, (np.maximum(gap, f32(0.0)) + at_fine * nudge) * inv_dz)
-            t_prev = np.where(go, t, t_prev)
-            g_prev = np.where(go, gap, g_prev)
-            t = t + step * go
-            # close above a level's max: look closer; far above the surface in the fine march:
-            # back to the finest max map (past an edge, over a hollow)
-            level = level + (~go & ~at_fine & ~fin)
-            level[at_fine & (gap > radius[fine - 1]) & ~fin] = fine - 1
-            out = t > t_exit
-            newly = (below | out) & ~fin
-            if newly.any():
-                hb = newly & below & ~out
+            stop = ~go
+            # a ray below the surface (fine level) is a hit, between where it last moved from
+            # (t_prev, above the surface) and here; past its exit it is sky
+            newly = (stop & at_fine) | (t > t_exit)
+            newly &= ~fin
+            n_new = int(np.count_nonzero(newly))
+            if n_new:
+                hb = newly & at_fine & stop
+                hb &= t <= t_exit
                 hit_lo.append(t_prev[hb])
                 hit_hi.append(t[hb])
                 hit_glo.append(g_prev[hb])
                 hit_ghi.append(gap[hb])
                 hit_ray.append(ray[hb])
                 fin |= newly
-                live -= int(newly.sum())
-                # compact once a quarter of the arrays is finished rays (not every step)
-                if live < 0.75 * fin.size:
-                    keep = ~fin
-                    t, t_prev, g_prev, level, ray = t[keep], t_prev[keep], g_prev[keep], level[keep], ray[keep]
-                    dc, dr, dz, inv_dz, tph, t_exit = (
-                        dc[keep],
-                        dr[keep],
-                        dz[keep],
-                        inv_dz[keep],
-                        tph[keep],
-                        t_exit[keep],
-                    )
-                    fin = fin[keep]
+                live -= n_new
+            # close above a level's max: the next level; far above the surface in the fine
+            # march: back to the finest max map (past an edge, over a hollow)
+            level += stop & ~at_fine
+            level -= at_fine & (gap > back_gap)
+            # keep, per ray, where it last moved from and its gap there (a masked copy by
+            # arithmetic: np.copyto's where= is several times slower on scattered masks)
+            t_prev += (t - t_prev) * go
+            g_prev += (gap - g_prev) * go
+            t += step
+            # compact once a quarter of the arrays is finished rays (not every step)
+            if n_new and live < 0.75 * fin.size:
+                keep = ~fin
+                t, t_prev, g_prev, level, ray = t[keep], t_prev[keep], g_prev[keep], level[keep], ray[keep]
+                dc, dr, dz, inv_dz, tph, t_exit = (
+                    dc[keep],
+                    dr[keep],
+                    dz[keep],
+                    inv_dz[keep],
+                    tph[keep],
+                    t_exit[keep],
+                )
+                fin = fin[keep]
         if hit_ray:
             got = np.concatenate(hit_ray)
             lo, hi = np.concatenate(hit_lo), np.concatenate(hit_hi)
             glo, ghi = np.concatenate(hit_glo), np.concatenate(hit_ghi)
             ge, gn, gz = d[got, 0], d[got, 1], -d[got, 2]
-            hrow = f32(fine * self._rows)
+            hrow = rows[fine]
             # The crossing lies between the last point above (height glo > 0 over the
             # surface) and the first below (ghi <= 0), less than a cell apart horizontally:
             # regula falsi, exact where the surface is a plane along the step.
-            for _ in range(3):
+            for _ in range(_FALSI_STEPS):
                 mid = lo + (hi - lo) * (glo / np.maximum(glo - ghi, f32(1e-9)))
                 surf = self._remap_atlas((ce + mid * ge) * inv_res, (cn + mid * gn) * -inv_res + hrow)
                 g = cz - mid * gz - surf
@@ -303,7 +389,7 @@ class TerrainRenderer:
                 hi, ghi = np.where(under, mid, hi), np.where(under, g, ghi)
                 lo, glo = np.where(under, lo, mid), np.where(under, glo, g)
             dist[idx[got]] = np.where(-ghi < glo, hi, lo)  # the end nearer the surface
-        return dist.reshape(h, w), rays.reshape(h, w, 3)
+        return dist
 
     def render(
         self,
