@@ -935,7 +935,7 @@ def test_the_classifier_worker_logs_site_estimates_shows_them_and_survives_a_cra
             assert any("classifier" in e for e in d.errors)
         finally:
             await rig.close()
-        logs = sorted(Path(rig.cfg.daemon.recorder.dir).rglob("flight.jsonl"))
+        logs = sorted(Path(rig.cfg.daemon.recorder.dir).rglob("flight-*.jsonl"))
         assert logs, "no flight log"
         kinds = [json.loads(line)["type"] for line in logs[-1].read_text().splitlines()]
         assert "site_estimate" in kinds and "command" in kinds

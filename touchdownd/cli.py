@@ -110,6 +110,7 @@ def _train_classifier(args: argparse.Namespace) -> int:
         steps_per_epoch=args.steps,
         batch=args.batch,
         budget_s=args.budget_s,
+        learning_rate=args.lr,
         limit=args.limit,
         size=args.size,
         command=cmd,
@@ -425,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--steps", type=int, default=50, help="batches per epoch")
     tc.add_argument("--batch", type=int, default=8)
     tc.add_argument("--budget-s", type=float, default=3000.0, help="stop after this much training time (s)")
+    tc.add_argument("--lr", type=float, default=5e-4, help="Adam's learning rate")
     tc.add_argument("--limit", type=int, default=None, help="use only this many training images (smoke tests)")
     tc.add_argument("--size", type=int, default=512, help="the exported model's input side (px)")
     tc.set_defaults(func=_train_classifier)

@@ -11,7 +11,8 @@ NumPy, with ``cv2.remap`` sampling the grids:
    rays start where they cross the highest point of the terrain; one coarse
    ray per 8x8-pixel block steps with r = 8 m, then 2 m (keeping clear by
    the block's angular radius), until it comes within 5 cm of a level's
-   height; the block's pixel rays start there and go on at the 2 m level.
+   height; the block's pixel rays start there, with r = 8 m again (a
+   pixel ray far from any max, at the horizon, moves faster so).
 2. **Fine march** on the bilinear height in steps of the survey's own
    surface cell (``dsm_cell_m``, 0.5 m for Autzen: the grid is that surface
    resampled, nothing narrower stands on it), or straight to the surface
@@ -298,14 +299,13 @@ class TerrainRenderer:
         rows = np.arange(fine + 1, dtype=f32) * f32(self._rows)
         back_gap = f32(_LEVELS_M[-1])  # far above the surface in the fine march: back to the finest max map
         # start where the ray crosses the terrain's highest point (or at the camera, if below it),
-        # or later: where its block's coarse ray says nothing can be met before; the block's
-        # march ended on the finest max map, so the pixel's starts there too
+        # or later: where its block's coarse ray says nothing can be met before
         t = np.maximum((cz - f32(self.top)) * inv_dz, f32(0.0))
         t = np.maximum(t, start[idx])
         n_down = idx.size
         t_prev = t.copy()
         g_prev = np.zeros(n_down, f32)
-        level = np.full(n_down, fine - 1, np.intp)
+        level = np.zeros(n_down, np.intp)
         ray = np.arange(n_down)
         fin = np.zeros(n_down, bool)  # finished (hit or gone) but not yet compacted away
         hit_lo, hit_hi, hit_glo, hit_ghi, hit_ray = [], [], [], [], []

@@ -280,7 +280,7 @@ def _write_card_md(path: Path, card: dict[str, Any]) -> None:
         "",
         f"* **Command**: `{card['command']}`",
         f"* **Architecture**: {a['depth']} encoder/decoder steps, {a['base_channels']} first channels,"
-        f" {a['params']:,} parameters, ReLU, transposed-convolution upsampling, no batch norm;"
+        f" {a['params']:,} parameters, ReLU6, transposed-convolution upsampling, no batch norm;"
         f" full-integer TFLite (uint8 in/out), {card['bytes']:,} bytes.",
         f"* **Data**: {card['train_images']} training and {card['val_images']} validation renders"
         f" ({data.get('camera', '?')} camera, 512x512), split by {data.get('split', {}).get('block_m', '?')} m"
