@@ -547,3 +547,20 @@ def test_the_half_resolution_cast_matches_the_full_one_and_keeps_edges_exact(cfg
             near_fast = np.mean(np.abs(fast.ravel()[edge] - want) <= 0.02)
             near_full = np.mean(np.abs(full.ravel()[edge] - want) <= 0.02)
             assert near_fast >= min(near_full, 0.98) - 0.02
+
+
+@pytest.mark.slow
+def test_the_bench_with_the_labels_as_classifier_gets_every_site_right(monkeypatch):
+    """bench terrain end to end on the box world, the rendered labels standing in for the model
+    (--oracle): the clips, the post-processing and the site rule call every site right, and the
+    JSON has the fields the issue names."""
+    import touchdownd.bench_terrain as bt
+
+    model = box_world(80.0)
+    monkeypatch.setattr(bt, "cached_terrain", lambda *a, **k: model)
+    out = bt.bench_terrain("box.laz", 4, 0, oracle=True, area="0,-80,80,0")
+    assert out["sites"] == 4 and out["safe_sites"] == 2
+    assert out["appearance"] == {"accuracy": 1.0, "false_safe": 0, "false_unsafe": 0}
+    assert out["pixel"]["accuracy"] > 0.9 and out["failures"] == []
+    assert out["model"].startswith("oracle") and out["classifier_hz"] > 0
+    assert all(s["frames"] == 50 for s in out["per_site"])

@@ -23,7 +23,9 @@ JSON: ``sites``, ``safe_sites``, ``appearance`` {``accuracy``,
 threshold after post-processing, against the rendered label mask),
 ``classifier_hz`` (the int8 model, one thread, 512x512, in this process),
 ``failures`` (site coordinates, truth, the fraction it got) and
-``per_site``.
+``per_site``. ``--oracle`` puts each frame's rendered label mask in the
+model's place: the ceiling of the post-processing and the decision rule on
+the same sites.
 """
 
 from __future__ import annotations
@@ -146,7 +148,11 @@ def bench_terrain(
     val_of: str | None = None,
     camera_name: str = "h20t-wide",
     rate_hz: float = 5.0,
+    oracle: bool = False,
 ) -> dict[str, Any]:
+    """The benchmark (see the module docstring); ``oracle``: each frame's rendered safety mask
+    stands in for the model's output (what the post-processing and the decision rule reach with
+    a perfect classifier)."""
     if sites < 2:
         raise ValueError("--sites must be at least 2 (half safe, half unsafe)")
     if (ortho is None) != (ortho_world is None):
@@ -192,7 +198,8 @@ def bench_terrain(
                 pose.x, pose.y, pose.z, pose.yaw_deg + drift[f, 0], max(-90.0, pose.tilt_deg + drift[f, 1])
             )
             view = renderer.render(cam, 1.0, pose, clf.input_size, rng)
-            ok, _, safe = decide(clf.predict(view.grey))
+            p_safe = view.safety if oracle else clf.predict(view.grey)
+            ok, _, safe = decide(p_safe)
             flags.append(ok)
             truth_safe = view.safe
             pix_ok += int((safe == truth_safe).sum())
@@ -221,7 +228,7 @@ def bench_terrain(
         "area": area,
         "val_of": val_of,
         "seed": seed,
-        "model": str(clf.path),
+        "model": "oracle (the rendered labels)" if oracle else str(clf.path),
         "camera": camera_name,
         "sites": len(per_site),
         "safe_sites": n_safe,

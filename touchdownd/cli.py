@@ -134,6 +134,7 @@ def _bench_terrain(args: argparse.Namespace) -> int:
         units=args.units,
         val_of=args.val_of,
         rate_hz=args.classifier_rate,
+        oracle=args.oracle,
     )
     _print_json(summary, args.json)
     return 0
@@ -369,6 +370,11 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--water", help="GeoJSON water polygons (survey CRS units)")
     bt.add_argument("--area", help="xmin,ymin,xmax,ymax (survey CRS units): sample sites only there")
     bt.add_argument("--val-of", help="a data set directory: sample sites only in its validation blocks")
+    bt.add_argument(
+        "--oracle",
+        action="store_true",
+        help="the rendered labels instead of the model: the decision rule's ceiling on these sites",
+    )
     bt.add_argument("--units", choices=["m", "ft", "us-ft"], help="the survey's CRS unit, if the file does not say")
     bt.add_argument("--sites", type=int, required=True)
     bt.add_argument("--seed", type=int, default=0)
