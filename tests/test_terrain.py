@@ -264,6 +264,17 @@ def box_world(size_m: float = 60.0) -> TerrainModel:
     )
 
 
+def rough_world(rng: np.random.Generator, relief_m: float, n: int = 240) -> TerrainModel:
+    """Smooth random relief (``relief_m`` per unit of a sigma-3-cell blur of white noise, around
+    50 m) with posts and trees 2-12 m tall on 0.2 % of the cells; grey 0.5, all valid and safe."""
+    import cv2
+
+    h = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 3) * relief_m + 50
+    h += (rng.random((n, n)) < 0.002) * rng.uniform(2, 12, (n, n)).astype(np.float32)  # posts and trees
+    ones = np.ones(h.shape, bool)
+    return TerrainModel(h, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)
+
+
 def brute_depth(model: TerrainModel, pose, rays: np.ndarray, step: float = 0.004, t_max: float = 120.0) -> np.ndarray:
     """First crossing of each ray with the bilinear height, by a dense march (slow, exact to ``step``)."""
     h, w = model.shape
@@ -437,18 +448,13 @@ def test_banded_features_equal_the_whole_grid_ones():
 def test_the_coarse_pass_never_starts_a_ray_past_its_first_surface(cfg):
     """Conservative by construction: on rough random relief with posts, every pixel's block start
     lies before its first hit (by a 1 cm dense march)."""
-    import cv2
 
     from touchdownd.sim.render import CameraPose
-    from touchdownd.terrain.model import TerrainModel as TM
     from touchdownd.terrain.render import TerrainRenderer, view_intrinsics
 
     rng = np.random.default_rng(7)
-    n = 240
-    h = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 3) * 25 + 50
-    h += (rng.random((n, n)) < 0.002) * rng.uniform(2, 12, (n, n)).astype(np.float32)  # posts and trees
-    ones = np.ones(h.shape, bool)
-    model = TM(h, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)
+    model = rough_world(rng, 25.0)
+    h = model.height_m
     r = TerrainRenderer(model)
     cam = cfg.cameras["h20t-wide"]
     size = (64, 48)
@@ -507,18 +513,11 @@ def test_the_half_resolution_cast_matches_the_full_one_and_keeps_edges_exact(cfg
     """A view cast at half resolution first agrees with the full cast: depth within 5 cm on
     >= 99 % of the pixels, the same pixels see ground, and on the box's edges (where the
     depth jumps) it is as right as the full cast."""
-    import cv2
 
     from touchdownd.sim.render import CameraPose
-    from touchdownd.terrain.model import TerrainModel as TM
     from touchdownd.terrain.render import TerrainRenderer, view_intrinsics
 
-    rng = np.random.default_rng(3)
-    n = 240
-    rough = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 3) * 10 + 50
-    rough += (rng.random((n, n)) < 0.002) * rng.uniform(2, 12, (n, n)).astype(np.float32)
-    ones = np.ones(rough.shape, bool)
-    worlds = [box_world(), TM(rough, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)]
+    worlds = [box_world(), rough_world(np.random.default_rng(3), 10.0)]
     size = (256, 192)
     K = view_intrinsics(cfg.cameras["h20t-wide"], 1.0, size)
     for model, pose in [

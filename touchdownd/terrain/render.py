@@ -156,6 +156,11 @@ class TerrainRenderer:
         )
         return out.ravel()[:m]
 
+    def _surface_at(self, east: np.ndarray, north: np.ndarray) -> np.ndarray:
+        """The bilinear surface height (m) at local (east, north) points (m; float32 1-D)."""
+        inv_res = np.float32(1.0 / self.res)
+        return self._remap_atlas(east * inv_res, north * -inv_res + np.float32(len(_LEVELS_M) * self._rows))
+
     # -- ray casting ----------------------------------------------------------
     def _camera_rays(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """Unit rays (H*W, 3) of each pixel centre in the camera frame (right, down, forward)."""
@@ -251,11 +256,7 @@ class TerrainRenderer:
         # and the interpolated point must lie on the surface: within _SMOOTH_TOL_M along its ray
         cand = np.flatnonzero(smooth)
         t, r = dist[cand], rays[cand]
-        inv_res = f32(1.0 / self.res)
-        surf = self._remap_atlas(
-            (f32(pose.x) + t * r[:, 0]) * inv_res,
-            (f32(pose.y) + t * r[:, 1]) * -inv_res + f32(len(_LEVELS_M) * self._rows),
-        )
+        surf = self._surface_at(f32(pose.x) + t * r[:, 0], f32(pose.y) + t * r[:, 1])
         off = np.abs(f32(pose.z) + t * r[:, 2] - surf) > f32(_SMOOTH_TOL_M) * np.abs(r[:, 2])
         smooth[cand[off]] = False
         redo = np.flatnonzero(~smooth)
@@ -377,13 +378,12 @@ class TerrainRenderer:
             lo, hi = np.concatenate(hit_lo), np.concatenate(hit_hi)
             glo, ghi = np.concatenate(hit_glo), np.concatenate(hit_ghi)
             ge, gn, gz = d[got, 0], d[got, 1], -d[got, 2]
-            hrow = rows[fine]
             # The crossing lies between the last point above (height glo > 0 over the
             # surface) and the first below (ghi <= 0), less than a cell apart horizontally:
             # regula falsi, exact where the surface is a plane along the step.
             for _ in range(_FALSI_STEPS):
                 mid = lo + (hi - lo) * (glo / np.maximum(glo - ghi, f32(1e-9)))
-                surf = self._remap_atlas((ce + mid * ge) * inv_res, (cn + mid * gn) * -inv_res + hrow)
+                surf = self._surface_at(ce + mid * ge, cn + mid * gn)
                 g = cz - mid * gz - surf
                 under = g <= 0.0
                 hi, ghi = np.where(under, mid, hi), np.where(under, g, ghi)
