@@ -43,4 +43,31 @@ class CameraModel:
     processing_resolution: tuple[int, int] = span((800, 600), 16, 8192, "width, height (px)")
     zoom_rate_per_s: float = num(2.0, 1.0, 100.0, "zoom lens speed: factor per second")
 
-    KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir")
+    KINDS: typing.ClassVar[tuple[str, ...]] = ("wide", "zoom", "ir", "depth")
+
+
+@dataclass(frozen=True)
+class StereoCameraModel:
+    """A stereo depth camera: two rectified imagers of one ``CameraModel`` (``imager``, a name in
+    ``cameras``, of kind ``depth``) a ``baseline_m`` apart.
+
+    ``arrangement`` ``horizontal``: the second imager to the first's right (image +x, as OpenCV's
+    block matchers expect); ``vertical``: below it (image +y; the Matrice's downward pair), so the
+    pair and its calibration are transposed before matching and the disparity back after.
+    ``depth_range_m`` the range the camera resolves (near, far), which sets the matcher's
+    disparity search. ``attitude``: where gravity comes from, ``vehicle`` (the autopilot's fused
+    attitude, a camera fixed to the frame) or ``imu`` (the camera's own accelerometer and
+    gyroscope, fused by an exponential moving average). ``source``: where the numbers come from.
+    """
+
+    name: str
+    imager: str
+    baseline_m: float = num(0.095, 0.01, 2.0, "distance between the imagers' optical centres (m)")
+    arrangement: str = "horizontal"
+    depth_range_m: tuple[float, float] = span((0.6, 20.0), 0.05, 200.0, "near, far (m)")
+    rate_hz: float = num(30.0, 1.0, 120.0, "depth frames per second")
+    attitude: str = "vehicle"
+    source: str = ""
+
+    ARRANGEMENTS: typing.ClassVar[tuple[str, ...]] = ("horizontal", "vertical")
+    ATTITUDES: typing.ClassVar[tuple[str, ...]] = ("vehicle", "imu")

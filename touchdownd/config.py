@@ -27,7 +27,7 @@ from typing import Any
 
 import yaml
 
-from touchdownd.camera_model import CameraModel  # re-exported: from touchdownd.config import CameraModel
+from touchdownd.camera_model import CameraModel, StereoCameraModel  # re-exported: from touchdownd.config import ...
 from touchdownd.schema import num, span
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -354,6 +354,44 @@ class DaemonConfig:
 
 
 @dataclass(frozen=True)
+class GeometricConfig:
+    """The geometric site check (SPEC.md §4.1; ``touchdownd.perception.geometric``): metres, shares.
+
+    ``tolerance_m``: the flood fill's height tolerance around the seed (10 cm: what the source's
+    Matrice 350 landed on safely). ``rule`` ``source``: every pixel of the ``footprint_radius_m``
+    circle must lie in the flood mask (the source's 1 m); ``two-radii`` (the G4S fix the source
+    proposed): ground that drops away is tolerated outside ``contact_radius_m`` (the skids'),
+    ground that rises above the seed must stay outside ``propeller_radius_m``. ``circle_share``:
+    the share of the circle that must be in the mask (90 %); ``protrusion_share_max``: the share of
+    the propeller disc that may rise above it (noise). ``eval_altitude_m``: the descent window the
+    site verdict counts frames in (3.5-5.5 m functional altitude); ``site_safe_fraction``: safe when
+    more of its frames were. ``central_share``: the side of the central region (share of the
+    image's) whose mean height is the functional altitude. ``mask_history`` frames of the mask and
+    ``circle_alpha`` (EMA weight of the newest circle position) filter over time.
+
+    Defaults are a DJI Matrice 350 RTK's: landing-gear skids about 0.35 m from the centre,
+    21-inch propellers on a 0.895 m wheelbase reach about 0.72 m (0.4475 + 0.267), 0.8 m with a
+    margin; measure yours.
+    """
+
+    tolerance_m: float = num(0.10, 0.01, 1.0)
+    rule: str = "two-radii"
+    footprint_radius_m: float = num(1.0, 0.1, 10.0)
+    contact_radius_m: float = num(0.35, 0.05, 10.0)
+    propeller_radius_m: float = num(0.8, 0.1, 10.0)
+    circle_share: float = num(0.9, 0.5, 1.0)
+    protrusion_share_max: float = num(0.01, 0.0, 0.5)
+    eval_altitude_m: tuple[float, float] = span((3.5, 5.5), 0.5, 50.0, "low, high (m)")
+    site_safe_fraction: float = num(0.5, 0.0, 1.0)
+    central_share: float = num(0.2, 0.02, 1.0)
+    mask_history: int = num(3, 1, 30)
+    circle_alpha: float = num(0.5, 0.05, 1.0)
+    spatial_filter_px: int = num(5, 1, 31)
+
+    RULES: typing.ClassVar[tuple[str, ...]] = ("source", "two-radii")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration: cameras, rigs, pads, policy, detector."""
 
@@ -363,6 +401,8 @@ class Config:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    stereo_cameras: dict[str, StereoCameraModel] = field(default_factory=dict)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
     rig: str = "h20t"
     pad: str = "visual-concentric"
 
@@ -487,6 +527,31 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: expected >= zoom_min ({cam.zoom_min})")
         if cam.kind == "ir" and cam.zoom_max != 1.0:
             raise ConfigError(f"{p}.zoom_max = {cam.zoom_max}: an IR camera has no zoom (expected 1)")
+    for name, st in cfg.stereo_cameras.items():
+        p = f"stereo_cameras.{name}"
+        if st.imager not in cfg.cameras or cfg.cameras[st.imager].kind != "depth":
+            depth = [n for n, c in cfg.cameras.items() if c.kind == "depth"]
+            raise ConfigError(
+                f"{p}.imager = {st.imager!r}: expected a camera of kind depth ({', '.join(depth) or 'none'})"
+            )
+        if st.arrangement not in StereoCameraModel.ARRANGEMENTS:
+            raise ConfigError(
+                f"{p}.arrangement = {st.arrangement!r}: expected one of {', '.join(StereoCameraModel.ARRANGEMENTS)}"
+            )
+        if st.attitude not in StereoCameraModel.ATTITUDES:
+            raise ConfigError(
+                f"{p}.attitude = {st.attitude!r}: expected one of {', '.join(StereoCameraModel.ATTITUDES)}"
+            )
+        if not st.depth_range_m[0] < st.depth_range_m[1]:
+            raise ConfigError(f"{p}.depth_range_m = {list(st.depth_range_m)}: expected near < far")
+    g = cfg.geometric
+    if g.contact_radius_m > g.propeller_radius_m:
+        raise ConfigError(
+            f"geometric.contact_radius_m = {g.contact_radius_m}:"
+            f" expected <= propeller_radius_m ({g.propeller_radius_m})"
+        )
+    if g.rule not in GeometricConfig.RULES:
+        raise ConfigError(f"geometric.rule = {g.rule!r}: expected one of {', '.join(GeometricConfig.RULES)}")
     for name, rig in cfg.rigs.items():
         for i, c in enumerate(rig.cameras):
             if c not in cfg.cameras:
