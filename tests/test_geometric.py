@@ -217,13 +217,18 @@ def test_a_step_inside_the_skids_is_rejected_by_both():
         assert not _decide(_cfg(rule=rule), drop).safe, rule
 
 
-def test_the_circle_moves_away_from_an_obstacle_on_open_ground():
-    """On open level ground a rock near the centre only moves the landing circle away from it."""
-    drop = _ground_drop(with_rock(flat, (0.3, 0.0)), 4.5)
-    v = _decide(_cfg(rule="two-radii"), drop)
+def test_the_circle_moves_away_from_an_obstacle_but_only_so_far():
+    """On open level ground a rock 0.6 m from the site only moves the landing circle (by up to
+    max_shift_m, 0.5 m) until the rock is outside the propeller disc; a rock 0.3 m from it cannot
+    be escaped within that shift: the site below is not safe."""
+    cfg = _cfg(rule="two-radii")
+    v = _decide(cfg, _ground_drop(with_rock(flat, (0.6, 0.0)), 4.5))
     assert v.safe, v.reason
-    rock_px = (K.cx + 0.3 * F_PX / 4.5, K.cy)
+    rock_px = (K.cx + 0.6 * F_PX / 4.5, K.cy)
     assert math.dist(v.centre_px, rock_px) >= v.outer_radius_px
+    assert math.dist(v.centre_px, (K.cx, K.cy)) <= F_PX * cfg.max_shift_m / 4.5 + 1
+    v = _decide(cfg, _ground_drop(with_rock(flat, (0.3, 0.0)), 4.5))
+    assert not v.safe and "propeller disc" in v.reason
 
 
 def test_no_depth_is_unsafe_and_says_why():

@@ -563,3 +563,29 @@ def test_the_bench_with_the_labels_as_classifier_gets_every_site_right(monkeypat
     assert out["pixel"]["accuracy"] > 0.9 and out["failures"] == []
     assert out["model"].startswith("oracle") and out["classifier_hz"] > 0
     assert all(s["frames"] == 50 for s in out["per_site"])
+
+
+@pytest.mark.slow
+def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
+    """bench terrain --method geometric end to end on the box world: stereo descents (SGBM on
+    rendered pairs) call the safe sites safe, and every site they call safe is one the survey
+    shows level inside the skids' circle with nothing rising inside the propeller disc (the
+    two-radii rule's own criterion; the labels' 2 m surface-variation halo around the box reaches
+    farther, so a site 1.75 m from its wall, or on its roof 0.5 m from the edge, is label-unsafe
+    yet geometrically fine: measured, both called safe). The JSON has the geometric block."""
+    import touchdownd.bench_terrain as bt
+
+    model = box_world(80.0)
+    monkeypatch.setattr(bt, "cached_terrain", lambda *a, **k: model)
+    out = bt.bench_terrain("box.laz", 4, 0, area="0,-80,80,0", method="geometric")
+    g = out["geometric"]
+    assert out["sites"] == 4 and "appearance" not in out
+    assert {"accuracy", "false_safe", "false_unsafe", "geometric_hz", "depth_resolution"} <= set(g)
+    assert g["false_unsafe"] == 0 and g["geometric_hz"] > 0
+    tol = 0.10
+    for s in out["per_site"]:
+        assert s["geometric_frames"] > 0
+        if s["geometric_safe"]:
+            assert s["relief_m"]["contact_max_abs"] <= tol and s["relief_m"]["propeller_max_rise"] <= tol, s
+    with pytest.raises(ValueError, match="--method"):
+        bt.bench_terrain("box.laz", 4, 0, method="sonar")

@@ -41,8 +41,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.config import load_config
+from touchdownd.config import Config, load_config
 from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier, site_safe
+from touchdownd.perception.geometric import GeometricDecider, ImuAttitude, Intrinsics, SiteWindow, drop_map
+from touchdownd.perception.stereo import StereoMatcher
+from touchdownd.sim.render import CameraPose, world_to_camera
 from touchdownd.terrain.dataset import look_at
 from touchdownd.terrain.model import BuildParams, TerrainModel, build_from_files
 from touchdownd.terrain.render import TerrainRenderer
@@ -51,6 +54,14 @@ from touchdownd.terrain.survey import SurveyError
 CLIP_S = 10.0
 FPS = 15.0
 SITE_RADIUS_M = 1.0
+METHODS = ("appearance", "geometric", "combined")
+# the geometric descent: straight down over the site from 8 m to 3 m at 1 m/s, the camera rate
+DESCENT_M = (8.0, 3.0)
+DESCENT_SPEED_M_S = 1.0
+# frames more than this above the window are not rendered: nothing reads them (the filters keep
+# 3 frames, 0.2 s)
+LEAD_IN_M = 1.0
+IMU_HZ = 200.0
 
 
 def cache_dir() -> Path:
@@ -135,6 +146,140 @@ def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30)
     return n / (time.perf_counter() - t0)
 
 
+def _score(per_site: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """Accuracy and the two errors of the verdicts ``per_site[i][key]`` against ``truth_safe``."""
+    said = [(s["truth_safe"], s[key]) for s in per_site]
+    return {
+        "accuracy": round(sum(t == v for t, v in said) / len(said), 4),
+        "false_safe": sum(1 for t, v in said if v and not t),
+        "false_unsafe": sum(1 for t, v in said if t and not v),
+    }
+
+
+def _appearance_clip(
+    renderer: TerrainRenderer,
+    clf: TerrainClassifier,
+    cam: Any,
+    target: tuple[float, float, float],
+    rng: np.random.Generator,
+    step: int,
+    oracle: bool,
+    pix: list[int],
+) -> tuple[bool, float, int]:
+    """The approach clip of one site through the classifier: (verdict, safe-frame share, frames);
+    adds the frames' pixel counts (right, total, unsafe intersection, union) to ``pix``."""
+    pp = PostProcessing()
+    az = float(rng.uniform(0, 360))
+    r0, r1 = float(rng.uniform(12, 20)), float(rng.uniform(5, 10))
+    e0, e1 = float(rng.uniform(45, 60)), float(rng.uniform(60, 90))
+    drift = rng.normal(0, 0.15, (int(CLIP_S * FPS), 2)).cumsum(axis=0)
+    drift = np.clip(drift, -1.5, 1.5)
+    decide = FrameDecider(pp)
+    flags = []
+    for f in range(0, int(CLIP_S * FPS), step):
+        a = f / (CLIP_S * FPS - 1)
+        pose = look_at(target, az, min(e0 + a * (e1 - e0), 89.999), r0 + a * (r1 - r0))
+        pose = type(pose)(pose.x, pose.y, pose.z, pose.yaw_deg + drift[f, 0], max(-90.0, pose.tilt_deg + drift[f, 1]))
+        view = renderer.render(cam, 1.0, pose, clf.input_size, rng)
+        p_safe = view.safety if oracle else clf.predict(view.grey)
+        ok, _, safe = decide(p_safe)
+        flags.append(ok)
+        truth_safe = view.safe
+        pix[0] += int((safe == truth_safe).sum())
+        pix[1] += safe.size
+        pix[2] += int((~safe & ~truth_safe).sum())
+        pix[3] += int((~safe | ~truth_safe).sum())
+    said, frac = site_safe(flags, pp)
+    return said, frac, len(flags)
+
+
+def _geometric_descent(
+    cfg: Config,
+    renderer: TerrainRenderer,
+    stereo_name: str,
+    size: tuple[int, int],
+    target: tuple[float, float, float],
+    rng: np.random.Generator,
+    timing: list[float],
+) -> dict[str, Any]:
+    """The stereo descent over one site (module docstring): the window's verdict and counts; adds
+    the seconds the geometric check took per frame (matching, height map, decision) to ``timing``."""
+    stereo = cfg.stereo_cameras[stereo_name]
+    imager = cfg.cameras[stereo.imager]
+    near = DESCENT_M[1] * 0.8
+    matcher = StereoMatcher(stereo, imager, size=size, near_m=near)
+    K = renderer_intrinsics(imager, size)
+    k = Intrinsics(K[0, 0], K[1, 1], K[0, 2] - 0.5, K[1, 2] - 0.5)  # pixel centres at +0.5
+    decider = GeometricDecider(cfg.geometric, k.fx if stereo.arrangement == "horizontal" else k.fy)
+    window = SiteWindow(cfg.geometric)
+    imu = ImuAttitude() if stereo.attitude == "imu" else None
+    n = int(round((DESCENT_M[0] - DESCENT_M[1]) / DESCENT_SPEED_M_S * FPS)) + 1
+    yaw = float(rng.uniform(0, 360))
+    # the airframe sways: a slow pitch/roll-like wobble of the camera's tilt (deg) and a drift (m)
+    amp, period, phase = float(rng.uniform(1.0, 4.0)), float(rng.uniform(2.0, 5.0)), float(rng.uniform(0, 2 * math.pi))
+    drift = np.clip(rng.normal(0, 0.01, (n, 2)).cumsum(axis=0), -0.3, 0.3)
+    last_wob: float | None = None
+    for f in range(n):
+        t = f / FPS
+        alt = DESCENT_M[0] - (DESCENT_M[0] - DESCENT_M[1]) * f / (n - 1)
+        # the optical axis swings toward the image's top (the yaw) and back past the nadir
+        wob = amp * math.sin(2 * math.pi * t / period + phase)
+        if alt > cfg.geometric.eval_altitude_m[1] + LEAD_IN_M:
+            last_wob = wob
+            continue
+        pose = CameraPose(target[0] + drift[f, 0], target[1] + drift[f, 1], target[2] + alt, yaw, -90.0 + wob)
+        pair = renderer.render_pair(stereo, imager, pose, size, rng)
+        g_true = world_to_camera(pose) @ np.array([0.0, 0.0, -1.0])
+        if imu is None:
+            gravity = g_true  # the autopilot's fused attitude (a frame-fixed camera)
+        else:
+            # the camera's own IMU between frames: vibration on the accelerometer, gyro noise; the
+            # wobble's rate about the camera's x axis (the tilt toward the image top)
+            rate = 0.0 if last_wob is None else math.radians(wob - last_wob) * FPS
+            last_wob = wob
+            for _ in range(int(IMU_HZ / FPS)):
+                accel = -9.81 * g_true + rng.normal(0, 0.5, 3)
+                gyro = np.array([rate, 0.0, 0.0]) + rng.normal(0, 0.005, 3)
+                imu.update(accel, gyro, 1.0 / IMU_HZ)
+            gravity = imu.gravity
+        t0 = time.perf_counter()
+        z = matcher.depth(pair.first.grey, pair.second)
+        verdict, _ = decider(drop_map(z, k, gravity))
+        timing.append(time.perf_counter() - t0)
+        window.add(verdict)
+    return {
+        "geometric_safe": window.safe,
+        "geometric_safety": round(window.safety, 3) if window.frames else None,
+        "geometric_frames": window.frames,
+    }
+
+
+def site_relief(model: TerrainModel, r: int, c: int, cfg: Config) -> dict[str, float]:
+    """What the survey says around a site (m, against the site's own height): the largest height
+    difference inside the contact and the footprint circles, the highest rise inside the propeller
+    disc: the ground truth of what the geometric rules look at (the labels' 2 m surface-variation
+    disc reaches farther)."""
+    g = cfg.geometric
+    n = int(math.ceil(max(g.propeller_radius_m, g.footprint_radius_m) / model.resolution_m))
+    r0, r1, c0, c1 = max(0, r - n), min(model.shape[0], r + n + 1), max(0, c - n), min(model.shape[1], c + n + 1)
+    dh = model.height_m[r0:r1, c0:c1] - model.height_m[r, c]
+    rr, cc = np.mgrid[r0:r1, c0:c1]
+    dist = np.hypot(rr - r, cc - c) * model.resolution_m
+    return {
+        "contact_max_abs": round(float(np.abs(dh[dist <= g.contact_radius_m]).max()), 3),
+        "footprint_max_abs": round(float(np.abs(dh[dist <= g.footprint_radius_m]).max()), 3),
+        "propeller_max_rise": round(float(dh[dist <= g.propeller_radius_m].max()), 3),
+    }
+
+
+def renderer_intrinsics(imager: Any, size: tuple[int, int]) -> np.ndarray:
+    """The renderer's pinhole matrix for ``imager`` at ``size`` (principal point at size / 2, pixel
+    centres at +0.5)."""
+    from touchdownd.terrain.render import view_intrinsics
+
+    return view_intrinsics(imager, 1.0, size)
+
+
 def bench_terrain(
     survey: str,
     sites: int,
@@ -149,15 +294,25 @@ def bench_terrain(
     camera_name: str = "h20t-wide",
     rate_hz: float = 5.0,
     oracle: bool = False,
+    method: str = "appearance",
+    stereo_camera: str = "d455",
+    depth_size: tuple[int, int] = (848, 480),
 ) -> dict[str, Any]:
     """The benchmark (see the module docstring); ``oracle``: each frame's rendered safety mask
     stands in for the model's output (what the post-processing and the decision rule reach with
-    a perfect classifier)."""
+    a perfect classifier). ``method``: ``appearance`` (the classifier's approach clips),
+    ``geometric`` (the stereo descents) or ``combined`` (both; a site is safe when both say so:
+    appearance to pick, geometry to commit)."""
     if sites < 2:
         raise ValueError("--sites must be at least 2 (half safe, half unsafe)")
     if (ortho is None) != (ortho_world is None):
         raise ValueError("--ortho and --ortho-world go together")
-    cam = load_config().cameras[camera_name]
+    if method not in METHODS:
+        raise ValueError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    cfg = load_config()
+    if stereo_camera not in cfg.stereo_cameras:
+        raise ValueError(f"--stereo-camera {stereo_camera!r}: expected one of {', '.join(cfg.stereo_cameras)}")
+    cam = cfg.cameras[camera_name]
     model = cached_terrain(survey, ortho, ortho_world, water, units)
     inside = _parse_area(area, model)
     if val_of is not None:
@@ -172,81 +327,79 @@ def bench_terrain(
         for i in rng.choice(pool, n, replace=False):
             picks.append((int(i), want_safe))
     order = rng.permutation(len(picks))
-    clf = TerrainClassifier(model_path, threads=1)
-    hz = classifier_hz(clf, rng)
+    appearance = method in ("appearance", "combined")
+    geometric = method in ("geometric", "combined")
+    clf = TerrainClassifier(model_path, threads=1) if appearance else None
+    hz = classifier_hz(clf, rng) if clf is not None else None
     renderer = TerrainRenderer(model)
-    pp = PostProcessing()
     step = max(1, int(round(FPS / rate_hz)))
     per_site = []
-    pix_ok = pix_n = 0
-    inter = union = 0
+    pix = [0, 0, 0, 0]
+    timing: list[float] = []
+    if geometric:
+        cv2.setNumThreads(1)  # geometric_hz is one core's
     for k in order:
         cell, truth = picks[k]
         r, c = divmod(cell, model.shape[1])
         target = (c * model.resolution_m, -r * model.resolution_m, float(model.height_m[r, c]))
-        az = float(rng.uniform(0, 360))
-        r0, r1 = float(rng.uniform(12, 20)), float(rng.uniform(5, 10))
-        e0, e1 = float(rng.uniform(45, 60)), float(rng.uniform(60, 90))
-        drift = rng.normal(0, 0.15, (int(CLIP_S * FPS), 2)).cumsum(axis=0)
-        drift = np.clip(drift, -1.5, 1.5)
-        decide = FrameDecider(pp)
-        flags = []
-        for f in range(0, int(CLIP_S * FPS), step):
-            a = f / (CLIP_S * FPS - 1)
-            pose = look_at(target, az, min(e0 + a * (e1 - e0), 89.999), r0 + a * (r1 - r0))
-            pose = type(pose)(
-                pose.x, pose.y, pose.z, pose.yaw_deg + drift[f, 0], max(-90.0, pose.tilt_deg + drift[f, 1])
-            )
-            view = renderer.render(cam, 1.0, pose, clf.input_size, rng)
-            p_safe = view.safety if oracle else clf.predict(view.grey)
-            ok, _, safe = decide(p_safe)
-            flags.append(ok)
-            truth_safe = view.safe
-            pix_ok += int((safe == truth_safe).sum())
-            pix_n += safe.size
-            inter += int((~safe & ~truth_safe).sum())
-            union += int((~safe | ~truth_safe).sum())
-        said, frac = site_safe(flags, pp)
         x, y = model.crs_of(c, r)
-        per_site.append(
-            {
-                "x": round(float(x), 2),
-                "y": round(float(y), 2),
-                "truth_safe": truth,
-                "said_safe": said,
-                "safe_frame_fraction": round(frac, 3),
-                "frames": len(flags),
-            }
-        )
-    n_safe = sum(1 for s in per_site if s["truth_safe"])
-    right = sum(1 for s in per_site if s["truth_safe"] == s["said_safe"])
-    false_safe = sum(1 for s in per_site if s["said_safe"] and not s["truth_safe"])
-    false_unsafe = sum(1 for s in per_site if not s["said_safe"] and s["truth_safe"])
-    return {
+        site: dict[str, Any] = {"x": round(float(x), 2), "y": round(float(y), 2), "truth_safe": truth}
+        # each method draws from its own generator, so adding one leaves the other's sites as they were
+        site_rng = np.random.default_rng([seed, int(cell)])
+        if appearance:
+            assert clf is not None
+            said, frac, frames = _appearance_clip(renderer, clf, cam, target, rng, step, oracle, pix)
+            site.update({"said_safe": said, "safe_frame_fraction": round(frac, 3), "frames": frames})
+        if geometric:
+            site.update(_geometric_descent(cfg, renderer, stereo_camera, depth_size, target, site_rng, timing))
+            site["relief_m"] = site_relief(model, r, c, cfg)
+        if appearance and geometric:
+            site["combined_safe"] = bool(site["said_safe"] and site["geometric_safe"])
+        per_site.append(site)
+    out: dict[str, Any] = {
         "bench": "terrain",
         "survey": str(Path(survey).resolve()),
         "area": area,
         "val_of": val_of,
         "seed": seed,
-        "model": "oracle (the rendered labels)" if oracle else str(clf.path),
-        "camera": camera_name,
+        "method": method,
         "sites": len(per_site),
-        "safe_sites": n_safe,
-        "appearance": {
-            "accuracy": round(right / len(per_site), 4),
-            "false_safe": false_safe,
-            "false_unsafe": false_unsafe,
-        },
-        "pixel": {
-            "accuracy": round(pix_ok / pix_n, 4) if pix_n else None,
-            "iou_unsafe": round(inter / union, 4) if union else None,
-        },
-        "classifier_hz": round(hz, 2),
-        "classifier_rate_hz": rate_hz,
-        "terrain": {k: model.meta.get(k) for k in ("points", "points_per_m2", "dsm_cell_m", "stats")},
-        "failures": [s for s in per_site if s["truth_safe"] != s["said_safe"]],
-        "per_site": per_site,
+        "safe_sites": sum(1 for s in per_site if s["truth_safe"]),
     }
+    if appearance:
+        assert clf is not None
+        out.update(
+            {
+                "model": "oracle (the rendered labels)" if oracle else str(clf.path),
+                "camera": camera_name,
+                "appearance": _score(per_site, "said_safe"),
+                "pixel": {
+                    "accuracy": round(pix[0] / pix[1], 4) if pix[1] else None,
+                    "iou_unsafe": round(pix[2] / pix[3], 4) if pix[3] else None,
+                },
+                "classifier_hz": round(hz, 2) if hz is not None else None,
+                "classifier_rate_hz": rate_hz,
+            }
+        )
+    if geometric:
+        st = cfg.stereo_cameras[stereo_camera]
+        out["geometric"] = {
+            **_score(per_site, "geometric_safe"),
+            "geometric_hz": round(len(timing) / sum(timing), 2) if timing else None,
+            "stereo_camera": stereo_camera,
+            "depth_resolution": list(depth_size),
+            "rule": cfg.geometric.rule,
+            "descent_m": list(DESCENT_M),
+            "sites_without_window_frames": sum(1 for s in per_site if not s["geometric_frames"]),
+            "arrangement": st.arrangement,
+        }
+    if appearance and geometric:
+        out["combined"] = _score(per_site, "combined_safe")
+    key = "combined_safe" if method == "combined" else ("said_safe" if appearance else "geometric_safe")
+    out["terrain"] = {k: model.meta.get(k) for k in ("points", "points_per_m2", "dsm_cell_m", "stats")}
+    out["failures"] = [s for s in per_site if s["truth_safe"] != s[key]]
+    out["per_site"] = per_site
+    return out
 
 
 def bench_render(

@@ -135,6 +135,9 @@ def _bench_terrain(args: argparse.Namespace) -> int:
         val_of=args.val_of,
         rate_hz=args.classifier_rate,
         oracle=args.oracle,
+        method=args.method,
+        stereo_camera=args.stereo_camera,
+        depth_size=args.depth_size,
     )
     _print_json(summary, args.json)
     return 0
@@ -162,6 +165,17 @@ def _bench(args: argparse.Namespace) -> int:
 
     _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
     return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    """``WIDTHxHEIGHT`` (px) for argparse."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 848x480") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"{text!r}: each side must be 16-8192 px")
+    return w, h
 
 
 def _print_json(summary: dict[str, object], path: str | None) -> None:
@@ -363,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--seed", type=int, default=0)
     bd.add_argument("--json", help="also write the summary here")
     bd.set_defaults(func=_bench_decode)
-    bt = bsub.add_parser("terrain", help="the terrain classifier on sites of a survey, as approach clips (JSON)")
+    bt = bsub.add_parser("terrain", help="the terrain classifier and the stereo check on sites of a survey (JSON)")
     bt.add_argument("--survey", required=True, help="LAS/LAZ survey")
     bt.add_argument("--ortho", help="its orthophoto")
     bt.add_argument("--ortho-world", help="the orthophoto's world file")
@@ -380,6 +394,19 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--seed", type=int, default=0)
     bt.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
     bt.add_argument("--classifier-rate", type=float, default=5.0, help="frames per second the classifier takes")
+    bt.add_argument(
+        "--method",
+        choices=["appearance", "geometric", "combined"],
+        default="appearance",
+        help="the classifier's approach clips, the stereo check's descents, or both (safe when both say so)",
+    )
+    bt.add_argument("--stereo-camera", default="d455", help="with geometric/combined: a stereo camera of the config")
+    bt.add_argument(
+        "--depth-size",
+        type=_size,
+        default=(848, 480),
+        help="with geometric/combined: the pair's WIDTHxHEIGHT (px; default 848x480, a D455 depth mode)",
+    )
     bt.add_argument("--json", help="also write the summary here")
     bt.set_defaults(func=_bench_terrain)
     br = bsub.add_parser("terrain-render", help="frames/s of the terrain renderer on one core, 512x512 (JSON)")

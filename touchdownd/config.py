@@ -367,7 +367,13 @@ class GeometricConfig:
     site verdict counts frames in (3.5-5.5 m functional altitude); ``site_safe_fraction``: safe when
     more of its frames were. ``central_share``: the side of the central region (share of the
     image's) whose mean height is the functional altitude. ``mask_history`` frames of the mask and
-    ``circle_alpha`` (EMA weight of the newest circle position) filter over time.
+    ``circle_alpha`` (EMA weight of the newest circle position) filter over time; the circle may
+    sit at most ``max_shift_m`` (on the ground) from the image centre: the check is about the site
+    below, and a landing that would need to move farther must look again. Before the flood
+    fill the drop map is averaged over a square ``depth_filter_m`` on the ground (NaN-aware; the
+    matcher's disparities lock to whole pixels in patches, ±0.5 px is ±20 cm at 4.5 m on a D455)
+    and over the last ``depth_history`` frames (a descent's uniform change of drop does not
+    matter: the fill compares with the seed).
 
     Defaults are a DJI Matrice 350 RTK's: landing-gear skids about 0.35 m from the centre,
     21-inch propellers on a 0.895 m wheelbase reach about 0.72 m (0.4475 + 0.267), 0.8 m with a
@@ -387,6 +393,9 @@ class GeometricConfig:
     mask_history: int = num(3, 1, 30)
     circle_alpha: float = num(0.5, 0.05, 1.0)
     spatial_filter_px: int = num(5, 1, 31)
+    depth_filter_m: float = num(0.15, 0.0, 2.0)
+    max_shift_m: float = num(0.5, 0.0, 10.0)
+    depth_history: int = num(3, 1, 30)
 
     RULES: typing.ClassVar[tuple[str, ...]] = ("source", "two-radii")
 

@@ -27,8 +27,8 @@ centre whose drop lies within ``tolerance_m`` of the centre's (a flood fill
 with a fixed tolerance from the seed), median-filtered and kept where most
 of the last ``mask_history`` masks agree. A circle is projected with the
 intrinsics (``r_px = f r_m / altitude``) and placed where it is farthest
-from what it must avoid (a distance transform), its position smoothed over
-frames. Rules:
+from what it must avoid (a distance transform) within ``max_shift_m`` of the
+image centre, its position smoothed over frames. Rules:
 
 * ``source``: the ``footprint_radius_m`` circle must lie >= ``circle_share``
   in the mask (any drop-off or protrusion inside 1 m fails, the G4S miss);
@@ -245,11 +245,30 @@ class GeometricDecider:
         self.cfg = cfg
         self.f_px = float(f_px)
         self._masks: deque[np.ndarray] = deque(maxlen=cfg.mask_history)
+        self._drops: deque[np.ndarray] = deque(maxlen=cfg.depth_history)
         self._centre: tuple[float, float] | None = None
 
     def reset(self) -> None:
         self._masks.clear()
+        self._drops.clear()
         self._centre = None
+
+    def smooth_drop(self, drop_m: np.ndarray, altitude_m: float) -> np.ndarray:
+        """The drop map averaged over ``depth_filter_m`` on the ground and the last
+        ``depth_history`` frames (NaN-aware: a pixel keeps a value where at least a third of its
+        window had depth)."""
+        k = int(round(self.f_px * self.cfg.depth_filter_m / altitude_m)) | 1 if self.cfg.depth_filter_m > 0 else 1
+        ok = np.isfinite(drop_m)
+        filled = np.where(ok, drop_m, np.float32(0)).astype(np.float32)
+        count = ok.astype(np.float32)
+        if k > 1:
+            filled = cv2.blur(filled, (k, k), borderType=cv2.BORDER_REPLICATE)
+            count = cv2.blur(count, (k, k), borderType=cv2.BORDER_REPLICATE)
+        self._drops.append(np.stack([filled, count]))
+        if len(self._drops) > 1 and all(d.shape == self._drops[-1].shape for d in self._drops):
+            filled, count = np.mean(np.stack(self._drops), axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count >= 1.0 / 3.0, filled / count, np.float32(np.nan)).astype(np.float32)
 
     def functional_altitude(self, drop_m: np.ndarray) -> float:
         """Mean drop (m) of the central region (``central_share`` of each side); NaN without depth."""
@@ -276,6 +295,12 @@ class GeometricDecider:
             self._masks.append(empty)
             why = "no depth at the image centre" if seed_patch.size == 0 else "no depth in the central region"
             return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, why), empty
+        drop_m = self.smooth_drop(drop_m, altitude)
+        seed_patch = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
+        seed_patch = seed_patch[np.isfinite(seed_patch)]
+        if seed_patch.size == 0:
+            self._masks.append(empty)
+            return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, "no depth at the image centre"), empty
         seed = float(np.median(seed_patch))
         finite = np.isfinite(drop_m)
         d = np.where(finite, drop_m, np.float32(np.inf))
@@ -305,6 +330,10 @@ class GeometricDecider:
             free = cv2.copyMakeBorder((~high).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=1)
             dist_high = cv2.distanceTransform(free, cv2.DIST_L2, 5)[pad:-pad, pad:-pad]
             score = np.minimum(score, dist_high / max(r_out, 1e-6))
+        # the circle stays within max_shift_m of the image centre (the site below)
+        shift_px = self.f_px * cfg.max_shift_m / altitude
+        yy, xx = np.ogrid[:h, :w]
+        score = np.where((xx - centre0[0]) ** 2 + (yy - centre0[1]) ** 2 <= shift_px * shift_px, score, -1.0)
         iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
         best = (float(ix), float(iy))
         if self._centre is None:

@@ -90,7 +90,12 @@ class StereoMatcher:
         size: tuple[int, int] | None = None,
         params: MatcherParams | None = None,
         doffs_px: float = 0.0,
+        near_m: float | None = None,
     ) -> None:
+        """``size`` the pair's (width, height) (default the imager's resolution: the focal length
+        scales with it); ``params`` the matcher's settings, by default the disparity search that
+        reaches ``near_m`` (default the camera's near range: a check that only runs from 3 m
+        needs far fewer disparities, and the search's cost grows with them)."""
         if stereo.arrangement not in StereoCameraModel.ARRANGEMENTS:
             raise StereoError(f"{stereo.name}: arrangement {stereo.arrangement!r} is not horizontal or vertical")
         self.stereo = stereo
@@ -100,7 +105,8 @@ class StereoMatcher:
         self.f_px = fx if stereo.arrangement == "horizontal" else fy
         self.doffs_px = float(doffs_px)
         if params is None:
-            params = MatcherParams(num_disparities=disparity_range(self.f_px, stereo.baseline_m, stereo.depth_range_m))
+            near = stereo.depth_range_m[0] if near_m is None else near_m
+            params = MatcherParams(num_disparities=disparity_range(self.f_px, stereo.baseline_m, (near, near)))
         self.params = params
         if params.mode not in MatcherParams.MODES:
             raise StereoError(f"matcher mode {params.mode!r}: expected one of {', '.join(MatcherParams.MODES)}")

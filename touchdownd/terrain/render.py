@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from touchdownd.camera_model import CameraModel
+from touchdownd.camera_model import CameraModel, StereoCameraModel
 from touchdownd.geometry import focal_px
 from touchdownd.sim.render import CameraPose, world_to_camera
 from touchdownd.terrain.model import TerrainModel
@@ -65,6 +65,10 @@ _SMOOTH_DEPTH = 0.03  # a half-resolution neighbourhood whose depths span less (
 _SMOOTH_TOL_M = 0.05  # ... and its interpolated point is this close to the surface (along the ray)
 _MAX_STEPS = 400  # a ray not down by then (grazing the terrain far away) is counted as sky
 _REMAP_W = 1024  # remap's maps must be narrower than 32767 px: rays are sampled in rows of this
+# The detail texture (``render(detail=...)``): a fixed random tile anchored to the ground, in two
+# octaves (2 cm and 8 cm texels; the tile repeats every 5.12 m and 20.48 m).
+_DETAIL_TEXEL_M = (0.02, 0.08)
+_DETAIL_TILE = 256
 
 
 @dataclass(frozen=True)
@@ -77,11 +81,23 @@ class TerrainView:
     ground: np.ndarray  # bool: the ray hit the terrain
     east_m: np.ndarray  # float32, the ground point's local east (m; NaN for sky)
     north_m: np.ndarray  # float32, its local north (m; NaN for sky)
+    gain: float = 1.0  # the exposure gain applied (grey texture to DN)
 
     @property
     def safe(self) -> np.ndarray:
         """bool: the pixel's ground is safe by the label."""
         return self.safety >= 0.5
+
+
+@dataclass(frozen=True)
+class StereoPair:
+    """A rendered rectified pair: the first imager's full view, the second's grey image, the
+    first's true depth Z (m along the optical axis; NaN: sky) and their pinhole matrix (px)."""
+
+    first: TerrainView
+    second: np.ndarray
+    z_m: np.ndarray
+    intrinsics: np.ndarray
 
 
 def view_intrinsics(camera: CameraModel, zoom: float, size: tuple[int, int]) -> np.ndarray:
@@ -129,6 +145,10 @@ class TerrainRenderer:
         self._ray_cache: dict[tuple[object, ...], np.ndarray] = {}
         self._texture = cv2.merge([model.grey.astype(np.float32), model.safety.astype(np.float32)])
         self._noise: dict[tuple[int, int], np.ndarray] = {}
+        tile = np.random.default_rng(0xD7A1).standard_normal((_DETAIL_TILE, _DETAIL_TILE)).astype(np.float32)
+        # smoothed periodically (OpenCV's filters do not wrap): blur a wrapped copy, keep the middle
+        tile = cv2.GaussianBlur(np.pad(tile, 8, mode="wrap"), (0, 0), 1.0)[8:-8, 8:-8]
+        self._detail_tile = tile / float(tile.std())
 
     def _noise_bank(self, w: int, h: int) -> np.ndarray:
         """Unit Gaussian noise a little larger than a frame (fixed); each frame takes a window of it
@@ -400,10 +420,22 @@ class TerrainRenderer:
         rng: np.random.Generator | None = None,
         noise_sigma: float = 2.0,
         blur_px: float = 0.0,
+        detail: float = 0.0,
+        gain: float | None = None,
+        exact: bool = False,
     ) -> TerrainView:
-        """Render one view; ``rng`` draws the sensor noise (none without one)."""
+        """Render one view; ``rng`` draws the sensor noise (none without one).
+
+        ``detail``: the contrast (a share of the grey) of a fine texture anchored to the ground
+        (two octaves of fixed noise, 2 and 8 cm texels), for what the 0.3 m orthophoto cannot
+        show close up: a stereo matcher needs texture at its own scale, and both views of a pair
+        see the same. ``gain``: the exposure gain to apply (default: auto exposure, the mean to
+        110 DN); a stereo pair shares its first view's, as synchronised imagers do. ``exact``: cast
+        every pixel (``cast``), no half-resolution interpolation: its 5 cm tolerance along the ray
+        moves the texture by centimetres sideways off the axis, which a stereo matcher reads as
+        disparity."""
         K = view_intrinsics(camera, zoom, size)
-        dist, rays = self.cast(pose, K, size)
+        dist, rays = self.cast(pose, K, size, exact=exact)
         ground = np.isfinite(dist)
         t = np.where(ground, dist, np.float32(0.0))
         pe = np.float32(pose.x) + t * rays[..., 0]
@@ -413,10 +445,13 @@ class TerrainRenderer:
         gs = cv2.remap(self._texture, pe * inv, pn * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         grey = np.where(ground, gs[..., 0], np.float32(self.sky_grey))
         safety = np.where(ground, gs[..., 1], np.float32(0.0))
+        if detail > 0:
+            grey = grey * (np.float32(1.0) + np.float32(detail) * np.where(ground, self._detail(pe, pn), np.float32(0)))
         if blur_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), blur_px)
-        # auto exposure: the mean to 110 DN, as the pad renderer's
-        gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
+        if gain is None:
+            # auto exposure: the mean to 110 DN, as the pad renderer's
+            gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
         if rng is not None and noise_sigma > 0:
             h, w = grey.shape
             oy, ox = rng.integers(0, 64, size=2)
@@ -432,4 +467,40 @@ class TerrainRenderer:
             ground=ground,
             east_m=np.where(ground, pe, nan),
             north_m=np.where(ground, pn, nan),
+            gain=float(gain),
         )
+
+    def _detail(self, east: np.ndarray, north: np.ndarray) -> np.ndarray:
+        """The detail texture (zero mean, unit-ish spread) at local (east, north) points (m)."""
+        out = np.zeros(east.shape, np.float32)
+        for texel in _DETAIL_TEXEL_M:
+            inv = np.float32(1.0 / texel)
+            out += cv2.remap(self._detail_tile, east * inv, north * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        return out * np.float32(1.0 / math.sqrt(len(_DETAIL_TEXEL_M)))
+
+    def render_pair(
+        self,
+        stereo: StereoCameraModel,
+        imager: CameraModel,
+        pose: CameraPose,
+        size: tuple[int, int],
+        rng: np.random.Generator | None = None,
+        noise_sigma: float = 2.0,
+        detail: float = 0.15,
+        exact: bool = False,
+    ) -> StereoPair:
+        """A rectified stereo pair: the first imager at ``pose``, the second ``baseline_m`` along the
+        camera's right axis (horizontal pair) or its down axis (vertical pair), the same
+        orientation; each with its own sensor noise, one exposure. Ground truth: the first view's
+        depth Z (m along the optical axis). ``exact``: cast every pixel of both (slower; on
+        Autzen descents the disparity errors were the same either way)."""
+        first = self.render(imager, 1.0, pose, size, rng, noise_sigma, detail=detail, exact=exact)
+        R = world_to_camera(pose)
+        axis = R[0] if stereo.arrangement == "horizontal" else R[1]
+        o = stereo.baseline_m * axis
+        pose2 = CameraPose(pose.x + o[0], pose.y + o[1], pose.z + o[2], pose.yaw_deg, pose.tilt_deg)
+        second = self.render(imager, 1.0, pose2, size, rng, noise_sigma, detail=detail, gain=first.gain, exact=exact)
+        K = view_intrinsics(imager, 1.0, size)
+        cos_axis = self._camera_rays(K, size)[:, 2].reshape(size[1], size[0])
+        z = np.where(first.ground, first.depth_m * cos_axis, np.float32(np.nan)).astype(np.float32)
+        return StereoPair(first=first, second=second.grey, z_m=z, intrinsics=K)

@@ -1,0 +1,98 @@
+"""Rendered stereo pairs through the real depth path, and the G4S fix on a rendered G4S-like site."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from touchdownd.config import GeometricConfig, load_config
+from touchdownd.perception.geometric import GeometricDecider, Intrinsics, SiteWindow, drop_map
+from touchdownd.perception.stereo import StereoMatcher
+from touchdownd.sim.render import CameraPose, world_to_camera
+from touchdownd.terrain.model import TerrainModel
+from touchdownd.terrain.render import TerrainRenderer
+
+RES = 0.05  # m per cell: fine enough for a ledge's edge and a 25 cm rock
+SIZE = (848, 480)  # a D455 depth mode
+
+
+def site_world(kind: str, n: int = 400) -> TerrainModel:
+    """A 20 x 20 m world around (10, -10): ``flat`` ground; ``ledge``, a 1.4 m-wide flat top with
+    the ground 1 m lower all round (G4S-like: drop-offs 0.7 m from the centre); ``ledge+rock``, the
+    same with a 25 cm rock 0.42 m from the centre, under the propeller disc."""
+    cc, rr = np.meshgrid(np.arange(n), np.arange(n))
+    x, y = cc * RES - 10.0, -rr * RES + 10.0
+    h = np.full((n, n), 100.0, np.float32)
+    if kind.startswith("ledge"):
+        h = np.where((np.abs(x) <= 0.7) & (np.abs(y) <= 0.7), 100.0, 99.0).astype(np.float32)
+    if kind.endswith("rock"):
+        h = np.where((x - 0.3) ** 2 + (y - 0.3) ** 2 <= 0.12**2, h + 0.25, h).astype(np.float32)
+    ones = np.ones(h.shape, bool)
+    return TerrainModel(h, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)
+
+
+def _descend(model: TerrainModel, cfg: GeometricConfig, alts: list[float]) -> list:
+    """The D455's descent straight down over the world's centre: a verdict per altitude."""
+    full = load_config()
+    stereo = full.stereo_cameras["d455"]
+    imager = full.cameras[stereo.imager]
+    renderer = TerrainRenderer(model)
+    rng = np.random.default_rng(0)
+    matcher = StereoMatcher(stereo, imager, size=SIZE, near_m=2.4)
+    decider = None
+    out = []
+    for alt in alts:
+        pose = CameraPose(10.0, -10.0, 100.0 + alt, 0.0, -90.0)
+        pair = renderer.render_pair(stereo, imager, pose, SIZE, rng)
+        K = pair.intrinsics
+        k = Intrinsics(K[0, 0], K[1, 1], K[0, 2] - 0.5, K[1, 2] - 0.5)
+        decider = decider or GeometricDecider(cfg, k.fx)
+        g = world_to_camera(pose) @ np.array([0.0, 0.0, -1.0])
+        z = matcher.depth(pair.first.grey, pair.second)
+        out.append((decider(drop_map(z, k, g))[0], z, pair))
+    return out
+
+
+@pytest.mark.slow
+def test_rendered_pair_depth_against_the_truth():
+    """Level ground 4.5 m below the D455: SGBM on the rendered pair (never the true depth) covers
+    most of the view and its depth lies near the truth."""
+    ((_, z, pair),) = _descend(site_world("flat"), GeometricConfig(), [4.5])
+    ok = np.isfinite(pair.z_m)
+    covered = np.isfinite(z) & ok
+    assert covered.sum() / ok.sum() > 0.9
+    err = np.abs(z - pair.z_m)[covered]
+    assert np.median(err) < 0.12  # disparities lock to whole pixels: +-0.5 px is +-0.2 m here
+    assert np.median(pair.z_m[ok]) == pytest.approx(4.5, rel=0.01)
+
+
+@pytest.mark.slow
+def test_rendered_g4s_ledge_source_rejects_two_radii_accepts_rock_rejected():
+    """The G4S fix on rendered stereo: a descent through the evaluation window (5.5-3.5 m) over a
+    1.4 m ledge, judged as the site check does (the share of safe frames in the window). The
+    source's rule (the 1 m circle) calls it unsafe; the two-radii rule (drop-offs allowed outside
+    the 0.35 m skids) safe; with a 25 cm rock under the propeller disc, unsafe again (the rock
+    shows in the frames as a protrusion)."""
+    alts = [5.4 - 0.2 * i for i in range(10)]
+    base = GeometricConfig()
+
+    def site(kind: str, cfg: GeometricConfig) -> tuple[SiteWindow, list]:
+        window = SiteWindow(cfg)
+        verdicts = [v for v, _, _ in _descend(site_world(kind), cfg, alts)]
+        for v in verdicts:
+            window.add(v)
+        return window, verdicts
+
+    src, _ = site("ledge", dataclasses.replace(base, rule="source"))
+    two, _ = site("ledge", base)
+    rock, rock_frames = site("ledge+rock", base)
+    # the functional altitude averages the central region, which reaches past the ledge's edges to
+    # the ground 1 m lower: the highest frames read above the window
+    assert min(src.frames, two.frames, rock.frames) >= 6
+    assert src.safety == 0.0 and not src.safe
+    assert two.safety >= 0.8 and two.safe
+    assert rock.safety <= 0.3 and not rock.safe
+    # measured: safety 0.0, 1.0 and 0.25 over 8 counted frames; the rock flagged in 6 of 10
+    assert sum("propeller disc" in v.reason for v in rock_frames) >= 0.5 * len(alts)
