@@ -96,3 +96,42 @@ def test_rendered_g4s_ledge_source_rejects_two_radii_accepts_rock_rejected():
     assert rock.safety <= 0.3 and not rock.safe
     # measured: safety 0.0, 1.0 and 0.25 over 8 counted frames; the rock flagged in 6 of 10
     assert sum("propeller disc" in v.reason for v in rock_frames) >= 0.5 * len(alts)
+
+
+@pytest.mark.slow
+def test_the_geometric_worker_judges_rendered_pairs_and_logs_them():
+    """The stereo check in its worker subprocess (the one mechanism of the marker and classifier
+    workers): rendered pairs of level ground in, GeometricEstimate records out, the site window
+    running across frames; bad input refused before it reaches the worker."""
+    from touchdownd.flightlog import to_json
+    from touchdownd.perception.worker import GeometricWorker
+
+    cfg = load_config()
+    stereo = cfg.stereo_cameras["d455"]
+    imager = cfg.cameras[stereo.imager]
+    renderer = TerrainRenderer(site_world("flat"))
+    rng = np.random.default_rng(1)
+    with GeometricWorker(cfg, "d455", SIZE) as worker:
+        assert worker.info["kind"] == "geometric" and worker.info["size"] == list(SIZE)
+        ests = []
+        for i, alt in enumerate([5.3, 5.0, 4.7, 4.4]):
+            pose = CameraPose(10.0, -10.0, 100.0 + alt, 0.0, -90.0)
+            pair = renderer.render_pair(stereo, imager, pose, SIZE, rng)
+            g = world_to_camera(pose) @ np.array([0.0, 0.0, -1.0])
+            worker.submit_pair(float(i) / 15, i, "d455", pair.first.grey, pair.second, g)
+            res = worker.result(30.0)
+            assert res is not None and res.error is None, res
+            ests.append(res.geometric)
+        assert all(e.safe for e in ests), [e.reason for e in ests]
+        assert ests[-1].site_frames == 4 and ests[-1].site_safety == 1.0
+        assert ests[0].altitude_m == pytest.approx(5.3, abs=0.15)
+        rec = to_json(ests[-1])
+        assert rec["type"] == "geometric_estimate" and rec["rule"] == "two-radii"
+        with pytest.raises(ValueError, match="first image"):
+            worker.submit_pair(1.0, 9, "d455", np.zeros((10, 10), np.uint8), pair.second, g)
+        with pytest.raises(ValueError, match="gravity"):
+            worker.submit_pair(1.0, 9, "d455", pair.first.grey, pair.second, np.array([0.0, 0.0, np.nan]))
+        worker.reset()
+        worker.submit_pair(2.0, 10, "d455", pair.first.grey, pair.second, g)
+        res = worker.result(30.0)
+        assert res.geometric.site_frames == 1  # a new site

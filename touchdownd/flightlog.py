@@ -25,6 +25,7 @@ from touchdownd.records import (
     Detection,
     DetectionDiscarded,
     FrameDropped,
+    GeometricEstimate,
     GimbalControl,
     GimbalSetpoint,
     Mode,
@@ -43,6 +44,7 @@ RECORD_TYPES: dict[type, str] = {
     FrameDropped: "frame_dropped",
     DetectionDiscarded: "detection_discarded",
     SiteEstimate: "site_estimate",
+    GeometricEstimate: "geometric_estimate",
 }
 
 

@@ -199,6 +199,37 @@ class SiteEstimate:
 
 
 @dataclass(frozen=True)
+class GeometricEstimate:
+    """The stereo geometric check's verdict on one depth frame (result of the geometric worker;
+    SPEC.md §4.1, ``touchdownd.perception.geometric``).
+
+    ``safe``: the placed circle lies on level ground (and, under the two-radii rule, nothing rises
+    inside the propeller disc); ``altitude_m`` the functional altitude (mean drop of the central
+    region, m; NaN: no depth); ``centre_px`` the placed circle's centre (x, y; px of the depth
+    frame), ``radius_px`` / ``outer_radius_px`` its contact (or footprint) and propeller radii;
+    ``in_mask_share`` / ``protrusion_share`` the shares behind the verdict; ``reason`` why unsafe.
+    ``site_safety``: the running share of safe frames in the descent window (NaN before any),
+    over ``site_frames`` frames.
+    """
+
+    t: float
+    seq: int
+    source: str
+    frame_size: tuple[int, int]
+    rule: str
+    safe: bool
+    altitude_m: float
+    centre_px: tuple[float, float]
+    radius_px: float
+    outer_radius_px: float
+    in_mask_share: float
+    protrusion_share: float
+    reason: str
+    site_safety: float
+    site_frames: int
+
+
+@dataclass(frozen=True)
 class Observation:
     """Angles from the vehicle to the pad, as the policy sees them at ``t``.
 

@@ -361,6 +361,10 @@ class SiteWindow:
 
     def __init__(self, cfg: GeometricConfig) -> None:
         self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the frames counted (a new site)."""
         self.safe_frames = 0
         self.frames = 0
         self._last_alt: float | None = None

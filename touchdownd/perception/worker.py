@@ -1,8 +1,11 @@
 """Perception in worker subprocesses: frames in through shared memory, one mechanism for every kind.
 
 A ``FrameWorker`` runs one *processor* in a subprocess: ``markers`` (the
-pad detector, ``DetectionWorker``) or ``terrain`` (the terrain classifier
-and its post-processing, ``ClassifierWorker``). The caller owns the worker:
+pad detector, ``DetectionWorker``), ``terrain`` (the terrain classifier
+and its post-processing, ``ClassifierWorker``) or ``geometric`` (the stereo
+site check, ``GeometricWorker``: a rectified pair travels as one image, the
+first imager's rows above the second's, and the gravity direction with the
+frame's header). The caller owns the worker:
 ``submit(frame)`` copies the image
 into a shared-memory slot and sends a small header down a pipe;
 ``result(timeout)`` waits for the answer. There is one slot and the caller
@@ -22,6 +25,7 @@ replaced by ``restart()``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import multiprocessing as mp
 import time
 import traceback
@@ -33,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from touchdownd.config import CameraModel, DetectorConfig, PadSpec
+from touchdownd.config import CameraModel, Config, DetectorConfig, PadSpec
 from touchdownd.perception.classifier import PostProcessing
 from touchdownd.perception.markers import to_gray
-from touchdownd.records import Detection, Frame, SiteEstimate
+from touchdownd.records import Detection, Frame, GeometricEstimate, SiteEstimate
 
 MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
 
@@ -62,9 +66,11 @@ class WorkerResult:
     error: str | None = None
     site: SiteEstimate | None = None
     safe_mask: np.ndarray | None = None
+    geometric: GeometricEstimate | None = None
 
 
-Process = Callable[[np.ndarray, int, float, str], WorkerResult]
+# (image, seq, t, source, extra): ``extra`` the header's numbers (the geometric worker's gravity)
+Process = Callable[[np.ndarray, int, float, str, tuple[float, ...]], WorkerResult]
 
 
 def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], None], dict[str, Any]]:
@@ -75,7 +81,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         pad, cfg, cameras = args
         detector = PadDetector(pad, cfg)
 
-        def markers(img: np.ndarray, seq: int, t: float, source: str) -> WorkerResult:
+        def markers(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
             det, found = detector.detect(img, cameras[source], t, seq, source)
             return WorkerResult(seq, det, len(found), 0.0)
 
@@ -87,7 +93,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         clf = TerrainClassifier(model_path, edgetpu, threads)
         decide = FrameDecider(post)
 
-        def terrain(img: np.ndarray, seq: int, t: float, source: str) -> WorkerResult:
+        def terrain(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
             p_safe = clf.predict(img)
             ok, share, safe = decide(p_safe)
             site = SiteEstimate.from_mask(t, seq, source, (img.shape[1], img.shape[0]), clf.path.name, ok, share, safe)
@@ -95,7 +101,52 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
 
         info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
         return terrain, decide.reset, info
-    raise ValueError(f"worker kind {kind!r}: expected markers or terrain")
+    if kind == "geometric":
+        from touchdownd.perception.geometric import GeometricDecider, Intrinsics, SiteWindow, drop_map
+        from touchdownd.perception.stereo import StereoMatcher, focal_px
+
+        stereo, imager, size, geo, near_m = args
+        matcher = StereoMatcher(stereo, imager, size=size, near_m=near_m)
+        fx, fy = focal_px(imager, size)
+        k = Intrinsics.centred(fx, fy, size)
+        decider = GeometricDecider(geo, matcher.f_px)
+        window = SiteWindow(geo)
+
+        def geometric(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
+            w, h = size
+            if img.shape != (2 * h, w):
+                raise ValueError(f"stereo frame {img.shape[1]}x{img.shape[0]}: expected the pair {w}x{h} stacked")
+            if len(extra) != 3 or not all(math.isfinite(v) for v in extra) or not any(extra):
+                raise ValueError(f"stereo frame: gravity {extra!r} is not a finite non-zero 3-vector")
+            z = matcher.depth(img[:h], img[h:])
+            verdict, _ = decider(drop_map(z, k, np.array(extra)))
+            window.add(verdict)
+            est = GeometricEstimate(
+                t=t,
+                seq=seq,
+                source=source,
+                frame_size=(w, h),
+                rule=geo.rule,
+                safe=verdict.safe,
+                altitude_m=round(verdict.altitude_m, 3),
+                centre_px=(round(verdict.centre_px[0], 1), round(verdict.centre_px[1], 1)),
+                radius_px=round(verdict.radius_px, 1),
+                outer_radius_px=round(verdict.outer_radius_px, 1),
+                in_mask_share=round(verdict.in_mask_share, 4),
+                protrusion_share=round(verdict.protrusion_share, 4),
+                reason=verdict.reason,
+                site_safety=window.safety,
+                site_frames=window.frames,
+            )
+            return WorkerResult(seq, None, 0, 0.0, geometric=est)
+
+        def reset() -> None:
+            decider.reset()
+            window.reset()
+
+        info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
+        return geometric, reset, info
+    raise ValueError(f"worker kind {kind!r}: expected markers, terrain or geometric")
 
 
 def _serve(conn: Connection, shm_name: str, kind: str, args: tuple[Any, ...]) -> None:
@@ -119,12 +170,12 @@ def _serve(conn: Connection, shm_name: str, kind: str, args: tuple[Any, ...]) ->
             if msg[0] == "reset":
                 reset()
                 continue
-            _, seq, t, source, shape = msg
+            _, seq, t, source, shape, extra = msg
             t0 = time.perf_counter()
             try:
                 n = int(np.prod(shape))
                 img = np.ndarray(shape, dtype=np.uint8, buffer=shm.buf[:n]).copy()
-                res = process(img, seq, t, source)
+                res = process(img, seq, t, source, extra)
                 conn.send(("result", dataclasses.replace(res, compute_s=time.perf_counter() - t0)))
             except (BrokenPipeError, EOFError):
                 raise
@@ -195,8 +246,10 @@ class FrameWorker:
         assert self._conn is not None
         self._conn.send(("reset",))
 
-    def submit(self, frame: Frame) -> None:
-        """Hand a validated frame to the idle worker (as grayscale: a third of a BGR frame's bytes to copy)."""
+    def submit(self, frame: Frame, extra: tuple[float, ...] = ()) -> None:
+        """Hand a validated frame to the idle worker (as grayscale: a third of a BGR frame's bytes to
+        copy); ``extra``: numbers for the processor that travel with the header (the gravity of a
+        stereo frame)."""
         if self.busy:
             raise RuntimeError("worker busy: submit only when idle (keep the newest frame instead)")
         img = np.ascontiguousarray(to_gray(frame.image))
@@ -205,7 +258,7 @@ class FrameWorker:
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
         assert self._conn is not None
         try:
-            self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape))
+            self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape, tuple(float(v) for v in extra)))
         except (OSError, ValueError) as e:  # broken pipe: the process is gone
             if self._proc is not None:
                 self._proc.join(2.0)
@@ -299,4 +352,35 @@ class ClassifierWorker(FrameWorker):
         )
 
     def __enter__(self) -> ClassifierWorker:
+        return self
+
+
+class GeometricWorker(FrameWorker):
+    """The stereo geometric-check worker: SGBM depth, the height map, the decision and the site
+    window, per rectified pair (``submit_pair``). ``near_m`` the nearest depth the matcher searches
+    (default: 0.8 x the window's low end, what a descent through it needs)."""
+
+    def __init__(self, cfg: Config, stereo_camera: str, size: tuple[int, int] | None = None) -> None:
+        stereo = cfg.stereo_cameras[stereo_camera]
+        imager = cfg.cameras[stereo.imager]
+        self.size = tuple(size or imager.resolution)
+        near = 0.8 * cfg.geometric.eval_altitude_m[0]
+        super().__init__("geometric", (stereo, imager, self.size, cfg.geometric, near), 2 * self.size[0] * self.size[1])
+
+    def submit_pair(
+        self, t: float, seq: int, source: str, first: np.ndarray, second: np.ndarray, gravity: np.ndarray
+    ) -> None:
+        """Hand a rectified pair (grey, ``size``) and gravity's direction in the first imager's
+        camera frame (x right, y down, z forward) to the idle worker."""
+        w, h = self.size
+        for name, img in (("first", first), ("second", second)):
+            if not isinstance(img, np.ndarray) or img.shape != (h, w) or img.dtype != np.uint8:
+                got = f"{img.dtype} {img.shape}" if isinstance(img, np.ndarray) else type(img).__name__
+                raise ValueError(f"stereo pair: {name} image is {got}, expected uint8 ({h}, {w})")
+        g = np.asarray(gravity, float)
+        if g.shape != (3,) or not np.isfinite(g).all() or not g.any():
+            raise ValueError(f"stereo pair: gravity {gravity!r} is not a finite non-zero 3-vector")
+        self.submit(Frame(t, seq, source, np.vstack([first, second])), tuple(g))
+
+    def __enter__(self) -> GeometricWorker:
         return self
