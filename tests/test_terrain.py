@@ -589,3 +589,18 @@ def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
             assert s["relief_m"]["contact_max_abs"] <= tol and s["relief_m"]["propeller_max_rise"] <= tol, s
     with pytest.raises(ValueError, match="--method"):
         bt.bench_terrain("box.laz", 4, 0, method="sonar")
+
+
+def test_relief_grey_shades_slopes_toward_the_light_brighter():
+    """The relief grey of a survey without colour: level ground one grey, a slope facing the
+    north-west light brighter than one facing away, all in [0, 1]."""
+    from touchdownd.terrain.model import relief_grey
+
+    east, north = grid(40.0)
+    level = relief_grey(np.zeros_like(east, dtype=np.float32) + 100.0, RES)
+    assert np.ptp(level) < 1e-6
+    facing = relief_grey((100.0 + 0.3 * (east - north)).astype(np.float32), RES)  # lower toward the NW: faces it
+    away = relief_grey((100.0 - 0.3 * (east - north)).astype(np.float32), RES)
+    mid = (slice(20, -20), slice(20, -20))
+    assert 0.0 <= min(facing.min(), away.min()) and max(facing.max(), away.max()) <= 1.0
+    assert float(np.median(facing[mid])) > float(np.median(away[mid])) + 0.2

@@ -297,6 +297,7 @@ def bench_terrain(
     method: str = "appearance",
     stereo_camera: str = "d455",
     depth_size: tuple[int, int] = (848, 480),
+    grey: str = "auto",
 ) -> dict[str, Any]:
     """The benchmark (see the module docstring); ``oracle``: each frame's rendered safety mask
     stands in for the model's output (what the post-processing and the decision rule reach with
@@ -313,7 +314,7 @@ def bench_terrain(
     if stereo_camera not in cfg.stereo_cameras:
         raise ValueError(f"--stereo-camera {stereo_camera!r}: expected one of {', '.join(cfg.stereo_cameras)}")
     cam = cfg.cameras[camera_name]
-    model = cached_terrain(survey, ortho, ortho_world, water, units)
+    model = cached_terrain(survey, ortho, ortho_world, water, units, BuildParams(grey=grey))
     inside = _parse_area(area, model)
     if val_of is not None:
         inside &= _val_blocks(val_of, model)
@@ -363,6 +364,7 @@ def bench_terrain(
         "val_of": val_of,
         "seed": seed,
         "method": method,
+        "grey": model.meta.get("grey_source"),
         "sites": len(per_site),
         "safe_sites": sum(1 for s in per_site if s["truth_safe"]),
     }
@@ -391,6 +393,7 @@ def bench_terrain(
             "rule": cfg.geometric.rule,
             "descent_m": list(DESCENT_M),
             "sites_without_window_frames": sum(1 for s in per_site if not s["geometric_frames"]),
+            "accepted_fraction": round(sum(1 for s in per_site if s["geometric_safe"]) / len(per_site), 4),
             "arrangement": st.arrangement,
         }
     if appearance and geometric:

@@ -63,7 +63,7 @@ def _terrain_build(args: argparse.Namespace) -> int:
         args.water,
         args.units,
         args.crs_wkt,
-        BuildParams(resolution_m=args.resolution),
+        BuildParams(resolution_m=args.resolution, grey=args.grey),
     )
     out = Path(args.out)
     model.save(out)
@@ -138,6 +138,7 @@ def _bench_terrain(args: argparse.Namespace) -> int:
         method=args.method,
         stereo_camera=args.stereo_camera,
         depth_size=args.depth_size,
+        grey=args.grey,
     )
     _print_json(summary, args.json)
     return 0
@@ -165,6 +166,12 @@ def _bench(args: argparse.Namespace) -> int:
 
     _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
     return 0
+
+
+GREY_HELP = (
+    "the terrain's grey: auto (orthophoto, else the points' colour or intensity) or relief (shaded by"
+    " slope and height: for a survey without colour, such as lone-star)"
+)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -401,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the classifier's approach clips, the stereo check's descents, or both (safe when both say so)",
     )
     bt.add_argument("--stereo-camera", default="d455", help="with geometric/combined: a stereo camera of the config")
+    bt.add_argument("--grey", choices=["auto", "relief"], default="auto", help=GREY_HELP)
     bt.add_argument(
         "--depth-size",
         type=_size,
@@ -434,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--water", help="GeoJSON FeatureCollection of water polygons, in the survey's CRS units")
     tb.add_argument("--units", choices=["m", "ft", "us-ft"], help="the survey's CRS unit, if the file does not say")
     tb.add_argument("--crs-wkt", help="the survey's CRS as a WKT file, if the file carries none")
+    tb.add_argument("--grey", choices=["auto", "relief"], default="auto", help=GREY_HELP)
     tb.add_argument("--resolution", type=float, default=0.25, help="grid cell (m), default 0.25")
     tb.add_argument("--out", required=True, help="output directory (terrain.npz, terrain.json, *.png)")
     tb.set_defaults(func=_terrain_build)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import math
+import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +56,11 @@ class BuildParams:
     dsm_cell_m: float | None = None  # None: from the point density (see dsm_cell_for)
     max_fill_m: float = 1.0
     rule: LabelRule = field(default_factory=LabelRule)
+    # "auto": the orthophoto, else the points' colour or intensity; "relief": shaded by slope and
+    # height (for a survey with no colour, such as lone-star: an honest stand-in, not its look)
+    grey: str = "auto"
+
+    GREYS: typing.ClassVar[tuple[str, ...]] = ("auto", "relief")
 
 
 @dataclass
@@ -236,6 +242,22 @@ def _rasterise(polys: list[Polygon], model_cell_of: Any, shape: tuple[int, int])
     return mask.astype(bool)
 
 
+def relief_grey(height_m: np.ndarray, resolution_m: float) -> np.ndarray:
+    """A grey texture from the surface alone (float32 [0, 1]): hill shading (light from the
+    north-west, 45 deg up) for the slopes, plus the height against its 5 m neighbourhood (hollows
+    darker), so that a survey with no colour still renders with the contrast its relief gives."""
+    h = height_m.astype(np.float32)
+    gx = cv2.Sobel(h, cv2.CV_32F, 1, 0, ksize=3) / np.float32(8 * resolution_m)  # d height / d east
+    gy = -cv2.Sobel(h, cv2.CV_32F, 0, 1, ksize=3) / np.float32(8 * resolution_m)  # / d north (rows run south)
+    n = np.stack([-gx, -gy, np.ones_like(h)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    light = np.array([-0.5, 0.5, math.sqrt(0.5)], np.float32)
+    shade = np.clip(n @ light, 0.0, 1.0)
+    k = max(3, int(round(5.0 / resolution_m)) | 1)
+    local = h - cv2.blur(h, (k, k), borderType=cv2.BORDER_REPLICATE)
+    return np.clip(0.15 + 0.6 * shade + 0.25 * np.tanh(local / 0.5), 0.0, 1.0).astype(np.float32)
+
+
 def build_terrain(
     points: SurveyPoints,
     ortho: Orthophoto | None = None,
@@ -289,7 +311,12 @@ def build_terrain(
         unit_m=u,
     )
     grey_source = "none"
-    if ortho is not None:
+    if p.grey not in BuildParams.GREYS:
+        raise ValueError(f"grey {p.grey!r}: expected one of {', '.join(BuildParams.GREYS)}")
+    if p.grey == "relief":
+        model.grey = relief_grey(height, p.resolution_m)
+        grey_source = "relief (slope shading and height)"
+    elif ortho is not None:
         cc, rr = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         x, y = model.crs_of(cc, rr)
         oc, orow = ortho.pixel_of(x, y)
