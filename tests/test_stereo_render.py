@@ -135,3 +135,41 @@ def test_the_geometric_worker_judges_rendered_pairs_and_logs_them():
         worker.submit_pair(2.0, 10, "d455", pair.first.grey, pair.second, g)
         res = worker.result(30.0)
         assert res.geometric.site_frames == 1  # a new site
+
+
+@pytest.mark.slow
+def test_classify_stereo_draws_the_geometric_overlay(tmp_path):
+    """touchdownd classify-stereo: rendered pairs of a descent over the G4S ledge in a folder, the
+    overlay (appearance | mask and circles | height map) per pair and the site verdict out."""
+    import cv2
+
+    from touchdownd.cli import main
+    from touchdownd.perception.overlay import classify_pairs
+
+    cfg = load_config()
+    stereo = cfg.stereo_cameras["d455"]
+    imager = cfg.cameras[stereo.imager]
+    renderer = TerrainRenderer(site_world("ledge"))
+    rng = np.random.default_rng(2)
+    pairs = tmp_path / "pairs"
+    pairs.mkdir()
+    for i, alt in enumerate([5.2, 4.8, 4.4, 4.0]):
+        pair = renderer.render_pair(stereo, imager, CameraPose(10.0, -10.0, 100.0 + alt, 0.0, -90.0), SIZE, rng)
+        cv2.imwrite(str(pairs / f"{i:03d}_first.png"), pair.first.grey)
+        cv2.imwrite(str(pairs / f"{i:03d}_second.png"), pair.second)
+    out = classify_pairs(str(pairs), "d455", str(tmp_path / "out"))
+    assert out["pairs"] == 4 and out["site_frames_in_window"] >= 3 and out["site_safe"]
+    img = cv2.imread(str(tmp_path / "out" / "000.png"))
+    assert img.shape[1] == 3 * SIZE[0] and img.shape[0] == SIZE[1]
+    # the height-map panel: the ground 1 m below the ledge at the colour map's low end (dark red,
+    # clipped at +0.3 m), the ledge's level top around the middle of it (not red)
+    panel = img[:, 2 * SIZE[0] :].astype(int)
+    low = cv2.applyColorMap(np.array([[255]], np.uint8), cv2.COLORMAP_JET)[0, 0].astype(int)
+    is_low = np.abs(panel - low).sum(axis=-1) < 30
+    assert is_low.mean() > 0.5
+    middle = is_low[SIZE[1] // 2 - 20 : SIZE[1] // 2 + 20, SIZE[0] // 2 - 20 : SIZE[0] // 2 + 20]
+    assert middle.mean() < 0.2
+    with pytest.raises(ValueError, match="no NAME_first.png"):
+        classify_pairs(str(tmp_path), "d455")
+    assert main(["classify-stereo", str(pairs), "--out", str(tmp_path / "cli")]) == 0
+    assert len(list((tmp_path / "cli").glob("*.png"))) == 4

@@ -161,6 +161,17 @@ def _classify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _classify_stereo(args: argparse.Namespace) -> int:
+    from touchdownd.perception.overlay import classify_pairs
+
+    try:
+        gravity = tuple(float(v) for v in args.gravity.split(","))
+    except ValueError:
+        raise SystemExit(f"--gravity {args.gravity!r}: expected gx,gy,gz") from None
+    _print_json(classify_pairs(args.input, args.stereo_camera, args.out, gravity, args.model), None)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
@@ -478,6 +489,17 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
     cl.add_argument("--edgetpu", action="store_true", help="try the Coral Edge TPU delegate (falls back to the CPU)")
     cl.set_defaults(func=_classify)
+    cs = sub.add_parser(
+        "classify-stereo", help="stereo pairs through the geometric check, drawn beside the classifier's overlay"
+    )
+    cs.add_argument("input", help="a folder of NAME_first.png / NAME_second.png rectified pairs (name order)")
+    cs.add_argument("--stereo-camera", default="d455", help="the pairs' stereo camera (config)")
+    cs.add_argument(
+        "--gravity", default="0,0,1", help="gravity's direction in the first imager's frame (x right, y down, z fwd)"
+    )
+    cs.add_argument("--out", help="output folder (default: INPUT-geometric)")
+    cs.add_argument("--model", help="TFLite model for the appearance panel (default: the shipped one)")
+    cs.set_defaults(func=_classify_stereo)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")

@@ -119,3 +119,118 @@ def classify_path(input_path: str, out: str | None, model: str | None = None, ed
         "runtime": clf.runtime,
         "device": clf.device,
     }
+
+
+# ------------------------------------------------------------------ geometric
+def draw_geometric(
+    first: np.ndarray, drop_m: np.ndarray, mask: np.ndarray, verdict: Any, span_m: float = 0.3
+) -> np.ndarray:
+    """The geometric check's view of one pair, BGR, two panels side by side at the pair's size:
+    the first image with the level mask tinted green (the rest red) and the placed circles (the
+    contact or footprint circle white when the frame is safe, red when not; the propeller disc
+    yellow), and the height map: the drop against the seed, +-``span_m`` (m) from blue (higher
+    ground) to red (lower), black without depth. ``verdict`` a ``GeometricVerdict``."""
+    h, w = first.shape
+    bgr = cv2.cvtColor(first, cv2.COLOR_GRAY2BGR).astype(np.float32)
+    tint = np.where(mask[..., None], np.array([0, 200, 0], np.float32), np.array([0, 0, 220], np.float32))
+    left = (0.65 * bgr + 0.35 * tint).astype(np.uint8)
+    cy, cx = h // 2, w // 2
+    seed = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
+    seed = float(np.nanmedian(seed)) if np.isfinite(seed).any() else 0.0
+    rel = np.clip((drop_m - seed) / span_m, -1.0, 1.0)  # + : lower ground (larger drop)
+    level = np.nan_to_num((rel + 1.0) * 127.5, nan=0.0).astype(np.uint8)
+    right = cv2.applyColorMap(level, cv2.COLORMAP_JET)
+    right[~np.isfinite(drop_m)] = 0
+    centre = (int(round(verdict.centre_px[0])), int(round(verdict.centre_px[1])))
+    for img in (left, right):
+        if verdict.outer_radius_px > verdict.radius_px:
+            cv2.circle(img, centre, int(round(verdict.outer_radius_px)), (0, 255, 255), 1, cv2.LINE_AA)
+        cv2.circle(
+            img, centre, max(1, int(round(verdict.radius_px))), (255, 255, 255) if verdict.safe else (0, 0, 255), 2
+        )
+    alt = f"{verdict.altitude_m:.2f} m" if np.isfinite(verdict.altitude_m) else "no depth"
+    text = f"{'SAFE' if verdict.safe else 'UNSAFE'} {alt}"
+    cv2.putText(left, text, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
+    return np.hstack([left, right])
+
+
+def classify_pairs(
+    input_dir: str,
+    stereo_camera: str,
+    out: str | None = None,
+    gravity: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    model: str | None = None,
+) -> dict[str, Any]:
+    """``touchdownd classify-stereo``: each rectified pair of ``input_dir`` (``NAME_first.png`` and
+    ``NAME_second.png``, grey, the stereo camera's resolution or any one size; name order, the
+    filters running over them as over a descent) through the stereo depth and the geometric
+    check, drawn beside the appearance classifier's overlay of the first image. ``gravity`` its
+    direction in the first imager's camera frame (default: a camera looking straight down)."""
+    from touchdownd.config import load_config
+    from touchdownd.perception.geometric import GeometricDecider, Intrinsics, SiteWindow, drop_map
+    from touchdownd.perception.stereo import StereoMatcher, focal_px
+
+    src = Path(input_dir)
+    firsts = sorted(src.glob("*_first.png")) if src.is_dir() else []
+    if not firsts:
+        raise ValueError(f"{src}: no NAME_first.png / NAME_second.png pairs")
+    cfg = load_config()
+    if stereo_camera not in cfg.stereo_cameras:
+        raise ValueError(f"--stereo-camera {stereo_camera!r}: expected one of {', '.join(cfg.stereo_cameras)}")
+    g = np.asarray(gravity, float)
+    if g.shape != (3,) or not np.isfinite(g).all() or not g.any():
+        raise ValueError(f"--gravity {gravity!r}: expected three finite numbers, not all zero")
+    stereo = cfg.stereo_cameras[stereo_camera]
+    imager = cfg.cameras[stereo.imager]
+    dst = Path(out) if out else src.with_name(src.name + "-geometric")
+    dst.mkdir(parents=True, exist_ok=True)
+    clf = TerrainClassifier(model)
+    pp = PostProcessing()
+    decide_app = FrameDecider(pp)
+    app_flags: list[bool] = []
+    matcher = decider = None
+    window = SiteWindow(cfg.geometric)
+    frames = []
+    for p in firsts:
+        second_path = p.with_name(p.name.replace("_first.png", "_second.png"))
+        a = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        b = cv2.imread(str(second_path), cv2.IMREAD_GRAYSCALE)
+        if a is None or b is None:
+            raise ValueError(f"{p}: the pair's image or its {second_path.name} is missing or unreadable")
+        size = (a.shape[1], a.shape[0])
+        if matcher is None:
+            matcher = StereoMatcher(stereo, imager, size=size, near_m=0.8 * cfg.geometric.eval_altitude_m[0])
+            fx, fy = focal_px(imager, size)
+            k = Intrinsics.centred(fx, fy, size)
+            decider = GeometricDecider(cfg.geometric, matcher.f_px)
+        assert decider is not None
+        drop = drop_map(matcher.depth(a, b), k, g)
+        verdict, mask = decider(drop)
+        window.add(verdict)
+        ok, _, safe = decide_app(clf.predict(a))
+        app_flags.append(ok)
+        appearance = draw_overlay(a, safe, ok, site_safe(app_flags, pp), pp)
+        cv2.imwrite(
+            str(dst / f"{p.name[: -len('_first.png')]}.png"),
+            np.hstack([appearance, draw_geometric(a, drop, mask, verdict)]),
+        )
+        frames.append(
+            {
+                "name": p.name[: -len("_first.png")],
+                "safe": verdict.safe,
+                "altitude_m": round(verdict.altitude_m, 3),
+                "reason": verdict.reason,
+            }
+        )
+    return {
+        "input": str(src.resolve()),
+        "out": str(dst.resolve()),
+        "stereo_camera": stereo_camera,
+        "pairs": len(frames),
+        "geometric_safe_frames": sum(1 for f in frames if f["safe"]),
+        "site_frames_in_window": window.frames,
+        "site_safety": round(window.safety, 3) if window.frames else None,
+        "site_safe": window.safe,
+        "appearance_site": site_safe(app_flags, pp)[0],
+        "frames": frames,
+    }
