@@ -187,12 +187,13 @@ def test_level_ground_is_safe_under_both_rules():
         v = _decide(_cfg(rule=rule), drop)
         assert v.safe, (rule, v.reason)
         assert v.altitude_m == pytest.approx(4.5, abs=1e-3)
-        assert v.radius_px == pytest.approx(F_PX * (1.0 if rule == "source" else 0.35) / 4.5, rel=1e-3)
+        assert v.radius_px == pytest.approx(F_PX * (1.0 if rule == "source" else 0.55) / 4.5, rel=1e-3)
 
 
 def test_g4s_ledge_source_rule_rejects_two_radii_accepts():
     """A flat top 1.4 m across (drop-offs 0.7 m from the centre: inside the source's 1 m circle,
-    outside the 0.35 m skids): too cautious under the source's rule, accepted by the fix."""
+    outside the 0.55 m contact circle, the skids' 0.35 m plus 0.2 m of landing error): too
+    cautious under the source's rule, accepted by the fix."""
     drop = _ground_drop(pedestal(0.7), 4.5)
     src = _decide(_cfg(rule="source"), drop)
     two = _decide(_cfg(rule="two-radii"), drop)
@@ -202,10 +203,11 @@ def test_g4s_ledge_source_rule_rejects_two_radii_accepts():
 
 
 def test_a_rock_under_the_propeller_disc_is_still_rejected():
-    """A 1 m-wide top (the skids fit, drop-offs all round: safe under the fix) with a 25 cm rock on
-    its corner: no place for the skids keeps the rock outside the 0.8 m propeller disc."""
-    assert _decide(_cfg(rule="two-radii"), _ground_drop(pedestal(0.5), 4.5)).safe
-    drop = _ground_drop(with_rock(pedestal(0.5), (0.3, 0.3)), 4.5)
+    """The 1.4 m ledge (the 0.55 m contact circle fits, drop-offs all round: safe under the fix) with
+    a 25 cm rock 0.42 m from its centre: no place for the contact circle keeps the rock outside the
+    0.8 m propeller disc."""
+    assert _decide(_cfg(rule="two-radii"), _ground_drop(pedestal(0.7), 4.5)).safe
+    drop = _ground_drop(with_rock(pedestal(0.7), (0.3, 0.3)), 4.5)
     two = _decide(_cfg(rule="two-radii"), drop)
     assert not two.safe and "propeller disc" in two.reason
 

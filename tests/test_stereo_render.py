@@ -73,7 +73,7 @@ def test_rendered_g4s_ledge_source_rejects_two_radii_accepts_rock_rejected():
     """The G4S fix on rendered stereo: a descent through the evaluation window (5.5-3.5 m) over a
     1.4 m ledge, judged as the site check does (the share of safe frames in the window). The
     source's rule (the 1 m circle) calls it unsafe; the two-radii rule (drop-offs allowed outside
-    the 0.35 m skids) safe; with a 25 cm rock under the propeller disc, unsafe again (the rock
+    the 0.55 m contact circle) safe; with a 25 cm rock under the propeller disc, unsafe again (the rock
     shows in the frames as a protrusion)."""
     alts = [5.4 - 0.2 * i for i in range(10)]
     base = GeometricConfig()
