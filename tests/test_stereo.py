@@ -126,7 +126,7 @@ def test_config_stereo_cameras():
     hfov = 2 * np.degrees(np.arctan(imager.sensor_width_mm / (2 * imager.focal_length_mm)))
     vfov = 2 * np.degrees(np.arctan(imager.sensor_height_mm / (2 * imager.focal_length_mm)))
     assert hfov == pytest.approx(87, abs=1.5) and vfov == pytest.approx(58, abs=3)
-    assert disparity_range(640.0, 0.1, (1.0, 10.0)) == 64
+    assert disparity_range(640.0, 0.1, 1.0) == 64
 
 
 @pytest.mark.parametrize(

@@ -43,8 +43,7 @@ import numpy as np
 
 from touchdownd.config import Config, load_config
 from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier, site_safe
-from touchdownd.perception.geometric import GeometricDecider, ImuAttitude, Intrinsics, SiteWindow, drop_map
-from touchdownd.perception.stereo import StereoMatcher
+from touchdownd.perception.geometric import GeometricCheck, ImuAttitude
 from touchdownd.sim.render import CameraPose, world_to_camera
 from touchdownd.terrain.dataset import look_at
 from touchdownd.terrain.model import BuildParams, TerrainModel, build_from_files
@@ -206,12 +205,8 @@ def _geometric_descent(
     the seconds the geometric check took per frame (matching, height map, decision) to ``timing``."""
     stereo = cfg.stereo_cameras[stereo_name]
     imager = cfg.cameras[stereo.imager]
-    near = DESCENT_M[1] * 0.8
-    matcher = StereoMatcher(stereo, imager, size=size, near_m=near)
-    K = renderer_intrinsics(imager, size)
-    k = Intrinsics(K[0, 0], K[1, 1], K[0, 2] - 0.5, K[1, 2] - 0.5)  # pixel centres at +0.5
-    decider = GeometricDecider(cfg.geometric, k.fx if stereo.arrangement == "horizontal" else k.fy)
-    window = SiteWindow(cfg.geometric)
+    # the matcher reaches the descent's end (3 m), not only the window's
+    check = GeometricCheck(cfg.geometric, stereo, imager, size, near_m=DESCENT_M[1] * 0.8)
     imu = ImuAttitude() if stereo.attitude == "imu" else None
     n = int(round((DESCENT_M[0] - DESCENT_M[1]) / DESCENT_SPEED_M_S * FPS)) + 1
     yaw = float(rng.uniform(0, 360))
@@ -243,10 +238,9 @@ def _geometric_descent(
                 imu.update(accel, gyro, 1.0 / IMU_HZ)
             gravity = imu.gravity
         t0 = time.perf_counter()
-        z = matcher.depth(pair.first.grey, pair.second)
-        verdict, _ = decider(drop_map(z, k, gravity))
+        check(pair.first.grey, pair.second, gravity)
         timing.append(time.perf_counter() - t0)
-        window.add(verdict)
+    window = check.window
     return {
         "geometric_safe": window.safe,
         "geometric_safety": round(window.safety, 3) if window.frames else None,
@@ -270,14 +264,6 @@ def site_relief(model: TerrainModel, r: int, c: int, cfg: Config) -> dict[str, f
         "footprint_max_abs": round(float(np.abs(dh[dist <= g.footprint_radius_m]).max()), 3),
         "propeller_max_rise": round(float(dh[dist <= g.propeller_radius_m].max()), 3),
     }
-
-
-def renderer_intrinsics(imager: Any, size: tuple[int, int]) -> np.ndarray:
-    """The renderer's pinhole matrix for ``imager`` at ``size`` (principal point at size / 2, pixel
-    centres at +0.5)."""
-    from touchdownd.terrain.render import view_intrinsics
-
-    return view_intrinsics(imager, 1.0, size)
 
 
 def bench_terrain(

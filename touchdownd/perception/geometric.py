@@ -54,7 +54,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from touchdownd.camera_model import CameraModel, StereoCameraModel
 from touchdownd.config import GeometricConfig
+from touchdownd.perception.stereo import StereoMatcher
 
 
 # ------------------------------------------------------------------ attitude
@@ -218,6 +220,16 @@ class GeometricVerdict:
     reason: str
 
 
+def _centre_median(drop_m: np.ndarray) -> float:
+    """The median drop (m) of the 5x5 pixels at the image centre with depth (the flood fill's
+    seed); NaN when none has depth."""
+    h, w = drop_m.shape
+    cy, cx = h // 2, w // 2
+    patch = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
+    patch = patch[np.isfinite(patch)]
+    return float(np.median(patch)) if patch.size else math.nan
+
+
 def _disc_share(mask: np.ndarray, centre: tuple[float, float], radius_px: float) -> float:
     """Share of the disc's pixels (those outside the image count as False) that are True."""
     h, w = mask.shape
@@ -288,20 +300,15 @@ class GeometricDecider:
         centre0 = ((w - 1) / 2.0, (h - 1) / 2.0)
         altitude = self.functional_altitude(drop_m)
         cy, cx = h // 2, w // 2
-        seed_patch = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
-        seed_patch = seed_patch[np.isfinite(seed_patch)]
         empty = np.zeros((h, w), bool)
-        if not math.isfinite(altitude) or altitude <= 0 or seed_patch.size == 0:
+        seed = _centre_median(drop_m)
+        if math.isfinite(seed) and math.isfinite(altitude) and altitude > 0:
+            drop_m = self.smooth_drop(drop_m, altitude)
+            seed = _centre_median(drop_m)
+        if not (math.isfinite(seed) and math.isfinite(altitude) and altitude > 0):
             self._masks.append(empty)
-            why = "no depth at the image centre" if seed_patch.size == 0 else "no depth in the central region"
+            why = "no depth at the image centre" if not math.isfinite(seed) else "no depth in the central region"
             return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, why), empty
-        drop_m = self.smooth_drop(drop_m, altitude)
-        seed_patch = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
-        seed_patch = seed_patch[np.isfinite(seed_patch)]
-        if seed_patch.size == 0:
-            self._masks.append(empty)
-            return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, "no depth at the image centre"), empty
-        seed = float(np.median(seed_patch))
         finite = np.isfinite(drop_m)
         d = np.where(finite, drop_m, np.float32(np.inf))
         within = (np.abs(d - seed) <= cfg.tolerance_m).astype(np.uint8)
@@ -391,3 +398,42 @@ class SiteWindow:
     def safe(self) -> bool:
         """Safe when frames were evaluated and more than ``site_safe_fraction`` of them were safe."""
         return self.frames > 0 and self.safety > self.cfg.site_safe_fraction
+
+
+class GeometricCheck:
+    """One stereo camera's whole check, pair by pair: SGBM depth (``StereoMatcher``), the drop map,
+    the decision with its filters (``GeometricDecider``) and the site window (``SiteWindow``); what
+    the worker, the bench and ``classify-stereo`` each run.
+
+    ``size`` the pairs' (width, height); the principal point is taken at the image centre.
+    ``near_m`` the nearest depth the matcher searches (default 0.8 x the window's low end, what a
+    descent through the window needs)."""
+
+    def __init__(
+        self,
+        cfg: GeometricConfig,
+        stereo: StereoCameraModel,
+        imager: CameraModel,
+        size: tuple[int, int],
+        near_m: float | None = None,
+    ) -> None:
+        near = 0.8 * cfg.eval_altitude_m[0] if near_m is None else near_m
+        self.matcher = StereoMatcher(stereo, imager, size=size, near_m=near)
+        self.intrinsics = Intrinsics.centred(self.matcher.fx, self.matcher.fy, self.matcher.size)
+        self.decider = GeometricDecider(cfg, self.matcher.f_px)
+        self.window = SiteWindow(cfg)
+
+    def __call__(
+        self, first: np.ndarray, second: np.ndarray, gravity: np.ndarray
+    ) -> tuple[GeometricVerdict, np.ndarray, np.ndarray]:
+        """(verdict, filtered safe mask, drop map in m) of one rectified pair (grey, ``size``), with
+        gravity's direction in the first imager's camera frame; the frame counts in the window."""
+        drop = drop_map(self.matcher.depth(first, second), self.intrinsics, gravity)
+        verdict, mask = self.decider(drop)
+        self.window.add(verdict)
+        return verdict, mask, drop
+
+    def reset(self) -> None:
+        """A new site: forget the filters' history and the window's frames."""
+        self.decider.reset()
+        self.window.reset()

@@ -167,8 +167,7 @@ def classify_pairs(
     check, drawn beside the appearance classifier's overlay of the first image. ``gravity`` its
     direction in the first imager's camera frame (default: a camera looking straight down)."""
     from touchdownd.config import load_config
-    from touchdownd.perception.geometric import GeometricDecider, Intrinsics, SiteWindow, drop_map
-    from touchdownd.perception.stereo import StereoMatcher, focal_px
+    from touchdownd.perception.geometric import GeometricCheck
 
     src = Path(input_dir)
     firsts = sorted(src.glob("*_first.png")) if src.is_dir() else []
@@ -188,8 +187,7 @@ def classify_pairs(
     pp = PostProcessing()
     decide_app = FrameDecider(pp)
     app_flags: list[bool] = []
-    matcher = decider = None
-    window = SiteWindow(cfg.geometric)
+    check: GeometricCheck | None = None
     frames = []
     for p in firsts:
         second_path = p.with_name(p.name.replace("_first.png", "_second.png"))
@@ -197,16 +195,9 @@ def classify_pairs(
         b = cv2.imread(str(second_path), cv2.IMREAD_GRAYSCALE)
         if a is None or b is None:
             raise ValueError(f"{p}: the pair's image or its {second_path.name} is missing or unreadable")
-        size = (a.shape[1], a.shape[0])
-        if matcher is None:
-            matcher = StereoMatcher(stereo, imager, size=size, near_m=0.8 * cfg.geometric.eval_altitude_m[0])
-            fx, fy = focal_px(imager, size)
-            k = Intrinsics.centred(fx, fy, size)
-            decider = GeometricDecider(cfg.geometric, matcher.f_px)
-        assert decider is not None
-        drop = drop_map(matcher.depth(a, b), k, g)
-        verdict, mask = decider(drop)
-        window.add(verdict)
+        if check is None:  # the first pair's size is the pairs' size (the matcher checks the rest)
+            check = GeometricCheck(cfg.geometric, stereo, imager, (a.shape[1], a.shape[0]))
+        verdict, mask, drop = check(a, b, g)
         ok, _, safe = decide_app(clf.predict(a))
         app_flags.append(ok)
         appearance = draw_overlay(a, safe, ok, site_safe(app_flags, pp), pp)
@@ -222,15 +213,16 @@ def classify_pairs(
                 "reason": verdict.reason,
             }
         )
+    assert check is not None  # there was a first pair
     return {
         "input": str(src.resolve()),
         "out": str(dst.resolve()),
         "stereo_camera": stereo_camera,
         "pairs": len(frames),
         "geometric_safe_frames": sum(1 for f in frames if f["safe"]),
-        "site_frames_in_window": window.frames,
-        "site_safety": round(window.safety, 3) if window.frames else None,
-        "site_safe": window.safe,
+        "site_frames_in_window": check.window.frames,
+        "site_safety": round(check.window.safety, 3) if check.window.frames else None,
+        "site_safe": check.window.safe,
         "appearance_site": site_safe(app_flags, pp)[0],
         "frames": frames,
     }

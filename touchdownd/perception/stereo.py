@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from touchdownd.camera_model import CameraModel, StereoCameraModel
+from touchdownd.geometry import focal_px
 
 
 class StereoError(ValueError):
@@ -68,16 +69,9 @@ class MatcherParams:
     MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh": cv2.STEREO_SGBM_MODE_HH}
 
 
-def focal_px(camera: CameraModel, size: tuple[int, int] | None = None) -> tuple[float, float]:
-    """(fx, fy) in pixels of ``camera`` at ``size`` (width, height; default its resolution)."""
-    w, h = size or camera.resolution
-    return camera.focal_length_mm * w / camera.sensor_width_mm, camera.focal_length_mm * h / camera.sensor_height_mm
-
-
-def disparity_range(f_px: float, baseline_m: float, depth_range_m: tuple[float, float]) -> int:
-    """The number of disparities (a multiple of 16) that reaches the nearest depth of the range."""
-    near = depth_range_m[0]
-    return max(16, int(math.ceil(f_px * baseline_m / near / 16.0)) * 16)
+def disparity_range(f_px: float, baseline_m: float, near_m: float) -> int:
+    """The number of disparities (a multiple of 16) that reaches depths down to ``near_m``."""
+    return max(16, int(math.ceil(f_px * baseline_m / near_m / 16.0)) * 16)
 
 
 class StereoMatcher:
@@ -99,14 +93,15 @@ class StereoMatcher:
         if stereo.arrangement not in StereoCameraModel.ARRANGEMENTS:
             raise StereoError(f"{stereo.name}: arrangement {stereo.arrangement!r} is not horizontal or vertical")
         self.stereo = stereo
-        self.size = tuple(size or imager.resolution)
-        fx, fy = focal_px(imager, self.size)
-        # the focal length along the baseline: x for a horizontal pair, y for a vertical one
-        self.f_px = fx if stereo.arrangement == "horizontal" else fy
+        self.size: tuple[int, int] = tuple(size or imager.resolution)
+        # the pair's focal lengths (px) at its size; the one along the baseline: x for a
+        # horizontal pair, y for a vertical one
+        self.fx, self.fy = focal_px(imager, 1.0, self.size)
+        self.f_px = self.fx if stereo.arrangement == "horizontal" else self.fy
         self.doffs_px = float(doffs_px)
         if params is None:
             near = stereo.depth_range_m[0] if near_m is None else near_m
-            params = MatcherParams(num_disparities=disparity_range(self.f_px, stereo.baseline_m, (near, near)))
+            params = MatcherParams(num_disparities=disparity_range(self.f_px, stereo.baseline_m, near))
         self.params = params
         if params.mode not in MatcherParams.MODES:
             raise StereoError(f"matcher mode {params.mode!r}: expected one of {', '.join(MatcherParams.MODES)}")

@@ -102,15 +102,10 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
         return terrain, decide.reset, info
     if kind == "geometric":
-        from touchdownd.perception.geometric import GeometricDecider, Intrinsics, SiteWindow, drop_map
-        from touchdownd.perception.stereo import StereoMatcher, focal_px
+        from touchdownd.perception.geometric import GeometricCheck
 
         stereo, imager, size, geo, near_m = args
-        matcher = StereoMatcher(stereo, imager, size=size, near_m=near_m)
-        fx, fy = focal_px(imager, size)
-        k = Intrinsics.centred(fx, fy, size)
-        decider = GeometricDecider(geo, matcher.f_px)
-        window = SiteWindow(geo)
+        check = GeometricCheck(geo, stereo, imager, size, near_m)
 
         def geometric(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
             w, h = size
@@ -118,9 +113,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
                 raise ValueError(f"stereo frame {img.shape[1]}x{img.shape[0]}: expected the pair {w}x{h} stacked")
             if len(extra) != 3 or not all(math.isfinite(v) for v in extra) or not any(extra):
                 raise ValueError(f"stereo frame: gravity {extra!r} is not a finite non-zero 3-vector")
-            z = matcher.depth(img[:h], img[h:])
-            verdict, _ = decider(drop_map(z, k, np.array(extra)))
-            window.add(verdict)
+            verdict, _, _ = check(img[:h], img[h:], np.array(extra))
             est = GeometricEstimate(
                 t=t,
                 seq=seq,
@@ -135,17 +128,13 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
                 in_mask_share=round(verdict.in_mask_share, 4),
                 protrusion_share=round(verdict.protrusion_share, 4),
                 reason=verdict.reason,
-                site_safety=window.safety,
-                site_frames=window.frames,
+                site_safety=check.window.safety,
+                site_frames=check.window.frames,
             )
             return WorkerResult(seq, None, 0, 0.0, geometric=est)
 
-        def reset() -> None:
-            decider.reset()
-            window.reset()
-
         info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
-        return geometric, reset, info
+        return geometric, check.reset, info
     raise ValueError(f"worker kind {kind!r}: expected markers, terrain or geometric")
 
 
@@ -356,16 +345,15 @@ class ClassifierWorker(FrameWorker):
 
 
 class GeometricWorker(FrameWorker):
-    """The stereo geometric-check worker: SGBM depth, the height map, the decision and the site
-    window, per rectified pair (``submit_pair``). ``near_m`` the nearest depth the matcher searches
-    (default: 0.8 x the window's low end, what a descent through it needs)."""
+    """The stereo geometric-check worker: ``GeometricCheck`` (SGBM depth, the height map, the
+    decision and the site window) per rectified pair (``submit_pair``)."""
 
     def __init__(self, cfg: Config, stereo_camera: str, size: tuple[int, int] | None = None) -> None:
         stereo = cfg.stereo_cameras[stereo_camera]
         imager = cfg.cameras[stereo.imager]
         self.size = tuple(size or imager.resolution)
-        near = 0.8 * cfg.geometric.eval_altitude_m[0]
-        super().__init__("geometric", (stereo, imager, self.size, cfg.geometric, near), 2 * self.size[0] * self.size[1])
+        # the matcher's near limit: GeometricCheck's default (what a descent through the window needs)
+        super().__init__("geometric", (stereo, imager, self.size, cfg.geometric, None), 2 * self.size[0] * self.size[1])
 
     def submit_pair(
         self, t: float, seq: int, source: str, first: np.ndarray, second: np.ndarray, gravity: np.ndarray
