@@ -122,9 +122,9 @@ def test_the_geometric_worker_judges_rendered_pairs_and_logs_them():
             res = worker.result(30.0)
             assert res is not None and res.error is None, res
             ests.append(res.geometric)
-        assert all(e.safe for e in ests), [e.reason for e in ests]
+        assert all(e.verdict.safe for e in ests), [e.verdict.reason for e in ests]
         assert ests[-1].site_frames == 4 and ests[-1].site_safety == 1.0
-        assert ests[0].altitude_m == pytest.approx(5.3, abs=0.15)
+        assert ests[0].verdict.altitude_m == pytest.approx(5.3, abs=0.15)
         rec = to_json(ests[-1])
         assert rec["type"] == "geometric_estimate" and rec["rule"] == "two-radii"
         with pytest.raises(ValueError, match="first image"):

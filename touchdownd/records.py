@@ -199,24 +199,18 @@ class SiteEstimate:
 
 
 @dataclass(frozen=True)
-class GeometricEstimate:
-    """The stereo geometric check's verdict on one depth frame (result of the geometric worker;
-    SPEC.md §4.1, ``touchdownd.perception.geometric``).
+class GeometricVerdict:
+    """One frame's geometric decision (``touchdownd.perception.geometric.GeometricDecider``; pixels
+    of the depth image, metres).
 
-    ``safe``: the placed circle lies on level ground (and, under the two-radii rule, nothing rises
-    inside the propeller disc); ``altitude_m`` the functional altitude (mean drop of the central
-    region, m; NaN: no depth); ``centre_px`` the placed circle's centre (x, y; px of the depth
-    frame), ``radius_px`` / ``outer_radius_px`` its contact (or footprint) and propeller radii;
-    ``in_mask_share`` / ``protrusion_share`` the shares behind the verdict; ``reason`` why unsafe.
-    ``site_safety``: the running share of safe frames in the descent window (NaN before any),
-    over ``site_frames`` frames.
+    ``altitude_m`` the functional altitude (NaN: no depth in the central region); ``centre_px``
+    the placed (smoothed) circle's centre (x, y); ``radius_px`` the circle that must lie in the
+    mask (the contact circle under ``two-radii``, the footprint under ``source``) and
+    ``outer_radius_px`` the propeller disc (== ``radius_px`` under ``source``);
+    ``in_mask_share`` the share of the circle in the mask, ``protrusion_share`` of the outer disc
+    rising above the seed; ``reason`` why it is unsafe ("" when safe).
     """
 
-    t: float
-    seq: int
-    source: str
-    frame_size: tuple[int, int]
-    rule: str
     safe: bool
     altitude_m: float
     centre_px: tuple[float, float]
@@ -225,6 +219,22 @@ class GeometricEstimate:
     in_mask_share: float
     protrusion_share: float
     reason: str
+
+
+@dataclass(frozen=True)
+class GeometricEstimate:
+    """The stereo geometric check's verdict on one depth frame (result of the geometric worker;
+    SPEC.md §4.1, ``touchdownd.perception.geometric``): the frame's ``verdict`` under ``rule``,
+    and the site window so far: ``site_safety`` the share of safe frames in the descent window
+    (NaN before any), over ``site_frames`` frames.
+    """
+
+    t: float
+    seq: int
+    source: str
+    frame_size: tuple[int, int]
+    rule: str
+    verdict: GeometricVerdict
     site_safety: float
     site_frames: int
 

@@ -57,6 +57,7 @@ import numpy as np
 from touchdownd.camera_model import CameraModel, StereoCameraModel
 from touchdownd.config import GeometricConfig
 from touchdownd.perception.stereo import StereoMatcher
+from touchdownd.records import GeometricVerdict  # the decision is a record of the flight log's vocabulary
 
 
 # ------------------------------------------------------------------ attitude
@@ -198,28 +199,6 @@ def displacements(z_m: np.ndarray, k: Intrinsics, gravity: np.ndarray) -> tuple[
 
 
 # ------------------------------------------------------------------ decision
-@dataclass(frozen=True)
-class GeometricVerdict:
-    """One frame's geometric decision (pixels of the depth image, metres).
-
-    ``altitude_m`` the functional altitude (NaN: no depth in the central region); ``centre_px``
-    the placed (smoothed) circle's centre (x, y); ``radius_px`` the circle that must lie in the
-    mask (the contact circle under ``two-radii``, the footprint under ``source``) and
-    ``outer_radius_px`` the propeller disc (== ``radius_px`` under ``source``);
-    ``in_mask_share`` the share of the circle in the mask, ``protrusion_share`` of the outer disc
-    rising above the seed; ``reason`` why it is unsafe ("" when safe).
-    """
-
-    safe: bool
-    altitude_m: float
-    centre_px: tuple[float, float]
-    radius_px: float
-    outer_radius_px: float
-    in_mask_share: float
-    protrusion_share: float
-    reason: str
-
-
 def _centre_median(drop_m: np.ndarray) -> float:
     """The median drop (m) of the 5x5 pixels at the image centre with depth (the flood fill's
     seed); NaN when none has depth."""

@@ -114,23 +114,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
             if len(extra) != 3 or not all(math.isfinite(v) for v in extra) or not any(extra):
                 raise ValueError(f"stereo frame: gravity {extra!r} is not a finite non-zero 3-vector")
             verdict, _, _ = check(img[:h], img[h:], np.array(extra))
-            est = GeometricEstimate(
-                t=t,
-                seq=seq,
-                source=source,
-                frame_size=(w, h),
-                rule=geo.rule,
-                safe=verdict.safe,
-                altitude_m=round(verdict.altitude_m, 3),
-                centre_px=(round(verdict.centre_px[0], 1), round(verdict.centre_px[1], 1)),
-                radius_px=round(verdict.radius_px, 1),
-                outer_radius_px=round(verdict.outer_radius_px, 1),
-                in_mask_share=round(verdict.in_mask_share, 4),
-                protrusion_share=round(verdict.protrusion_share, 4),
-                reason=verdict.reason,
-                site_safety=check.window.safety,
-                site_frames=check.window.frames,
-            )
+            est = GeometricEstimate(t, seq, source, (w, h), geo.rule, verdict, check.window.safety, check.window.frames)
             return WorkerResult(seq, None, 0, 0.0, geometric=est)
 
         info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
