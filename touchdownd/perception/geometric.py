@@ -199,7 +199,7 @@ def displacements(z_m: np.ndarray, k: Intrinsics, gravity: np.ndarray) -> tuple[
 
 
 # ------------------------------------------------------------------ decision
-def _centre_median(drop_m: np.ndarray) -> float:
+def centre_median(drop_m: np.ndarray) -> float:
     """The median drop (m) of the 5x5 pixels at the image centre with depth (the flood fill's
     seed); NaN when none has depth."""
     h, w = drop_m.shape
@@ -280,10 +280,10 @@ class GeometricDecider:
         altitude = self.functional_altitude(drop_m)
         cy, cx = h // 2, w // 2
         empty = np.zeros((h, w), bool)
-        seed = _centre_median(drop_m)
+        seed = centre_median(drop_m)
         if math.isfinite(seed) and math.isfinite(altitude) and altitude > 0:
             drop_m = self.smooth_drop(drop_m, altitude)
-            seed = _centre_median(drop_m)
+            seed = centre_median(drop_m)
         if not (math.isfinite(seed) and math.isfinite(altitude) and altitude > 0):
             self._masks.append(empty)
             why = "no depth at the image centre" if not math.isfinite(seed) else "no depth in the central region"

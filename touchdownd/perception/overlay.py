@@ -11,6 +11,7 @@ order, the history running over them as over a clip.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,8 @@ from touchdownd.perception.classifier import (
     central_region,
     site_safe,
 )
+from touchdownd.perception.geometric import centre_median
+from touchdownd.records import GeometricVerdict
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
@@ -123,20 +126,19 @@ def classify_path(input_path: str, out: str | None, model: str | None = None, ed
 
 # ------------------------------------------------------------------ geometric
 def draw_geometric(
-    first: np.ndarray, drop_m: np.ndarray, mask: np.ndarray, verdict: Any, span_m: float = 0.3
+    first: np.ndarray, drop_m: np.ndarray, mask: np.ndarray, verdict: GeometricVerdict, span_m: float = 0.3
 ) -> np.ndarray:
     """The geometric check's view of one pair, BGR, two panels side by side at the pair's size:
     the first image with the level mask tinted green (the rest red) and the placed circles (the
     contact or footprint circle white when the frame is safe, red when not; the propeller disc
     yellow), and the height map: the drop against the seed, +-``span_m`` (m) from blue (higher
-    ground) to red (lower), black without depth. ``verdict`` a ``GeometricVerdict``."""
+    ground) to red (lower), black without depth."""
     h, w = first.shape
     bgr = cv2.cvtColor(first, cv2.COLOR_GRAY2BGR).astype(np.float32)
     tint = np.where(mask[..., None], np.array([0, 200, 0], np.float32), np.array([0, 0, 220], np.float32))
     left = (0.65 * bgr + 0.35 * tint).astype(np.uint8)
-    cy, cx = h // 2, w // 2
-    seed = drop_m[max(0, cy - 2) : cy + 3, max(0, cx - 2) : cx + 3]
-    seed = float(np.nanmedian(seed)) if np.isfinite(seed).any() else 0.0
+    seed = centre_median(drop_m)  # the flood fill's seed pixels, as the decider picks them
+    seed = seed if math.isfinite(seed) else 0.0
     rel = np.clip((drop_m - seed) / span_m, -1.0, 1.0)  # + : lower ground (larger drop)
     level = np.nan_to_num((rel + 1.0) * 127.5, nan=0.0).astype(np.uint8)
     right = cv2.applyColorMap(level, cv2.COLORMAP_JET)
