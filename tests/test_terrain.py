@@ -568,11 +568,12 @@ def test_the_bench_with_the_labels_as_classifier_gets_every_site_right(monkeypat
 @pytest.mark.slow
 def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
     """bench terrain --method geometric end to end on the box world: stereo descents (SGBM on
-    rendered pairs) call the safe sites safe, and nothing the survey shows rising near a site is
-    under a site they call safe. The labels' 2 m surface-variation halo around the box reaches
-    farther than the check looks: a site 1.75 m from its wall, and one on its roof 0.5 m from the
-    edge (the circle moves up to 0.5 m inward, leaving the contact circle 0.45 m from the edge),
-    are label-unsafe and were called safe (measured). The JSON has the geometric block."""
+    rendered pairs) call every site right by the vehicle's truth: each circle they accept lies
+    on landable ground, and every landable site is accepted. The labels' 2 m surface-variation
+    halo around the box reaches farther than the check looks: a site 1.75 m from its wall, and
+    one on its roof 0.5 m from the edge (the circle moves up to 0.5 m inward, to where the
+    contact circle clears the edge), are label-unsafe and called safe (measured: ``vs_labels``
+    2 false safes). The JSON has the geometric block."""
     import touchdownd.bench_terrain as bt
 
     model = box_world(80.0)
@@ -580,13 +581,20 @@ def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
     out = bt.bench_terrain("box.laz", 4, 0, area="0,-80,80,0", method="geometric")
     g = out["geometric"]
     assert out["sites"] == 4 and "appearance" not in out
-    assert {"accuracy", "false_safe", "false_unsafe", "geometric_hz", "depth_resolution"} <= set(g)
-    assert g["false_unsafe"] == 0 and g["geometric_hz"] > 0
-    tol = 0.10
+    assert {"accuracy", "false_safe", "false_unsafe", "geometric_hz", "depth_resolution", "vs_labels"} <= set(g)
+    assert g["truth"] == "vehicle" and g["false_safe"] == 0 and g["false_unsafe"] == 0 and g["geometric_hz"] > 0
+    assert g["vs_labels"]["false_safe"] == 2 and out["failures"] == []
+    # every sampled site accepted: so, weighted by the strata, all the ground
+    assert g["accepted_fraction"] == 1.0 and g["accepted_share_of_ground"] == 1.0
+    # the roof-edge site: its centre is not landable (the edge inside the contact circle), the
+    # circle the check placed is
+    edge = [s for s in out["per_site"] if not s["vehicle_safe"]]
+    assert len(edge) == 1 and edge[0]["relief_m"]["contact_max_abs"] > 1.0
+    assert edge[0]["geometric_safe"] and edge[0]["landing_point_safe"] and edge[0]["landing_shift_m"] <= 0.55
     for s in out["per_site"]:
         assert s["geometric_frames"] > 0
         if s["geometric_safe"]:
-            assert s["relief_m"]["propeller_max_rise"] <= tol, s
+            assert s["landing_point_safe"], s
     with pytest.raises(ValueError, match="--method"):
         bt.bench_terrain("box.laz", 4, 0, method="sonar")
 
@@ -604,3 +612,41 @@ def test_relief_grey_shades_slopes_toward_the_light_brighter():
     mid = (slice(20, -20), slice(20, -20))
     assert 0.0 <= min(facing.min(), away.min()) and max(facing.max(), away.max()) <= 1.0
     assert float(np.median(facing[mid])) > float(np.median(away[mid])) + 0.2
+
+
+def test_vehicle_truth_is_the_two_radii_rule_on_the_true_surface():
+    """The bench's vehicle truth with known answers (contact 0.55 m, propellers 0.8 m, 10 cm):
+    level ground is landable; a drop 0.7 m off (outside the contact circle, inside the
+    propellers) is too (the G4S ledge), a rise there is not; a drop 0.4 m off is not; nor is
+    water, unsurveyed ground or a 12 cm rise under the propellers; 8 cm is within tolerance."""
+    from touchdownd.bench_terrain import vehicle_truth
+    from touchdownd.config import load_config
+
+    cfg = load_config()
+    n = 41
+    yy, xx = (np.mgrid[:n, :n] - 20) * RES  # metres from the centre cell (20, 20)
+
+    def truth(height: np.ndarray, valid: np.ndarray | None = None, water: np.ndarray | None = None) -> bool:
+        ones = np.ones((n, n), bool)
+        m = TerrainModel(
+            height.astype(np.float32),
+            ones * 0.5,
+            ones if valid is None else valid,
+            ~ones if water is None else water,
+            ones.astype(np.float32),
+            RES,
+            (0.0, 0.0),
+            1.0,
+        )
+        return vehicle_truth(m, 20, 20, cfg)
+
+    flat = np.full((n, n), 50.0)
+    assert truth(flat)
+    assert truth(np.where(xx >= 0.7, 49.0, 50.0))  # a ledge's drop outside the skids
+    assert not truth(np.where(xx >= 0.7, 51.0, 50.0))  # a wall under the propellers
+    assert not truth(np.where(xx >= 0.4, 49.0, 50.0))  # the drop under the skids
+    assert not truth(flat, water=np.hypot(xx, yy) > 0.7)
+    assert not truth(flat, valid=~((xx > 0.6) & (yy > 0.2)))
+    assert not truth(np.where(np.hypot(xx - 0.75, yy) < 0.1, 50.12, 50.0))
+    assert truth(np.where(np.hypot(xx - 0.75, yy) < 0.1, 50.08, 50.0))
+    assert truth(np.where(xx >= 1.0, 52.0, 50.0))  # beyond the propeller disc: not the check's

@@ -26,6 +26,20 @@ threshold after post-processing, against the rendered label mask),
 ``per_site``. ``--oracle`` puts each frame's rendered label mask in the
 model's place: the ceiling of the post-processing and the decision rule on
 the same sites.
+
+``--method geometric|combined`` adds a stereo descent per site and the
+``geometric`` and ``combined`` blocks. Those are scored against the
+**vehicle's truth**, not the labels: a site called safe is a false safe
+when the spot the check placed its circle on (the window's last frame; the
+renderer tells where that is on the ground) is not landable by the survey's
+own heights (``vehicle_truth``: nothing within ``tolerance_m`` above or
+below inside the contact circle, nothing above inside the propeller disc,
+surveyed and dry); one called unsafe is a false unsafe when the site itself
+is landable. Why: the labels' rule (a 2 m surface-variation disc around
+every cell of a 1 m site disc) calls a G4S ledge unsafe, the very site the
+two-radii rule is there to accept, and reaches up to 3 m, beyond what a
+depth camera at the window's 3.5 m sees to either side along its short axis (1.9 m for
+the D455). The scores against the labels are kept beside, as ``vs_labels``.
 """
 
 from __future__ import annotations
@@ -155,6 +169,20 @@ def _score(per_site: list[dict[str, Any]], key: str) -> dict[str, Any]:
     }
 
 
+def _score_vehicle(per_site: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """The verdicts ``per_site[i][key]`` against the vehicle's truth (``vehicle_truth``): a site
+    called safe is a false safe when the spot the check placed its circle on is not landable
+    (``landing_point_safe``), one called unsafe a false unsafe when the site itself is
+    (``vehicle_safe``)."""
+    fs = sum(1 for s in per_site if s[key] and not s["landing_point_safe"])
+    fu = sum(1 for s in per_site if not s[key] and s["vehicle_safe"])
+    return {
+        "accuracy": round(1.0 - (fs + fu) / len(per_site), 4),
+        "false_safe": fs,
+        "false_unsafe": fu,
+    }
+
+
 def _appearance_clip(
     renderer: TerrainRenderer,
     clf: TerrainClassifier,
@@ -214,6 +242,7 @@ def _geometric_descent(
     amp, period, phase = float(rng.uniform(1.0, 4.0)), float(rng.uniform(2.0, 5.0)), float(rng.uniform(0, 2 * math.pi))
     drift = np.clip(rng.normal(0, 0.01, (n, 2)).cumsum(axis=0), -0.3, 0.3)
     last_wob: float | None = None
+    landing: tuple[float, float] | None = None
     for f in range(n):
         t = f / FPS
         alt = DESCENT_M[0] - (DESCENT_M[0] - DESCENT_M[1]) * f / (n - 1)
@@ -237,14 +266,73 @@ def _geometric_descent(
                 gyro = np.array([rate, 0.0, 0.0]) + rng.normal(0, 0.005, 3)
                 imu.update(accel, gyro, 1.0 / IMU_HZ)
             gravity = imu.gravity
+        counted = check.window.frames
         t0 = time.perf_counter()
-        check(pair.first.grey, pair.second, gravity)
+        verdict, _, _ = check(pair.first.grey, pair.second, gravity)
         timing.append(time.perf_counter() - t0)
+        if check.window.frames > counted:
+            # where the placed circle is on the ground (the renderer's truth; the check never sees it)
+            ix = min(max(int(round(verdict.centre_px[0])), 0), size[0] - 1)
+            iy = min(max(int(round(verdict.centre_px[1])), 0), size[1] - 1)
+            landing = (float(pair.first.east_m[iy, ix]), float(pair.first.north_m[iy, ix]))
     window = check.window
     return {
         "geometric_safe": window.safe,
         "geometric_safety": round(window.safety, 3) if window.frames else None,
         "geometric_frames": window.frames,
+        # the circle of the window's last frame: where a landing would go (local east, north; m)
+        "landing_point_m": landing,
+    }
+
+
+def vehicle_truth(model: TerrainModel, r: int, c: int, cfg: Config) -> bool:
+    """Whether the vehicle can land with its centre on cell (r, c), by the survey's own surface
+    (what the stereo check never sees): inside the contact circle no ground more than
+    ``tolerance_m`` above or below the cell, inside the propeller disc none more than that above
+    it, and the whole propeller disc surveyed and dry. The G4S rule on the true heights; the
+    labels' rule (``truth_safe``) judges a wider neighbourhood (its 2 m surface-variation disc,
+    and every cell of the 1 m site disc)."""
+    g = cfg.geometric
+    n = int(math.ceil(g.propeller_radius_m / model.resolution_m))
+    if not (n <= r < model.shape[0] - n and n <= c < model.shape[1] - n):
+        return False
+    sl = np.s_[r - n : r + n + 1, c - n : c + n + 1]
+    yy, xx = np.mgrid[-n : n + 1, -n : n + 1]
+    dist = np.hypot(yy, xx) * model.resolution_m
+    prop = dist <= g.propeller_radius_m
+    dh = model.height_m[sl] - model.height_m[r, c]
+    if not (model.valid[sl][prop].all() and not model.water[sl][prop].any()):
+        return False
+    if np.abs(dh[dist <= g.contact_radius_m]).max() > g.tolerance_m:
+        return False
+    return bool(dh[prop].max() <= g.tolerance_m)
+
+
+def _share_of_ground(per_site: list[dict[str, Any]], n_safe: int, n_unsafe: int) -> float | None:
+    """The share of all the area's site cells the check would accept, from the stratified sample:
+    each stratum's (label-safe, label-unsafe) acceptance rate weighted by its share of the cells."""
+    rates = []
+    for want in (True, False):
+        said = [s["geometric_safe"] for s in per_site if s["truth_safe"] == want]
+        rates.append(sum(said) / len(said) if said else None)
+    if None in rates or n_safe + n_unsafe == 0:
+        return None
+    return round((rates[0] * n_safe + rates[1] * n_unsafe) / (n_safe + n_unsafe), 4)
+
+
+def _landing_point_truth(
+    model: TerrainModel, cfg: Config, point: tuple[float, float] | None, target: tuple[float, float, float]
+) -> dict[str, Any]:
+    """``landing_point_safe``: the vehicle's truth where the check placed its circle (False when
+    no frame was evaluated or the circle sat on sky); ``landing_shift_m``: how far that is from
+    the site (m)."""
+    if point is None or not all(math.isfinite(v) for v in point):
+        return {"landing_point_safe": False, "landing_shift_m": None}
+    r = int(round(-point[1] / model.resolution_m))
+    c = int(round(point[0] / model.resolution_m))
+    return {
+        "landing_point_safe": vehicle_truth(model, r, c, cfg),
+        "landing_shift_m": round(math.hypot(point[0] - target[0], point[1] - target[1]), 3),
     }
 
 
@@ -305,6 +393,8 @@ def bench_terrain(
     if val_of is not None:
         inside &= _val_blocks(val_of, model)
     safe_cells, unsafe_cells = site_masks(model)
+    # the strata's shares of all the ground sites can be drawn from (the sample is half and half)
+    n_safe, n_unsafe = int((safe_cells & inside).sum()), int((unsafe_cells & inside).sum())
     rng = np.random.default_rng(seed)
     picks = []
     for want_safe, n in ((True, sites // 2), (False, sites - sites // 2)):
@@ -340,6 +430,8 @@ def bench_terrain(
         if geometric:
             site.update(_geometric_descent(cfg, renderer, stereo_camera, depth_size, target, site_rng, timing))
             site["relief_m"] = site_relief(model, r, c, cfg)
+            site["vehicle_safe"] = vehicle_truth(model, r, c, cfg)
+            site.update(_landing_point_truth(model, cfg, site.pop("landing_point_m"), target))
         if appearance and geometric:
             site["combined_safe"] = bool(site["said_safe"] and site["geometric_safe"])
         per_site.append(site)
@@ -372,7 +464,10 @@ def bench_terrain(
     if geometric:
         st = cfg.stereo_cameras[stereo_camera]
         out["geometric"] = {
-            **_score(per_site, "geometric_safe"),
+            **_score_vehicle(per_site, "geometric_safe"),
+            "truth": "vehicle",
+            "vs_labels": _score(per_site, "geometric_safe"),
+            "vehicle_safe_sites": sum(1 for s in per_site if s["vehicle_safe"]),
             "geometric_hz": round(len(timing) / sum(timing), 2) if timing else None,
             "stereo_camera": stereo_camera,
             "depth_resolution": list(depth_size),
@@ -380,13 +475,23 @@ def bench_terrain(
             "descent_m": list(DESCENT_M),
             "sites_without_window_frames": sum(1 for s in per_site if not s["geometric_frames"]),
             "accepted_fraction": round(sum(1 for s in per_site if s["geometric_safe"]) / len(per_site), 4),
+            "accepted_share_of_ground": _share_of_ground(per_site, n_safe, n_unsafe),
             "arrangement": st.arrangement,
         }
     if appearance and geometric:
-        out["combined"] = _score(per_site, "combined_safe")
+        out["combined"] = {
+            **_score_vehicle(per_site, "combined_safe"),
+            "truth": "vehicle",
+            "vs_labels": _score(per_site, "combined_safe"),
+        }
     key = "combined_safe" if method == "combined" else ("said_safe" if appearance else "geometric_safe")
     out["terrain"] = {k: model.meta.get(k) for k in ("points", "points_per_m2", "dsm_cell_m", "stats")}
-    out["failures"] = [s for s in per_site if s["truth_safe"] != s[key]]
+    if method == "appearance":
+        out["failures"] = [s for s in per_site if s["truth_safe"] != s[key]]
+    else:
+        out["failures"] = [
+            s for s in per_site if (s[key] and not s["landing_point_safe"]) or (not s[key] and s["vehicle_safe"])
+        ]
     out["per_site"] = per_site
     return out
 
