@@ -47,4 +47,7 @@ stereo_cameras:
     depth_range_m: [0.6, 30.0]
     rate_hz: 20
     attitude: vehicle          # the drone's fused attitude topic (camera fixed to the frame)
+    # ASSUMED: the upright images' top edge toward the nose; check it on the
+    # aircraft (tilt the nose down: the ground should move toward the image top)
+    mount_yaw_deg: 0.0
     source: "DJI Payload SDK dji_perception.h (640x480 rectified pairs); baseline assumed, see above"

@@ -50,6 +50,8 @@ def pad_video(tmp_path_factory, cfg) -> Path:
 class Rig:
     """Daemon + fake copter + ground station, all live."""
 
+    stereo: OpenCVCamera | None = None  # a stereo pair source (daemon.geometric); a class default for Rig.__new__ users
+
     def __init__(self, cfg, tmp_path: Path, video: Path, mode: str = "LOITER", px4: bool = False) -> None:
         self.port = free_udp_port()
         self.cfg = campaign_config(cfg, tmp_path, self.port, video)
@@ -74,7 +76,9 @@ class Rig:
                 raise RuntimeError("marker worker exited during start-up (test)")
             return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
 
-        self.daemon = Daemon(cfg, self.vehicle, self.camera, worker)
+        if self.stereo is not None:
+            self.stereo.start()
+        self.daemon = Daemon(cfg, self.vehicle, self.camera, worker, stereo_source=self.stereo)
         self.task = asyncio.create_task(self.daemon.run())
         await until(lambda: self.daemon.status_server is not None and Path(cfg.daemon.status_socket).exists())
         await until(lambda: math.isfinite(self.vehicle.state().heartbeat_t) and self.camera.latest() is not None)
@@ -92,6 +96,8 @@ class Rig:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self.task, 15.0)
         self.camera.close()
+        if self.stereo is not None:
+            self.stereo.close()
         await self.vehicle.close()
         self.gcs.stop()
         self.copter.stop()
@@ -939,5 +945,79 @@ def test_the_classifier_worker_logs_site_estimates_shows_them_and_survives_a_cra
         assert logs, "no flight log"
         kinds = [json.loads(line)["type"] for line in logs[-1].read_text().splitlines()]
         assert "site_estimate" in kinds and "command" in kinds
+
+    run(go())
+
+
+# ------------------------------------------------------------------ stereo geometric check
+def _level_floor_pairs(path: Path, cfg, depth_m: float = 4.5, frames: int = 30) -> Path:
+    """An MJPEG file of the Matrice's downward pair (stacked, first on top) over a level textured
+    floor ``depth_m`` below: the second image is the first moved up by the disparity f B / Z."""
+    stereo = cfg.stereo_cameras["m350-down"]
+    imager = cfg.cameras[stereo.imager]
+    w, h = imager.resolution
+    f_px = imager.focal_length_mm / imager.sensor_height_mm * h
+    d = f_px * stereo.baseline_m / depth_m
+    rng = np.random.default_rng(0)
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (w, 2 * h))
+    for _ in range(frames):
+        tex = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 1.2)
+        first = cv2.normalize(tex, None, 10, 245, cv2.NORM_MINMAX).astype(np.uint8)
+        second = cv2.warpAffine(first, np.float32([[1, 0, 0], [0, 1, -d]]), (w, h), borderMode=cv2.BORDER_REFLECT)
+        out.write(cv2.cvtColor(np.vstack([first, second]), cv2.COLOR_GRAY2BGR))
+    out.release()
+    return path
+
+
+def test_the_geometric_worker_reports_a_level_floor_refuses_stale_attitude_and_survives_a_crash(
+    cfg, tmp_path, pad_video
+):
+    """daemon.geometric.enabled with the Matrice's pair over a level floor 4.5 m down: each pair's
+    verdict (safe, the placed circle, the running site safety) reaches the status socket and the
+    flight log; when the autopilot stops reporting its attitude the pairs are counted as skipped,
+    never checked; a killed worker is replaced while the marker landing goes on commanding."""
+    pairs = _level_floor_pairs(tmp_path / "pairs.avi", cfg)
+
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="GUIDED")
+        dm = rig.cfg.daemon
+        gs = dataclasses.replace(dm.geometric, enabled=True, stereo_camera="m350-down", source=str(pairs))
+        rig.cfg = dataclasses.replace(rig.cfg, daemon=dataclasses.replace(dm, geometric=gs))
+        rig.stereo = OpenCVCamera(str(pairs), "m350-down", 0.5, loop_file=True)
+        try:
+            d = await rig.start()
+            assert d.geometric is not None
+            await until(lambda: d.geometric.frames >= 5, 60.0, "five checked pairs")
+            st = (await request(rig.cfg.daemon.status_socket, {"cmd": "status"}))["geometric"]
+            assert st["alive"] and st["stereo_camera"] == "m350-down" and st["size"] == [480, 640]
+            last = st["last"]
+            assert last["safe"], last
+            assert last["altitude_m"] == pytest.approx(4.5, abs=0.3)
+            assert last["site_frames"] >= 1 and last["site_safety"] > 0.5
+            assert 0 <= last["centre_px"][0] < 480 and 0 <= last["centre_px"][1] < 640 and last["radius_px"] > 0
+            await rig.engage()
+            n0 = d.geometric.frames
+            await until(lambda: d.geometric.frames >= n0 + 3, 30.0, "checked pairs while engaged")
+            restarts = d.geometric.restarts
+            d.geometric.worker.crash_for_test()
+            await until(lambda: d.geometric.restarts > restarts and d.geometric.alive, 30.0, "geometric restart")
+            t_crash = time.monotonic()
+            await until(lambda: len(setpoints(rig.copter, t_crash)) > 5, 5.0, "setpoints after the crash")
+            await until(lambda: d.geometric.frames >= n0 + 6, 30.0, "checked pairs after the restart")
+            # the attitude stops: no pair is checked on an old one
+            rig.copter.send_attitude = False
+            await until(lambda: d.geometric.skipped.get("stale attitude", 0) >= 3, 10.0, "pairs skipped as stale")
+            n1 = d.geometric.frames
+            await asyncio.sleep(1.0)
+            assert d.geometric.frames <= n1 + 1  # at most the one pair already in the worker
+            assert any("stale attitude" in e for e in d.errors) and any("geometric" in e for e in d.errors)
+            rig.copter.send_attitude = True
+        finally:
+            await rig.close()
+        logs = sorted(Path(rig.cfg.daemon.recorder.dir).rglob("flight-*.jsonl"))
+        assert logs, "no flight log"
+        recs = [json.loads(line) for line in logs[-1].read_text().splitlines()]
+        geo = [r for r in recs if r["type"] == "geometric_estimate"]
+        assert geo and any(r["verdict"]["safe"] for r in geo) and "command" in {r["type"] for r in recs}
 
     run(go())

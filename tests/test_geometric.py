@@ -273,3 +273,38 @@ def test_the_mask_history_outvotes_one_bad_frame():
     assert mask[:, W // 2 + 40].all()
     alone = GeometricDecider(dataclasses.replace(cfg, mask_history=1), F_PX)
     assert not alone(bad)[1][:, W // 2 + 40].any()
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    ("roll", "pitch", "mount"),
+    [(0.0, 0.0, 0.0), (0.0, 10.0, 0.0), (-7.0, 0.0, 0.0), (12.0, -5.0, 90.0), (3.0, 8.0, -135.0)],
+)
+def test_gravity_from_the_vehicle_attitude_of_a_frame_fixed_camera(roll, pitch, mount):
+    """A camera fixed to the airframe looking down: gravity by rotation matrices (body = Rx(roll)
+    after Ry(pitch) from NED; the camera's axes in the body by its mount yaw) equals the closed
+    form; with the image top toward the nose it is gravity_from_angles(pitch, -roll)."""
+    from touchdownd.perception.geometric import gravity_from_vehicle
+
+    body_to_ned = _rot_y(math.radians(pitch)) @ _rot_x(math.radians(roll))
+    g_body = body_to_ned.T @ np.array([0.0, 0.0, 1.0])
+    m = math.radians(mount)
+    top = _rot_z(m) @ np.array([1.0, 0.0, 0.0])  # the image top edge's direction in body axes
+    down = np.array([0.0, 0.0, 1.0])
+    cam_y = -top
+    cam_x = np.cross(cam_y, down)
+    want = np.array([cam_x @ g_body, cam_y @ g_body, down @ g_body])
+    np.testing.assert_allclose(gravity_from_vehicle(roll, pitch, mount), want, atol=1e-12)
+    if mount == 0.0:
+        np.testing.assert_allclose(gravity_from_vehicle(roll, pitch), gravity_from_angles(pitch, -roll), atol=1e-12)
+    # a known tilt: nose up 30 deg, image top to the nose -> gravity toward the image bottom
+    np.testing.assert_allclose(gravity_from_vehicle(0.0, 30.0), [0.0, 0.5, math.sqrt(3) / 2], atol=1e-12)

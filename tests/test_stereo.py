@@ -139,6 +139,17 @@ def test_config_stereo_cameras():
         ({"stereo_cameras": {"d455": {"baseline_m": 0.0}}}, "baseline_m = 0.0"),
         ({"geometric": {"contact_radius_m": 0.9, "propeller_radius_m": 0.5}}, "contact_radius_m = 0.9"),
         ({"geometric": {"rule": "lenient"}}, "geometric.rule = 'lenient'"),
+        ({"stereo_cameras": {"m350-down": {"mount_yaw_deg": 270.0}}}, "mount_yaw_deg = 270.0"),
+        (
+            {"daemon": {"geometric": {"enabled": True, "stereo_camera": "zed", "source": "/dev/video2"}}},
+            "daemon.geometric.stereo_camera = 'zed': unknown stereo camera",
+        ),
+        (
+            {"daemon": {"geometric": {"enabled": True, "stereo_camera": "d455", "source": "/dev/video2"}}},
+            "daemon.geometric.stereo_camera = 'd455': its attitude is 'imu'",
+        ),
+        ({"daemon": {"geometric": {"enabled": True}}}, "daemon.geometric.source = ''"),
+        ({"daemon": {"geometric": {"attitude_max_age_s": 0.0}}}, "daemon.geometric.attitude_max_age_s = 0.0"),
     ],
 )
 def test_bad_stereo_config_names_the_key(overrides, message):
@@ -146,3 +157,32 @@ def test_bad_stereo_config_names_the_key(overrides, message):
 
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("(", r"\(")):
         load_config(overrides=overrides)
+
+
+def test_a_depth_stream_frame_goes_through_the_same_check():
+    """The depth-stream adapter: a RealSense-style Z16 frame (mm) of level ground 4.5 m below a
+    nadir D455 is judged safe at a 4.5 m functional altitude; with the ground under the right half
+    on a level strip narrower than the contact circle (0.8 m between two 30 cm drops) it is not,
+    wherever the circle moves. A frame of the wrong size is refused by name."""
+    from touchdownd.perception.geometric import GeometricCheck
+
+    cfg = load_config()
+    d455 = cfg.stereo_cameras["d455"]
+    size = (848, 480)
+    check = GeometricCheck(cfg.geometric, d455, cfg.cameras[d455.imager], size)
+    level = np.full((size[1], size[0]), 4500, np.uint16)
+    down = np.array([0.0, 0.0, 1.0])
+    for _ in range(3):
+        verdict, _, _ = check.from_depth(depth_image(level, 0.001, d455.depth_range_m), down)
+    assert verdict.safe and verdict.altitude_m == pytest.approx(4.5, abs=0.01)
+    assert check.window.frames == 3 and check.window.safe
+    check.reset()
+    step = level.copy()
+    cx = size[0] // 2
+    step[:, cx + 20 :] = 4800  # 30 cm down from 20 px (~0.2 m) right of the centre ...
+    step[:, : cx - 60] = 4800  # ... and from 60 px left of it: 80 px, 0.8 m of level ground
+    for _ in range(3):
+        verdict, _, _ = check.from_depth(depth_image(step, 0.001, d455.depth_range_m), down)
+    assert not verdict.safe and "circle on level ground" in verdict.reason
+    with pytest.raises(ValueError, match=r"depth image \(480, 640\)"):
+        check.from_depth(np.zeros((480, 640), np.float32), down)

@@ -57,7 +57,9 @@ class StereoCameraModel:
     ``depth_range_m`` the range the camera resolves (near, far), which sets the matcher's
     disparity search. ``attitude``: where gravity comes from, ``vehicle`` (the autopilot's fused
     attitude, a camera fixed to the frame) or ``imu`` (the camera's own accelerometer and
-    gyroscope, fused by an exponential moving average). ``source``: where the numbers come from.
+    gyroscope, fused by an exponential moving average). ``mount_yaw_deg`` (``vehicle`` attitude):
+    the camera looks straight down and its image's top edge points this far clockwise from the
+    nose (deg, body frame; 0: toward the nose). ``source``: where the numbers come from.
     """
 
     name: str
@@ -67,6 +69,7 @@ class StereoCameraModel:
     depth_range_m: tuple[float, float] = span((0.6, 20.0), 0.05, 200.0, "near, far (m)")
     rate_hz: float = num(30.0, 1.0, 120.0, "depth frames per second")
     attitude: str = "vehicle"
+    mount_yaw_deg: float = num(0.0, -180.0, 180.0, "image top edge's azimuth from the nose (deg, clockwise)")
     source: str = ""
 
     ARRANGEMENTS: typing.ClassVar[tuple[str, ...]] = ("horizontal", "vertical")

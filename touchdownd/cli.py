@@ -304,6 +304,15 @@ def _run(args: argparse.Namespace) -> int:
             latency_s=dm.camera.latency_s,
             jitter_s=dm.camera.latency_jitter_s,
         )
+        stereo_source = None
+        if dm.geometric.enabled:
+            stereo_source = OpenCVCamera(
+                dm.geometric.source,
+                dm.geometric.stereo_camera,
+                dm.geometric.retry_s,
+                loop_file=args.loop_camera_file,
+                latency_s=dm.geometric.latency_s,
+            )
         zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
         signing = None
         if dm.signing.key_file:
@@ -349,12 +358,16 @@ def _run(args: argparse.Namespace) -> int:
             await vehicle.close()
             return 1
         camera.start()
-        d = Daemon(cfg, vehicle, camera, worker)
+        if stereo_source is not None:
+            stereo_source.start()
+        d = Daemon(cfg, vehicle, camera, worker, stereo_source=stereo_source)
         install_signal_handlers(d)
         try:
             return await d.run()
         finally:
             camera.close()
+            if stereo_source is not None:
+                stereo_source.close()
             await vehicle.close()
 
     return asyncio.run(main())

@@ -327,6 +327,31 @@ class ClassifierConfig:
 
 
 @dataclass(frozen=True)
+class GeometricSourceConfig:
+    """The stereo geometric-check worker in the daemon (``touchdownd.daemon.geometric``), off unless
+    ``enabled``; it only reports (status socket ``geometric``, flight-log ``geometric_estimate``).
+
+    ``stereo_camera`` names one in ``stereo_cameras``; its ``attitude`` must be ``vehicle`` (gravity
+    from the autopilot's attitude at each frame's capture time: no daemon source delivers a
+    camera IMU yet). ``source``: a camera source as ``daemon.camera.source`` (device, URL, file or
+    GStreamer pipeline) delivering both rectified images in one frame: side by side (first imager
+    left) for a horizontal pair, stacked (first imager on top) for a vertical one, each the
+    imager's ``resolution``. ``latency_s``: capture -> arrival (s; null: the source kind's
+    default). ``max_rate_hz``: pairs per second the worker takes at most (the newest pair
+    whenever it is free). ``attitude_max_age_s``: a pair whose capture time lies further than
+    this past the newest attitude is not checked (stale attitude is no attitude).
+    """
+
+    enabled: bool = False
+    stereo_camera: str = "m350-down"
+    source: str = ""
+    latency_s: float | None = num(None, 0.0, 2.0, "capture -> arrival (s); null: the source kind's default")
+    retry_s: float = num(2.0, 0.1, 60.0, "reopen a missing or dead stereo source this often")
+    max_rate_hz: float = num(15.0, 0.5, 60.0, "stereo pairs per second the check takes at most")
+    attitude_max_age_s: float = num(0.25, 0.01, 2.0, "older attitude than this at a pair's capture: not checked")
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     """``touchdownd run``: the vehicle link, commands, socket, recorder, safety."""
 
@@ -344,6 +369,7 @@ class DaemonConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
+    geometric: GeometricSourceConfig = field(default_factory=GeometricSourceConfig)
     # who finishes the landing after the policy's commit: "touchdownd" asks for the
     # autopilot's LAND (a blind vertical descent); "precland" does the same and
     # streams LANDING_TARGET (from the descent on) for ArduPilot's precision
@@ -631,6 +657,23 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(f"daemon.classifier.threads = {dm.classifier.threads}: expected 1..8")
     if dm.classifier.model and not Path(dm.classifier.model).is_file():
         raise ConfigError(f"daemon.classifier.model = {dm.classifier.model!r}: no such file")
+    gs = dm.geometric
+    if gs.enabled:
+        if gs.stereo_camera not in cfg.stereo_cameras:
+            raise ConfigError(
+                f"daemon.geometric.stereo_camera = {gs.stereo_camera!r}: unknown stereo camera; "
+                f"expected one of {', '.join(cfg.stereo_cameras)}"
+            )
+        if cfg.stereo_cameras[gs.stereo_camera].attitude != "vehicle":
+            raise ConfigError(
+                f"daemon.geometric.stereo_camera = {gs.stereo_camera!r}: its attitude is "
+                f"{cfg.stereo_cameras[gs.stereo_camera].attitude!r}, but the daemon has no camera-IMU source "
+                "yet; expected a stereo camera with attitude: vehicle (fixed to the frame)"
+            )
+        if not gs.source:
+            raise ConfigError(
+                "daemon.geometric.source = '': expected the stereo pair's camera source (device, URL, file or pipeline)"
+            )
     if dm.recorder.keep < 1:
         raise ConfigError(f"daemon.recorder.keep = {dm.recorder.keep}: expected at least 1")
     sg = dm.signing

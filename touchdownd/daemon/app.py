@@ -7,7 +7,10 @@ Where things enter and leave:
   (the status socket); both are checked there and queued for the tick;
 * a setpoint leaves from ``control.Controller.tick`` (20 Hz): supervisor
   first, then the policy, then the vehicle;
-* frames go camera -> ``detection.DetectLoop`` -> worker subprocess.
+* frames go camera -> ``detection.DetectLoop`` -> worker subprocess; with
+  ``daemon.classifier`` / ``daemon.geometric`` enabled, also camera ->
+  ``classify.ClassifyLoop`` and stereo source -> ``geometric.GeometricLoop``,
+  each to its own worker (advisory: they only report).
 
 ``run`` opens the status socket server, then one ``asyncio.TaskGroup`` runs
 the detect loop and the intake's reply sender, and its body runs the control
@@ -38,10 +41,11 @@ from touchdownd.daemon.classify import ClassifyLoop
 from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.control import Controller
 from touchdownd.daemon.detection import DetectLoop
+from touchdownd.daemon.geometric import GeometricLoop
 from touchdownd.daemon.recorder import Recorder
 from touchdownd.daemon.status import StatusServer
 from touchdownd.daemon.supervisor import Engagement, Request
-from touchdownd.perception.worker import ClassifierWorker, DetectionWorker
+from touchdownd.perception.worker import ClassifierWorker, DetectionWorker, GeometricWorker
 from touchdownd.vehicle.port import Vehicle
 
 log = logging.getLogger("touchdownd")
@@ -59,6 +63,8 @@ class Daemon:
         recorder: Recorder | None = None,
         clock: Callable[[], float] = time.monotonic,
         classifier_factory: Callable[[], ClassifierWorker] | None = None,
+        stereo_source: Any = None,
+        geometric_factory: Callable[[], GeometricWorker] | None = None,
     ) -> None:
         self.cfg = cfg
         self.vehicle = vehicle
@@ -73,6 +79,13 @@ class Daemon:
         self.classify = (
             ClassifyLoop(cfg, camera, clock, self._record, self.errors, classifier_factory)
             if dm.classifier.enabled
+            else None
+        )
+        if dm.geometric.enabled and stereo_source is None:
+            raise ValueError("daemon.geometric.enabled needs a stereo source (daemon.geometric.source)")
+        self.geometric = (
+            GeometricLoop(cfg, stereo_source, clock, vehicle.state, self._record, self.errors, geometric_factory)
+            if dm.geometric.enabled
             else None
         )
         self.controller = Controller(
@@ -197,6 +210,7 @@ class Daemon:
             "link": self.vehicle.link_stats(),
             "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
             "classifier": None if self.classify is None else self.classify.status(now),
+            "geometric": None if self.geometric is None else self.geometric.status(now),
             "camera": {
                 "open": cam.open,
                 "fps": cam.fps,
@@ -277,6 +291,8 @@ class Daemon:
         await self.detect.start()
         if self.classify is not None:
             await self.classify.start()
+        if self.geometric is not None:
+            await self.geometric.start()
         self.status_server = StatusServer(dm.status_socket, self.snapshot, self.control, dm.socket_group)
         await self.status_server.start()
         sdnotify.notify("READY=1")
@@ -290,6 +306,8 @@ class Daemon:
                 ]
                 if self.classify is not None:
                     tasks.append(tg.create_task(self.classify.run(), name="classify"))
+                if self.geometric is not None:
+                    tasks.append(tg.create_task(self.geometric.run(), name="geometric"))
                 await self._control_loop()
                 for t in tasks:
                     t.cancel()
@@ -301,6 +319,8 @@ class Daemon:
             await self.detect.close()
             if self.classify is not None:
                 await self.classify.close()
+            if self.geometric is not None:
+                await self.geometric.close()
         return 0
 
 

@@ -69,6 +69,20 @@ def gravity_from_angles(pitch_deg: float, roll_deg: float) -> np.ndarray:
     return np.array([-math.sin(r) * math.cos(p), math.sin(p), math.cos(r) * math.cos(p)])
 
 
+def gravity_from_vehicle(roll_deg: float, pitch_deg: float, mount_yaw_deg: float = 0.0) -> np.ndarray:
+    """Gravity's unit direction in the camera frame (x right, y down, z forward) of a camera fixed
+    to the airframe looking straight down, its image's top edge ``mount_yaw_deg`` clockwise from
+    the nose, from the vehicle's attitude (deg; MAVLink ATTITUDE: roll right wing down +, pitch
+    nose up +). In body axes (forward, right, down) gravity is (-sin p, sin r cos p, cos r cos p);
+    the camera's z is the body's down, its -y the top edge's azimuth. Nose up tilts the optical
+    axis toward the nose: with ``mount_yaw_deg`` 0 this is ``gravity_from_angles(pitch, -roll)``."""
+    r, p, m = math.radians(roll_deg), math.radians(pitch_deg), math.radians(mount_yaw_deg)
+    g_body = np.array([-math.sin(p), math.sin(r) * math.cos(p), math.cos(r) * math.cos(p)])
+    x_cam = np.array([-math.sin(m), math.cos(m), 0.0])  # image right, in body axes
+    y_cam = np.array([-math.cos(m), -math.sin(m), 0.0])  # image down
+    return np.array([x_cam @ g_body, y_cam @ g_body, g_body[2]])
+
+
 def angles_from_gravity(g: np.ndarray) -> tuple[float, float]:
     """(pitch_deg, roll_deg) of ``gravity_from_angles`` back from a gravity vector (any length)."""
     g = np.asarray(g, float) / float(np.linalg.norm(g))
@@ -407,7 +421,17 @@ class GeometricCheck:
     ) -> tuple[GeometricVerdict, np.ndarray, np.ndarray]:
         """(verdict, filtered safe mask, drop map in m) of one rectified pair (grey, ``size``), with
         gravity's direction in the first imager's camera frame; the frame counts in the window."""
-        drop = drop_map(self.matcher.depth(first, second), self.intrinsics, gravity)
+        return self.from_depth(self.matcher.depth(first, second), gravity)
+
+    def from_depth(self, z_m: np.ndarray, gravity: np.ndarray) -> tuple[GeometricVerdict, np.ndarray, np.ndarray]:
+        """The same for a depth image (m along the optical axis, NaN: none; ``size``, the first
+        imager's intrinsics): what a depth stream delivers (``touchdownd.perception.stereo.depth_image``
+        turns a RealSense Z16 frame into it)."""
+        w, h = self.matcher.size
+        if not isinstance(z_m, np.ndarray) or z_m.shape != (h, w):
+            got = z_m.shape if isinstance(z_m, np.ndarray) else type(z_m).__name__
+            raise ValueError(f"depth image {got}: expected ({h}, {w}) metres")
+        drop = drop_map(z_m.astype(np.float32, copy=False), self.intrinsics, gravity)
         verdict, mask = self.decider(drop)
         self.window.add(verdict)
         return verdict, mask, drop

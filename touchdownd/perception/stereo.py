@@ -14,7 +14,8 @@ adapters; this module holds the matching one and the depth-stream one:
   so a displacement along the image's y axis becomes one along x, and the
   calibration's (fx, cx) and (fy, cy) swap roles.
 * ``depth_image``: a depth frame as a RealSense delivers it (uint16 in
-  ``depth_scale_m`` units, 0 = no depth) -> metres, NaN where there is none.
+  ``depth_scale_m`` units, 0 = no depth) -> metres, NaN where there is none,
+  which ``touchdownd.perception.geometric.GeometricCheck.from_depth`` takes.
 
 The renderer's pairs (``touchdownd.terrain.render``) come through the
 matcher like a real camera's, never as their true depth.
