@@ -908,6 +908,20 @@ def test_a_frame_captured_before_a_gimbal_jump_is_not_paired_with_the_attitude_a
 
 
 # ------------------------------------------------------------------ terrain classifier
+async def engaged_then_crashed(rig: Rig, loop) -> None:
+    """Engage; the advisory ``loop`` (a WorkerLoop) goes on while engaged; kill its worker: it is
+    replaced, setpoints go on meanwhile, and it processes frames again."""
+    await rig.engage()
+    n0 = loop.frames
+    await until(lambda: loop.frames >= n0 + 3, 30.0, f"{loop.name} frames while engaged")
+    restarts = loop.restarts
+    loop.worker.crash_for_test()
+    await until(lambda: loop.restarts > restarts and loop.alive, 30.0, f"{loop.name} restart")
+    t_crash = time.monotonic()
+    await until(lambda: len(setpoints(rig.copter, t_crash)) > 5, 5.0, "setpoints after the crash")
+    await until(lambda: loop.frames >= n0 + 6, 30.0, f"{loop.name} frames after the restart")
+
+
 def test_the_classifier_worker_logs_site_estimates_shows_them_and_survives_a_crash(cfg, tmp_path, pad_video):
     """daemon.classifier.enabled: estimates reach the status socket and the flight log; a killed
     classifier worker is replaced while the marker landing goes on commanding."""
@@ -929,15 +943,7 @@ def test_the_classifier_worker_logs_site_estimates_shows_them_and_survives_a_cra
             st = d.snapshot()["classifier"]
             assert st["alive"] and st["device"] == "cpu" and st["model"] == DEFAULT_MODEL.name
             assert st["last"] is not None and 0.0 <= st["last"]["safe_share"] <= 1.0
-            await rig.engage()
-            n0 = d.classify.frames
-            await until(lambda: d.classify.frames >= n0 + 3, 30.0, "classified frames while engaged")
-            restarts = d.classify.restarts
-            d.classify.worker.crash_for_test()
-            await until(lambda: d.classify.restarts > restarts and d.classify.alive, 30.0, "classifier restart")
-            t_crash = time.monotonic()
-            await until(lambda: len(setpoints(rig.copter, t_crash)) > 5, 5.0, "setpoints after the crash")
-            await until(lambda: d.classify.frames >= n0 + 6, 30.0, "classified frames after the restart")
+            await engaged_then_crashed(rig, d.classify)
             assert any("classifier" in e for e in d.errors)
         finally:
             await rig.close()
@@ -995,15 +1001,7 @@ def test_the_geometric_worker_reports_a_level_floor_refuses_stale_attitude_and_s
             assert last["altitude_m"] == pytest.approx(4.5, abs=0.3)
             assert last["site_frames"] >= 1 and last["site_safety"] > 0.5
             assert 0 <= last["centre_px"][0] < 480 and 0 <= last["centre_px"][1] < 640 and last["radius_px"] > 0
-            await rig.engage()
-            n0 = d.geometric.frames
-            await until(lambda: d.geometric.frames >= n0 + 3, 30.0, "checked pairs while engaged")
-            restarts = d.geometric.restarts
-            d.geometric.worker.crash_for_test()
-            await until(lambda: d.geometric.restarts > restarts and d.geometric.alive, 30.0, "geometric restart")
-            t_crash = time.monotonic()
-            await until(lambda: len(setpoints(rig.copter, t_crash)) > 5, 5.0, "setpoints after the crash")
-            await until(lambda: d.geometric.frames >= n0 + 6, 30.0, "checked pairs after the restart")
+            await engaged_then_crashed(rig, d.geometric)
             # the attitude stops: no pair is checked on an old one
             rig.copter.send_attitude = False
             await until(lambda: d.geometric.skipped.get("stale attitude", 0) >= 3, 10.0, "pairs skipped as stale")
