@@ -152,6 +152,23 @@ def pad_direction(
     return camera_to_heading(gimbal_pan_deg, gimbal_tilt_deg) @ pixel_ray(u, v, size, camera, zoom)
 
 
+def project_direction(
+    d: np.ndarray,
+    size: tuple[int, int],
+    camera: CameraModel,
+    zoom: float,
+    gimbal_pan_deg: float,
+    gimbal_tilt_deg: float,
+) -> tuple[float, float] | None:
+    """Pixel (u, v) where heading-frame direction ``d`` appears (``pad_direction``'s inverse), or
+    None when it lies behind the camera."""
+    c = camera_to_heading(gimbal_pan_deg, gimbal_tilt_deg).T @ np.asarray(d, float)
+    if c[2] <= 1e-9:
+        return None
+    fx, fy = focal_px(camera, zoom, size)
+    return (float(c[0] / c[2] * fx + size[0] / 2.0), float(c[1] / c[2] * fy + size[1] / 2.0))
+
+
 def relative_yaw_deg(rotation_in_image_deg: float, gimbal_pan_deg: float) -> float:
     """psi: pad heading minus vehicle heading (deg, clockwise), looking down.
 
