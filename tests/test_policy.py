@@ -120,8 +120,10 @@ def test_transition(ctx, src, kw, obs, now, dst):
 
 
 def test_every_mode_has_a_tested_transition_out():
+    from touchdownd.policy.unmarked import OWN_MODES  # the unmarked landing's own: tested there
+
     sources = {a for a, *_ in TRANSITIONS}
-    assert sources == set(Mode) - {Mode.LANDED}
+    assert sources == set(Mode) - {Mode.LANDED} - set(OWN_MODES)
 
 
 @pytest.mark.parametrize(

@@ -31,7 +31,7 @@ import numpy as np
 
 
 class Mode(enum.StrEnum):
-    """Policy modes of Fig. 38 / Table 4 of the source method."""
+    """Policy modes of Fig. 38 / Table 4 of the source method, and the unmarked-ground landing's."""
 
     STATIC_SEARCH = "static_search"
     SEARCH_DOWN = "search_down"
@@ -47,6 +47,11 @@ class Mode(enum.StrEnum):
     ZOOM_OUT_1 = "zoom_out_1"
     ZOOM_OUT_2 = "zoom_out_2"
     ASCENT = "ascent"
+    # the unmarked-ground landing's own (touchdownd.policy.unmarked)
+    SITE_DESCENT = "site_descent"
+    SITE_CHECK = "site_check"
+    SITE_REJECTED = "site_rejected"
+    GAVE_UP = "gave_up"
 
 
 class GimbalControl(enum.StrEnum):

@@ -741,11 +741,10 @@ def step(
         last_seen = obs.detection_t
     if obs.glimpse_t > last_seen and now - obs.glimpse_t <= r.detection_hold_s:
         last_seen = obs.glimpse_t  # the pad is still there (bearing unknown): not lost
-    fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
+    fresh = _fresh(obs, ctx)
     window = max(r.detection_lost_s, r.memory_s) if state.mode in MEMORY_MODES else r.detection_lost_s
     lost = now - last_seen > window
-    # a re-detection only counts as "seen" if it is newer than the mode's start
-    seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
+    seen = _seen(state, obs, ctx)
     state = replace(state, last_seen_t=last_seen)
     if fresh and math.isfinite(obs.heading_deg) and math.isfinite(obs.pad_pan_deg):
         state = replace(
@@ -774,6 +773,24 @@ def step(
             engaged_search=False,
             search_since=since if mode in sweeps else float("nan"),
         )
-    cmd, state = _command(state, obs, now, ctx, seen)
+    state, cmd = command(state, obs, now, ctx)
+    return state, cmd, change
+
+
+def _fresh(obs: Observation, ctx: Context) -> bool:
+    """The observation's detection is recent enough to steer by (``detection_hold_s``)."""
+    return obs.detected and obs.age_s <= ctx.policy.recovery.detection_hold_s and math.isfinite(obs.offset_u_deg)
+
+
+def _seen(state: PolicyState, obs: Observation, ctx: Context) -> bool:
+    """Fresh, and newer than the mode's start: a re-detection only counts after the mode began."""
+    return _fresh(obs, ctx) and obs.detection_t >= state.mode_since - ctx.policy.recovery.detection_hold_s
+
+
+def command(state: PolicyState, obs: Observation, now: float, ctx: Context) -> tuple[PolicyState, Command]:
+    """The clamped command of ``state.mode`` for this observation, with no transition: what
+    ``step`` sends after its transition, for a policy that chose the mode itself (the
+    unmarked-ground landing, ``touchdownd.policy.unmarked``)."""
+    cmd, state = _command(state, obs, now, ctx, _seen(state, obs, ctx))
     ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
-    return state, clamp(cmd, ctx, ir), change
+    return state, clamp(cmd, ctx, ir)

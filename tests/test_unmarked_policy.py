@@ -1,0 +1,211 @@
+"""Every transition of the unmarked-ground policy (touchdownd.policy.unmarked), its commands,
+the rejected-ground memory and the give-ups."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from test_policy import DOWN, seen, unseen
+
+from touchdownd.perception.candidates import Candidate
+from touchdownd.policy.machine import Cameras, Context
+from touchdownd.policy.unmarked import (
+    OWN_MODES,
+    Rejected,
+    TerrainInputs,
+    UnmarkedContext,
+    UnmarkedState,
+    excluded,
+    step,
+)
+from touchdownd.records import GeometricEstimate, GeometricVerdict, Mode
+
+NAN = float("nan")
+
+
+@pytest.fixture(scope="module")
+def uctx(cfg) -> UnmarkedContext:
+    return UnmarkedContext(Context(cfg.policy, Cameras.from_config(cfg)), cfg.policy.unmarked, cfg.geometric)
+
+
+def cand(pan: float = 10.0, tilt: float = -30.0) -> Candidate:
+    p, t = math.radians(pan), math.radians(tilt)
+    d = (math.cos(t) * math.cos(p), math.cos(t) * math.sin(p), -math.sin(t))
+    return Candidate(320.0, 300.0, d, pan, tilt, 3.0, 4.2, 0.1, 0.5)
+
+
+def estimate(t: float, safety: float, frames: int = 20) -> GeometricEstimate:
+    v = GeometricVerdict(safety > 0.5, 4.0, (240.0, 320.0), 30.0, 45.0, 0.95, 0.0, "")
+    return GeometricEstimate(t, 1, "m350-down", (480, 640), "two-radii", v, safety, frames)
+
+
+def at(mode: Mode, since: float = 0.0, last_seen: float | None = None, **kw) -> UnmarkedState:
+    """A state in ``mode`` since ``since``, the point last seen at ``last_seen`` (default: then)."""
+    s = UnmarkedState.initial(0.0, "h20t-zoom", 1.0)
+    pad = dataclasses.replace(s.pad, mode=mode, mode_since=since, last_seen_t=since if last_seen is None else last_seen)
+    s = dataclasses.replace(s, mode=mode, mode_since=since, pad=pad)
+    return dataclasses.replace(s, **kw)
+
+
+AIMED = {"gimbal_tilt_deg": -45.0}
+BELOW = {"pad_tilt_deg": -89.0, "nadir_forward_deg": 1.0, "nadir_right_deg": 0.0, **DOWN}
+CHECKING = {"check_t": 10.0, "last_data_t": 10.0}
+
+# (source mode, state fields, observation, inputs, now, destination)
+TRANSITIONS = [
+    (Mode.STATIC_SEARCH, {}, unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, Mode.AIM_CAMERA),
+    (Mode.SEARCH_DOWN, {}, unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, Mode.AIM_CAMERA),
+    (Mode.SEARCH_UP, {}, unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, Mode.AIM_CAMERA),
+    (Mode.STATIC_SEARCH, {}, unseen(30.0), TerrainInputs(), 30.0, Mode.SEARCH_DOWN),  # the marked sweeps
+    (Mode.AIM_CAMERA, {}, seen(1.0, **AIMED), TerrainInputs(), 1.0, Mode.AIM_DRONE),
+    (Mode.AIM_DRONE, {}, seen(1.0, **AIMED), TerrainInputs(), 1.0, Mode.APPROACH),
+    (Mode.AIM_CAMERA, {}, unseen(5.0, last=0.5), TerrainInputs(), 5.0, Mode.STATIC_SEARCH),
+    (Mode.APPROACH, {}, seen(1.0, **BELOW), TerrainInputs(), 1.0, Mode.HORIZONTAL_ALIGNMENT),
+    (Mode.HORIZONTAL_ALIGNMENT, {}, seen(1.0, **BELOW), TerrainInputs(), 1.0, Mode.SITE_DESCENT),
+    (Mode.HORIZONTAL_ALIGNMENT, {}, unseen(1.2, last=0.1), TerrainInputs(), 1.2, Mode.STATIC_SEARCH),
+    (Mode.SITE_DESCENT, {}, seen(1.0, **BELOW), TerrainInputs(altitude_m=5.4, altitude_t=1.0), 1.0, Mode.SITE_CHECK),
+    (
+        Mode.SITE_DESCENT,
+        {},
+        seen(1.0, **{**BELOW, "nadir_forward_deg": 4.0}),
+        TerrainInputs(altitude_m=9.0, altitude_t=1.0),
+        1.0,
+        Mode.HORIZONTAL_ALIGNMENT,
+    ),
+    (
+        Mode.SITE_DESCENT,
+        {},
+        unseen(1.2, last=0.1),
+        TerrainInputs(altitude_m=9.0, altitude_t=1.2),
+        1.2,
+        Mode.SITE_REJECTED,
+    ),
+    (Mode.SITE_DESCENT, {"last_data_t": 1.0}, seen(4.5, **BELOW), TerrainInputs(), 4.5, Mode.SITE_REJECTED),
+    (
+        Mode.SITE_CHECK,
+        {"since": 10.0, **CHECKING},
+        seen(15.0, **BELOW),
+        TerrainInputs(geometric=estimate(14.9, 0.8), altitude_m=3.4, altitude_t=15.0),
+        15.0,
+        Mode.COMMIT,
+    ),
+    (
+        Mode.SITE_CHECK,
+        {"since": 10.0, **CHECKING},
+        seen(15.0, **BELOW),
+        TerrainInputs(geometric=estimate(14.9, 0.3), altitude_m=3.4, altitude_t=15.0),
+        15.0,
+        Mode.SITE_REJECTED,
+    ),
+    (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 1}, unseen(18.5), TerrainInputs(), 18.5, Mode.STATIC_SEARCH),
+    (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 3}, unseen(18.5), TerrainInputs(), 18.5, Mode.GAVE_UP),
+    (Mode.COMMIT, {}, unseen(30.0, landed=True), TerrainInputs(), 30.0, Mode.LANDED),
+    (Mode.APPROACH, {}, seen(301.0), TerrainInputs(), 301.0, Mode.GAVE_UP),
+]
+
+
+def _run(uctx, src, kw, obs, inputs, now):
+    kw = dict(kw)
+    since = kw.pop("since", 0.0)
+    return step(at(src, since, **kw), obs, inputs, now, uctx)
+
+
+@pytest.mark.parametrize(
+    "src,kw,obs,inputs,now,dst", TRANSITIONS, ids=[f"{a.value}->{e.value}" for a, _, _, _, _, e in TRANSITIONS]
+)
+def test_transition(uctx, src, kw, obs, inputs, now, dst):
+    s, cmd, change = _run(uctx, src, kw, obs, inputs, now)
+    assert s.mode is dst, change
+    assert change is not None and change.previous is src and change.mode is dst and change.reason
+    assert cmd.mode is dst
+
+
+def test_every_mode_it_enters_has_a_tested_transition_out():
+    """The marked machine's yaw alignment, descent, zoom outs and ascent are never entered."""
+    never = {Mode.YAW_ALIGNMENT, Mode.DESCENT, Mode.ZOOM_OUT_1, Mode.ZOOM_OUT_2, Mode.ASCENT}
+    sources = {a for a, *_ in TRANSITIONS}
+    assert sources == set(Mode) - {Mode.LANDED, Mode.GAVE_UP} - never
+    dests = {e for *_, e in TRANSITIONS}
+    assert not (dests & never)
+
+
+@pytest.mark.parametrize(
+    ("inputs", "now", "last_data", "why"),
+    [
+        (TerrainInputs(geometric=estimate(14.9, 0.8, 4), altitude_m=3.4, altitude_t=15.0), 15.0, 14.9, "only 4 frames"),
+        (TerrainInputs(geometric=estimate(9.0, 0.9), altitude_m=3.4, altitude_t=15.0), 15.0, 14.9, "verdict since"),
+        (TerrainInputs(geometric=estimate(14.0, 0.9), altitude_m=3.4, altitude_t=15.0), 15.0, 14.9, "1.0 s old"),
+        (TerrainInputs(altitude_m=4.5, altitude_t=13.5), 13.5, 10.0, "no fresh geometric verdict for 3.5 s"),
+        (
+            TerrainInputs(geometric=estimate(13.5, 0.9), altitude_m=4.5, altitude_t=9.0),
+            13.5,
+            10.0,
+            "functional altitude",
+        ),
+    ],
+)
+def test_the_check_rejects_what_it_cannot_vouch_for(uctx, inputs, now, last_data, why):
+    kw = {"since": 10.0, "check_t": 10.0, "last_data_t": last_data}
+    s, _, change = _run(uctx, Mode.SITE_CHECK, kw, seen(now, **BELOW), inputs, now)
+    assert s.mode is Mode.SITE_REJECTED and why in change.reason
+    assert s.rejections == 1 and len(s.rejected) == 1
+
+
+def test_commands_of_its_own_modes(uctx):
+    u = uctx.unmarked
+    fresh = TerrainInputs(altitude_m=9.0, altitude_t=1.0)
+    _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), fresh, 1.0, uctx)
+    assert cmd.up_m_s == pytest.approx(u.descent_m_s) and cmd.tilt.value == -90.0 and not cmd.land
+    assert cmd.forward_m_s == pytest.approx(uctx.pad.policy.descent.horizontal_gain * 1.0)
+    stale = TerrainInputs(altitude_m=9.0, altitude_t=0.0)  # 1 s old: hold the height
+    _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), stale, 1.0, uctx)
+    assert cmd.up_m_s == 0.0
+    # no fresh point (0.2 s since it was last tracked, not yet lost): hold still
+    _, cmd, _ = step(at(Mode.SITE_DESCENT, last_seen=0.3), unseen(0.5, last=0.3), fresh, 0.5, uctx)
+    assert cmd.up_m_s == 0.0 and cmd.forward_m_s == 0.0 and cmd.right_m_s == 0.0
+    chk = TerrainInputs(geometric=estimate(11.0, 0.9), altitude_m=5.0, altitude_t=11.0)
+    _, cmd, _ = step(at(Mode.SITE_CHECK, 10.0, **CHECKING), seen(11.0, **BELOW), chk, 11.0, uctx)
+    assert cmd.up_m_s == pytest.approx(u.check_m_s)
+    _, cmd, _ = step(at(Mode.SITE_REJECTED, 10.0), unseen(11.0), TerrainInputs(), 11.0, uctx)
+    assert cmd.up_m_s == pytest.approx(u.reject_climb_m_s) and not cmd.land
+    _, cmd, _ = step(at(Mode.GAVE_UP, 10.0), unseen(11.0), TerrainInputs(), 11.0, uctx)
+    assert (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s) == (0.0, 0.0, 0.0, 0.0) and not cmd.land
+
+
+def test_a_pick_counts_and_a_check_counts(uctx):
+    s, cmd, _ = step(at(Mode.STATIC_SEARCH), unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, uctx)
+    assert s.candidate_id == 1 and s.candidate == cand() and cmd.forward_m_s == 0.0
+    s2, _, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), TerrainInputs(altitude_m=5.0, altitude_t=1.0), 1.0, uctx)
+    assert s2.check_id == 1 and s2.check_t == 1.0
+    # a stale classifier frame picks nothing
+    s3, _, change = step(at(Mode.STATIC_SEARCH), unseen(2.0), TerrainInputs((cand(),), 1.0), 2.0, uctx)
+    assert s3.mode is Mode.STATIC_SEARCH and change is None
+
+
+def test_rejected_ground_is_not_picked_again_until_the_vehicle_has_moved_off_it(uctx):
+    """Rejected at 4 m straight down: still above it, every candidate is excluded (within
+    reject_radius_m); 30 m further north, a candidate pointing back at it is excluded and one the
+    other way is not; with no heading, none is trusted."""
+    u = uctx.unmarked
+    s = at(Mode.STATIC_SEARCH, rejected=(Rejected((0.0, 0.0, 4.0), (0.0, 0.0, 0.0)),), rejections=1)
+    here = TerrainInputs(displacement_ned_m=(0.0, 0.0, -20.0))
+    assert excluded(cand(0.0, -80.0), s, here, 0.0, u)
+    moved = TerrainInputs(displacement_ned_m=(30.0, 0.0, -20.0))  # 30 m north, 20 m higher
+    back = math.degrees(math.atan2(24.0, 30.0))  # 24 m below, 30 m behind (heading north)
+    assert excluded(cand(180.0, -back), s, moved, 0.0, u)
+    assert not excluded(cand(0.0, -back), s, moved, 0.0, u)
+    assert excluded(cand(0.0, -back), s, moved, NAN, u)
+    # facing south the same ground lies ahead
+    assert excluded(cand(0.0, -back), s, moved, 180.0, u)
+    s2, _, change = step(
+        s, unseen(1.0), dataclasses.replace(here, candidates=(cand(0.0, -80.0),), candidates_t=1.0), 1.0, uctx
+    )
+    assert s2.mode is Mode.STATIC_SEARCH and change is None
+
+
+def test_its_own_modes_are_the_new_ones():
+    assert set(OWN_MODES) == {Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_REJECTED, Mode.GAVE_UP}
+    assert np.isfinite(UnmarkedState.initial(0.0, "h20t-wide").engaged_t)

@@ -1,0 +1,373 @@
+"""The unmarked-ground landing policy (SPEC.md §4.3, which the source did not build).
+
+``step(state, observation, inputs, now, context) -> (state, command,
+mode_change)`` is pure, like the marked-pad machine
+(``touchdownd.policy.machine``), whose search and angle-only approach it
+reuses rather than copies. What it adds:
+
+* **search** (static search, search down/up: the marked machine's spin and
+  sweep, the classifier running): a fresh classifier frame's best candidate
+  (``touchdownd.perception.candidates``) not near rejected ground is
+  *picked* -> aim camera. ``candidate_id`` counts the picks: the caller
+  starts a ground tracker (``touchdownd.perception.track``) on each new
+  one, and from then on hands in the tracked point as the Observation (a
+  Detection of it through ``touchdownd.observe``), so the marked machine's
+  aim camera -> aim drone -> approach steer to it by angles alone;
+* the approach's "pad below the vehicle" goes to **horizontal alignment**
+  (there is no pad heading to align to), and its "horizontally aligned" to
+  **site descent**: down at ``descent_m_s`` while aligned (the marked
+  descent's gains), by the functional altitude (the depth camera's, or a
+  rangefinder's) until it enters the check window's top
+  (``geometric.eval_altitude_m``) -> **site check**;
+* **site check**: down at ``check_m_s`` through the window while the
+  geometric check runs (``check_id`` counts the checks: the caller resets
+  the check's site window on each new one); at the window's bottom the
+  verdict decides: a geometric estimate no older than ``verdict_max_age_s``,
+  newer than the check's start, over at least ``check_min_frames`` frames,
+  safe by the window rule -> **commit** (the autopilot's LAND, as the marked
+  commit); otherwise -> **site rejected**;
+* **site rejected**: climb at ``reject_climb_m_s`` for ``reject_climb_s``,
+  remembering the rejected ground as a vector from the vehicle (straight
+  down, the functional altitude long) and the vehicle's displacement then;
+  candidates whose direction comes within ``reject_radius_m`` of it (or
+  ``exclude_deg``) are not picked again. Then static search, or **gave
+  up** after ``max_rejections``;
+* **gave up** (also after ``max_time_s`` engaged, from any mode but commit):
+  the vehicle holds still and the daemon hands back into its fallback mode.
+  It never lands blind.
+
+Loss and stale data: a candidate lost (no tracked point for
+``recovery.detection_lost_s``; the marked machine's zoom out 1) before the
+descent goes back to static search, unrejected; lost during the site
+descent or check it is rejected (the vehicle is low over ground it can no
+longer see). A functional altitude older than ``altitude_max_age_s`` holds
+the height (stale is no data); stale altitude, or no fresh verdict in the
+check, for ``no_data_timeout_s`` rejects the site. Pilot takeover is the
+supervisor's, as for the marked pad.
+
+Displacement (``TerrainInputs.displacement_ned_m``): the vehicle's, since
+engagement, integrated by the caller from the autopilot's velocity (m,
+north-east-down); it only carries rejected ground along.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from touchdownd.config import GeometricConfig, UnmarkedConfig
+from touchdownd.perception.candidates import Candidate
+from touchdownd.policy.machine import SEARCH_MODES, Context, PolicyState, clamp
+from touchdownd.policy.machine import command as pad_command
+from touchdownd.policy.machine import step as pad_step
+from touchdownd.records import Command, GeometricEstimate, GimbalControl, GimbalSetpoint, Mode, ModeChange, Observation
+
+# the marked machine's modes the approach runs in
+APPROACH_MODES = (Mode.AIM_CAMERA, Mode.AIM_DRONE, Mode.APPROACH, Mode.HORIZONTAL_ALIGNMENT)
+OWN_MODES = (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_REJECTED, Mode.GAVE_UP)
+
+
+@dataclass(frozen=True)
+class TerrainInputs:
+    """What the unmarked policy reads besides the tracked point's Observation, at one step.
+
+    ``candidates``: the newest classifier frame's, best first, with ``candidates_t`` its capture
+    time (s); ``geometric``: the geometric check's newest estimate (or None); ``altitude_m``: the
+    functional altitude (m above the ground below, NaN: none) measured at ``altitude_t`` (s);
+    ``displacement_ned_m``: the vehicle's since engagement (m, north-east-down)."""
+
+    candidates: tuple[Candidate, ...] = ()
+    candidates_t: float = -math.inf
+    geometric: GeometricEstimate | None = None
+    altitude_m: float = math.nan
+    altitude_t: float = -math.inf
+    displacement_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """Ground turned down: its vector from the vehicle (m, north-east-down) when it was, and the
+    vehicle's displacement then (m, NED)."""
+
+    vector_ned_m: tuple[float, float, float]
+    displacement_ned_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class UnmarkedContext:
+    """The constant part: the marked machine's context, this policy's and the check's config."""
+
+    pad: Context
+    unmarked: UnmarkedConfig
+    geometric: GeometricConfig
+
+
+@dataclass(frozen=True)
+class UnmarkedState:
+    """The policy's memory (immutable). ``pad``: the marked machine's state, whose ``mode`` is this
+    policy's in the search and approach modes; ``mode``/``mode_since``: this policy's mode and when
+    it began (s); ``engaged_t``: when it was handed over (s). ``candidate`` (and ``candidate_id``,
+    counting picks), ``check_id`` (counting checks), ``rejected``, ``rejections``; ``last_data_t``:
+    the last time the descent or check had fresh data (s)."""
+
+    pad: PolicyState
+    mode: Mode
+    mode_since: float
+    engaged_t: float
+    candidate: Candidate | None = None
+    candidate_id: int = 0
+    check_id: int = 0
+    check_t: float = math.nan
+    rejected: tuple[Rejected, ...] = field(default_factory=tuple)
+    rejections: int = 0
+    last_data_t: float = math.nan
+
+    @staticmethod
+    def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
+        """The state at engagement: searching with the camera and zoom handed over."""
+        pad = PolicyState.initial(now, source, zoom)
+        return UnmarkedState(pad=pad, mode=pad.mode, mode_since=now, engaged_t=now)
+
+
+def _down() -> dict[str, GimbalSetpoint]:
+    return {"pan": GimbalSetpoint(GimbalControl.ANGLE, 0.0), "tilt": GimbalSetpoint(GimbalControl.ANGLE, -90.0)}
+
+
+def _heading_rotation(heading_deg: float) -> np.ndarray:
+    """North-east-down -> the heading frame (forward, right, down)."""
+    a = math.radians(heading_deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def excluded(
+    cand: Candidate, state: UnmarkedState, inputs: TerrainInputs, heading_deg: float, cfg: UnmarkedConfig
+) -> bool:
+    """Whether ``cand`` points at ground already rejected: within ``reject_radius_m`` of it as seen
+    from here (an angle: atan(radius / distance)), or within ``exclude_deg`` of its direction. With
+    no heading the rejected ground cannot be placed: every candidate is then excluded while any
+    is remembered (never retry blind)."""
+    if not state.rejected:
+        return False
+    if not math.isfinite(heading_deg):
+        return True
+    d = np.array(cand.direction, float)
+    d /= np.linalg.norm(d)
+    now = np.array(inputs.displacement_ned_m, float)
+    rot = _heading_rotation(heading_deg)
+    for rej in state.rejected:
+        rel = np.array(rej.vector_ned_m) - (now - np.array(rej.displacement_ned_m))
+        dist = float(np.linalg.norm(rel))
+        if dist < cfg.reject_radius_m:
+            return True  # right above it still
+        r = rot @ (rel / dist)
+        limit = max(math.radians(cfg.exclude_deg), math.atan(cfg.reject_radius_m / dist))
+        if math.acos(max(-1.0, min(1.0, float(r @ d)))) < limit:
+            return True
+    return False
+
+
+def _fresh_altitude(inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> float | None:
+    alt = inputs.altitude_m
+    if math.isfinite(alt) and alt > 0.0 and now - inputs.altitude_t <= cfg.altitude_max_age_s:
+        return alt
+    return None
+
+
+def _verdict(state: UnmarkedState, inputs: TerrainInputs, now: float, ctx: UnmarkedContext) -> tuple[bool, str]:
+    """(safe, why) of the check that began at ``state.check_t``."""
+    g, u = inputs.geometric, ctx.unmarked
+    if g is None or g.t < state.check_t:
+        return False, "no geometric verdict since the check began"
+    if now - g.t > u.verdict_max_age_s:
+        return False, f"the geometric verdict is {now - g.t:.1f} s old"
+    if g.site_frames < u.check_min_frames:
+        return False, f"only {g.site_frames} frames in the window (< {u.check_min_frames})"
+    safety = g.site_safety
+    if not (math.isfinite(safety) and safety > ctx.geometric.site_safe_fraction):
+        return False, f"site safety {safety:.2f} <= {ctx.geometric.site_safe_fraction:g}"
+    return True, f"site safety {safety:.2f} over {g.site_frames} frames"
+
+
+def _reject(state: UnmarkedState, inputs: TerrainInputs, now: float, why: str) -> tuple[UnmarkedState, Mode, str]:
+    alt = inputs.altitude_m if math.isfinite(inputs.altitude_m) and inputs.altitude_m > 0 else 0.0
+    rej = Rejected((0.0, 0.0, float(alt)), tuple(float(v) for v in inputs.displacement_ned_m))  # type: ignore[arg-type]
+    state = replace(state, rejected=(*state.rejected, rej), rejections=state.rejections + 1)
+    return state, Mode.SITE_REJECTED, f"site rejected: {why}"
+
+
+def _own_transition(
+    state: UnmarkedState,
+    obs: Observation,
+    inputs: TerrainInputs,
+    now: float,
+    ctx: UnmarkedContext,
+    seen: bool,
+    lost: bool,
+) -> tuple[UnmarkedState, Mode, str] | None:
+    """The next of this policy's own modes (site descent, check, rejected), or None."""
+    u, m = ctx.unmarked, state.mode
+    dt = now - state.mode_since
+    if m is Mode.SITE_REJECTED:
+        if dt < u.reject_climb_s:
+            return None
+        if state.rejections >= u.max_rejections:
+            return state, Mode.GAVE_UP, f"{state.rejections} sites rejected (max {u.max_rejections})"
+        return state, Mode.STATIC_SEARCH, f"climbed {u.reject_climb_s:g} s: searching again"
+    if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
+        return None
+    if lost:
+        return _reject(state, inputs, now, "candidate lost while low over it")
+    alt = _fresh_altitude(inputs, now, u)
+    fresh_verdict = (
+        inputs.geometric is not None
+        and inputs.geometric.t >= state.check_t
+        and now - inputs.geometric.t <= u.verdict_max_age_s
+    )
+    has_data = alt is not None and (m is Mode.SITE_DESCENT or fresh_verdict)
+    last = now if has_data else state.last_data_t
+    if math.isfinite(last) and now - last > u.no_data_timeout_s:
+        what = "functional altitude" if alt is None else "geometric verdict"
+        return _reject(state, inputs, now, f"no fresh {what} for {now - last:.1f} s")
+    lo, hi = ctx.geometric.eval_altitude_m
+    if m is Mode.SITE_DESCENT:
+        d = ctx.pad.policy.descent
+        if seen and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
+            return state, Mode.HORIZONTAL_ALIGNMENT, "drifted off the site"
+        if alt is not None and alt <= hi:
+            nxt = replace(state, check_id=state.check_id + 1, check_t=now)
+            return nxt, Mode.SITE_CHECK, f"functional altitude {alt:.1f} m: in the check window ({lo:g}-{hi:g} m)"
+        return None
+    if alt is not None and alt <= lo:
+        safe, why = _verdict(state, inputs, now, ctx)
+        if safe:
+            return state, Mode.COMMIT, f"geometric check: {why}"
+        return _reject(state, inputs, now, why)
+    return None
+
+
+def _own_command(
+    state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext, seen: bool
+) -> Command:
+    """The command of this policy's own modes."""
+    u, m = ctx.unmarked, state.mode
+    cmd = Command(t=now, mode=m)
+    if m is Mode.GAVE_UP:
+        return replace(cmd, pan=GimbalSetpoint(GimbalControl.RATE, 0.0), tilt=GimbalSetpoint(GimbalControl.RATE, 0.0))
+    if m is Mode.SITE_REJECTED:
+        return replace(cmd, up_m_s=u.reject_climb_m_s, **_down())
+    # site descent / check: keep over the point (the marked descent's gains), descend on fresh data
+    d = ctx.pad.policy.descent
+    nf = obs.nadir_forward_deg if seen else 0.0
+    nr = obs.nadir_right_deg if seen else 0.0
+    alt = _fresh_altitude(inputs, now, u)
+    rate = 0.0
+    if alt is not None and seen:
+        rate = u.descent_m_s if m is Mode.SITE_DESCENT else u.check_m_s
+    return replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=rate, **_down())
+
+
+def _pick(
+    state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext
+) -> Candidate | None:
+    u = ctx.unmarked
+    if now - inputs.candidates_t > u.candidate_max_age_s:
+        return None
+    for c in inputs.candidates:
+        if not excluded(c, state, inputs, obs.heading_deg, u):
+            return c
+    return None
+
+
+def step(
+    state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext
+) -> tuple[UnmarkedState, Command, ModeChange | None]:
+    """Advance to ``now`` (s) with the tracked point's ``obs`` (Observation.nothing when there is
+    none) and ``inputs``. Returns the new state, the clamped command and the mode change (or None)."""
+    u = ctx.unmarked
+    r = ctx.pad.policy.recovery
+    prev_mode = state.mode
+    change: ModeChange | None = None
+
+    def go(st: UnmarkedState, mode: Mode, why: str) -> UnmarkedState:
+        nonlocal change
+        change = ModeChange(t=now, previous=prev_mode, mode=mode, reason=why)
+        pad = st.pad
+        if mode in SEARCH_MODES or mode in APPROACH_MODES or mode in (Mode.COMMIT, Mode.LANDED):
+            pad = replace(pad, mode=mode, mode_since=now, last_aim_t=-math.inf, engaged_search=False)
+        if mode is Mode.STATIC_SEARCH:
+            st = replace(st, candidate=None)
+        return replace(st, pad=pad, mode=mode, mode_since=now)
+
+    # giving up on time: from anything but a commit that is already landing
+    if state.mode not in (Mode.COMMIT, Mode.LANDED, Mode.GAVE_UP) and now - state.engaged_t > u.max_time_s:
+        state = go(state, Mode.GAVE_UP, f"no site landed on within {u.max_time_s:g} s")
+        return state, clamp(_own_command(state, obs, inputs, now, ctx, False), ctx.pad, False), change
+
+    fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
+    seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
+    last_seen = max(state.pad.last_seen_t, obs.detection_t if obs.detected else -math.inf)
+    lost = now - last_seen > r.detection_lost_s
+
+    if state.mode in OWN_MODES:
+        if state.mode is not Mode.GAVE_UP:
+            state = replace(state, pad=replace(state.pad, last_seen_t=last_seen))
+            nxt = _own_transition(state, obs, inputs, now, ctx, seen, lost)
+            if nxt is not None:
+                st, mode, why = nxt
+                state = go(st, mode, why)
+            if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
+                has = _fresh_altitude(inputs, now, u) is not None
+                if has and (
+                    state.mode is Mode.SITE_DESCENT
+                    or (inputs.geometric is not None and inputs.geometric.t >= state.check_t)
+                ):
+                    state = replace(state, last_data_t=now)
+        if state.mode in OWN_MODES:
+            return state, clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx.pad, False), change
+
+    # search: pick a candidate
+    if state.mode in SEARCH_MODES:
+        cand = _pick(state, obs, inputs, now, ctx)
+        if cand is not None:
+            state = replace(state, candidate=cand, candidate_id=state.candidate_id + 1)
+            why = (
+                f"candidate {state.candidate_id} at pan {cand.pan_deg:.0f}, tilt {cand.tilt_deg:.0f} deg "
+                f"(up to {cand.radius_bound_m:.0f} m within {u.max_range_m:g} m)"
+            )
+            state = go(state, Mode.AIM_CAMERA, why)
+            # the tracked point arrives from the next step on: this one holds the camera still
+            cmd = Command(
+                t=now,
+                mode=Mode.AIM_CAMERA,
+                pan=GimbalSetpoint(GimbalControl.RATE, 0.0),
+                tilt=GimbalSetpoint(GimbalControl.RATE, 0.0),
+            )
+            return state, clamp(cmd, ctx.pad, False), change
+
+    # the marked machine's search, approach and commit
+    pad, cmd, pad_change = pad_step(state.pad, obs, now, ctx.pad)
+    if pad_change is None:
+        return replace(state, pad=pad, mode=pad.mode), cmd, change
+    target = pad_change.mode
+    if target is Mode.YAW_ALIGNMENT:
+        state = go(
+            replace(state, pad=pad), Mode.HORIZONTAL_ALIGNMENT, "site below the vehicle (no heading to align to)"
+        )
+    elif target is Mode.DESCENT:
+        state = go(replace(state, pad=pad, last_data_t=now), Mode.SITE_DESCENT, "horizontally aligned over the site")
+    elif target in (Mode.ZOOM_OUT_1, Mode.ZOOM_OUT_2):
+        state = go(replace(state, pad=pad), Mode.STATIC_SEARCH, f"candidate lost ({pad_change.reason})")
+    else:
+        change = ModeChange(t=now, previous=prev_mode, mode=target, reason=pad_change.reason)
+        state = replace(state, pad=pad, mode=target, mode_since=now)
+        if target is Mode.STATIC_SEARCH:
+            state = replace(state, candidate=None)
+        return state, cmd, change
+    # entered a mode the marked machine did not choose: its command for that mode
+    if state.mode in OWN_MODES:
+        return state, clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx.pad, False), change
+    pad, cmd = pad_command(state.pad, obs, now, ctx.pad)
+    return replace(state, pad=pad), cmd, change
