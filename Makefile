@@ -25,13 +25,16 @@ demo: $(BIN)/.installed-run
 lint: $(BIN)/.installed
 	$(BIN)/ruff check touchdownd tests
 
-# the full suite, closed-loop scenarios included (what CI runs)
+# the full suite, closed-loop scenarios included (what CI runs); the fault campaign, which
+# measures the daemon's tick rate under fuzz, runs after it by itself (on 2 cores a
+# neighbouring test halves that rate)
 test: lint
-	$(BIN)/pytest -n 2 -q
+	$(BIN)/pytest -n 2 -q -m "not alone"
+	$(BIN)/pytest -q -m alone
 
 # everything but the slow closed-loop scenarios
 test-fast: lint
-	$(BIN)/pytest -n 2 -q -m "not slow"
+	$(BIN)/pytest -n 2 -q -m "not slow and not alone"
 
 # after an intended change of behaviour: fly the reference runs again (say so in the commit)
 reference-logs: $(BIN)/.installed-run

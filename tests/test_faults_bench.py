@@ -100,6 +100,7 @@ LINK_COMMANDS_HZ = 2000.0
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # its rows assert the daemon's tick rate under fuzz: a neighbouring test on 2 cores halves it
 def test_short_fault_campaign_meets_the_targets():
     c = run_campaign(seed=0, short=True)
     problems = _problems(c)
