@@ -619,8 +619,8 @@ def test_vehicle_truth_is_the_two_radii_rule_on_the_true_surface():
     level ground is landable; a drop 0.7 m off (outside the contact circle, inside the
     propellers) is too (the G4S ledge), a rise there is not; a drop 0.4 m off is not; nor is
     water, unsurveyed ground or a 12 cm rise under the propellers; 8 cm is within tolerance."""
-    from touchdownd.bench_terrain import vehicle_truth
     from touchdownd.config import load_config
+    from touchdownd.terrain.truth import vehicle_truth
 
     cfg = load_config()
     n = 41

@@ -63,6 +63,7 @@ from touchdownd.terrain.dataset import look_at
 from touchdownd.terrain.model import BuildParams, TerrainModel, build_from_files
 from touchdownd.terrain.render import TerrainRenderer
 from touchdownd.terrain.survey import SurveyError
+from touchdownd.terrain.truth import site_relief, vehicle_truth
 
 CLIP_S = 10.0
 FPS = 15.0
@@ -285,29 +286,6 @@ def _geometric_descent(
     }
 
 
-def vehicle_truth(model: TerrainModel, r: int, c: int, cfg: Config) -> bool:
-    """Whether the vehicle can land with its centre on cell (r, c), by the survey's own surface
-    (what the stereo check never sees): inside the contact circle no ground more than
-    ``tolerance_m`` above or below the cell, inside the propeller disc none more than that above
-    it, and the whole propeller disc surveyed and dry. The G4S rule on the true heights; the
-    labels' rule (``truth_safe``) judges a wider neighbourhood (its 2 m surface-variation disc,
-    and every cell of the 1 m site disc)."""
-    g = cfg.geometric
-    n = int(math.ceil(g.propeller_radius_m / model.resolution_m))
-    if not (n <= r < model.shape[0] - n and n <= c < model.shape[1] - n):
-        return False
-    sl = np.s_[r - n : r + n + 1, c - n : c + n + 1]
-    yy, xx = np.mgrid[-n : n + 1, -n : n + 1]
-    dist = np.hypot(yy, xx) * model.resolution_m
-    prop = dist <= g.propeller_radius_m
-    dh = model.height_m[sl] - model.height_m[r, c]
-    if not (model.valid[sl][prop].all() and not model.water[sl][prop].any()):
-        return False
-    if np.abs(dh[dist <= g.contact_radius_m]).max() > g.tolerance_m:
-        return False
-    return bool(dh[prop].max() <= g.tolerance_m)
-
-
 def _share_of_ground(per_site: list[dict[str, Any]], n_safe: int, n_unsafe: int) -> float | None:
     """The share of all the area's site cells the check would accept, from the stratified sample:
     each stratum's (label-safe, label-unsafe) acceptance rate weighted by its share of the cells."""
@@ -333,24 +311,6 @@ def _landing_point_truth(
     return {
         "landing_point_safe": vehicle_truth(model, r, c, cfg),
         "landing_shift_m": round(math.hypot(point[0] - target[0], point[1] - target[1]), 3),
-    }
-
-
-def site_relief(model: TerrainModel, r: int, c: int, cfg: Config) -> dict[str, float]:
-    """What the survey says around a site (m, against the site's own height): the largest height
-    difference inside the contact and the footprint circles, the highest rise inside the propeller
-    disc: the ground truth of what the geometric rules look at (the labels' 2 m surface-variation
-    disc reaches farther)."""
-    g = cfg.geometric
-    n = int(math.ceil(max(g.propeller_radius_m, g.footprint_radius_m) / model.resolution_m))
-    r0, r1, c0, c1 = max(0, r - n), min(model.shape[0], r + n + 1), max(0, c - n), min(model.shape[1], c + n + 1)
-    dh = model.height_m[r0:r1, c0:c1] - model.height_m[r, c]
-    rr, cc = np.mgrid[r0:r1, c0:c1]
-    dist = np.hypot(rr - r, cc - c) * model.resolution_m
-    return {
-        "contact_max_abs": round(float(np.abs(dh[dist <= g.contact_radius_m]).max()), 3),
-        "footprint_max_abs": round(float(np.abs(dh[dist <= g.footprint_radius_m]).max()), 3),
-        "propeller_max_rise": round(float(dh[dist <= g.propeller_radius_m].max()), 3),
     }
 
 

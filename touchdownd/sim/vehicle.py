@@ -18,6 +18,7 @@ which LAND began) pulls the vehicle back after a gust.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -136,6 +137,11 @@ class Vehicle:
     landed: bool = False
     command: Command | None = None
     t: float = 0.0
+    # the ground's height (m, z up) under (x, y); None: the flat plane z = 0
+    ground_m: Callable[[float, float], float] | None = None
+    # the velocity (m/s, x east, y north, z up) at touchdown: a landing sets down slowly and
+    # vertically, a vehicle that meets rising ground while flying hits it
+    touchdown_velocity: tuple[float, float, float] | None = None
 
     def apply(self, cmd: Command) -> None:
         """Latch a command (what an autopilot does with a setpoint)."""
@@ -192,7 +198,9 @@ class Vehicle:
         g.tilt_deg = _step_axis(g.tilt_deg, g.tilt_cmd, dt, p.gimbal_rate_limit_deg_s, p.gimbal_tilt_limits_deg)
         zt = max(zoom_limits[0], min(zoom_limits[1], self.zoom_target))
         self.zoom = lens_step(self.zoom, zt, zoom_rate_per_s, dt)
-        if self.z <= 0.0:
-            self.z = 0.0
+        ground = 0.0 if self.ground_m is None else self.ground_m(self.x, self.y)
+        if self.z <= ground:
+            self.z = ground
+            self.touchdown_velocity = (float(self.velocity[0]), float(self.velocity[1]), float(self.velocity[2]))
             self.velocity = np.zeros(3)
             self.landed = True

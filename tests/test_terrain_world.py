@@ -1,0 +1,100 @@
+"""The simulator's world on a terrain model (touchdownd.sim.terrain_world): ground height,
+touching down on it, the downward depth camera from the vehicle's pose, the truth at touchdown."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_terrain import RES, box_world, grid
+
+from touchdownd.config import load_config
+from touchdownd.perception.geometric import GeometricCheck
+from touchdownd.records import Command, Mode
+from touchdownd.sim.terrain_world import TerrainWorld
+from touchdownd.sim.vehicle import Vehicle, VehicleParams, Wind, WindParams
+from touchdownd.terrain.model import TerrainModel
+
+
+@pytest.fixture(scope="module")
+def boxes() -> TerrainWorld:
+    return TerrainWorld(box_world(80.0))
+
+
+def test_ground_height_is_bilinear_so_a_plane_is_exact():
+    east, north = grid(40.0)
+    height = (50.0 + 0.1 * east - 0.05 * north).astype(np.float32)
+    ones = np.ones(height.shape, bool)
+    world = TerrainWorld(TerrainModel(height, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0))
+    for x, y in ((3.1, -7.3), (20.0, -20.0), (0.0, 0.0), (39.6, -12.45)):
+        assert world.ground_m(x, y) == pytest.approx(50.0 + 0.1 * x - 0.05 * y, abs=1e-4)
+    assert world.ground_m(-5.0, 5.0) == pytest.approx(50.0)  # off the grid: the nearest edge
+
+
+def _descend(ground, x: float, y: float, z: float) -> Vehicle:
+    veh = Vehicle(VehicleParams(), Wind(WindParams(), np.random.default_rng(0)), x=x, y=y, z=z, ground_m=ground)
+    veh.apply(Command(t=0.0, mode=Mode.COMMIT, up_m_s=-1.0))
+    for _ in range(2000):
+        veh.step(0.01, (1.0, 1.0), 1.0)
+        if veh.landed:
+            break
+    return veh
+
+
+def test_the_vehicle_sets_down_on_the_terrain_not_on_a_plane(boxes):
+    """On the 5 m box's roof it stops at 105 m, beside it at 100 m, at the commanded 1 m/s; with no
+    ground given it still lands on z = 0 (the marked-pad simulator's plane)."""
+    roof = _descend(boxes.ground_m, 30.0, -30.0, 110.0)
+    assert roof.landed and roof.z == pytest.approx(105.0, abs=0.02)
+    assert roof.touchdown_velocity is not None and roof.touchdown_velocity[2] == pytest.approx(-1.0, abs=0.05)
+    beside = _descend(boxes.ground_m, 10.0, -10.0, 110.0)
+    assert beside.landed and beside.z == pytest.approx(100.0, abs=0.02)
+    flat = _descend(None, 0.0, 0.0, 5.0)
+    assert flat.landed and flat.z == 0.0
+
+
+def _textured(model: TerrainModel) -> TerrainModel:
+    """The same relief with a fine random grey (the box world's 1 m checker is no stereo texture:
+    uniform squares a matcher cannot place)."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    grey = cv2.GaussianBlur(rng.random(model.shape).astype(np.float32), (0, 0), 1.0)
+    grey = ((grey - grey.min()) / (grey.max() - grey.min())).astype(np.float32)
+    return TerrainModel(
+        model.height_m, grey, model.valid, model.water, model.safety, model.resolution_m, model.origin, model.unit_m
+    )
+
+
+def test_the_depth_camera_from_the_vehicle_measures_its_height(boxes):
+    """The D455 looking straight down from 4.5 m above level ground, pairs through SGBM and the
+    check: functional altitude 4.5 m within 0.1 m (measured 4.52-4.56) and the ground safe in at
+    least 4 of the last 5 frames (the filters need a first frame); 4.5 m above the box's roof
+    the same: the camera sees the roof, not the ground 5 m below it."""
+    cfg = load_config()
+    stereo = cfg.stereo_cameras["d455"]
+    imager = cfg.cameras[stereo.imager]
+    size = (848, 480)
+    world = TerrainWorld(_textured(boxes.model))
+    rng = np.random.default_rng(3)
+    for x, y in ((12.0, -12.0), (30.0, -30.0)):
+        z = world.ground_m(x, y) + 4.5
+        check = GeometricCheck(cfg.geometric, stereo, imager, size)
+        verdicts = []
+        for _ in range(6):
+            pair = world.depth_pair(stereo, imager, x, y, z, 40.0, size, rng)
+            verdicts.append(check(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))[0])
+        assert all(v.altitude_m == pytest.approx(4.5, abs=0.1) for v in verdicts), (x, y, verdicts)
+        assert sum(v.safe for v in verdicts[1:]) >= 4, (x, y, verdicts)
+
+
+def test_the_truth_at_touchdown_labels_and_vehicle(boxes):
+    """Far from the box both truths say safe; 1.5 m from its wall the vehicle's discs are clear
+    (nothing within the propellers' 0.8 m) but the labels' 2 m halo is not; a fast horizontal
+    contact is reported as such."""
+    cfg = load_config()
+    far = boxes.touchdown(10.0, -10.0, 100.0, (0.0, 0.0, -0.5), cfg)
+    assert far.label_safe and far.vehicle_safe and far.vertical_m_s == pytest.approx(0.5)
+    near = boxes.touchdown(25.5, -30.0, 100.0, (2.0, 0.0, -0.1), cfg)
+    assert near.vehicle_safe and not near.label_safe and near.horizontal_m_s == pytest.approx(2.0)
+    edge = boxes.touchdown(27.0, -30.0, 105.0, (0.0, 0.0, -0.5), cfg)
+    assert not edge.vehicle_safe and not edge.label_safe

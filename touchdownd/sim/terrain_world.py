@@ -1,0 +1,118 @@
+"""The simulator's world on real terrain (issue 12): a terrain model instead of the flat plane.
+
+What the closed-loop simulator needs from the ground when it flies over a
+survey (``touchdownd.terrain``):
+
+* ``ground_m(x, y)``: the surface's height under the vehicle, bilinear
+  between the grid's cells (``Vehicle.ground_m``: it touches down there,
+  not on a plane);
+* ``gimbal_view``: the gimbal camera's frame from the vehicle's pose, through
+  the terrain renderer the classifier was trained on;
+* ``depth_pair``: the depth camera's rectified pair from the vehicle's pose:
+  fixed to the frame, looking straight down, its image top ``mount_yaw_deg``
+  clockwise from the nose (the simulated vehicle flies level, so gravity is
+  straight down the optical axis);
+* ``touchdown``: the truth where it set down: the labels' verdict on the
+  whole footprint disc (the issue's "safe by the labels") and the vehicle's
+  (the two-radii rule on the survey's own heights), with the touchdown
+  speeds.
+
+Frames: the simulator's x east, y north, z up (m) are the terrain model's
+local metres: east = column x resolution, north = -row x resolution, z the
+survey's height.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from touchdownd.camera_model import CameraModel, StereoCameraModel
+from touchdownd.config import Config
+from touchdownd.sim.render import CameraPose
+from touchdownd.terrain.model import TerrainModel
+from touchdownd.terrain.render import StereoPair, TerrainRenderer, TerrainView
+from touchdownd.terrain.truth import footprint_label_safe, vehicle_truth
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """Where and how the vehicle set down (m, m/s) and whether it could: ``label_safe`` every cell
+    of the ``footprint_radius_m`` disc label-safe; ``vehicle_safe`` the two-radii rule on the true
+    surface; ``horizontal_m_s``/``vertical_m_s`` the speeds at contact (down positive)."""
+
+    x: float
+    y: float
+    z: float
+    label_safe: bool
+    vehicle_safe: bool
+    horizontal_m_s: float
+    vertical_m_s: float
+
+
+class TerrainWorld:
+    """The ground of one terrain model, rendered and judged (module docstring)."""
+
+    def __init__(self, model: TerrainModel, renderer: TerrainRenderer | None = None) -> None:
+        self.model = model
+        self.renderer = renderer or TerrainRenderer(model)
+
+    def cell(self, x: float, y: float) -> tuple[float, float]:
+        """(row, col) of a point, fractional."""
+        res = self.model.resolution_m
+        return -y / res, x / res
+
+    def ground_m(self, x: float, y: float) -> float:
+        """The surface's height (m) at (x, y), bilinear between cells; off the grid the nearest edge."""
+        h = self.model.height_m
+        r, c = self.cell(x, y)
+        r = min(max(r, 0.0), h.shape[0] - 1.0)
+        c = min(max(c, 0.0), h.shape[1] - 1.0)
+        r0, c0 = min(int(r), h.shape[0] - 2), min(int(c), h.shape[1] - 2)
+        fr, fc = r - r0, c - c0
+        top = (1 - fc) * h[r0, c0] + fc * h[r0, c0 + 1]
+        bottom = (1 - fc) * h[r0 + 1, c0] + fc * h[r0 + 1, c0 + 1]
+        return float((1 - fr) * top + fr * bottom)
+
+    def gimbal_view(
+        self, camera: CameraModel, zoom: float, pose: CameraPose, size: tuple[int, int], rng: np.random.Generator
+    ) -> TerrainView:
+        """The gimbal camera's frame (grey, with the renderer's truth) at ``pose``."""
+        return self.renderer.render(camera, zoom, pose, size, rng)
+
+    def depth_pose(self, stereo: StereoCameraModel, x: float, y: float, z: float, heading_deg: float) -> CameraPose:
+        """The frame-fixed, downward depth camera's pose for a vehicle at (x, y, z) and heading."""
+        return CameraPose(x, y, z, (heading_deg + stereo.mount_yaw_deg) % 360.0, -90.0)
+
+    def depth_pair(
+        self,
+        stereo: StereoCameraModel,
+        imager: CameraModel,
+        x: float,
+        y: float,
+        z: float,
+        heading_deg: float,
+        size: tuple[int, int],
+        rng: np.random.Generator,
+    ) -> StereoPair:
+        """The depth camera's rectified pair (and its true depth, for tests) from the vehicle."""
+        pose = self.depth_pose(stereo, x, y, z, heading_deg)
+        return self.renderer.render_pair(stereo, imager, pose, size, rng)
+
+    def touchdown(self, x: float, y: float, z: float, velocity: Any, cfg: Config) -> Touchdown:
+        """The truth where the vehicle set down (``velocity`` its (east, north, up) m/s at contact)."""
+        r, c = (int(round(v)) for v in self.cell(x, y))
+        g = cfg.geometric
+        vx, vy, vz = (float(v) for v in velocity)
+        return Touchdown(
+            x=x,
+            y=y,
+            z=z,
+            label_safe=footprint_label_safe(self.model, r, c, g.footprint_radius_m),
+            vehicle_safe=vehicle_truth(self.model, r, c, cfg),
+            horizontal_m_s=math.hypot(vx, vy),
+            vertical_m_s=-vz,
+        )
