@@ -220,10 +220,14 @@ def test_a_step_inside_the_skids_is_rejected_by_both():
 
 
 def test_the_circle_moves_away_from_an_obstacle_but_only_so_far():
-    """On open level ground a rock 0.6 m from the site only moves the landing circle (by up to
-    max_shift_m, 0.5 m) until the rock is outside the propeller disc; a rock 0.3 m from it cannot
-    be escaped within that shift: the site below is not safe."""
-    cfg = _cfg(rule="two-radii")
+    """With a shift allowed (max_shift_m 0.5 m, for a landing that flies to the circle), a rock
+    0.6 m from the site only moves the landing circle until the rock is outside the propeller
+    disc; a rock 0.3 m from it cannot be escaped within that shift: the site below is not safe.
+    By default (no shift: the vehicle lands straight below) the 0.6 m rock rejects the site."""
+    v = _decide(_cfg(rule="two-radii"), _ground_drop(with_rock(flat, (0.6, 0.0)), 4.5))
+    assert not v.safe and "propeller disc" in v.reason
+    assert v.centre_px == (K.cx, K.cy)
+    cfg = _cfg(rule="two-radii", max_shift_m=0.5)
     v = _decide(cfg, _ground_drop(with_rock(flat, (0.6, 0.0)), 4.5))
     assert v.safe, v.reason
     rock_px = (K.cx + 0.6 * F_PX / 4.5, K.cy)

@@ -568,12 +568,12 @@ def test_the_bench_with_the_labels_as_classifier_gets_every_site_right(monkeypat
 @pytest.mark.slow
 def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
     """bench terrain --method geometric end to end on the box world: stereo descents (SGBM on
-    rendered pairs) call every site right by the vehicle's truth: each circle they accept lies
-    on landable ground, and every landable site is accepted. The labels' 2 m surface-variation
-    halo around the box reaches farther than the check looks: a site 1.75 m from its wall, and
-    one on its roof 0.5 m from the edge (the circle moves up to 0.5 m inward, to where the
-    contact circle clears the edge), are label-unsafe and called safe (measured: ``vs_labels``
-    2 false safes). The JSON has the geometric block."""
+    rendered pairs) call every site right by the vehicle's truth: each spot they accept is
+    landable, and every landable site is accepted. The site on the box's roof 0.5 m from its edge
+    is rejected: the circle stays where the vehicle lands (no shift by default) and the edge is
+    inside its contact circle. The labels' 2 m surface-variation halo around the box reaches
+    farther than the check looks: a site 1.75 m from its wall is label-unsafe and called safe
+    (measured: ``vs_labels`` 1 false safe). The JSON has the geometric block."""
     import touchdownd.bench_terrain as bt
 
     model = box_world(80.0)
@@ -583,18 +583,15 @@ def test_the_bench_geometric_method_on_the_box_world(monkeypatch):
     assert out["sites"] == 4 and "appearance" not in out
     assert {"accuracy", "false_safe", "false_unsafe", "geometric_hz", "depth_resolution", "vs_labels"} <= set(g)
     assert g["truth"] == "vehicle" and g["false_safe"] == 0 and g["false_unsafe"] == 0 and g["geometric_hz"] > 0
-    assert g["vs_labels"]["false_safe"] == 2 and out["failures"] == []
-    # every sampled site accepted: so, weighted by the strata, all the ground
-    assert g["accepted_fraction"] == 1.0 and g["accepted_share_of_ground"] == 1.0
-    # the roof-edge site: its centre is not landable (the edge inside the contact circle), the
-    # circle the check placed is
+    assert g["vs_labels"]["false_safe"] == 1 and out["failures"] == []
     edge = [s for s in out["per_site"] if not s["vehicle_safe"]]
-    assert len(edge) == 1 and edge[0]["relief_m"]["contact_max_abs"] > 1.0
-    assert edge[0]["geometric_safe"] and edge[0]["landing_point_safe"] and edge[0]["landing_shift_m"] <= 0.55
+    assert len(edge) == 1 and edge[0]["relief_m"]["contact_max_abs"] > 1.0 and not edge[0]["geometric_safe"]
+    # three of the four sampled sites accepted; weighted by the strata, most of the ground
+    assert g["accepted_fraction"] == 0.75 and 0.5 < g["accepted_share_of_ground"] < 1.0
     for s in out["per_site"]:
         assert s["geometric_frames"] > 0
         if s["geometric_safe"]:
-            assert s["landing_point_safe"], s
+            assert s["landing_point_safe"] and s["landing_shift_m"] <= 0.45, s  # camera drift only
     with pytest.raises(ValueError, match="--method"):
         bt.bench_terrain("box.laz", 4, 0, method="sonar")
 

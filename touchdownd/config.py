@@ -428,8 +428,11 @@ class GeometricConfig:
     more of its frames were. ``central_share``: the side of the central region (share of the
     image's) whose mean height is the functional altitude. ``mask_history`` frames of the mask and
     ``circle_alpha`` (EMA weight of the newest circle position) filter over time; the circle may
-    sit at most ``max_shift_m`` (on the ground) from the image centre: the check is about the site
-    below, and a landing that would need to move farther must look again. Before the flood
+    sit at most ``max_shift_m`` (on the ground) from the image centre. The default is 0: the check
+    judges the spot straight below, where the landing (``policy.unmarked``) sets down; a shifted
+    circle vouches for ground the vehicle does not land on (in the closed loop over a rock field
+    the check passed a spot 0.5 m off while the vehicle set down beside rocks). Only a landing
+    that flies to the circle may let it move. Before the flood
     fill the drop map is averaged over a square ``depth_filter_m`` on the ground (NaN-aware; the
     matcher's disparities lock to whole pixels in patches, ±0.5 px is ±20 cm at 4.5 m on a D455)
     and over the last ``depth_history`` frames (a descent's uniform change of drop does not
@@ -456,7 +459,7 @@ class GeometricConfig:
     circle_alpha: float = num(0.5, 0.05, 1.0)
     spatial_filter_px: int = num(5, 1, 31)
     depth_filter_m: float = num(0.15, 0.0, 2.0)
-    max_shift_m: float = num(0.5, 0.0, 10.0)
+    max_shift_m: float = num(0.0, 0.0, 10.0, "how far the circle may move from the spot below (m)")
     depth_history: int = num(3, 1, 30)
 
     RULES: typing.ClassVar[tuple[str, ...]] = ("source", "two-radii")

@@ -320,22 +320,25 @@ class GeometricDecider:
         inner_m = cfg.contact_radius_m if two else cfg.footprint_radius_m
         outer_m = cfg.propeller_radius_m if two else cfg.footprint_radius_m
         r_in, r_out = self.f_px * inner_m / altitude, self.f_px * outer_m / altitude
-        # place the circle where it is farthest from what it must avoid (in its own radii)
-        # outside the image counts as "avoid": a border of zeros (wider than a circle needs is useless)
-        pad = int(math.ceil(min(r_out, max(h, w)))) + 1
-        m_pad = cv2.copyMakeBorder(mask.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        dist_mask = cv2.distanceTransform(m_pad, cv2.DIST_L2, 5)[pad:-pad, pad:-pad]
-        score = dist_mask / max(r_in, 1e-6)
-        if two:
-            free = cv2.copyMakeBorder((~high).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=1)
-            dist_high = cv2.distanceTransform(free, cv2.DIST_L2, 5)[pad:-pad, pad:-pad]
-            score = np.minimum(score, dist_high / max(r_out, 1e-6))
-        # the circle stays within max_shift_m of the image centre (the site below)
         shift_px = self.f_px * cfg.max_shift_m / altitude
-        yy, xx = np.ogrid[:h, :w]
-        score = np.where((xx - centre0[0]) ** 2 + (yy - centre0[1]) ** 2 <= shift_px * shift_px, score, -1.0)
-        iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
-        best = (float(ix), float(iy))
+        if shift_px < 1.0:
+            best = centre0  # no shift: the spot straight below, where the vehicle lands
+        else:
+            # place the circle where it is farthest from what it must avoid (in its own radii);
+            # outside the image counts as "avoid": a border of zeros (wider than a circle needs is useless)
+            pad = int(math.ceil(min(r_out, max(h, w)))) + 1
+            m_pad = cv2.copyMakeBorder(mask.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+            dist_mask = cv2.distanceTransform(m_pad, cv2.DIST_L2, 5)[pad:-pad, pad:-pad]
+            score = dist_mask / max(r_in, 1e-6)
+            if two:
+                free = cv2.copyMakeBorder((~high).astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=1)
+                dist_high = cv2.distanceTransform(free, cv2.DIST_L2, 5)[pad:-pad, pad:-pad]
+                score = np.minimum(score, dist_high / max(r_out, 1e-6))
+            # the circle stays within max_shift_m of the image centre (the site below)
+            yy, xx = np.ogrid[:h, :w]
+            score = np.where((xx - centre0[0]) ** 2 + (yy - centre0[1]) ** 2 <= shift_px * shift_px, score, -1.0)
+            iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
+            best = (float(ix), float(iy))
         if self._centre is None:
             self._centre = best
         else:
