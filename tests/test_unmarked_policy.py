@@ -178,6 +178,9 @@ def test_commands_of_its_own_modes(uctx):
 def test_a_pick_counts_and_a_check_counts(uctx):
     s, cmd, _ = step(at(Mode.STATIC_SEARCH), unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, uctx)
     assert s.candidate_id == 1 and s.candidate == cand() and cmd.forward_m_s == 0.0
+    # the tracked point is not there yet a step later: it holds, it has not lost the candidate
+    s1, cmd1, change1 = step(s, unseen(1.05), TerrainInputs(), 1.05, uctx)
+    assert s1.mode is Mode.AIM_CAMERA and change1 is None and cmd1.forward_m_s == 0.0
     s2, _, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), TerrainInputs(altitude_m=5.0, altitude_t=1.0), 1.0, uctx)
     assert s2.check_id == 1 and s2.check_t == 1.0
     # a stale classifier frame picks nothing

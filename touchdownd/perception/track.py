@@ -88,6 +88,7 @@ class GroundTracker:
         self._prev: np.ndarray | None = None
         self._pts = np.zeros((0, 2), np.float32)
         self._view: CameraView | None = None
+        self.last_scale = 1.0  # the last update's similarity scale (the point's surroundings grew by it)
 
     @property
     def features(self) -> int:
@@ -185,6 +186,7 @@ class GroundTracker:
         )
         if m is None or inl is None or int(inl.sum()) < self.p.min_features:
             return self._lose()
+        self.last_scale = float(math.sqrt(abs(np.linalg.det(m[:, :2]))))
         u, v = m @ np.array([point_guess[0], point_guess[1], 1.0])
         if not (0 <= u < w and 0 <= v < h):
             return self._lose()

@@ -338,6 +338,8 @@ def step(
                 f"(up to {cand.radius_bound_m:.0f} m within {u.max_range_m:g} m)"
             )
             state = go(state, Mode.AIM_CAMERA, why)
+            # the candidate was seen in that classifier frame: its loss counts from then
+            state = replace(state, pad=replace(state.pad, last_seen_t=inputs.candidates_t))
             # the tracked point arrives from the next step on: this one holds the camera still
             cmd = Command(
                 t=now,

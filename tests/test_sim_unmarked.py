@@ -1,0 +1,73 @@
+"""The unmarked-ground landing in closed loop (touchdownd.sim.unmarked) on synthetic terrain:
+candidates, the tracked point, the angle-only approach, the site descent by the depth camera's
+functional altitude, the geometric check, commit or rejection. The rendered labels stand in for
+the classifier (the oracle), so these test the loop, not the model."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from test_terrain import RES, box_world, grid
+from test_terrain_world import _textured
+
+from touchdownd.config import load_config
+from touchdownd.records import Mode
+from touchdownd.sim.terrain_world import TerrainWorld
+from touchdownd.sim.unmarked import UnmarkedStart, run_unmarked
+from touchdownd.terrain.model import TerrainModel
+
+
+@pytest.mark.slow
+def test_it_finds_approaches_checks_and_lands_on_safe_ground():
+    """From 35 m away and 20 m up over the box world (a 5 m box, labels unsafe around it): one
+    candidate, the approach by angles, the check passes, commit; it sets down on ground safe by
+    the labels and by the vehicle's rule, slowly and vertically."""
+    cfg = load_config()
+    world = TerrainWorld(_textured(box_world(120.0)))
+    res = run_unmarked(world, cfg, UnmarkedStart(60.0, -90.0, 120.0, 0.0, -40.0), seed=0, time_limit_s=150.0)
+    assert res.outcome == "landed" and res.reason == "autopilot reports landed", res.changes
+    td = res.touchdown
+    assert td is not None and td.label_safe and td.vehicle_safe
+    assert td.horizontal_m_s < 0.2 and td.vertical_m_s < 1.0
+    order = [Mode.APPROACH, Mode.HORIZONTAL_ALIGNMENT, Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.COMMIT, Mode.LANDED]
+    seq = [m for m in res.modes if m in {o.value for o in order}]
+    assert seq == [o.value for o in order], res.changes
+    assert res.rejections == 0 and res.candidates_picked == 1
+
+
+def _rock_field() -> TerrainModel:
+    """Level ground strewn with 0.4 m rocks (about one per m²), which the labels (wrongly) call safe: a
+    classifier that is wrong about the ground."""
+    import cv2
+
+    east, north = grid(120.0)
+    rng = np.random.default_rng(11)
+    rocks = np.zeros(east.shape, np.float32)
+    pts = rng.integers(0, east.shape[0], (14000, 2))
+    for r, c in pts:
+        cv2.circle(rocks, (int(c), int(r)), 2, 0.4, -1)
+    height = (100.0 + rocks).astype(np.float32)
+    ones = np.ones(east.shape, bool)
+    grey = np.full(east.shape, 0.5, np.float32)
+    return _textured(TerrainModel(height, grey, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0))
+
+
+@pytest.mark.slow
+def test_a_wrong_classifier_is_overruled_by_the_geometry_and_it_gives_up_without_landing():
+    """The labels call a rock field safe: the candidate is approached and descended to, the check
+    rejects it, the vehicle climbs away; with one rejection allowed it gives up, holding in the
+    air. It never touches down."""
+    cfg = load_config()
+    pol = cfg.policy
+    cfg = dataclasses.replace(
+        cfg, policy=dataclasses.replace(pol, unmarked=dataclasses.replace(pol.unmarked, max_rejections=1))
+    )
+    world = TerrainWorld(_rock_field())
+    res = run_unmarked(world, cfg, UnmarkedStart(60.0, -60.0, 118.0, 0.0, -50.0), seed=1, time_limit_s=150.0)
+    assert res.outcome == "gave_up" and res.touchdown is None, res.changes
+    assert res.rejections == 1
+    seq = [m for m in res.modes if m in ("site_check", "site_rejected", "gave_up")]
+    assert seq == ["site_check", "site_rejected", "gave_up"], res.changes
+    assert any("site rejected" in c and "site safety" in c for c in res.changes), res.changes
