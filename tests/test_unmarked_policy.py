@@ -212,3 +212,18 @@ def test_rejected_ground_is_not_picked_again_until_the_vehicle_has_moved_off_it(
 def test_its_own_modes_are_the_new_ones():
     assert set(OWN_MODES) == {Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_REJECTED, Mode.GAVE_UP}
     assert np.isfinite(UnmarkedState.initial(0.0, "h20t-wide").engaged_t)
+
+
+def test_verdicts_that_stop_arriving_in_the_check_reject_the_site(uctx):
+    """Stepped at the control rate with a fresh altitude but the geometric estimates frozen at
+    10.5 s (the worker stalled): once the newest is older than verdict_max_age_s it no longer
+    counts as data, and no_data_timeout_s later the site is rejected, high in the window."""
+    u = uctx.unmarked
+    s = at(Mode.SITE_CHECK, 10.0, check_t=10.0, last_data_t=10.0)
+    frozen = estimate(10.5, 0.9)
+    t = 10.5
+    while s.mode is Mode.SITE_CHECK and t < 20.0:
+        s, _, change = step(s, seen(t, **BELOW), TerrainInputs(geometric=frozen, altitude_m=5.2, altitude_t=t), t, uctx)
+        t = round(t + 0.05, 2)
+    assert s.mode is Mode.SITE_REJECTED and "no fresh geometric verdict" in change.reason
+    assert t == pytest.approx(10.5 + u.verdict_max_age_s + u.no_data_timeout_s, abs=0.15)

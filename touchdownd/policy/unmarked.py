@@ -58,6 +58,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from touchdownd.config import GeometricConfig, UnmarkedConfig
+from touchdownd.geometry import rotate_heading
 from touchdownd.perception.candidates import Candidate
 from touchdownd.policy.machine import SEARCH_MODES, Context, PolicyState, clamp
 from touchdownd.policy.machine import command as pad_command
@@ -135,13 +136,6 @@ def _down() -> dict[str, GimbalSetpoint]:
     return {"pan": GimbalSetpoint(GimbalControl.ANGLE, 0.0), "tilt": GimbalSetpoint(GimbalControl.ANGLE, -90.0)}
 
 
-def _heading_rotation(heading_deg: float) -> np.ndarray:
-    """North-east-down -> the heading frame (forward, right, down)."""
-    a = math.radians(heading_deg)
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def excluded(
     cand: Candidate, state: UnmarkedState, inputs: TerrainInputs, heading_deg: float, cfg: UnmarkedConfig
 ) -> bool:
@@ -156,13 +150,12 @@ def excluded(
     d = np.array(cand.direction, float)
     d /= np.linalg.norm(d)
     now = np.array(inputs.displacement_ned_m, float)
-    rot = _heading_rotation(heading_deg)
     for rej in state.rejected:
         rel = np.array(rej.vector_ned_m) - (now - np.array(rej.displacement_ned_m))
         dist = float(np.linalg.norm(rel))
         if dist < cfg.reject_radius_m:
             return True  # right above it still
-        r = rot @ (rel / dist)
+        r = rotate_heading(rel / dist, heading_deg)  # NED is the heading frame at heading 0
         limit = max(math.radians(cfg.exclude_deg), math.atan(cfg.reject_radius_m / dist))
         if math.acos(max(-1.0, min(1.0, float(r @ d)))) < limit:
             return True
@@ -174,6 +167,17 @@ def _fresh_altitude(inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> f
     if math.isfinite(alt) and alt > 0.0 and now - inputs.altitude_t <= cfg.altitude_max_age_s:
         return alt
     return None
+
+
+def _has_data(mode: Mode, state: UnmarkedState, inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> bool:
+    """The site descent has a fresh functional altitude; the check also a geometric verdict newer
+    than its start and no older than ``verdict_max_age_s``."""
+    if _fresh_altitude(inputs, now, cfg) is None:
+        return False
+    if mode is Mode.SITE_DESCENT:
+        return True
+    g = inputs.geometric
+    return g is not None and g.t >= state.check_t and now - g.t <= cfg.verdict_max_age_s
 
 
 def _verdict(state: UnmarkedState, inputs: TerrainInputs, now: float, ctx: UnmarkedContext) -> tuple[bool, str]:
@@ -191,7 +195,7 @@ def _verdict(state: UnmarkedState, inputs: TerrainInputs, now: float, ctx: Unmar
     return True, f"site safety {safety:.2f} over {g.site_frames} frames"
 
 
-def _reject(state: UnmarkedState, inputs: TerrainInputs, now: float, why: str) -> tuple[UnmarkedState, Mode, str]:
+def _reject(state: UnmarkedState, inputs: TerrainInputs, why: str) -> tuple[UnmarkedState, Mode, str]:
     alt = inputs.altitude_m if math.isfinite(inputs.altitude_m) and inputs.altitude_m > 0 else 0.0
     rej = Rejected((0.0, 0.0, float(alt)), tuple(float(v) for v in inputs.displacement_ned_m))  # type: ignore[arg-type]
     state = replace(state, rejected=(*state.rejected, rej), rejections=state.rejections + 1)
@@ -219,18 +223,12 @@ def _own_transition(
     if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
         return None
     if lost:
-        return _reject(state, inputs, now, "candidate lost while low over it")
+        return _reject(state, inputs, "candidate lost while low over it")
     alt = _fresh_altitude(inputs, now, u)
-    fresh_verdict = (
-        inputs.geometric is not None
-        and inputs.geometric.t >= state.check_t
-        and now - inputs.geometric.t <= u.verdict_max_age_s
-    )
-    has_data = alt is not None and (m is Mode.SITE_DESCENT or fresh_verdict)
-    last = now if has_data else state.last_data_t
+    last = now if _has_data(m, state, inputs, now, u) else state.last_data_t
     if math.isfinite(last) and now - last > u.no_data_timeout_s:
         what = "functional altitude" if alt is None else "geometric verdict"
-        return _reject(state, inputs, now, f"no fresh {what} for {now - last:.1f} s")
+        return _reject(state, inputs, f"no fresh {what} for {now - last:.1f} s")
     lo, hi = ctx.geometric.eval_altitude_m
     if m is Mode.SITE_DESCENT:
         d = ctx.pad.policy.descent
@@ -244,7 +242,7 @@ def _own_transition(
         safe, why = _verdict(state, inputs, now, ctx)
         if safe:
             return state, Mode.COMMIT, f"geometric check: {why}"
-        return _reject(state, inputs, now, why)
+        return _reject(state, inputs, why)
     return None
 
 
@@ -318,13 +316,8 @@ def step(
             if nxt is not None:
                 st, mode, why = nxt
                 state = go(st, mode, why)
-            if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
-                has = _fresh_altitude(inputs, now, u) is not None
-                if has and (
-                    state.mode is Mode.SITE_DESCENT
-                    or (inputs.geometric is not None and inputs.geometric.t >= state.check_t)
-                ):
-                    state = replace(state, last_data_t=now)
+            if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and _has_data(state.mode, state, inputs, now, u):
+                state = replace(state, last_data_t=now)
         if state.mode in OWN_MODES:
             return state, clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx.pad, False), change
 
