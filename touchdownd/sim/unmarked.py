@@ -27,7 +27,7 @@ latency between capture and decision, wind, gimbal jitter, bad frames.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -133,7 +133,7 @@ def run_unmarked(
     frames_since = 0
     outcome, reason = "timeout", f"no landing within {time_limit_s:g} s"
     gave_up_t: float | None = None
-    pending_frame: tuple[np.ndarray, CameraView, list[Any]] | None = None
+    pending_frame: tuple[np.ndarray, CameraView] | None = None  # the newest classified frame
     hfov = fov_deg(cam, 1.0)[0]
 
     def telemetry(now: float) -> Telemetry:
@@ -169,12 +169,12 @@ def run_unmarked(
                 else:
                     _, _, safe = post(clf.predict(view.grey))
                 found = find_candidates(safe, FRAME_SIZE, cam, 1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg, rule)
-                inputs = TerrainInputs(tuple(found), t, inputs.geometric, inputs.altitude_m, inputs.altitude_t)
-                pending_frame = (view.grey, cv, found)
+                inputs = replace(inputs, candidates=tuple(found), candidates_t=t)
+                pending_frame = (view.grey, cv)
             if state.candidate_id != tracked_id and state.candidate is not None and pending_frame is not None:
                 tracked_id = state.candidate_id
                 c = state.candidate
-                grey0, cv0, _ = pending_frame
+                grey0, cv0 = pending_frame
                 det = None
                 if tracker.start(grey0, (c.u, c.v), cv0):
                     size0 = 2.0 * c.rho_deg / hfov
@@ -198,9 +198,7 @@ def run_unmarked(
             est = GeometricEstimate(
                 t, seq, stereo.name, DEPTH_SIZE, cfg.geometric.rule, verdict, check.window.safety, check.window.frames
             )
-            inputs = TerrainInputs(
-                inputs.candidates, inputs.candidates_t, est, verdict.altitude_m, t, tuple(displacement)
-            )
+            inputs = replace(inputs, geometric=est, altitude_m=verdict.altitude_m, altitude_t=t)
         if t >= next_ctrl - 1e-9:
             next_ctrl += ctrl_dt
             now_tel = telemetry(t)
@@ -209,14 +207,7 @@ def run_unmarked(
                 if det is not None and tracker.point is not None
                 else observe(None, None, now_tel, None)
             )
-            inputs = TerrainInputs(
-                inputs.candidates,
-                inputs.candidates_t,
-                inputs.geometric,
-                inputs.altitude_m,
-                inputs.altitude_t,
-                tuple(float(v) for v in displacement),
-            )
+            inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
             if change is not None:
                 modes.append(change.mode.value)
