@@ -25,14 +25,23 @@ from touchdownd.config import Config
 from touchdownd.terrain.model import TerrainModel
 
 
-def footprint_label_safe(model: TerrainModel, r: int, c: int, radius_m: float) -> bool:
-    """Every cell within ``radius_m`` of cell (r, c) is label-safe and surveyed (False off the grid)."""
+def _around(model: TerrainModel, r: int, c: int, radius_m: float) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The grid window holding the disc of ``radius_m`` around cell (r, c) and each of its cells'
+    distance from it (m); None when the disc reaches off the grid."""
     n = int(math.ceil(radius_m / model.resolution_m))
     if not (n <= r < model.shape[0] - n and n <= c < model.shape[1] - n):
-        return False
-    sl = np.s_[r - n : r + n + 1, c - n : c + n + 1]
+        return None
     yy, xx = np.mgrid[-n : n + 1, -n : n + 1]
-    disc = np.hypot(yy, xx) * model.resolution_m <= radius_m
+    return np.s_[r - n : r + n + 1, c - n : c + n + 1], np.hypot(yy, xx) * model.resolution_m
+
+
+def footprint_label_safe(model: TerrainModel, r: int, c: int, radius_m: float) -> bool:
+    """Every cell within ``radius_m`` of cell (r, c) is label-safe and surveyed (False off the grid)."""
+    around = _around(model, r, c, radius_m)
+    if around is None:
+        return False
+    sl, dist = around
+    disc = dist <= radius_m
     return bool(model.safe[sl][disc].all() and model.valid[sl][disc].all())
 
 
@@ -44,12 +53,10 @@ def vehicle_truth(model: TerrainModel, r: int, c: int, cfg: Config) -> bool:
     labels' rule (``truth_safe``) judges a wider neighbourhood (its 2 m surface-variation disc,
     and every cell of the 1 m site disc)."""
     g = cfg.geometric
-    n = int(math.ceil(g.propeller_radius_m / model.resolution_m))
-    if not (n <= r < model.shape[0] - n and n <= c < model.shape[1] - n):
+    around = _around(model, r, c, g.propeller_radius_m)
+    if around is None:
         return False
-    sl = np.s_[r - n : r + n + 1, c - n : c + n + 1]
-    yy, xx = np.mgrid[-n : n + 1, -n : n + 1]
-    dist = np.hypot(yy, xx) * model.resolution_m
+    sl, dist = around
     prop = dist <= g.propeller_radius_m
     dh = model.height_m[sl] - model.height_m[r, c]
     if not (model.valid[sl][prop].all() and not model.water[sl][prop].any()):
