@@ -136,7 +136,8 @@ policy:
   clamps:
     forward_m_s: [-0.5, 2.0]
     right_m_s: [-1.0, 1.0]
-    up_m_s: [-1.0, 1.0]        # Table 4: -0.5; -1.0 for the fast descent high above the pad
+    up_m_s: [-1.5, 1.0]        # Table 4: -0.5; -1.0 for the fast descent high above the pad, -1.5 for the
+                               # unmarked site descent above 12 m (ArduPilot's WPNAV_SPEED_DN default)
     yaw_rate_deg_s: [-10.0, 10.0]
     max_speed_m_s: 2.0
     max_speed_ir_m_s: 1.0

@@ -160,6 +160,9 @@ def test_commands_of_its_own_modes(uctx):
     _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), fresh, 1.0, uctx)
     assert cmd.up_m_s == pytest.approx(u.descent_m_s) and cmd.tilt.value == -90.0 and not cmd.land
     assert cmd.forward_m_s == pytest.approx(uctx.pad.policy.descent.horizontal_gain * 1.0)
+    high = TerrainInputs(altitude_m=u.fast_above_m + 0.1, altitude_t=1.0)  # fast while high above the window
+    _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), high, 1.0, uctx)
+    assert cmd.up_m_s == pytest.approx(u.descent_fast_m_s) and u.descent_fast_m_s < u.descent_m_s
     stale = TerrainInputs(altitude_m=9.0, altitude_t=0.0)  # 1 s old: hold the height
     _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), stale, 1.0, uctx)
     assert cmd.up_m_s == 0.0
@@ -173,6 +176,14 @@ def test_commands_of_its_own_modes(uctx):
     assert cmd.up_m_s == pytest.approx(u.reject_climb_m_s) and not cmd.land
     _, cmd, _ = step(at(Mode.GAVE_UP, 10.0), unseen(11.0), TerrainInputs(), 11.0, uctx)
     assert (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s, cmd.yaw_rate_deg_s) == (0.0, 0.0, 0.0, 0.0) and not cmd.land
+
+
+def test_only_a_pick_leaves_the_search(uctx):
+    """A tracked point still on its way after a rejection (the rejected site's) is no find: with no
+    candidate the search goes on."""
+    for mode in (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP):
+        s, _, change = step(at(mode, 10.0), seen(10.5, **BELOW), TerrainInputs(), 10.5, uctx)
+        assert s.mode is mode and change is None
 
 
 def test_a_pick_counts_and_a_check_counts(uctx):

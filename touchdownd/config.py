@@ -201,24 +201,29 @@ class ClampConfig:
 
 @dataclass(frozen=True)
 class UnmarkedConfig:
-    """The unmarked-ground landing (``touchdownd.policy.unmarked``; m, s, deg; vertical speeds
-    negative down). Candidates (``touchdownd.perception.candidates``): ``need_radius_m``,
+    """The unmarked-ground landing (``touchdownd.policy.unmarked``; m, s, deg; vertical speeds negative
+    down). Candidates (``touchdownd.perception.candidates``): ``need_radius_m``,
     ``max_range_m``, ``min_depression_deg``, ``exclude_deg``; a classifier frame older than
     ``candidate_max_age_s`` picks none. The descent to the geometric check's window
-    (``geometric.eval_altitude_m``) at ``descent_m_s``, through it at ``check_m_s``, both by the
-    functional altitude (depth camera or rangefinder): older than ``altitude_max_age_s`` it holds
-    height; stale that long or a verdict older than ``verdict_max_age_s`` for ``no_data_timeout_s``
-    rejects the site. The verdict needs ``check_min_frames`` frames of the window. A rejected site:
-    climb ``reject_climb_m_s`` for ``reject_climb_s``, and ground within ``reject_radius_m`` of it is
-    not tried again; after ``max_rejections``, or ``max_time_s`` engaged, give up (hold, then the
-    daemon's fallback mode), never land blind."""
+    (``geometric.eval_altitude_m``) at ``descent_m_s`` (``descent_fast_m_s`` above
+    ``fast_above_m``), through it at ``check_m_s``, both by the functional altitude (depth
+    camera or rangefinder): older than ``altitude_max_age_s`` it holds height; stale that long
+    or a verdict older than ``verdict_max_age_s`` for ``no_data_timeout_s`` rejects the site.
+    The verdict needs ``check_min_frames`` frames of the window. A rejected site: climb
+    ``reject_climb_m_s`` for ``reject_climb_s``, and ground within ``reject_radius_m`` of it is
+    not tried again; after ``max_rejections``, or ``max_time_s`` engaged, give up (hold, then
+    the daemon's fallback mode), never land blind."""
 
-    need_radius_m: float = num(2.0, 0.3, 20.0, "ground disc a candidate must be able to hold (m)")
+    need_radius_m: float = num(3.0, 0.3, 20.0, "ground disc a candidate must be able to hold (m)")
     max_range_m: float = num(80.0, 5.0, 500.0, "farthest range a candidate is judged at (m)")
     min_depression_deg: float = num(10.0, 0.0, 89.0, "no candidates shallower than this below the horizon")
     exclude_deg: float = num(3.0, 0.0, 45.0, "candidates this near a rejected direction are skipped")
     candidate_max_age_s: float = num(0.5, 0.05, 5.0, "an older classifier frame picks no candidate")
     descent_m_s: float = num(-0.8, -3.0, -0.05, "down to the check window (m/s)")
+    descent_fast_m_s: float = num(
+        -1.0, -3.0, -0.05, "down to the check window while higher than fast_above_m (clamped)"
+    )
+    fast_above_m: float = num(12.0, 5.5, 200.0, "functional altitude above which the descent is fast (m)")
     check_m_s: float = num(-0.4, -2.0, -0.05, "through the check window (m/s)")
     altitude_max_age_s: float = num(0.3, 0.02, 5.0, "older functional altitude: hold height")
     verdict_max_age_s: float = num(0.5, 0.02, 5.0, "older geometric verdict: no verdict")

@@ -15,7 +15,8 @@ reuses rather than copies. What it adds:
   aim camera -> aim drone -> approach steer to it by angles alone;
 * the approach's "pad below the vehicle" goes to **horizontal alignment**
   (there is no pad heading to align to), and its "horizontally aligned" to
-  **site descent**: down at ``descent_m_s`` while aligned (the marked
+  **site descent**: down at ``descent_m_s`` (``descent_fast_m_s`` above
+  ``fast_above_m``) while aligned (the marked
   descent's gains), by the functional altitude (the depth camera's, or a
   rangefinder's) until it enters the check window's top
   (``geometric.eval_altitude_m``) -> **site check**;
@@ -263,7 +264,10 @@ def _own_command(
     alt = _fresh_altitude(inputs, now, u)
     rate = 0.0
     if alt is not None and seen:
-        rate = u.descent_m_s if m is Mode.SITE_DESCENT else u.check_m_s
+        if m is Mode.SITE_CHECK:
+            rate = u.check_m_s
+        else:
+            rate = u.descent_fast_m_s if alt > u.fast_above_m else u.descent_m_s
     return replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=rate, **_down())
 
 
@@ -343,7 +347,10 @@ def step(
             return state, clamp(cmd, ctx.pad, False), change
 
     # the marked machine's search, approach and commit
-    pad, cmd, pad_change = pad_step(state.pad, obs, now, ctx.pad)
+    # in the search a tracked point (an abandoned candidate's, still on its way) is never a find:
+    # only a pick leaves the search
+    pad_obs = replace(obs, detected=False) if state.mode in SEARCH_MODES else obs
+    pad, cmd, pad_change = pad_step(state.pad, pad_obs, now, ctx.pad)
     if pad_change is None:
         return replace(state, pad=pad, mode=pad.mode), cmd, change
     target = pad_change.mode
