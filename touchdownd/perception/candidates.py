@@ -25,8 +25,10 @@ range** ``max_range_m``:
 Of the regions kept the **score** prefers near, then large: for level ground
 seen from one altitude a steeper depression ``delta`` (below the horizon) is
 a nearer site (``range = height / sin(delta)``), so ``score = sin(delta) *
-min(radius_bound_m / need_radius_m, 2)``: size counts up to twice what is
-needed, then only nearness. Points shallower than ``min_depression_deg`` are
+min(radius_bound_m / need_radius_m, 3)``: size counts up to three times what
+is needed, then only nearness (with a cap of 2, closed loops on Autzen
+picked small, near islands among trees that the geometric check then
+rejected). Points shallower than ``min_depression_deg`` are
 not candidates (near the horizon the angle says little about the ground).
 Directions within ``exclude_deg`` of an excluded one (ground already
 rejected, as the policy carries it forward) are skipped.
@@ -48,6 +50,7 @@ import numpy as np
 from touchdownd.camera_model import CameraModel
 from touchdownd.geometry import angles_of_direction, focal_px, pad_direction, pixel_ray
 
+SIZE_CAP = 3.0  # size counts in the score up to this many times what is needed
 MASK_SIDE = 512  # the square-pixel mask the regions are measured on: this many rows
 
 
@@ -159,7 +162,7 @@ def find_candidates(
         radius = rule.max_range_m * math.tan(rho)
         if radius < rule.need_radius_m:
             continue
-        score = math.sin(math.radians(depression)) * min(radius / rule.need_radius_m, 2.0)
+        score = math.sin(math.radians(depression)) * min(radius / rule.need_radius_m, SIZE_CAP)
         out.append(
             Candidate(
                 u=u,
