@@ -6,13 +6,16 @@ the classifier (the oracle), so these test the loop, not the model."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
+import cv2
 import numpy as np
 import pytest
 from test_terrain import RES, box_world, grid
 from test_terrain_world import _textured
 
 from touchdownd.config import load_config
+from touchdownd.plot import plot_log
 from touchdownd.records import Mode
 from touchdownd.sim.terrain_world import TerrainWorld
 from touchdownd.sim.unmarked import UnmarkedStart, run_unmarked
@@ -20,13 +23,23 @@ from touchdownd.terrain.model import TerrainModel
 
 
 @pytest.mark.slow
-def test_it_finds_approaches_checks_and_lands_on_safe_ground():
+def test_it_finds_approaches_checks_and_lands_on_safe_ground(tmp_path):
     """From 35 m away and 20 m up over the box world (a 5 m box, labels unsafe around it): one
     candidate, the approach by angles, the check passes, commit; it sets down on ground safe by
-    the labels and by the vehicle's rule, slowly and vertically."""
+    the labels and by the vehicle's rule, slowly and vertically. The run folder holds the flight
+    log (plottable), the frame strip and the track."""
     cfg = load_config()
     world = TerrainWorld(_textured(box_world(120.0)))
-    res = run_unmarked(world, cfg, UnmarkedStart(60.0, -90.0, 120.0, 0.0, -40.0), seed=0, time_limit_s=150.0)
+    heard = []
+    res = run_unmarked(
+        world,
+        cfg,
+        UnmarkedStart(60.0, -90.0, 120.0, 0.0, -40.0),
+        seed=0,
+        time_limit_s=150.0,
+        out_dir=tmp_path,
+        on_mode=heard.append,
+    )
     assert res.outcome == "landed" and res.reason == "autopilot reports landed", res.changes
     td = res.touchdown
     assert td is not None and td.label_safe and td.vehicle_safe
@@ -35,6 +48,16 @@ def test_it_finds_approaches_checks_and_lands_on_safe_ground():
     seq = [m for m in res.modes if m in {o.value for o in order}]
     assert seq == [o.value for o in order], res.changes
     assert res.rejections == 0 and res.candidates_picked == 1
+    assert [c.mode.value for c in heard] == res.modes[1:]
+    assert len(res.checks) == 1 and res.checks[0]["verdict"] == "commit" and res.checks[0]["label_safe"]
+    records = [json.loads(line) for line in (tmp_path / "flight.jsonl").read_text().splitlines()]
+    kinds = {r["type"] for r in records}
+    assert {"meta", "command", "telemetry", "mode_change", "detection", "vehicle"} <= kinds, kinds
+    assert "geometric_estimate" in kinds, kinds
+    plot_log(tmp_path / "flight.jsonl", tmp_path / "plot.png")
+    for name in ("frames.png", "track.png", "plot.png"):
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and img.size > 0, name
 
 
 def _rock_field() -> TerrainModel:

@@ -32,15 +32,21 @@ from touchdownd.records import GeometricVerdict
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
 
+def tint_safe(gray: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    """BGR of a grey frame with ``safe`` (any size, resized to the frame's) tinted green, the rest red."""
+    h, w = gray.shape
+    mask = cv2.resize(safe.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR).astype(np.float32)
+    tint = np.where(mask[..., None], np.array([0, 200, 0], np.float32), np.array([0, 0, 220], np.float32))
+    return (0.65 * bgr + 0.35 * tint).astype(np.uint8)
+
+
 def draw_overlay(
     gray: np.ndarray, safe: np.ndarray, region_ok: bool, verdict: tuple[bool, float], pp: PostProcessing
 ) -> np.ndarray:
     """BGR overlay at the frame's own size; ``safe`` at the model's size."""
     h, w = gray.shape
-    mask = cv2.resize(safe.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
-    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR).astype(np.float32)
-    tint = np.where(mask[..., None], np.array([0, 200, 0], np.float32), np.array([0, 0, 220], np.float32))
-    out = (0.65 * bgr + 0.35 * tint).astype(np.uint8)
+    out = tint_safe(gray, safe)
     rs, cs = central_region(safe.shape, pp.region_px)
     sy, sx = h / safe.shape[0], w / safe.shape[1]
     cv2.rectangle(
@@ -133,10 +139,7 @@ def draw_geometric(
     contact or footprint circle white when the frame is safe, red when not; the propeller disc
     yellow), and the height map: the drop against the seed, +-``span_m`` (m) from blue (higher
     ground) to red (lower), black without depth."""
-    h, w = first.shape
-    bgr = cv2.cvtColor(first, cv2.COLOR_GRAY2BGR).astype(np.float32)
-    tint = np.where(mask[..., None], np.array([0, 200, 0], np.float32), np.array([0, 0, 220], np.float32))
-    left = (0.65 * bgr + 0.35 * tint).astype(np.uint8)
+    left = tint_safe(first, mask)
     seed = centre_median(drop_m)  # the flood fill's seed pixels, as the decider picks them
     seed = seed if math.isfinite(seed) else 0.0
     rel = np.clip((drop_m - seed) / span_m, -1.0, 1.0)  # + : lower ground (larger drop)

@@ -124,7 +124,21 @@ def scenario_config(cfg: Config, scenario: Scenario, seed: int = 0) -> Config:
     return cfg
 
 
-class _Annotator:
+def _letterbox(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``img`` scaled to fit ``size`` = (w, h) px with its aspect kept, centred on black."""
+    w, h = size
+    ih, iw = img.shape[:2]
+    if (iw, ih) == (w, h) or iw * h == ih * w:
+        return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    k = min(w / iw, h / ih)
+    sw, sh = max(1, int(round(iw * k))), max(1, int(round(ih * k)))
+    out = np.zeros((h, w, 3), np.uint8)
+    y0, x0 = (h - sh) // 2, (w - sw) // 2
+    out[y0 : y0 + sh, x0 : x0 + sw] = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
+    return out
+
+
+class Annotator:
     """Keeps annotated thumbnails for the frame strip and optionally a video."""
 
     def __init__(self, video_path: Path | None) -> None:
@@ -135,15 +149,19 @@ class _Annotator:
 
     def add(self, img: np.ndarray, t: float, mode: Mode, det: Detection | None, force: bool) -> None:
         vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        label = f"t={t:6.1f}s  {mode.value}" + (f"  S_p={det.pixel_size:.2f}" if det else "  no pad")
+        self.add_bgr(vis, label, t, det, force)
+
+    def add_bgr(self, vis: np.ndarray, label: str, t: float, det: Detection | None, force: bool) -> None:
+        """One BGR frame (any size, drawn on in place) with ``det``'s circle and a label line."""
         if det is not None:
             u, v = det.center_px
-            r = max(6, int(det.pixel_size * max(img.shape) / 2))
+            r = max(6, int(det.pixel_size * max(vis.shape[:2]) / 2))
             cv2.circle(vis, (int(u), int(v)), r, (0, 255, 0), 2)
             cv2.drawMarker(vis, (int(u), int(v)), (0, 255, 0), cv2.MARKER_CROSS, 12, 1)
-        cv2.rectangle(vis, (0, 0), (vis.shape[1], 26), (0, 0, 0), -1)
-        label = f"t={t:6.1f}s  {mode.value}" + (f"  S_p={det.pixel_size:.2f}" if det else "  no pad")
-        cv2.putText(vis, label, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-        thumb = cv2.resize(vis, (400, 300), interpolation=cv2.INTER_AREA)
+        thumb = _letterbox(vis, (400, 300))
+        cv2.rectangle(thumb, (0, 0), (thumb.shape[1], 18), (0, 0, 0), -1)
+        cv2.putText(thumb, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
         if self.video_path is not None:
             if self.writer is None:
                 self.writer = cv2.VideoWriter(str(self.video_path), cv2.VideoWriter.fourcc(*"mp4v"), 15.0, (400, 300))
@@ -203,14 +221,14 @@ def run(
     jitter_rng = np.random.default_rng(seed + 5)
     bad_rng = np.random.default_rng(seed + 11)
     log: FlightLog | None = None
-    annot: _Annotator | None = None
+    annot: Annotator | None = None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         log = FlightLog(
             out_dir / "flight.jsonl",
             meta={"scenario": scenario.name, "seed": seed, "start": dataclasses.asdict(start), "pad": pad.name},
         )
-        annot = _Annotator(out_dir / "camera.mp4" if video else None)
+        annot = Annotator(out_dir / "camera.mp4" if video else None)
 
     state = PolicyState.initial(0.0, start.source, start.zoom)
     if log:

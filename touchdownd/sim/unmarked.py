@@ -9,45 +9,67 @@ Clocks: physics 100 Hz; the gimbal camera at ``frame_hz`` (10 Hz, rendered
 at 640x480, tracked every frame); the classifier on every
 ``classify_every``-th frame while searching (its safe mask: the shipped
 model with its post-processing, or ``oracle``: the rendered labels); the
-depth camera at ``depth_hz`` (15 Hz) from the site descent on (the D455 at
-848x480, fixed to the frame and looking down; the simulated vehicle flies
-level, so gravity is the optical axis), ``depth_descent_hz`` (5 Hz) on the way
-down to the check window: only the functional altitude is read there; the
-policy at the control rate.
+depth camera (the D455, fixed to the frame and looking down; the simulated
+vehicle flies level, so gravity is the optical axis) at ``depth_hz`` (10 Hz,
+848x480) in the site check, at ``depth_descent_hz`` (5 Hz) and 424x240 on
+the way down to it, where only the functional altitude is read; the policy at
+the control rate. Only frames something reads are rendered: while searching
+the classifier's (640x480, every ``classify_every``-th), while tracking the
+tracker's at half that size (it tracks at 320x240).
 
 A candidate picked in a classifier frame is tracked from that frame on; its
 tracked point becomes a ``Detection`` (the record the marked-pad path uses)
 whose ``pixel_size`` is the candidate's inscribed disc, scaled as the
 tracker's similarity scales, and ``touchdownd.observe`` turns it into the
 policy's Observation. The depth verdicts' functional altitude is the
-policy's altitude. Not modelled yet (the marked simulator has them):
-latency between capture and decision, wind, gimbal jitter, bad frames.
+policy's altitude.
+
+Modelled as in the marked simulator: wind (``WindParams``) on the vehicle,
+gimbal jitter (the rendered view is off the reported attitude by a normal
+``gimbal_jitter_deg``), and latency: what a frame yields (candidates, the
+tracked point, a depth verdict) reaches the policy ``latency_s`` after its
+capture. Not modelled: bad frames, rolling shutter, the vehicle's tilt in
+wind (it flies level).
+
+With the model (``oracle=False``) the classifier's E2 history is reset
+whenever the camera turned more than ``HISTORY_STILL_DEG`` between two
+classified frames: averaging maps of different ground is not evidence.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from touchdownd.config import Config
+from touchdownd.flightlog import FlightLog
 from touchdownd.geometry import fov_deg
 from touchdownd.observe import observe
 from touchdownd.perception.candidates import CandidateRule, find_candidates
 from touchdownd.perception.geometric import GeometricCheck
+from touchdownd.perception.overlay import draw_geometric, tint_safe
 from touchdownd.perception.track import CameraView, GroundTracker
 from touchdownd.policy.machine import Cameras, Context
 from touchdownd.policy.unmarked import TerrainInputs, UnmarkedContext, UnmarkedState, step
-from touchdownd.records import Detection, GeometricEstimate, Mode, Telemetry
+from touchdownd.records import Detection, GeometricEstimate, Mode, ModeChange, Telemetry
 from touchdownd.sim.render import CameraPose
+from touchdownd.sim.runner import Annotator
 from touchdownd.sim.terrain_world import TerrainWorld, Touchdown
 from touchdownd.sim.vehicle import Vehicle, VehicleParams, Wind, WindParams
 
 PHYSICS_DT = 0.01
+HISTORY_STILL_DEG = 1.0
 FRAME_SIZE = (640, 480)
+TRACK_SIZE = (320, 240)  # the tracker's frames: the camera's at half resolution
 DEPTH_SIZE = (848, 480)
+DEPTH_DESCENT_SIZE = (424, 240)  # the D455's low mode: the descent reads only the functional altitude
 
 
 @dataclass(frozen=True)
@@ -74,6 +96,9 @@ class UnmarkedResult:
     rejections: int
     wall_s: float
     changes: list[str] = field(default_factory=list)
+    track_start_failures: int = 0  # candidates whose ground had too little texture to track
+    track_losses: int = 0  # tracks lost after they began
+    checks: list[dict[str, Any]] = field(default_factory=list)  # each check's verdict and the truth below
 
 
 def run_unmarked(
@@ -86,11 +111,22 @@ def run_unmarked(
     time_limit_s: float = 240.0,
     frame_hz: float = 10.0,
     classify_every: int = 4,
-    depth_hz: float = 15.0,
+    depth_hz: float = 10.0,
     depth_descent_hz: float = 5.0,
+    latency_s: float = 0.0,
+    wind: WindParams | None = None,
+    gimbal_jitter_deg: float = 0.0,
+    classifier: Any = None,
+    out_dir: Path | None = None,
+    video: bool = False,
+    on_mode: Callable[[ModeChange], None] | None = None,
 ) -> UnmarkedResult:
-    """Fly one seeded unmarked landing from ``start`` (module docstring)."""
+    """Fly one seeded unmarked landing from ``start`` (module docstring). With ``out_dir`` it
+    writes a run folder: ``flight.jsonl`` (the flight log), ``frames.png`` (the frame strip with
+    the classifier's and the geometric check's overlays), ``track.png`` (the path over the
+    terrain) and, with ``video``, ``camera.mp4``; ``on_mode`` hears each mode change."""
     wall0 = time.perf_counter()
+    rec = _Recorder(out_dir, {"scenario": "unmarked", "seed": seed, "start": asdict(start)}, video)
     rng = np.random.default_rng(seed)
     cam = cfg.cameras[camera_name]
     stereo = cfg.stereo_cameras["d455"]
@@ -103,10 +139,12 @@ def run_unmarked(
     if not oracle:
         from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier
 
-        clf, post = TerrainClassifier(None, threads=1), FrameDecider(PostProcessing())
+        clf = classifier if classifier is not None else TerrainClassifier(None, threads=1)
+        post = FrameDecider(PostProcessing())
+    jitter_rng = np.random.default_rng(seed + 5)
     veh = Vehicle(
         VehicleParams(),
-        Wind(WindParams(), np.random.default_rng(seed + 13)),
+        Wind(wind or WindParams(), np.random.default_rng(seed + 13)),
         x=start.x,
         y=start.y,
         z=start.z,
@@ -118,6 +156,7 @@ def run_unmarked(
     state = UnmarkedState.initial(0.0, cam.name, 1.0)
     tracker = GroundTracker(cam)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
+    altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
     inputs = TerrainInputs()
     det: tuple[Detection, Telemetry] | None = None
     tracked_id = checked_id = 0
@@ -131,9 +170,14 @@ def run_unmarked(
     changes: list[str] = []
     displacement = np.zeros(3)
     frames_since = 0
+    track_start_failures = track_losses = 0
+    checks: list[dict[str, Any]] = []
     outcome, reason = "timeout", f"no landing within {time_limit_s:g} s"
     gave_up_t: float | None = None
     pending_frame: tuple[np.ndarray, CameraView] | None = None  # the newest classified frame
+    last_classified: CameraView | None = None
+    # what frames yield, on its way to the policy: (visible at, kind, payload)
+    pending: list[tuple[float, str, Any]] = []
     hfov = fov_deg(cam, 1.0)[0]
 
     def telemetry(now: float) -> Telemetry:
@@ -155,50 +199,108 @@ def run_unmarked(
         if t >= next_frame - 1e-9 and not veh.landed:
             next_frame += 1.0 / frame_hz
             cx, cy, cz = veh.camera_position()
-            pose = CameraPose(cx, cy, cz, veh.heading_deg + veh.gimbal.pan_deg, veh.gimbal.tilt_deg)
-            view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng)
+            jit = jitter_rng.normal(0.0, gimbal_jitter_deg, 2) if gimbal_jitter_deg > 0 else np.zeros(2)
+            pose = CameraPose(
+                cx,
+                cy,
+                cz,
+                veh.heading_deg + veh.gimbal.pan_deg + float(jit[0]),
+                max(-90.0, veh.gimbal.tilt_deg + float(jit[1])),
+            )
             tel = telemetry(t)
             cv = CameraView(1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg, tel.heading_deg)
             seq += 1
             frames_since += 1
             searching = state.mode in (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
-            if searching and frames_since >= classify_every:
+            classify = searching and frames_since >= classify_every
+            starting = state.candidate_id != tracked_id and state.candidate is not None and pending_frame is not None
+            tracking = starting or (tracker.point is not None and state.candidate is not None)
+            # only what is read is rendered: classifier frames at full size, tracking frames at half
+            grey_track: np.ndarray | None = None
+            if classify:
                 frames_since = 0
+                view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng)
                 if clf is None:
                     safe = view.safe & view.ground
                 else:
+                    if last_classified is None or _turned(last_classified, cv) > HISTORY_STILL_DEG:
+                        post.reset()
                     _, _, safe = post(clf.predict(view.grey))
+                last_classified = cv
                 found = find_candidates(safe, FRAME_SIZE, cam, 1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg, rule)
-                inputs = replace(inputs, candidates=tuple(found), candidates_t=t)
-                pending_frame = (view.grey, cv)
-            if state.candidate_id != tracked_id and state.candidate is not None and pending_frame is not None:
+                rec.classified(t, state.mode, view.grey, safe, found)
+                grey_track = cv2.resize(view.grey, TRACK_SIZE, interpolation=cv2.INTER_AREA)
+                pending.append((t + latency_s, "candidates", (tuple(found), t, (grey_track, cv))))
+            elif tracking:
+                grey_track = world.gimbal_view(cam, 1.0, pose, TRACK_SIZE, rng).grey
+                rec.tracked(t, state.mode, grey_track, det[0] if det is not None else None)
+            k = TRACK_SIZE[0] / FRAME_SIZE[0]
+            if starting and grey_track is not None and pending_frame is not None:
                 tracked_id = state.candidate_id
                 c = state.candidate
+                assert c is not None
                 grey0, cv0 = pending_frame
                 det = None
-                if tracker.start(grey0, (c.u, c.v), cv0):
+                if tracker.start(grey0, (c.u * k, c.v * k), cv0):
                     size0 = 2.0 * c.rho_deg / hfov
                     scale = 1.0
-                    pt = tracker.update(view.grey, cv) if grey0 is not view.grey else tracker.point
+                    pt = tracker.update(grey_track, cv) if grey0 is not grey_track else tracker.point
                     if pt is not None:
-                        det = (_detection(t, seq, cam.name, pt, size0), tel)
-            elif tracker.point is not None and state.candidate is not None:
-                pt = tracker.update(view.grey, cv)
+                        d0 = _detection(t, seq, cam.name, (pt[0] / k, pt[1] / k), size0)
+                        pending.append((t + latency_s, "point", (tracked_id, d0, tel)))
+                    else:
+                        track_losses += 1
+                else:
+                    track_start_failures += 1
+            elif tracking and grey_track is not None and tracker.point is not None:
+                pt = tracker.update(grey_track, cv)
                 if pt is not None:
                     scale *= tracker.last_scale
-                    det = (_detection(t, seq, cam.name, pt, min(1.0, size0 * scale)), tel)
+                    d1 = _detection(t, seq, cam.name, (pt[0] / k, pt[1] / k), min(1.0, size0 * scale))
+                    pending.append((t + latency_s, "point", (tracked_id, d1, tel)))
+                else:
+                    track_losses += 1
         if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and t >= next_depth - 1e-9 and not veh.landed:
             # from now (+=, from a start long past, would render a burst to catch up)
             next_depth = t + 1.0 / (depth_hz if state.mode is Mode.SITE_CHECK else depth_descent_hz)
             if state.check_id != checked_id:
                 checked_id = state.check_id
                 check.reset()
-            pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_SIZE, rng)
-            verdict, _, _ = check(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
-            est = GeometricEstimate(
-                t, seq, stereo.name, DEPTH_SIZE, cfg.geometric.rule, verdict, check.window.safety, check.window.frames
-            )
-            inputs = replace(inputs, geometric=est, altitude_m=verdict.altitude_m, altitude_t=t)
+            if state.mode is Mode.SITE_CHECK:
+                pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_SIZE, rng)
+                verdict, mask, drop = check(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
+                rec.checked(t, pair.first.grey, drop, mask, verdict, check.window.safety)
+                est: GeometricEstimate | None = GeometricEstimate(
+                    t,
+                    seq,
+                    stereo.name,
+                    DEPTH_SIZE,
+                    cfg.geometric.rule,
+                    verdict,
+                    check.window.safety,
+                    check.window.frames,
+                )
+            else:
+                # on the way down only the functional altitude is read: the camera's low mode
+                pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_DESCENT_SIZE, rng)
+                verdict, _, _ = altimeter(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
+                est = None
+            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, t)))
+        while pending and pending[0][0] <= t + 1e-9:
+            _, kind, payload = pending.pop(0)
+            if kind == "candidates":
+                found_t, cap_t, pending_frame = payload[0], payload[1], payload[2]
+                inputs = replace(inputs, candidates=found_t, candidates_t=cap_t)
+            elif kind == "point":
+                if payload[0] == tracked_id and tracker.point is not None:  # not from a tracker dropped since
+                    det = (payload[1], payload[2])
+                    rec.write(det[0])
+            else:
+                est, alt, cap_t = payload
+                inputs = replace(inputs, altitude_m=alt, altitude_t=cap_t)
+                if est is not None:
+                    inputs = replace(inputs, geometric=est)
+                    rec.write(est)
         if t >= next_ctrl - 1e-9:
             next_ctrl += ctrl_dt
             now_tel = telemetry(t)
@@ -209,12 +311,30 @@ def run_unmarked(
             )
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
+            rec.control(t, now_tel, obs, cmd, (veh.x, veh.y, veh.z))
+            if change is not None and change.previous is Mode.SITE_CHECK:
+                # the truth under the vehicle where the check decided (the policy never sees it)
+                td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0), cfg)
+                checks.append(
+                    {
+                        "t": round(t, 2),
+                        "verdict": change.mode.value,
+                        "x_m": round(veh.x, 2),
+                        "y_m": round(veh.y, 2),
+                        "label_safe": td.label_safe,
+                        "vehicle_safe": td.vehicle_safe,
+                    }
+                )
             if change is not None:
+                rec.change(change)
+                if on_mode is not None:
+                    on_mode(change)
                 modes.append(change.mode.value)
                 changes.append(f"{t:7.2f} s {change.previous.value} -> {change.mode.value}: {change.reason}")
-                if change.mode is Mode.STATIC_SEARCH:
+                if change.mode in (Mode.STATIC_SEARCH, Mode.SITE_REJECTED, Mode.GAVE_UP):
                     tracker = GroundTracker(cam)
                     det = None
+                    tracked_id = -1  # drops the old tracker's points still on their way
             veh.apply(cmd)
             if state.mode is Mode.GAVE_UP and gave_up_t is None:
                 gave_up_t = t
@@ -234,6 +354,7 @@ def run_unmarked(
     touchdown = None
     if veh.landed and veh.touchdown_velocity is not None:
         touchdown = world.touchdown(veh.x, veh.y, veh.z, veh.touchdown_velocity, cfg)
+    rec.close(world, checks, touchdown)
     return UnmarkedResult(
         outcome=outcome,
         reason=reason,
@@ -244,7 +365,136 @@ def run_unmarked(
         rejections=state.rejections,
         wall_s=time.perf_counter() - wall0,
         changes=changes,
+        track_start_failures=track_start_failures,
+        track_losses=track_losses,
+        checks=checks,
     )
+
+
+class _Recorder:
+    """The run folder of one run (``run_unmarked``'s ``out_dir``); does nothing without one."""
+
+    THUMB_EVERY_S = 5.0
+
+    def __init__(self, out_dir: Path | None, meta: dict[str, Any], video: bool) -> None:
+        self.out_dir = out_dir
+        self.log: FlightLog | None = None
+        self.annot: Annotator | None = None
+        self.path: list[tuple[float, float, float, float]] = []  # (t, x, y, z)
+        self.force = True  # the next frame goes into the strip (a mode began)
+        self.last_check_thumb = -math.inf
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            self.log = FlightLog(out_dir / "flight.jsonl", meta=meta)
+            self.annot = Annotator(out_dir / "camera.mp4" if video else None)
+
+    def write(self, record: object) -> None:
+        if self.log is not None:
+            self.log.write(record)
+
+    def control(self, t: float, tel: Telemetry, obs: Any, cmd: Any, xyz: tuple[float, float, float]) -> None:
+        if self.log is None:
+            return
+        for r in (tel, obs, cmd):
+            self.log.write(r)
+        if not self.path or t - self.path[-1][0] >= 0.5:
+            self.path.append((t, *xyz))
+            self.log.write_raw({"type": "vehicle", "t": t, "x_m": xyz[0], "y_m": xyz[1], "z_m": xyz[2]})
+
+    def change(self, c: ModeChange) -> None:
+        self.write(c)
+        self.force = True
+
+    def _thumb(self, vis: np.ndarray, label: str, t: float, det: Detection | None, force: bool = False) -> None:
+        if self.annot is not None:
+            self.annot.add_bgr(vis, label, t, det, self.force or force)
+            self.force = False
+
+    def classified(self, t: float, mode: Mode, grey: np.ndarray, safe: np.ndarray, found: list[Any]) -> None:
+        if self.annot is None:
+            return
+        vis = tint_safe(grey, safe)
+        h, w = grey.shape
+        for i, c in enumerate(found):
+            cv2.drawMarker(
+                vis,
+                (int(c.u * w / FRAME_SIZE[0]), int(c.v * h / FRAME_SIZE[1])),
+                (255, 255, 0),
+                cv2.MARKER_CROSS if i else cv2.MARKER_STAR,
+                18 if i else 26,
+                2,
+            )
+        self._thumb(vis, f"t={t:6.1f}s  {mode.value}  classifier: {len(found)} candidates", t, None)
+
+    def tracked(self, t: float, mode: Mode, grey: np.ndarray, det: Detection | None) -> None:
+        if self.annot is None or mode is Mode.SITE_CHECK:  # the check's frames show the check
+            return
+        vis = cv2.cvtColor(cv2.resize(grey, FRAME_SIZE, interpolation=cv2.INTER_LINEAR), cv2.COLOR_GRAY2BGR)
+        self._thumb(vis, f"t={t:6.1f}s  {mode.value}  tracked site", t, det)
+
+    def checked(
+        self, t: float, first: np.ndarray, drop: np.ndarray, mask: np.ndarray, verdict: Any, safety: float
+    ) -> None:
+        if self.annot is None or not (self.force or t - self.last_check_thumb >= 1.0):
+            return
+        self.last_check_thumb = t
+        vis = draw_geometric(first, drop, mask, verdict)
+        shown = f"{safety:.2f}" if math.isfinite(safety) else "-"
+        self._thumb(vis, f"t={t:6.1f}s  site_check  geometric: site safety {shown}", t, None, force=True)
+
+    def close(self, world: TerrainWorld, checks: list[dict[str, Any]], touchdown: Touchdown | None) -> None:
+        if self.out_dir is None:
+            return
+        if self.log is not None:
+            self.log.close()
+        if self.annot is not None:
+            self.annot.strip(self.out_dir / "frames.png")
+        if self.path:
+            cv2.imwrite(str(self.out_dir / "track.png"), track_image(world, self.path, checks, touchdown))
+
+
+def track_image(
+    world: TerrainWorld,
+    path: list[tuple[float, float, float, float]],
+    checks: list[dict[str, Any]],
+    touchdown: Touchdown | None,
+    margin_m: float = 20.0,
+    px_per_m: float = 4.0,
+) -> np.ndarray:
+    """The path seen from above over the terrain's grey (BGR): the vehicle's track (blue, lighter
+    higher up), each check's spot (green: commit, red: rejected), the touchdown (a white ring)."""
+    res = world.model.resolution_m
+    xs = [p[1] for p in path] + [c["x_m"] for c in checks]
+    ys = [p[2] for p in path] + [c["y_m"] for c in checks]
+    h, w = world.model.shape
+    c0 = max(0, int((min(xs) - margin_m) / res))
+    c1 = min(w, int((max(xs) + margin_m) / res) + 1)
+    r0 = max(0, int(-(max(ys) + margin_m) / res))
+    r1 = min(h, int(-(min(ys) - margin_m) / res) + 1)
+    grey = (np.clip(world.model.grey[r0:r1, c0:c1], 0, 1) * 255).astype(np.uint8)
+    k = px_per_m * res
+    img = cv2.cvtColor(cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_AREA), cv2.COLOR_GRAY2BGR)
+
+    def px(x: float, y: float) -> tuple[int, int]:
+        return int(round((x / res - c0) * k)), int(round((-y / res - r0) * k))
+
+    zs = [p[3] for p in path]
+    lo, hi = min(zs), max(zs)
+    for a, b in zip(path, path[1:], strict=False):
+        f = (b[3] - lo) / (hi - lo) if hi > lo else 0.0
+        cv2.line(img, px(a[1], a[2]), px(b[1], b[2]), (255, int(80 + 150 * f), int(150 * f)), 2, cv2.LINE_AA)
+    for c in checks:
+        colour = (0, 220, 0) if c["verdict"] == Mode.COMMIT.value else (0, 0, 255)
+        cv2.circle(img, px(c["x_m"], c["y_m"]), int(3 * px_per_m), colour, 2, cv2.LINE_AA)
+    if touchdown is not None:
+        cv2.circle(img, px(touchdown.x, touchdown.y), int(1.5 * px_per_m), (255, 255, 255), 2, cv2.LINE_AA)
+    return img
+
+
+def _turned(a: CameraView, b: CameraView) -> float:
+    """The largest change of pan, tilt or heading between two views (deg)."""
+    dh = (b.heading_deg - a.heading_deg + 180.0) % 360.0 - 180.0
+    return max(abs(b.gimbal_pan_deg - a.gimbal_pan_deg), abs(b.gimbal_tilt_deg - a.gimbal_tilt_deg), abs(dh))
 
 
 def _detection(t: float, seq: int, source: str, pt: tuple[float, float], pixel_size: float) -> Detection:
