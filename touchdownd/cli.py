@@ -22,6 +22,11 @@ def _demo(args: argparse.Namespace) -> int:
     from touchdownd.sim.runner import run
     from touchdownd.sim.scenarios import get_scenario
 
+    if args.scenario == "unmarked":
+        return _demo_unmarked(args)
+    for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
+        if getattr(args, opt) is not None:
+            raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
     scenario = get_scenario(args.scenario)
     cfg = load_config(args.config)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -51,6 +56,54 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"{'landed' if res.landed else 'did not land'}: error {err}, {res.time_s:.1f} s simulated ({res.reason})")
     print(out.resolve())
     return 0 if res.success else 1
+
+
+def _demo_unmarked(args: argparse.Namespace) -> int:
+    from touchdownd.bench_unmarked import demo_unmarked
+    from touchdownd.records import ModeChange
+
+    if args.survey is None:
+        raise ValueError("--scenario unmarked needs --survey SURVEY.laz (e.g. ../shared/terrain/autzen-2010-train.laz)")
+    out = Path(args.out) if args.out else Path("runs") / f"unmarked-{time.strftime('%Y%m%d-%H%M%S')}"
+    print(f"touchdownd demo: unmarked ground on {args.survey} (seed {args.seed})", flush=True)
+
+    def progress(c: ModeChange) -> None:
+        print(f"  {c.t:7.2f} s  {c.previous.value:>20} -> {c.mode.value:<20} {c.reason}", flush=True)
+
+    s = demo_unmarked(
+        args.survey,
+        args.seed,
+        out,
+        ortho=args.ortho,
+        ortho_world=args.ortho_world,
+        water=args.water,
+        area=args.area,
+        val_of=args.val_of,
+        units=args.units,
+        model_path=args.model,
+        config_path=args.config,
+        video=not args.no_video,
+        on_mode=progress,
+    )
+    td = s["touchdown"]
+    where = (
+        "no touchdown" if td is None else f"touchdown label_safe={td['label_safe']} vehicle_safe={td['vehicle_safe']}"
+    )
+    print(f"{s['outcome']}: {where}, {s['time_s']:.1f} s simulated ({s['reason']})")
+    print(out.resolve())
+    return 0 if s["safe_landing"] or s["outcome"] == "gave_up" else 1
+
+
+def _survey_args(p: argparse.ArgumentParser, pre: str) -> None:
+    """The unmarked-ground scenario's survey options (demo and bench landing)."""
+    p.add_argument("--survey", help=pre + "the LAS/LAZ survey to land on")
+    p.add_argument("--ortho", help=pre + "its orthophoto")
+    p.add_argument("--ortho-world", help=pre + "the orthophoto's world file")
+    p.add_argument("--water", help=pre + "GeoJSON water polygons (survey CRS units)")
+    p.add_argument("--area", help=pre + "xmin,ymin,xmax,ymax (survey CRS units): start only there")
+    p.add_argument("--val-of", help=pre + "a data set directory: start only in its validation blocks")
+    p.add_argument("--units", choices=["m", "ft", "us-ft"], help=pre + "the survey's CRS unit, if not in the file")
+    p.add_argument("--model", help=pre + "TFLite classifier (default: the shipped one)")
 
 
 def _terrain_build(args: argparse.Namespace) -> int:
@@ -175,6 +228,12 @@ def _classify_stereo(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
+    if args.scenario == "unmarked":
+        return _bench_unmarked(args)
+    for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
+        if getattr(args, opt) is not None:
+            raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
+
     _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
     return 0
 
@@ -203,6 +262,29 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(text + "\n")
+
+
+def _bench_unmarked(args: argparse.Namespace) -> int:
+    from touchdownd.bench_unmarked import bench_unmarked
+
+    if args.survey is None:
+        raise ValueError("--scenario unmarked needs --survey SURVEY.laz")
+    summary = bench_unmarked(
+        args.survey,
+        args.runs,
+        args.seed,
+        ortho=args.ortho,
+        ortho_world=args.ortho_world,
+        water=args.water,
+        area=args.area,
+        val_of=args.val_of,
+        units=args.units,
+        model_path=args.model,
+        jobs=args.jobs,
+        config_path=args.config,
+    )
+    _print_json(summary, args.json)
+    return 0
 
 
 def _bench_pipeline(args: argparse.Namespace) -> int:
@@ -381,16 +463,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fly one simulated landing and write a run folder")
     d.add_argument("--out", help="run folder (default runs/<scenario>-<time>)")
-    d.add_argument("--scenario", default="demo", choices=sorted(SCENARIOS))
+    d.add_argument("--scenario", default="demo", choices=[*sorted(SCENARIOS), "unmarked"])
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--no-video", action="store_true", help="skip camera.mp4 (the frame strip is always written)")
+    _survey_args(d, "unmarked: ")
     d.set_defaults(func=_demo)
     b = sub.add_parser("bench", help="benchmarks that print a JSON summary")
     bsub = b.add_subparsers(dest="bench", required=True)
     bl = bsub.add_parser("landing", help="N seeded closed-loop landings of a scenario")
     bl.add_argument("--runs", type=int, default=10)
     bl.add_argument("--seed", type=int, default=0)
-    bl.add_argument("--scenario", default="nominal", choices=sorted(SCENARIOS))
+    bl.add_argument("--scenario", default="nominal", choices=[*sorted(SCENARIOS), "unmarked"])
+    _survey_args(bl, "unmarked: ")
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     bl.add_argument("--json", help="also write the summary here")
     bl.set_defaults(func=_bench)

@@ -1,0 +1,359 @@
+"""``touchdownd bench landing --scenario unmarked``: closed-loop landings on ground never seen, on a real survey.
+
+It builds the survey's terrain model (cached, as ``bench terrain``), and
+flies ``runs`` seeded landings of the unmarked-ground policy
+(``touchdownd.sim.unmarked``) over it with the shipped (or ``--model``)
+classifier, the D455 depth camera and the geometric check, wind, latency
+and gimbal jitter (``SCENARIO``).
+
+**Starts.** A cell is drawn (uniformly) among those inside ``--area`` (and
+the ``--val-of`` data set's validation blocks) that hold survey data and
+whose nearest *safe site* (a cell whose whole 1 m disc is label-safe,
+anywhere in the survey) is 20-60 m away, horizontally: the vehicle begins
+over ground it cannot land on (in Autzen's validation blocks: trees,
+roofs, the river's edge), 15-40 m above the surface below it (trees and
+roofs included) and at least 5 m above the highest surface within 20 m (not
+inside a gap in a canopy), at any heading, the camera 45 deg down.
+
+**Truth at touchdown.** ``label_safe``: every cell of the footprint disc
+(``geometric.footprint_radius_m``, 0.55 m) around the touchdown point is
+safe by the labels (the issue's criterion: a landing is safe or unsafe by
+it); ``vehicle_safe``: the two-radii rule on the survey's heights
+(``terrain.truth.vehicle_truth``), reported beside it. A vehicle that
+touches the ground outside a commit is an unsafe landing whatever the
+ground.
+
+JSON: the marked bench's fields (``runs``, ``seed``, ``jobs``,
+``successes`` = safe landings, ``time_s`` {median, max} of the safe
+landings, ``sim_speedup``, ``wall_s``, ``failures``, ``per_run``) and
+``safe_landings``, ``unsafe_landings``, ``gave_up`` {count, reasons},
+``timeouts``, ``candidates_picked``, ``candidates_rejected`` (sums over the
+runs), ``time_all_s`` (median over every run), and per run the start, the
+nearest safe site's distance, the touchdown point (local m and survey CRS)
+with its truth and speeds, the modes and the mode changes.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import math
+import multiprocessing as mp
+import os
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from touchdownd.bench_terrain import _parse_area, _val_blocks, cached_terrain, site_masks
+from touchdownd.config import Config, load_config
+from touchdownd.sim.terrain_world import TerrainWorld
+from touchdownd.sim.unmarked import UnmarkedResult, UnmarkedStart, run_unmarked
+from touchdownd.sim.vehicle import WindParams
+from touchdownd.terrain.model import TerrainModel
+
+
+@dataclass(frozen=True)
+class UnmarkedScenario:
+    """The unmarked bench's conditions (m, s, deg, m/s)."""
+
+    nearest_safe_m: tuple[float, float] = (20.0, 60.0)
+    height_m: tuple[float, float] = (15.0, 40.0)
+    gimbal_tilt_deg: float = -45.0
+    wind: WindParams = WindParams(steady_m_s=2.0, gust_m_s=1.0, gust_rate_per_s=0.1)
+    latency_s: float = 0.1
+    gimbal_jitter_deg: float = 0.05
+    # and at least clearance_m above the highest surface within clear_radius_m: never inside a
+    # gap in a canopy
+    clear_radius_m: float = 20.0
+    clearance_m: float = 5.0
+    # the policy gives up at its max_time_s (300 s): the simulation runs a little past it
+    time_margin_s: float = 20.0
+
+
+SCENARIO = UnmarkedScenario()
+
+# a forked worker's world and classifier (set before the pool forks, or on first use)
+_world: TerrainWorld | None = None
+_cfg: Config | None = None
+_clf: Any = None
+
+
+def start_cells(model: TerrainModel, inside: np.ndarray, d: np.ndarray, sc: UnmarkedScenario = SCENARIO) -> np.ndarray:
+    """bool grid: where a run may begin (module docstring), ``d`` the ``nearest_safe_distance``."""
+    lo, hi = sc.nearest_safe_m
+    return inside & model.valid & (d >= lo) & (d <= hi)
+
+
+def nearest_safe_distance(model: TerrainModel) -> np.ndarray:
+    """Per cell, the horizontal distance (m) to the nearest safe site (1 m disc all label-safe)."""
+    safe, _ = site_masks(model)
+    return cv2.distanceTransform((~safe).astype(np.uint8), cv2.DIST_L2, 5) * model.resolution_m
+
+
+def draw_starts(
+    world: TerrainWorld, cells: np.ndarray, runs: int, seed: int, sc: UnmarkedScenario = SCENARIO
+) -> list[UnmarkedStart]:
+    """``runs`` seeded starts among ``cells`` (simulator metres: x east, y north, z up)."""
+    rr, cc = np.nonzero(cells)
+    if rr.size == 0:
+        lo, hi = sc.nearest_safe_m
+        raise ValueError(
+            f"no start: no surveyed cell in the area is {lo:g}-{hi:g} m from the nearest safe site "
+            "(try a larger --area)"
+        )
+    res = world.model.resolution_m
+    out = []
+    for i in range(runs):
+        rng = np.random.default_rng([seed, i])
+        k = int(rng.integers(rr.size))
+        x = (cc[k] + float(rng.uniform(-0.5, 0.5))) * res
+        y = -(rr[k] + float(rng.uniform(-0.5, 0.5))) * res
+        z = max(
+            world.ground_m(x, y) + float(rng.uniform(*sc.height_m)),
+            _highest_near(world.model, int(rr[k]), int(cc[k]), sc.clear_radius_m) + sc.clearance_m,
+        )
+        out.append(UnmarkedStart(x, y, z, float(rng.uniform(0.0, 360.0)), sc.gimbal_tilt_deg))
+    return out
+
+
+def _highest_near(model: TerrainModel, row: int, col: int, radius_m: float) -> float:
+    """The highest surveyed surface (m) in the square of half-side ``radius_m`` around a cell."""
+    k = int(math.ceil(radius_m / model.resolution_m))
+    h, w = model.shape
+    win = (slice(max(0, row - k), min(h, row + k + 1)), slice(max(0, col - k), min(w, col + k + 1)))
+    heights = model.height_m[win][model.valid[win]]
+    return float(heights.max()) if heights.size else float(model.height_m[row, col])
+
+
+def _run_one(i: int, start: UnmarkedStart, seed: int, model_path: str | None) -> dict[str, Any]:
+    global _clf
+    assert _world is not None and _cfg is not None
+    if _clf is None:
+        from touchdownd.perception.classifier import TerrainClassifier
+
+        _clf = TerrainClassifier(model_path, threads=1)
+    sc = SCENARIO
+    try:
+        res = run_unmarked(
+            _world,
+            _cfg,
+            start,
+            seed,
+            oracle=False,
+            time_limit_s=_cfg.policy.unmarked.max_time_s + sc.time_margin_s,
+            latency_s=sc.latency_s,
+            wind=sc.wind,
+            gimbal_jitter_deg=sc.gimbal_jitter_deg,
+            classifier=_clf,
+        )
+    except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
+        return {"run": i, "seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {e}", "time_s": 0.0}
+    return _summary(i, seed, start, res, _world.model)
+
+
+def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, model: TerrainModel) -> dict[str, Any]:
+    td = res.touchdown
+    touchdown = None
+    if td is not None:
+        col, row = td.x / model.resolution_m, -td.y / model.resolution_m
+        ex, ny = model.crs_of(col, row)
+        touchdown = {
+            "x_m": round(td.x, 3),
+            "y_m": round(td.y, 3),
+            "crs": [round(float(ex), 3), round(float(ny), 3)],
+            "label_safe": td.label_safe,
+            "vehicle_safe": td.vehicle_safe,
+            "horizontal_m_s": round(td.horizontal_m_s, 3),
+            "vertical_m_s": round(td.vertical_m_s, 3),
+        }
+    return {
+        "run": i,
+        "seed": seed,
+        "outcome": res.outcome,
+        "reason": res.reason,
+        "time_s": res.time_s,
+        "wall_s": round(res.wall_s, 1),
+        "start": {
+            "x_m": round(start.x, 2),
+            "y_m": round(start.y, 2),
+            "height_m": round(start.z - (_world.ground_m(start.x, start.y) if _world else 0.0), 2),
+            "heading_deg": round(start.heading_deg, 1),
+        },
+        "touchdown": touchdown,
+        "candidates_picked": res.candidates_picked,
+        "rejections": res.rejections,
+        "checks": res.checks,
+        "track_start_failures": res.track_start_failures,
+        "track_losses": res.track_losses,
+        "modes": res.modes,
+        "changes": res.changes,
+    }
+
+
+def prepare(
+    survey: str,
+    ortho: str | None,
+    ortho_world: str | None,
+    water: str | None,
+    area: str | None,
+    val_of: str | None,
+    units: str | None,
+) -> tuple[TerrainWorld, np.ndarray, np.ndarray, np.ndarray]:
+    """(world, the area's cells, the nearest safe site's distance per cell (m), the start cells)."""
+    model = cached_terrain(survey, ortho, ortho_world, water, units)
+    inside = _parse_area(area, model)
+    if val_of is not None:
+        inside &= _val_blocks(val_of, model)
+    dist = nearest_safe_distance(model)
+    return TerrainWorld(model), inside, dist, start_cells(model, inside, dist)
+
+
+def demo_unmarked(
+    survey: str,
+    seed: int,
+    out: Path,
+    ortho: str | None = None,
+    ortho_world: str | None = None,
+    water: str | None = None,
+    area: str | None = None,
+    val_of: str | None = None,
+    units: str | None = None,
+    model_path: str | None = None,
+    config_path: str | None = None,
+    video: bool = True,
+    on_mode: Any = None,
+) -> dict[str, Any]:
+    """One landing of the bench (its start for ``seed``, run 0) with a run folder: ``flight.jsonl``,
+    ``plot.png`` (the control signals by mode), ``frames.png``, ``track.png``, ``summary.json``."""
+    global _world, _cfg, _clf
+    from touchdownd.perception.classifier import TerrainClassifier
+    from touchdownd.plot import plot_log
+
+    cfg = load_config(config_path)
+    world, inside, dist, cells = prepare(survey, ortho, ortho_world, water, area, val_of, units)
+    start = draw_starts(world, cells, 1, seed)[0]
+    _world, _cfg, _clf = world, cfg, TerrainClassifier(model_path, threads=1)
+    sc = SCENARIO
+    res = run_unmarked(
+        world,
+        cfg,
+        start,
+        seed * 1000,
+        oracle=False,
+        time_limit_s=cfg.policy.unmarked.max_time_s + sc.time_margin_s,
+        latency_s=sc.latency_s,
+        wind=sc.wind,
+        gimbal_jitter_deg=sc.gimbal_jitter_deg,
+        classifier=_clf,
+        out_dir=out,
+        video=video,
+        on_mode=on_mode,
+    )
+    plot_log(out / "flight.jsonl", out / "plot.png")
+    summary = _summary(0, seed * 1000, start, res, world.model)
+    rr, cc = int(round(-start.y / world.model.resolution_m)), int(round(start.x / world.model.resolution_m))
+    summary["nearest_safe_m"] = round(float(dist[rr, cc]), 2)
+    summary["safe_landing"] = _safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def bench_unmarked(
+    survey: str,
+    runs: int,
+    seed: int,
+    ortho: str | None = None,
+    ortho_world: str | None = None,
+    water: str | None = None,
+    area: str | None = None,
+    val_of: str | None = None,
+    units: str | None = None,
+    model_path: str | None = None,
+    jobs: int | None = None,
+    config_path: str | None = None,
+) -> dict[str, Any]:
+    """Run the bench and return the JSON summary (module docstring)."""
+    global _world, _cfg, _clf
+    if runs < 1:
+        raise ValueError(f"--runs {runs}: expected at least 1")
+    cfg = load_config(config_path)
+    world, inside, dist, cells = prepare(survey, ortho, ortho_world, water, area, val_of, units)
+    model = world.model
+    starts = draw_starts(world, cells, runs, seed)
+    seeds = [seed * 1000 + i for i in range(runs)]
+    _world, _cfg, _clf = world, cfg, None
+    jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
+    wall0 = time.perf_counter()
+    if jobs == 1:
+        results = [_run_one(i, s, sd, model_path) for i, (s, sd) in enumerate(zip(starts, seeds, strict=True))]
+    else:
+        # fork: the workers share the terrain model (hundreds of MB) copy-on-write
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as ex:
+            results = list(ex.map(_run_one, range(runs), starts, seeds, [model_path] * runs))
+    wall = time.perf_counter() - wall0
+    for r, s in zip(results, starts, strict=True):
+        rr, cc = int(round(-s.y / model.resolution_m)), int(round(s.x / model.resolution_m))
+        r["nearest_safe_m"] = round(float(dist[rr, cc]), 2)
+        td = r.get("touchdown")
+        if td is not None:
+            tr, tc = int(round(-td["y_m"] / model.resolution_m)), int(round(td["x_m"] / model.resolution_m))
+            r["touchdown"]["in_area"] = bool(
+                inside[min(max(tr, 0), inside.shape[0] - 1), min(max(tc, 0), inside.shape[1] - 1)]
+            )
+    return summarise(results, runs, seed, jobs, wall)
+
+
+def _safe(r: dict[str, Any]) -> bool:
+    td = r.get("touchdown")
+    return (
+        r["outcome"] == "landed" and td is not None and td["label_safe"] and r["reason"] == "autopilot reports landed"
+    )
+
+
+def summarise(results: list[dict[str, Any]], runs: int, seed: int, jobs: int, wall: float) -> dict[str, Any]:
+    """The JSON summary of the runs (module docstring)."""
+    safe = [r for r in results if _safe(r)]
+    unsafe = [r for r in results if r["outcome"] == "landed" and not _safe(r)]
+    gave_up = [r for r in results if r["outcome"] == "gave_up"]
+    other = [r for r in results if r["outcome"] not in ("landed", "gave_up")]
+    times = [r["time_s"] for r in safe]
+    all_times = [r["time_s"] for r in results]
+    sim_total = sum(all_times)
+    return {
+        "scenario": "unmarked",
+        "runs": runs,
+        "seed": seed,
+        "jobs": jobs,
+        "successes": len(safe),
+        "safe_landings": len(safe),
+        "unsafe_landings": len(unsafe),
+        "gave_up": {"count": len(gave_up), "reasons": [r["reason"] for r in gave_up]},
+        "timeouts": len([r for r in other if r["outcome"] == "timeout"]),
+        "errors": len([r for r in other if r["outcome"] == "error"]),
+        "candidates_picked": sum(r.get("candidates_picked", 0) for r in results),
+        "candidates_rejected": sum(r.get("rejections", 0) for r in results),
+        "time_s": {
+            "median": round(statistics.median(times), 2) if times else None,
+            "max": round(max(times), 2) if times else None,
+        },
+        "time_all_s": {"median": round(statistics.median(all_times), 2) if all_times else None},
+        "sim_speedup": round(sim_total / wall, 2) if wall > 0 else None,
+        "wall_s": round(wall, 1),
+        "scenario_params": {
+            "nearest_safe_m": list(SCENARIO.nearest_safe_m),
+            "height_m": list(SCENARIO.height_m),
+            "wind_steady_m_s": SCENARIO.wind.steady_m_s,
+            "wind_gust_m_s": SCENARIO.wind.gust_m_s,
+            "latency_s": SCENARIO.latency_s,
+            "gimbal_jitter_deg": SCENARIO.gimbal_jitter_deg,
+        },
+        "failures": [
+            {"run": r["run"], "outcome": r["outcome"], "reason": r["reason"]} for r in results if not _safe(r)
+        ],
+        "per_run": results,
+    }
