@@ -39,3 +39,25 @@ def test_a_changed_command_in_a_reference_log_is_caught(tmp_path):
     results = {r["log"]: r for r in reference.check(tmp_path)}
     res = results[reference.path_of(scenario, seed).name]
     assert not res["identical"] and res["differing"] == 1
+
+
+def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
+    """The unmarked log's ticks carry what the policy read: lower the geometric check's site
+    safety at the tick that committed and the replay rejects the site instead."""
+    name = "unmarked-box"
+    assert (name, 0) in reference.RUNS
+    with gzip.open(reference.path_of(name, 0), "rt") as f:
+        lines = f.read().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"type":"command"' in line and '"mode":"commit"' in line)
+    j = max(i for i in range(k) if '"type":"terrain_inputs"' in lines[i])
+    assert '"site_safety":' in lines[j]
+    lines[j] = re.sub(r'"site_safety":[-0-9.e]+', '"site_safety":0.1', lines[j])
+    for s2, n in reference.RUNS:
+        if s2 != name:
+            shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
+    with gzip.open(reference.path_of(name, 0, tmp_path), "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    res = {r["log"]: r for r in reference.check(tmp_path)}[reference.path_of(name, 0).name]
+    assert not res["identical"]
+    assert res["first_differences"][0]["mode"] == "commit"
+    assert res["first_differences"][0]["differences"]["mode"] == ("commit", "site_rejected")

@@ -11,13 +11,13 @@ import json
 import cv2
 import numpy as np
 import pytest
-from test_terrain import RES, box_world, grid
+from test_terrain import RES, grid
 from test_terrain_world import _textured
 
 from touchdownd.config import load_config
 from touchdownd.plot import plot_log
 from touchdownd.records import Mode
-from touchdownd.sim.terrain_world import TerrainWorld
+from touchdownd.sim.terrain_world import TerrainWorld, box_terrain
 from touchdownd.sim.unmarked import UnmarkedStart, run_unmarked
 from touchdownd.terrain.model import TerrainModel
 
@@ -29,7 +29,7 @@ def test_it_finds_approaches_checks_and_lands_on_safe_ground(tmp_path):
     the labels and by the vehicle's rule, slowly and vertically. The run folder holds the flight
     log (plottable), the frame strip and the track."""
     cfg = load_config()
-    world = TerrainWorld(_textured(box_world(120.0)))
+    world = TerrainWorld(box_terrain(120.0))
     heard = []
     res = run_unmarked(
         world,

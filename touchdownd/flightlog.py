@@ -4,9 +4,12 @@ One line per record: ``{"type": "<record>", ...fields}`` with the record's
 dataclass fields (SI units, degrees as named). Types: ``telemetry``,
 ``detection``, ``observation``, ``command``, ``mode_change``,
 ``frame_dropped``, ``detection_discarded``, ``site_estimate`` (the terrain
-classifier's verdict on a frame), plus ``meta`` (run description, first line) and, in the
-simulator, ``truth`` (vehicle and pad ground truth, for analysis only; the
-policy never sees it). NaN is written as null.
+classifier's verdict on a frame), ``geometric_estimate`` (the stereo check's), plus ``meta``
+(run description, first line), ``policy_start`` (what replay rebuilds the policy from;
+``"policy": "unmarked"`` for the unmarked-ground one, whose ticks also carry
+``terrain_inputs``: the candidates, verdict, functional altitude and displacement it read)
+and, in the simulator, ``truth`` / ``vehicle`` (ground truth, for analysis only; the policy
+never sees it). NaN and infinities are written as null.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from touchdownd.records import (
     Command,
@@ -26,6 +29,7 @@ from touchdownd.records import (
     DetectionDiscarded,
     FrameDropped,
     GeometricEstimate,
+    GeometricVerdict,
     GimbalControl,
     GimbalSetpoint,
     Mode,
@@ -34,6 +38,9 @@ from touchdownd.records import (
     SiteEstimate,
     Telemetry,
 )
+
+if TYPE_CHECKING:
+    from touchdownd.policy.unmarked import TerrainInputs
 
 RECORD_TYPES: dict[type, str] = {
     Telemetry: "telemetry",
@@ -147,3 +154,50 @@ def read_log(path: Path) -> Iterator[dict[str, Any]]:
             if not isinstance(rec, dict) or "type" not in rec:
                 raise ValueError(f"{path}:{n}: expected an object with a 'type'")
             yield rec
+
+
+def geometric_estimate_from_json(d: dict[str, Any]) -> GeometricEstimate:
+    """A ``geometric_estimate`` record (or the same dict nested in another) back to the record."""
+    v = d["verdict"]
+    verdict = GeometricVerdict(
+        safe=bool(v["safe"]),
+        altitude_m=_num(v["altitude_m"]),
+        centre_px=(_num(v["centre_px"][0]), _num(v["centre_px"][1])),
+        radius_px=_num(v["radius_px"]),
+        outer_radius_px=_num(v["outer_radius_px"]),
+        in_mask_share=_num(v["in_mask_share"]),
+        protrusion_share=_num(v["protrusion_share"]),
+        reason=str(v["reason"]),
+    )
+    return GeometricEstimate(
+        t=float(d["t"]),
+        seq=int(d["seq"]),
+        source=str(d["source"]),
+        frame_size=(int(d["frame_size"][0]), int(d["frame_size"][1])),
+        rule=str(d["rule"]),
+        verdict=verdict,
+        site_safety=_num(d["site_safety"]),
+        site_frames=int(d["site_frames"]),
+    )
+
+
+def terrain_inputs_from_json(d: dict[str, Any]) -> TerrainInputs:
+    """A ``terrain_inputs`` record (what the unmarked policy read at one tick) back to the inputs."""
+    from touchdownd.perception.candidates import Candidate
+    from touchdownd.policy.unmarked import TerrainInputs
+
+    def t_or_never(v: Any) -> float:
+        return float("-inf") if v is None else float(v)
+
+    cands = tuple(
+        Candidate(**{**c, "direction": tuple(float(x) for x in c["direction"])}) for c in d.get("candidates", [])
+    )
+    g = d.get("geometric")
+    return TerrainInputs(
+        candidates=cands,
+        candidates_t=t_or_never(d.get("candidates_t")),
+        geometric=None if g is None else geometric_estimate_from_json(g),
+        altitude_m=_num(d.get("altitude_m")),
+        altitude_t=t_or_never(d.get("altitude_t")),
+        displacement_ned_m=tuple(float(x) for x in d["displacement_ned_m"]),  # type: ignore[arg-type]
+    )

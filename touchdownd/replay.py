@@ -7,6 +7,12 @@ cameras the policy had. Replay rebuilds that initial state, feeds every
 recorded observation at its recorded time to ``step`` with the *current*
 configuration and code, and reports every command (and mode change) that
 differs: the openpilot "process replay" idea, for catching behaviour changes.
+
+A log of the unmarked-ground policy (``policy_start`` with ``"policy":
+"unmarked"``) also holds, per tick, the ``terrain_inputs`` it read
+(candidates, the geometric verdict, the functional altitude, the
+displacement); those go to ``touchdownd.policy.unmarked.step`` with the
+observation.
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from touchdownd.config import Config
-from touchdownd.flightlog import command_from_json, observation_from_json, read_log
+from touchdownd.flightlog import command_from_json, observation_from_json, read_log, terrain_inputs_from_json
+from touchdownd.policy import unmarked
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Command, GimbalSetpoint
 
@@ -78,9 +85,12 @@ def _context(cfg: Config, start: dict[str, Any]) -> Context:
 
 def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]:
     """Replay ``path``; returns a JSON-ready summary (``identical`` True/False)."""
-    state: PolicyState | None = None
+    state: PolicyState | unmarked.UnmarkedState | None = None
     ctx: Context | None = None
+    uctx: unmarked.UnmarkedContext | None = None
     obs = None
+    inputs: unmarked.TerrainInputs | None = None
+    inputs_t = math.nan
     commands = differing = 0
     first: list[dict[str, Any]] = []
     mode_changes = {"recorded": 0, "replayed": 0}
@@ -88,17 +98,32 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
         kind = rec["type"]
         if kind == "policy_start":
             ctx = _context(cfg, rec)
-            state = PolicyState.initial(float(rec["t"]), str(rec["source"]), rec.get("zoom"))
-            obs = None
+            if rec.get("policy") == "unmarked":
+                uctx = unmarked.UnmarkedContext(ctx, cfg.policy.unmarked, cfg.geometric)
+                state = unmarked.UnmarkedState.initial(float(rec["t"]), str(rec["source"]), rec.get("zoom"))
+            else:
+                uctx = None
+                state = PolicyState.initial(float(rec["t"]), str(rec["source"]), rec.get("zoom"))
+            obs = inputs = None
         elif kind == "observation" and state is not None:
             obs = observation_from_json(rec)
+        elif kind == "terrain_inputs" and state is not None:
+            inputs = terrain_inputs_from_json(rec)
+            inputs_t = float(rec["t"])
         elif kind == "mode_change" and state is not None:
             mode_changes["recorded"] += 1
         elif kind == "command" and state is not None and ctx is not None:
             if obs is None or obs.t != float(rec["t"]):
                 raise ValueError(f"{path}: command at t={rec['t']} has no observation of the same tick")
             recorded = command_from_json(rec)
-            state, cmd, change = step(state, obs, obs.t, ctx)
+            if uctx is not None:
+                if inputs is None or inputs_t != obs.t:
+                    raise ValueError(f"{path}: command at t={rec['t']} has no terrain_inputs of the same tick")
+                assert isinstance(state, unmarked.UnmarkedState)
+                state, cmd, change = unmarked.step(state, obs, inputs, obs.t, uctx)
+            else:
+                assert isinstance(state, PolicyState)
+                state, cmd, change = step(state, obs, obs.t, ctx)
             if change is not None:
                 mode_changes["replayed"] += 1
             commands += 1

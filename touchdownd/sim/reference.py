@@ -10,7 +10,10 @@ the commit.
 
 The runs: the demo landing, an antagonistic one (pad hidden and moved, six
 zoom outs) and a passive-IR one (camera switch, blind commit): together they
-pass through every mode of the policy. Logs are gzipped (level 9, no
+pass through every mode of the policy. And one of the unmarked-ground policy
+(``UNMARKED_RUNS``): the synthetic box world (``box_terrain``), the rendered
+labels as the classifier, one candidate approached, descended to, checked
+and committed (the survey and the shipped model are not in the repo's tests). Logs are gzipped (level 9, no
 timestamp in the header, so regenerating unchanged code gives the same
 bytes).
 """
@@ -28,7 +31,10 @@ from touchdownd.replay import replay
 from touchdownd.sim.runner import run, scenario_config
 from touchdownd.sim.scenarios import get_scenario
 
-RUNS: tuple[tuple[str, int], ...] = (("demo", 1), ("antagonistic", 3), ("ir-passive", 2))
+RUNS: tuple[tuple[str, int], ...] = (("demo", 1), ("antagonistic", 3), ("ir-passive", 2), ("unmarked-box", 0))
+UNMARKED_RUNS = {"unmarked-box"}
+# the unmarked reference run: from 35 m away and 20 m up over the box world (as tests/test_sim_unmarked)
+UNMARKED_START = (60.0, -90.0, 120.0, 0.0, -40.0)
 DIR = Path(__file__).resolve().parents[2] / "tests" / "reference"
 
 
@@ -42,11 +48,14 @@ def regenerate(directory: Path = DIR) -> list[dict[str, Any]]:
     out = []
     for scenario, seed in RUNS:
         with tempfile.TemporaryDirectory() as tmp:
-            res = run(get_scenario(scenario), seed, load_config(), out_dir=Path(tmp))
             dest = path_of(scenario, seed, directory)
-            with (Path(tmp) / "flight.jsonl").open("rb") as src, dest.open("wb") as raw:
-                with gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=9, mtime=0) as gz:
-                    shutil.copyfileobj(src, gz)
+            if scenario in UNMARKED_RUNS:
+                u = _unmarked(seed, Path(tmp))
+                _gzip(Path(tmp) / "flight.jsonl", dest)
+                out.append({"log": dest.name, "outcome": u.outcome, "time_s": u.time_s, "bytes": dest.stat().st_size})
+                continue
+            res = run(get_scenario(scenario), seed, load_config(), out_dir=Path(tmp))
+            _gzip(Path(tmp) / "flight.jsonl", dest)
         out.append(
             {
                 "log": dest.name,
@@ -59,6 +68,22 @@ def regenerate(directory: Path = DIR) -> list[dict[str, Any]]:
     return out
 
 
+def _gzip(src_path: Path, dest: Path) -> None:
+    with src_path.open("rb") as src, dest.open("wb") as raw:
+        with gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=9, mtime=0) as gz:
+            shutil.copyfileobj(src, gz)
+
+
+def _unmarked(seed: int, out_dir: Path) -> Any:
+    from touchdownd.sim.terrain_world import TerrainWorld, box_terrain
+    from touchdownd.sim.unmarked import UnmarkedStart, run_unmarked
+
+    world = TerrainWorld(box_terrain(120.0))
+    return run_unmarked(
+        world, load_config(), UnmarkedStart(*UNMARKED_START), seed=seed, time_limit_s=150.0, out_dir=out_dir
+    )
+
+
 def check(directory: Path = DIR) -> list[dict[str, Any]]:
     """Replay every reference log with the current code and configuration."""
     out = []
@@ -66,6 +91,7 @@ def check(directory: Path = DIR) -> list[dict[str, Any]]:
         p = path_of(scenario, seed, directory)
         if not p.exists():
             raise FileNotFoundError(f"{p}: missing reference log (make reference-logs)")
-        summary = replay(p, scenario_config(load_config(), get_scenario(scenario)))
+        cfg = load_config() if scenario in UNMARKED_RUNS else scenario_config(load_config(), get_scenario(scenario))
+        summary = replay(p, cfg)
         out.append({**summary, "log": p.name})
     return out

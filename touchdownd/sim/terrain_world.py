@@ -33,6 +33,7 @@ import numpy as np
 from touchdownd.camera_model import CameraModel, StereoCameraModel
 from touchdownd.config import Config
 from touchdownd.sim.render import CameraPose
+from touchdownd.terrain.labels import label_grid
 from touchdownd.terrain.model import TerrainModel
 from touchdownd.terrain.render import StereoPair, TerrainRenderer, TerrainView
 from touchdownd.terrain.truth import footprint_label_safe, vehicle_truth
@@ -116,3 +117,22 @@ class TerrainWorld:
             horizontal_m_s=math.hypot(vx, vy),
             vertical_m_s=-vz,
         )
+
+
+def box_terrain(size_m: float = 120.0, res_m: float = 0.25, texture_seed: int = 5) -> TerrainModel:
+    """A synthetic world (the tests' and the unmarked reference log's): level ground at 100 m with a
+    6 x 6 m, 5 m tall box at (30, -30), labelled by the survey's rule, under a fine random grey
+    (stereo needs texture a matcher can place)."""
+    import cv2
+
+    n = int(size_m / res_m)
+    c, r = np.meshgrid(np.arange(n), np.arange(n))
+    east, north = c * res_m, -r * res_m
+    box = (np.abs(east - 30) < 3) & (np.abs(north + 30) < 3)
+    height = np.where(box, 105.0, 100.0).astype(np.float32)
+    ones = np.ones(height.shape, bool)
+    lab = label_grid(height, ones, res_m)
+    rng = np.random.default_rng(texture_seed)
+    grey = cv2.GaussianBlur(rng.random(height.shape).astype(np.float32), (0, 0), 1.0)
+    grey = ((grey - grey.min()) / (grey.max() - grey.min())).astype(np.float32)
+    return TerrainModel(height, grey, ones, ~ones, lab.safety, res_m, (0.0, 0.0), 1.0)

@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from touchdownd.config import Config
-from touchdownd.flightlog import FlightLog
+from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import fov_deg
 from touchdownd.observe import observe
 from touchdownd.perception.candidates import CandidateRule, find_candidates
@@ -126,7 +126,7 @@ def run_unmarked(
     the classifier's and the geometric check's overlays), ``track.png`` (the path over the
     terrain) and, with ``video``, ``camera.mp4``; ``on_mode`` hears each mode change."""
     wall0 = time.perf_counter()
-    rec = _Recorder(out_dir, {"scenario": "unmarked", "seed": seed, "start": asdict(start)}, video)
+    rec = _Recorder(out_dir, {"scenario": "unmarked", "seed": seed, "start": asdict(start)}, video, camera_name)
     rng = np.random.default_rng(seed)
     cam = cfg.cameras[camera_name]
     stereo = cfg.stereo_cameras["d455"]
@@ -311,7 +311,7 @@ def run_unmarked(
             )
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
-            rec.control(t, now_tel, obs, cmd, (veh.x, veh.y, veh.z))
+            rec.control(t, now_tel, obs, inputs, cmd, (veh.x, veh.y, veh.z))
             if change is not None and change.previous is Mode.SITE_CHECK:
                 # the truth under the vehicle where the check decided (the policy never sees it)
                 td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0), cfg)
@@ -376,7 +376,7 @@ class _Recorder:
 
     THUMB_EVERY_S = 5.0
 
-    def __init__(self, out_dir: Path | None, meta: dict[str, Any], video: bool) -> None:
+    def __init__(self, out_dir: Path | None, meta: dict[str, Any], video: bool, camera: str) -> None:
         self.out_dir = out_dir
         self.log: FlightLog | None = None
         self.annot: Annotator | None = None
@@ -386,17 +386,32 @@ class _Recorder:
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             self.log = FlightLog(out_dir / "flight.jsonl", meta=meta)
+            # what replay (touchdownd.replay) rebuilds the policy from
+            self.log.write_raw(
+                {
+                    "type": "policy_start",
+                    "t": 0.0,
+                    "policy": "unmarked",
+                    "source": camera,
+                    "zoom": 1.0,
+                    "cameras": [camera],
+                }
+            )
             self.annot = Annotator(out_dir / "camera.mp4" if video else None)
 
     def write(self, record: object) -> None:
         if self.log is not None:
             self.log.write(record)
 
-    def control(self, t: float, tel: Telemetry, obs: Any, cmd: Any, xyz: tuple[float, float, float]) -> None:
+    def control(
+        self, t: float, tel: Telemetry, obs: Any, inputs: TerrainInputs, cmd: Any, xyz: tuple[float, float, float]
+    ) -> None:
         if self.log is None:
             return
-        for r in (tel, obs, cmd):
-            self.log.write(r)
+        self.log.write(tel)
+        self.log.write(obs)
+        self.log.write_raw({"type": "terrain_inputs", "t": t, **json_ready(inputs)})
+        self.log.write(cmd)
         if not self.path or t - self.path[-1][0] >= 0.5:
             self.path.append((t, *xyz))
             self.log.write_raw({"type": "vehicle", "t": t, "x_m": xyz[0], "y_m": xyz[1], "z_m": xyz[2]})
