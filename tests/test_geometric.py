@@ -312,3 +312,20 @@ def test_gravity_from_the_vehicle_attitude_of_a_frame_fixed_camera(roll, pitch, 
         np.testing.assert_allclose(gravity_from_vehicle(roll, pitch), gravity_from_angles(pitch, -roll), atol=1e-12)
     # a known tilt: nose up 30 deg, image top to the nose -> gravity toward the image bottom
     np.testing.assert_allclose(gravity_from_vehicle(0.0, 30.0), [0.0, 0.5, math.sqrt(3) / 2], atol=1e-12)
+
+
+def test_the_clearance_is_the_nearest_surface_under_the_airframe():
+    """Level ground 4.5 m down: clearance 4.5 m. A roof edge 1.5 m high from 0.7 m to the right
+    (inside the propeller radius + margin, 1.1 m) takes it to 3.0 m, well below the functional
+    altitude; the same edge 3 m off leaves it at 4.5 m."""
+    v = _decide(_cfg(), _ground_drop(flat, 4.5))
+    assert v.clearance_m == pytest.approx(4.5, abs=0.02)
+
+    def edge(off_m: float):
+        return lambda x, y: np.where(x > off_m, 1.5, 0.0)
+
+    near = _decide(_cfg(), _ground_drop(edge(0.7), 4.5))
+    assert near.clearance_m == pytest.approx(3.0, abs=0.05)
+    assert near.altitude_m - near.clearance_m > 1.0
+    far = _decide(_cfg(), _ground_drop(edge(3.0), 4.5))
+    assert far.clearance_m == pytest.approx(4.5, abs=0.02)

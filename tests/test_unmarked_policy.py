@@ -101,6 +101,14 @@ TRANSITIONS = [
         Mode.SITE_REJECTED,
     ),
     (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 1}, unseen(18.5), TerrainInputs(), 18.5, Mode.STATIC_SEARCH),
+    (
+        Mode.SITE_DESCENT,
+        {},
+        seen(1.0, **BELOW),
+        TerrainInputs(altitude_m=9.0, clearance_m=7.8, altitude_t=1.0),  # 1.2 m under the airframe
+        1.0,
+        Mode.SITE_REJECTED,
+    ),
     (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 3}, unseen(18.5), TerrainInputs(), 18.5, Mode.GAVE_UP),
     (Mode.COMMIT, {}, unseen(30.0, landed=True), TerrainInputs(), 30.0, Mode.LANDED),
     (Mode.APPROACH, {}, seen(301.0), TerrainInputs(), 301.0, Mode.GAVE_UP),
@@ -152,6 +160,52 @@ def test_the_check_rejects_what_it_cannot_vouch_for(uctx, inputs, now, last_data
     s, _, change = _run(uctx, Mode.SITE_CHECK, kw, seen(now, **BELOW), inputs, now)
     assert s.mode is Mode.SITE_REJECTED and why in change.reason
     assert s.rejections == 1 and len(s.rejected) == 1
+
+
+def test_an_obstacle_under_the_airframe_rejects_at_once_and_a_lower_one_does_not(uctx):
+    u = uctx.unmarked
+    for mode, kw, alt in ((Mode.SITE_DESCENT, {}, 8.0), (Mode.SITE_CHECK, CHECKING, 5.0)):
+        high = TerrainInputs(altitude_m=alt, clearance_m=alt - u.obstacle_m - 0.1, altitude_t=11.0)
+        s, _, change = step(at(mode, 10.0, **kw), seen(11.0, **BELOW), high, 11.0, uctx)
+        assert s.mode is Mode.SITE_REJECTED and "under the airframe" in change.reason
+        low = TerrainInputs(altitude_m=alt, clearance_m=alt - u.obstacle_m + 0.1, altitude_t=11.0)
+        s, _, change = step(at(mode, 10.0, **kw), seen(11.0, **BELOW), low, 11.0, uctx)
+        assert s.mode is mode and change is None
+
+
+def test_the_commit_needs_the_unmarked_site_safety_too(uctx):
+    u = uctx.unmarked
+    assert u.commit_min_safety > uctx.geometric.site_safe_fraction
+    between = (uctx.geometric.site_safe_fraction + u.commit_min_safety) / 2
+    inputs = TerrainInputs(geometric=estimate(14.9, between), altitude_m=3.4, altitude_t=15.0)
+    s, _, change = step(at(Mode.SITE_CHECK, 10.0, **CHECKING), seen(15.0, **BELOW), inputs, 15.0, uctx)
+    assert s.mode is Mode.SITE_REJECTED and f"<= {u.commit_min_safety:g}" in change.reason
+
+
+def test_a_rejection_climbs_back_to_where_the_descent_began(uctx):
+    """Descent began at displacement down 0; rejected 20 m lower. After reject_climb_s it is still
+    12 m below that: it climbs on; back up, it searches; at reject_climb_max_s it searches anyway."""
+    u = uctx.unmarked
+    kw = {"rejections": 1, "descent_d_m": 0.0}
+    t = 10.0 + u.reject_climb_s + 0.5
+    below = TerrainInputs(displacement_ned_m=(0.0, 0.0, 12.0))
+    s, cmd, change = step(at(Mode.SITE_REJECTED, 10.0, **kw), unseen(t), below, t, uctx)
+    assert s.mode is Mode.SITE_REJECTED and change is None and cmd.up_m_s == pytest.approx(u.reject_climb_m_s)
+    back = TerrainInputs(displacement_ned_m=(0.0, 0.0, -0.1))
+    s, _, change = step(at(Mode.SITE_REJECTED, 10.0, **kw), unseen(t), back, t, uctx)
+    assert s.mode is Mode.STATIC_SEARCH
+    late = 10.0 + u.reject_climb_max_s + 0.5
+    s, _, change = step(at(Mode.SITE_REJECTED, 10.0, **kw), unseen(late), below, late, uctx)
+    assert s.mode is Mode.STATIC_SEARCH
+
+
+def test_the_descent_remembers_where_it_began_and_a_pick_forgets_it(uctx):
+    s, _, _ = step(
+        at(Mode.HORIZONTAL_ALIGNMENT), seen(1.0, **BELOW), TerrainInputs(displacement_ned_m=(1.0, 2.0, 7.0)), 1.0, uctx
+    )
+    assert s.mode is Mode.SITE_DESCENT and s.descent_d_m == 7.0
+    s2, _, _ = step(at(Mode.STATIC_SEARCH, descent_d_m=7.0), unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, uctx)
+    assert s2.mode is Mode.AIM_CAMERA and math.isnan(s2.descent_d_m)
 
 
 def test_commands_of_its_own_modes(uctx):
@@ -238,3 +292,22 @@ def test_verdicts_that_stop_arriving_in_the_check_reject_the_site(uctx):
         t = round(t + 0.05, 2)
     assert s.mode is Mode.SITE_REJECTED and "no fresh geometric verdict" in change.reason
     assert t == pytest.approx(10.5 + u.verdict_max_age_s + u.no_data_timeout_s, abs=0.15)
+
+
+def test_a_candidate_lost_before_the_descent_is_not_picked_again_for_a_while(uctx):
+    """The tracker could not hold it: for lost_memory_s nothing near its direction (in the world,
+    whatever the vehicle's heading since) is picked; then it may be tried again."""
+    u = uctx.unmarked
+    s = at(Mode.AIM_CAMERA, 0.0, candidate=cand(10.0, -30.0), candidate_id=1)
+    s, _, change = step(s, unseen(5.0, last=0.5), TerrainInputs(), 5.0, uctx)
+    assert s.mode is Mode.STATIC_SEARCH and "candidate lost" in change.reason and len(s.lost) == 1
+    both = (cand(10.0, -30.0), cand(40.0, -30.0))
+    s1, _, _ = step(s, unseen(6.0), TerrainInputs(both, 5.9), 6.0, uctx)
+    assert s1.mode is Mode.AIM_CAMERA and s1.candidate.pan_deg == 40.0
+    later = 5.0 + u.lost_memory_s + 1.0
+    s2, _, _ = step(s, unseen(later), TerrainInputs(both, later - 0.1), later, uctx)
+    assert s2.candidate.pan_deg == 10.0
+    # the vehicle turned 30 deg right: the lost ground now lies at pan -20
+    turned = dataclasses.replace(unseen(6.0), heading_deg=30.0)
+    s3, _, _ = step(s, turned, TerrainInputs((cand(-20.0, -30.0), cand(10.0, -30.0)), 5.9), 6.0, uctx)
+    assert s3.candidate.pan_deg == 10.0

@@ -41,6 +41,7 @@ import math
 import multiprocessing as mp
 import os
 import statistics
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -289,12 +290,19 @@ def bench_unmarked(
     _world, _cfg, _clf = world, cfg, None
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     wall0 = time.perf_counter()
+    results: list[dict[str, Any]] = [{}] * runs
     if jobs == 1:
-        results = [_run_one(i, s, sd, model_path) for i, (s, sd) in enumerate(zip(starts, seeds, strict=True))]
+        for i, (s, sd) in enumerate(zip(starts, seeds, strict=True)):
+            results[i] = _progress(_run_one(i, s, sd, model_path), i + 1, runs)
     else:
         # fork: the workers share the terrain model (hundreds of MB) copy-on-write
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as ex:
-            results = list(ex.map(_run_one, range(runs), starts, seeds, [model_path] * runs))
+            futs = [
+                ex.submit(_run_one, i, s, sd, model_path) for i, (s, sd) in enumerate(zip(starts, seeds, strict=True))
+            ]
+            for k, f in enumerate(cf.as_completed(futs)):
+                r = _progress(f.result(), k + 1, runs)
+                results[r["run"]] = r
     wall = time.perf_counter() - wall0
     for r, s in zip(results, starts, strict=True):
         rr, cc = int(round(-s.y / model.resolution_m)), int(round(s.x / model.resolution_m))
@@ -306,6 +314,18 @@ def bench_unmarked(
                 inside[min(max(tr, 0), inside.shape[0] - 1), min(max(tc, 0), inside.shape[1] - 1)]
             )
     return summarise(results, runs, seed, jobs, wall)
+
+
+def _progress(r: dict[str, Any], done: int, runs: int) -> dict[str, Any]:
+    """One line on stderr per finished run (a bench takes minutes per run)."""
+    td = r.get("touchdown") or {}
+    print(
+        f"bench unmarked: run {r['run']} ({done}/{runs}): {r['outcome']} at {r['time_s']:.0f} s, "
+        f"label_safe={td.get('label_safe')}: {r['reason']}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return r
 
 
 def _safe(r: dict[str, Any]) -> bool:

@@ -218,6 +218,8 @@ class UnmarkedConfig:
     max_range_m: float = num(80.0, 5.0, 500.0, "farthest range a candidate is judged at (m)")
     min_depression_deg: float = num(10.0, 0.0, 89.0, "no candidates shallower than this below the horizon")
     exclude_deg: float = num(3.0, 0.0, 45.0, "candidates this near a rejected direction are skipped")
+    lost_memory_s: float = num(30.0, 0.0, 600.0, "a candidate lost before the descent is not picked again this long")
+    lost_exclude_deg: float = num(5.0, 0.0, 45.0, "... nor anything this near its direction")
     candidate_max_age_s: float = num(0.5, 0.05, 5.0, "an older classifier frame picks no candidate")
     descent_m_s: float = num(-0.8, -3.0, -0.05, "down to the check window (m/s)")
     descent_fast_m_s: float = num(
@@ -230,7 +232,10 @@ class UnmarkedConfig:
     no_data_timeout_s: float = num(3.0, 0.1, 60.0, "stale altitude or verdict this long in descent/check: reject")
     check_min_frames: int = 10
     reject_climb_m_s: float = num(1.0, 0.1, 3.0, "climb after a rejection (m/s, up)")
-    reject_climb_s: float = num(8.0, 0.0, 60.0, "for this long")
+    reject_climb_s: float = num(8.0, 0.0, 60.0, "at least this long, and back to where the descent began")
+    reject_climb_max_s: float = num(90.0, 1.0, 600.0, "at most this long")
+    obstacle_m: float = num(1.0, 0.2, 10.0, "anything under the airframe this high above the ground below: reject")
+    commit_min_safety: float = num(0.75, 0.0, 1.0, "commit needs a site safety above this (and the check's own)")
     reject_radius_m: float = num(5.0, 0.5, 50.0, "ground this near a rejected site is not tried again (m)")
     max_rejections: int = 3
     max_time_s: float = num(300.0, 10.0, 3600.0, "give up after this long engaged (s)")

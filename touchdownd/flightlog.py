@@ -168,6 +168,7 @@ def geometric_estimate_from_json(d: dict[str, Any]) -> GeometricEstimate:
         in_mask_share=_num(v["in_mask_share"]),
         protrusion_share=_num(v["protrusion_share"]),
         reason=str(v["reason"]),
+        clearance_m=_num(v.get("clearance_m")),
     )
     return GeometricEstimate(
         t=float(d["t"]),
@@ -199,5 +200,6 @@ def terrain_inputs_from_json(d: dict[str, Any]) -> TerrainInputs:
         geometric=None if g is None else geometric_estimate_from_json(g),
         altitude_m=_num(d.get("altitude_m")),
         altitude_t=t_or_never(d.get("altitude_t")),
+        clearance_m=_num(d.get("clearance_m")),
         displacement_ned_m=tuple(float(x) for x in d["displacement_ned_m"]),  # type: ignore[arg-type]
     )

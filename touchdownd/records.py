@@ -213,7 +213,10 @@ class GeometricVerdict:
     mask (the contact circle under ``two-radii``, the footprint under ``source``) and
     ``outer_radius_px`` the propeller disc (== ``radius_px`` under ``source``);
     ``in_mask_share`` the share of the circle in the mask, ``protrusion_share`` of the outer disc
-    rising above the seed; ``reason`` why it is unsafe ("" when safe).
+    rising above the seed; ``reason`` why it is unsafe ("" when safe); ``clearance_m`` the drop
+    (m, along gravity) to the nearest surface under the airframe (2nd percentile over what lies
+    within the propeller radius + 0.3 m horizontally of the optical axis; NaN: no depth there):
+    what the vehicle would hit first going straight down.
     """
 
     safe: bool
@@ -224,6 +227,7 @@ class GeometricVerdict:
     in_mask_share: float
     protrusion_share: float
     reason: str
+    clearance_m: float = math.nan
 
 
 @dataclass(frozen=True)

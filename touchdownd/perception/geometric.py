@@ -91,6 +91,9 @@ def angles_from_gravity(g: np.ndarray) -> tuple[float, float]:
     return pitch, roll
 
 
+CLEARANCE_MARGIN_M = 0.3  # beyond the propeller disc: the airframe and its sway
+
+
 class ImuAttitude:
     """Pitch and roll of a camera from its own IMU: gyroscope rates integrated, pulled toward the
     accelerometer's gravity by an exponential moving average (a complementary filter).
@@ -252,6 +255,7 @@ class GeometricDecider:
         self._masks: deque[np.ndarray] = deque(maxlen=cfg.mask_history)
         self._drops: deque[np.ndarray] = deque(maxlen=cfg.depth_history)
         self._centre: tuple[float, float] | None = None
+        self._tan: dict[tuple[int, int], np.ndarray] = {}  # per frame size: tan of each pixel off the axis
 
     def reset(self) -> None:
         self._masks.clear()
@@ -284,6 +288,22 @@ class GeometricDecider:
         c = c[np.isfinite(c)]
         return float(c.mean()) if c.size else math.nan
 
+    def clearance(self, drop_m: np.ndarray) -> float:
+        """The drop (m) to the nearest surface under the airframe: the 2nd percentile of the drop
+        over the pixels whose surface point lies within ``propeller_radius_m`` +
+        ``CLEARANCE_MARGIN_M`` horizontally of the optical axis (offset = pixel radius / f x drop:
+        exact for a nadir camera, so a raised edge counts where it is, not where the ground
+        behind it would be); NaN without depth there."""
+        h, w = drop_m.shape
+        tan = self._tan.get((h, w))
+        if tan is None:
+            yy, xx = np.ogrid[:h, :w]
+            tan = self._tan[(h, w)] = (np.hypot(xx - (w - 1) / 2.0, yy - (h - 1) / 2.0) / self.f_px).astype(np.float32)
+        with np.errstate(invalid="ignore"):
+            under = np.isfinite(drop_m) & (tan * drop_m <= self.cfg.propeller_radius_m + CLEARANCE_MARGIN_M)
+        d = drop_m[under]
+        return float(np.percentile(d, 2.0)) if d.size else math.nan
+
     def __call__(self, drop_m: np.ndarray) -> tuple[GeometricVerdict, np.ndarray]:
         """(verdict, the filtered safe mask) of one frame's drop map (m, NaN: no depth)."""
         if drop_m.ndim != 2 or drop_m.size == 0:
@@ -292,6 +312,7 @@ class GeometricDecider:
         h, w = drop_m.shape
         centre0 = ((w - 1) / 2.0, (h - 1) / 2.0)
         altitude = self.functional_altitude(drop_m)
+        clearance = self.clearance(drop_m)
         cy, cx = h // 2, w // 2
         empty = np.zeros((h, w), bool)
         seed = centre_median(drop_m)
@@ -301,7 +322,7 @@ class GeometricDecider:
         if not (math.isfinite(seed) and math.isfinite(altitude) and altitude > 0):
             self._masks.append(empty)
             why = "no depth at the image centre" if not math.isfinite(seed) else "no depth in the central region"
-            return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, why), empty
+            return GeometricVerdict(False, altitude, centre0, 0.0, 0.0, 0.0, 0.0, why, clearance), empty
         finite = np.isfinite(drop_m)
         d = np.where(finite, drop_m, np.float32(np.inf))
         within = (np.abs(d - seed) <= cfg.tolerance_m).astype(np.uint8)
@@ -352,7 +373,7 @@ class GeometricDecider:
         if protrusion > cfg.protrusion_share_max:
             reasons.append(f"{protrusion:.1%} of the {outer_m:g} m propeller disc rises above the ground")
         verdict = GeometricVerdict(
-            not reasons, altitude, self._centre, r_in, r_out, share, protrusion, "; ".join(reasons)
+            not reasons, altitude, self._centre, r_in, r_out, share, protrusion, "; ".join(reasons), clearance
         )
         return verdict, mask
 

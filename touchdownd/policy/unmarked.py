@@ -27,7 +27,10 @@ reuses rather than copies. What it adds:
   newer than the check's start, over at least ``check_min_frames`` frames,
   safe by the window rule -> **commit** (the autopilot's LAND, as the marked
   commit); otherwise -> **site rejected**;
-* **site rejected**: climb at ``reject_climb_m_s`` for ``reject_climb_s``,
+* **site rejected**: climb at ``reject_climb_m_s`` for at least
+  ``reject_climb_s`` and until back at the height where the site descent
+  began (by the displacement; at most ``reject_climb_max_s``): the way down
+  was clear, a lower search and approach may not be;
   remembering the rejected ground as a vector from the vehicle (straight
   down, the functional altitude long) and the vehicle's displacement then;
   candidates whose direction comes within ``reject_radius_m`` of it (or
@@ -39,11 +42,16 @@ reuses rather than copies. What it adds:
 
 Loss and stale data: a candidate lost (no tracked point for
 ``recovery.detection_lost_s``; the marked machine's zoom out 1) before the
-descent goes back to static search, unrejected; lost during the site
+descent goes back to static search, unrejected, and for ``lost_memory_s``
+nothing within ``lost_exclude_deg`` of its direction is picked; lost during the site
 descent or check it is rejected (the vehicle is low over ground it can no
 longer see). A functional altitude older than ``altitude_max_age_s`` holds
 the height (stale is no data); stale altitude, or no fresh verdict in the
-check, for ``no_data_timeout_s`` rejects the site. Pilot takeover is the
+check, for ``no_data_timeout_s`` rejects the site. Anything under the airframe
+more than ``obstacle_m`` above the ground below (``clearance_m`` against the
+functional altitude: a canopy's edge, a roof's) rejects it at once; the
+descent speed goes by the nearer of the two. The commit needs a site safety
+above ``commit_min_safety`` too. Pilot takeover is the
 supervisor's, as for the marked pad.
 
 Displacement (``TerrainInputs.displacement_ned_m``): the vehicle's, since
@@ -77,7 +85,8 @@ class TerrainInputs:
 
     ``candidates``: the newest classifier frame's, best first, with ``candidates_t`` its capture
     time (s); ``geometric``: the geometric check's newest estimate (or None); ``altitude_m``: the
-    functional altitude (m above the ground below, NaN: none) measured at ``altitude_t`` (s);
+    functional altitude (m above the ground below, NaN: none) measured at ``altitude_t`` (s), with
+    ``clearance_m`` the drop to the nearest surface under the airframe in the same frame (NaN: none);
     ``displacement_ned_m``: the vehicle's since engagement (m, north-east-down)."""
 
     candidates: tuple[Candidate, ...] = ()
@@ -85,6 +94,7 @@ class TerrainInputs:
     geometric: GeometricEstimate | None = None
     altitude_m: float = math.nan
     altitude_t: float = -math.inf
+    clearance_m: float = math.nan
     displacement_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -112,7 +122,9 @@ class UnmarkedState:
     policy's in the search and approach modes; ``mode``/``mode_since``: this policy's mode and when
     it began (s); ``engaged_t``: when it was handed over (s). ``candidate`` (and ``candidate_id``,
     counting picks), ``check_id`` (counting checks), ``rejected``, ``rejections``; ``last_data_t``:
-    the last time the descent or check had fresh data (s)."""
+    the last time the descent or check had fresh data (s); ``descent_d_m``: the vehicle's
+    displacement down (m, NED) when the site descent began (the rejection climbs back to it);
+    ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s))."""
 
     pad: PolicyState
     mode: Mode
@@ -125,6 +137,8 @@ class UnmarkedState:
     rejected: tuple[Rejected, ...] = field(default_factory=tuple)
     rejections: int = 0
     last_data_t: float = math.nan
+    descent_d_m: float = math.nan
+    lost: tuple[tuple[tuple[float, float, float], float], ...] = field(default_factory=tuple)
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
@@ -191,8 +205,9 @@ def _verdict(state: UnmarkedState, inputs: TerrainInputs, now: float, ctx: Unmar
     if g.site_frames < u.check_min_frames:
         return False, f"only {g.site_frames} frames in the window (< {u.check_min_frames})"
     safety = g.site_safety
-    if not (math.isfinite(safety) and safety > ctx.geometric.site_safe_fraction):
-        return False, f"site safety {safety:.2f} <= {ctx.geometric.site_safe_fraction:g}"
+    need = max(ctx.geometric.site_safe_fraction, u.commit_min_safety)
+    if not (math.isfinite(safety) and safety > need):
+        return False, f"site safety {safety:.2f} <= {need:g}"
     return True, f"site safety {safety:.2f} over {g.site_frames} frames"
 
 
@@ -216,11 +231,14 @@ def _own_transition(
     u, m = ctx.unmarked, state.mode
     dt = now - state.mode_since
     if m is Mode.SITE_REJECTED:
-        if dt < u.reject_climb_s:
+        # back up to where the descent began (the way down was clear), at least reject_climb_s
+        down = inputs.displacement_ned_m[2]
+        below = math.isfinite(state.descent_d_m) and down > state.descent_d_m
+        if dt < u.reject_climb_s or (below and dt < u.reject_climb_max_s):
             return None
         if state.rejections >= u.max_rejections:
             return state, Mode.GAVE_UP, f"{state.rejections} sites rejected (max {u.max_rejections})"
-        return state, Mode.STATIC_SEARCH, f"climbed {u.reject_climb_s:g} s: searching again"
+        return state, Mode.STATIC_SEARCH, f"climbed {dt:.0f} s: searching again"
     if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
         return None
     if lost:
@@ -230,6 +248,10 @@ def _own_transition(
     if math.isfinite(last) and now - last > u.no_data_timeout_s:
         what = "functional altitude" if alt is None else "geometric verdict"
         return _reject(state, inputs, f"no fresh {what} for {now - last:.1f} s")
+    if alt is not None and math.isfinite(inputs.clearance_m) and alt - inputs.clearance_m > u.obstacle_m:
+        return _reject(
+            state, inputs, f"something {alt - inputs.clearance_m:.1f} m above the ground below is under the airframe"
+        )
     lo, hi = ctx.geometric.eval_altitude_m
     if m is Mode.SITE_DESCENT:
         d = ctx.pad.policy.descent
@@ -267,7 +289,8 @@ def _own_command(
         if m is Mode.SITE_CHECK:
             rate = u.check_m_s
         else:
-            rate = u.descent_fast_m_s if alt > u.fast_above_m else u.descent_m_s
+            near = min(alt, inputs.clearance_m) if math.isfinite(inputs.clearance_m) else alt
+            rate = u.descent_fast_m_s if near > u.fast_above_m else u.descent_m_s
     return replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=rate, **_down())
 
 
@@ -278,9 +301,32 @@ def _pick(
     if now - inputs.candidates_t > u.candidate_max_age_s:
         return None
     for c in inputs.candidates:
-        if not excluded(c, state, inputs, obs.heading_deg, u):
+        if not excluded(c, state, inputs, obs.heading_deg, u) and not _was_lost(c, state, obs.heading_deg, now, u):
             return c
     return None
+
+
+def _was_lost(cand: Candidate, state: UnmarkedState, heading_deg: float, now: float, u: UnmarkedConfig) -> bool:
+    """Whether ``cand`` points within ``lost_exclude_deg`` of a candidate lost in the last
+    ``lost_memory_s`` (the tracker could not hold that ground: trying it again at once wastes the
+    time the loss took). Without a heading the directions cannot be compared: not excluded."""
+    if not state.lost or not math.isfinite(heading_deg):
+        return False
+    d = np.array(cand.direction, float)
+    d /= np.linalg.norm(d)
+    cos_lim = math.cos(math.radians(u.lost_exclude_deg))
+    for ned, t in state.lost:
+        if now - t <= u.lost_memory_s and float(rotate_heading(np.array(ned), heading_deg) @ d) >= cos_lim:
+            return True
+    return False
+
+
+def _lost_entry(state: UnmarkedState, heading_deg: float, now: float) -> tuple[tuple[float, float, float], float]:
+    """The current candidate's direction in NED (from the heading frame at ``heading_deg``)."""
+    assert state.candidate is not None
+    d = np.array(state.candidate.direction, float)
+    ned = rotate_heading(d / np.linalg.norm(d), -heading_deg)
+    return (float(ned[0]), float(ned[1]), float(ned[2])), now
 
 
 def step(
@@ -329,7 +375,7 @@ def step(
     if state.mode in SEARCH_MODES:
         cand = _pick(state, obs, inputs, now, ctx)
         if cand is not None:
-            state = replace(state, candidate=cand, candidate_id=state.candidate_id + 1)
+            state = replace(state, candidate=cand, candidate_id=state.candidate_id + 1, descent_d_m=math.nan)
             why = (
                 f"candidate {state.candidate_id} at pan {cand.pan_deg:.0f}, tilt {cand.tilt_deg:.0f} deg "
                 f"(up to {cand.radius_bound_m:.0f} m within {u.max_range_m:g} m)"
@@ -359,9 +405,18 @@ def step(
             replace(state, pad=pad), Mode.HORIZONTAL_ALIGNMENT, "site below the vehicle (no heading to align to)"
         )
     elif target is Mode.DESCENT:
-        state = go(replace(state, pad=pad, last_data_t=now), Mode.SITE_DESCENT, "horizontally aligned over the site")
+        first = state.descent_d_m if math.isfinite(state.descent_d_m) else inputs.displacement_ned_m[2]
+        state = go(
+            replace(state, pad=pad, last_data_t=now, descent_d_m=first),
+            Mode.SITE_DESCENT,
+            "horizontally aligned over the site",
+        )
     elif target in (Mode.ZOOM_OUT_1, Mode.ZOOM_OUT_2):
-        state = go(replace(state, pad=pad), Mode.STATIC_SEARCH, f"candidate lost ({pad_change.reason})")
+        lost = state.lost
+        if state.candidate is not None and math.isfinite(obs.heading_deg):
+            keep = tuple(e for e in lost if now - e[1] <= u.lost_memory_s)
+            lost = (*keep, _lost_entry(state, obs.heading_deg, now))
+        state = go(replace(state, pad=pad, lost=lost), Mode.STATIC_SEARCH, f"candidate lost ({pad_change.reason})")
     else:
         change = ModeChange(t=now, previous=prev_mode, mode=target, reason=pad_change.reason)
         state = replace(state, pad=pad, mode=target, mode_since=now)

@@ -285,7 +285,7 @@ def run_unmarked(
                 pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_DESCENT_SIZE, rng)
                 verdict, _, _ = altimeter(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
                 est = None
-            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, t)))
+            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, verdict.clearance_m, t)))
         while pending and pending[0][0] <= t + 1e-9:
             _, kind, payload = pending.pop(0)
             if kind == "candidates":
@@ -296,8 +296,8 @@ def run_unmarked(
                     det = (payload[1], payload[2])
                     rec.write(det[0])
             else:
-                est, alt, cap_t = payload
-                inputs = replace(inputs, altitude_m=alt, altitude_t=cap_t)
+                est, alt, clear, cap_t = payload
+                inputs = replace(inputs, altitude_m=alt, clearance_m=clear, altitude_t=cap_t)
                 if est is not None:
                     inputs = replace(inputs, geometric=est)
                     rec.write(est)
