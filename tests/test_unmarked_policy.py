@@ -102,11 +102,11 @@ TRANSITIONS = [
     ),
     (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 1}, unseen(18.5), TerrainInputs(), 18.5, Mode.STATIC_SEARCH),
     (
-        Mode.SITE_DESCENT,
-        {},
-        seen(1.0, **BELOW),
-        TerrainInputs(altitude_m=9.0, clearance_m=7.8, altitude_t=1.0),  # 1.2 m under the airframe
-        1.0,
+        Mode.SITE_CHECK,
+        {"since": 10.0, **CHECKING},
+        seen(11.0, **BELOW),
+        TerrainInputs(altitude_m=5.0, clearance_m=3.0, altitude_t=11.0),  # 2 m under the airframe
+        11.0,
         Mode.SITE_REJECTED,
     ),
     (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 3}, unseen(18.5), TerrainInputs(), 18.5, Mode.GAVE_UP),
@@ -164,13 +164,16 @@ def test_the_check_rejects_what_it_cannot_vouch_for(uctx, inputs, now, last_data
 
 def test_an_obstacle_under_the_airframe_rejects_at_once_and_a_lower_one_does_not(uctx):
     u = uctx.unmarked
-    for mode, kw, alt in ((Mode.SITE_DESCENT, {}, 8.0), (Mode.SITE_CHECK, CHECKING, 5.0)):
-        high = TerrainInputs(altitude_m=alt, clearance_m=alt - u.obstacle_m - 0.1, altitude_t=11.0)
-        s, _, change = step(at(mode, 10.0, **kw), seen(11.0, **BELOW), high, 11.0, uctx)
-        assert s.mode is Mode.SITE_REJECTED and "under the airframe" in change.reason
-        low = TerrainInputs(altitude_m=alt, clearance_m=alt - u.obstacle_m + 0.1, altitude_t=11.0)
-        s, _, change = step(at(mode, 10.0, **kw), seen(11.0, **BELOW), low, 11.0, uctx)
-        assert s.mode is mode and change is None
+    high = TerrainInputs(altitude_m=5.0, clearance_m=5.0 - u.obstacle_m - 0.1, altitude_t=11.0)
+    s, _, change = step(at(Mode.SITE_CHECK, 10.0, **CHECKING), seen(11.0, **BELOW), high, 11.0, uctx)
+    assert s.mode is Mode.SITE_REJECTED and "under the airframe" in change.reason
+    low = TerrainInputs(altitude_m=5.0, clearance_m=5.0 - u.obstacle_m + 0.1, altitude_t=11.0)
+    s, _, change = step(at(Mode.SITE_CHECK, 10.0, **CHECKING), seen(11.0, **BELOW), low, 11.0, uctx)
+    assert s.mode is Mode.SITE_CHECK and change is None
+    # above the window the depth is too coarse to judge it: the descent goes on
+    far = TerrainInputs(altitude_m=9.0, clearance_m=9.0 - u.obstacle_m - 2.0, altitude_t=11.0)
+    s, _, change = step(at(Mode.SITE_DESCENT, 10.0), seen(11.0, **BELOW), far, 11.0, uctx)
+    assert s.mode is Mode.SITE_DESCENT and change is None
 
 
 def test_the_commit_needs_the_unmarked_site_safety_too(uctx):

@@ -234,7 +234,9 @@ class UnmarkedConfig:
     reject_climb_m_s: float = num(1.0, 0.1, 3.0, "climb after a rejection (m/s, up)")
     reject_climb_s: float = num(8.0, 0.0, 60.0, "at least this long, and back to where the descent began")
     reject_climb_max_s: float = num(90.0, 1.0, 600.0, "at most this long")
-    obstacle_m: float = num(1.0, 0.2, 10.0, "anything under the airframe this high above the ground below: reject")
+    obstacle_m: float = num(
+        1.5, 0.2, 10.0, "in the check: anything under the airframe this high above the ground: reject"
+    )
     commit_min_safety: float = num(0.75, 0.0, 1.0, "commit needs a site safety above this (and the check's own)")
     reject_radius_m: float = num(5.0, 0.5, 50.0, "ground this near a rejected site is not tried again (m)")
     max_rejections: int = 3

@@ -47,9 +47,10 @@ nothing within ``lost_exclude_deg`` of its direction is picked; lost during the 
 descent or check it is rejected (the vehicle is low over ground it can no
 longer see). A functional altitude older than ``altitude_max_age_s`` holds
 the height (stale is no data); stale altitude, or no fresh verdict in the
-check, for ``no_data_timeout_s`` rejects the site. Anything under the airframe
-more than ``obstacle_m`` above the ground below (``clearance_m`` against the
-functional altitude: a canopy's edge, a roof's) rejects it at once; the
+check, for ``no_data_timeout_s`` rejects the site. In the check, anything under
+the airframe more than ``obstacle_m`` above the ground below (``clearance_m``
+against the functional altitude: a canopy's edge, a roof's) rejects it at once
+(only there: above the window one pixel of disparity is metres of depth); the
 descent speed goes by the nearer of the two. The commit needs a site safety
 above ``commit_min_safety`` too. Pilot takeover is the
 supervisor's, as for the marked pad.
@@ -248,10 +249,10 @@ def _own_transition(
     if math.isfinite(last) and now - last > u.no_data_timeout_s:
         what = "functional altitude" if alt is None else "geometric verdict"
         return _reject(state, inputs, f"no fresh {what} for {now - last:.1f} s")
-    if alt is not None and math.isfinite(inputs.clearance_m) and alt - inputs.clearance_m > u.obstacle_m:
-        return _reject(
-            state, inputs, f"something {alt - inputs.clearance_m:.1f} m above the ground below is under the airframe"
-        )
+    # (in the window only: higher up, one pixel of disparity is metres of depth)
+    obstacle = alt - inputs.clearance_m if alt is not None and math.isfinite(inputs.clearance_m) else 0.0
+    if m is Mode.SITE_CHECK and obstacle > u.obstacle_m:
+        return _reject(state, inputs, f"something {obstacle:.1f} m above the ground below is under the airframe")
     lo, hi = ctx.geometric.eval_altitude_m
     if m is Mode.SITE_DESCENT:
         d = ctx.pad.policy.descent
