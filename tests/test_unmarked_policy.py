@@ -185,11 +185,11 @@ def test_the_commit_needs_the_unmarked_site_safety_too(uctx):
     assert s.mode is Mode.SITE_REJECTED and f"<= {u.commit_min_safety:g}" in change.reason
 
 
-def test_a_rejection_climbs_back_to_where_the_descent_began(uctx):
-    """Descent began at displacement down 0; rejected 20 m lower. After reject_climb_s it is still
+def test_a_rejection_climbs_back_to_the_search_height(uctx):
+    """Picked at displacement down 0; rejected 20 m lower. After reject_climb_s it is still
     12 m below that: it climbs on; back up, it searches; at reject_climb_max_s it searches anyway."""
     u = uctx.unmarked
-    kw = {"rejections": 1, "descent_d_m": 0.0}
+    kw = {"rejections": 1, "search_d_m": 0.0}
     t = 10.0 + u.reject_climb_s + 0.5
     below = TerrainInputs(displacement_ned_m=(0.0, 0.0, 12.0))
     s, cmd, change = step(at(Mode.SITE_REJECTED, 10.0, **kw), unseen(t), below, t, uctx)
@@ -202,13 +202,12 @@ def test_a_rejection_climbs_back_to_where_the_descent_began(uctx):
     assert s.mode is Mode.STATIC_SEARCH
 
 
-def test_the_descent_remembers_where_it_began_and_a_pick_forgets_it(uctx):
-    s, _, _ = step(
-        at(Mode.HORIZONTAL_ALIGNMENT), seen(1.0, **BELOW), TerrainInputs(displacement_ned_m=(1.0, 2.0, 7.0)), 1.0, uctx
-    )
-    assert s.mode is Mode.SITE_DESCENT and s.descent_d_m == 7.0
-    s2, _, _ = step(at(Mode.STATIC_SEARCH, descent_d_m=7.0), unseen(1.0), TerrainInputs((cand(),), 0.9), 1.0, uctx)
-    assert s2.mode is Mode.AIM_CAMERA and math.isnan(s2.descent_d_m)
+def test_a_pick_remembers_the_search_height(uctx):
+    here = TerrainInputs((cand(),), 0.9, displacement_ned_m=(1.0, 2.0, -7.0))
+    s, _, _ = step(at(Mode.STATIC_SEARCH, search_d_m=3.0), unseen(1.0), here, 1.0, uctx)
+    assert s.mode is Mode.AIM_CAMERA and s.search_d_m == -7.0
+    s2, _, _ = step(at(Mode.HORIZONTAL_ALIGNMENT, search_d_m=-7.0), seen(2.0, **BELOW), TerrainInputs(), 2.0, uctx)
+    assert s2.mode is Mode.SITE_DESCENT and s2.search_d_m == -7.0
 
 
 def test_commands_of_its_own_modes(uctx):

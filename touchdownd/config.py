@@ -232,7 +232,9 @@ class UnmarkedConfig:
     no_data_timeout_s: float = num(3.0, 0.1, 60.0, "stale altitude or verdict this long in descent/check: reject")
     check_min_frames: int = 10
     reject_climb_m_s: float = num(1.0, 0.1, 3.0, "climb after a rejection (m/s, up)")
-    reject_climb_s: float = num(8.0, 0.0, 60.0, "at least this long, and back to where the descent began")
+    reject_climb_s: float = num(
+        8.0, 0.0, 60.0, "at least this long, and back to the height the candidate was picked at"
+    )
     reject_climb_max_s: float = num(90.0, 1.0, 600.0, "at most this long")
     obstacle_m: float = num(
         1.5, 0.2, 10.0, "in the check: anything under the airframe this high above the ground: reject"

@@ -28,9 +28,10 @@ reuses rather than copies. What it adds:
   safe by the window rule -> **commit** (the autopilot's LAND, as the marked
   commit); otherwise -> **site rejected**;
 * **site rejected**: climb at ``reject_climb_m_s`` for at least
-  ``reject_climb_s`` and until back at the height where the site descent
-  began (by the displacement; at most ``reject_climb_max_s``): the way down
-  was clear, a lower search and approach may not be;
+  ``reject_climb_s`` and until back at the height the candidate was picked
+  at (by the displacement; at most ``reject_climb_max_s``): the search
+  height was clear all round, and the approach may have come down among
+  trees (the marked approach descends near the nadir);
   remembering the rejected ground as a vector from the vehicle (straight
   down, the functional altitude long) and the vehicle's displacement then;
   candidates whose direction comes within ``reject_radius_m`` of it (or
@@ -123,8 +124,9 @@ class UnmarkedState:
     policy's in the search and approach modes; ``mode``/``mode_since``: this policy's mode and when
     it began (s); ``engaged_t``: when it was handed over (s). ``candidate`` (and ``candidate_id``,
     counting picks), ``check_id`` (counting checks), ``rejected``, ``rejections``; ``last_data_t``:
-    the last time the descent or check had fresh data (s); ``descent_d_m``: the vehicle's
-    displacement down (m, NED) when the site descent began (the rejection climbs back to it);
+    the last time the descent or check had fresh data (s); ``search_d_m``: the vehicle's
+    displacement down (m, NED) when the candidate was picked (the search height, clear all round:
+    a rejection climbs back to it);
     ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s))."""
 
     pad: PolicyState
@@ -138,7 +140,7 @@ class UnmarkedState:
     rejected: tuple[Rejected, ...] = field(default_factory=tuple)
     rejections: int = 0
     last_data_t: float = math.nan
-    descent_d_m: float = math.nan
+    search_d_m: float = math.nan
     lost: tuple[tuple[tuple[float, float, float], float], ...] = field(default_factory=tuple)
 
     @staticmethod
@@ -232,9 +234,10 @@ def _own_transition(
     u, m = ctx.unmarked, state.mode
     dt = now - state.mode_since
     if m is Mode.SITE_REJECTED:
-        # back up to where the descent began (the way down was clear), at least reject_climb_s
+        # back up to the height it searched at (the approach may have come down among trees), at
+        # least reject_climb_s
         down = inputs.displacement_ned_m[2]
-        below = math.isfinite(state.descent_d_m) and down > state.descent_d_m
+        below = math.isfinite(state.search_d_m) and down > state.search_d_m
         if dt < u.reject_climb_s or (below and dt < u.reject_climb_max_s):
             return None
         if state.rejections >= u.max_rejections:
@@ -376,7 +379,9 @@ def step(
     if state.mode in SEARCH_MODES:
         cand = _pick(state, obs, inputs, now, ctx)
         if cand is not None:
-            state = replace(state, candidate=cand, candidate_id=state.candidate_id + 1, descent_d_m=math.nan)
+            state = replace(
+                state, candidate=cand, candidate_id=state.candidate_id + 1, search_d_m=inputs.displacement_ned_m[2]
+            )
             why = (
                 f"candidate {state.candidate_id} at pan {cand.pan_deg:.0f}, tilt {cand.tilt_deg:.0f} deg "
                 f"(up to {cand.radius_bound_m:.0f} m within {u.max_range_m:g} m)"
@@ -406,9 +411,8 @@ def step(
             replace(state, pad=pad), Mode.HORIZONTAL_ALIGNMENT, "site below the vehicle (no heading to align to)"
         )
     elif target is Mode.DESCENT:
-        first = state.descent_d_m if math.isfinite(state.descent_d_m) else inputs.displacement_ned_m[2]
         state = go(
-            replace(state, pad=pad, last_data_t=now, descent_d_m=first),
+            replace(state, pad=pad, last_data_t=now),
             Mode.SITE_DESCENT,
             "horizontally aligned over the site",
         )
