@@ -78,6 +78,31 @@ class UnmarkedScenario:
 
 SCENARIO = UnmarkedScenario()
 
+
+@dataclass(frozen=True)
+class SurveyArea:
+    """Which survey the runs fly over and where they may start: the terrain build's inputs
+    (``bench terrain``'s), ``area`` (xmin,ymin,xmax,ymax in the survey's CRS units) and ``val_of``
+    (a data set directory: its validation blocks only)."""
+
+    survey: str
+    ortho: str | None = None
+    ortho_world: str | None = None
+    water: str | None = None
+    area: str | None = None
+    val_of: str | None = None
+    units: str | None = None
+
+    @staticmethod
+    def from_args(args: Any) -> SurveyArea:
+        """From the command line's ``--survey``... options."""
+        if args.survey is None:
+            raise ValueError(
+                "--scenario unmarked needs --survey SURVEY.laz (e.g. ../shared/terrain/autzen-2010-train.laz)"
+            )
+        return SurveyArea(args.survey, args.ortho, args.ortho_world, args.water, args.area, args.val_of, args.units)
+
+
 # a forked worker's world and classifier (set before the pool forks, or on first use)
 _world: TerrainWorld | None = None
 _cfg: Config | None = None
@@ -138,20 +163,8 @@ def _run_one(i: int, start: UnmarkedStart, seed: int, model_path: str | None) ->
         from touchdownd.perception.classifier import TerrainClassifier
 
         _clf = TerrainClassifier(model_path, threads=1)
-    sc = SCENARIO
     try:
-        res = run_unmarked(
-            _world,
-            _cfg,
-            start,
-            seed,
-            oracle=False,
-            time_limit_s=_cfg.policy.unmarked.max_time_s + sc.time_margin_s,
-            latency_s=sc.latency_s,
-            wind=sc.wind,
-            gimbal_jitter_deg=sc.gimbal_jitter_deg,
-            classifier=_clf,
-        )
+        res = _fly(_world, _cfg, start, seed, _clf)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
         return {"run": i, "seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {e}", "time_s": 0.0}
     return _summary(i, seed, start, res, _world.model)
@@ -196,34 +209,38 @@ def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, model
     }
 
 
-def prepare(
-    survey: str,
-    ortho: str | None,
-    ortho_world: str | None,
-    water: str | None,
-    area: str | None,
-    val_of: str | None,
-    units: str | None,
-) -> tuple[TerrainWorld, np.ndarray, np.ndarray, np.ndarray]:
+def prepare(where: SurveyArea) -> tuple[TerrainWorld, np.ndarray, np.ndarray, np.ndarray]:
     """(world, the area's cells, the nearest safe site's distance per cell (m), the start cells)."""
-    model = cached_terrain(survey, ortho, ortho_world, water, units)
-    inside = _parse_area(area, model)
-    if val_of is not None:
-        inside &= _val_blocks(val_of, model)
+    model = cached_terrain(where.survey, where.ortho, where.ortho_world, where.water, where.units)
+    inside = _parse_area(where.area, model)
+    if where.val_of is not None:
+        inside &= _val_blocks(where.val_of, model)
     dist = nearest_safe_distance(model)
     return TerrainWorld(model), inside, dist, start_cells(model, inside, dist)
 
 
+def _fly(world: TerrainWorld, cfg: Config, start: UnmarkedStart, seed: int, clf: Any, **kw: Any) -> UnmarkedResult:
+    """One run of the scenario (``SCENARIO``'s latency, wind, jitter) with the classifier ``clf``."""
+    sc = SCENARIO
+    return run_unmarked(
+        world,
+        cfg,
+        start,
+        seed,
+        oracle=False,
+        time_limit_s=cfg.policy.unmarked.max_time_s + sc.time_margin_s,
+        latency_s=sc.latency_s,
+        wind=sc.wind,
+        gimbal_jitter_deg=sc.gimbal_jitter_deg,
+        classifier=clf,
+        **kw,
+    )
+
+
 def demo_unmarked(
-    survey: str,
+    where: SurveyArea,
     seed: int,
     out: Path,
-    ortho: str | None = None,
-    ortho_world: str | None = None,
-    water: str | None = None,
-    area: str | None = None,
-    val_of: str | None = None,
-    units: str | None = None,
     model_path: str | None = None,
     config_path: str | None = None,
     video: bool = True,
@@ -236,25 +253,10 @@ def demo_unmarked(
     from touchdownd.plot import plot_log
 
     cfg = load_config(config_path)
-    world, inside, dist, cells = prepare(survey, ortho, ortho_world, water, area, val_of, units)
+    world, inside, dist, cells = prepare(where)
     start = draw_starts(world, cells, 1, seed)[0]
     _world, _cfg, _clf = world, cfg, TerrainClassifier(model_path, threads=1)
-    sc = SCENARIO
-    res = run_unmarked(
-        world,
-        cfg,
-        start,
-        seed * 1000,
-        oracle=False,
-        time_limit_s=cfg.policy.unmarked.max_time_s + sc.time_margin_s,
-        latency_s=sc.latency_s,
-        wind=sc.wind,
-        gimbal_jitter_deg=sc.gimbal_jitter_deg,
-        classifier=_clf,
-        out_dir=out,
-        video=video,
-        on_mode=on_mode,
-    )
+    res = _fly(world, cfg, start, seed * 1000, _clf, out_dir=out, video=video, on_mode=on_mode)
     plot_log(out / "flight.jsonl", out / "plot.png")
     summary = _summary(0, seed * 1000, start, res, world.model)
     rr, cc = int(round(-start.y / world.model.resolution_m)), int(round(start.x / world.model.resolution_m))
@@ -265,15 +267,9 @@ def demo_unmarked(
 
 
 def bench_unmarked(
-    survey: str,
+    where: SurveyArea,
     runs: int,
     seed: int,
-    ortho: str | None = None,
-    ortho_world: str | None = None,
-    water: str | None = None,
-    area: str | None = None,
-    val_of: str | None = None,
-    units: str | None = None,
     model_path: str | None = None,
     jobs: int | None = None,
     config_path: str | None = None,
@@ -283,7 +279,7 @@ def bench_unmarked(
     if runs < 1:
         raise ValueError(f"--runs {runs}: expected at least 1")
     cfg = load_config(config_path)
-    world, inside, dist, cells = prepare(survey, ortho, ortho_world, water, area, val_of, units)
+    world, inside, dist, cells = prepare(where)
     model = world.model
     starts = draw_starts(world, cells, runs, seed)
     seeds = [seed * 1000 + i for i in range(runs)]

@@ -59,32 +59,17 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _demo_unmarked(args: argparse.Namespace) -> int:
-    from touchdownd.bench_unmarked import demo_unmarked
+    from touchdownd.bench_unmarked import SurveyArea, demo_unmarked
     from touchdownd.records import ModeChange
 
-    if args.survey is None:
-        raise ValueError("--scenario unmarked needs --survey SURVEY.laz (e.g. ../shared/terrain/autzen-2010-train.laz)")
+    where = SurveyArea.from_args(args)
     out = Path(args.out) if args.out else Path("runs") / f"unmarked-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"touchdownd demo: unmarked ground on {args.survey} (seed {args.seed})", flush=True)
 
     def progress(c: ModeChange) -> None:
         print(f"  {c.t:7.2f} s  {c.previous.value:>20} -> {c.mode.value:<20} {c.reason}", flush=True)
 
-    s = demo_unmarked(
-        args.survey,
-        args.seed,
-        out,
-        ortho=args.ortho,
-        ortho_world=args.ortho_world,
-        water=args.water,
-        area=args.area,
-        val_of=args.val_of,
-        units=args.units,
-        model_path=args.model,
-        config_path=args.config,
-        video=not args.no_video,
-        on_mode=progress,
-    )
+    s = demo_unmarked(where, args.seed, out, args.model, args.config, video=not args.no_video, on_mode=progress)
     td = s["touchdown"]
     where = (
         "no touchdown" if td is None else f"touchdown label_safe={td['label_safe']} vehicle_safe={td['vehicle_safe']}"
@@ -265,24 +250,9 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
 
 
 def _bench_unmarked(args: argparse.Namespace) -> int:
-    from touchdownd.bench_unmarked import bench_unmarked
+    from touchdownd.bench_unmarked import SurveyArea, bench_unmarked
 
-    if args.survey is None:
-        raise ValueError("--scenario unmarked needs --survey SURVEY.laz")
-    summary = bench_unmarked(
-        args.survey,
-        args.runs,
-        args.seed,
-        ortho=args.ortho,
-        ortho_world=args.ortho_world,
-        water=args.water,
-        area=args.area,
-        val_of=args.val_of,
-        units=args.units,
-        model_path=args.model,
-        jobs=args.jobs,
-        config_path=args.config,
-    )
+    summary = bench_unmarked(SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config)
     _print_json(summary, args.json)
     return 0
 
