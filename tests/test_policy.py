@@ -401,7 +401,8 @@ def test_clamps_apply_table_4_then_outer_and_ir_limits(ctx):
     c = clamp(wild, ctx, ir=True)
     assert (c.forward_m_s, c.right_m_s, c.up_m_s) == (1.0, -1.0, 1.0)
     down = clamp(dataclasses.replace(wild, forward_m_s=-9, up_m_s=-9), ctx, ir=False)
-    assert (down.forward_m_s, down.up_m_s) == (-0.5, -1.0)  # Table 4's -0.5, widened for the fast descent
+    # Table 4's -0.5, widened for the fast descents (the marked one's -1.0, the unmarked site descent's -1.5)
+    assert (down.forward_m_s, down.up_m_s) == (-0.5, -1.5)
 
 
 def test_policy_is_pure_and_deterministic(ctx):
