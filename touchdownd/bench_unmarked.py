@@ -167,10 +167,11 @@ def _run_one(i: int, start: UnmarkedStart, seed: int, model_path: str | None) ->
         res = _fly(_world, _cfg, start, seed, _clf)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
         return {"run": i, "seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {e}", "time_s": 0.0}
-    return _summary(i, seed, start, res, _world.model)
+    return _summary(i, seed, start, res, _world)
 
 
-def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, model: TerrainModel) -> dict[str, Any]:
+def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, world: TerrainWorld) -> dict[str, Any]:
+    model = world.model
     td = res.touchdown
     touchdown = None
     if td is not None:
@@ -195,7 +196,7 @@ def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, model
         "start": {
             "x_m": round(start.x, 2),
             "y_m": round(start.y, 2),
-            "height_m": round(start.z - (_world.ground_m(start.x, start.y) if _world else 0.0), 2),
+            "height_m": round(start.z - world.ground_m(start.x, start.y), 2),
             "heading_deg": round(start.heading_deg, 1),
         },
         "touchdown": touchdown,
@@ -248,19 +249,16 @@ def demo_unmarked(
 ) -> dict[str, Any]:
     """One landing of the bench (its start for ``seed``, run 0) with a run folder: ``flight.jsonl``,
     ``plot.png`` (the control signals by mode), ``frames.png``, ``track.png``, ``summary.json``."""
-    global _world, _cfg, _clf
     from touchdownd.perception.classifier import TerrainClassifier
     from touchdownd.plot import plot_log
 
     cfg = load_config(config_path)
     world, inside, dist, cells = prepare(where)
     start = draw_starts(world, cells, 1, seed)[0]
-    _world, _cfg, _clf = world, cfg, TerrainClassifier(model_path, threads=1)
-    res = _fly(world, cfg, start, seed * 1000, _clf, out_dir=out, video=video, on_mode=on_mode)
+    clf = TerrainClassifier(model_path, threads=1)
+    res = _fly(world, cfg, start, seed * 1000, clf, out_dir=out, video=video, on_mode=on_mode)
     plot_log(out / "flight.jsonl", out / "plot.png")
-    summary = _summary(0, seed * 1000, start, res, world.model)
-    rr, cc = int(round(-start.y / world.model.resolution_m)), int(round(start.x / world.model.resolution_m))
-    summary["nearest_safe_m"] = round(float(dist[rr, cc]), 2)
+    summary = _annotate(_summary(0, seed * 1000, start, res, world), start, world, inside, dist)
     summary["safe_landing"] = _safe(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -280,7 +278,6 @@ def bench_unmarked(
         raise ValueError(f"--runs {runs}: expected at least 1")
     cfg = load_config(config_path)
     world, inside, dist, cells = prepare(where)
-    model = world.model
     starts = draw_starts(world, cells, runs, seed)
     seeds = [seed * 1000 + i for i in range(runs)]
     _world, _cfg, _clf = world, cfg, None
@@ -301,15 +298,22 @@ def bench_unmarked(
                 results[r["run"]] = r
     wall = time.perf_counter() - wall0
     for r, s in zip(results, starts, strict=True):
-        rr, cc = int(round(-s.y / model.resolution_m)), int(round(s.x / model.resolution_m))
-        r["nearest_safe_m"] = round(float(dist[rr, cc]), 2)
-        td = r.get("touchdown")
-        if td is not None:
-            tr, tc = int(round(-td["y_m"] / model.resolution_m)), int(round(td["x_m"] / model.resolution_m))
-            r["touchdown"]["in_area"] = bool(
-                inside[min(max(tr, 0), inside.shape[0] - 1), min(max(tc, 0), inside.shape[1] - 1)]
-            )
+        _annotate(r, s, world, inside, dist)
     return summarise(results, runs, seed, jobs, wall)
+
+
+def _annotate(
+    r: dict[str, Any], start: UnmarkedStart, world: TerrainWorld, inside: np.ndarray, dist: np.ndarray
+) -> dict[str, Any]:
+    """Adds to a run's summary what only the bench's grids know: ``nearest_safe_m`` (the start's
+    nearest safe site, m) and ``touchdown.in_area`` (it set down inside the area's cells)."""
+    rr, cc = world.cell_index(start.x, start.y)
+    r["nearest_safe_m"] = round(float(dist[rr, cc]), 2)
+    td = r.get("touchdown")
+    if td is not None:
+        tr, tc = world.cell_index(td["x_m"], td["y_m"])
+        td["in_area"] = bool(inside[min(max(tr, 0), inside.shape[0] - 1), min(max(tc, 0), inside.shape[1] - 1)])
+    return r
 
 
 def _progress(r: dict[str, Any], done: int, runs: int) -> dict[str, Any]:

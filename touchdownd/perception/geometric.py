@@ -57,7 +57,10 @@ import numpy as np
 from touchdownd.camera_model import CameraModel, StereoCameraModel
 from touchdownd.config import GeometricConfig
 from touchdownd.perception.stereo import StereoMatcher
-from touchdownd.records import GeometricVerdict  # the decision is a record of the flight log's vocabulary
+from touchdownd.records import (
+    GeometricEstimate,
+    GeometricVerdict,
+)  # the decision is a record of the flight log's vocabulary
 
 
 # ------------------------------------------------------------------ attitude
@@ -459,6 +462,13 @@ class GeometricCheck:
         verdict, mask = self.decider(drop)
         self.window.add(verdict)
         return verdict, mask, drop
+
+    def estimate(self, t: float, seq: int, source: str, verdict: GeometricVerdict) -> GeometricEstimate:
+        """The flight-log record of ``verdict`` (the newest frame's) with the site window so far."""
+        rule = self.decider.cfg.rule
+        return GeometricEstimate(
+            t, seq, source, self.matcher.size, rule, verdict, self.window.safety, self.window.frames
+        )
 
     def reset(self) -> None:
         """A new site: forget the filters' history and the window's frames."""

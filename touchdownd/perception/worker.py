@@ -114,8 +114,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
             if len(extra) != 3 or not all(math.isfinite(v) for v in extra) or not any(extra):
                 raise ValueError(f"stereo frame: gravity {extra!r} is not a finite non-zero 3-vector")
             verdict, _, _ = check(img[:h], img[h:], np.array(extra))
-            est = GeometricEstimate(t, seq, source, (w, h), geo.rule, verdict, check.window.safety, check.window.frames)
-            return WorkerResult(seq, None, 0, 0.0, geometric=est)
+            return WorkerResult(seq, None, 0, 0.0, geometric=check.estimate(t, seq, source, verdict))
 
         info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
         return geometric, check.reset, info

@@ -66,6 +66,11 @@ class TerrainWorld:
         res = self.model.resolution_m
         return -y / res, x / res
 
+    def cell_index(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of the cell holding a point (rounded; not clamped to the grid)."""
+        r, c = self.cell(x, y)
+        return int(round(r)), int(round(c))
+
     def ground_m(self, x: float, y: float) -> float:
         """The surface's height (m) at (x, y), bilinear between cells; off the grid the nearest edge."""
         h = self.model.height_m
@@ -105,7 +110,7 @@ class TerrainWorld:
 
     def touchdown(self, x: float, y: float, z: float, velocity: Any, cfg: Config) -> Touchdown:
         """The truth where the vehicle set down (``velocity`` its (east, north, up) m/s at contact)."""
-        r, c = (int(round(v)) for v in self.cell(x, y))
+        r, c = self.cell_index(x, y)
         g = cfg.geometric
         vx, vy, vz = (float(v) for v in velocity)
         return Touchdown(

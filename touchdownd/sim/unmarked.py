@@ -50,13 +50,13 @@ import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
-from touchdownd.geometry import fov_deg
+from touchdownd.geometry import fov_deg, wrap_deg
 from touchdownd.observe import observe
 from touchdownd.perception.candidates import CandidateRule, find_candidates
 from touchdownd.perception.geometric import GeometricCheck
 from touchdownd.perception.overlay import draw_geometric, tint_safe
 from touchdownd.perception.track import CameraView, GroundTracker
-from touchdownd.policy.machine import Cameras, Context
+from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context
 from touchdownd.policy.unmarked import TerrainInputs, UnmarkedContext, UnmarkedState, step
 from touchdownd.records import Detection, GeometricEstimate, Mode, ModeChange, Telemetry
 from touchdownd.sim.render import CameraPose
@@ -211,8 +211,7 @@ def run_unmarked(
             cv = CameraView(1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg, tel.heading_deg)
             seq += 1
             frames_since += 1
-            searching = state.mode in (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP)
-            classify = searching and frames_since >= classify_every
+            classify = state.mode in SEARCH_MODES and frames_since >= classify_every
             starting = state.candidate_id != tracked_id and state.candidate is not None and pending_frame is not None
             tracking = starting or (tracker.point is not None and state.candidate is not None)
             # only what is read is rendered: classifier frames at full size, tracking frames at half
@@ -270,16 +269,7 @@ def run_unmarked(
                 pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_SIZE, rng)
                 verdict, mask, drop = check(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
                 rec.checked(t, pair.first.grey, drop, mask, verdict, check.window.safety)
-                est: GeometricEstimate | None = GeometricEstimate(
-                    t,
-                    seq,
-                    stereo.name,
-                    DEPTH_SIZE,
-                    cfg.geometric.rule,
-                    verdict,
-                    check.window.safety,
-                    check.window.frames,
-                )
+                est: GeometricEstimate | None = check.estimate(t, seq, stereo.name, verdict)
             else:
                 # on the way down only the functional altitude is read: the camera's low mode
                 pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_DESCENT_SIZE, rng)
@@ -373,8 +363,6 @@ def run_unmarked(
 
 class _Recorder:
     """The run folder of one run (``run_unmarked``'s ``out_dir``); does nothing without one."""
-
-    THUMB_EVERY_S = 5.0
 
     def __init__(self, out_dir: Path | None, meta: dict[str, Any], video: bool, camera: str) -> None:
         self.out_dir = out_dir
@@ -508,7 +496,7 @@ def track_image(
 
 def _turned(a: CameraView, b: CameraView) -> float:
     """The largest change of pan, tilt or heading between two views (deg)."""
-    dh = (b.heading_deg - a.heading_deg + 180.0) % 360.0 - 180.0
+    dh = wrap_deg(b.heading_deg - a.heading_deg)
     return max(abs(b.gimbal_pan_deg - a.gimbal_pan_deg), abs(b.gimbal_tilt_deg - a.gimbal_tilt_deg), abs(dh))
 
 
