@@ -32,8 +32,8 @@ capture. Not modelled: bad frames, rolling shutter, the vehicle's tilt in
 wind (it flies level).
 
 With the model (``oracle=False``) the classifier's E2 history is reset
-whenever the camera turned more than ``HISTORY_STILL_DEG`` between two
-classified frames: averaging maps of different ground is not evidence.
+whenever the camera turned more than 1 deg between two classified frames
+(``touchdownd.perception.site.HISTORY_STILL_DEG``): averaging maps of different ground is not evidence.
 """
 
 from __future__ import annotations
@@ -50,12 +50,12 @@ import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
-from touchdownd.geometry import fov_deg, wrap_deg
 from touchdownd.observe import observe
-from touchdownd.perception.candidates import CandidateRule, find_candidates
+from touchdownd.perception.candidates import CandidateRule
 from touchdownd.perception.geometric import GeometricCheck
 from touchdownd.perception.overlay import draw_geometric, tint_safe
-from touchdownd.perception.track import CameraView, GroundTracker
+from touchdownd.perception.site import SiteTracker, track_size
+from touchdownd.perception.track import CameraView
 from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context
 from touchdownd.policy.unmarked import TerrainInputs, UnmarkedContext, UnmarkedState, step
 from touchdownd.records import Detection, GeometricEstimate, Mode, ModeChange, Telemetry
@@ -65,9 +65,8 @@ from touchdownd.sim.terrain_world import TerrainWorld, Touchdown
 from touchdownd.sim.vehicle import Vehicle, VehicleParams, Wind, WindParams
 
 PHYSICS_DT = 0.01
-HISTORY_STILL_DEG = 1.0
 FRAME_SIZE = (640, 480)
-TRACK_SIZE = (320, 240)  # the tracker's frames: the camera's at half resolution
+TRACK_SIZE = track_size(FRAME_SIZE)  # the tracker's frames (320x240): the camera's at half resolution
 DEPTH_SIZE = (848, 480)
 DEPTH_DESCENT_SIZE = (424, 240)  # the D455's low mode: the descent reads only the functional altitude
 
@@ -154,14 +153,12 @@ def run_unmarked(
     veh.gimbal.pan_deg, veh.gimbal.tilt_deg = 0.0, start.gimbal_tilt_deg
     veh.source = cam.name
     state = UnmarkedState.initial(0.0, cam.name, 1.0)
-    tracker = GroundTracker(cam)
+    site = SiteTracker(cam, rule, post.reset if post is not None else None)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
     altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
     inputs = TerrainInputs()
     det: tuple[Detection, Telemetry] | None = None
     tracked_id = checked_id = 0
-    size0 = 0.0
-    scale = 1.0
     seq = 0
     t = 0.0
     next_frame = next_depth = next_ctrl = 0.0
@@ -170,15 +167,12 @@ def run_unmarked(
     changes: list[str] = []
     displacement = np.zeros(3)
     frames_since = 0
-    track_start_failures = track_losses = 0
     checks: list[dict[str, Any]] = []
     outcome, reason = "timeout", f"no landing within {time_limit_s:g} s"
     gave_up_t: float | None = None
-    pending_frame: tuple[np.ndarray, CameraView] | None = None  # the newest classified frame
-    last_classified: CameraView | None = None
+    pending_seq: int | None = None  # the classified frame the policy's candidates came from
     # what frames yield, on its way to the policy: (visible at, kind, payload)
     pending: list[tuple[float, str, Any]] = []
-    hfov = fov_deg(cam, 1.0)[0]
 
     def telemetry(now: float) -> Telemetry:
         return Telemetry(
@@ -212,53 +206,33 @@ def run_unmarked(
             seq += 1
             frames_since += 1
             classify = state.mode in SEARCH_MODES and frames_since >= classify_every
-            starting = state.candidate_id != tracked_id and state.candidate is not None and pending_frame is not None
-            tracking = starting or (tracker.point is not None and state.candidate is not None)
+            starting = state.candidate_id != tracked_id and state.candidate is not None and pending_seq is not None
+            tracking = starting or (site.tracking and state.candidate is not None)
             # only what is read is rendered: classifier frames at full size, tracking frames at half
             grey_track: np.ndarray | None = None
             if classify:
                 frames_since = 0
                 view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng)
-                if clf is None:
-                    safe = view.safe & view.ground
-                else:
-                    if last_classified is None or _turned(last_classified, cv) > HISTORY_STILL_DEG:
-                        post.reset()
-                    _, _, safe = post(clf.predict(view.grey))
-                last_classified = cv
-                found = find_candidates(safe, FRAME_SIZE, cam, 1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg, rule)
+                site.before_classify(cv)
+                safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
+                found = site.classified(seq, view.grey, safe, cv)
                 rec.classified(t, state.mode, view.grey, safe, found)
-                grey_track = cv2.resize(view.grey, TRACK_SIZE, interpolation=cv2.INTER_AREA)
-                pending.append((t + latency_s, "candidates", (tuple(found), t, (grey_track, cv))))
+                grey_track = site.small(seq)
+                pending.append((t + latency_s, "candidates", (tuple(found), t, seq)))
             elif tracking:
                 grey_track = world.gimbal_view(cam, 1.0, pose, TRACK_SIZE, rng).grey
                 rec.tracked(t, state.mode, grey_track, det[0] if det is not None else None)
-            k = TRACK_SIZE[0] / FRAME_SIZE[0]
-            if starting and grey_track is not None and pending_frame is not None:
+            if starting and grey_track is not None and pending_seq is not None:
                 tracked_id = state.candidate_id
-                c = state.candidate
-                assert c is not None
-                grey0, cv0 = pending_frame
+                assert state.candidate is not None
                 det = None
-                if tracker.start(grey0, (c.u * k, c.v * k), cv0):
-                    size0 = 2.0 * c.rho_deg / hfov
-                    scale = 1.0
-                    pt = tracker.update(grey_track, cv) if grey0 is not grey_track else tracker.point
-                    if pt is not None:
-                        d0 = _detection(t, seq, cam.name, (pt[0] / k, pt[1] / k), size0)
-                        pending.append((t + latency_s, "point", (tracked_id, d0, tel)))
-                    else:
-                        track_losses += 1
-                else:
-                    track_start_failures += 1
-            elif tracking and grey_track is not None and tracker.point is not None:
-                pt = tracker.update(grey_track, cv)
-                if pt is not None:
-                    scale *= tracker.last_scale
-                    d1 = _detection(t, seq, cam.name, (pt[0] / k, pt[1] / k), min(1.0, size0 * scale))
+                d0 = site.start(tracked_id, pending_seq, state.candidate, FRAME_SIZE, t, seq, cam.name, grey_track, cv)
+                if d0 is not None:
+                    pending.append((t + latency_s, "point", (tracked_id, d0, tel)))
+            elif tracking and grey_track is not None and site.tracking:
+                d1 = site.track_scaled(t, seq, cam.name, grey_track, cv, FRAME_SIZE)
+                if d1 is not None:
                     pending.append((t + latency_s, "point", (tracked_id, d1, tel)))
-                else:
-                    track_losses += 1
         if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and t >= next_depth - 1e-9 and not veh.landed:
             # from now (+=, from a start long past, would render a burst to catch up)
             next_depth = t + 1.0 / (depth_hz if state.mode is Mode.SITE_CHECK else depth_descent_hz)
@@ -279,10 +253,10 @@ def run_unmarked(
         while pending and pending[0][0] <= t + 1e-9:
             _, kind, payload = pending.pop(0)
             if kind == "candidates":
-                found_t, cap_t, pending_frame = payload[0], payload[1], payload[2]
+                found_t, cap_t, pending_seq = payload[0], payload[1], payload[2]
                 inputs = replace(inputs, candidates=found_t, candidates_t=cap_t)
             elif kind == "point":
-                if payload[0] == tracked_id and tracker.point is not None:  # not from a tracker dropped since
+                if payload[0] == tracked_id and site.tracking:  # not from a tracker dropped since
                     det = (payload[1], payload[2])
                     rec.write(det[0])
             else:
@@ -296,7 +270,7 @@ def run_unmarked(
             now_tel = telemetry(t)
             obs = (
                 observe(det[0], det[1], now_tel, cam)
-                if det is not None and tracker.point is not None
+                if det is not None and site.tracking
                 else observe(None, None, now_tel, None)
             )
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
@@ -322,7 +296,7 @@ def run_unmarked(
                 modes.append(change.mode.value)
                 changes.append(f"{t:7.2f} s {change.previous.value} -> {change.mode.value}: {change.reason}")
                 if change.mode in (Mode.STATIC_SEARCH, Mode.SITE_REJECTED, Mode.GAVE_UP):
-                    tracker = GroundTracker(cam)
+                    site.stop()
                     det = None
                     tracked_id = -1  # drops the old tracker's points still on their way
             veh.apply(cmd)
@@ -355,8 +329,8 @@ def run_unmarked(
         rejections=state.rejections,
         wall_s=time.perf_counter() - wall0,
         changes=changes,
-        track_start_failures=track_start_failures,
-        track_losses=track_losses,
+        track_start_failures=site.start_failures,
+        track_losses=site.losses,
         checks=checks,
     )
 
@@ -492,15 +466,3 @@ def track_image(
     if touchdown is not None:
         cv2.circle(img, px(touchdown.x, touchdown.y), int(1.5 * px_per_m), (255, 255, 255), 2, cv2.LINE_AA)
     return img
-
-
-def _turned(a: CameraView, b: CameraView) -> float:
-    """The largest change of pan, tilt or heading between two views (deg)."""
-    dh = wrap_deg(b.heading_deg - a.heading_deg)
-    return max(abs(b.gimbal_pan_deg - a.gimbal_pan_deg), abs(b.gimbal_tilt_deg - a.gimbal_tilt_deg), abs(dh))
-
-
-def _detection(t: float, seq: int, source: str, pt: tuple[float, float], pixel_size: float) -> Detection:
-    return Detection(
-        t, seq, source, FRAME_SIZE, "site", (float(pt[0]), float(pt[1])), float(pixel_size), 0.0, (), 100.0
-    )
