@@ -154,3 +154,22 @@ def test_the_reply_sender_stops_when_cancelled_even_as_a_reply_is_posted():
         return [await trial() for _ in range(5)]
 
     assert all(asyncio.run(go()))
+
+
+def test_param3_minus_one_engages_unmarked_ground_or_is_denied_saying_why():
+    i, acks, texts = intake()  # the default: nothing configured for it
+    i.on_mavlink(cmd(mv.MAV_CMD_NAV_LAND, 255, 191, 0.0, 0.0, cm.TERRAIN_PARAM3))
+    drain(i)
+    assert i.take(0.0) is None
+    assert acks == [(255, mv.MAV_CMD_NAV_LAND, mv.MAV_RESULT_DENIED, cm.REASON_TERRAIN)]
+    assert texts and "unmarked ground" in texts[0] and "no classifier or depth source" in texts[0]
+    # configured: queued as a terrain engage (no pad), answered when decided
+    i, acks, texts = intake()
+    i.terrain_refusal = lambda: None
+    i.on_mavlink(cmd(mv.MAV_CMD_NAV_LAND, 255, 191, 0.0, 0.0, cm.TERRAIN_PARAM3))
+    p = i.take(100.0)
+    assert p is not None and p.terrain and p.request.kind == "engage" and p.pad == ""
+    # other negative numbers are still bad pad numbers, saying what -1 means
+    i.on_mavlink(cmd(mv.MAV_CMD_NAV_LAND, 255, 191, 0.0, 0.0, -2.0))
+    drain(i)
+    assert acks[-1][2:] == (mv.MAV_RESULT_DENIED, cm.REASON_PAD) and "-1: unmarked ground" in texts[-1]

@@ -325,3 +325,19 @@ def test_idle_clients_make_room_so_they_cannot_lock_the_operator_out(tmp_path):
             await srv.close()
 
     run(go())
+
+
+@pytest.mark.parametrize(
+    ("line", "needle"),
+    [
+        (b'{"cmd": "engage", "terrain": 1}', "expected true or false"),
+        (b'{"cmd": "engage", "terrain": "yes"}', "expected true or false"),
+        (b'{"cmd": "engage", "terrain": true, "pad": 1}', "not both"),
+    ],
+)
+def test_a_bad_terrain_engage_request_is_named(line, needle):
+    from touchdownd.daemon.status import parse_request
+
+    with pytest.raises(ValueError, match=needle):
+        parse_request(line)
+    assert parse_request(b'{"cmd": "engage", "terrain": true}') == ("engage", {"cmd": "engage", "terrain": True})

@@ -3,6 +3,7 @@
 touchdownctl status            one status object (JSON)
 touchdownctl watch [--rate 2]  a stream of them, one per line
 touchdownctl engage [--pad N]  engage a landing (N as NAV_LAND param3)
+touchdownctl engage --terrain  engage the landing on unmarked ground (NAV_LAND param3 -1)
 touchdownctl abort             abort: hold still, then the fallback mode
 """
 
@@ -38,14 +39,18 @@ def main(argv: list[str] | None = None) -> int:
     w = sub.add_parser("watch")
     w.add_argument("--rate", type=float, default=2.0, help="updates per second")
     e = sub.add_parser("engage")
-    e.add_argument("--pad", type=int, default=0)
+    which = e.add_mutually_exclusive_group()
+    which.add_argument("--pad", type=int, default=0)
+    which.add_argument("--terrain", action="store_true", help="land on unmarked ground (needs a classifier and depth)")
     sub.add_parser("abort")
     args = p.parse_args(argv)
     try:
         if args.cmd == "watch":
             return asyncio.run(_watch(args.socket, args.rate))
         req: dict[str, object] = {"cmd": args.cmd}
-        if args.cmd == "engage":
+        if args.cmd == "engage" and args.terrain:
+            req["terrain"] = True
+        elif args.cmd == "engage":
             req["pad"] = args.pad
         ans = asyncio.run(request(args.socket, req, timeout_s=15.0))
     except (FileNotFoundError, ConnectionRefusedError) as err:

@@ -46,6 +46,7 @@ from touchdownd.daemon.recorder import Recorder
 from touchdownd.daemon.status import StatusServer
 from touchdownd.daemon.supervisor import Engagement, Request
 from touchdownd.perception.worker import ClassifierWorker, DetectionWorker, GeometricWorker
+from touchdownd.policy.unmarked import UnmarkedState
 from touchdownd.vehicle.port import Vehicle
 
 log = logging.getLogger("touchdownd")
@@ -72,7 +73,15 @@ class Daemon:
         self.clock = clock
         self.errors: deque[str] = deque(maxlen=10)
         dm = cfg.daemon
-        self.intake = CommandIntake(dm.component_id, dm.allowed_systems, self.pad_choice, vehicle.ack, self.say, clock)
+        self.intake = CommandIntake(
+            dm.component_id,
+            dm.allowed_systems,
+            self.pad_choice,
+            vehicle.ack,
+            self.say,
+            clock,
+            lambda: self.controller.terrain_refusal(),
+        )
         self.detect = DetectLoop(
             cfg, camera, worker_factory, clock, self._pair, self._record, self.errors, lambda: self.controller.history
         )
@@ -97,6 +106,8 @@ class Daemon:
             clock,
             self.say,
             self.errors,
+            self.classify,
+            self.geometric,
         )
         vehicle.on_command(self.intake.on_mavlink)
         self.period_s = 1.0 / cfg.policy.control_rate_hz
@@ -170,7 +181,16 @@ class Daemon:
             "engaged": sup.engagement in (Engagement.ENGAGED, Engagement.HOLDING),
             "mode": c.policy.mode.value if c.policy is not None else None,
             "reason": sup.reason,
-            "pad": self.detect.pad,
+            "pad": None if c.terrain else self.detect.pad,
+            "terrain": c.terrain,
+            "unmarked": None
+            if not isinstance(c.policy, UnmarkedState)
+            else {
+                "candidate": c.policy.candidate_id,
+                "checks": c.policy.check_id,
+                "rejections": c.policy.rejections,
+                "since_engaged_s": now - c.policy.engaged_t,
+            },
             "mode_request": None
             if req is None
             else {"mode": req.mode, "age_s": now - req.first_t, "failed": req.failed},
@@ -245,12 +265,18 @@ class Daemon:
                 fut.set_result({"ok": ok, "reason": reason})
 
         pad = self.detect.pad
-        if cmd == "engage":
+        terrain = cmd == "engage" and req.get("terrain") is True
+        if terrain:
+            why = self.controller.terrain_refusal()
+            if why is not None:
+                return {"ok": False, "reason": f"unmarked ground: {why}"}
+            pad = ""
+        elif cmd == "engage":
             chosen, why = self.pad_choice(int(req.get("pad", 0)))
             if chosen is None:
                 return {"ok": False, "reason": why}
             pad = chosen
-        p = Pending(Request(cmd, "socket"), pad, reply, self.clock() + SOCKET_WAIT_S)
+        p = Pending(Request(cmd, "socket"), pad, reply, self.clock() + SOCKET_WAIT_S, terrain=terrain)
         if not self.intake.submit(p):
             return {"ok": False, "reason": "busy: too many requests waiting; try again"}
         try:

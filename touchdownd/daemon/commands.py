@@ -13,7 +13,10 @@ A MAVLink command is checked as it arrives, before anything is queued:
 3. an abort (MAV_CMD_USER_1) from an allowed system: the abort slot. It is
    never dropped or rate-limited and is served before any engage, on the next
    control tick (one 20 Hz period).
-4. an engage (MAV_CMD_NAV_LAND) with a bad pad number (param3): DENIED.
+4. an engage (MAV_CMD_NAV_LAND) with a bad pad number (param3): DENIED;
+   param3 = -1 (``TERRAIN_PARAM3``) engages the unmarked-ground landing
+   instead, DENIED (reason ``REASON_TERRAIN``) when the daemon has no
+   classifier or no depth source configured (``terrain_refusal``).
 5. an engage: the engage queue, at most ``MAX_PENDING`` deep (a full queue
    answers TEMPORARILY_REJECTED). A retransmission of a queued engage (same
    source and parameters) replaces it. Each engage carries a deadline
@@ -43,7 +46,8 @@ from touchdownd.vehicle.port import IncomingCommand
 log = logging.getLogger("touchdownd")
 
 # COMMAND_ACK.result_param2 reason codes (also said in STATUSTEXT)
-REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY = 0, 1, 2, 3, 4
+REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY, REASON_TERRAIN = 0, 1, 2, 3, 4, 5
+TERRAIN_PARAM3 = -1.0  # NAV_LAND param3: land on unmarked ground (no pad)
 
 MAX_PENDING = 4  # queued engages
 MAVLINK_WAIT_S = 3.0  # a ground station retries or gives up on an unanswered command after ~1-3 s
@@ -67,6 +71,7 @@ class Pending:
     deadline: float  # s, daemon clock: after this the caller has given up
     key: tuple[Any, ...] = ()  # retransmissions of the same command share it
     cancelled: bool = False
+    terrain: bool = False  # an engage of the unmarked-ground landing (no pad)
 
 
 @dataclass
@@ -99,10 +104,12 @@ class CommandIntake:
         ack: Callable[[IncomingCommand, int, int], Awaitable[None]],
         say: Callable[[str, int], Awaitable[None]],
         clock: Callable[[], float],
+        terrain_refusal: Callable[[], str | None] = lambda: "no classifier or depth source configured",
     ) -> None:
         self.component_id = component_id
         self.allowed = frozenset(allowed_systems)
         self.pad_choice = pad_choice
+        self.terrain_refusal = terrain_refusal
         self._ack = ack
         self._say = say
         self.clock = clock
@@ -134,15 +141,23 @@ class CommandIntake:
             self._limited_reply(ic, mv.MAV_RESULT_UNSUPPORTED, REASON_NONE, None)
             return
         raw = ic.params[2] if len(ic.params) > 2 else 0.0
-        if not math.isfinite(raw) or raw < 0 or raw != int(raw):
-            text = f"engage denied: pad number {raw!r} (param3) is not a whole number >= 0"
-            self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, text)
-            return
-        pad, why = self.pad_choice(int(raw))
-        if pad is None:
-            self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, f"engage denied: {why}")
-            return
-        p = self._mavlink_pending(ic, "engage", pad, now)
+        if raw == TERRAIN_PARAM3:
+            why = self.terrain_refusal()
+            if why is not None:
+                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_TERRAIN, f"engage denied: unmarked ground: {why}")
+                return
+            p = self._mavlink_pending(ic, "engage", "", now)
+            p.terrain = True
+        else:
+            if not math.isfinite(raw) or raw < 0 or raw != int(raw):
+                text = f"engage denied: pad number {raw!r} (param3) is not a whole number >= 0 (or -1: unmarked ground)"
+                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, text)
+                return
+            pad, why = self.pad_choice(int(raw))
+            if pad is None:
+                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, f"engage denied: {why}")
+                return
+            p = self._mavlink_pending(ic, "engage", pad, now)
         if not self.submit(p):
             self.stats.busy += 1
             self._limited_reply(ic, mv.MAV_RESULT_TEMPORARILY_REJECTED, REASON_BUSY, None)

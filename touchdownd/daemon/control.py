@@ -16,6 +16,21 @@ LANDING_TARGET (``touchdownd.precland``), after the tick's setpoint. The
 same decisions that stop setpoints stop it: a pilot's mode (STOP), stale
 telemetry or any fault (HOLDING), the landing, the daemon's end.
 
+Unmarked ground (an engage with ``Pending.terrain``: NAV_LAND param3 -1,
+the socket's ``"terrain": true``): the policy is
+``touchdownd.policy.unmarked``; its inputs come from the classify loop
+(candidates, the tracked point: ``touchdownd.daemon.classify``) and the
+geometric loop (the newest estimate: the functional altitude, the clearance,
+the site window, reset at each new check), the displacement from the
+autopilot's local position since the engagement. Each tick tells the
+classify loop what the policy needs (classified frames while it searches,
+the picked candidate tracked from then on). Refused at engage when either
+loop is not configured or its worker is not running; a dead worker of
+either while engaged is a fault like a dead detector. When the policy gives
+up, the supervisor holds still, then hands over to the fallback mode
+(``mark_gave_up``): it never lands blind. STATUSTEXT says each pick, each
+verdict with its figure and the final decision (the mode changes' reasons).
+
 Clock: ``time.monotonic`` (s) for everything decided on.
 """
 
@@ -31,8 +46,10 @@ from dataclasses import replace
 from typing import Any
 
 from touchdownd.config import Config
+from touchdownd.daemon.classify import ClassifyLoop
 from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.detection import DetectLoop
+from touchdownd.daemon.geometric import GeometricLoop
 from touchdownd.daemon.recorder import Recorder
 from touchdownd.daemon.supervisor import (
     Action,
@@ -42,12 +59,14 @@ from touchdownd.daemon.supervisor import (
     SupervisorState,
     engage_refusal,
     mark_committed,
+    mark_gave_up,
     supervise,
 )
-from touchdownd.flightlog import FlightLog
+from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import lens_step
 from touchdownd.observe import observe, telemetry_at
-from touchdownd.policy.machine import Cameras, Context, PolicyState, step
+from touchdownd.policy import unmarked
+from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context, PolicyState, step
 from touchdownd.precland import STREAM_MODES, LandingTarget, landing_target
 from touchdownd.records import Command, Mode, Observation, Telemetry
 from touchdownd.vehicle import mavlink as mv
@@ -56,6 +75,8 @@ from touchdownd.vehicle.port import Vehicle, VehicleState
 log = logging.getLogger("touchdownd")
 
 PAD_SWITCH_S = 15.0  # an engage naming another pad waits this long for its detector to start
+# the unmarked policy's modes in which its candidate is tracked
+TRACK_MODES = (*unmarked.APPROACH_MODES, Mode.SITE_DESCENT, Mode.SITE_CHECK)
 
 
 class Controller:
@@ -71,8 +92,12 @@ class Controller:
         clock: Callable[[], float],
         say: Callable[[str, int], Awaitable[None]],
         errors: deque[str],
+        classify: ClassifyLoop | None = None,
+        geometric: GeometricLoop | None = None,
     ) -> None:
         self.cfg = cfg
+        self.classify = classify
+        self.geometric = geometric
         self.vehicle = vehicle
         self.detect = detect
         self.intake = intake
@@ -84,7 +109,16 @@ class Controller:
         self.model = cfg.cameras[cfg.daemon.camera.model]
         self.ctx = Context(cfg.policy, Cameras.single(self.model))
         self.sup = SupervisorState()
-        self.policy: PolicyState | None = None
+        self.policy: PolicyState | unmarked.UnmarkedState | None = None
+        # the unmarked-ground landing (module docstring)
+        self.uctx = unmarked.UnmarkedContext(self.ctx, cfg.policy.unmarked, cfg.geometric)
+        self.terrain = False  # this engagement lands on unmarked ground
+        self.origin_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self.displacement: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.picked = 0  # the policy's last pick number seen
+        self.checked = 0  # its last check number seen
+        self._track_seq = -1  # the classified frame the last pick came from
+        self.last_inputs: unmarked.TerrainInputs | None = None
         self.history: deque[Telemetry] = deque(maxlen=200)  # ~10 s at 20 Hz, to pair frames with telemetry
         self.engage_reply: Callable[..., Any] | None = None
         self.parked: tuple[Pending, float] | None = None  # an engage waiting for its pad's detector (deadline)
@@ -149,7 +183,7 @@ class Controller:
             east_m=vs.east_m,
             altitude_m=vs.altitude_m,
             battery_pct=vs.battery_pct,
-            worker_alive=self.detect.alive,
+            worker_alive=self.workers_alive(),
             # frames that fail validation do not count: a camera sending only
             # wrong-sized or corrupt frames is a lost camera
             camera_frame_t=self.detect.last_valid_frame_t,
@@ -157,6 +191,28 @@ class Controller:
             land_refused_t=vs.land_refused_t,
             refusal=vs.refusal,
         )
+
+    def workers_alive(self) -> bool:
+        """The workers this engagement needs are running: the detector's for a pad, the
+        classifier's and the geometric check's for unmarked ground."""
+        if not self.terrain:
+            return self.detect.alive
+        return bool(
+            self.classify is not None and self.classify.alive and self.geometric is not None and self.geometric.alive
+        )
+
+    def terrain_refusal(self, running: bool = False) -> str | None:
+        """Why an unmarked-ground engage cannot be taken (None: it can): the classifier or the
+        depth source not configured; with ``running``, also their workers not running."""
+        if self.classify is None:
+            return "no classifier configured (daemon.classifier.enabled)"
+        if self.geometric is None:
+            return "no depth source configured (daemon.geometric.enabled)"
+        if running and not self.classify.alive:
+            return "classifier worker not running"
+        if running and not self.geometric.alive:
+            return "geometric worker not running"
+        return None
 
     def at(self, t: float) -> Telemetry | None:
         """The recorded telemetry interpolated to ``t`` (s, a frame's capture time;
@@ -197,7 +253,14 @@ class Controller:
                 await self.say(why, 4)
             return None
         p = self.intake.take(now)
-        if p is None or p.request.kind != "engage" or p.pad == self.detect.pad:
+        if p is not None and p.terrain and self.sup.engagement is Engagement.IDLE:
+            why = self.terrain_refusal(running=True)
+            if why is not None:
+                await _maybe_await(p.reply(False, why, True))
+                await self.say(f"engage refused: unmarked ground: {why}", 4)
+                return None
+            return p
+        if p is None or p.request.kind != "engage" or p.terrain or p.pad == self.detect.pad:
             return p
         if self.sup.engagement is not Engagement.IDLE:
             return p  # the supervisor answers (already engaged, holding)
@@ -223,6 +286,8 @@ class Controller:
         req = pending.request if pending is not None else None
         was = self.sup.engagement
         self.sup, dec = supervise(self.sup, health, now, self.limits, req)
+        if was is Engagement.IDLE and self.sup.engagement is not Engagement.IDLE and pending is not None:
+            self.terrain = pending.terrain  # this engagement's kind, before anything starts
         # 1. the safety actions first
         if dec.action is Action.STOP:
             if dec.release_gimbal and not self.released:
@@ -262,7 +327,9 @@ class Controller:
         if self.sup.engagement is Engagement.IDLE and was is not Engagement.IDLE:
             self._end_engagement()
         # 3. the policy, only when the supervisor allows it
-        if dec.action is Action.POLICY and self.policy is not None:
+        if dec.action is Action.POLICY and isinstance(self.policy, unmarked.UnmarkedState):
+            await self._terrain_tick(tel, now, vs)
+        elif dec.action is Action.POLICY and isinstance(self.policy, PolicyState):
             obs = self.observation(tel, now, vs)
             self.policy, cmd, change = step(self.policy, obs, now, self.ctx)
             self.last_obs, self.last_command = obs, cmd
@@ -281,6 +348,69 @@ class Controller:
         if self._streaming(dec.action):
             await self._landing_target(now, vs)
         self.ticks += 1
+
+    # ------------------------------------------------------------ unmarked ground
+    def terrain_inputs(self, vs: VehicleState, now: float) -> unmarked.TerrainInputs:
+        """What the unmarked policy reads this tick besides the tracked point (module docstring)."""
+        assert self.classify is not None and self.geometric is not None
+        here = (vs.north_m, vs.east_m, -vs.altitude_m)
+        if all(math.isfinite(v) for v in here):
+            if not all(math.isfinite(v) for v in self.origin_ned):
+                self.origin_ned = here
+            self.displacement = tuple(a - b for a, b in zip(here, self.origin_ned, strict=True))  # type: ignore[assignment]
+        site, est = self.classify, self.geometric.estimate
+        alt, alt_t, clear = math.nan, -math.inf, math.nan
+        if est is not None and math.isfinite(est.verdict.altitude_m):
+            alt, alt_t, clear = est.verdict.altitude_m, est.t, est.verdict.clearance_m
+        return unmarked.TerrainInputs(
+            candidates=site.candidates,
+            candidates_t=site.candidates_t,
+            geometric=est,
+            altitude_m=alt,
+            altitude_t=alt_t,
+            clearance_m=clear,
+            displacement_ned_m=self.displacement,
+        )
+
+    def terrain_observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
+        """The tracked point as the policy's Observation (nothing on a stale gimbal or heading)."""
+        assert self.classify is not None
+        det, at_frame = self.classify.point, self.classify.point_tel
+        last = self.policy.pad.last_seen_t if isinstance(self.policy, unmarked.UnmarkedState) else -math.inf
+        if now - vs.gimbal_t > self.limits.gimbal_timeout_s or not math.isfinite(tel.heading_deg):
+            return Observation.nothing(now, tel, last)
+        return observe(det, at_frame, tel, self.model)
+
+    async def _terrain_tick(self, tel: Telemetry, now: float, vs: VehicleState) -> None:
+        """One step of the unmarked policy, then tell the loops what it needs next."""
+        assert isinstance(self.policy, unmarked.UnmarkedState)
+        assert self.classify is not None and self.geometric is not None
+        obs = self.terrain_observation(tel, now, vs)
+        inputs = self.terrain_inputs(vs, now)
+        seq = self.classify.candidates_seq  # the frame this tick's candidates came from
+        self.policy, cmd, change = unmarked.step(self.policy, obs, inputs, now, self.uctx)
+        st = self.policy
+        self.last_obs, self.last_command, self.last_inputs = obs, cmd, inputs
+        if st.candidate_id != self.picked:
+            self.picked, self._track_seq = st.candidate_id, seq
+        tracked = st.candidate is not None and st.mode in TRACK_MODES
+        track = (st.candidate_id, self._track_seq, st.candidate) if tracked else None
+        self.classify.want(st.mode in SEARCH_MODES, track)
+        if st.check_id != self.checked:
+            self.checked = st.check_id
+            self.geometric.reset_window()
+        if st.mode is Mode.GAVE_UP and change is not None:
+            self.sup = mark_gave_up(self.sup, now, change.reason)
+        if change is not None:
+            await self.say(f"{change.mode.value} ({change.reason})", 4 if change.mode is Mode.GAVE_UP else 6)
+        await self._execute(cmd, vs, now)
+        if self.log is not None:
+            self.log.write(tel)
+            self.log.write(obs)
+            self.log.write_raw({"type": "terrain_inputs", "t": now, **json_ready(inputs)})
+            self.log.write(cmd)
+            if change is not None:
+                self.log.write(change)
 
     # ------------------------------------------------------------ precision landing
     @property
@@ -430,7 +560,16 @@ class Controller:
     # ------------------------------------------------------------ engagement
     def _start_engagement(self, now: float) -> None:
         zoom = self.cfg.daemon.camera.fixed_zoom if not self.cfg.daemon.camera.zoom_control else None
-        self.policy = PolicyState.initial(now, self.model.name, zoom)
+        if self.terrain:
+            assert self.classify is not None and self.geometric is not None
+            self.policy = unmarked.UnmarkedState.initial(now, self.model.name, zoom)
+            self.origin_ned, self.displacement = (math.nan, math.nan, math.nan), (0.0, 0.0, 0.0)
+            self.picked = self.checked = 0
+            self._track_seq = -1
+            self.classify.begin_site(self.at)
+            self.geometric.reset_window()
+        else:
+            self.policy = PolicyState.initial(now, self.model.name, zoom)
         self.land_sent = False
         self.plnd_commit = None
         self.lt_seq = -1
@@ -442,6 +581,7 @@ class Controller:
                 {
                     "type": "policy_start",
                     "t": now,
+                    **({"policy": "unmarked"} if self.terrain else {}),
                     "source": self.model.name,
                     "zoom": zoom,
                     "cameras": [self.model.name],
@@ -453,7 +593,8 @@ class Controller:
             self.log = self.recorder.open(
                 {
                     "kind": "daemon",
-                    "pad": self.detect.pad,
+                    "pad": None if self.terrain else self.detect.pad,
+                    "terrain": self.terrain,
                     "camera": self.model.name,
                     "connection": self.cfg.daemon.connection,
                 }
@@ -468,6 +609,9 @@ class Controller:
             self.log.close()
             self.log = None
         self.policy = None
+        if self.terrain and self.classify is not None:
+            self.classify.end_site()
+        self.terrain = False
 
     async def _release(self) -> None:
         with contextlib.suppress(Exception):

@@ -5,6 +5,7 @@ Requests (one JSON object per line)::
     {"cmd": "status"}                 -> one status object
     {"cmd": "watch", "rate_hz": 2}    -> a status object every 1/rate_hz s until the client goes
     {"cmd": "engage", "pad": 0}       -> {"ok": true|false, "reason": ...}
+    {"cmd": "engage", "terrain": true} -> the same, landing on unmarked ground (no pad)
     {"cmd": "abort"}                  -> {"ok": true|false, "reason": ...}
 
 A malformed request (bad JSON, nested too deeply, over ``MAX_LINE`` bytes)
@@ -90,6 +91,11 @@ def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
         pad = req["pad"]
         if isinstance(pad, bool) or not isinstance(pad, int) or pad < 0:
             raise ValueError(f"pad = {pad!r}: expected a pad number >= 0")
+    if cmd == "engage" and "terrain" in req:
+        if not isinstance(req["terrain"], bool):
+            raise ValueError(f"terrain = {req['terrain']!r}: expected true or false")
+        if req["terrain"] and "pad" in req:
+            raise ValueError("engage: give a pad or terrain: true, not both")
     return cmd, req
 
 

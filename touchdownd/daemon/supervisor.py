@@ -396,6 +396,14 @@ def mark_committed(state: SupervisorState, limits: Limits, now: float) -> Superv
     return replace(state, committed=True, modes=(*state.modes, limits.land_mode), request=req)
 
 
+def mark_gave_up(state: SupervisorState, now: float, reason: str) -> SupervisorState:
+    """Call when the unmarked-ground policy gives up: hold still, then the fallback mode, as after
+    a fault (never a landing). Only while engaged and not yet committed."""
+    if state.committed or state.engagement is not Engagement.ENGAGED:
+        return state
+    return _hold(state, now, f"gave up: {reason}")
+
+
 def _idle(now: float, reason: str) -> SupervisorState:
     return SupervisorState(engagement=Engagement.IDLE, since=now, reason=reason)
 

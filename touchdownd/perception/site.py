@@ -138,7 +138,8 @@ class SiteTracker:
         self,
         candidate_id: int,
         seq: int,
-        candidate: Candidate,
+        point_px: tuple[float, float],
+        rho_deg: float,
         frame_size: tuple[int, int],
         t: float,
         now_seq: int,
@@ -146,8 +147,9 @@ class SiteTracker:
         small: np.ndarray,
         view: CameraView,
     ) -> Detection | None:
-        """Begin following ``candidate`` (the policy's pick number ``candidate_id``) from the kept
-        frame ``seq`` it was found in (stream frames of ``frame_size``), and find it in the frame
+        """Begin following the candidate at ``point_px`` (stream pixels; its inscribed disc's
+        angular radius ``rho_deg``; the policy's pick number ``candidate_id``) from the kept frame
+        ``seq`` it was found in (stream frames of ``frame_size``), and find it in the frame
         ``now_seq`` at hand (``small``: at the tracker's size; captured at ``t``, s, seen with
         ``view``). Its Detection there, or None: that frame is no longer kept or has too little
         texture around the candidate (``start_failures``), or the point is lost at once
@@ -158,10 +160,10 @@ class SiteTracker:
         kept = self._kept.get(seq)
         tsize = track_size(frame_size)
         k = tsize[0] / frame_size[0]
-        if kept is None or not self.tracker.start(kept.grey, (candidate.u * k, candidate.v * k), kept.view):
+        if kept is None or not self.tracker.start(kept.grey, (point_px[0] * k, point_px[1] * k), kept.view):
             self.start_failures += 1
             return None
-        self._size0 = 2.0 * candidate.rho_deg / fov_deg(self.camera, kept.view.zoom)[0]
+        self._size0 = 2.0 * rho_deg / fov_deg(self.camera, kept.view.zoom)[0]
         self._scale = 1.0
         pt = self.tracker.update(small, view) if seq != now_seq else self.tracker.point
         if pt is None:

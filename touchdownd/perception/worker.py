@@ -38,8 +38,10 @@ from typing import Any
 import numpy as np
 
 from touchdownd.config import CameraModel, Config, DetectorConfig, PadSpec
+from touchdownd.perception.candidates import Candidate, CandidateRule
 from touchdownd.perception.classifier import PostProcessing
 from touchdownd.perception.markers import to_gray
+from touchdownd.perception.track import CameraView
 from touchdownd.records import Detection, Frame, GeometricEstimate, SiteEstimate
 
 MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
@@ -56,7 +58,9 @@ class WorkerResult:
 
     Markers: ``detection`` (or None) and the markers decoded. Terrain:
     ``site`` (the classifier's verdict) and ``safe_mask``, the safe-pixel
-    mask at the model's input size, bit-packed (``np.unpackbits``, row-major).
+    mask at the model's input size, bit-packed (``np.unpackbits``, row-major);
+    with a view (``SiteOp``), ``candidates`` (best first); a tracking frame's
+    ``detection`` is the tracked ground point (None: lost, or no track).
     """
 
     seq: int
@@ -67,6 +71,12 @@ class WorkerResult:
     site: SiteEstimate | None = None
     safe_mask: np.ndarray | None = None
     geometric: GeometricEstimate | None = None
+    candidates: tuple[Candidate, ...] | None = None
+
+
+# The terrain worker's operations, first number of a frame's header extra (``ClassifierWorker``):
+# classify (and find candidates), track the point, start tracking a candidate then track
+SITE_CLASSIFY, SITE_TRACK, SITE_START = 1.0, 2.0, 3.0
 
 
 # (image, seq, t, source, extra): ``extra`` the header's numbers (the geometric worker's gravity)
@@ -88,19 +98,46 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         return markers, detector.reset, {"kind": kind, "pad": pad.name}
     if kind == "terrain":
         from touchdownd.perception.classifier import FrameDecider, TerrainClassifier
+        from touchdownd.perception.site import SiteTracker, to_track, track_size
 
-        model_path, edgetpu, threads, post = args
+        model_path, edgetpu, threads, post, camera, rule = args
         clf = TerrainClassifier(model_path, edgetpu, threads)
         decide = FrameDecider(post)
+        sites = SiteTracker(camera, rule, decide.reset) if camera is not None else None
 
         def terrain(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
+            size = (img.shape[1], img.shape[0])
+            if extra and sites is None:
+                raise ValueError("terrain worker: a site operation, but the worker was started without a camera")
+            view = _site_view(extra)
+            if extra and extra[0] in (SITE_TRACK, SITE_START):
+                assert sites is not None and view is not None
+                small = to_track(img, track_size(size))
+                if extra[0] == SITE_START:
+                    cand_id, from_seq, u, v, rho = _start_args(extra)
+                    det = sites.start(cand_id, from_seq, (u, v), rho, size, t, seq, source, small, view)
+                else:
+                    det = sites.track_scaled(t, seq, source, small, view, size)
+                return WorkerResult(seq, det, 0, 0.0)
+            if view is not None:
+                assert sites is not None
+                sites.before_classify(view)
             p_safe = clf.predict(img)
             ok, share, safe = decide(p_safe)
-            site = SiteEstimate.from_mask(t, seq, source, (img.shape[1], img.shape[0]), clf.path.name, ok, share, safe)
-            return WorkerResult(seq, None, 0, 0.0, site=site, safe_mask=np.packbits(safe))
+            site = SiteEstimate.from_mask(t, seq, source, size, clf.path.name, ok, share, safe)
+            found = None
+            if view is not None:
+                assert sites is not None
+                found = tuple(sites.classified(seq, img, safe, view))
+            return WorkerResult(seq, None, 0, 0.0, site=site, safe_mask=np.packbits(safe), candidates=found)
+
+        def reset() -> None:
+            decide.reset()
+            if sites is not None:
+                sites.stop()
 
         info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
-        return terrain, decide.reset, info
+        return terrain, reset, info
     if kind == "geometric":
         from touchdownd.perception.geometric import GeometricCheck
 
@@ -119,6 +156,38 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
         return geometric, check.reset, info
     raise ValueError(f"worker kind {kind!r}: expected markers, terrain or geometric")
+
+
+def _site_view(extra: tuple[float, ...]) -> CameraView | None:
+    """The camera's view of a terrain frame's header (None: an advisory frame, no view)."""
+    if not extra:
+        return None
+    if len(extra) < 5 or extra[0] not in (SITE_CLASSIFY, SITE_TRACK, SITE_START):
+        raise ValueError(f"terrain frame: header {extra!r} is not a site operation")
+    zoom, pan, tilt, heading = extra[1:5]
+    if not all(math.isfinite(v) for v in (zoom, pan, tilt, heading)) or zoom <= 0:
+        raise ValueError(f"terrain frame: view (zoom, pan, tilt, heading) {extra[1:5]!r} is not finite")
+    return CameraView(zoom, pan, tilt, heading)
+
+
+def _start_args(extra: tuple[float, ...]) -> tuple[int, int, float, float, float]:
+    """(candidate id, frame it was found in, u, v (px), disc radius (deg)) of a start header."""
+    if len(extra) != 10 or not all(math.isfinite(v) for v in extra[5:]):
+        raise ValueError(f"terrain frame: start header {extra!r} needs candidate id, frame, u, v, radius")
+    return int(extra[5]), int(extra[6]), extra[7], extra[8], extra[9]
+
+
+def site_header(
+    op: float, view: CameraView, start: tuple[int, int, float, float, float] | None = None
+) -> tuple[float, ...]:
+    """A terrain frame's header extra for ``op`` (``SITE_CLASSIFY``, ``SITE_TRACK``, ``SITE_START``
+    with ``start`` = (candidate id, frame it was found in, u, v px, disc radius deg))."""
+    head = (op, view.zoom, view.gimbal_pan_deg, view.gimbal_tilt_deg, view.heading_deg)
+    if op == SITE_START:
+        if start is None:
+            raise ValueError("site_header: SITE_START needs the candidate")
+        return (*head, *(float(v) for v in start))
+    return head
 
 
 def _serve(conn: Connection, shm_name: str, kind: str, args: tuple[Any, ...]) -> None:
@@ -308,7 +377,11 @@ class ClassifierWorker(FrameWorker):
 
     ``model_path`` None: the model shipped in the package. ``info`` says which
     runtime and device it runs on (``device`` is ``cpu`` when an asked-for
-    Edge TPU did not load).
+    Edge TPU did not load). With ``camera`` (the gimbal camera's model) and
+    ``rule`` it also serves the unmarked landing (``touchdownd.perception.site``):
+    ``submit_site`` frames carry the camera's view and an operation
+    (``SITE_CLASSIFY``: classify and find candidates; ``SITE_START``: begin
+    tracking a candidate from the classified frame it came from; ``SITE_TRACK``).
     """
 
     def __init__(
@@ -318,10 +391,17 @@ class ClassifierWorker(FrameWorker):
         threads: int = 1,
         post: PostProcessing | None = None,
         max_frame: tuple[int, int] = (1920, 1440),
+        camera: CameraModel | None = None,
+        rule: CandidateRule | None = None,
     ) -> None:
-        super().__init__(
-            "terrain", (model_path, edgetpu, threads, post or PostProcessing()), max_frame[0] * max_frame[1]
-        )
+        args = (model_path, edgetpu, threads, post or PostProcessing(), camera, rule or CandidateRule())
+        super().__init__("terrain", args, max_frame[0] * max_frame[1])
+
+    def submit_site(
+        self, frame: Frame, op: float, view: CameraView, start: tuple[int, int, float, float, float] | None = None
+    ) -> None:
+        """Hand a frame with its ``view`` (at capture) for ``op`` (``site_header``) to the idle worker."""
+        self.submit(frame, site_header(op, view, start))
 
     def __enter__(self) -> ClassifierWorker:
         return self

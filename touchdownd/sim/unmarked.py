@@ -224,9 +224,12 @@ def run_unmarked(
                 rec.tracked(t, state.mode, grey_track, det[0] if det is not None else None)
             if starting and grey_track is not None and pending_seq is not None:
                 tracked_id = state.candidate_id
-                assert state.candidate is not None
+                c = state.candidate
+                assert c is not None
                 det = None
-                d0 = site.start(tracked_id, pending_seq, state.candidate, FRAME_SIZE, t, seq, cam.name, grey_track, cv)
+                d0 = site.start(
+                    tracked_id, pending_seq, (c.u, c.v), c.rho_deg, FRAME_SIZE, t, seq, cam.name, grey_track, cv
+                )
                 if d0 is not None:
                     pending.append((t + latency_s, "point", (tracked_id, d0, tel)))
             elif tracking and grey_track is not None and site.tracking:
