@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import time
@@ -12,7 +13,17 @@ import pytest
 from mavpeer import FakeCopter
 
 from touchdownd.perception.markers import PadDetector
-from touchdownd.sitl.bridge import JPEG_QUALITY, Bridge, Pose, TelemetryReader, read_stamp, serve, stamp
+from touchdownd.sitl.bridge import (
+    JPEG_QUALITY,
+    Bridge,
+    PadScene,
+    Pose,
+    TelemetryReader,
+    TerrainScene,
+    read_stamp,
+    serve,
+    stamp,
+)
 from touchdownd.sitl.fly import JITTER_FLOOR_S, _config, latency_summary, measure_mjpeg_latency
 
 
@@ -29,7 +40,7 @@ def test_bridge_renders_what_the_gimbal_sees_and_serves_it_as_a_camera(cfg):
     copter = FakeCopter(udp, heading_deg=30.0, gimbal_pitch_deg=-45.0).start()  # 15 m up at the origin
     # where the camera axis meets the ground: 15 m ahead along heading 30 deg
     north, east = 15.0 * math.cos(math.radians(30.0)), 15.0 * math.sin(math.radians(30.0))
-    bridge = Bridge(reader, "h20t-wide", "visual-concentric", (north, east), 0.0, "grass", 10.0)
+    bridge = Bridge(reader, PadScene(cfg, "h20t-wide", "visual-concentric", (north, east), 0.0, "grass"), 10.0)
     http = free_port(socket.SOCK_STREAM)
     httpd = serve(bridge, "127.0.0.1", http)
     try:
@@ -92,7 +103,6 @@ class _StillReader:
     """The bridge's telemetry reader without MAVLink: a fresh pose, always the same."""
 
     zoom_range = None
-    camera_height_m = 0.0
 
     def snapshot(self) -> Pose:
         return Pose(t=time.monotonic(), north=0.0, east=0.0, down=-15.0, heading_deg=0.0, pan_deg=0.0, tilt_deg=-45.0)
@@ -102,7 +112,7 @@ class _StillReader:
 
 
 def test_the_mjpeg_latency_is_measured_with_the_daemons_camera_reader(cfg, tmp_path):
-    bridge = Bridge(_StillReader(), "h20t-wide", "visual-concentric", (15.0, 0.0), 0.0, "grass", 10.0)
+    bridge = Bridge(_StillReader(), PadScene(cfg, "h20t-wide", "visual-concentric", (15.0, 0.0), 0.0, "grass"), 10.0)
     http = free_port(socket.SOCK_STREAM)
     httpd = serve(bridge, "127.0.0.1", http)
     try:
@@ -127,3 +137,48 @@ def test_the_mjpeg_latency_is_measured_with_the_daemons_camera_reader(cfg, tmp_p
     _config(tmp_path / "d.yaml", args, tmp_path / "s.sock", tmp_path / "flights", lat)
     cam = load_config(tmp_path / "d.yaml").daemon.camera
     assert cam.latency_s == lat["latency_s"] and cam.latency_jitter_s == lat["latency_jitter_s"]
+
+
+def _small_depth(cfg):
+    """The config with the D455's imager at 424x240 (its low mode): a fast pair to render."""
+    im = dataclasses.replace(cfg.cameras["d455-depth"], resolution=(424, 240), processing_resolution=(424, 240))
+    return dataclasses.replace(cfg, cameras={**cfg.cameras, "d455-depth": im})
+
+
+def test_the_terrain_scene_puts_sitl_home_on_the_survey_and_its_pair_measures_the_height(cfg):
+    """``--survey``: SITL's home at a CRS point of the terrain model, down 0 on its surface there.
+    The gimbal frame has the asked size; the depth pair (side by side, the D455's arrangement)
+    checked by the geometric check reads the height above the ground; the truth at a touchdown
+    is the model's label (the box's top is not safe, the level ground around it is)."""
+    from touchdownd.perception.geometric import GeometricCheck
+    from touchdownd.sim.terrain_world import box_terrain
+
+    cfg = _small_depth(cfg)
+    model = box_terrain()
+    home = tuple(float(v) for v in model.crs_of(40 / 0.25, 60 / 0.25))  # 40 m east, 60 m south of the corner
+    scene = TerrainScene(cfg, model, home, "h20t-wide", (640, 480))
+    assert scene.z0 == pytest.approx(100.0)
+    p = Pose(t=time.monotonic(), north=0.0, east=0.0, down=-5.0, heading_deg=30.0, pan_deg=0.0, tilt_deg=-90.0)
+    frame = scene(p, 1.0)
+    assert frame.shape == (480, 640) and frame.dtype == np.uint8 and frame.std() > 5
+    pair = scene.pair(p, 1.0)
+    assert pair.shape == (240, 848)
+    stereo = cfg.stereo_cameras["d455"]
+    check = GeometricCheck(cfg.geometric, stereo, cfg.cameras["d455-depth"], (424, 240))
+    verdict, _, _ = check(pair[:, :424], pair[:, 424:], np.array([0.0, 0.0, 1.0]))
+    assert verdict.altitude_m == pytest.approx(5.0, abs=0.4)
+    assert scene.truth(0.0, 0.0, 0.0)["label_safe"]
+    # the box's centre is at (30, -30): 10 m west and 30 m north of home
+    top = scene.truth(30.0, -10.0, 0.0)
+    assert not top["label_safe"] and top["survey_ground_m"] == pytest.approx(5.0, abs=0.1)
+    # served like the pad's frames: stamped, JPEG; the pair unstamped
+    b = Bridge(_StillReader(), scene, 10.0)
+    img = cv2.imdecode(np.frombuffer(b.render_once(), np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert img.shape == (480, 640) and read_stamp(img) is not None
+    d = Bridge(_StillReader(), scene.pair, 5.0, stamped=False, quality=95, name="depth")
+    img = cv2.imdecode(np.frombuffer(d.render_once(), np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert img.shape == (240, 848) and read_stamp(img) is None
+    with pytest.raises(ValueError, match="smaller than the 448x16 px stamp"):
+        Bridge(_StillReader(), TerrainScene(cfg, model, home, "h20t-wide", (320, 240)), 10.0).render_once()
+    with pytest.raises(ValueError, match="outside the survey"):
+        TerrainScene(cfg, model, (-1000.0, 0.0), "h20t-wide", (320, 240))

@@ -20,6 +20,18 @@ Each frame carries its render time (``time.monotonic()``, the clock the
 daemon uses on the same machine) and sequence number in its top-left
 corner (``stamp`` / ``read_stamp``), so the MJPEG path's latency can be
 measured from the daemon's side (``touchdownd.sitl.fly``).
+
+**Unmarked ground** (``--survey``): the scene is a terrain model of a real
+survey (``touchdownd.sim.terrain_world``, the simulator's), SITL's home at
+the survey's CRS point ``--home-crs X,Y`` and SITL's flat ground at the
+survey's surface height there (SITL knows no terrain: choose a home whose
+surroundings are flat and clear of tall structures, ``sitl/README.md``).
+Two streams: the gimbal camera (grey, ``--size``, stamped) on ``--port``,
+and the frame-fixed downward depth camera's rectified pair (``--stereo``,
+its imager's resolution, side by side or stacked as the stereo camera's
+``arrangement`` says, not stamped: the stamp would cover the first image's
+top rows) on ``--depth-port``. ``TerrainScene.truth`` is the touchdown's
+label, for the SITL summary.
 """
 
 from __future__ import annotations
@@ -39,7 +51,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.config import load_config
+from touchdownd.config import Config, load_config
 from touchdownd.geometry import lens_step
 from touchdownd.sim.render import Appearance, CameraPose, Renderer
 from touchdownd.sim.world import PadPlacement, make_pad_textures
@@ -74,6 +86,9 @@ def stamp(img: np.ndarray, t: float, seq: int) -> None:
     keeps near the image centre (a pad seen only in that corner, at the very
     start of a search, may be partly hidden: harmless in SITL).
     """
+    w, h = STAMP_SIZE_PX
+    if img.shape[0] < h or img.shape[1] < w:
+        raise ValueError(f"stamp: a {img.shape[1]}x{img.shape[0]} frame is smaller than the {w}x{h} px stamp")
     data = _stamp_payload(t, seq)
     word = (STAMP_SYNC << 96) | (int.from_bytes(data, "big") << 16) | binascii.crc_hqx(data, 0xFFFF)
     n = STAMP_COLS * STAMP_ROWS  # 112 bits
@@ -130,7 +145,6 @@ class TelemetryReader(threading.Thread):
     def __init__(
         self,
         url: str,
-        camera_height_m: float = 0.0,
         zoom_range: tuple[float, float] | None = None,
         zoom: float = 1.0,
         zoom_rate_per_s: float = 2.0,
@@ -144,7 +158,6 @@ class TelemetryReader(threading.Thread):
         self.pose = Pose()
         self.lock = threading.Lock()
         self.stop = threading.Event()
-        self.camera_height_m = camera_height_m
         self.zoom_range = zoom_range
         self.zoom = zoom
         self.zoom_target = zoom
@@ -225,32 +238,130 @@ class TelemetryReader(threading.Thread):
             return Pose(**vars(self.pose))
 
 
-class Bridge:
-    """Renders frames from the reader's pose; the newest JPEG is served."""
+# what a bridge renders: the vehicle's pose and the zoom -> the frame (uint8) or None (nothing to show)
+Scene = Any
+
+
+class PadScene:
+    """The pad on textured ground (the marked-pad flights): the gimbal camera at its stream size."""
 
     def __init__(
         self,
-        reader: TelemetryReader,
+        cfg: Config,
         camera: str,
         pad: str,
         pad_ne: tuple[float, float],
         pad_heading_deg: float,
         ground: str,
-        rate_hz: float,
-        config: str | None = None,
         seed: int = 1,
-        zoom: float = 1.0,
+        camera_height_m: float = 0.0,
     ) -> None:
-        cfg = load_config(config)
         self.cam = cfg.cameras[camera]
         pad_spec = cfg.pads[pad]
         self.renderer = Renderer(
             pad_spec, make_pad_textures(pad_spec), ground, np.random.default_rng(seed), Appearance(noise_sigma=2.0)
         )
         self.placement = PadPlacement(pad_ne[1], pad_ne[0], pad_heading_deg)
+        self.camera_height_m = camera_height_m
+
+    def __call__(self, p: Pose, zoom: float) -> np.ndarray:
+        pose = CameraPose(
+            p.east,
+            p.north,
+            -p.down + self.camera_height_m,
+            p.heading_deg + p.pan_deg,
+            max(-90.0, min(0.0, p.tilt_deg)),
+        )
+        return self.renderer.render(self.cam, zoom, pose, self.placement)  # at the stream's resolution
+
+
+class TerrainScene:
+    """A survey's terrain model seen from SITL (module docstring): home at CRS ``home_crs`` (the
+    survey's units), SITL's down 0 at the surface there. Renders the gimbal camera (``camera``,
+    at ``size``) and the depth camera's pair (``stereo``)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        model: Any,
+        home_crs: tuple[float, float],
+        camera: str,
+        size: tuple[int, int],
+        stereo: str = "d455",
+        seed: int = 1,
+        camera_height_m: float = 0.0,
+    ) -> None:
+        from touchdownd.sim.terrain_world import TerrainWorld
+
+        self.cfg = cfg
+        self.world = TerrainWorld(model)
+        col, row = model.cell_of(*home_crs)
+        self.x0, self.y0 = float(col) * model.resolution_m, -float(row) * model.resolution_m
+        h, w = model.height_m.shape
+        if not (0 <= float(col) < w and 0 <= float(row) < h):
+            raise ValueError(f"--home-crs {home_crs}: outside the survey's terrain model ({w}x{h} cells)")
+        self.z0 = self.world.ground_m(self.x0, self.y0)
+        self.cam = cfg.cameras[camera]
+        self.size = size
+        self.stereo = cfg.stereo_cameras[stereo]
+        self.imager = cfg.cameras[self.stereo.imager]
+        self.camera_height_m = camera_height_m
+        self._rng = np.random.default_rng(seed)
+        self._pair_rng = np.random.default_rng(seed + 1)
+
+    def position(self, p: Pose) -> tuple[float, float, float]:
+        """The vehicle's (x, y, z) in the terrain model's frame (m) from SITL's local NED."""
+        return self.x0 + p.east, self.y0 + p.north, self.z0 - p.down
+
+    def __call__(self, p: Pose, zoom: float) -> np.ndarray:
+        x, y, z = self.position(p)
+        pose = CameraPose(x, y, z + self.camera_height_m, p.heading_deg + p.pan_deg, max(-90.0, min(0.0, p.tilt_deg)))
+        return self.world.gimbal_view(self.cam, zoom, pose, self.size, self._rng).grey
+
+    def pair(self, p: Pose, zoom: float) -> np.ndarray:
+        """The depth camera's rectified pair as one frame (``arrangement``: first left or on top)."""
+        x, y, z = self.position(p)
+        pair = self.world.depth_pair(
+            self.stereo, self.imager, x, y, z, p.heading_deg, tuple(self.imager.resolution), self._pair_rng
+        )
+        join = np.hstack if self.stereo.arrangement == "horizontal" else np.vstack
+        return np.ascontiguousarray(join([pair.first.grey, pair.second]))
+
+    def truth(self, north: float, east: float, down: float) -> dict[str, Any]:
+        """The touchdown's ground truth at SITL's local position (m): its label and the vehicle's."""
+        x, y, _ = self.position(Pose(north=north, east=east, down=down))
+        td = self.world.touchdown(x, y, self.world.ground_m(x, y), (0.0, 0.0, 0.0), self.cfg)
+        col, row = x / self.world.model.resolution_m, -y / self.world.model.resolution_m
+        cx, cy = self.world.model.crs_of(col, row)
+        return {
+            "label_safe": bool(td.label_safe),
+            "vehicle_safe": bool(td.vehicle_safe),
+            "crs": [round(float(cx), 2), round(float(cy), 2)],
+            "survey_ground_m": round(self.world.ground_m(x, y) - self.z0, 2),
+        }
+
+
+class Bridge:
+    """Renders frames of ``scene`` from the reader's pose; the newest JPEG is served. ``stamped``:
+    write the render time and sequence into each frame (``stamp``)."""
+
+    def __init__(
+        self,
+        reader: TelemetryReader,
+        scene: Scene,
+        rate_hz: float,
+        zoom: float = 1.0,
+        stamped: bool = True,
+        quality: int = JPEG_QUALITY,
+        name: str = "camera",
+    ) -> None:
+        self.scene = scene
         self.reader = reader
         self.period = 1.0 / rate_hz
         self.zoom = zoom
+        self.stamped = stamped
+        self.quality = quality
+        self.name = name
         self.jpeg: bytes | None = None
         self.seq = 0
         self.cond = threading.Condition()
@@ -261,17 +372,11 @@ class Bridge:
         now = time.monotonic()
         if now - p.t > 1.0 or not math.isfinite(p.heading_deg):
             return None
-        pose = CameraPose(
-            p.east,
-            p.north,
-            -p.down + self.reader.camera_height_m,
-            p.heading_deg + p.pan_deg,
-            max(-90.0, min(0.0, p.tilt_deg)),
-        )
         zoom = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
-        img = self.renderer.render(self.cam, zoom, pose, self.placement)  # at the stream's resolution
-        stamp(img, now, self.seq + 1)  # the pose's time: what the frame shows
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        img = self.scene(p, zoom)
+        if self.stamped:
+            stamp(img, now, self.seq + 1)  # the pose's time: what the frame shows
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         return buf.tobytes() if ok else None
 
     def run(self) -> None:
@@ -282,7 +387,7 @@ class Bridge:
                 p = self.reader.snapshot()
                 z = self.reader.current_zoom() if self.reader.zoom_range is not None else self.zoom
                 print(
-                    f"bridge: pose N {p.north:.1f} E {p.east:.1f} D {p.down:.1f} hdg {p.heading_deg:.1f} "
+                    f"bridge {self.name}: pose N {p.north:.1f} E {p.east:.1f} D {p.down:.1f} hdg {p.heading_deg:.1f} "
                     f"pan {p.pan_deg:.1f} tilt {p.tilt_deg:.1f} zoom {z:.2f} frames {self.seq}",
                     flush=True,
                 )
@@ -337,6 +442,14 @@ def serve(bridge: Bridge, host: str, port: int) -> _Server:
     return httpd
 
 
+def _pair_of(text: str, what: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"{what} {text!r}: expected two numbers, X,Y") from None
+    return a, b
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="touchdownd-sitl-bridge", description=__doc__.splitlines()[0])
     p.add_argument("--mavlink", default="tcp:127.0.0.1:5762", help="pymavlink URL of a SITL serial port")
@@ -355,16 +468,46 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8554)
     p.add_argument("--config")
+    t = p.add_argument_group("unmarked ground (a survey's terrain instead of the pad)")
+    t.add_argument("--survey", help="survey point cloud (LAS/LAZ): render its terrain model")
+    t.add_argument("--ortho")
+    t.add_argument("--ortho-world")
+    t.add_argument("--water")
+    t.add_argument("--units", help="the survey CRS's unit if the file does not say (m, ft, us-ft)")
+    t.add_argument("--home-crs", help="SITL's home in the survey's CRS: X,Y (its units)")
+    t.add_argument("--size", help="gimbal camera frames W,H (default: the camera's processing resolution)")
+    t.add_argument("--stereo", default="d455", help="the depth camera (stereo_cameras in the config)")
+    t.add_argument("--depth-port", type=int, default=8555)
+    t.add_argument("--depth-rate", type=float, default=10.0)
     a = p.parse_args(argv)
-    cam = load_config(a.config).cameras[a.camera]
+    cfg = load_config(a.config)
+    cam = cfg.cameras[a.camera]
     zr = (cam.zoom_min, cam.zoom_max) if a.zoom_camera and cam.zoom_max > cam.zoom_min else None
-    reader = TelemetryReader(a.mavlink, a.camera_height, zr, a.zoom, cam.zoom_rate_per_s)
+    reader = TelemetryReader(a.mavlink, zr, a.zoom, cam.zoom_rate_per_s)
     reader.start()
-    bridge = Bridge(
-        reader, a.camera, a.pad, (a.pad_north, a.pad_east), a.pad_heading, a.ground, a.rate, a.config, zoom=a.zoom
-    )
-    serve(bridge, a.host, a.port)
-    print(f"bridge: http://{a.host}:{a.port}/stream.mjpg from {a.mavlink}", flush=True)
+    bridges: list[tuple[Bridge, int]] = []
+    if a.survey:
+        from touchdownd.bench_terrain import cached_terrain
+
+        if not a.home_crs:
+            raise SystemExit("--survey needs --home-crs X,Y: where SITL's home lies in the survey")
+        size = tuple(int(v) for v in _pair_of(a.size, "--size")) if a.size else tuple(cam.processing_resolution)
+        if size[0] < STAMP_SIZE_PX[0] or size[1] < STAMP_SIZE_PX[1]:
+            raise SystemExit(f"--size {size}: frames must hold the {STAMP_SIZE_PX[0]}x{STAMP_SIZE_PX[1]} px stamp")
+        model = cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
+        home = _pair_of(a.home_crs, "--home-crs")
+        scene = TerrainScene(cfg, model, home, a.camera, size, a.stereo, camera_height_m=a.camera_height)  # type: ignore[arg-type]
+        bridges.append((Bridge(reader, scene, a.rate, zoom=a.zoom), a.port))
+        bridges.append(
+            (Bridge(reader, scene.pair, a.depth_rate, stamped=False, quality=95, name="depth"), a.depth_port)
+        )
+    else:
+        ne = (a.pad_north, a.pad_east)
+        pads = PadScene(cfg, a.camera, a.pad, ne, a.pad_heading, a.ground, camera_height_m=a.camera_height)
+        bridges.append((Bridge(reader, pads, a.rate, zoom=a.zoom), a.port))
+    for b, port in bridges:
+        serve(b, a.host, port)
+        print(f"bridge: {b.name} on http://{a.host}:{port}/stream.mjpg from {a.mavlink}", flush=True)
     try:
         while True:
             time.sleep(1.0)
