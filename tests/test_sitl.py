@@ -64,3 +64,44 @@ def test_sitl_fixed_62_deg_camera_from_30_m_facing_away_lands_within_0_3_m():
     assert s["landed"] and s["committed"] and s["error_m"] <= 0.3, s
     assert s["mode_sequence"][-2:] == ["commit", "landed"], s
     assert s["mjpeg_latency_ms"]["count"] > 0, s
+
+
+SURVEY = Path(__file__).parents[1].parent / "shared" / "terrain"
+# a parking lot between rows of trees in the Autzen survey: SITL's flat ground there is the
+# survey's within +0.7/-0.5 m over 60 m around home, nothing within it above 10 m (sitl/README.md)
+HOME_CRS = "635975.2,851841.1"
+
+
+@pytest.mark.skipif(not (SURVEY / "autzen-2010-train.laz").is_file(), reason=f"no survey at {SURVEY}")
+def test_sitl_unmarked_landing_on_ground_labelled_safe():
+    """``--terrain``: the bridge renders the Autzen survey from SITL's pose; touchdownd, engaged
+    with NAV_LAND param3 -1 20 m up and 30 m from home, searches, checks and commits; SITL sets
+    down on ground the survey labels safe."""
+    s = _run(*TERRAIN_ARGS)
+    assert s["landed"] and s["committed"], s
+    assert s["touchdown"]["label_safe"], s
+    assert s["mode_sequence"][-2:] == ["commit", "landed"], s
+    assert s["candidates_picked"] >= 1, s
+
+
+TERRAIN_ARGS = (
+    "--terrain",
+    "--survey",
+    str(SURVEY / "autzen-2010-train.laz"),
+    "--ortho",
+    str(SURVEY / "autzen-2010-ortho-train.jpg"),
+    "--ortho-world",
+    str(SURVEY / "autzen-2010-ortho-train.wld"),
+    "--water",
+    str(Path(__file__).parents[1] / "data" / "autzen-2010-water.geojson"),
+    "--home-crs",
+    HOME_CRS,
+    "--alt",
+    "20",
+    "--start-north",
+    "-20",
+    "--start-east",
+    "22",
+    "--timeout",
+    "600",
+)

@@ -182,3 +182,33 @@ def test_the_terrain_scene_puts_sitl_home_on_the_survey_and_its_pair_measures_th
         Bridge(_StillReader(), TerrainScene(cfg, model, home, "h20t-wide", (320, 240)), 10.0).render_once()
     with pytest.raises(ValueError, match="outside the survey"):
         TerrainScene(cfg, model, (-1000.0, 0.0), "h20t-wide", (320, 240))
+
+
+def test_the_unmarked_flights_daemon_config_loads_with_both_workers_on_the_bridges_streams(tmp_path):
+    from argparse import Namespace
+
+    from touchdownd.config import load_config
+    from touchdownd.sitl.fly import TERRAIN_CAMERA, TERRAIN_DEPTH, TERRAIN_FRAME, _terrain_config
+
+    args = Namespace(
+        daemon_connection="tcpout://127.0.0.1:5763",
+        bridge_port=8554,
+        depth_port=8555,
+        camera=TERRAIN_CAMERA,
+        zoom=1.0,
+        commit="touchdownd",
+        pad="visual-concentric",
+        terrain=True,
+    )
+    path = tmp_path / "touchdownd.yaml"
+    _terrain_config(
+        path, args, tmp_path / "s.sock", tmp_path / "flights", {"latency_s": 0.05, "latency_jitter_s": 0.05}
+    )
+    cfg = load_config(str(path))
+    d = cfg.daemon
+    assert d.classifier.enabled and d.geometric.enabled and d.geometric.stereo_camera == "d455"
+    assert d.geometric.source == "http://127.0.0.1:8555/stream.mjpg" and d.camera.source.endswith(":8554/stream.mjpg")
+    assert d.camera.model == TERRAIN_CAMERA and not d.camera.zoom_control
+    assert tuple(cfg.cameras[TERRAIN_CAMERA].resolution) == TERRAIN_FRAME
+    assert tuple(cfg.cameras["d455-depth"].resolution) == TERRAIN_DEPTH
+    assert cfg.stereo_cameras["d455"].attitude == "vehicle"

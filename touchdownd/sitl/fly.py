@@ -28,8 +28,20 @@ many touchdownd sent and how old their detections were (flight log), and,
 from SITL's own dataflash log (``--sitl-logs``), the PL records during the
 final LAND with the target acquired (TAcq).
 
-Exit status 0 when it landed within 0.5 m (or, with a takeover, when the
-abort was clean), 1 otherwise.
+``--terrain`` (with ``--survey`` and the terrain build's inputs, and
+``--home-crs``): the unmarked-ground landing. The bridge renders the
+survey's terrain (``touchdownd.sitl.bridge``: the gimbal camera at
+``TERRAIN_FRAME`` and the D455 pair at ``TERRAIN_DEPTH``, two streams);
+after the take-off the ground station flies to ``--start-north`` /
+``--start-east`` at ``--alt``, points the camera ahead and hands over to
+LOITER; the daemon runs with the classifier and the geometric check
+(``_terrain_config``) and is engaged with NAV_LAND param3 -1. The summary
+adds ``touchdown`` (the model's label and the vehicle's truth where SITL
+set down, ``TerrainScene.truth``), ``gave_up`` (touchdownd's words, when it
+gave up), ``candidates_picked`` and ``rejections`` (from its STATUSTEXTs).
+
+Exit status 0 when it landed within 0.5 m (unmarked ground: on ground
+labelled safe; or, with a takeover, when the abort was clean), 1 otherwise.
 """
 
 from __future__ import annotations
@@ -50,6 +62,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from touchdownd.config import load_config  # noqa: E402
 from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.flightlog import read_log  # noqa: E402
 from touchdownd.sitl.bridge import read_stamp  # noqa: E402
@@ -62,6 +75,11 @@ REPO = Path(__file__).resolve().parents[2]
 # than the render time it stamps, and the daemon samples the same 20 Hz
 # stream; neither is visible in arrival - stamp.
 JITTER_FLOOR_S = 0.05
+# the unmarked-ground flight's streams: the gimbal camera's frames (W, H) and the depth imager's
+# (each of the pair): sizes this 2-core machine renders at about 5 Hz beside SITL and the daemon
+TERRAIN_FRAME = (640, 480)
+TERRAIN_DEPTH = (640, 360)
+TERRAIN_CAMERA = "sitl-wide"  # h20t-wide's optics at TERRAIN_FRAME (_terrain_config)
 
 
 def latency_summary(latencies_s: list[float]) -> dict[str, Any]:
@@ -185,8 +203,8 @@ class GCS:
 
 def _has_zoom(args: argparse.Namespace) -> bool:
     """The camera model has a zoom range (the bridge then plays the vehicle's MAVLink zoom camera)."""
-    from touchdownd.config import load_config
-
+    if getattr(args, "terrain", False):
+        return False  # the unmarked-ground flight's camera is a fixed wide one
     cam = load_config().cameras[args.camera]
     return cam.zoom_max > cam.zoom_min
 
@@ -213,6 +231,57 @@ daemon:
 pad: {args.pad}
 """
     path.write_text(text)
+
+
+def _terrain_config(
+    path: Path, args: argparse.Namespace, socket_path: Path, flights: Path, latency: dict[str, Any]
+) -> None:
+    """The daemon's config for the unmarked-ground flight: the gimbal camera model at the bridge's
+    frame size, the classifier, the geometric check on the bridge's depth stream.
+
+    What differs from a vehicle's config, and why: the D455's imager at ``TERRAIN_DEPTH`` (what the
+    bridge renders in time); its ``attitude: vehicle`` (the simulated camera is fixed to SITL's
+    frame, whose attitude the autopilot reports; a real D455 with its IMU needs a source the daemon
+    does not have yet); ``altitude_max_age_s`` / ``verdict_max_age_s`` sized for the ~5 Hz depth
+    stream here (the defaults assume the D455's 30 Hz)."""
+    _config(path, args, socket_path, flights, latency)
+    w, h = TERRAIN_FRAME
+    dw, dh = TERRAIN_DEPTH
+    wide = load_config().cameras["h20t-wide"]
+    path.write_text(
+        path.read_text()
+        + f"""cameras:
+  {TERRAIN_CAMERA}:
+    kind: wide
+    sensor_width_mm: {wide.sensor_width_mm}
+    sensor_height_mm: {wide.sensor_height_mm}
+    focal_length_mm: {wide.focal_length_mm}
+    resolution: [{w}, {h}]
+    processing_resolution: [{w}, {h}]
+  d455-depth: {{resolution: [{dw}, {dh}], processing_resolution: [{dw}, {dh}]}}
+stereo_cameras:
+  d455: {{attitude: vehicle}}
+policy:
+  unmarked: {{altitude_max_age_s: 0.8, verdict_max_age_s: 1.0}}
+"""
+    )
+    text = path.read_text().replace(
+        "  commit: ",
+        f"""  classifier: {{enabled: true}}
+  geometric: {{enabled: true, stereo_camera: d455, source: "http://127.0.0.1:{args.depth_port}/stream.mjpg"}}
+  commit: """,
+        1,
+    )
+    path.write_text(text)
+
+
+def _terrain_bridge_args(a: argparse.Namespace) -> list[str]:
+    """The bridge's command line for the survey (``touchdownd.sitl.bridge --survey``)."""
+    out = ["--survey", a.survey, "--home-crs", a.home_crs, "--size", ",".join(map(str, TERRAIN_FRAME))]
+    for flag, v in (("--ortho", a.ortho), ("--ortho-world", a.ortho_world), ("--water", a.water), ("--units", a.units)):
+        if v:
+            out += [flag, v]
+    return [*out, "--depth-port", str(a.depth_port), "--rate", "10", "--depth-rate", "10"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -242,7 +311,22 @@ def main(argv: list[str] | None = None) -> int:
         help="daemon.commit: the plain LAND, or LAND with ArduPilot's precision landing from LANDING_TARGET",
     )
     p.add_argument("--sitl-logs", default=None, help="SITL's dataflash log directory (for the PL records)")
+    t = p.add_argument_group("unmarked ground (--terrain)")
+    t.add_argument("--terrain", action="store_true", help="land on unmarked ground in a survey's terrain")
+    t.add_argument("--survey", help="survey point cloud (LAS/LAZ)")
+    t.add_argument("--ortho")
+    t.add_argument("--ortho-world")
+    t.add_argument("--water")
+    t.add_argument("--units")
+    t.add_argument("--home-crs", help="SITL's home in the survey's CRS: X,Y (its units)")
+    t.add_argument("--start-north", type=float, default=0.0, help="where the engage happens, north of home (m)")
+    t.add_argument("--start-east", type=float, default=0.0)
+    t.add_argument("--depth-port", type=int, default=8555)
     a = p.parse_args(argv)
+    if a.terrain and not (a.survey and a.home_crs):
+        p.error("--terrain needs --survey SURVEY.laz and --home-crs X,Y")
+    if a.terrain:
+        a.camera, a.zoom = TERRAIN_CAMERA, 1.0
     work = Path(a.workdir or tempfile.mkdtemp(prefix="touchdownd-sitl-"))
     work.mkdir(parents=True, exist_ok=True)
     procs: list[subprocess.Popen[bytes]] = []
@@ -269,10 +353,25 @@ def main(argv: list[str] | None = None) -> int:
             gcs.idle(2.0)
         gcs.command(22, 0, 0, 0, 0, 0, 0, a.alt)
         gcs.wait(lambda: -gcs.ned()[2] > a.alt - 0.5, 60, f"takeoff to {a.alt} m")
+        if a.terrain and (a.start_north or a.start_east):
+            # to the start point, as a pilot would fly there before handing over (position target, GUIDED)
+            gcs.m.mav.set_position_target_local_ned_send(
+                0, 1, 1, 1, 0b110111111000, a.start_north, a.start_east, -a.alt, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+            gcs.wait(
+                lambda: math.hypot(gcs.ned()[0] - a.start_north, gcs.ned()[1] - a.start_east) < 1.0,
+                90,
+                f"the start point {a.start_north:g} m N, {a.start_east:g} m E",
+            )
         gcs.sticks_centred = True
         gcs.idle(3.0)
         gcs.set_mode(LOITER)  # the pilot holds position before handing over
         gcs.wait(lambda: gcs.mode() == LOITER, 10, "LOITER")
+        scene_args = (
+            _terrain_bridge_args(a)
+            if a.terrain
+            else ["--pad", a.pad, "--pad-north", str(a.pad_north), "--pad-east", str(a.pad_east), "--zoom-camera"]
+        )
         bridge = subprocess.Popen(
             [
                 sys.executable,
@@ -281,18 +380,12 @@ def main(argv: list[str] | None = None) -> int:
                 "--mavlink",
                 a.bridge_mavlink,
                 "--camera",
-                a.camera,
-                "--pad",
-                a.pad,
-                "--pad-north",
-                str(a.pad_north),
-                "--pad-east",
-                str(a.pad_east),
+                a.camera if not a.terrain else "h20t-wide",
                 "--port",
                 str(a.bridge_port),
                 "--zoom",
                 str(a.zoom),
-                "--zoom-camera",
+                *scene_args,
             ],
             stdout=(work / "bridge.log").open("wb"),
             stderr=subprocess.STDOUT,
@@ -309,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["mjpeg_latency_ms"] = {k: v for k, v in latency.items() if not k.startswith("latency")}
         print(f"bridge MJPEG latency: {latency}", file=sys.stderr, flush=True)
         cfg_path, sock, flights = work / "touchdownd.yaml", work / "status.sock", work / "flights"
-        _config(cfg_path, a, sock, flights, latency)
+        (_terrain_config if a.terrain else _config)(cfg_path, a, sock, flights, latency)
         daemon = subprocess.Popen(
             [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg_path), "run"],
             stdout=(work / "touchdownd.log").open("wb"),
@@ -318,15 +411,17 @@ def main(argv: list[str] | None = None) -> int:
         procs.append(daemon)
         gcs.wait(lambda: any("touchdownd: ready" in t for _, t in gcs.texts), 90, "touchdownd ready")
         # as an operator would: engage once the status shows camera frames and a worker
-        gcs.wait(lambda: _camera_ready(sock), 60, "touchdownd camera frames")
+        gcs.wait(lambda: _camera_ready(sock, a.terrain), 90, "touchdownd camera frames")
         # the operator aims the camera at the pad before handing over (as in the source's flights)
-        if not a.no_aim:
+        if a.terrain:
+            gcs.command(1000, -20.0, 0.0, math.nan, math.nan, 0, 0, 0)  # ahead, a little down: nothing is aimed at
+        elif not a.no_aim:
             aim_pitch = -math.degrees(math.atan2(a.alt, math.hypot(a.pad_north, a.pad_east)))
             aim_yaw = math.degrees(math.atan2(a.pad_east, a.pad_north)) - _heading(gcs)
             gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
         gcs.idle(2.0)
         t_engage = time.monotonic()
-        gcs.command(21, 0, 0, 0, comp=191)
+        gcs.command(21, 0, 0, -1.0 if a.terrain else 0.0, comp=191)  # param3 -1: unmarked ground
         gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
         takeover_t = None
         end = t_engage + a.timeout
@@ -344,6 +439,9 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if gcs.landed() and gcs.mode() == LAND:
                 break
+            if a.terrain and any("touchdownd: released" in t for ts, t in gcs.texts if ts >= t_engage):
+                gcs.idle(1.0)
+                break  # it gave up (or held after a fault) and handed the vehicle back
         n, e, _ = gcs.ned()
         t_end = time.monotonic()  # the loop's end (touchdown): before any wait for reports
 
@@ -362,15 +460,17 @@ def main(argv: list[str] | None = None) -> int:
             mode_sequence=["static_search", *[m for m in modes if m.replace("_", "").isalpha()]],
             statustext=[t for _, t in gcs.texts if t.startswith("touchdownd")],
         )
+        if a.terrain:
+            summary.update(_terrain_summary(a, gcs, t_engage, (n, e)))
         if takeover_t is not None:
             summary["pilot_takeover"] = _takeover(flights, takeover_t, gcs)
         elif gcs.landed():
-            err = math.hypot(n - a.pad_north, e - a.pad_east)
+            err = math.hypot(n - a.pad_north, e - a.pad_east) if not a.terrain else math.nan
             committed = gcs.mode() == LAND  # touchdown through touchdownd's commit (the autopilot's LAND)
             summary.update(
                 landed=True,
                 committed=committed,
-                error_m=round(err, 3),
+                error_m=round(err, 3) if math.isfinite(err) else None,
                 time_s=round(t_end - t_engage, 1),
             )
             if committed and said_landed():
@@ -390,8 +490,34 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(summary, indent=2))
     if "pilot_takeover" in summary:
         return 0 if summary["pilot_takeover"].get("ok") else 1
+    if a.terrain:
+        td = summary.get("touchdown") or {}
+        return 0 if summary["landed"] and summary.get("committed") and td.get("label_safe") else 1
     ok = summary["landed"] and summary.get("committed") and summary["error_m"] is not None
     return 0 if ok and summary["error_m"] <= 0.5 else 1
+
+
+def _terrain_summary(a: argparse.Namespace, gcs: GCS, t_engage: float, ne: tuple[float, float]) -> dict[str, Any]:
+    """What the unmarked-ground flight adds to the summary (the module docstring)."""
+    from touchdownd.bench_terrain import cached_terrain
+    from touchdownd.sitl.bridge import TerrainScene
+
+    texts = [t for ts, t in gcs.texts if ts >= t_engage and t.startswith("touchdownd: ")]
+    out: dict[str, Any] = {
+        "scenario": "unmarked",
+        "home_crs": a.home_crs,
+        "start_ne_m": [a.start_north, a.start_east],
+        "candidates_picked": sum("(candidate " in t for t in texts),
+        "rejections": sum("site rejected" in t for t in texts),
+        "gave_up": next((t[len("touchdownd: ") :] for t in texts if t.startswith("touchdownd: gave_up")), None),
+        "touchdown": None,
+    }
+    if gcs.landed() and all(math.isfinite(v) for v in ne):
+        model = cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
+        home = tuple(float(v) for v in a.home_crs.split(","))
+        scene = TerrainScene(load_config(), model, home, "h20t-wide", TERRAIN_FRAME)  # type: ignore[arg-type]
+        out["touchdown"] = {"north_m": round(ne[0], 2), "east_m": round(ne[1], 2), **scene.truth(ne[0], ne[1], 0.0)}
+    return out
 
 
 def _precland(flights: Path, gcs: GCS, t_engage: float, sitl_logs: Path | None) -> dict[str, Any]:
@@ -453,7 +579,7 @@ def _heading(gcs: GCS) -> float:
     return 0.0 if att is None else math.degrees(att.yaw)
 
 
-def _camera_ready(sock: Path) -> bool:
+def _camera_ready(sock: Path, terrain: bool = False) -> bool:
     import asyncio
 
     from touchdownd.daemon.status import request
@@ -462,7 +588,13 @@ def _camera_ready(sock: Path) -> bool:
         st = asyncio.run(request(str(sock), {"cmd": "status"}, 2.0))
     except (OSError, ValueError, TimeoutError):
         return False
-    return bool(st["camera"]["frames"] > 10 and st["worker"]["alive"] and st["vehicle"]["link"])
+    ok = bool(st["camera"]["frames"] > 10 and st["worker"]["alive"] and st["vehicle"]["link"])
+    if terrain:  # the classifier's and the geometric check's workers too, the depth stream open
+        ok = ok and bool(
+            st["classifier"] and st["classifier"]["alive"] and st["geometric"] and st["geometric"]["alive"]
+        )
+        ok = ok and bool(st["geometric"]["source"]["open"] and st["geometric"]["frames"] > 0)
+    return ok
 
 
 def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:
