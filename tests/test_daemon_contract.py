@@ -1019,3 +1019,65 @@ def test_the_geometric_worker_reports_a_level_floor_refuses_stale_attitude_and_s
         assert geo and any(r["verdict"]["safe"] for r in geo) and "command" in {r["type"] for r in recs}
 
     run(go())
+
+
+# ------------------------------------------------------------------ unmarked ground
+def test_an_unmarked_engage_over_mavlink_is_denied_without_its_workers_and_flies_with_them(cfg, tmp_path, pad_video):
+    """NAV_LAND param3 -1 on the wire: DENIED (reason 5) and said when the daemon has no
+    classifier or depth source; with both, ACCEPTED: the status shows the unmarked landing, the
+    classifier takes frames with their view and finds candidates, setpoints stream, and an abort
+    holds still as for a pad."""
+    from touchdownd.daemon.commands import REASON_TERRAIN
+    from touchdownd.perception.classifier import DEFAULT_MODEL
+
+    if not DEFAULT_MODEL.is_file():
+        pytest.skip(f"no shipped classifier model at {DEFAULT_MODEL}")
+    pairs = _level_floor_pairs(tmp_path / "pairs.avi", cfg)
+
+    async def denied():
+        rig = Rig(cfg, tmp_path / "a", pad_video, mode="GUIDED")
+        try:
+            await rig.start()
+            t = rig.gcs.command(NAV_LAND, 0.0, 0.0, -1.0)
+            ack = await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, DENIED, 10.0, t)
+            assert ack.fields["result_param2"] == REASON_TERRAIN
+            text = await asyncio.to_thread(rig.gcs.wait_text, "unmarked ground", 5.0, t)
+            assert "no classifier configured" in text
+            await asyncio.sleep(0.5)
+            assert not setpoints(rig.copter, t), "commanded on a denied engage"
+        finally:
+            await rig.close()
+
+    async def flies():
+        rig = Rig(cfg, tmp_path / "b", pad_video, mode="GUIDED")
+        dm = rig.cfg.daemon
+        gs = dataclasses.replace(dm.geometric, enabled=True, stereo_camera="m350-down", source=str(pairs))
+        cl = dataclasses.replace(dm.classifier, enabled=True)
+        rig.cfg = dataclasses.replace(rig.cfg, daemon=dataclasses.replace(dm, geometric=gs, classifier=cl))
+        rig.stereo = OpenCVCamera(str(pairs), "m350-down", 0.5, loop_file=True)
+        try:
+            d = await rig.start()
+            await until(lambda: d.classify.alive and d.geometric.alive and d.geometric.frames > 0, 60.0, "workers")
+            t = rig.gcs.command(NAV_LAND, 0.0, 0.0, -1.0)
+            await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, ACCEPTED, 10.0, t)
+            st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
+            assert st["terrain"] and st["pad"] is None and st["unmarked"]["candidate"] == 0, st
+            assert st["mode"] in ("static_search", "search_down", "search_up"), st
+            n0 = d.classify.frames
+            await until(lambda: d.classify.frames >= n0 + 3, 30.0, "classified frames with their view")
+            site = d.snapshot()["classifier"]["site"]
+            assert site["active"] and site["candidates_age_s"] is not None, site
+            await until(lambda: len(setpoints(rig.copter, t)) > 10, 5.0, "setpoints")
+            ta = rig.gcs.command(USER_1)
+            await asyncio.to_thread(rig.gcs.wait_ack, USER_1, ACCEPTED, 5.0, ta)
+            await until(lambda: d.sup.engagement.value != "engaged", 2.0, "holding after the abort")
+        finally:
+            await rig.close()
+        logs = sorted(Path(rig.cfg.daemon.recorder.dir).rglob("flight-*.jsonl"))
+        recs = [json.loads(line) for line in logs[-1].read_text().splitlines()]
+        start = next(r for r in recs if r["type"] == "policy_start")
+        assert start["policy"] == "unmarked"
+        assert any(r["type"] == "terrain_inputs" for r in recs)
+
+    run(denied())
+    run(flies())

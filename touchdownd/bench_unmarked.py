@@ -203,6 +203,7 @@ def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, world
         "candidates_picked": res.candidates_picked,
         "rejections": res.rejections,
         "checks": res.checks,
+        "picks": res.picks,
         "track_start_failures": res.track_start_failures,
         "track_losses": res.track_losses,
         "modes": res.modes,

@@ -377,7 +377,8 @@ class ClassifierConfig:
 @dataclass(frozen=True)
 class GeometricSourceConfig:
     """The stereo geometric-check worker in the daemon (``touchdownd.daemon.geometric``), off unless
-    ``enabled``; it only reports (status socket ``geometric``, flight-log ``geometric_estimate``).
+    ``enabled``; it reports (status socket ``geometric``, flight-log ``geometric_estimate``), and the
+    unmarked-ground landing reads its functional altitude and verdicts (it needs it enabled).
 
     ``stereo_camera`` names one in ``stereo_cameras``; its ``attitude`` must be ``vehicle`` (gravity
     from the autopilot's attitude at each frame's capture time: no daemon source delivers a

@@ -10,7 +10,8 @@ Where things enter and leave:
 * frames go camera -> ``detection.DetectLoop`` -> worker subprocess; with
   ``daemon.classifier`` / ``daemon.geometric`` enabled, also camera ->
   ``classify.ClassifyLoop`` and stereo source -> ``geometric.GeometricLoop``,
-  each to its own worker (advisory: they only report).
+  each to its own worker: they report, and an engagement on unmarked ground
+  (NAV_LAND param3 -1, the socket's ``"terrain": true``) flies by them.
 
 ``run`` opens the status socket server, then one ``asyncio.TaskGroup`` runs
 the detect loop and the intake's reply sender, and its body runs the control

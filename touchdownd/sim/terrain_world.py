@@ -108,6 +108,29 @@ class TerrainWorld:
         pose = self.depth_pose(stereo, x, y, z, heading_deg)
         return self.renderer.render_pair(stereo, imager, pose, size, rng)
 
+    def ray_hit(
+        self, origin: tuple[float, float, float], direction: np.ndarray, max_m: float = 200.0, step_m: float = 0.1
+    ) -> tuple[float, float, float] | None:
+        """Where the ray from ``origin`` (x, y, z, m) along ``direction`` (x east, y north, z up)
+        first meets the surface (marched at ``step_m``, then halved to 1 cm), or None within ``max_m``."""
+        d = np.asarray(direction, float)
+        d = d / np.linalg.norm(d)
+        o = np.asarray(origin, float)
+        n = int(max_m / step_m)
+        ts = np.arange(1, n + 1) * step_m
+        pts = o + ts[:, None] * d
+        below = np.array([p[2] <= self.ground_m(p[0], p[1]) for p in pts])
+        if not below.any():
+            return None
+        k = int(np.argmax(below))
+        lo, hi = (ts[k - 1] if k else 0.0), ts[k]
+        while hi - lo > 0.01:
+            mid = 0.5 * (lo + hi)
+            p = o + mid * d
+            lo, hi = (lo, mid) if p[2] <= self.ground_m(p[0], p[1]) else (mid, hi)
+        p = o + hi * d
+        return float(p[0]), float(p[1]), float(p[2])
+
     def touchdown(self, x: float, y: float, z: float, velocity: Any, cfg: Config) -> Touchdown:
         """The truth where the vehicle set down (``velocity`` its (east, north, up) m/s at contact)."""
         r, c = self.cell_index(x, y)

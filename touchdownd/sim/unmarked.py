@@ -50,6 +50,7 @@ import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
+from touchdownd.geometry import rotate_heading
 from touchdownd.observe import observe
 from touchdownd.perception.candidates import CandidateRule
 from touchdownd.perception.geometric import GeometricCheck
@@ -98,6 +99,7 @@ class UnmarkedResult:
     track_start_failures: int = 0  # candidates whose ground had too little texture to track
     track_losses: int = 0  # tracks lost after they began
     checks: list[dict[str, Any]] = field(default_factory=list)  # each check's verdict and the truth below
+    picks: list[dict[str, Any]] = field(default_factory=list)  # each pick's ground and its truth
 
 
 def run_unmarked(
@@ -168,6 +170,8 @@ def run_unmarked(
     displacement = np.zeros(3)
     frames_since = 0
     checks: list[dict[str, Any]] = []
+    picks: list[dict[str, Any]] = []  # each picked candidate's ground truth (``_pick_truth``)
+    seen_from: dict[int, tuple[float, tuple[float, float, float]]] = {}  # classified frame -> (heading, camera)
     outcome, reason = "timeout", f"no landing within {time_limit_s:g} s"
     gave_up_t: float | None = None
     pending_seq: int | None = None  # the classified frame the policy's candidates came from
@@ -216,6 +220,8 @@ def run_unmarked(
                 site.before_classify(cv)
                 safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
                 found = site.classified(seq, view.grey, safe, cv)
+                seen_from[seq] = (veh.heading_deg, veh.camera_position())
+                seen_from.pop(seq - 8 * classify_every, None)
                 rec.classified(t, state.mode, view.grey, safe, found)
                 grey_track = site.small(seq)
                 pending.append((t + latency_s, "candidates", (tuple(found), t, seq)))
@@ -279,9 +285,13 @@ def run_unmarked(
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
             rec.control(t, now_tel, obs, inputs, cmd, (veh.x, veh.y, veh.z))
+            if change is not None and state.candidate_id > len(picks) and state.candidate is not None:
+                heading, camera = seen_from.get(pending_seq or -1, (veh.heading_deg, veh.camera_position()))
+                picks.append(_pick_truth(world, cfg, heading, camera, state.candidate, t))
             if change is not None and change.previous is Mode.SITE_CHECK:
                 # the truth under the vehicle where the check decided (the policy never sees it)
                 td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0), cfg)
+                pick = picks[-1] if picks else {}
                 checks.append(
                     {
                         "t": round(t, 2),
@@ -290,6 +300,10 @@ def run_unmarked(
                         "y_m": round(veh.y, 2),
                         "label_safe": td.label_safe,
                         "vehicle_safe": td.vehicle_safe,
+                        # how far the check happened from the ground the candidate pointed at when picked
+                        "from_pick_m": round(math.hypot(veh.x - pick["x_m"], veh.y - pick["y_m"]), 2)
+                        if pick.get("x_m") is not None
+                        else None,
                     }
                 )
             if change is not None:
@@ -335,6 +349,7 @@ def run_unmarked(
         track_start_failures=site.start_failures,
         track_losses=site.losses,
         checks=checks,
+        picks=picks,
     )
 
 
@@ -469,3 +484,30 @@ def track_image(
     if touchdown is not None:
         cv2.circle(img, px(touchdown.x, touchdown.y), int(1.5 * px_per_m), (255, 255, 255), 2, cv2.LINE_AA)
     return img
+
+
+def _pick_truth(
+    world: TerrainWorld,
+    cfg: Config,
+    heading_deg: float,
+    camera: tuple[float, float, float],
+    cand: Any,
+    t: float,
+) -> dict[str, Any]:
+    """Where a picked candidate's direction meets the ground (from the ``camera``'s position and the
+    vehicle's heading when its frame was taken) and whether the
+    footprint there is safe by the labels: the classifier's and the candidate rule's truth, apart
+    from where the approach then went (the policy never sees it)."""
+    ned = rotate_heading(np.array(cand.direction, float), -heading_deg)
+    hit = world.ray_hit(camera, np.array([ned[1], ned[0], -ned[2]]), 400.0)
+    out: dict[str, Any] = {"t": round(t, 2), "x_m": None, "y_m": None, "range_m": None, "label_safe": None}
+    if hit is not None:
+        td = world.touchdown(hit[0], hit[1], hit[2], (0.0, 0.0, 0.0), cfg)
+        out.update(
+            x_m=round(hit[0], 2),
+            y_m=round(hit[1], 2),
+            range_m=round(math.dist(camera, hit), 1),
+            label_safe=td.label_safe,
+            vehicle_safe=td.vehicle_safe,
+        )
+    return out
