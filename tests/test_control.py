@@ -6,6 +6,8 @@ import math
 from collections import deque
 from types import SimpleNamespace
 
+import pytest
+
 from touchdownd.daemon.control import Controller
 from touchdownd.daemon.supervisor import Action, Engagement, Request, SupervisorState, supervise
 from touchdownd.vehicle.port import VehicleState
@@ -51,3 +53,29 @@ def test_refusals_reach_the_supervisor(cfg):
     vs = VehicleState(**{**vs.__dict__, "mode_refused_t": 99.5, "refusal": "DENIED"})
     h = c.health(vs, 100.0)
     assert h.mode_refused_t == 99.5 and h.refusal == "DENIED" and math.isinf(h.land_refused_t)
+
+
+def _q(roll: float, pitch: float, yaw: float) -> list[float]:
+    r, p, y = (math.radians(v) / 2 for v in (roll, pitch, yaw))
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
+def test_the_gimbal_pan_is_well_defined_looking_straight_down():
+    """GIMBAL_DEVICE_ATTITUDE_STATUS at the nadir: the Euler yaw is undefined there (ArduPilot
+    SITL's servo mount reported 0 and 180 deg by turns, which turned the tracker's prediction half
+    round); the pan read is the camera's, continuous into the nadir, also for the same attitude
+    written with roll and yaw 180."""
+    from touchdownd.vehicle.mavlink import gimbal_from_device_status
+
+    for yaw in (0.0, 30.0, -120.0, 179.0):
+        for pitch in (-45.0, -89.9, -90.0):
+            pan, tilt = gimbal_from_device_status({"q": _q(0.0, pitch, yaw), "flags": 44}, 0.0)
+            assert pan == pytest.approx(yaw, abs=1e-6) and tilt == pytest.approx(pitch, abs=1e-6)
+    pan, tilt = gimbal_from_device_status({"q": _q(180.0, -90.0, 180.0), "flags": 44}, 0.0)
+    assert abs(pan) < 1e-6 and tilt == pytest.approx(-90.0)

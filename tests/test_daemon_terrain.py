@@ -220,6 +220,7 @@ def test_engaged_on_unmarked_ground_the_loops_hear_what_the_policy_needs(cfg, tm
     assert c.sup.engagement is Engagement.ENGAGED and c.terrain
     assert c.policy is not None and c.policy.mode is Mode.STATIC_SEARCH
     assert r.site.begun == 1 and r.geo.resets == 1
+    assert r.c.detect.paused  # no pad to look for: the detector takes no frames
     assert r.site.wants[-1] == (True, None)  # searching: classify, track nothing
     assert r.vehicle.sent and r.vehicle.sent[0][0] == "velocity"
     # a candidate in the newest classified frame (number 7): picked, then tracked from that frame
@@ -246,6 +247,7 @@ def test_engaged_on_unmarked_ground_the_loops_hear_what_the_policy_needs(cfg, tm
     kinds = {x["type"] for x in recs}
     assert {"terrain_inputs", "command", "observation", "mode_change"} <= kinds
     assert r.site.ended == 1
+    assert not r.c.detect.paused
 
 
 def test_each_new_check_starts_a_new_site_window_and_a_safe_verdict_commits(cfg, tmp_path):

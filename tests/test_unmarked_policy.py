@@ -313,3 +313,29 @@ def test_a_candidate_lost_before_the_descent_is_not_picked_again_for_a_while(uct
     turned = dataclasses.replace(unseen(6.0), heading_deg=30.0)
     s3, _, _ = step(s, turned, TerrainInputs((cand(-20.0, -30.0), cand(10.0, -30.0)), 5.9), 6.0, uctx)
     assert s3.candidate.pan_deg == 10.0
+
+
+def test_while_tracking_the_gimbal_slews_to_an_aim_step_instead_of_jumping(uctx):
+    """The marked aim steps the camera (an angle 60 deg away) once a second: each period moves it
+    at most gimbal_slew_deg_s / control rate from where it is, the rest follows on the periods
+    in between (when the marked machine asks nothing), and it gets there; outside tracking
+    nothing is limited."""
+    per = uctx.unmarked.gimbal_slew_deg_s / uctx.pad.policy.control_rate_hz
+    s = at(Mode.AIM_CAMERA, 0.0)
+    pan, t, steps = 0.0, 0.0, []
+    while t < 4.0 and s.mode is Mode.AIM_CAMERA:
+        t += 0.05
+        # the point is 60 deg right of the heading; the gimbal goes where it is told
+        s, cmd, _ = step(
+            s, seen(t, offset_u_deg=60.0 - pan, pad_pan_deg=60.0, gimbal_pan_deg=pan), TerrainInputs(), t, uctx
+        )
+        if cmd.pan is not None and cmd.pan.control.value == "angle":
+            steps.append(cmd.pan.value - pan)
+            pan = cmd.pan.value
+    assert steps and max(abs(d) for d in steps) <= per + 1e-9
+    assert len(steps) >= (60.0 - uctx.pad.policy.aim.aimed_deg) / per  # the periods a slew needs, not one jump
+    assert abs(pan - 60.0) < uctx.pad.policy.aim.aimed_deg  # and it got there (aimed)
+    # no candidate tracked (the search): no limit, no target kept
+    s3 = dataclasses.replace(at(Mode.STATIC_SEARCH, 0.0), aim_target=(40.0, -60.0))
+    s3, _, _ = step(s3, unseen(0.1), TerrainInputs(), 0.1, uctx)
+    assert s3.aim_target == (None, None)

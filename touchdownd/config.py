@@ -212,7 +212,9 @@ class UnmarkedConfig:
     The verdict needs ``check_min_frames`` frames of the window. A rejected site: climb
     ``reject_climb_m_s`` for ``reject_climb_s``, and ground within ``reject_radius_m`` of it is
     not tried again; after ``max_rejections``, or ``max_time_s`` engaged, give up (hold, then
-    the daemon's fallback mode), never land blind."""
+    the daemon's fallback mode), never land blind. While a candidate is tracked, the gimbal's
+    angle setpoints move it at most ``gimbal_slew_deg_s`` (a servo gimbal jumps to an angle at
+    once, and the tracker cannot follow a jump of tens of degrees between two frames)."""
 
     need_radius_m: float = num(3.0, 0.3, 20.0, "ground disc a candidate must be able to hold (m)")
     max_range_m: float = num(80.0, 5.0, 500.0, "farthest range a candidate is judged at (m)")
@@ -243,6 +245,9 @@ class UnmarkedConfig:
     reject_radius_m: float = num(5.0, 0.5, 50.0, "ground this near a rejected site is not tried again (m)")
     max_rejections: int = 3
     max_time_s: float = num(300.0, 10.0, 3600.0, "give up after this long engaged (s)")
+    gimbal_slew_deg_s: float = num(
+        40.0, 0.0, 360.0, "while a candidate is tracked: gimbal angle steps at most this fast (deg/s; 0: off)"
+    )
 
 
 @dataclass(frozen=True)

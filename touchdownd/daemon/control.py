@@ -75,8 +75,6 @@ from touchdownd.vehicle.port import Vehicle, VehicleState
 log = logging.getLogger("touchdownd")
 
 PAD_SWITCH_S = 15.0  # an engage naming another pad waits this long for its detector to start
-# the unmarked policy's modes in which its candidate is tracked
-TRACK_MODES = (*unmarked.APPROACH_MODES, Mode.SITE_DESCENT, Mode.SITE_CHECK)
 
 
 class Controller:
@@ -393,7 +391,7 @@ class Controller:
         self.last_obs, self.last_command, self.last_inputs = obs, cmd, inputs
         if st.candidate_id != self.picked:
             self.picked, self._track_seq = st.candidate_id, seq
-        tracked = st.candidate is not None and st.mode in TRACK_MODES
+        tracked = st.candidate is not None and st.mode in unmarked.TRACK_MODES
         track = (st.candidate_id, self._track_seq, st.candidate) if tracked else None
         self.classify.want(st.mode in SEARCH_MODES, track)
         if st.check_id != self.checked:
@@ -568,6 +566,7 @@ class Controller:
             self._track_seq = -1
             self.classify.begin_site(self.at)
             self.geometric.reset_window()
+            self.detect.paused = True  # no pad to look for: its CPU is the classifier's
         else:
             self.policy = PolicyState.initial(now, self.model.name, zoom)
         self.land_sent = False
@@ -611,6 +610,7 @@ class Controller:
         self.policy = None
         if self.terrain and self.classify is not None:
             self.classify.end_site()
+        self.detect.paused = False
         self.terrain = False
 
     async def _release(self) -> None:

@@ -15,6 +15,11 @@ used: it is counted (``discarded``) and logged as ``DetectionDiscarded``. A
 frame so fresh that the window reaches past the newest telemetry waits (at
 most ``jitter_s`` + ``COVER_WAIT_S``) for the telemetry to catch up; still
 uncovered, it is discarded.
+
+``paused`` (set by the controller while it lands on unmarked ground, where
+no pad is looked for): frames are still validated and counted (the
+camera's health is the same), but none goes to the detector: its CPU is
+the classifier's and the tracker's.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ class DetectLoop:
         history: Callable[[], Sequence[Telemetry]],
     ) -> None:
         self.cfg = cfg
+        self.paused = False  # (module docstring)
         self.camera = camera
         self.worker_factory = worker_factory
         self.clock = clock
@@ -124,6 +130,8 @@ class DetectLoop:
                 self.record(FrameDropped(frame.t, frame.seq, frame.source, bad))
                 continue
             self.last_valid_frame_t = frame.t
+            if self.paused:
+                continue
             worker = self.worker
             try:
                 await asyncio.to_thread(worker.submit, frame)

@@ -56,6 +56,15 @@ descent speed goes by the nearer of the two. The commit needs a site safety
 above ``commit_min_safety`` too. Pilot takeover is the
 supervisor's, as for the marked pad.
 
+Gimbal slew: while a candidate is tracked (the approach, the site descent and
+check), each angle setpoint moves the gimbal at most ``gimbal_slew_deg_s``
+from its reported attitude per control period, and a target the marked
+machine set once (its aim steps) is followed over the next periods
+(``UnmarkedState.aim_target``). A servo gimbal jumps to any angle at once (the
+SITL one does, and reports it): the tracker cannot follow a 70 deg jump
+between two frames, but it follows rotations it can predict from frame to
+frame. Rate setpoints are the marked machine's, already bounded.
+
 Displacement (``TerrainInputs.displacement_ned_m``): the vehicle's, since
 engagement, integrated by the caller from the autopilot's velocity (m,
 north-east-down); it only carries rejected ground along.
@@ -69,7 +78,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from touchdownd.config import GeometricConfig, UnmarkedConfig
-from touchdownd.geometry import rotate_heading
+from touchdownd.geometry import rotate_heading, wrap_deg
 from touchdownd.perception.candidates import Candidate
 from touchdownd.policy.machine import SEARCH_MODES, Context, PolicyState, clamp
 from touchdownd.policy.machine import command as pad_command
@@ -127,7 +136,8 @@ class UnmarkedState:
     the last time the descent or check had fresh data (s); ``search_d_m``: the vehicle's
     displacement down (m, NED) when the candidate was picked (the search height, clear all round:
     a rejection climbs back to it);
-    ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s))."""
+    ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s));
+    ``aim_target``: gimbal angles (deg) the slew limit is still moving to (module docstring)."""
 
     pad: PolicyState
     mode: Mode
@@ -142,6 +152,7 @@ class UnmarkedState:
     last_data_t: float = math.nan
     search_d_m: float = math.nan
     lost: tuple[tuple[tuple[float, float, float], float], ...] = field(default_factory=tuple)
+    aim_target: tuple[float | None, float | None] = (None, None)  # (pan, tilt) deg still to slew to
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
@@ -333,11 +344,54 @@ def _lost_entry(state: UnmarkedState, heading_deg: float, now: float) -> tuple[t
     return (float(ned[0]), float(ned[1]), float(ned[2])), now
 
 
+TRACK_MODES = (*APPROACH_MODES, Mode.SITE_DESCENT, Mode.SITE_CHECK)  # a candidate is tracked in these
+
+
+def _slewed(
+    state: UnmarkedState, cmd: Command, obs: Observation, ctx: UnmarkedContext
+) -> tuple[UnmarkedState, Command]:
+    """The gimbal slew limit (module docstring): angle setpoints at most one period's
+    ``gimbal_slew_deg_s`` from the reported attitude, the rest kept in ``aim_target``."""
+    rate = ctx.unmarked.gimbal_slew_deg_s
+    if state.mode not in TRACK_MODES or rate <= 0:
+        return (replace(state, aim_target=(None, None)) if state.aim_target != (None, None) else state), cmd
+    step_deg = rate / ctx.pad.policy.control_rate_hz
+    target = list(state.aim_target)
+    out: dict[str, GimbalSetpoint] = {}
+    axes = (("pan", cmd.pan, obs.gimbal_pan_deg), ("tilt", cmd.tilt, obs.gimbal_tilt_deg))
+    for i, (axis, sp, at) in enumerate(axes):
+        if sp is not None and sp.control is GimbalControl.RATE:
+            target[i] = None
+            continue
+        goal = sp.value if sp is not None else target[i]
+        if goal is None or not math.isfinite(at):
+            continue  # nothing to move to, or no attitude to move from: the setpoint as it is
+        err = wrap_deg(goal - at) if axis == "pan" else goal - at
+        if abs(err) <= step_deg:
+            out[axis], target[i] = GimbalSetpoint(GimbalControl.ANGLE, goal), None
+        else:
+            out[axis] = GimbalSetpoint(
+                GimbalControl.ANGLE,
+                wrap_deg(at + math.copysign(step_deg, err)) if axis == "pan" else at + math.copysign(step_deg, err),
+            )
+            target[i] = goal
+    return replace(state, aim_target=(target[0], target[1])), clamp(replace(cmd, **out), ctx.pad, False)
+
+
 def step(
     state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext
 ) -> tuple[UnmarkedState, Command, ModeChange | None]:
     """Advance to ``now`` (s) with the tracked point's ``obs`` (Observation.nothing when there is
     none) and ``inputs``. Returns the new state, the clamped command and the mode change (or None)."""
+    state, cmd, change = _step(state, obs, inputs, now, ctx)
+    state, cmd = _slewed(state, cmd, obs, ctx)
+    return state, cmd, change
+
+
+def _step(
+    state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext
+) -> tuple[UnmarkedState, Command, ModeChange | None]:
+    """``step`` before the gimbal slew limit."""
     u = ctx.unmarked
     r = ctx.pad.policy.recovery
     prev_mode = state.mode

@@ -278,7 +278,8 @@ class PadScene:
 class TerrainScene:
     """A survey's terrain model seen from SITL (module docstring): home at CRS ``home_crs`` (the
     survey's units), SITL's down 0 at the surface there. Renders the gimbal camera (``camera``,
-    at ``size``) and the depth camera's pair (``stereo``)."""
+    at ``size``) and the depth camera's pair (``stereo``, each image ``depth_size``: by default
+    its imager's resolution)."""
 
     def __init__(
         self,
@@ -290,6 +291,7 @@ class TerrainScene:
         stereo: str = "d455",
         seed: int = 1,
         camera_height_m: float = 0.0,
+        depth_size: tuple[int, int] | None = None,
     ) -> None:
         from touchdownd.sim.terrain_world import TerrainWorld
 
@@ -305,6 +307,7 @@ class TerrainScene:
         self.size = size
         self.stereo = cfg.stereo_cameras[stereo]
         self.imager = cfg.cameras[self.stereo.imager]
+        self.depth_size = tuple(depth_size or self.imager.resolution)
         self.camera_height_m = camera_height_m
         self._rng = np.random.default_rng(seed)
         self._pair_rng = np.random.default_rng(seed + 1)
@@ -321,9 +324,7 @@ class TerrainScene:
     def pair(self, p: Pose, zoom: float) -> np.ndarray:
         """The depth camera's rectified pair as one frame (``arrangement``: first left or on top)."""
         x, y, z = self.position(p)
-        pair = self.world.depth_pair(
-            self.stereo, self.imager, x, y, z, p.heading_deg, tuple(self.imager.resolution), self._pair_rng
-        )
+        pair = self.world.depth_pair(self.stereo, self.imager, x, y, z, p.heading_deg, self.depth_size, self._pair_rng)
         join = np.hstack if self.stereo.arrangement == "horizontal" else np.vstack
         return np.ascontiguousarray(join([pair.first.grey, pair.second]))
 
@@ -477,8 +478,15 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--home-crs", help="SITL's home in the survey's CRS: X,Y (its units)")
     t.add_argument("--size", help="gimbal camera frames W,H (default: the camera's processing resolution)")
     t.add_argument("--stereo", default="d455", help="the depth camera (stereo_cameras in the config)")
+    t.add_argument("--depth-size", help="each image of the pair W,H (default: the imager's resolution)")
     t.add_argument("--depth-port", type=int, default=8555)
     t.add_argument("--depth-rate", type=float, default=10.0)
+    t.add_argument(
+        "--streams",
+        choices=("both", "camera", "depth"),
+        default="both",
+        help="which to serve (one bridge process per stream renders on its own core)",
+    )
     a = p.parse_args(argv)
     cfg = load_config(a.config)
     cam = cfg.cameras[a.camera]
@@ -496,11 +504,22 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--size {size}: frames must hold the {STAMP_SIZE_PX[0]}x{STAMP_SIZE_PX[1]} px stamp")
         model = cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
         home = _pair_of(a.home_crs, "--home-crs")
-        scene = TerrainScene(cfg, model, home, a.camera, size, a.stereo, camera_height_m=a.camera_height)  # type: ignore[arg-type]
-        bridges.append((Bridge(reader, scene, a.rate, zoom=a.zoom), a.port))
-        bridges.append(
-            (Bridge(reader, scene.pair, a.depth_rate, stamped=False, quality=95, name="depth"), a.depth_port)
+        dsize = tuple(int(v) for v in _pair_of(a.depth_size, "--depth-size")) if a.depth_size else None
+        scene = TerrainScene(
+            cfg,
+            model,
+            home,
+            a.camera,
+            size,
+            a.stereo,
+            camera_height_m=a.camera_height,
+            depth_size=dsize,  # type: ignore[arg-type]
         )
+        if a.streams in ("both", "camera"):
+            bridges.append((Bridge(reader, scene, a.rate, zoom=a.zoom), a.port))
+        if a.streams in ("both", "depth"):
+            depth = Bridge(reader, scene.pair, a.depth_rate, stamped=False, quality=95, name="depth")
+            bridges.append((depth, a.depth_port))
     else:
         ne = (a.pad_north, a.pad_east)
         pads = PadScene(cfg, a.camera, a.pad, ne, a.pad_heading, a.ground, camera_height_m=a.camera_height)

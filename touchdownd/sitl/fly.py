@@ -2,7 +2,7 @@
 
 Run by ``sitl/run-ardupilot.sh`` inside a private network namespace where
 ArduPilot SITL already runs (TCP 5760 = this ground station, 5762 = the
-camera bridge, 5763 = touchdownd). Steps:
+camera bridge, 5763 = touchdownd, 5765 = the depth bridge of --terrain). Steps:
 
 1. wait for the EKF, GUIDED, arm, take off to ``--alt`` at home (the start
    point: the pad lies ``--pad-north``/``--pad-east`` m from home), then hand
@@ -278,10 +278,11 @@ policy:
 def _terrain_bridge_args(a: argparse.Namespace) -> list[str]:
     """The bridge's command line for the survey (``touchdownd.sitl.bridge --survey``)."""
     out = ["--survey", a.survey, "--home-crs", a.home_crs, "--size", ",".join(map(str, TERRAIN_FRAME))]
+    out += ["--depth-size", ",".join(map(str, TERRAIN_DEPTH))]
     for flag, v in (("--ortho", a.ortho), ("--ortho-world", a.ortho_world), ("--water", a.water), ("--units", a.units)):
         if v:
             out += [flag, v]
-    return [*out, "--depth-port", str(a.depth_port), "--rate", "10", "--depth-rate", "10"]
+    return [*out, "--depth-port", str(a.depth_port), "--rate", "10", "--depth-rate", "10", "--streams", "camera"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -322,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--start-north", type=float, default=0.0, help="where the engage happens, north of home (m)")
     t.add_argument("--start-east", type=float, default=0.0)
     t.add_argument("--depth-port", type=int, default=8555)
+    t.add_argument("--depth-bridge-mavlink", default="tcp:127.0.0.1:5765", help="the depth bridge's SITL port")
     a = p.parse_args(argv)
     if a.terrain and not (a.survey and a.home_crs):
         p.error("--terrain needs --survey SURVEY.laz and --home-crs X,Y")
@@ -391,6 +393,13 @@ def main(argv: list[str] | None = None) -> int:
             stderr=subprocess.STDOUT,
         )
         procs.append(bridge)
+        if a.terrain:  # the depth stream in a process of its own: another core
+            depth_cmd = list(bridge.args)  # type: ignore[arg-type]
+            depth_cmd[depth_cmd.index("--streams") + 1] = "depth"
+            depth_cmd[depth_cmd.index("--mavlink") + 1] = a.depth_bridge_mavlink  # SITL's SERIAL5
+            procs.append(
+                subprocess.Popen(depth_cmd, stdout=(work / "bridge-depth.log").open("wb"), stderr=subprocess.STDOUT)
+            )
         # the MJPEG path's real latency, as the daemon will see it (no latency model: arrival - render)
         # measured in a thread while the ground station goes on pumping: its
         # centred-sticks RC override stops, LOITER reads a low throttle and descends
@@ -411,7 +420,10 @@ def main(argv: list[str] | None = None) -> int:
         procs.append(daemon)
         gcs.wait(lambda: any("touchdownd: ready" in t for _, t in gcs.texts), 90, "touchdownd ready")
         # as an operator would: engage once the status shows camera frames and a worker
-        gcs.wait(lambda: _camera_ready(sock, a.terrain), 90, "touchdownd camera frames")
+        try:
+            gcs.wait(lambda: _camera_ready(sock, a.terrain), 90, "touchdownd camera frames")
+        except TimeoutError as ex:
+            raise TimeoutError(f"{ex}; missing: {getattr(_camera_ready, 'missing', '?')}") from None
         # the operator aims the camera at the pad before handing over (as in the source's flights)
         if a.terrain:
             gcs.command(1000, -20.0, 0.0, math.nan, math.nan, 0, 0, 0)  # ahead, a little down: nothing is aimed at
@@ -580,21 +592,35 @@ def _heading(gcs: GCS) -> float:
 
 
 def _camera_ready(sock: Path, terrain: bool = False) -> bool:
+    """The daemon's status shows camera frames, its workers alive and the vehicle link (with
+    ``terrain``: the classifier's and the geometric check's workers and the depth stream too).
+    What is missing is kept in ``_camera_ready.missing`` for the time-out's words."""
     import asyncio
 
     from touchdownd.daemon.status import request
 
     try:
         st = asyncio.run(request(str(sock), {"cmd": "status"}, 2.0))
-    except (OSError, ValueError, TimeoutError):
+    except (OSError, ValueError, TimeoutError) as e:
+        _camera_ready.missing = f"no status ({e})"  # type: ignore[attr-defined]
         return False
-    ok = bool(st["camera"]["frames"] > 10 and st["worker"]["alive"] and st["vehicle"]["link"])
-    if terrain:  # the classifier's and the geometric check's workers too, the depth stream open
-        ok = ok and bool(
-            st["classifier"] and st["classifier"]["alive"] and st["geometric"] and st["geometric"]["alive"]
+    want = {
+        "camera frames > 10": st["camera"]["frames"] > 10,
+        "detection worker": st["worker"]["alive"],
+        "vehicle link": st["vehicle"]["link"],
+    }
+    if terrain:
+        cl, geo = st.get("classifier") or {}, st.get("geometric") or {}
+        want.update(
+            {
+                "classifier worker": bool(cl.get("alive")),
+                "geometric worker": bool(geo.get("alive")),
+                "depth stream open": bool((geo.get("source") or {}).get("open")),
+                f"a checked pair (skipped: {geo.get('skipped')})": (geo.get("frames") or 0) > 0,
+            }
         )
-        ok = ok and bool(st["geometric"]["source"]["open"] and st["geometric"]["frames"] > 0)
-    return ok
+    _camera_ready.missing = ", ".join(k for k, ok in want.items() if not ok)  # type: ignore[attr-defined]
+    return all(want.values())
 
 
 def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:

@@ -399,6 +399,24 @@ def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[flo
     return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
 
 
+def camera_pan_deg(w: float, x: float, y: float, z: float) -> float:
+    """The pan (deg, the frame the quaternion is in) of a camera at attitude ``q``, well defined
+    looking straight down too.
+
+    The Euler yaw is not: at pitch -90 deg only yaw - roll is, and a servo mount commanded to the
+    nadir reports yaw 0 or 180 from one message to the next (ArduPilot SITL does), which turns
+    the image half round for anything that predicts it from the pan. For a pan/tilt camera the
+    horizontal parts of its optical axis (cos tilt) and of its image-up axis (-sin tilt) both
+    point along the pan, and their sum never vanishes for tilts from -90 to +30 deg: the pan is
+    its heading."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    # the rotation's first column (camera forward) and its third column negated (camera up), x/y rows
+    fx, fy = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)
+    ux, uy = -2 * (x * z + w * y), -2 * (y * z - w * x)
+    return math.degrees(math.atan2(fy + uy, fx + ux))
+
+
 def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tuple[float, float] | None:
     """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None."""
     q = fields.get("q")
@@ -406,7 +424,8 @@ def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tup
         return None
     if not all(math.isfinite(v) for v in q):
         return None
-    _, pitch, yaw = quaternion_to_euler_deg(*q)
+    _, pitch, _ = quaternion_to_euler_deg(*q)
+    yaw = camera_pan_deg(*q)
     flags = int(fields.get("flags", 0))
     earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) or (
         not flags & (GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME | GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
