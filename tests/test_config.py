@@ -244,3 +244,18 @@ def test_camera_latency_is_null_by_default_and_takes_a_number(cfg, tmp_path):
     assert cfg.daemon.camera.latency_s is None and cfg.daemon.camera.latency_jitter_s is None
     c = load_config(write(tmp_path, "daemon: {camera: {latency_s: 0.12, latency_jitter_s: null}}"))
     assert c.daemon.camera.latency_s == 0.12 and c.daemon.camera.latency_jitter_s is None
+
+
+def test_a_camera_latency_beyond_the_detection_hold_is_refused_naming_both(tmp_path):
+    """Every detection would arrive older than the hold: the vehicle would never be steered."""
+    from touchdownd.config import ConfigError, load_config
+
+    from pathlib import Path
+
+    path = tmp_path / "c.yaml"
+    inc = f"include: [{Path(__file__).parents[1] / 'config' / 'default.yaml'}]\n"
+    path.write_text(inc + "daemon:\n  camera: {latency_s: 0.35}\npolicy:\n  recovery: {detection_hold_s: 0.3}\n")
+    with pytest.raises(ConfigError, match=r"daemon.camera.latency_s = 0.35.*policy.recovery.detection_hold_s"):
+        load_config(str(path))
+    path.write_text(inc + "daemon:\n  camera: {latency_s: 0.35}\npolicy:\n  recovery: {detection_hold_s: 0.8}\n")
+    assert load_config(str(path)).daemon.camera.latency_s == 0.35

@@ -796,6 +796,16 @@ def _check_pairs(cfg: Config) -> None:
         p.recovery.detection_lost_s,
         "a detection of a pad already lost still steers",
     )
+    lat = cfg.daemon.camera.latency_s
+    if lat is not None:
+        _ordered(
+            "daemon.camera.latency_s",
+            lat,
+            "<",
+            "policy.recovery.detection_hold_s",
+            p.recovery.detection_hold_s,
+            "every detection is older than the hold when it arrives: nothing would ever steer the vehicle",
+        )
     _ordered(  # descent starts below horizontal_aligned_deg and stops above realign_deg: hysteresis
         "policy.descent.realign_deg",
         p.descent.realign_deg,

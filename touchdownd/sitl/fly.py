@@ -80,6 +80,7 @@ JITTER_FLOOR_S = 0.05
 TERRAIN_FRAME = (640, 480)
 TERRAIN_DEPTH = (640, 360)
 TERRAIN_CAMERA = "sitl-wide"  # h20t-wide's optics at TERRAIN_FRAME (_terrain_config)
+TERRAIN_HOLD_S, TERRAIN_LOST_S = 0.8, 1.5  # policy.recovery for its slow rendered frames (_terrain_config)
 
 
 def latency_summary(latencies_s: list[float]) -> dict[str, Any]:
@@ -243,7 +244,9 @@ def _terrain_config(
     bridge renders in time); its ``attitude: vehicle`` (the simulated camera is fixed to SITL's
     frame, whose attitude the autopilot reports; a real D455 with its IMU needs a source the daemon
     does not have yet); ``altitude_max_age_s`` / ``verdict_max_age_s`` sized for the ~5 Hz depth
-    stream here (the defaults assume the D455's 30 Hz)."""
+    stream here (the defaults assume the D455's 30 Hz); ``detection_hold_s`` / ``detection_lost_s``
+    for the rendered camera's 0.3-0.5 s from pose to frame (its measured latency; the default hold,
+    0.3 s, would leave every tracked point too old to steer by)."""
     _config(path, args, socket_path, flights, latency)
     w, h = TERRAIN_FRAME
     dw, dh = TERRAIN_DEPTH
@@ -263,6 +266,7 @@ stereo_cameras:
   d455: {{attitude: vehicle}}
 policy:
   unmarked: {{altitude_max_age_s: 0.8, verdict_max_age_s: 1.0}}
+  recovery: {{detection_hold_s: {TERRAIN_HOLD_S}, detection_lost_s: {TERRAIN_LOST_S}}}
 """
     )
     text = path.read_text().replace(
