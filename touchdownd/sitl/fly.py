@@ -77,7 +77,7 @@ REPO = Path(__file__).resolve().parents[2]
 JITTER_FLOOR_S = 0.05
 # the unmarked-ground flight's streams: the gimbal camera's frames (W, H) and the depth imager's
 # (each of the pair): sizes this 2-core machine renders at about 5 Hz beside SITL and the daemon
-TERRAIN_FRAME = (640, 480)
+TERRAIN_FRAME = (480, 360)
 TERRAIN_DEPTH = (640, 360)
 TERRAIN_CAMERA = "sitl-wide"  # h20t-wide's optics at TERRAIN_FRAME (_terrain_config)
 TERRAIN_HOLD_S, TERRAIN_LOST_S = 0.8, 1.5  # policy.recovery for its slow rendered frames (_terrain_config)
@@ -244,7 +244,8 @@ def _terrain_config(
     bridge renders in time); its ``attitude: vehicle`` (the simulated camera is fixed to SITL's
     frame, whose attitude the autopilot reports; a real D455 with its IMU needs a source the daemon
     does not have yet); ``altitude_max_age_s`` / ``verdict_max_age_s`` sized for the ~5 Hz depth
-    stream here (the defaults assume the D455's 30 Hz); ``detection_hold_s`` / ``detection_lost_s``
+    stream here (the defaults assume the D455's 30 Hz); ``candidate_max_age_s``,
+    ``detection_hold_s`` / ``detection_lost_s``
     for the rendered camera's 0.3-0.5 s from pose to frame (its measured latency; the default hold,
     0.3 s, would leave every tracked point too old to steer by)."""
     _config(path, args, socket_path, flights, latency)
@@ -265,7 +266,7 @@ def _terrain_config(
 stereo_cameras:
   d455: {{attitude: vehicle}}
 policy:
-  unmarked: {{altitude_max_age_s: 0.8, verdict_max_age_s: 1.0}}
+  unmarked: {{altitude_max_age_s: 0.8, verdict_max_age_s: 1.0, candidate_max_age_s: 1.2}}
   recovery: {{detection_hold_s: {TERRAIN_HOLD_S}, detection_lost_s: {TERRAIN_LOST_S}}}
 """
     )
@@ -523,7 +524,7 @@ def _terrain_summary(a: argparse.Namespace, gcs: GCS, t_engage: float, ne: tuple
         "scenario": "unmarked",
         "home_crs": a.home_crs,
         "start_ne_m": [a.start_north, a.start_east],
-        "candidates_picked": sum("(candidate " in t for t in texts),
+        "candidates_picked": sum(" (candidate " in t and "(candidate lost" not in t for t in texts),
         "rejections": sum("site rejected" in t for t in texts),
         "gave_up": next((t[len("touchdownd: ") :] for t in texts if t.startswith("touchdownd: gave_up")), None),
         "touchdown": None,
