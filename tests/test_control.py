@@ -55,23 +55,13 @@ def test_refusals_reach_the_supervisor(cfg):
     assert h.mode_refused_t == 99.5 and h.refusal == "DENIED" and math.isinf(h.land_refused_t)
 
 
-def _q(roll: float, pitch: float, yaw: float) -> list[float]:
-    r, p, y = (math.radians(v) / 2 for v in (roll, pitch, yaw))
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
-
-
 def test_the_gimbal_pan_is_well_defined_looking_straight_down():
     """GIMBAL_DEVICE_ATTITUDE_STATUS at the nadir: the Euler yaw is undefined there (ArduPilot
     SITL's servo mount reported 0 and 180 deg by turns, which turned the tracker's prediction half
     round); the pan read is the camera's, continuous into the nadir, also for the same attitude
     written with roll and yaw 180."""
     from touchdownd.vehicle.mavlink import gimbal_from_device_status
+    from touchdownd.vehicle.mavlink import quaternion_from_euler_deg as _q
 
     for yaw in (0.0, 30.0, -120.0, 179.0):
         for pitch in (-45.0, -89.9, -90.0):

@@ -158,6 +158,14 @@ def tick(r: SimpleNamespace, n: int = 1, dt: float = 0.05) -> None:
         r.clock.t += dt
 
 
+def engaged(cfg, tmp_path) -> SimpleNamespace:
+    """A rig engaged on unmarked ground (one tick after the engage)."""
+    r = rig(cfg, tmp_path)
+    r.intake.engage(terrain=True)
+    tick(r)
+    return r
+
+
 def candidate(pan: float = 10.0, tilt: float = -40.0) -> Candidate:
     p, t = math.radians(pan), math.radians(tilt)
     d = (math.cos(t) * math.cos(p), math.cos(t) * math.sin(p), -math.sin(t))
@@ -213,9 +221,7 @@ def test_an_unmarked_engage_is_refused_while_its_worker_is_down(cfg, tmp_path):
 
 
 def test_engaged_on_unmarked_ground_the_loops_hear_what_the_policy_needs(cfg, tmp_path):
-    r = rig(cfg, tmp_path)
-    r.intake.engage(terrain=True)
-    tick(r)
+    r = engaged(cfg, tmp_path)
     c = r.c
     assert c.sup.engagement is Engagement.ENGAGED and c.terrain
     assert c.policy is not None and c.policy.mode is Mode.STATIC_SEARCH
@@ -251,9 +257,7 @@ def test_engaged_on_unmarked_ground_the_loops_hear_what_the_policy_needs(cfg, tm
 
 
 def test_each_new_check_starts_a_new_site_window_and_a_safe_verdict_commits(cfg, tmp_path):
-    r = rig(cfg, tmp_path)
-    r.intake.engage(terrain=True)
-    tick(r)
+    r = engaged(cfg, tmp_path)
     c = r.c
     u = cfg.policy.unmarked
     # put the policy straight into its site descent, the candidate tracked straight below
@@ -279,9 +283,7 @@ def test_each_new_check_starts_a_new_site_window_and_a_safe_verdict_commits(cfg,
 
 
 def test_giving_up_holds_still_then_hands_over_to_the_fallback_never_lands(cfg, tmp_path):
-    r = rig(cfg, tmp_path)
-    r.intake.engage(terrain=True)
-    tick(r)
+    r = engaged(cfg, tmp_path)
     c = r.c
     u = cfg.policy.unmarked
     r.clock.t += u.max_time_s + 1.0
@@ -297,9 +299,7 @@ def test_giving_up_holds_still_then_hands_over_to_the_fallback_never_lands(cfg, 
 
 
 def test_a_dead_classifier_worker_while_engaged_is_a_fault(cfg, tmp_path):
-    r = rig(cfg, tmp_path)
-    r.intake.engage(terrain=True)
-    tick(r)
+    r = engaged(cfg, tmp_path)
     r.site.alive = False
     tick(r)
     assert r.c.sup.engagement is Engagement.HOLDING
@@ -316,9 +316,7 @@ def test_a_marked_engage_is_unchanged_by_the_terrain_loops(cfg, tmp_path):
 
 
 def test_the_displacement_ignores_a_missing_position(cfg, tmp_path):
-    r = rig(cfg, tmp_path)
-    r.intake.engage(terrain=True)
-    tick(r)
+    r = engaged(cfg, tmp_path)
     r.vehicle.north = math.nan
     tick(r)
     assert np.allclose(r.c.last_inputs.displacement_ned_m, (0.0, 0.0, 0.0))

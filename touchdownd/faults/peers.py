@@ -36,7 +36,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
+from touchdownd.vehicle.mavlink import StatusTextAssembler, quaternion_from_euler_deg  # noqa: E402
 
 COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
@@ -151,7 +151,7 @@ class FakeCopter:
                     pitch, yaw = self.gimbal_pitch_deg, self.gimbal_yaw_deg
                     if self.gimbal_script is not None:
                         pitch, yaw = self.gimbal_script(now)
-                    q = _quat(0.0, pitch, yaw)
+                    q = quaternion_from_euler_deg(0.0, pitch, yaw)
                     m.gimbal_device_attitude_status_send(0, 0, ms, 44, q, 0.0, 0.0, 0.0, 0, math.nan, math.nan)
                 last_fast = now
             if now - last_slow >= 0.2:
@@ -212,17 +212,6 @@ class FakeCopter:
                 self._gimbal_rates = (0.0, 0.0)
             elif not math.isnan(f["pitch_rate"]) and not math.isnan(f["yaw_rate"]):
                 self._gimbal_rates = (math.degrees(f["pitch_rate"]), math.degrees(f["yaw_rate"]))
-
-
-def _quat(roll_deg: float, pitch_deg: float, yaw_deg: float) -> list[float]:
-    r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
 
 
 class FakeGCS:

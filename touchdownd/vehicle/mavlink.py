@@ -391,6 +391,18 @@ class StatusTextAssembler:
         return None
 
 
+def quaternion_from_euler_deg(roll_deg: float, pitch_deg: float, yaw_deg: float) -> list[float]:
+    """The Hamilton quaternion [w, x, y, z] of (roll, pitch, yaw) in deg (FRD/NED, MAVLink)."""
+    r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
 def quaternion_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in deg from a Hamilton quaternion (FRD/NED, MAVLink)."""
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
