@@ -114,7 +114,6 @@ class ClassifyLoop(WorkerLoop):
         self.track_id = 0  # the pick the worker was last told to track
         self.track_lost = False
         self.no_view = 0  # frames not used: no telemetry at their capture
-        self._reset_wanted = False
 
     # ------------------------------------------------------------ the unmarked landing's
     def begin_site(self, view_at: Callable[[float], Telemetry | None]) -> None:
@@ -125,14 +124,14 @@ class ClassifyLoop(WorkerLoop):
         self.want_classify, self.want_track = True, None
         self.candidates, self.candidates_t, self.candidates_seq = (), -math.inf, -1
         self.point, self.point_tel, self.track_id, self.track_lost = None, None, 0, False
-        self._reset_wanted = True
+        self.reset_soon()
 
     def end_site(self) -> None:
         """The engagement ended: back to advisory classification."""
         self.active = False
         self.want_classify, self.want_track = False, None
         self.point, self.point_tel = None, None
-        self._reset_wanted = True
+        self.reset_soon()
 
     def want(self, classify: bool, track: tuple[int, int, Candidate] | None) -> None:
         """What the policy needs now: classified frames, and/or the candidate (pick number, the
@@ -209,10 +208,6 @@ class ClassifyLoop(WorkerLoop):
         return SiteJob(frame, SITE_CLASSIFY, view, tel)
 
     def submit(self, worker: Any, job: SiteJob) -> None:
-        # (in the loop's worker thread, like every submit: the pipe is never written from two threads)
-        if self._reset_wanted:
-            self._reset_wanted = False
-            worker.reset()
         if job.op is None:
             worker.submit(job.frame)  # (grey conversion in submit, off the loop)
         else:

@@ -113,14 +113,13 @@ class GeometricLoop(WorkerLoop):
         self.skipped: dict[str, int] = {}
         self._said: set[str] = set()
         self._last_seq = -1
-        self._reset_wanted = False
         self.window_start_t = -math.inf  # pairs captured before the last reset_window are not the site's
 
     def reset_window(self) -> None:
         """Start a new site window (the unmarked landing's next check): the worker forgets the
         frames so far before its next pair; an estimate of a pair captured before now is no
         longer ``estimate``."""
-        self._reset_wanted = True
+        self.reset_soon()
         self.window_start_t = self.clock()
         if self.estimate is not None and self.estimate.t < self.window_start_t:
             self.estimate = None
@@ -171,10 +170,6 @@ class GeometricLoop(WorkerLoop):
         return PairJob(frame.t, frame.seq, self.stereo.name, first, second, gravity)
 
     def submit(self, worker: Any, job: PairJob) -> None:
-        # (in the loop's worker thread, like every submit: the pipe is never written from two threads)
-        if self._reset_wanted:
-            self._reset_wanted = False
-            worker.reset()
         worker.submit_pair(job.t, job.seq, job.source, job.first, job.second, job.gravity)
 
     def take(self, res: WorkerResult, job: PairJob) -> None:

@@ -4,7 +4,8 @@ A ``WorkerLoop`` takes the newest input whenever its worker is free (at
 most ``max_rate_hz``), never queues, and replaces a worker that dies, errs
 or takes longer than ``safety.worker_timeout_s`` (a failed start is retried
 1 s later). A subclass says what the next input is (``next_job``), how to
-hand it over (``submit``) and what to do with the answer (``take``). The
+hand it over (``submit``) and what to do with the answer (``take``);
+``reset_soon`` has the worker forget its state before the next input. The
 classify loop (``touchdownd.daemon.classify``) and the geometric loop
 (``touchdownd.daemon.geometric``) are two; nothing either does commands the
 vehicle. The detect loop (``touchdownd.daemon.detection``) keeps its own
@@ -57,6 +58,7 @@ class WorkerLoop:
         self.restarts = 0
         self.frames = 0
         self.compute_s = math.nan
+        self._reset_wanted = False
 
     # what a subclass provides
     def next_job(self, now: float) -> Any | None:
@@ -75,6 +77,17 @@ class WorkerLoop:
         """Called after each successful worker start."""
 
     # the mechanism
+    def reset_soon(self) -> None:
+        """Have the worker forget its state (``FrameWorker.reset``) before the next input: sent from
+        the loop's submit thread, so the pipe is never written from two threads at once."""
+        self._reset_wanted = True
+
+    def _submit(self, worker: Any, job: Any) -> None:
+        if self._reset_wanted:
+            self._reset_wanted = False
+            worker.reset()
+        self.submit(worker, job)
+
     def base_status(self) -> dict[str, Any]:
         return {
             "alive": self.alive,
@@ -121,7 +134,7 @@ class WorkerLoop:
             next_t = now + self.period_s
             worker = self.worker
             try:
-                await asyncio.to_thread(self.submit, worker, job)
+                await asyncio.to_thread(self._submit, worker, job)
                 t0 = self.clock()
                 res = None
                 while res is None:
