@@ -353,7 +353,7 @@ def test_the_classifier_worker_classifies_with_a_view_then_starts_and_keeps_a_tr
     with ClassifierWorker(camera=model) as w:
         res = ask(w, frame(0, 1), SITE_CLASSIFY)
         assert isinstance(res.candidates, tuple) and res.site is not None
-        res = ask(w, frame(0, 2), SITE_START, (1, 1, 320.0, 240.0, 3.0))
+        res = ask(w, frame(0, 2), SITE_START, (1, 320.0, 240.0, 3.0))
         det = res.detection
         assert det is not None and det.pad == "site" and det.frame_size == (640, 480)
         assert det.center_px == pytest.approx((320.0, 240.0), abs=1.0)
@@ -362,5 +362,5 @@ def test_the_classifier_worker_classifies_with_a_view_then_starts_and_keeps_a_tr
         det = ask(w, frame(8, 3), SITE_TRACK).detection
         assert det is not None and det.center_px == pytest.approx((312.0, 240.0), abs=1.5)
         # a start from a frame the worker never classified: no track, said by a None point
-        assert ask(w, frame(8, 4), SITE_START, (2, 99, 320.0, 240.0, 3.0)).detection is None
+        assert ask(w, frame(8, 4), SITE_START, (99, 320.0, 240.0, 3.0)).detection is None
         assert ask(w, frame(8, 5), SITE_TRACK).detection is None

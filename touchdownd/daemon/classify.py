@@ -45,12 +45,6 @@ from touchdownd.records import Detection, Frame, SiteEstimate, Telemetry
 TRACK_RATE_HZ = 30.0  # the most frames a second the loop takes (tracking takes every new one)
 
 
-def candidate_rule(cfg: Config) -> CandidateRule:
-    """How candidates are judged: the unmarked policy's configuration."""
-    u = cfg.policy.unmarked
-    return CandidateRule(u.need_radius_m, u.max_range_m, u.min_depression_deg, u.exclude_deg)
-
-
 @dataclass(frozen=True)
 class SiteJob:
     """One frame for the worker: ``op`` None (advisory), ``SITE_CLASSIFY``, ``SITE_START`` or
@@ -62,7 +56,7 @@ class SiteJob:
     view: CameraView | None = None
     tel: Telemetry | None = None
     candidate_id: int = 0
-    start: tuple[int, int, float, float, float] | None = None
+    start: tuple[int, float, float, float] | None = None
 
 
 class ClassifyLoop(WorkerLoop):
@@ -81,7 +75,7 @@ class ClassifyLoop(WorkerLoop):
     ) -> None:
         c = cfg.daemon.classifier
         model = cfg.cameras[cfg.daemon.camera.model]
-        rule = candidate_rule(cfg)
+        rule = CandidateRule.of(cfg.policy.unmarked)
         big = (max(model.resolution[0], 1920), max(model.resolution[1], 1440))
         super().__init__(
             cfg,
@@ -199,7 +193,7 @@ class ClassifyLoop(WorkerLoop):
             assert track is not None
             cid, from_seq, c = track
             if cid != self.track_id:
-                start = (cid, from_seq, c.u, c.v, c.rho_deg)
+                start = (from_seq, c.u, c.v, c.rho_deg)
                 return SiteJob(frame, SITE_START, view, tel, cid, start)
             return SiteJob(frame, SITE_TRACK, view, tel, cid)
         if not self.want_classify:

@@ -48,6 +48,7 @@ import cv2
 import numpy as np
 
 from touchdownd.camera_model import CameraModel
+from touchdownd.config import UnmarkedConfig
 from touchdownd.geometry import angles_of_direction, focal_px, pad_direction, pixel_ray
 
 SIZE_CAP = 3.0  # size counts in the score up to this many times what is needed
@@ -67,6 +68,11 @@ class CandidateRule:
     min_depression_deg: float = 10.0
     exclude_deg: float = 3.0
     max_candidates: int = 5
+
+    @staticmethod
+    def of(u: UnmarkedConfig) -> CandidateRule:
+        """The unmarked landing's rule (``policy.unmarked``)."""
+        return CandidateRule(u.need_radius_m, u.max_range_m, u.min_depression_deg, u.exclude_deg)
 
 
 @dataclass(frozen=True)

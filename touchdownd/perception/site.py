@@ -10,7 +10,7 @@ the gimbal camera, in the order it needs it:
   (``touchdownd.perception.candidates.find_candidates``), best first. The
   frame is kept (the last ``KEPT`` of them, at the tracker's size) so that a
   candidate picked from it can be tracked from that very frame;
-* **the tracked point** (``start`` then ``track``): a ``GroundTracker``
+* **the tracked point** (``start`` then ``track_scaled``): a ``GroundTracker``
   (KLT, corrected by the known rotation: ``touchdownd.perception.track``)
   begun at the picked candidate's pixel in the frame it came from, then
   carried through every new frame. Each position is a ``Detection`` (the
@@ -96,7 +96,6 @@ class SiteTracker:
         self._kept: OrderedDict[int, _Kept] = OrderedDict()
         self._last_view: CameraView | None = None
         self.tracker = GroundTracker(camera)
-        self.track_id = 0  # the candidate the tracker follows (0: none)
         self._size0 = 0.0  # the candidate's disc, share of the horizontal field of view
         self._scale = 1.0
         self.start_failures = 0
@@ -109,13 +108,10 @@ class SiteTracker:
                 self.history_reset()
         self._last_view = view
 
-    def classified(
-        self, seq: int, grey: np.ndarray, safe: np.ndarray, view: CameraView, frame_size: tuple[int, int] | None = None
-    ) -> list[Candidate]:
+    def classified(self, seq: int, grey: np.ndarray, safe: np.ndarray, view: CameraView) -> list[Candidate]:
         """The candidates of frame ``seq`` (grey, stream size) given its ``safe`` mask (any size
-        covering the whole frame) and its ``view``; the frame is kept for a track to start from.
-        ``frame_size``: the stream frame's (w, h) when ``grey`` is already at the tracker's size."""
-        size = frame_size or (grey.shape[1], grey.shape[0])
+        covering the whole frame) and its ``view``; the frame is kept for a track to start from."""
+        size = (grey.shape[1], grey.shape[0])
         found = find_candidates(
             safe, size, self.camera, view.zoom, view.gimbal_pan_deg, view.gimbal_tilt_deg, self.rule
         )
@@ -132,11 +128,9 @@ class SiteTracker:
     def stop(self) -> None:
         """Drop the track (the policy went back to searching, or rejected the site)."""
         self.tracker = GroundTracker(self.camera)
-        self.track_id = 0
 
     def start(
         self,
-        candidate_id: int,
         seq: int,
         point_px: tuple[float, float],
         rho_deg: float,
@@ -148,7 +142,7 @@ class SiteTracker:
         view: CameraView,
     ) -> Detection | None:
         """Begin following the candidate at ``point_px`` (stream pixels; its inscribed disc's
-        angular radius ``rho_deg``; the policy's pick number ``candidate_id``) from the kept frame
+        angular radius ``rho_deg``) from the kept frame
         ``seq`` it was found in (stream frames of ``frame_size``), and find it in the frame
         ``now_seq`` at hand (``small``: at the tracker's size; captured at ``t``, s, seen with
         ``view``). Its Detection there, or None: that frame is no longer kept or has too little
@@ -156,7 +150,6 @@ class SiteTracker:
         (``losses``). The first position carries the candidate's own disc (``pixel_size``); later
         ones scale it."""
         self.stop()
-        self.track_id = candidate_id
         kept = self._kept.get(seq)
         tsize = track_size(frame_size)
         k = tsize[0] / frame_size[0]
@@ -175,18 +168,12 @@ class SiteTracker:
     def tracking(self) -> bool:
         return self.tracker.point is not None
 
-    def track(self, t: float, seq: int, source: str, grey: np.ndarray, view: CameraView) -> Detection | None:
-        """The tracked point in frame ``seq`` (grey, stream size; captured at ``t``, s, seen with
-        ``view``) as a Detection, or None: no track, or lost now (counted in ``losses``)."""
-        if self.tracker.point is None:
-            return None
-        size = (grey.shape[1], grey.shape[0])
-        return self.track_scaled(t, seq, source, to_track(grey, track_size(size)), view, size)
-
     def track_scaled(
         self, t: float, seq: int, source: str, small: np.ndarray, view: CameraView, frame_size: tuple[int, int]
     ) -> Detection | None:
-        """``track`` for a frame already at the tracker's size (of a stream frame of ``frame_size``)."""
+        """The tracked point in frame ``seq`` (``small``: at the tracker's size, of a stream frame of
+        ``frame_size``; captured at ``t``, s, seen with ``view``) as a Detection, or None: no track,
+        or lost now (counted in ``losses``)."""
         if self.tracker.point is None:
             return None
         pt = self.tracker.update(small, view)

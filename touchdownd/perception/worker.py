@@ -114,8 +114,8 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
                 assert sites is not None and view is not None
                 small = to_track(img, track_size(size))
                 if extra[0] == SITE_START:
-                    cand_id, from_seq, u, v, rho = _start_args(extra)
-                    det = sites.start(cand_id, from_seq, (u, v), rho, size, t, seq, source, small, view)
+                    from_seq, u, v, rho = _start_args(extra)
+                    det = sites.start(from_seq, (u, v), rho, size, t, seq, source, small, view)
                 else:
                     det = sites.track_scaled(t, seq, source, small, view, size)
                 return WorkerResult(seq, det, 0, 0.0)
@@ -170,18 +170,16 @@ def _site_view(extra: tuple[float, ...]) -> CameraView | None:
     return CameraView(zoom, pan, tilt, heading)
 
 
-def _start_args(extra: tuple[float, ...]) -> tuple[int, int, float, float, float]:
-    """(candidate id, frame it was found in, u, v (px), disc radius (deg)) of a start header."""
-    if len(extra) != 10 or not all(math.isfinite(v) for v in extra[5:]):
-        raise ValueError(f"terrain frame: start header {extra!r} needs candidate id, frame, u, v, radius")
-    return int(extra[5]), int(extra[6]), extra[7], extra[8], extra[9]
+def _start_args(extra: tuple[float, ...]) -> tuple[int, float, float, float]:
+    """(frame it was found in, u, v (px), disc radius (deg)) of a start header."""
+    if len(extra) != 9 or not all(math.isfinite(v) for v in extra[5:]):
+        raise ValueError(f"terrain frame: start header {extra!r} needs the frame, u, v, radius")
+    return int(extra[5]), extra[6], extra[7], extra[8]
 
 
-def site_header(
-    op: float, view: CameraView, start: tuple[int, int, float, float, float] | None = None
-) -> tuple[float, ...]:
+def site_header(op: float, view: CameraView, start: tuple[int, float, float, float] | None = None) -> tuple[float, ...]:
     """A terrain frame's header extra for ``op`` (``SITE_CLASSIFY``, ``SITE_TRACK``, ``SITE_START``
-    with ``start`` = (candidate id, frame it was found in, u, v px, disc radius deg))."""
+    with ``start`` = (the frame it was found in, u, v px, disc radius deg))."""
     head = (op, view.zoom, view.gimbal_pan_deg, view.gimbal_tilt_deg, view.heading_deg)
     if op == SITE_START:
         if start is None:
@@ -398,7 +396,7 @@ class ClassifierWorker(FrameWorker):
         super().__init__("terrain", args, max_frame[0] * max_frame[1])
 
     def submit_site(
-        self, frame: Frame, op: float, view: CameraView, start: tuple[int, int, float, float, float] | None = None
+        self, frame: Frame, op: float, view: CameraView, start: tuple[int, float, float, float] | None = None
     ) -> None:
         """Hand a frame with its ``view`` (at capture) for ``op`` (``site_header``) to the idle worker."""
         self.submit(frame, site_header(op, view, start))

@@ -134,7 +134,7 @@ def run_unmarked(
     imager = cfg.cameras[stereo.imager]
     u = cfg.policy.unmarked
     ctx = UnmarkedContext(Context(cfg.policy, Cameras.single(cam)), u, cfg.geometric)
-    rule = CandidateRule(u.need_radius_m, u.max_range_m, u.min_depression_deg, u.exclude_deg)
+    rule = CandidateRule.of(u)
     clf: Any = None
     post: Any = None
     if not oracle:
@@ -233,9 +233,7 @@ def run_unmarked(
                 c = state.candidate
                 assert c is not None
                 det = None
-                d0 = site.start(
-                    tracked_id, pending_seq, (c.u, c.v), c.rho_deg, FRAME_SIZE, t, seq, cam.name, grey_track, cv
-                )
+                d0 = site.start(pending_seq, (c.u, c.v), c.rho_deg, FRAME_SIZE, t, seq, cam.name, grey_track, cv)
                 if d0 is not None:
                     pending.append((t + latency_s, "point", (tracked_id, d0, tel)))
             elif tracking and grey_track is not None and site.tracking:
