@@ -364,3 +364,14 @@ def test_the_classifier_worker_classifies_with_a_view_then_starts_and_keeps_a_tr
         # a start from a frame the worker never classified: no track, said by a None point
         assert ask(w, frame(8, 4), SITE_START, (99, 320.0, 240.0, 3.0)).detection is None
         assert ask(w, frame(8, 5), SITE_TRACK).detection is None
+
+
+def test_a_tracked_point_on_a_stale_gimbal_attitude_is_no_observation(cfg, tmp_path):
+    """Stale is no data: with the gimbal's attitude older than gimbal_timeout_s the tracked point
+    gives the policy nothing, however fresh the point."""
+    r = engaged(cfg, tmp_path)
+    point_below(r)
+    tel = r.c.history[-1]
+    assert r.c.terrain_observation(tel, r.clock.t, r.vehicle.state()).detected
+    stale = dataclasses.replace(r.vehicle.state(), gimbal_t=r.clock.t - cfg.daemon.safety.gimbal_timeout_s - 0.1)
+    assert not r.c.terrain_observation(tel, r.clock.t, stale).detected

@@ -218,10 +218,14 @@ class Controller:
         by up to one tick)."""
         return telemetry_at(self.history, t)
 
+    def can_observe(self, tel: Telemetry, now: float, vs: VehicleState) -> bool:
+        """A detection can be turned into angles now: the gimbal attitude is fresh (within
+        ``gimbal_timeout_s``) and the heading known. Otherwise the policy sees nothing."""
+        return now - vs.gimbal_t <= self.limits.gimbal_timeout_s and math.isfinite(tel.heading_deg)
+
     def observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
         det = self.detect.detection
-        gimbal_fresh = now - vs.gimbal_t <= self.limits.gimbal_timeout_s
-        if not gimbal_fresh or not math.isfinite(tel.heading_deg):
+        if not self.can_observe(tel, now, vs):
             last = det.t if det is not None else -math.inf
             return Observation.nothing(now, tel, last)
         return replace(observe(det, self.detect.detection_at, tel, self.model), glimpse_t=self.detect.glimpse_t)
@@ -375,7 +379,7 @@ class Controller:
         assert self.classify is not None
         det, at_frame = self.classify.point, self.classify.point_tel
         last = self.policy.pad.last_seen_t if isinstance(self.policy, unmarked.UnmarkedState) else -math.inf
-        if now - vs.gimbal_t > self.limits.gimbal_timeout_s or not math.isfinite(tel.heading_deg):
+        if not self.can_observe(tel, now, vs):
             return Observation.nothing(now, tel, last)
         return observe(det, at_frame, tel, self.model)
 
