@@ -211,9 +211,16 @@ def _has_zoom(args: argparse.Namespace) -> bool:
 
 
 def _config(
-    path: Path, args: argparse.Namespace, socket_path: Path, flights: Path, latency: dict[str, Any] | None = None
+    path: Path,
+    args: argparse.Namespace,
+    socket_path: Path,
+    flights: Path,
+    latency: dict[str, Any] | None = None,
+    daemon_extra: str = "",
+    extra: str = "",
 ) -> None:
-    """Write the daemon's config; ``latency`` (``latency_summary``) sets the camera's measured latency."""
+    """Write the daemon's config; ``latency`` (``latency_summary``) sets the camera's measured latency;
+    ``daemon_extra`` (lines of the ``daemon`` section) and ``extra`` (top-level sections) add to it."""
     default = REPO / "config"
     timing = ""
     if latency and "latency_s" in latency:
@@ -228,9 +235,9 @@ daemon:
             zoom_control: {str(_has_zoom(args)).lower()}, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
   recorder: {{dir: {flights}}}
   safety: {{max_distance_m: 100, max_altitude_m: 60}}
-  commit: {args.commit}
+{daemon_extra}  commit: {args.commit}
 pad: {args.pad}
-"""
+{extra}"""
     path.write_text(text)
 
 
@@ -248,13 +255,13 @@ def _terrain_config(
     ``detection_hold_s`` / ``detection_lost_s``
     for the rendered camera's 0.3-0.5 s from pose to frame (its measured latency; the default hold,
     0.3 s, would leave every tracked point too old to steer by)."""
-    _config(path, args, socket_path, flights, latency)
     w, h = TERRAIN_FRAME
     dw, dh = TERRAIN_DEPTH
     wide = load_config().cameras["h20t-wide"]
-    path.write_text(
-        path.read_text()
-        + f"""cameras:
+    daemon_extra = f"""  classifier: {{enabled: true}}
+  geometric: {{enabled: true, stereo_camera: d455, source: "http://127.0.0.1:{args.depth_port}/stream.mjpg"}}
+"""
+    extra = f"""cameras:
   {TERRAIN_CAMERA}:
     kind: wide
     sensor_width_mm: {wide.sensor_width_mm}
@@ -269,15 +276,7 @@ policy:
   unmarked: {{altitude_max_age_s: 0.8, verdict_max_age_s: 1.0, candidate_max_age_s: 1.2}}
   recovery: {{detection_hold_s: {TERRAIN_HOLD_S}, detection_lost_s: {TERRAIN_LOST_S}}}
 """
-    )
-    text = path.read_text().replace(
-        "  commit: ",
-        f"""  classifier: {{enabled: true}}
-  geometric: {{enabled: true, stereo_camera: d455, source: "http://127.0.0.1:{args.depth_port}/stream.mjpg"}}
-  commit: """,
-        1,
-    )
-    path.write_text(text)
+    _config(path, args, socket_path, flights, latency, daemon_extra, extra)
 
 
 def _terrain_bridge_args(a: argparse.Namespace) -> list[str]:
