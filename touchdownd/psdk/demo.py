@@ -8,9 +8,10 @@ encoded to H.264 and decoded by the daemon. It is engaged over its status socket
 would with ``touchdownctl engage``; the run ends when the emulated aircraft has landed (or at the
 time limit). Everything runs in real time.
 
-The start is the simulator scenario's (``touchdownd.sim.scenarios``) for the seed; the camera is
-the H20T wide's optics at ``FRAME`` (what this machine renders and encodes in time). Not modelled
-(the emulator's limits): wind, attitude, gimbal dynamics (it goes where it is told at once).
+The start is the simulator scenario's (``touchdownd.sim.scenarios``) for the seed, its zoom the
+operator's hand-over zoom there; the camera is the H20T zoom camera's optics and zoom range at
+``FRAME`` (what this machine renders and encodes in time), its lens moving at the camera's
+``zoom_rate_per_s``. Not modelled (the emulator's limits): wind and attitude.
 Output (``--out``): ``summary.json`` (landing error, time, modes), the daemon's log and flight log.
 """
 
@@ -36,21 +37,21 @@ from touchdownd.psdk.emulator import EmulatedAircraft, Emulator
 
 REPO = Path(__file__).resolve().parents[2]
 FRAME = (960, 720)
-CAMERA = "psdk-wide"  # h20t-wide's optics at FRAME
+CAMERA = "psdk-zoom"  # the H20T zoom camera's optics and zoom range at FRAME
 
 
 def _config(path: Path, run: Path, scenario_pad: str) -> None:
-    from touchdownd.sitl.fly import wide_camera_yaml
+    from touchdownd.sitl.fly import camera_yaml
 
     path.write_text(
         f"""include: [{REPO / "config" / "default.yaml"}]
 cameras:
-{wide_camera_yaml(CAMERA, FRAME)}daemon:
+{camera_yaml(CAMERA, FRAME, "h20t-zoom")}daemon:
   vehicle: psdk
   connection: psdk://{run / "c.sock"}
   connect_timeout_s: 10
   status_socket: {run / "status.sock"}
-  camera: {{source: "psdk://{run / "v.sock"}", model: {CAMERA}, latency_s: 0.05}}
+  camera: {{source: "psdk://{run / "v.sock"}", model: {CAMERA}, zoom_control: true, latency_s: 0.0}}
   recorder: {{dir: {run / "flights"}}}
   safety: {{handover_mode: SDK, fallback_mode: P_GPS, land_mode: LAND, max_distance_m: 100, max_altitude_m: 60}}
 pad: {scenario_pad}
@@ -89,7 +90,8 @@ async def fly(
         east_m=start.x,
         gimbal_pitch=start.gimbal_tilt_deg,
         gimbal_yaw=start.gimbal_pan_deg,
-        zoom=1.0,
+        zoom=start.zoom,
+        zoom_rate_per_s=dcfg.cameras[CAMERA].zoom_rate_per_s,
     )
 
     def frame(a: EmulatedAircraft) -> np.ndarray:
@@ -102,7 +104,7 @@ async def fly(
             pan_deg=a.gimbal_yaw,
             tilt_deg=a.gimbal_pitch,
         )
-        img = scene(pose, 1.0)
+        img = scene(pose, a.zoom)
         return img if img.ndim == 2 else img[..., 1]
 
     emu = Emulator(run / "c.sock", ac, video_path=run / "v.sock", frame_source=frame, video_fps=10.0)

@@ -8,14 +8,16 @@ hardware or DJI's library. The conformance suite
 (``tests/test_psdk_conformance.py``) holds it and the C bridge
 (``psdk/``) to the same behaviour.
 
-Behind the rules sits ``EmulatedAircraft``: first-order velocity
-dynamics (time constant ``tau_s``) in the body frame, a gimbal with pitch
-limits that turns to an angle command at ``gimbal_max_deg_s``, at a speed command for 0.1 s
-(``GIMBAL_RATE_S``: send it every control period), its yaw counted from the nose and turning with
-the aircraft (DJI's yaw-follow mode, which the bridge sets), zoom and lens state, who holds the
-joystick (the RC until an ``acquire``; back to the RC on a release or a mode switch), landing (down at
-``land_m_s``, stopping about 0.7 m up until ``confirm_land`` when landing
-protection is on). Faults to inject: sticks moved, an RC mode switch, the
+Behind the rules sits ``EmulatedAircraft``: first-order velocity dynamics
+(time constant ``tau_s``) in the body frame, a gimbal with pitch limits that
+turns to an angle command at ``gimbal_max_deg_s``, at a speed command for
+0.1 s (``GIMBAL_RATE_S``: send it every control period), its yaw counted from
+the nose and turning with the aircraft (DJI's yaw-follow mode, which the
+bridge sets), the zoom (moving at the lens's ``zoom_rate_per_s``) and lens,
+who holds the joystick (the RC until an ``acquire``; back to the RC on a
+release or a mode switch), landing (down at ``land_m_s``, stopping about
+0.7 m up until ``confirm_land`` when landing protection is on). Faults to
+inject: sticks moved, an RC mode switch, the
 client's link dropped, stale flight-controller data (telemetry stops).
 
 Frames: position and velocity north-east-down (m, m/s) internally,
@@ -26,7 +28,9 @@ clockwise from north (deg); gimbal pitch 0 level, -90 down.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
+import copy
 import math
 import os
 import time
@@ -90,11 +94,17 @@ class EmulatedAircraft:
     gimbal_rate_left_s: float = 0.0  # how much longer the last speed command turns the gimbal (s)
     gimbal_max_deg_s: float = 90.0  # how fast it turns to an angle (PSDK's rotate with time 0.5 s: at most ~90 deg/s)
     zoom: float = 1.0
+    zoom_target: float | None = None  # the last zoom command (None: ``zoom``); reached at ``zoom_rate_per_s``
+    zoom_rate_per_s: float = 2.0  # the factor changes at most this many times per second (the H20T zoom's)
     lens: str = "wide"
     sticks: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     rc_connected: bool = True
     battery_pct: float = 90.0
     calls: list[tuple[str, Any]] = field(default_factory=list)  # PSDK calls, newest last
+
+    def __post_init__(self) -> None:
+        if self.zoom_target is None:
+            self.zoom_target = self.zoom
 
     # what the bridge calls (td_psdk_ops): 0 is success
     def obtain(self) -> int:
@@ -146,7 +156,7 @@ class EmulatedAircraft:
 
     def set_zoom(self, factor: float) -> int:
         self.calls.append(("zoom", factor))
-        self.zoom = factor
+        self.zoom_target = factor
         return 0
 
     def set_source(self, lens: str) -> int:
@@ -176,6 +186,8 @@ class EmulatedAircraft:
             self.height_m, self.vel_ned[2] = 0.7, 0.0  # it waits there for confirm_land
         self.heading_deg = (self.heading_deg + self.yaw_rate * dt) % 360.0
         self._gimbal_step(dt)
+        most, want = self.zoom_rate_per_s**dt, self.zoom_target or self.zoom  # the lens: at most x most in dt
+        self.zoom = min(max(want, self.zoom / most), self.zoom * most)
         self.battery_pct = max(0.0, self.battery_pct - dt * 0.02)
         if self.height_m <= 0.0:
             self.height_m, self.vel_ned, self.flight_status, self.landing = 0.0, [0.0, 0.0, 0.0], "stopped", False
@@ -436,6 +448,10 @@ class Emulator:
         self._next_video = 0.0
         self.video_units = 0
         self.video_dropped = 0
+        self.video_skipped = 0  # pictures not made: the last one was still being rendered
+        self.video_error = ""  # the frame source's or encoder's exception, if one stopped a picture
+        self._video_busy = False
+        self._video_pool: concurrent.futures.ThreadPoolExecutor | None = None
         self.aircraft = aircraft or EmulatedAircraft()
         self.limits = limits or Limits()
         self._server: asyncio.AbstractServer | None = None
@@ -458,6 +474,7 @@ class Emulator:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.video_path)
             self._video_server = await asyncio.start_unix_server(self._video_client, path=self.video_path)
+            self._video_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="psdk-emulator-video")
         self._loop_task = asyncio.create_task(self._loop())
 
     async def stop(self) -> None:
@@ -479,6 +496,9 @@ class Emulator:
             if p is not None:
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(p)
+        if self._video_pool is not None:
+            self._video_pool.shutdown(wait=True)
+            self._video_pool = None
 
     async def _video_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self._video_writer is not None:
@@ -492,20 +512,48 @@ class Emulator:
         writer.close()
 
     def _video(self, ac: EmulatedAircraft) -> None:
-        """One picture, encoded and sent (dropped, and the next one marked, when the client lags)."""
-        from touchdownd.psdk.video import H264Encoder, UnitHeader
-
+        """Start one picture of the aircraft as it is now: rendered and encoded on the video thread
+        (so the 50 Hz loop keeps its period), sent when done. Its capture time is now, the instant
+        of the pose it shows (an emulated PSDK without delay: the daemon's ``latency_s`` is 0). A
+        picture due while the last one is still being made is skipped (a lower frame rate)."""
         w = self._video_writer
-        if w is None or w.is_closing() or self.frame_source is None:
+        if w is None or w.is_closing() or self.frame_source is None or self._video_pool is None:
             return
+        if self._video_busy:
+            self.video_skipped += 1
+            return
+        self._video_busy = True
+        capture_ms = int(time.monotonic() * 1000.0)
+        fut = asyncio.get_running_loop().run_in_executor(self._video_pool, self._picture, copy.copy(ac))
+        fut.add_done_callback(lambda f: self._sent(f, w, capture_ms))
+
+    def _picture(self, ac: EmulatedAircraft) -> list[tuple[bytes, bool]]:
+        """The video thread: render ``ac`` (a snapshot) and encode it."""
+        from touchdownd.psdk.video import H264Encoder
+
+        assert self.frame_source is not None
         img = self.frame_source(ac)
         if img is None:
-            return
-        capture_ms = int(time.monotonic() * 1000.0)
+            return []
         if self._encoder is None or self._encoder.size != (img.shape[1], img.shape[0]):
             self._encoder = H264Encoder(img.shape[1], img.shape[0], fps=max(1, round(self.video_fps)))
             self._video_gap = True
-        for unit, key in self._encoder.encode(img):
+        return self._encoder.encode(img)
+
+    def _sent(self, fut: asyncio.Future[list[tuple[bytes, bool]]], w: asyncio.StreamWriter, capture_ms: int) -> None:
+        """Back on the loop: send the picture's units (dropped, and the next one marked, when the
+        client lags; discarded when it is no longer the client)."""
+        from touchdownd.psdk.video import UnitHeader
+
+        self._video_busy = False
+        if fut.cancelled():
+            return
+        if fut.exception() is not None:
+            self.video_error = repr(fut.exception())
+            return
+        if w is not self._video_writer or w.is_closing():
+            return
+        for unit, key in fut.result():
             if w.transport.get_write_buffer_size() > 4 << 20:
                 self.video_dropped += 1
                 self._video_gap = True

@@ -241,17 +241,24 @@ pad: {args.pad}
     path.write_text(text)
 
 
-def wide_camera_yaml(name: str, size: tuple[int, int]) -> str:
-    """A camera entry (the lines under ``cameras:``) with the H20T wide lens's optics at ``size``
-    (w, h px): the simulated camera at a frame size this machine renders in time."""
-    wide = load_config().cameras["h20t-wide"]
+def camera_yaml(name: str, size: tuple[int, int], base: str = "h20t-wide") -> str:
+    """A camera entry (the lines under ``cameras:``) with the optics of the configured camera
+    ``base`` (its kind, sensor, focal length and zoom range) at ``size`` (w, h px), streamed and
+    processed at that size: the simulated camera at a frame size this machine renders in time."""
+    cam = load_config().cameras[base]
     w, h = size
+    zoom = ""
+    if cam.zoom_max > cam.zoom_min:
+        zoom = f"""    zoom_min: {cam.zoom_min}
+    zoom_max: {cam.zoom_max}
+    zoom_rate_per_s: {cam.zoom_rate_per_s}
+"""
     return f"""  {name}:
-    kind: wide
-    sensor_width_mm: {wide.sensor_width_mm}
-    sensor_height_mm: {wide.sensor_height_mm}
-    focal_length_mm: {wide.focal_length_mm}
-    resolution: [{w}, {h}]
+    kind: {cam.kind}
+    sensor_width_mm: {cam.sensor_width_mm}
+    sensor_height_mm: {cam.sensor_height_mm}
+    focal_length_mm: {cam.focal_length_mm}
+{zoom}    resolution: [{w}, {h}]
     processing_resolution: [{w}, {h}]
 """
 
@@ -277,7 +284,7 @@ def _terrain_config(
 """
     depth = f"  d455-depth: {{resolution: [{dw}, {dh}], processing_resolution: [{dw}, {dh}]}}"
     extra = f"""cameras:
-{wide_camera_yaml(TERRAIN_CAMERA, (w, h))}{depth}
+{camera_yaml(TERRAIN_CAMERA, (w, h))}{depth}
 stereo_cameras:
   d455: {{attitude: vehicle}}
 policy:
