@@ -123,3 +123,19 @@ def test_a_gimbal_speed_command_lasts_a_tenth_of_a_second():
     for _ in range(50):  # 1 s, no further command
         ac.step(0.02)
     assert ac.gimbal_pitch == pytest.approx(-46.0) and ac.gimbal_yaw == pytest.approx(2.0)
+
+
+def test_the_emulated_zoom_lens_moves_at_its_rate():
+    ac = EmulatedAircraft(zoom=1.0, zoom_rate_per_s=2.0)
+    assert ac.zoom_target == 1.0  # it starts where it is
+    ac.set_zoom(4.0)
+    for _ in range(50):  # 1 s: x2
+        ac.step(0.02)
+    assert ac.zoom == pytest.approx(2.0)
+    for _ in range(100):  # another 2 s: there (x4 at most), and it stays
+        ac.step(0.02)
+    assert ac.zoom == 4.0
+    ac.set_zoom(1.0)
+    for _ in range(25):  # back out: /2 per second
+        ac.step(0.02)
+    assert ac.zoom == pytest.approx(4.0 / math.sqrt(2.0))

@@ -5,6 +5,7 @@ becomes a frame), and the emulator's stream decoded by the daemon's PSDK camera.
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 
 import numpy as np
@@ -21,6 +22,7 @@ from touchdownd.psdk.video import (  # noqa: E402
     UnitHeader,
     VideoError,
     age_s,
+    write_mp4,
 )
 
 
@@ -179,3 +181,58 @@ def test_the_stub_bridge_serves_live_view_on_its_video_socket(tmp_path):
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+def test_the_emulator_renders_a_snapshot_off_its_loop_stamped_at_the_pose(tmp_path):
+    """The picture is made on the video thread from a copy of the aircraft taken at its capture
+    time (the loop runs on meanwhile); a picture due while one is being made is skipped."""
+
+    async def main() -> None:
+        seen: list[tuple[int, float, bool]] = []
+        gate = threading.Event()
+
+        def frame(ac: EmulatedAircraft) -> np.ndarray:
+            seen.append((int(time.monotonic() * 1000.0), ac.height_m, ac is emu.aircraft))
+            gate.wait(5.0)  # the first picture takes as long as the test says
+            return pattern(len(seen))
+
+        emu = Emulator(tmp_path / "c.sock", video_path=tmp_path / "v.sock", frame_source=frame, video_fps=20.0)
+        await emu.start()
+        r, w = await asyncio.open_unix_connection(str(tmp_path / "v.sock"))
+        try:
+            end = time.monotonic() + 10.0
+            while not seen and time.monotonic() < end:
+                await asyncio.sleep(0.01)
+            emu.aircraft.height_m = 7.0  # while the first picture is being made
+            while emu.video_skipped < 2 and time.monotonic() < end:
+                await asyncio.sleep(0.01)
+            gate.set()
+            h = UnitHeader.unpack(await asyncio.wait_for(r.readexactly(HEADER.size), 5.0))
+            await r.readexactly(h.length)
+        finally:
+            gate.set()
+            w.close()
+            await emu.stop()
+        t_render, height, live = seen[0]
+        assert not live and height == 20.0  # a snapshot: the change during the render is not in it
+        assert h.capture_ms <= t_render and h.key  # stamped when the snapshot was taken
+        assert emu.video_skipped >= 2 and emu.aircraft.height_m == 7.0
+
+    asyncio.run(main())
+
+
+def test_write_mp4_puts_each_picture_at_its_capture_time(tmp_path):
+    import av
+
+    enc = H264Encoder(320, 240, fps=10)
+    raw = tmp_path / "c.h264"
+    times = []
+    with open(raw, "wb") as f:
+        for k in range(12):
+            for unit, _ in enc.encode(pattern(k)):
+                f.write(unit)
+                times.append(1000 + 250 * k)  # 4 pictures a second
+    assert write_mp4(raw, times, tmp_path / "c.mp4") == 12
+    with av.open(str(tmp_path / "c.mp4")) as c:
+        frames = list(c.decode(video=0))
+    assert len(frames) == 12 and frames[-1].time == pytest.approx(11 * 0.25)

@@ -49,26 +49,12 @@ def _pct(xs: list[float], q: float) -> float | None:
     return round(float(np.percentile(xs, q)), 4) if xs else None
 
 
-def bench_landing(
-    scenario_name: str, runs: int, seed: int, jobs: int | None = None, config_path: str | None = None
-) -> dict[str, Any]:
-    """Run the bench and return the JSON summary (see module docstring)."""
-    get_scenario(scenario_name)  # fail fast on a bad name
-    jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
-    seeds = [seed + i for i in range(runs)]
-    wall0 = time.perf_counter()
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        results = list(ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs))
-    wall = time.perf_counter() - wall0
+def landing_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Successes, error (m; of the landed runs), time (s; of the successes), failures and the
+    per-run lines of landing runs (each a ``RunResult.summary()``-like dict)."""
     errors = [r["error_m"] for r in results if r.get("landed") and r.get("error_m") is not None]
     times = [r["time_s"] for r in results if r.get("success")]
-    sim_total = sum(r["time_s"] for r in results)
-    per_run = [r["time_s"] / r["wall_s"] for r in results if r.get("wall_s")]
     return {
-        "scenario": scenario_name,
-        "runs": runs,
-        "seed": seed,
-        "jobs": jobs,
         "successes": sum(1 for r in results if r.get("success")),
         "error_m": {
             "mean": round(statistics.fmean(errors), 4) if errors else None,
@@ -80,9 +66,6 @@ def bench_landing(
             "median": round(statistics.median(times), 2) if times else None,
             "max": round(max(times), 2) if times else None,
         },
-        "sim_speedup": round(sim_total / wall, 2) if wall > 0 else None,
-        "sim_speedup_per_run": round(statistics.median(per_run), 2) if per_run else None,
-        "wall_s": round(wall, 1),
         "failures": [{"seed": r["seed"], "reason": r["reason"]} for r in results if not r.get("success")],
         "per_run": [
             {
@@ -94,4 +77,33 @@ def bench_landing(
             }
             for r in results
         ],
+    }
+
+
+def bench_landing(
+    scenario_name: str, runs: int, seed: int, jobs: int | None = None, config_path: str | None = None
+) -> dict[str, Any]:
+    """Run the bench and return the JSON summary (see module docstring)."""
+    get_scenario(scenario_name)  # fail fast on a bad name
+    jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
+    seeds = [seed + i for i in range(runs)]
+    wall0 = time.perf_counter()
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        results = list(ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs))
+    wall = time.perf_counter() - wall0
+    sim_total = sum(r["time_s"] for r in results)
+    per_run = [r["time_s"] / r["wall_s"] for r in results if r.get("wall_s")]
+    stats = landing_stats(results)
+    return {
+        "scenario": scenario_name,
+        "runs": runs,
+        "seed": seed,
+        "jobs": jobs,
+        "successes": stats.pop("successes"),
+        "error_m": stats.pop("error_m"),
+        "time_s": stats.pop("time_s"),
+        "sim_speedup": round(sim_total / wall, 2) if wall > 0 else None,
+        "sim_speedup_per_run": round(statistics.median(per_run), 2) if per_run else None,
+        "wall_s": round(wall, 1),
+        **stats,
     }

@@ -24,11 +24,15 @@ def _demo(args: argparse.Namespace) -> int:
     from touchdownd.sim.scenarios import get_scenario
 
     if args.scenario == "unmarked":
+        if args.vehicle != "sim":
+            raise ValueError("--vehicle psdk-emulator flies marked pads only (not --scenario unmarked)")
         return _demo_unmarked(args)
     for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
         if getattr(args, opt) is not None:
             raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
     scenario = get_scenario(args.scenario)
+    if args.vehicle == "psdk-emulator":
+        return _demo_psdk(args)
     cfg = load_config(args.config)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"touchdownd demo: scenario {scenario.name} (seed {args.seed}): {scenario.description}", flush=True)
@@ -57,6 +61,31 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"{'landed' if res.landed else 'did not land'}: error {err}, {res.time_s:.1f} s simulated ({res.reason})")
     print(out.resolve())
     return 0 if res.success else 1
+
+
+def _demo_psdk(args: argparse.Namespace) -> int:
+    """The demo through the DJI shim (``touchdownd.psdk.demo``): the real daemon, the emulator, H.264."""
+    import asyncio
+
+    from touchdownd.psdk.demo import fly
+
+    out = Path(args.out) if args.out else Path("runs") / f"psdk-{args.scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
+    print(
+        f"touchdownd demo: scenario {args.scenario} (seed {args.seed}) through the PSDK shim "
+        "(the daemon <-> bridge protocol <-> emulator, H.264 live view; real time)",
+        flush=True,
+    )
+    prev = ["idle"]
+
+    def progress(t: float, mode: str) -> None:
+        print(f"  {t:7.2f} s  {prev[0]:>20} -> {mode:<20}", flush=True)
+        prev[0] = mode
+
+    s = asyncio.run(fly(args.seed, args.scenario, out, video=not args.no_video, on_mode=progress, config=args.config))
+    err = "n/a" if s["error_m"] is None else f"{s['error_m']:.3f} m"
+    print(f"{'landed' if s['landed'] else 'did not land'}: error {err}, {s['time_s']} s ({s['reason']})")
+    print(out.resolve())
+    return 0 if s["success"] else 1
 
 
 def _demo_unmarked(args: argparse.Namespace) -> int:
@@ -215,11 +244,17 @@ def _bench(args: argparse.Namespace) -> int:
     from touchdownd.bench import bench_landing
 
     if args.scenario == "unmarked":
+        if args.vehicle != "sim":
+            raise ValueError("--vehicle psdk-emulator flies marked pads only (not --scenario unmarked)")
         return _bench_unmarked(args)
     for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
         if getattr(args, opt) is not None:
             raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
+    if args.vehicle == "psdk-emulator":
+        from touchdownd.psdk.demo import bench_landing_psdk
 
+        _print_json(bench_landing_psdk(args.scenario, args.runs, args.seed, args.config, args.jobs), args.json)
+        return 0
     _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
     return 0
 
@@ -469,6 +504,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--scenario", default="demo", choices=[*sorted(SCENARIOS), "unmarked"])
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--no-video", action="store_true", help="skip camera.mp4 (the frame strip is always written)")
+    d.add_argument(
+        "--vehicle",
+        choices=["sim", "psdk-emulator"],
+        default="sim",
+        help="sim: the simulator flies the policy (fast); psdk-emulator: the daemon flies the emulated DJI "
+        "aircraft through the PSDK shim, in real time",
+    )
     _survey_args(d, "unmarked: ")
     d.set_defaults(func=_demo)
     b = sub.add_parser("bench", help="benchmarks that print a JSON summary")
@@ -479,6 +521,12 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--scenario", default="nominal", choices=[*sorted(SCENARIOS), "unmarked"])
     _survey_args(bl, "unmarked: ")
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    bl.add_argument(
+        "--vehicle",
+        choices=["sim", "psdk-emulator"],
+        default="sim",
+        help="psdk-emulator: each run through the PSDK shim in real time, then the same seeds in the simulator",
+    )
     bl.add_argument("--json", help="also write the summary here")
     bl.set_defaults(func=_bench)
     bp = bsub.add_parser("pipeline", help="camera -> worker -> policy on a synthetic 1920x1080 30 FPS stream")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -27,6 +28,7 @@ import signal
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,11 +42,13 @@ FRAME = (960, 720)
 CAMERA = "psdk-zoom"  # the H20T zoom camera's optics and zoom range at FRAME
 
 
-def _config(path: Path, run: Path, scenario_pad: str) -> None:
+def _config(path: Path, run: Path, scenario_pad: str, base: str | None = None) -> None:
+    """The daemon's config (``base``, default ``config/default.yaml``, with what a DJI aircraft
+    behind the emulator needs on top)."""
     from touchdownd.sitl.fly import camera_yaml
 
     path.write_text(
-        f"""include: [{REPO / "config" / "default.yaml"}]
+        f"""include: [{Path(base).resolve() if base else REPO / "config" / "default.yaml"}]
 cameras:
 {camera_yaml(CAMERA, FRAME, "h20t-zoom")}daemon:
   vehicle: psdk
@@ -68,19 +72,54 @@ async def _status(sock: Path, msg: dict[str, Any]) -> dict[str, Any]:
     return json.loads(line)
 
 
+def _modes(flight_log: Path | None) -> tuple[list[str], str]:
+    """The policy's mode sequence and its last reason, from the daemon's flight log."""
+    seq: list[str] = []
+    last = ""
+    if flight_log is None:
+        return seq, last
+    for line in flight_log.read_text().splitlines():
+        r = json.loads(line)
+        if r.get("type") == "mode_change":
+            if not seq:
+                seq.append(str(r["previous"]))
+            seq.append(str(r["mode"]))
+            last = str(r.get("reason", ""))
+    return seq, last
+
+
 async def fly(
-    seed: int = 0, scenario: str = "demo", out: Path | None = None, timeout_s: float = 240.0
+    seed: int = 1,
+    scenario: str = "demo",
+    out: Path | None = None,
+    video: bool = True,
+    timeout_s: float | None = None,
+    on_mode: Callable[[float, str], None] | None = None,
+    config: str | None = None,
 ) -> dict[str, Any]:
-    """One landing (module docstring); returns the summary."""
-    from touchdownd.sim.scenarios import SCENARIOS
+    """One landing (module docstring): the summary, and with ``out`` the run folder
+    (``summary.json``, ``flight.jsonl``: the daemon's flight log, ``plot.png``, ``daemon.log`` and,
+    with ``video``, ``camera.mp4``: the live view as the emulator streamed it). ``timeout_s``: from
+    the engagement (default: the scenario's time limit). ``on_mode(t, mode)``: each new policy mode
+    (s since the engagement). ``config``: the daemon's base configuration (default
+    ``config/default.yaml``)."""
+    from touchdownd.sim.runner import SUCCESS_RADIUS_M, scenario_config
+    from touchdownd.sim.scenarios import get_scenario
     from touchdownd.sitl.bridge import PadScene, Pose
 
-    cfg = load_config()
-    sc = SCENARIOS[scenario]
-    start = sc.sample(np.random.default_rng(seed), cfg)
+    sc = get_scenario(scenario)
+    if sc.night:
+        raise ValueError(f"--scenario {scenario}: the emulator streams the visual zoom camera only (no IR)")
+    limit = float(sc.time_limit_s if timeout_s is None else timeout_s)
+    try:
+        import av  # noqa: F401  (the daemon's decoder; the emulator's encoder)
+    except ImportError:
+        raise RuntimeError("the PSDK emulator's video needs PyAV: pip install 'touchdownd[psdk]'") from None
+    cfg = scenario_config(load_config(config), sc, seed)
+    start = sc.sample(np.random.default_rng(seed), cfg)  # the simulator's start for this seed
     run = Path(tempfile.mkdtemp(prefix="td-psdk-"))  # short: Unix socket paths are at most 107 bytes
     cfg_path = run / "touchdownd.yaml"
-    _config(cfg_path, run, sc.pad)
+    _config(cfg_path, run, sc.pad, config)
     dcfg = load_config(str(cfg_path))
     scene = PadScene(dcfg, CAMERA, sc.pad, (0.0, 0.0), start.pad_heading_deg, start.ground, seed)
     ac = EmulatedAircraft(
@@ -107,7 +146,10 @@ async def fly(
         img = scene(pose, a.zoom)
         return img if img.ndim == 2 else img[..., 1]
 
-    emu = Emulator(run / "c.sock", ac, video_path=run / "v.sock", frame_source=frame, video_fps=10.0)
+    record = run / "camera.h264" if video and out is not None else None
+    emu = Emulator(
+        run / "c.sock", ac, video_path=run / "v.sock", frame_source=frame, video_fps=10.0, record_video=record
+    )
     await emu.start()
     log_path = run / "daemon.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -115,9 +157,11 @@ async def fly(
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "touchdownd.cli", "--config", str(cfg_path), "run", stdout=log, stderr=log, env=env
         )
-    modes: list[str] = []
     t_engage = math.nan
-    outcome, reason = "timeout", f"not landed within {timeout_s:g} s"
+    t_down: float | None = None
+    mode: str | None = None
+    frames = 0
+    reason = f"timeout after {limit:g} s"
     try:
         end = time.monotonic() + 30.0
         while not (run / "status.sock").exists():
@@ -128,19 +172,21 @@ async def fly(
         reply = await _status(run / "status.sock", {"cmd": "engage"})
         t_engage = time.monotonic()
         if not reply.get("ok", False):
-            outcome, reason = "refused", str(reply)
+            reason = f"engage refused: {reply}"
         else:
-            while time.monotonic() - t_engage < timeout_s:
+            while time.monotonic() - t_engage < limit:
                 await asyncio.sleep(0.2)
                 st = await _status(run / "status.sock", {"cmd": "status"})
-                mode = st.get("mode")  # the policy's mode (daemon status snapshot)
-                if mode and (not modes or modes[-1] != mode):
-                    modes.append(str(mode))
+                frames = int((st.get("camera") or {}).get("frames") or frames)
+                if st.get("mode") and st["mode"] != mode:
+                    mode = str(st["mode"])
+                    if on_mode is not None:
+                        on_mode(time.monotonic() - t_engage, mode)
                 if ac.flight_status == "stopped":
-                    outcome, reason = "landed", "the emulated aircraft landed"
+                    t_down, reason = time.monotonic() - t_engage, "the emulated aircraft landed"
                     break
                 if proc.returncode is not None:
-                    outcome, reason = "error", f"the daemon exited ({proc.returncode})"
+                    reason = f"the daemon exited ({proc.returncode}): see daemon.log"
                     break
     finally:
         if proc.returncode is None:
@@ -148,30 +194,88 @@ async def fly(
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(proc.wait(), 15.0)
         await emu.stop()
-    summary = {
-        "vehicle": "psdk-emulator",
-        "scenario": scenario,
-        "seed": seed,
-        "outcome": outcome,
+    logs = sorted((run / "flights").glob("*.jsonl")) if (run / "flights").exists() else []
+    flight_log = logs[-1] if logs else None
+    modes, _ = _modes(flight_log)
+    landed = t_down is not None
+    error = math.hypot(ac.north_m, ac.east_m) if landed else None  # the pad is at the origin
+    summary: dict[str, Any] = {
+        "landed": landed,
+        "success": bool(landed and error is not None and error <= SUCCESS_RADIUS_M),
+        "error_m": None if error is None else round(error, 4),
+        "time_s": round(t_down if t_down is not None else time.monotonic() - t_engage, 1)
+        if math.isfinite(t_engage)
+        else None,
+        "mode_sequence": modes,
         "reason": reason,
-        "landing_error_m": round(math.hypot(ac.north_m, ac.east_m), 3) if outcome == "landed" else None,
-        "time_s": round(time.monotonic() - t_engage, 1) if math.isfinite(t_engage) else None,
-        "start": {"distance_m": round(math.hypot(start.x, start.y), 1), "height_m": round(start.z, 1)},
-        "modes": modes,
+        "scenario": sc.name,
+        "seed": seed,
+        "start": dataclasses.asdict(start),
+        "vehicle": "psdk-emulator",
+        "frames_decoded": frames,
         "video_units": emu.video_units,
         "video_dropped": emu.video_dropped,
+        "video_skipped": emu.video_skipped,
+        "deadman_events": sum(1 for line in log_path.read_text().splitlines() if "PSDK bridge: deadman" in line),
     }
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         shutil.copy(log_path, out / "daemon.log")
-        if (run / "flights").exists():
-            shutil.copytree(run / "flights", out / "flights", dirs_exist_ok=True)
+        if flight_log is not None:
+            shutil.copy(flight_log, out / "flight.jsonl")
+            from touchdownd.plot import plot_log
+
+            plot_log(out / "flight.jsonl", out / "plot.png")
+        if record is not None and emu.recorded_ms:
+            from touchdownd.psdk.video import write_mp4
+
+            write_mp4(record, emu.recorded_ms, out / "camera.mp4")
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     shutil.rmtree(run, ignore_errors=True)
     return summary
 
 
-if __name__ == "__main__":
-    print(
-        json.dumps(asyncio.run(fly(int(sys.argv[1]) if len(sys.argv) > 1 else 0, out=Path("/tmp/psdk-demo"))), indent=2)
-    )
+def bench_landing_psdk(
+    scenario: str, runs: int, seed: int, config: str | None = None, jobs: int | None = None
+) -> dict[str, Any]:
+    """``touchdownd bench landing --vehicle psdk-emulator``: ``runs`` seeded landings through the
+    shim, one after another in real time (each a ``fly`` without the video file), then the same
+    seeds flown directly in the simulator (``touchdownd.bench.bench_landing``, ``jobs``
+    processes, after the shim runs so that they do not share the machine). JSON: each side's
+    successes, error and time, and the shim's mean error over the simulator's (the acceptance's
+    "within 2x")."""
+    from touchdownd.bench import bench_landing, landing_stats
+
+    wall0 = time.perf_counter()
+    shim = []
+    for s in range(seed, seed + runs):
+        r = asyncio.run(fly(s, scenario, None, video=False, config=config))
+        print(
+            f"  shim seed {s}: {'landed' if r['landed'] else 'did not land'}, error {r['error_m']} m, "
+            f"{r['time_s']} s ({r['reason']})",
+            file=sys.stderr,
+            flush=True,
+        )
+        shim.append(r)
+    shim_wall = time.perf_counter() - wall0
+    direct = bench_landing(scenario, runs, seed, jobs, config)
+    st = landing_stats(shim)
+    ratio = None
+    if st["error_m"]["mean"] is not None and direct["error_m"]["mean"]:
+        ratio = round(st["error_m"]["mean"] / direct["error_m"]["mean"], 2)
+    return {
+        "scenario": scenario,
+        "runs": runs,
+        "seed": seed,
+        "vehicle": "psdk-emulator",
+        "shim": {
+            **st,
+            "wall_s": round(shim_wall, 1),
+            "deadman_events": sum(r["deadman_events"] for r in shim),
+            "video_dropped": sum(r["video_dropped"] for r in shim),
+            "video_skipped": sum(r["video_skipped"] for r in shim),
+        },
+        "direct": {k: direct[k] for k in ("successes", "error_m", "time_s", "failures", "per_run", "wall_s")},
+        "error_ratio": ratio,
+        "within_2x": ratio is not None and ratio <= 2.0 and st["successes"] == runs,
+    }

@@ -433,9 +433,11 @@ class Emulator:
         video_path: str | Path | None = None,
         frame_source: Callable[[EmulatedAircraft], Any] | None = None,
         video_fps: float = 10.0,
+        record_video: str | Path | None = None,
     ):
         """``video_path`` with ``frame_source`` (the aircraft -> a grey uint8 image, or None: no
-        picture) streams H.264 on the bridge's video socket at ``video_fps``."""
+        picture) streams H.264 on the bridge's video socket at ``video_fps``; ``record_video``: also
+        append every unit sent to this file (raw H.264), its capture time to ``recorded_ms``."""
         self.path = str(socket_path)
         self.video_path = str(video_path) if video_path is not None else None
         self.frame_source = frame_source
@@ -452,6 +454,8 @@ class Emulator:
         self.video_error = ""  # the frame source's or encoder's exception, if one stopped a picture
         self._video_busy = False
         self._video_pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._record = open(record_video, "wb") if record_video is not None else None  # noqa: SIM115
+        self.recorded_ms: list[int] = []  # the capture time (ms) of each recorded unit
         self.aircraft = aircraft or EmulatedAircraft()
         self.limits = limits or Limits()
         self._server: asyncio.AbstractServer | None = None
@@ -499,6 +503,8 @@ class Emulator:
         if self._video_pool is not None:
             self._video_pool.shutdown(wait=True)
             self._video_pool = None
+        if self._record is not None:
+            self._record.close()
 
     async def _video_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self._video_writer is not None:
@@ -564,6 +570,9 @@ class Emulator:
             w.write(h.pack() + unit)
             self._video_gap = False
             self.video_units += 1
+            if self._record is not None:
+                self._record.write(unit)
+                self.recorded_ms.append(capture_ms)
 
     def _send(self, msg: dict[str, Any]) -> None:
         if self._writer is not None and not self._writer.is_closing():

@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -245,3 +246,25 @@ class H264Encoder:
         f.pts = self._pts
         self._pts += 1
         return [(bytes(p), bool(p.is_keyframe)) for p in self._ctx.encode(f)]
+
+
+def write_mp4(h264: str | Path, capture_ms: list[int], mp4: str | Path) -> int:
+    """Put a raw H.264 stream (access units back to back, as the video socket carries them) into
+    an MP4, each picture at its capture time (``capture_ms``, one per unit, ms; evenly at 10 FPS if
+    the counts differ). Returns the pictures written. Needs PyAV (the ``psdk`` extra)."""
+    import av
+
+    n = 0
+    with av.open(str(h264), format="h264") as src, av.open(str(mp4), "w") as dst:
+        ins = src.streams.video[0]
+        out = dst.add_stream_from_template(ins)
+        packets = [p for p in src.demux(ins) if p.size > 0]
+        t0 = capture_ms[0] if capture_ms else 0
+        even = len(capture_ms) != len(packets)
+        last = -1
+        for i, p in enumerate(packets):
+            pts = i * 100 if even else max(last + 1, (capture_ms[i] - t0) & 0xFFFFFFFF)
+            p.stream, p.time_base, p.pts, p.dts, last = out, Fraction(1, 1000), pts, pts, pts
+            dst.mux(p)
+            n += 1
+    return n
