@@ -38,15 +38,22 @@ stub: $(BUILD)/au_split
 $(BUILD)/test_bridge: tests/test_bridge.c $(CORE) src/td_stub.c $(HEADERS) | $(BUILD)
 	$(CC) $(WARN) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ tests/test_bridge.c $(CORE) src/td_stub.c -lm
 
+$(BUILD)/test_net: tests/test_net.c src/td_net.c src/td_net.h | $(BUILD)
+	$(CC) $(WARN) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ tests/test_net.c src/td_net.c
+
 $(BUILD)/au_split: tests/au_split.c src/td_video.c src/td_video.h | $(BUILD)
 	$(CC) $(WARN) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ tests/au_split.c src/td_video.c
 
-test: $(BUILD)/test_bridge $(BUILD)/touchdownd-psdk-stub $(BUILD)/au_split
+test: $(BUILD)/test_bridge $(BUILD)/touchdownd-psdk-stub $(BUILD)/au_split $(BUILD)/test_net
 	./$(BUILD)/test_bridge
+	./$(BUILD)/test_net
+	@# the interface set-up needs a network namespace of its own (its loopback is what it configures)
+	@if unshare -rn true 2>/dev/null; then unshare -rn ./$(BUILD)/test_net --configure; \
+	else echo "SKIP td_net configure: no private network namespace here (unshare -rn failed)"; fi
 
-$(BUILD)/touchdownd-psdk: src/main.c $(CORE) src/td_psdk.c $(HEADERS) | $(BUILD)
+$(BUILD)/touchdownd-psdk: src/main.c $(CORE) src/td_psdk.c src/td_net.c $(HEADERS) | $(BUILD)
 	test -f "$(PSDK_ROOT)/psdk_lib/include/dji_core.h" || { echo "PSDK_ROOT=$(PSDK_ROOT): no psdk_lib/include/dji_core.h there" >&2; exit 1; }
-	$(CC) $(WARN) $(CFLAGS) -pthread -I"$(PSDK_ROOT)/psdk_lib/include" -o $@ src/main.c $(CORE) src/td_psdk.c \
+	$(CC) $(WARN) $(CFLAGS) -pthread -I"$(PSDK_ROOT)/psdk_lib/include" -o $@ src/main.c $(CORE) src/td_psdk.c src/td_net.c \
 		"$(PSDK_ROOT)/psdk_lib/lib/$(ARCH)-linux-gnu-gcc/libpayloadsdk.a" -lm -ldl
 
 clean:

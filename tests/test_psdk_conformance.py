@@ -418,6 +418,26 @@ def test_the_bridge_linked_with_psdk_fails_cleanly_without_an_aircraft(tmp_path)
         [exe, "--socket", str(sock), "--platform-option", str(bad)], capture_output=True, text=True, timeout=10
     )
     assert r.returncode == 1 and "unknown key 'bogus'" in r.stderr
+    # the network link (live view's high-speed link): its handler registers, start-up goes on to
+    # DjiCore_Init; a half-given adapter ID is named
+    net = tmp_path / "net-info"
+    net.write_text(info.read_text() + "network_interface = lo\nnetwork_usb_vid = 0b95\nnetwork_usb_pid = 1790\n")
+    r = subprocess.run(
+        [exe, "--socket", str(sock), "--platform-option", str(net)], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 1 and "DjiCore_Init" in r.stderr and "RegHalNetwork" not in r.stderr, r.stderr
+    half = tmp_path / "half-info"
+    half.write_text(info.read_text() + "network_interface = lo\nnetwork_usb_vid = 0b95\n")
+    r = subprocess.run(
+        [exe, "--socket", str(sock), "--platform-option", str(half)], capture_output=True, text=True, timeout=10
+    )
+    assert r.returncode == 1 and "both or neither" in r.stderr, r.stderr
+    bad_id = tmp_path / "bad-id-info"
+    bad_id.write_text(info.read_text() + "network_usb_vid = 0bz5\n")
+    r = subprocess.run(
+        [exe, "--socket", str(sock), "--platform-option", str(bad_id)], capture_output=True, text=True, timeout=10
+    )
+    assert r.returncode == 1 and "network_usb_vid = '0bz5'" in r.stderr, r.stderr
 
 
 if __name__ == "__main__":

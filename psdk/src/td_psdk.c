@@ -44,7 +44,10 @@
 #include "dji_platform.h"
 #include "dji_typedef.h"
 #include "dji_version.h"
+#include "td_net.h"
 #include "td_platform.h"
+
+#define IFNAMSIZ_TD 16 /* Linux's IFNAMSIZ, with its NUL */
 
 #define OK DJI_ERROR_SYSTEM_MODULE_CODE_SUCCESS
 #define FAIL DJI_ERROR_SYSTEM_MODULE_CODE_SYSTEM_ERROR
@@ -214,6 +217,39 @@ static T_DjiReturnCode uart_status(E_DjiHalUartNum num, T_DjiUartStatus *s) {
     return OK;
 }
 
+/* ------------------------------------------------------------------ network link (td_net.c) */
+static char net_if[IFNAMSIZ_TD] = ""; /* app info network_interface: "" = no network link */
+static int net_ids[2] = {-1, -1};    /* the adapter's USB IDs from the app info (-1: from sysfs) */
+
+static T_DjiReturnCode net_init(const char *ip, const char *mask, T_DjiNetworkHandle *h) {
+    char err[256];
+    if (td_net_configure(net_if, ip, mask, err, sizeof err) < 0) {
+        fprintf(stderr, "touchdownd-psdk: %s\n", err);
+        return FAIL;
+    }
+    fprintf(stderr, "touchdownd-psdk: network link on %s: %s/%s\n", net_if, ip, mask);
+    *h = net_if;
+    return OK;
+}
+static T_DjiReturnCode net_deinit(T_DjiNetworkHandle h) {
+    (void)h; /* the address stays: PSDK sets it again at the next start */
+    return OK;
+}
+static T_DjiReturnCode net_device(T_DjiHalNetworkDeviceInfo *d) {
+    uint16_t vid, pid;
+    char err[256];
+    if (net_ids[0] >= 0) {
+        d->usbNetAdapter.vid = (uint16_t)net_ids[0], d->usbNetAdapter.pid = (uint16_t)net_ids[1];
+        return OK;
+    }
+    if (td_net_usb_ids("/sys", net_if, &vid, &pid, err, sizeof err) < 0) {
+        fprintf(stderr, "touchdownd-psdk: %s\n", err);
+        return FAIL;
+    }
+    d->usbNetAdapter.vid = vid, d->usbNetAdapter.pid = pid;
+    return OK;
+}
+
 static T_DjiReturnCode console(const uint8_t *data, uint16_t len) {
     fprintf(stderr, "%.*s", (int)len, (const char *)data);
     return OK;
@@ -223,6 +259,7 @@ static T_DjiReturnCode console(const uint8_t *data, uint16_t len) {
 typedef struct {
     char app_name[32], app_id[17], app_key[33], app_license[513], account[64], baud[8];
     int mount;
+    int net_vid, net_pid; /* the network link's USB adapter (-1: from sysfs) */
     double rid_lat, rid_lon, rid_alt;
 } app_info;
 
@@ -235,10 +272,22 @@ static int set_field(char *dst, size_t cap, const char *key, const char *v, char
     return 0;
 }
 
+static int hex16(int *dst, const char *key, const char *v, char *err, size_t errlen) {
+    char *end = NULL;
+    long x = strtol(v, &end, 16);
+    if (end == v || *end != '\0' || x < 0 || x > 0xffff) {
+        snprintf(err, errlen, "app info: %s = '%s': expected a USB ID, 4 hex digits (e.g. 0b95)", key, v);
+        return -1;
+    }
+    *dst = (int)x;
+    return 0;
+}
+
 static int read_app_info(const char *path, app_info *a, char *err, size_t errlen) {
     memset(a, 0, sizeof *a);
     strcpy(a->baud, "460800");
     a->mount = 1;
+    a->net_vid = a->net_pid = -1;
     if (path == NULL) {
         snprintf(err, errlen, "no app-info file: pass --platform-option /path/to/app-info (see the README)");
         return -1;
@@ -275,6 +324,9 @@ static int read_app_info(const char *path, app_info *a, char *err, size_t errlen
         else if (strcmp(s, "uart0") == 0) rc = set_field(uart_dev[0], sizeof uart_dev[0], s, v, err, errlen);
         else if (strcmp(s, "uart1") == 0) rc = set_field(uart_dev[1], sizeof uart_dev[1], s, v, err, errlen);
         else if (strcmp(s, "mount") == 0) a->mount = atoi(v);
+        else if (strcmp(s, "network_interface") == 0) rc = set_field(net_if, sizeof net_if, s, v, err, errlen);
+        else if (strcmp(s, "network_usb_vid") == 0) rc = hex16(&a->net_vid, s, v, err, errlen);
+        else if (strcmp(s, "network_usb_pid") == 0) rc = hex16(&a->net_pid, s, v, err, errlen);
         else if (strcmp(s, "rid_latitude_deg") == 0) a->rid_lat = atof(v);
         else if (strcmp(s, "rid_longitude_deg") == 0) a->rid_lon = atof(v);
         else if (strcmp(s, "rid_altitude_m") == 0) a->rid_alt = atof(v);
@@ -289,6 +341,9 @@ static int read_app_info(const char *path, app_info *a, char *err, size_t errlen
                               : !a->app_license[0] ? "app_license" : !a->account[0] ? "developer_account" : NULL;
         if (missing) {
             snprintf(err, errlen, "app info %s: %s is missing", path, missing);
+            rc = -1;
+        } else if ((a->net_vid < 0) != (a->net_pid < 0)) {
+            snprintf(err, errlen, "app info %s: network_usb_vid and network_usb_pid: both or neither", path);
             rc = -1;
         } else if (a->mount < 1 || a->mount > 3) {
             snprintf(err, errlen, "app info %s: mount %d: expected 1, 2 or 3 (the payload port)", path, a->mount);
@@ -432,6 +487,12 @@ int td_platform_start(const char *option, td_platform_info *info, char *err, siz
     mount = (E_DjiMountPosition)a.mount;
     if (step("DjiPlatform_RegOsalHandler", DjiPlatform_RegOsalHandler(&osal), err, errlen) < 0) return -1;
     if (step("DjiPlatform_RegHalUartHandler", DjiPlatform_RegHalUartHandler(&uart), err, errlen) < 0) return -1;
+    if (net_if[0] != '\0') { /* the high-speed link for live view: network (USB bulk is not written yet) */
+        static T_DjiHalNetworkHandler net = {net_init, net_deinit, net_device};
+        net_ids[0] = a.net_vid, net_ids[1] = a.net_pid;
+        if (step("DjiPlatform_RegHalNetworkHandler", DjiPlatform_RegHalNetworkHandler(&net), err, errlen) < 0)
+            return -1;
+    }
     if (step("DjiLogger_AddConsole", DjiLogger_AddConsole(&cons), err, errlen) < 0) return -1;
     T_DjiUserInfo u;
     memset(&u, 0, sizeof u);
