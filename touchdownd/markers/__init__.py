@@ -1,0 +1,1 @@
+"""Marker systems beyond the pads' AprilTags: WhyCode (``whycode``)."""
