@@ -94,3 +94,46 @@ def test_the_two_solutions_of_a_tilted_circle_are_its_mirror_images():
     assert math.degrees(math.acos(a.normal @ b.normal)) > 60.0
     with pytest.raises(ValueError, match="not the image of a circle"):
         w.circle_poses(np.diag([1.0, 1.0, 1.0]), K, 0.1)
+
+
+def _truth_err(p: w.MarkerPose, R: np.ndarray) -> float:
+    return max(math.degrees(math.acos(min(1.0, float(p.R[:, k] @ R[:, k])))) for k in range(3))  # the worst axis (deg)
+
+
+@pytest.mark.parametrize("method", ["orig", "ellipse"])
+def test_the_single_marker_choices_pick_the_true_solution_of_a_tilted_marker(method):
+    rng = np.random.default_rng(3)
+    right = n = 0
+    for _ in range(30):
+        mid = int(rng.integers(1, 10))
+        R = facing(rng.uniform(20, 55), rng.uniform(0, 360), rng.uniform(0, 360))
+        t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), 1.0]) * rng.uniform(1.0, 2.5)
+        img = w.marker_view(w.marker_image(mid, 6, 512), 0.1, R, t, K, (1280, 960))
+        (m,) = w.WhyCodeDetector(bits=6).detect(img)
+        chosen, other = w.choose(img, m, K, 0.1, method)
+        n += 1
+        right += _truth_err(chosen, R) < 8.0
+        assert min(_truth_err(chosen, R), _truth_err(other, R)) < 8.0  # one of them is the truth
+        # the camera's position in the marker frame, within what 8 deg of the axes moves it
+        truth = -R.T @ t
+        assert min(np.linalg.norm(p.camera_in_marker() - truth) for p in (chosen, other)) < 0.14 * np.linalg.norm(t)
+    assert right >= 27, right  # measured 28-30 of 30 on these noiseless views
+    with pytest.raises(ValueError, match="expected one of"):
+        w.choose(img, m, K, 0.1, "multi")
+
+
+def test_multi_decides_every_marker_of_a_bundle_by_their_plane():
+    R = facing(35.0, 70.0, 20.0)
+    centre = np.array([0.05, 0.02, 2.0])
+    pairs = []
+    truth = []
+    for k, (dx, dy) in enumerate([(-0.3, -0.3), (0.3, -0.3), (0.0, 0.35), (0.3, 0.3)]):
+        t = centre + R[:, 0] * dx + R[:, 1] * dy
+        img = w.marker_view(w.marker_image(k + 1, 6, 512), 0.08, R, t, K, (1280, 960))
+        (m,) = w.WhyCodeDetector(bits=6).detect(img)
+        pairs.append(w.solutions(m, K, 0.08))
+        truth.append(R)
+    for (chosen, _), R_true in zip(w.choose_multi(pairs), truth, strict=True):
+        assert _truth_err(chosen, R_true) < 8.0
+    with pytest.raises(ValueError, match="at least 3"):
+        w.choose_multi(pairs[:2])

@@ -256,6 +256,7 @@ class WhyCodeMarker:
     samples: np.ndarray = field(repr=False)
     black: float = 0.0
     white: float = 0.0
+    x_px: tuple[float, float] = (math.nan, math.nan)  # the image of the marker's +x at the teeth's middle
 
     def conic(self) -> np.ndarray:
         return ellipse_conic(self.centre_px, self.cov)
@@ -385,7 +386,7 @@ class WhyCodeDetector:
                 best = (agree, phase, w > 0.5)
         assert best is not None
         _, phase, seg = best
-        marker_id, rot = None, math.nan
+        marker_id, rot, x_px = None, math.nan, (math.nan, math.nan)
         step = 2.0 * np.pi / (n * m)
         for start in (0, 1):  # which sector begins a bit's pair
             pairs = np.roll(seg, -start).reshape(self.bits, 2)
@@ -399,6 +400,7 @@ class WhyCodeDetector:
                     tb = (phase + m * (start + 2 * k)) * step  # where the smallest rotation's first pair begins
                     p = a * math.cos(tb) * ea + b * math.sin(tb) * eb
                     rot = math.atan2(-p[1], p[0])  # on screen, counterclockwise from the image's x axis
+                    x_px = (c[0] + TEETH_MID * p[0], c[1] + TEETH_MID * p[1])
                 break
         return WhyCodeMarker(
             (c[0], c[1]),
@@ -411,4 +413,118 @@ class WhyCodeDetector:
             vals,
             black_level,
             white_level,
+            x_px,
         )
+
+
+# ------------------------------------------------------------------ full poses and the choice
+@dataclass(frozen=True)
+class MarkerPose:
+    """A 6-DoF pose: the marker frame's axes (columns of ``R``) and centre ``t`` (m) in the camera
+    frame (x right, y down, z forward)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    def camera_in_marker(self) -> np.ndarray:
+        """The camera's position in the marker frame (m): a flip of the solution flips its sign
+        in x or y (the ambiguity study's series)."""
+        return -self.R.T @ self.t
+
+    def project(self, xy: np.ndarray, radius_m: float, K: np.ndarray) -> np.ndarray:
+        """Pixels of marker-plane points ``xy`` (N x 2, in marker radii)."""
+        pts = self.t[None, :] + radius_m * (xy[:, :1] * self.R[:, 0][None, :] + xy[:, 1:2] * self.R[:, 1][None, :])
+        uv = pts @ K.T
+        return uv[:, :2] / uv[:, 2:3]
+
+
+def full_pose(sol: CirclePose, x_px: tuple[float, float], K: np.ndarray) -> MarkerPose:
+    """A solution with its in-plane angle: the marker's +x toward the plane point seen at ``x_px``
+    (the detection's), +z the normal toward the camera."""
+    z = sol.normal
+    d = np.linalg.solve(K, np.array([x_px[0], x_px[1], 1.0]))
+    lam = float(z @ sol.centre) / float(z @ d)
+    x = lam * d - sol.centre
+    x -= (x @ z) * z
+    x /= np.linalg.norm(x)
+    return MarkerPose(np.column_stack([x, np.cross(z, x), z]), sol.centre)
+
+
+def solutions(m: WhyCodeMarker, K: np.ndarray, radius_m: float) -> tuple[MarkerPose, MarkerPose]:
+    """Both 6-DoF solutions of a detection with an ID."""
+    if m.marker_id is None:
+        raise ValueError("the marker's ID did not read: its in-plane angle is unknown")
+    a, b = circle_poses(m.conic(), K, radius_m)
+    return full_pose(a, m.x_px, K), full_pose(b, m.x_px, K)
+
+
+def _sample(grey: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    uv = uv.astype(np.float32)
+    return cv2.remap(grey, uv[:, 0:1].copy(), uv[:, 1:2].copy(), cv2.INTER_LINEAR, borderValue=0)[:, 0].astype(float)
+
+
+def phase_score(grey: np.ndarray, m: WhyCodeMarker, pose: MarkerPose, K: np.ndarray, radius_m: float) -> float:
+    """**Orig**: how badly the teeth's edges, sampled along the teeth circle as ``pose`` projects
+    it, miss the 2n-fold grid of the sectors (1 - the resultant of 2n x their angles; 0: on it)."""
+    n = 2 * m.bits
+    th = (np.arange(n * 24) + 0.5) * (2 * np.pi / (n * 24))
+    xy = TEETH_MID * np.column_stack([np.cos(th), np.sin(th)])
+    white = _sample(grey, pose.project(xy, radius_m, K)) > (m.black + m.white) / 2.0
+    edges = np.nonzero(white != np.roll(white, 1))[0]
+    if len(edges) < m.bits:
+        return 1.0
+    at = th[edges] - np.pi / (n * 24)
+    return float(1.0 - abs(np.mean(np.exp(1j * n * at))))
+
+
+def radial_score(grey: np.ndarray, m: WhyCodeMarker, pose: MarkerPose, K: np.ndarray, radius_m: float) -> float:
+    """**Ellipse** (the source's variant): along a radius through the middle of each sector, the
+    white-to-black edge near where ``pose`` expects it (0.6 in a tall sector, 0.343 in a short
+    one); the variance of its offsets (marker radii squared; lower: the better centred)."""
+    assert m.marker_id is not None
+    sec = sectors(m.marker_id, m.bits)
+    n = 2 * m.bits
+    rs = np.linspace(-0.1, 0.1, 21)
+    thr = (m.black + m.white) / 2.0
+    offs = []
+    for k in range(n):
+        th = (k + 0.5) * 2 * np.pi / n
+        r0 = INNER if sec[k] else CENTRE
+        r = r0 + rs
+        v = _sample(grey, pose.project(np.column_stack([r * np.cos(th), r * np.sin(th)]), radius_m, K))
+        dark = np.nonzero(v < thr)[0]
+        if len(dark) == 0 or dark[0] == 0:
+            offs.append(rs[0] if len(dark) else rs[-1])  # no edge in the window: as far off as it can be
+            continue
+        j = dark[0]
+        f = (v[j - 1] - thr) / max(v[j - 1] - v[j], 1e-6)  # the crossing between samples j-1 and j
+        offs.append(rs[j - 1] + f * (rs[j] - rs[j - 1]))
+    return float(np.var(offs))
+
+
+METHODS = ("orig", "ellipse")
+
+
+def choose(
+    grey: np.ndarray, m: WhyCodeMarker, K: np.ndarray, radius_m: float, method: str = "ellipse"
+) -> tuple[MarkerPose, MarkerPose]:
+    """The chosen solution and the alternative, by ``method``: ``orig`` (``phase_score``) or
+    ``ellipse`` (``radial_score``); a tie keeps the first."""
+    if method not in METHODS:
+        raise ValueError(f"WhyCode method {method!r}: expected one of {METHODS} (multi: choose_multi)")
+    a, b = solutions(m, K, radius_m)
+    score = phase_score if method == "orig" else radial_score
+    return (a, b) if score(grey, m, a, K, radius_m) <= score(grey, m, b, K, radius_m) else (b, a)
+
+
+def choose_multi(pairs: list[tuple[MarkerPose, MarkerPose]]) -> list[tuple[MarkerPose, MarkerPose]]:
+    """**Multi**: the plane through three or more markers' centres (the mean of each one's two
+    solutions) decides every marker: the solution whose normal is nearer the plane's."""
+    if len(pairs) < 3:
+        raise ValueError(f"WhyCode multi: {len(pairs)} markers; the plane needs at least 3")
+    centres = np.array([(a.t + b.t) / 2.0 for a, b in pairs])
+    _, _, vt = np.linalg.svd(centres - centres.mean(axis=0))
+    normal = vt[2]
+    if normal @ centres.mean(axis=0) > 0:
+        normal = -normal  # toward the camera
+    return [(a, b) if a.R[:, 2] @ normal >= b.R[:, 2] @ normal else (b, a) for a, b in pairs]
