@@ -121,6 +121,39 @@ def _survey_args(p: argparse.ArgumentParser, pre: str) -> None:
     p.add_argument("--model", help=pre + "TFLite classifier (default: the shipped one)")
 
 
+def _markers_ambiguity(args: argparse.Namespace) -> int:
+    from touchdownd.markers.ambiguity import read_series, summary
+
+    out = summary(read_series(args.series), args.theta_l, args.theta_a)
+    _print_json({"series": str(args.series), **out}, args.json)
+    return 0
+
+
+def _markers_whycode(args: argparse.Namespace) -> int:
+    import cv2
+
+    from touchdownd.markers.whycode import id_count, marker_image, marker_svg
+
+    n = id_count(args.bits)
+    try:
+        ids = list(range(1, n + 1)) if args.ids == "all" else [int(v) for v in args.ids.split(",")]
+    except ValueError:
+        raise ValueError(f"--ids {args.ids!r}: expected comma-separated integers or all") from None
+    bad = [i for i in ids if not 1 <= i <= n]
+    if bad:
+        raise ValueError(f"--ids {bad}: {args.bits}-bit WhyCode has IDs 1..{n}")
+    if not 64 <= args.png_px <= 8192:
+        raise ValueError("--png-px must be 64-8192")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for i in ids:
+        stem = out / f"whycode-{args.bits}bit-id{i:02d}"
+        stem.with_suffix(".svg").write_text(marker_svg(i, args.bits, args.diameter_mm))
+        cv2.imwrite(str(stem.with_suffix(".png")), marker_image(i, args.bits, args.png_px))
+    print(f"{len(ids)} WhyCode {args.bits}-bit markers (SVG, PNG) in {out.resolve()}")
+    return 0
+
+
 def _terrain_build(args: argparse.Namespace) -> int:
     from touchdownd.terrain.model import BuildParams, build_from_files
 
@@ -600,6 +633,21 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--short", action="store_true", help="fewer flood rates and trials (what CI runs)")
     bf.add_argument("--rows", help="comma-separated row names (default: every row)")
     bf.set_defaults(func=_bench_faults)
+    mk = sub.add_parser("markers", help="marker systems: the orientation-ambiguity metric, WhyCode markers")
+    msub = mk.add_subparsers(dest="markers", required=True)
+    ma = msub.add_parser("ambiguity", help="discontinuity rate r of a pose time series (Eq. 10-11; JSON)")
+    ma.add_argument("series", help="CSV (t,x,y,z,qw,qx,qy,qz) or JSON lines: camera position in the marker frame")
+    ma.add_argument("--theta-l", type=float, default=-0.8, help="position flip ratio (default -0.8)")
+    ma.add_argument("--theta-a", type=float, default=1.0, help="angular speed spike, rad/s (default 1)")
+    ma.add_argument("--json", help="also write the summary here")
+    ma.set_defaults(func=_markers_ambiguity)
+    mg = msub.add_parser("whycode", help="write WhyCode marker images (SVG and PNG) for the given IDs")
+    mg.add_argument("--bits", type=int, default=6, choices=[6, 7, 8])
+    mg.add_argument("--ids", default="all", help="comma-separated IDs, or all (default)")
+    mg.add_argument("--diameter-mm", type=float, default=200.0, help="printed diameter of the black disc")
+    mg.add_argument("--png-px", type=int, default=1024, help="PNG size (px)")
+    mg.add_argument("--out", required=True, help="directory")
+    mg.set_defaults(func=_markers_whycode)
     te = sub.add_parser("terrain", help="terrain surveys for unmarked ground: build a labelled terrain model")
     tsub = te.add_subparsers(dest="terrain", required=True)
     tb = tsub.add_parser("build", help="survey (LAS/LAZ) -> gridded, labelled terrain model + PNG previews")
