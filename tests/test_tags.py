@@ -8,7 +8,7 @@ import pytest
 from pyapriltags.apriltags import _ApriltagFamily
 
 from touchdownd.perception.markers import make_detector
-from touchdownd.perception.tags import family_info, family_struct, hole_fraction, libapriltag, tag_cells
+from touchdownd.perception.tags import family_info, family_struct, hole_fraction, layout_bits, libapriltag, tag_cells
 
 
 @pytest.mark.parametrize(
@@ -99,3 +99,67 @@ def test_decoder_table_is_built_for_the_bits_asked(family, bits):
 def test_make_detector_rejects_unknown_families():
     with pytest.raises(ValueError, match="unknown tag family"):
         make_detector("tag25h9", 1, 1)
+
+
+def _layout_of(family: str) -> str:
+    """A library family's layout string, rebuilt from its cells (data where a bit is)."""
+    f = family_struct(family).contents
+    tw, wb = int(f.total_width), int(f.width_at_border)
+    b = (tw - wb) // 2
+    grid = [["x"] * tw for _ in range(tw)]
+    cells, opaque = tag_cells(family, 0)
+    for y in range(tw):
+        for x in range(tw):
+            if opaque[y, x]:
+                grid[y][x] = "w" if cells[y, x] else "b"
+    for i in range(int(f.nbits)):
+        grid[int(f.bit_y[i]) + b][int(f.bit_x[i]) + b] = "d"
+    return "".join("".join(r) for r in grid)
+
+
+@pytest.mark.parametrize("family", ["tag36h11", "tagCustom48h12"])
+def test_the_generators_bit_order_is_the_librarys(family):
+    """layout_bits orders a layout's data cells as libapriltag's own generated families do."""
+    f = family_struct(family).contents
+    tw, wb, rev, bits = layout_bits(_layout_of(family))
+    assert (tw, wb, rev) == (int(f.total_width), int(f.width_at_border), bool(f.reversed_border))
+    assert bits == [(int(f.bit_x[i]), int(f.bit_y[i])) for i in range(int(f.nbits))]
+
+
+def test_every_24h10_tag_decodes_to_its_id_upright_and_turned():
+    info = family_info("tagCustom24h10")
+    assert info == {"ncodes": 18, "total_width": 7, "width_at_border": 3, "reversed_border": True}
+    det = make_detector("tagCustom24h10", 2, 1)
+    for tag_id in range(18):
+        cells, opaque = tag_cells("tagCustom24h10", tag_id)
+        img = np.where(opaque, cells, 255).astype(np.uint8)
+        big = cv2.resize(img, (210, 210), interpolation=cv2.INTER_NEAREST)
+        for k in range(4):
+            canvas = np.full((400, 400), 255, np.uint8)
+            canvas[95:305, 95:305] = np.rot90(big, k)
+            found = [(d.tag_id, d.hamming, d.tag_family) for d in det.detect(canvas)]
+            assert found == [(tag_id, 0, b"tagCustom24h10")], (tag_id, k, found)
+
+
+def test_24h10_cells_agree_with_the_librarys_drawing_of_our_family():
+    lib = libapriltag()
+    lib.apriltag_to_image.restype = ctypes.POINTER(_ImageU8)
+    lib.image_u8_destroy.restype = None
+    for tag_id in (0, 7, 17):
+        im = lib.apriltag_to_image(family_struct("tagCustom24h10"), tag_id)
+        try:
+            c = im.contents
+            drawn = np.ctypeslib.as_array(c.buf, shape=(c.height, c.stride))[:, : c.width].copy()
+        finally:
+            lib.image_u8_destroy(im)
+        cells, opaque = tag_cells("tagCustom24h10", tag_id)
+        assert np.array_equal(drawn[opaque], cells[opaque])
+
+
+def test_bad_layouts_are_named():
+    with pytest.raises(ValueError, match="square"):
+        layout_bits("ddd")
+    with pytest.raises(ValueError, match="symmetric"):
+        layout_bits("dbwx" * 4)
+    with pytest.raises(ValueError, match="no border"):
+        layout_bits("d" * 49)

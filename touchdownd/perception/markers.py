@@ -40,7 +40,7 @@ import numpy as np
 import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
-from touchdownd.perception.tags import FAMILIES, family_info
+from touchdownd.perception.tags import CUSTOM, FAMILIES, family_info, new_family
 from touchdownd.records import Detection, MarkerDetection
 
 
@@ -101,8 +101,14 @@ def make_detector(family: str, bits_corrected: int, threads: int) -> pyapriltags
     if family not in FAMILIES:
         raise ValueError(f"unknown tag family {family!r}; expected one of {', '.join(FAMILIES)}")
     det = pyapriltags.Detector(families="", nthreads=threads, quad_decimate=1.0, refine_edges=1)
-    fam = getattr(det.libc, f"{family}_create")()  # restype set by pyapriltags for its families
-    det.tag_families[family] = fam
+    if family in CUSTOM:
+        # ours (tags.CUSTOM): held by the detector, outliving it (its __del__ destroys only the
+        # library's own families), and one per detector (the decode table lives in it)
+        fam = new_family(family)
+        det._td_family = fam  # type: ignore[attr-defined]
+    else:
+        fam = getattr(det.libc, f"{family}_create")()  # restype set by pyapriltags for its families
+        det.tag_families[family] = fam
     det.libc.apriltag_detector_add_family_bits(det.tag_detector_ptr, fam, int(bits_corrected))
     detector_struct(det).decode_sharpening = 0.25
     return det

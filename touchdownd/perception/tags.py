@@ -34,14 +34,116 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyapriltags
 from pyapriltags.apriltags import _ApriltagFamily
 
-FAMILIES: tuple[str, ...] = ("tag36h11", "tagCustom48h12")
+BUILTIN: tuple[str, ...] = ("tag36h11", "tagCustom48h12")  # libapriltag's own
+
+
+@dataclass(frozen=True)
+class CustomFamily:
+    """A family libapriltag does not ship, registered at run time (no C build): the generator's
+    layout string (``d`` data, ``b`` black, ``w`` white, ``x`` nothing; rows of a square), the
+    minimum Hamming distance and the codes (MSB first, in the order of ``layout_bits``)."""
+
+    layout: str
+    h: int
+    codes: tuple[int, ...]
+
+
+CUSTOM: dict[str, CustomFamily] = {
+    # The source's 7x7 family with 18 codes (SPEC.md §3, dissertation §3.4): the layout and codes
+    # from its author's run of apriltag-generation (uzgit/apriltag-generation,
+    # src/april/tag/TagCustom24h10.java), the data that define the family; data bits around a
+    # reversed border of width 3 with an empty centre cell.
+    "tagCustom24h10": CustomFamily(
+        "ddddddddbbbbbddbwwwbddbwxwbddbwwwbddbbbbbdddddddd",
+        10,
+        (
+            0x35F18B, 0xE302DA, 0xAE1FB3, 0x5B3102, 0xEEF308, 0xDF4F58, 0xE5476F, 0x1719A5, 0xE93754,
+            0xA91928, 0x6534E2, 0xBA0B46, 0xD91F8F, 0x76195B, 0xA06D5A, 0x33C932, 0x287ABE, 0x60BB23,
+        ),  # fmt: skip
+    ),
+}
+FAMILIES: tuple[str, ...] = BUILTIN + tuple(CUSTOM)
+
+
+class _Family(ctypes.Structure):
+    """libapriltag 3's ``apriltag_family_t``, whole (pyapriltags' own struct stops before
+    ``impl``, where the detector keeps its decode table: a family we allocate needs it)."""
+
+    _fields_ = [
+        ("ncodes", ctypes.c_uint32),
+        ("codes", ctypes.POINTER(ctypes.c_uint64)),
+        ("width_at_border", ctypes.c_int),
+        ("total_width", ctypes.c_int),
+        ("reversed_border", ctypes.c_bool),
+        ("nbits", ctypes.c_uint32),
+        ("bit_x", ctypes.POINTER(ctypes.c_int32)),
+        ("bit_y", ctypes.POINTER(ctypes.c_int32)),
+        ("h", ctypes.c_uint32),
+        ("name", ctypes.c_char_p),
+        ("impl", ctypes.c_void_p),
+    ]
+
+
+def layout_bits(layout: str) -> tuple[int, int, bool, list[tuple[int, int]]]:
+    """(total width, width at the border, reversed border, the data bits' (x, y) from the border
+    square's top-left cell) of a generator layout string, in the generator's bit order: the
+    first quarter's data cells row by row (rows 0..size/2, columns y..size-2-y), then each next
+    quarter turned 90 degrees, the centre cell last when the count is odd. Raises ValueError
+    on a layout that is not square, not symmetric under a quarter turn or has no border."""
+    size = math.isqrt(len(layout))
+    if size * size != len(layout) or set(layout) - set("dbwx"):
+        raise ValueError(f"tag layout {layout!r}: expected a square of d, b, w, x")
+    px = [layout[r * size : (r + 1) * size] for r in range(size)]
+    for y in range(size // 2 + 1):
+        for x in range(y, size - 1 - y):
+            if not px[y][x] == px[x][size - 1 - y] == px[size - 1 - x][y] == px[size - 1 - y][size - 1 - x]:
+                raise ValueError("tag layout: not symmetric under a quarter turn")
+    start, reversed_border = -1, False
+    for i in range((size - 1) // 2):
+        inside = px[i + 1][i + 1]
+        if (px[i][i], inside) in (("w", "b"), ("b", "w")):
+            outer, inner = px[i][i], inside
+            if all(px[i][x] == outer for x in range(i, size - i - 1)) and all(
+                px[i + 1][x] == inner for x in range(i + 1, size - i - 2)
+            ):
+                start, reversed_border = i + 1, outer == "b"
+                break
+    if start < 0:
+        raise ValueError("tag layout: no border")
+    bits = [(x, y) for y in range(size // 2) for x in range(y, size - 1 - y) if px[y][x] == "d"]
+    n = sum(c == "d" for c in layout)
+    step = n // 4
+    while len(bits) < 4 * step:
+        x, y = bits[len(bits) - step]
+        bits.append((size - 1 - y, x))
+    if len(bits) < n:
+        bits.append((size // 2, size // 2))
+    return size, size - 2 * start, reversed_border, [(x - start, y - start) for x, y in bits]
+
+
+def new_family(family: str) -> ctypes._Pointer:  # type: ignore[type-arg]
+    """A fresh ``apriltag_family_t*`` for a ``CUSTOM`` family, its arrays kept alive by the
+    pointer (``_keep``). One per detector: libapriltag keeps a detector's decode table in it."""
+    spec = CUSTOM[family]
+    tw, wb, rev, bits = layout_bits(spec.layout)
+    codes = (ctypes.c_uint64 * len(spec.codes))(*spec.codes)
+    bx = (ctypes.c_int32 * len(bits))(*[b[0] for b in bits])
+    by = (ctypes.c_int32 * len(bits))(*[b[1] for b in bits])
+    name = ctypes.create_string_buffer(family.encode())
+    label = ctypes.cast(name, ctypes.c_char_p)
+    f = _Family(len(spec.codes), codes, wb, tw, rev, len(bits), bx, by, spec.h, label, None)
+    ptr = ctypes.pointer(f)
+    ptr._keep = (f, codes, bx, by, name)  # type: ignore[attr-defined]
+    return ptr
 
 
 @functools.cache
@@ -56,9 +158,12 @@ def libapriltag() -> ctypes.CDLL:
 
 @functools.cache
 def family_struct(family: str) -> ctypes._Pointer:  # type: ignore[type-arg]
-    """A process-lifetime ``apriltag_family_t*`` for ``family`` (no decoder tables)."""
+    """A process-lifetime ``apriltag_family_t*`` for ``family`` (no decoder tables; not for a
+    detector: ``make_detector`` gives each its own)."""
     if family not in FAMILIES:
         raise ValueError(f"unknown tag family {family!r}; expected one of {', '.join(FAMILIES)}")
+    if family in CUSTOM:
+        return new_family(family)
     create = getattr(libapriltag(), f"{family}_create")
     create.restype = ctypes.POINTER(_ApriltagFamily)
     return create()
