@@ -161,15 +161,11 @@ def marker_view(
     background: int = 190,
     margin: float = 0.15,
 ) -> np.ndarray:
-    """A pinhole camera's view (``K``, ``size`` w x h px) of the printed ``image`` (a
-    ``marker_image`` with its ``margin``) whose black disc has ``radius_m``: the marker frame's
-    axes are the columns of ``R`` in the camera frame (x right, y down, z forward) and its
-    centre is at ``t`` (m)."""
-    s_px = image.shape[0]
-    m_per_px = radius_m / (s_px / 2.0 / (1.0 + 2.0 * margin))
-    to_marker = np.array([[m_per_px, 0.0, -s_px / 2.0 * m_per_px], [0.0, -m_per_px, s_px / 2.0 * m_per_px], [0, 0, 1]])
-    H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ to_marker
-    return cv2.warpPerspective(image, H, size, flags=cv2.INTER_LINEAR, borderValue=background)
+    """A camera's view of a ``marker_image`` (with its ``margin``) whose black disc has
+    ``radius_m`` (``touchdownd.markers.scene.plane_view``: pose and frames there)."""
+    from touchdownd.markers.scene import plane_view
+
+    return plane_view(image, 2.0 * radius_m * (1.0 + 2.0 * margin), R, t, K, size, background)
 
 
 # ------------------------------------------------------------------ the pose of a circle
