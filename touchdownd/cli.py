@@ -129,6 +129,15 @@ def _markers_ambiguity(args: argparse.Namespace) -> int:
     return 0
 
 
+def _markers_study(args: argparse.Namespace) -> int:
+    from touchdownd.markers.study import run_study
+
+    if not 0.2 <= args.seconds <= 6.0:
+        raise ValueError("--seconds must be 0.2-6 (each trajectory takes 6 s)")
+    _print_json(run_study(args.seed, args.seconds), args.json)
+    return 0
+
+
 def _markers_whycode(args: argparse.Namespace) -> int:
     import cv2
 
@@ -641,6 +650,11 @@ def build_parser() -> argparse.ArgumentParser:
     ma.add_argument("--theta-a", type=float, default=1.0, help="angular speed spike, rad/s (default 1)")
     ma.add_argument("--json", help="also write the summary here")
     ma.set_defaults(func=_markers_ambiguity)
+    ms = msub.add_parser("study", help="the orientation-ambiguity study in simulation, with true poses (JSON)")
+    ms.add_argument("--json", required=True, help="write the summary here (it is also printed)")
+    ms.add_argument("--seed", type=int, default=0)
+    ms.add_argument("--seconds", type=float, default=6.0, help="how much of each 6 s trajectory to film (s)")
+    ms.set_defaults(func=_markers_study)
     mg = msub.add_parser("whycode", help="write WhyCode marker images (SVG and PNG) for the given IDs")
     mg.add_argument("--bits", type=int, default=6, choices=[6, 7, 8])
     mg.add_argument("--ids", default="all", help="comma-separated IDs, or all (default)")
