@@ -95,3 +95,10 @@ def test_the_whycode_command_writes_markers_that_read_back(tmp_path, capsys):
         assert (tmp_path / f"whycode-7bit-id{i:02d}.svg").read_text().startswith("<svg")
     assert main(["markers", "whycode", "--bits", "6", "--ids", "10", "--out", str(tmp_path)]) == 2
     assert "IDs 1..9" in capsys.readouterr().err
+
+
+def test_a_pad_not_in_the_config_is_named_by_the_bench_and_the_demo(capsys):
+    assert main(["bench", "landing", "--scenario", "close", "--runs", "1", "--pad", "nope"]) == 2
+    assert "--pad 'nope': not in pads.yaml" in capsys.readouterr().err
+    assert main(["demo", "--pad", "nope"]) == 2
+    assert "--pad 'nope': not in pads.yaml" in capsys.readouterr().err

@@ -276,3 +276,12 @@ def test_a_dji_vehicle_through_the_psdk_bridge(tmp_path):
     cfg = load_config(write(tmp_path, text))
     assert cfg.daemon.vehicle == "psdk" and cfg.daemon.safety.fallback_mode == "P_GPS"
     assert load_config(write(tmp_path, "")).daemon.vehicle == "mavlink"
+
+
+def test_whycode_pads_load_and_bad_ones_are_named(tmp_path, cfg):
+    (m,) = cfg.pads["whycode-single"].markers
+    assert (m.family, m.id, m.size_m) == ("whycode6", 3, 1.3)
+    with pytest.raises(ConfigError, match=r"pads.w.markers\[0\].id = 10: expected 1..9 for whycode6"):
+        load_config(str(write(tmp_path, "pads:\n  w:\n    markers:\n      - {family: whycode6, id: 10}\n")))
+    with pytest.raises(ConfigError, match="expected one of .*whycode8"):
+        load_config(str(write(tmp_path, "pads:\n  w:\n    markers:\n      - {family: whycode5, id: 1}\n")))

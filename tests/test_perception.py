@@ -40,6 +40,10 @@ CASES = [
     ("visual-concentric", "h20t-wide", 0.0, 0.6, 1.0, 300.0),  # close: only the inner tags fit
     ("ir-active", "h20t-ir", 12.0, 10.0, 1.0, 45.0),
     ("ir-passive", "h20t-ir", 12.0, 10.0, 1.0, 170.0),
+    # a WhyCode pad (touchdownd.markers.whycode through the same Detection record)
+    ("whycode-single", "h20t-zoom", 30.0, 15.0, 3.0, 20.0),
+    ("whycode-single", "h20t-wide", 8.0, 8.0, 1.0, 95.0),
+    ("whycode-single", "h20t-wide", 0.0, 3.0, 1.0, 300.0),
 ]
 
 
@@ -68,7 +72,7 @@ def test_pad_centre_size_and_rotation_match_truth(cfg, pad_name, cam_name, dist,
     if abs(pose.tilt_deg + 90) < 1e-6:
         # straight down with the camera yawed 0: in-image rotation is the pad heading
         assert abs((det.rotation_deg - heading + 180) % 360 - 180) < 1.0
-    if dist == 0.0:
+    if dist == 0.0 and pad_name == "visual-concentric":
         assert 2 not in det.marker_ids and 1 in det.marker_ids  # recognised from the inner markers
 
 

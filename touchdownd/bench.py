@@ -10,6 +10,7 @@ of each run's own simulated/wall ratio (one core's worth).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import multiprocessing as mp
 import os
 import statistics
@@ -27,9 +28,11 @@ _worker: DetectionWorker | None = None
 _cfg: Config | None = None
 
 
-def _run_one(scenario_name: str, seed: int, config_path: str | None) -> dict[str, Any]:
+def _run_one(scenario_name: str, seed: int, config_path: str | None, pad: str | None = None) -> dict[str, Any]:
     global _worker, _cfg
     scenario = get_scenario(scenario_name)
+    if pad is not None:
+        scenario = dataclasses.replace(scenario, pad=pad)
     if _cfg is None:
         _cfg = load_config(config_path)
     if _worker is None:
@@ -81,21 +84,30 @@ def landing_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def bench_landing(
-    scenario_name: str, runs: int, seed: int, jobs: int | None = None, config_path: str | None = None
+    scenario_name: str,
+    runs: int,
+    seed: int,
+    jobs: int | None = None,
+    config_path: str | None = None,
+    pad: str | None = None,
 ) -> dict[str, Any]:
-    """Run the bench and return the JSON summary (see module docstring)."""
+    """Run the bench and return the JSON summary (see module docstring). ``pad``: fly this pad
+    of the config instead of the scenario's."""
     get_scenario(scenario_name)  # fail fast on a bad name
+    if pad is not None and pad not in load_config(config_path).pads:
+        raise ValueError(f"--pad {pad!r}: not in pads.yaml ({', '.join(sorted(load_config(config_path).pads))})")
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     seeds = [seed + i for i in range(runs)]
     wall0 = time.perf_counter()
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        results = list(ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs))
+        results = list(ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs, [pad] * runs))
     wall = time.perf_counter() - wall0
     sim_total = sum(r["time_s"] for r in results)
     per_run = [r["time_s"] / r["wall_s"] for r in results if r.get("wall_s")]
     stats = landing_stats(results)
     return {
         "scenario": scenario_name,
+        "pad": pad or get_scenario(scenario_name).pad,
         "runs": runs,
         "seed": seed,
         "jobs": jobs,

@@ -31,6 +31,13 @@ def _demo(args: argparse.Namespace) -> int:
         if getattr(args, opt) is not None:
             raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
     scenario = get_scenario(args.scenario)
+    if args.pad is not None:
+        if args.vehicle != "sim":
+            raise ValueError("--pad is for the simulator's demo (--vehicle sim)")
+        pads = load_config(args.config).pads
+        if args.pad not in pads:
+            raise ValueError(f"--pad {args.pad!r}: not in pads.yaml ({', '.join(sorted(pads))})")
+        scenario = dataclasses.replace(scenario, pad=args.pad)
     if args.vehicle == "psdk-emulator":
         return _demo_psdk(args)
     cfg = load_config(args.config)
@@ -293,11 +300,13 @@ def _bench(args: argparse.Namespace) -> int:
         if getattr(args, opt) is not None:
             raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
     if args.vehicle == "psdk-emulator":
+        if args.pad is not None:
+            raise ValueError("--pad is for the simulator's bench (--vehicle sim)")
         from touchdownd.psdk.demo import bench_landing_psdk
 
         _print_json(bench_landing_psdk(args.scenario, args.runs, args.seed, args.config, args.jobs), args.json)
         return 0
-    _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config), args.json)
+    _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config, args.pad), args.json)
     return 0
 
 
@@ -545,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", help="run folder (default runs/<scenario>-<time>)")
     d.add_argument("--scenario", default="demo", choices=[*sorted(SCENARIOS), "unmarked"])
     d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--pad", help="a pad of pads.yaml instead of the scenario's (e.g. whycode-single)")
     d.add_argument("--no-video", action="store_true", help="skip camera.mp4 (the frame strip is always written)")
     d.add_argument(
         "--vehicle",
@@ -563,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--scenario", default="nominal", choices=[*sorted(SCENARIOS), "unmarked"])
     _survey_args(bl, "unmarked: ")
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    bl.add_argument("--pad", help="a pad of pads.yaml instead of the scenario's (e.g. whycode-single)")
     bl.add_argument(
         "--vehicle",
         choices=["sim", "psdk-emulator"],

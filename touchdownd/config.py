@@ -615,6 +615,8 @@ _MODE_NAME = re.compile(r"[A-Z0-9_]+")
 
 
 def _validate(cfg: Config) -> None:
+    from touchdownd.markers.whycode import FAMILIES as WHYCODE
+    from touchdownd.markers.whycode import id_count
     from touchdownd.perception.tags import FAMILIES, family_info
 
     for name, cam in cfg.cameras.items():
@@ -665,11 +667,16 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"pads.{name}.markers = []: expected at least one marker")
         for i, m in enumerate(pad.markers):
             p = f"pads.{name}.markers[{i}]"
-            if m.family not in FAMILIES:
-                raise ConfigError(f"{p}.family = {m.family!r}: expected one of {', '.join(FAMILIES)}")
-            n = int(family_info(m.family)["ncodes"])
-            if not 0 <= m.id < n:
-                raise ConfigError(f"{p}.id = {m.id}: expected 0..{n - 1} for {m.family}")
+            if m.family in WHYCODE:
+                n = id_count(WHYCODE[m.family])
+                if not 1 <= m.id <= n:
+                    raise ConfigError(f"{p}.id = {m.id}: expected 1..{n} for {m.family}")
+            elif m.family not in FAMILIES:
+                raise ConfigError(f"{p}.family = {m.family!r}: expected one of {', '.join((*FAMILIES, *WHYCODE))}")
+            else:
+                n = int(family_info(m.family)["ncodes"])
+                if not 0 <= m.id < n:
+                    raise ConfigError(f"{p}.id = {m.id}: expected 0..{n - 1} for {m.family}")
             if m.spectrum not in MarkerSpec.SPECTRA:
                 raise ConfigError(f"{p}.spectrum = {m.spectrum!r}: expected visual or ir")
         seen: set[tuple[str, int]] = set()

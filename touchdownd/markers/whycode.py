@@ -47,6 +47,8 @@ TEETH_MID = (INNER + CENTRE) / 2.0  # where the ID is read
 # the white hole's share of the filled outer disc: the central disc and the tall half of the band
 HOLE_SHARE = (CENTRE**2 + 0.5 * (INNER**2 - CENTRE**2)) / OUTER**2
 BITS = (6, 7, 8)
+FAMILIES = {"whycode6": 6, "whycode7": 7, "whycode8": 8}  # pads.yaml's names: IDs 1..id_count(bits)
+SHEET = 1.3  # a pad's WhyCode sheet (its size_m) over the disc's diameter: marker_image's 15 % margins
 EDGE_PX = 0.5  # a dark region's contour lies this far inside its edge (the edge pixels' centres)
 
 
@@ -256,6 +258,21 @@ class WhyCodeMarker:
 
     def conic(self) -> np.ndarray:
         return ellipse_conic(self.centre_px, self.cov)
+
+    def affine_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The images (px) of the marker's +x and +y at the disc's radius under the affine
+        approximation: +x toward the read in-plane angle, +y its conjugate diameter of the
+        ellipse, a quarter turn counterclockwise as seen from the front."""
+        c = np.asarray(self.centre_px, float)
+        u = (np.asarray(self.x_px, float) - c) / TEETH_MID
+        M = np.linalg.inv(self.cov) / 4.0  # the outer edge: (p - c)^T M (p - c) = 1
+        u /= math.sqrt(float(u @ M @ u))
+        w = M @ u
+        v = np.array([w[1], -w[0]])
+        v /= math.sqrt(float(v @ M @ v))
+        if v @ np.array([u[1], -u[0]]) < 0:  # counterclockwise on screen (rows down)
+            v = -v
+        return u, v
 
 
 @dataclass

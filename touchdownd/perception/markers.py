@@ -40,6 +40,9 @@ import numpy as np
 import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
+from touchdownd.markers.whycode import FAMILIES as WHYCODE
+from touchdownd.markers.whycode import SHEET as WHYCODE_SHEET
+from touchdownd.markers.whycode import WhyCodeDetector
 from touchdownd.perception.tags import CUSTOM, FAMILIES, family_info, new_family
 from touchdownd.records import Detection, MarkerDetection
 
@@ -158,8 +161,11 @@ def marker_corners_pad(marker: MarkerSpec) -> np.ndarray:
     apriltag's quad is the border square (``width_at_border`` of the tag's
     ``total_width`` cells), in the detection corner order.
     """
-    info = family_info(marker.family)
-    half = marker.size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
+    if marker.family in WHYCODE:  # the disc's bounding square (its affine corners, WhyCodeMarker.affine_axes)
+        half = marker.size_m / (2.0 * WHYCODE_SHEET)
+    else:
+        info = family_info(marker.family)
+        half = marker.size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
     r = math.radians(marker.rotation_deg)
     out = []
     for x, y in _TAG_CORNERS * half:
@@ -271,7 +277,9 @@ class PadDetector:
     def __init__(self, pad: PadSpec, config: DetectorConfig) -> None:
         self.pad = pad
         self.config = config
-        families = sorted({m.family for m in pad.markers})
+        families = sorted({m.family for m in pad.markers if m.family not in WHYCODE})
+        # WhyCode markers (touchdownd.markers.whycode): one detector per bit count
+        self._whycode = {f: WhyCodeDetector(bits=WHYCODE[f]) for f in {m.family for m in pad.markers} & set(WHYCODE)}
         # One detector per family, so that a frame is decoded only against
         # the families of the markers looked for in it; quad_decimate is
         # switched per call on the C struct, the same field pyapriltags
@@ -324,7 +332,27 @@ class PadDetector:
     ) -> list[MarkerDetection]:
         wanted = {(m.family, m.id) for m in markers}
         found = []
-        for family in sorted({m.family for m in markers}):
+        for family in sorted({m.family for m in markers} & set(self._whycode)):
+            for w in self._whycode[family].detect(img):
+                if (family, w.marker_id) not in wanted:
+                    continue
+                margin = w.white - w.black
+                if margin < self.config.min_decision_margin:
+                    continue
+                u, v = w.affine_axes()
+                c = np.asarray(w.centre_px)
+                quad = [(c + x * u + y * v) / scale + np.asarray(offset) for x, y in _TAG_CORNERS]  # the tags' order
+                found.append(
+                    MarkerDetection(
+                        family=family,
+                        tag_id=int(w.marker_id),  # type: ignore[arg-type]
+                        center_px=(float(c[0] / scale + offset[0]), float(c[1] / scale + offset[1])),
+                        corners_px=tuple((float(q[0]), float(q[1])) for q in quad),
+                        hamming=0,
+                        decision_margin=float(margin),
+                    )
+                )
+        for family in sorted({m.family for m in markers} - set(self._whycode)):
             detector = self._detectors[family]
             detector.tag_detector_ptr.contents.quad_decimate = float(decimate)
             for d in detector.detect(img):

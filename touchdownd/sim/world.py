@@ -19,6 +19,8 @@ import cv2
 import numpy as np
 
 from touchdownd.config import MarkerSpec, PadSpec
+from touchdownd.markers.whycode import FAMILIES as WHYCODE
+from touchdownd.markers.whycode import marker_image as whycode_image
 from touchdownd.perception.tags import hole_fraction, tag_cells
 
 GROUND_KINDS = ("grass", "gravel", "lava")
@@ -75,6 +77,9 @@ def make_pyramid(tex: np.ndarray, alpha: np.ndarray | None, metres_per_px: float
 
 def _marker_raster(marker: MarkerSpec, px: int) -> tuple[np.ndarray, np.ndarray]:
     """Marker cells scaled to ``px`` pixels: (white mask float, opaque float)."""
+    if marker.family in WHYCODE:  # the printed sheet: the marker and its white margin, all opaque
+        img = whycode_image(marker.id, WHYCODE[marker.family], px)
+        return (img > 127).astype(np.float32), np.ones((px, px), np.float32)
     cells, opaque = tag_cells(marker.family, marker.id)
     white = cv2.resize((cells > 127).astype(np.float32), (px, px), interpolation=cv2.INTER_NEAREST)
     op = cv2.resize(opaque.astype(np.float32), (px, px), interpolation=cv2.INTER_NEAREST)
@@ -108,7 +113,7 @@ def pad_raster(pad: PadSpec, spectrum: str, metres_per_px: float) -> tuple[np.nd
         if x0 < 0 or y0 < 0 or x0 + px > n or y0 + px > n:
             raise ValueError(f"pad {pad.name!r}: marker {m.family}:{m.id} lies outside the pad extent")
         sl = (slice(y0, y0 + px), slice(x0, x0 + px))
-        if spectrum == "visual" and hole_fraction(m.family) > 0:
+        if spectrum == "visual" and m.family not in WHYCODE and hole_fraction(m.family) > 0:
             # the vinyl shows white in a hole that no smaller marker fills;
             # smaller markers are drawn after this one and cover it
             k = int(round(px * hole_fraction(m.family) / 2))
