@@ -18,6 +18,9 @@ def test_the_study_reports_every_asked_system_with_sane_rates():
         assert s["detection_rate"] > 0.8 and 0.0 <= s["r"] <= 1.0 and s["hz"] > 0
         assert 0.0 <= s["wrong_solution_rate"] <= 1.0
     assert out["marker_px"]["min"] > 50  # the 0.3 m marker is never tiny here
+    same = out["same_frames"]
+    assert set(same["hz"]) == {"apriltag-48h12", "apriltag-24h10", "whycode-orig", "whycode-ellipse", "whycode-multi"}
+    assert min(same["detection_rate"].values()) > 0.8 and same["frames"] == 10
     assert run_study(seed=1, seconds=0.5, systems=("whycode-ellipse",))["systems"][0]["r"] == out["systems"][1]["r"]
 
 

@@ -22,7 +22,8 @@ chosen solution's normal is more than 5 deg off the truth or nearer it than the 
 is not; ``detection_rate``, frames with a pose of the system's marker over all frames;
 ``hz``, frames per second of CPU time of detection and pose on one core (process CPU time, so
 another job on the machine slows the wall clock, not this figure much). For Multi the series is
-its bundle's first marker (ID 1).
+its bundle's first marker (ID 1). ``same_frames``: every system's Hz on the very same frames,
+all markers on one board (``same_frames_hz``).
 """
 
 from __future__ import annotations
@@ -127,6 +128,37 @@ def render(
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def same_frames_hz(seed: int = 0, frames: int = 60) -> dict[str, Any]:
+    """Detection and pose Hz (one core, CPU time) of every system on the very same frames: an
+    AprilTag 48h12, an AprilTag 24h10 and a bundle of four WhyCode markers (ID 1-4; the single
+    WhyCode systems follow ID 1), all 0.30 m, side by side on one board, along the ``orbit``
+    trajectory with its blur and noise. Each system finds its own markers in them."""
+    px = 300
+    img = np.full((px * 4, px * 5), 255, np.uint8)
+    img[0:px, 0:px] = apriltag_image("tagCustom48h12", TAG_ID, px)
+    img[3 * px : 4 * px, 0:px] = apriltag_image("tagCustom24h10", TAG_ID, px)
+    for k, (r, c) in enumerate([(0, 2), (0, 4), (3, 2), (3, 4)]):
+        img[r * px : (r + 1) * px, c * px : (c + 1) * px] = whycode.marker_image(k + 1, 6, px, margin=0.0)
+    b = Board(img, SIZE_M * 5.0, 1)
+    rng = np.random.default_rng([seed, 99])
+    views = []
+    for i in range(frames):
+        s0 = i / max(1, frames - 1)
+        R, t = camera_pose("orbit", s0, (0.0, 1.0), np.zeros(2))
+        views.append(render(b, R, t, R, t, rng))
+    k = K()
+    hz: dict[str, float | None] = {}
+    found: dict[str, float] = {}
+    for system in SYSTEMS:
+        est = PoseEstimator(system, k, SIZE_M)
+        c0 = time.process_time()
+        hits = sum(1 for v in views if est.estimate(v))
+        cpu = time.process_time() - c0
+        hz[system] = round(frames / cpu, 1) if cpu > 0 else None
+        found[system] = round(hits / frames, 3)
+    return {"frames": frames, "hz": hz, "detection_rate": found}
+
+
 def _normal_err(R: np.ndarray, truth: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(R[:, 2] @ truth[:, 2])))))
 
@@ -200,4 +232,5 @@ def run_study(seed: int = 0, seconds: float = 6.0, systems: tuple[str, ...] = SY
         "trajectories": list(TRAJECTORIES),
         "marker_px": {"min": round(min(px_sizes), 1), "max": round(max(px_sizes), 1)},
         "systems": out_systems,
+        "same_frames": same_frames_hz(seed, max(10, int(round(seconds * 10)))),
     }
