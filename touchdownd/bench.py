@@ -10,7 +10,6 @@ of each run's own simulated/wall ratio (one core's worth).
 from __future__ import annotations
 
 import concurrent.futures as cf
-import dataclasses
 import multiprocessing as mp
 import os
 import statistics
@@ -22,7 +21,7 @@ import numpy as np
 from touchdownd.config import Config, load_config
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.sim.runner import RunResult, run, scenario_config
-from touchdownd.sim.scenarios import get_scenario
+from touchdownd.sim.scenarios import get_scenario, with_pad
 
 _worker: DetectionWorker | None = None
 _cfg: Config | None = None
@@ -30,11 +29,9 @@ _cfg: Config | None = None
 
 def _run_one(scenario_name: str, seed: int, config_path: str | None, pad: str | None = None) -> dict[str, Any]:
     global _worker, _cfg
-    scenario = get_scenario(scenario_name)
-    if pad is not None:
-        scenario = dataclasses.replace(scenario, pad=pad)
     if _cfg is None:
         _cfg = load_config(config_path)
+    scenario = with_pad(get_scenario(scenario_name), pad, _cfg)
     if _worker is None:
         cfg = scenario_config(_cfg, scenario)
         _worker = DetectionWorker(cfg.landing_pad, cfg.detector, dict(cfg.cameras))  # every rig's cameras
@@ -93,9 +90,7 @@ def bench_landing(
 ) -> dict[str, Any]:
     """Run the bench and return the JSON summary (see module docstring). ``pad``: fly this pad
     of the config instead of the scenario's."""
-    get_scenario(scenario_name)  # fail fast on a bad name
-    if pad is not None and pad not in load_config(config_path).pads:
-        raise ValueError(f"--pad {pad!r}: not in pads.yaml ({', '.join(sorted(load_config(config_path).pads))})")
+    with_pad(get_scenario(scenario_name), pad, load_config(config_path))  # fail fast on a bad name or pad
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     seeds = [seed + i for i in range(runs)]
     wall0 = time.perf_counter()

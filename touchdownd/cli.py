@@ -21,7 +21,7 @@ def _demo(args: argparse.Namespace) -> int:
     from touchdownd.plot import plot_log
     from touchdownd.records import ModeChange
     from touchdownd.sim.runner import run
-    from touchdownd.sim.scenarios import get_scenario
+    from touchdownd.sim.scenarios import get_scenario, with_pad
 
     if args.scenario == "unmarked":
         if args.vehicle != "sim":
@@ -31,16 +31,12 @@ def _demo(args: argparse.Namespace) -> int:
         if getattr(args, opt) is not None:
             raise ValueError(f"--{opt.replace('_', '-')} is for --scenario unmarked only")
     scenario = get_scenario(args.scenario)
-    if args.pad is not None:
-        if args.vehicle != "sim":
-            raise ValueError("--pad is for the simulator's demo (--vehicle sim)")
-        pads = load_config(args.config).pads
-        if args.pad not in pads:
-            raise ValueError(f"--pad {args.pad!r}: not in pads.yaml ({', '.join(sorted(pads))})")
-        scenario = dataclasses.replace(scenario, pad=args.pad)
+    if args.pad is not None and args.vehicle != "sim":
+        raise ValueError("--pad is for the simulator's demo (--vehicle sim)")
     if args.vehicle == "psdk-emulator":
         return _demo_psdk(args)
     cfg = load_config(args.config)
+    scenario = with_pad(scenario, args.pad, cfg)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"touchdownd demo: scenario {scenario.name} (seed {args.seed}): {scenario.description}", flush=True)
 

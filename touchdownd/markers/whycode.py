@@ -34,7 +34,7 @@ the middle of the teeth band.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cache
 
 import cv2
@@ -75,13 +75,18 @@ def id_count(bits: int) -> int:
     return len(codes(bits))
 
 
+@cache
+def _ids(bits: int) -> dict[int, int]:
+    """Word -> ID for ``bits`` bits."""
+    return {c: i + 1 for i, c in enumerate(codes(bits))}
+
+
 def decode_word(word: int, bits: int) -> tuple[int | None, int]:
     """The ID of a word read from any starting bit (None: not an ID, a periodic word) and the
     rotation k (bits) that makes it smallest (the word read starting k bits later)."""
     rs = rotations(word, bits)
     k = min(range(bits), key=lambda i: rs[i])
-    table = {c: i + 1 for i, c in enumerate(codes(bits))}
-    return table.get(rs[k]), k
+    return _ids(bits).get(rs[k]), k
 
 
 def sectors(marker_id: int, bits: int) -> list[int]:
@@ -251,7 +256,6 @@ class WhyCodeMarker:
     marker_id: int | None
     bits: int
     rotation_rad: float
-    samples: np.ndarray = field(repr=False)
     black: float = 0.0
     white: float = 0.0
     x_px: tuple[float, float] = (math.nan, math.nan)  # the image of the marker's +x at the teeth's middle
@@ -330,11 +334,11 @@ class WhyCodeDetector:
             area = mo["m00"]
             if area < self.min_area_px:
                 continue
-            hole, hole_m = -1, None
+            hole_m = None
             while child >= 0:  # the largest hole
                 hm = cv2.moments(contours[child])
                 if hole_m is None or hm["m00"] > hole_m["m00"]:
-                    hole, hole_m = child, hm
+                    hole_m = hm
                 child = hier[child][0]
             assert hole_m is not None
             share = hole_m["m00"] / area
@@ -355,9 +359,7 @@ class WhyCodeDetector:
             if math.hypot(hx - cx, hy - cy) > self.concentricity * a:
                 continue
             major = evec[:, 1]
-            m = self._identify(grey, (cx, cy), a, b, major, cov, t, contours[i], contours[hole])
-            if m is not None:
-                out.append(m)
+            out.append(self._identify(grey, (cx, cy), a, b, major, cov, t))
         return out
 
     def _identify(
@@ -369,26 +371,21 @@ class WhyCodeDetector:
         major: np.ndarray,
         cov: np.ndarray,
         t: float,
-        outer: np.ndarray,
-        hole: np.ndarray,
-    ) -> WhyCodeMarker | None:
+    ) -> WhyCodeMarker:
         n = 2 * self.bits
         m = self.samples_per_sector
         ts = (np.arange(n * m) + 0.5) * (2.0 * np.pi / (n * m))
         ea = major
         eb = np.array([ea[1], -ea[0]])  # counterclockwise on screen (rows down)
-        pts = (
-            np.asarray(c)[None, :]
-            + TEETH_MID * (a * np.cos(ts)[:, None] * ea[None, :] + b * np.sin(ts)[:, None] * eb[None, :])
-        ).astype(np.float32)
-        vals = cv2.remap(grey, pts[:, 0:1].copy(), pts[:, 1:2].copy(), cv2.INTER_LINEAR)[:, 0].astype(float)
+
+        def along(scale: float) -> np.ndarray:  # the grey along the ellipse scaled by ``scale``
+            pts = np.asarray(c)[None, :] + scale * (a * np.cos(ts)[:, None] * ea + b * np.sin(ts)[:, None] * eb)
+            return _sample(grey, pts)
+
+        vals = along(TEETH_MID)
         white = vals > t
         # black and white levels for the next threshold: the ring's middle and the tall sectors
-        r_ring = (OUTER + INNER) / 2.0
-        ring_pts = (
-            np.asarray(c)[None, :] + r_ring * (a * np.cos(ts)[:, None] * ea + b * np.sin(ts)[:, None] * eb)
-        ).astype(np.float32)
-        ring = cv2.remap(grey, ring_pts[:, 0:1].copy(), ring_pts[:, 1:2].copy(), cv2.INTER_LINEAR)[:, 0]
+        ring = along((OUTER + INNER) / 2.0)
         black_level = float(np.median(ring))
         white_level = float(np.percentile(vals, 90))
         best = None
@@ -423,7 +420,6 @@ class WhyCodeDetector:
             marker_id,
             self.bits,
             rot,
-            vals,
             black_level,
             white_level,
             x_px,

@@ -72,20 +72,18 @@ async def _status(sock: Path, msg: dict[str, Any]) -> dict[str, Any]:
     return json.loads(line)
 
 
-def _modes(flight_log: Path | None) -> tuple[list[str], str]:
-    """The policy's mode sequence and its last reason, from the daemon's flight log."""
+def _modes(flight_log: Path | None) -> list[str]:
+    """The policy's mode sequence, from the daemon's flight log."""
     seq: list[str] = []
-    last = ""
     if flight_log is None:
-        return seq, last
+        return seq
     for line in flight_log.read_text().splitlines():
         r = json.loads(line)
         if r.get("type") == "mode_change":
             if not seq:
                 seq.append(str(r["previous"]))
             seq.append(str(r["mode"]))
-            last = str(r.get("reason", ""))
-    return seq, last
+    return seq
 
 
 async def fly(
@@ -196,7 +194,7 @@ async def fly(
         await emu.stop()
     logs = sorted((run / "flights").glob("*.jsonl")) if (run / "flights").exists() else []
     flight_log = logs[-1] if logs else None
-    modes, _ = _modes(flight_log)
+    modes = _modes(flight_log)
     landed = t_down is not None
     error = math.hypot(ac.north_m, ac.east_m) if landed else None  # the pad is at the origin
     summary: dict[str, Any] = {

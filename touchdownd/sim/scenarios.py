@@ -20,7 +20,7 @@ A scenario may fly several camera rigs (``rigs``): seed ``n`` flies
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -193,6 +193,15 @@ SCENARIOS: dict[str, Scenario] = {
         ),
     )
 }
+
+
+def with_pad(scenario: Scenario, pad: str | None, cfg: Config) -> Scenario:
+    """``scenario`` flying the config's pad ``pad`` instead of its own (None: as it is)."""
+    if pad is None:
+        return scenario
+    if pad not in cfg.pads:
+        raise ValueError(f"--pad {pad!r}: not in pads.yaml ({', '.join(sorted(cfg.pads))})")
+    return replace(scenario, pad=pad)
 
 
 def get_scenario(name: str) -> Scenario:
