@@ -26,3 +26,11 @@ pads:
   whycode-single:
     markers:
       - {family: whycode6, id: 3, size_m: 1.3, spectrum: visual}
+  # A WhyCode bundle: four whycode6 markers (IDs 1-4) on 0.5 m sheets that meet in a 1 m square,
+  # each disc 0.385 m; the pad's centre is where the four sheets meet.
+  whycode-bundle:
+    markers:
+      - {family: whycode6, id: 1, size_m: 0.5, offset_m: [0.25, -0.25], spectrum: visual}
+      - {family: whycode6, id: 2, size_m: 0.5, offset_m: [0.25, 0.25], spectrum: visual}
+      - {family: whycode6, id: 3, size_m: 0.5, offset_m: [-0.25, 0.25], spectrum: visual}
+      - {family: whycode6, id: 4, size_m: 0.5, offset_m: [-0.25, -0.25], spectrum: visual}

@@ -285,3 +285,18 @@ def test_whycode_pads_load_and_bad_ones_are_named(tmp_path, cfg):
         load_config(str(write(tmp_path, "pads:\n  w:\n    markers:\n      - {family: whycode6, id: 10}\n")))
     with pytest.raises(ConfigError, match="expected one of .*whycode8"):
         load_config(str(write(tmp_path, "pads:\n  w:\n    markers:\n      - {family: whycode5, id: 1}\n")))
+
+
+def test_a_marker_offset_is_a_vector_not_a_range(tmp_path, cfg):
+    """offset_m is (forward, right): forward > right is a place on the pad, not a reversed range
+    (the bundle's first marker sits ahead and to the left)."""
+    offsets = [m.offset_m for m in cfg.pads["whycode-bundle"].markers]
+    assert offsets == [(0.25, -0.25), (0.25, 0.25), (-0.25, 0.25), (-0.25, -0.25)]
+    # a real range is still checked
+    with pytest.raises(ConfigError, match=r"policy.clamps.forward_m_s = \[2.0, -0.5\]: expected \[low, high\]"):
+        load_config(str(write(tmp_path, "policy:\n  clamps:\n    forward_m_s: [2.0, -0.5]\n")))
+
+
+def test_a_bad_whycode_choice_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="detector.whycode_choice = 'multi': expected one of orig, ellipse"):
+        load_config(str(write(tmp_path, "detector:\n  whycode_choice: multi\n")))

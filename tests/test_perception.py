@@ -44,6 +44,10 @@ CASES = [
     ("whycode-single", "h20t-zoom", 30.0, 15.0, 3.0, 20.0),
     ("whycode-single", "h20t-wide", 8.0, 8.0, 1.0, 95.0),
     ("whycode-single", "h20t-wide", 0.0, 3.0, 1.0, 300.0),
+    # a bundle of four: one homography through all the markers seen
+    ("whycode-bundle", "h20t-zoom", 30.0, 15.0, 3.0, 20.0),
+    ("whycode-bundle", "h20t-wide", 8.0, 8.0, 1.0, 95.0),
+    ("whycode-bundle", "h20t-wide", 0.0, 3.0, 1.0, 300.0),
 ]
 
 

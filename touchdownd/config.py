@@ -66,7 +66,7 @@ class MarkerSpec:
     family: str
     id: int
     size_m: float = num(1.0, 0.005, 20.0)
-    offset_m: tuple[float, float] = span((0.0, 0.0), -100.0, 100.0, "forward, right of the pad centre (m)")
+    offset_m: tuple[float, float] = span((0.0, 0.0), -100.0, 100.0, "forward, right of the pad centre (m)", False)
     rotation_deg: float = num(0.0, -360.0, 360.0)
     spectrum: str = "visual"
     inverted: bool = False
@@ -200,6 +200,18 @@ class ClampConfig:
 
 
 @dataclass(frozen=True)
+class PoseBaselineConfig:
+    """The pose-based baseline policy (``touchdownd.policy.pose``, source §3.5.3): simulator only."""
+
+    gain_per_s: float = num(0.5, 0.0, 5.0, "horizontal speed (m/s) per m of the pose's offset to the pad")
+    max_speed_m_s: float = num(1.0, 0.0, 5.0, "horizontal speed limit (the source's VirtualStick [-1, 1])")
+    dead_zone_m: float = num(0.2, 0.0, 5.0, "no planar movement while the pose puts the pad this near")
+    yaw_dead_zone_deg: float = num(5.0, 0.1, 45.0, "yaw alignment done within this of the pad's heading")
+    commit_height_m: float = num(2.0, 0.3, 50.0, "commit at or below this height above the pad (the pose's)")
+    look_down_within_deg: float = num(10.0, 0.0, 45.0, "approach: gimbal straight down within this of the nadir")
+
+
+@dataclass(frozen=True)
 class UnmarkedConfig:
     """The unmarked-ground landing (``touchdownd.policy.unmarked``; m, s, deg; vertical speeds negative
     down). Candidates (``touchdownd.perception.candidates``): ``need_radius_m``,
@@ -265,6 +277,7 @@ class PolicyConfig:
     zoom: ZoomConfig = field(default_factory=ZoomConfig)
     clamps: ClampConfig = field(default_factory=ClampConfig)
     unmarked: UnmarkedConfig = field(default_factory=UnmarkedConfig)
+    pose: PoseBaselineConfig = field(default_factory=PoseBaselineConfig)
 
 
 @dataclass(frozen=True)
@@ -280,6 +293,11 @@ class DetectorConfig:
     search_tile_overlap_px: float = num(96.0, 0.0, 1000.0, "whole-frame search tiles overlap by this (full-res px)")
     track_timeout_s: float = num(1.0, 0.05, 10.0, "a track older than this is forgotten: search the whole frame")
     ir_equalize: bool = True
+    # the pose-based baseline only (touchdownd.policy.pose): how a WhyCode marker's two pose
+    # solutions are told apart (touchdownd.markers.whycode.choose); AprilTags use IPPE's
+    whycode_choice: str = "orig"
+
+    WHYCODE_CHOICES: typing.ClassVar[tuple[str, ...]] = ("orig", "ellipse")
 
 
 @dataclass(frozen=True)
@@ -567,7 +585,8 @@ def _convert(value: Any, tp: Any, path: str, meta: dict[str, Any] | None = None)
         if len(value) != len(args):
             raise ConfigError(f"{path} = {value!r}: expected a list of {len(args)} items")
         out = tuple(_convert(v, a, f"{path}[{i}]", meta) for i, (v, a) in enumerate(zip(value, args, strict=True)))
-        if len(args) == 2 and all(a is float for a in args) and out[0] > out[1]:
+        ordered = (meta or {}).get("ordered", True)
+        if ordered and len(args) == 2 and all(a is float for a in args) and out[0] > out[1]:
             raise ConfigError(f"{path} = {value!r}: expected [low, high] with low <= high")
         return out
     if origin is dict:
@@ -649,6 +668,11 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"geometric.contact_radius_m = {g.contact_radius_m}:"
             f" expected <= propeller_radius_m ({g.propeller_radius_m})"
+        )
+    if cfg.detector.whycode_choice not in DetectorConfig.WHYCODE_CHOICES:
+        raise ConfigError(
+            f"detector.whycode_choice = {cfg.detector.whycode_choice!r}: expected one of "
+            f"{', '.join(DetectorConfig.WHYCODE_CHOICES)}"
         )
     if g.rule not in GeometricConfig.RULES:
         raise ConfigError(f"geometric.rule = {g.rule!r}: expected one of {', '.join(GeometricConfig.RULES)}")

@@ -27,6 +27,9 @@ def num(default: float | None, lo: float | None = None, hi: float | None = None,
     return field(default=default, metadata=bounds(lo, hi, doc))
 
 
-def span(default: tuple[float, ...], lo: float | None = None, hi: float | None = None, doc: str = "") -> Any:
-    """A tuple field of numbers, each element in [lo, hi] (units as the field's name says)."""
-    return field(default=default, metadata=bounds(lo, hi, doc))
+def span(
+    default: tuple[float, ...], lo: float | None = None, hi: float | None = None, doc: str = "", ordered: bool = True
+) -> Any:
+    """A tuple field of numbers, each element in [lo, hi] (units as the field's name says). A pair
+    is a [low, high] range unless ``ordered`` is False (a vector, e.g. an offset)."""
+    return field(default=default, metadata={**bounds(lo, hi, doc), "ordered": ordered})
