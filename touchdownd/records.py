@@ -124,6 +124,47 @@ class MarkerDetection:
     corners_px: tuple[tuple[float, float], ...]
     hamming: int
     decision_margin: float
+    # the marker's 6-DoF pose solutions in its own frame, the chosen one first, when the
+    # detector was asked for poses (``PadDetector.detect(..., zoom=...)``); else empty
+    solutions: tuple[PoseSolution, ...] = ()
+
+
+@dataclass(frozen=True)
+class PoseSolution:
+    """One 6-DoF solution of a marker's (or a pad's) pose.
+
+    ``rotation``: the object frame's axes as the columns of a 3x3 matrix in the camera frame
+    (x right, y down, z forward), row-major (9 numbers). ``camera_m``: the camera's position in
+    the object frame (m). A pad's frame is x right, y forward, z up (a marker lying flat with
+    its printed top toward the pad's forward has the same axes); a marker's is x right, y up
+    (printed), z out of its face.
+    """
+
+    rotation: tuple[float, ...]
+    camera_m: tuple[float, float, float]
+
+    def matrix(self) -> np.ndarray:
+        return np.asarray(self.rotation, float).reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class PadPose:
+    """The pad's 6-DoF pose in one frame, from one of its markers (the largest with a pose).
+
+    Only the pose-based baseline policy (``touchdownd.policy.pose``) reads it: the angle-only
+    landing never computes a pose. ``chosen``: the solution the marker system picked;
+    ``alternative``: the other one (None where the method has none). ``t``, ``seq``,
+    ``source``: the frame's; ``zoom``: the lens zoom the pose was computed at.
+    """
+
+    t: float
+    seq: int
+    source: str
+    zoom: float
+    family: str
+    marker_id: int
+    chosen: PoseSolution
+    alternative: PoseSolution | None
 
 
 @dataclass(frozen=True)

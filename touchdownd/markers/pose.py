@@ -26,6 +26,7 @@ import numpy as np
 
 from touchdownd.markers import whycode
 from touchdownd.markers.whycode import MarkerPose
+from touchdownd.records import PoseSolution
 
 SYSTEMS = ("apriltag-48h12", "apriltag-24h10", "whycode-orig", "whycode-ellipse", "whycode-multi")
 FAMILY = {"apriltag-48h12": "tagCustom48h12", "apriltag-24h10": "tagCustom24h10"}
@@ -40,6 +41,46 @@ class PoseResult:
     centre_px: tuple[float, float]
     chosen: MarkerPose
     alternative: MarkerPose | None
+
+
+def square_object(half_m: float) -> np.ndarray:
+    """A square's corners (m) in its frame (x right, y up), in IPPE_SQUARE's order: top-left,
+    top-right, bottom-right, bottom-left; ``half_m``: half its side."""
+    h = half_m
+    return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+
+
+def square_solutions(
+    corners_px: object, square: np.ndarray, K: np.ndarray
+) -> tuple[MarkerPose, MarkerPose | None] | None:
+    """A square marker's two poses from its image corners in libapriltag's order (bottom-left,
+    bottom-right, top-right, top-left, px), by OpenCV's IPPE for a square: the one that
+    reprojects better first, as libapriltag's own pose chooses. ``square``: ``square_object``.
+    None when IPPE finds none."""
+    img = np.asarray(corners_px, float).reshape(4, 2)[[3, 2, 1, 0]]
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(square, img, K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if n < 1:
+        return None
+    poses = [
+        MarkerPose(cv2.Rodrigues(r)[0], np.asarray(t, float).reshape(3)) for r, t in zip(rvecs, tvecs, strict=True)
+    ]
+    order = np.argsort(np.asarray(errs).reshape(-1))
+    return poses[int(order[0])], (poses[int(order[1])] if n > 1 else None)
+
+
+def to_solution(pose: MarkerPose) -> PoseSolution:
+    """A marker pose as a record (the marker's own frame)."""
+    cam = pose.camera_in_marker()
+    return PoseSolution(tuple(float(v) for v in pose.R.reshape(-1)), (float(cam[0]), float(cam[1]), float(cam[2])))
+
+
+def carried(sol: PoseSolution, placement: np.ndarray, at: np.ndarray) -> PoseSolution:
+    """A marker-frame solution in the frame of the pad it lies on: ``placement`` (3x3) holds the
+    marker's axes as columns in the pad frame, ``at`` (m) its centre there."""
+    M = np.asarray(placement, float)
+    R = sol.matrix() @ M.T
+    cam = M @ np.asarray(sol.camera_m, float) + np.asarray(at, float)
+    return PoseSolution(tuple(float(v) for v in R.reshape(-1)), (float(cam[0]), float(cam[1]), float(cam[2])))
 
 
 class PoseEstimator:
@@ -60,8 +101,7 @@ class PoseEstimator:
             info = family_info(FAMILY[system])
             self._tag = make_detector(FAMILY[system], 1, threads)
             half = size_m * float(info["width_at_border"]) / float(info["total_width"]) / 2.0
-            # IPPE_SQUARE's order: top-left, top-right, bottom-right, bottom-left (y up)
-            self._object = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]], float)
+            self._object = square_object(half)
         else:
             self._whycode = whycode.WhyCodeDetector(bits=bits)
 
@@ -74,19 +114,9 @@ class PoseEstimator:
         out = []
         assert self._tag is not None
         for d in self._tag.detect(grey):
-            # libapriltag's corners: bottom-left, bottom-right, top-right, top-left (tag frame, y up)
-            img = np.asarray(d.corners, float)[[3, 2, 1, 0]]
-            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(self._object, img, self.K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-            if n < 1:
-                continue
-            poses = [
-                MarkerPose(cv2.Rodrigues(r)[0], np.asarray(t, float).reshape(3))
-                for r, t in zip(rvecs, tvecs, strict=True)
-            ]
-            order = np.argsort(np.asarray(errs).reshape(-1))
-            chosen = poses[int(order[0])]
-            alt = poses[int(order[1])] if n > 1 else None
-            out.append(PoseResult(int(d.tag_id), (float(d.center[0]), float(d.center[1])), chosen, alt))
+            found = square_solutions(d.corners, self._object, self.K)
+            if found is not None:
+                out.append(PoseResult(int(d.tag_id), (float(d.center[0]), float(d.center[1])), *found))
         return out
 
     def _whycode_poses(self, grey: np.ndarray) -> list[PoseResult]:

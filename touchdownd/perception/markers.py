@@ -40,11 +40,13 @@ import numpy as np
 import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
+from touchdownd.geometry import focal_px
+from touchdownd.markers.pose import carried, square_object, square_solutions, to_solution
 from touchdownd.markers.whycode import FAMILIES as WHYCODE
 from touchdownd.markers.whycode import SHEET as WHYCODE_SHEET
-from touchdownd.markers.whycode import WhyCodeDetector
+from touchdownd.markers.whycode import WhyCodeDetector, choose
 from touchdownd.perception.tags import CUSTOM, FAMILIES, family_info, new_family
-from touchdownd.records import Detection, MarkerDetection
+from touchdownd.records import Detection, MarkerDetection, PadPose
 
 
 class _QuadThreshParams(ctypes.Structure):
@@ -294,6 +296,8 @@ class PadDetector:
         self._by_key = {(m.family, m.id): m for m in pad.markers}
         self._track: _Track | None = None
         self.last_path = ""
+        # while a frame asked for poses: the pinhole matrix of its full frame (px)
+        self._K: np.ndarray | None = None
 
     def reset(self) -> None:
         self._track = None
@@ -332,6 +336,7 @@ class PadDetector:
     ) -> list[MarkerDetection]:
         wanted = {(m.family, m.id) for m in markers}
         found = []
+        K = self._roi_K(offset, scale)
         for family in sorted({m.family for m in markers} & set(self._whycode)):
             for w in self._whycode[family].detect(img):
                 if (family, w.marker_id) not in wanted:
@@ -339,6 +344,11 @@ class PadDetector:
                 margin = w.white - w.black
                 if margin < self.config.min_decision_margin:
                     continue
+                solutions = ()
+                if K is not None:
+                    disc_radius = self._by_key[(family, w.marker_id)].size_m / (2.0 * WHYCODE_SHEET)
+                    pair = choose(img, w, K, disc_radius, self.config.whycode_choice)
+                    solutions = tuple(to_solution(p) for p in pair)
                 u, v = w.affine_axes()
                 c = np.asarray(w.centre_px)
                 quad = [(c + x * u + y * v) / scale + np.asarray(offset) for x, y in _TAG_CORNERS]  # the tags' order
@@ -350,6 +360,7 @@ class PadDetector:
                         corners_px=tuple((float(q[0]), float(q[1])) for q in quad),
                         hamming=0,
                         decision_margin=float(margin),
+                        solutions=solutions,
                     )
                 )
         for family in sorted({m.family for m in markers} - set(self._whycode)):
@@ -361,6 +372,11 @@ class PadDetector:
                 if d.hamming > self.config.max_hamming or d.decision_margin < self.config.min_decision_margin:
                     continue
                 corners = tuple((float(x / scale + offset[0]), float(y / scale + offset[1])) for x, y in d.corners)
+                solutions = ()
+                if K is not None:
+                    half = self._half_border((family, int(d.tag_id)))
+                    pair = square_solutions(d.corners, square_object(half), K)
+                    solutions = () if pair is None else tuple(to_solution(p) for p in pair if p is not None)
                 found.append(
                     MarkerDetection(
                         family=family,
@@ -369,9 +385,23 @@ class PadDetector:
                         corners_px=corners,
                         hamming=int(d.hamming),
                         decision_margin=float(d.decision_margin),
+                        solutions=solutions,
                     )
                 )
         return found
+
+    def _roi_K(self, offset: tuple[float, float], scale: float) -> np.ndarray | None:
+        """The pinhole matrix of a searched image cut at ``offset`` (full-frame px) from the frame
+        and resized by ``scale`` (None: no poses asked for)."""
+        if self._K is None:
+            return None
+        cut = np.array([[scale, 0.0, -scale * offset[0]], [0.0, scale, -scale * offset[1]], [0.0, 0.0, 1.0]])
+        return cut @ self._K
+
+    def _half_border(self, key: tuple[str, int]) -> float:
+        """Half the side (m) of a tag's detected border square."""
+        info = family_info(key[0])
+        return self._by_key[key].size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
 
     def window(self, t: float, frame_size: tuple[int, int]) -> tuple[int, int, int, int] | None:
         """The tracking window (x0, y0, x1, y1) for a frame at ``t`` (s), or None (no recent track).
@@ -456,17 +486,29 @@ class PadDetector:
         return self.detect_frame(gray, camera, decs[(k // 2) % len(decs)])
 
     def detect(
-        self, image: np.ndarray, camera: CameraModel, t: float, seq: int, source: str
+        self, image: np.ndarray, camera: CameraModel, t: float, seq: int, source: str, zoom: float | None = None
     ) -> tuple[Detection | None, list[MarkerDetection]]:
         """Find the pad in a validated frame, at the size it arrived in (the
         stream's full resolution, or the processing resolution).
 
         ``t``: the frame's capture time (s), used for the track's motion.
         Returns (pad detection or None, the pad's markers that decoded);
-        pixel coordinates are the frame's.
+        pixel coordinates are the frame's. With ``zoom`` (the lens's at
+        capture) every decoded marker also carries its pose solutions
+        (``MarkerDetection.solutions``; for ``pad_pose``, the pose-based
+        baseline's only): the angle-only landing never asks for them.
         """
         gray = to_gray(image)
-        markers = self._search(gray, camera, t)
+        if zoom is not None:
+            if not (math.isfinite(zoom) and zoom > 0):
+                raise ValueError(f"pose asked at zoom {zoom!r}: expected a finite zoom > 0")
+            h, w = gray.shape
+            fx, fy = focal_px(camera, zoom, (w, h))
+            self._K = np.array([[fx, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
+        try:
+            markers = self._search(gray, camera, t)
+        finally:
+            self._K = None
         det = self.recognise(markers, (gray.shape[1], gray.shape[0]), t, seq, source)
         if det is None:
             return None, markers
@@ -526,3 +568,19 @@ class PadDetector:
             marker_ids=tuple(sorted(m.tag_id for m in own)),
             decision_margin=max(m.decision_margin for m in own),
         )
+
+    def pad_pose(self, markers: list[MarkerDetection], t: float, seq: int, source: str, zoom: float) -> PadPose | None:
+        """The pad's pose from the largest of its decoded markers that carries pose solutions
+        (``detect`` with a zoom), carried into the pad frame (x right, y forward, z up) by the
+        marker's place on the pad (``offset_m``, ``rotation_deg``). None: no marker with a pose."""
+        own = [m for m in markers if m.solutions and (m.family, m.tag_id) in self._by_key]
+        if not own:
+            return None
+        best = max(own, key=lambda m: float(np.ptp(np.array(m.corners_px), axis=0).max()))
+        spec = self._by_key[(best.family, best.tag_id)]
+        r = math.radians(spec.rotation_deg)
+        # the marker's x (printed right), y (printed up) and z in the pad frame (right, forward, up)
+        M = np.array([[math.cos(r), math.sin(r), 0.0], [-math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
+        at = np.array([spec.offset_m[1], spec.offset_m[0], 0.0])
+        sols = [carried(s, M, at) for s in best.solutions]
+        return PadPose(t, seq, source, zoom, best.family, best.tag_id, sols[0], sols[1] if len(sols) > 1 else None)

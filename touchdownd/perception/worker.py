@@ -42,7 +42,7 @@ from touchdownd.perception.candidates import Candidate, CandidateRule
 from touchdownd.perception.classifier import PostProcessing
 from touchdownd.perception.markers import to_gray
 from touchdownd.perception.track import CameraView
-from touchdownd.records import Detection, Frame, GeometricEstimate, SiteEstimate
+from touchdownd.records import Detection, Frame, GeometricEstimate, PadPose, SiteEstimate
 
 MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
 
@@ -56,7 +56,9 @@ def slot_bytes(cameras: dict[str, CameraModel]) -> int:
 class WorkerResult:
     """Answer for frame ``seq`` and how long it took (s).
 
-    Markers: ``detection`` (or None) and the markers decoded. Terrain:
+    Markers: ``detection`` (or None) and the markers decoded; for a frame
+    submitted with its zoom (``DetectionWorker.submit_pose``), also the pad's
+    ``pose`` (the pose-based baseline's input only). Terrain:
     ``site`` (the classifier's verdict) and ``safe_mask``, the safe-pixel
     mask at the model's input size, bit-packed (``np.unpackbits``, row-major);
     with a view (``SiteOp``), ``candidates`` (best first); a tracking frame's
@@ -72,6 +74,7 @@ class WorkerResult:
     safe_mask: np.ndarray | None = None
     geometric: GeometricEstimate | None = None
     candidates: tuple[Candidate, ...] | None = None
+    pose: PadPose | None = None
 
 
 # The terrain worker's operations, first number of a frame's header extra (``ClassifierWorker``):
@@ -92,8 +95,15 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         detector = PadDetector(pad, cfg)
 
         def markers(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
-            det, found = detector.detect(img, cameras[source], t, seq, source)
-            return WorkerResult(seq, det, len(found), 0.0)
+            if not extra:
+                det, found = detector.detect(img, cameras[source], t, seq, source)
+                return WorkerResult(seq, det, len(found), 0.0)
+            if len(extra) != 1:
+                raise ValueError(f"marker frame: header {extra!r} is not (zoom,)")
+            zoom = extra[0]
+            det, found = detector.detect(img, cameras[source], t, seq, source, zoom=zoom)
+            pose = detector.pad_pose(found, t, seq, source, zoom) if det is not None else None
+            return WorkerResult(seq, det, len(found), 0.0, pose=pose)
 
         return markers, detector.reset, {"kind": kind, "pad": pad.name}
     if kind == "terrain":
@@ -365,6 +375,14 @@ class DetectionWorker(FrameWorker):
 
     def __init__(self, pad: PadSpec, cfg: DetectorConfig, cameras: dict[str, CameraModel]) -> None:
         super().__init__("markers", (pad, cfg, cameras), slot_bytes(cameras))
+
+    def submit_pose(self, frame: Frame, zoom: float) -> None:
+        """Hand a frame to the idle worker asking also for the pad's 6-DoF pose (``WorkerResult.pose``),
+        at the lens's ``zoom`` at capture: the pose-based baseline policy's input, never the angle-only
+        landing's."""
+        if not (math.isfinite(zoom) and zoom > 0):
+            raise ValueError(f"marker frame: zoom {zoom!r} is not a finite zoom > 0")
+        self.submit(frame, (zoom,))
 
     def __enter__(self) -> DetectionWorker:
         return self
