@@ -8,6 +8,7 @@ the commit; if not, it is a regression.
 from __future__ import annotations
 
 import gzip
+import json
 import re
 import shutil
 
@@ -61,3 +62,30 @@ def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
     assert not res["identical"]
     assert res["first_differences"][0]["mode"] == "commit"
     assert res["first_differences"][0]["differences"]["mode"] == ("commit", "site_rejected")
+
+
+def test_a_flipped_pose_in_the_pose_baseline_log_is_caught(tmp_path):
+    """The pose baseline's ticks carry the pose inputs it read: mirror one approach tick's pose
+    (what a solution flip does) and the replay commands the other way."""
+    name = "close-pose"
+    assert (name, 0) in reference.RUNS
+    with gzip.open(reference.path_of(name, 0), "rt") as f:
+        lines = f.read().splitlines()
+    k = next(
+        i
+        for i, line in enumerate(lines)
+        if '"type":"command"' in line and '"mode":"approach"' in line and '"forward_m_s":0.0,' not in line
+    )
+    j = max(i for i in range(k) if '"type":"pose_inputs"' in lines[i])
+    rec = json.loads(lines[j])
+    rec["pose"]["forward_m"], rec["pose"]["right_m"] = -rec["pose"]["forward_m"], -rec["pose"]["right_m"]
+    lines[j] = json.dumps(rec, separators=(",", ":"))
+    for s2, n in reference.RUNS:
+        if s2 != name:
+            shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
+    with gzip.open(reference.path_of(name, 0, tmp_path), "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    res = {r["log"]: r for r in reference.check(tmp_path)}[reference.path_of(name, 0).name]
+    assert not res["identical"] and res["differing"] >= 1
+    first = res["first_differences"][0]
+    assert first["mode"] == "approach" and "forward_m_s" in first["differences"]

@@ -20,14 +20,16 @@ import numpy as np
 
 from touchdownd.config import Config, load_config
 from touchdownd.perception.worker import DetectionWorker
-from touchdownd.sim.runner import RunResult, run, scenario_config
+from touchdownd.sim.runner import POLICIES, RunResult, run, scenario_config
 from touchdownd.sim.scenarios import get_scenario, with_pad
 
 _worker: DetectionWorker | None = None
 _cfg: Config | None = None
 
 
-def _run_one(scenario_name: str, seed: int, config_path: str | None, pad: str | None = None) -> dict[str, Any]:
+def _run_one(
+    scenario_name: str, seed: int, config_path: str | None, pad: str | None = None, policy: str = "angles"
+) -> dict[str, Any]:
     global _worker, _cfg
     if _cfg is None:
         _cfg = load_config(config_path)
@@ -36,7 +38,7 @@ def _run_one(scenario_name: str, seed: int, config_path: str | None, pad: str | 
         cfg = scenario_config(_cfg, scenario)
         _worker = DetectionWorker(cfg.landing_pad, cfg.detector, dict(cfg.cameras))  # every rig's cameras
     try:
-        res: RunResult = run(scenario, seed, _cfg, worker=_worker)
+        res: RunResult = run(scenario, seed, _cfg, worker=_worker, policy=policy)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
         if _worker is not None and not _worker.alive:
             _worker.close()
@@ -67,6 +69,7 @@ def landing_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
             "max": round(max(times), 2) if times else None,
         },
         "failures": [{"seed": r["seed"], "reason": r["reason"]} for r in results if not r.get("success")],
+        "steering": steering_stats(results),
         "per_run": [
             {
                 "seed": r["seed"],
@@ -80,6 +83,26 @@ def landing_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def steering_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """What truth says of the steering over all runs (``RunResult``'s counters): control steps that
+    moved, those that went the wrong way (more than 90 deg from the pad's true direction), those
+    of them a wrong pose solution steered, the runs with any wrong-way step, and the poses'
+    wrong-solution share (the pose policy only; None without poses)."""
+    total = {k: sum(int(r.get(k, 0)) for r in results) for k in _COUNTS}
+    return {
+        **total,
+        "runs_with_wrong_way": sum(1 for r in results if r.get("wrong_way_steps", 0) > 0),
+        "runs_with_flip_wrong_way": sum(1 for r in results if r.get("wrong_way_from_flip", 0) > 0),
+        "wrong_way_share": round(total["wrong_way_steps"] / total["moving_steps"], 4)
+        if total["moving_steps"]
+        else None,
+        "wrong_solution_rate": round(total["pose_wrong"] / total["pose_frames"], 4) if total["pose_frames"] else None,
+    }
+
+
+_COUNTS = ("moving_steps", "wrong_way_steps", "wrong_way_from_flip", "pose_frames", "pose_wrong")
+
+
 def bench_landing(
     scenario_name: str,
     runs: int,
@@ -87,15 +110,20 @@ def bench_landing(
     jobs: int | None = None,
     config_path: str | None = None,
     pad: str | None = None,
+    policy: str = "angles",
 ) -> dict[str, Any]:
     """Run the bench and return the JSON summary (see module docstring). ``pad``: fly this pad
-    of the config instead of the scenario's."""
+    of the config instead of the scenario's; ``policy``: ``angles`` or ``pose`` (the baseline)."""
     with_pad(get_scenario(scenario_name), pad, load_config(config_path))  # fail fast on a bad name or pad
+    if policy not in POLICIES:
+        raise ValueError(f"policy {policy!r}: expected one of {', '.join(POLICIES)}")
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     seeds = [seed + i for i in range(runs)]
     wall0 = time.perf_counter()
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-        results = list(ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs, [pad] * runs))
+        results = list(
+            ex.map(_run_one, [scenario_name] * runs, seeds, [config_path] * runs, [pad] * runs, [policy] * runs)
+        )
     wall = time.perf_counter() - wall0
     sim_total = sum(r["time_s"] for r in results)
     per_run = [r["time_s"] / r["wall_s"] for r in results if r.get("wall_s")]
@@ -103,6 +131,7 @@ def bench_landing(
     return {
         "scenario": scenario_name,
         "pad": pad or get_scenario(scenario_name).pad,
+        "policy": policy,
         "runs": runs,
         "seed": seed,
         "jobs": jobs,

@@ -26,6 +26,8 @@ def _demo(args: argparse.Namespace) -> int:
     if args.scenario == "unmarked":
         if args.vehicle != "sim":
             raise ValueError("--vehicle psdk-emulator flies marked pads only (not --scenario unmarked)")
+        if args.policy != "angles":
+            raise ValueError("--policy pose flies marked pads only (not --scenario unmarked)")
         return _demo_unmarked(args)
     for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
         if getattr(args, opt) is not None:
@@ -33,6 +35,8 @@ def _demo(args: argparse.Namespace) -> int:
     scenario = get_scenario(args.scenario)
     if args.pad is not None and args.vehicle != "sim":
         raise ValueError("--pad is for the simulator's demo (--vehicle sim)")
+    if args.policy != "angles" and args.vehicle != "sim":
+        raise ValueError("--policy pose is the simulator's baseline (--vehicle sim)")
     if args.vehicle == "psdk-emulator":
         return _demo_psdk(args)
     cfg = load_config(args.config)
@@ -43,7 +47,7 @@ def _demo(args: argparse.Namespace) -> int:
     def progress(c: ModeChange) -> None:
         print(f"  {c.t:7.2f} s  {c.previous.value:>20} -> {c.mode.value:<20} {c.reason}", flush=True)
 
-    res = run(scenario, args.seed, cfg, out_dir=out, on_mode=progress, video=not args.no_video)
+    res = run(scenario, args.seed, cfg, out_dir=out, on_mode=progress, video=not args.no_video, policy=args.policy)
     plot_log(out / "flight.jsonl", out / "plot.png")
     summary = {
         "landed": res.landed,
@@ -54,6 +58,7 @@ def _demo(args: argparse.Namespace) -> int:
         "reason": res.reason,
         "scenario": res.scenario,
         "seed": res.seed,
+        "policy": res.policy,
         "start": res.start,
         "frames_processed": res.frames_processed,
         "frames_dropped": res.frames_dropped,
@@ -291,6 +296,8 @@ def _bench(args: argparse.Namespace) -> int:
     if args.scenario == "unmarked":
         if args.vehicle != "sim":
             raise ValueError("--vehicle psdk-emulator flies marked pads only (not --scenario unmarked)")
+        if args.policy != "angles":
+            raise ValueError("--policy pose flies marked pads only (not --scenario unmarked)")
         return _bench_unmarked(args)
     for opt in ("survey", "ortho", "ortho_world", "water", "area", "val_of", "units", "model"):
         if getattr(args, opt) is not None:
@@ -298,14 +305,21 @@ def _bench(args: argparse.Namespace) -> int:
     if args.vehicle == "psdk-emulator":
         if args.pad is not None:
             raise ValueError("--pad is for the simulator's bench (--vehicle sim)")
+        if args.policy != "angles":
+            raise ValueError("--policy pose is the simulator's baseline (--vehicle sim)")
         from touchdownd.psdk.demo import bench_landing_psdk
 
         _print_json(bench_landing_psdk(args.scenario, args.runs, args.seed, args.config, args.jobs), args.json)
         return 0
-    _print_json(bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config, args.pad), args.json)
+    summary = bench_landing(args.scenario, args.runs, args.seed, args.jobs, args.config, args.pad, args.policy)
+    _print_json(summary, args.json)
     return 0
 
 
+POLICY_HELP = (
+    "angles: the landing (angles only); pose: the source's earlier pose-based policy, a baseline that "
+    "steers by the marker's ambiguous 6-DoF pose (simulator only)"
+)
 GREY_HELP = (
     "the terrain's grey: auto (orthophoto, else the points' colour or intensity) or relief (shaded by"
     " slope and height: for a survey without colour, such as lone-star)"
@@ -552,6 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--pad", help="a pad of pads.yaml instead of the scenario's (e.g. whycode-single)")
     d.add_argument("--no-video", action="store_true", help="skip camera.mp4 (the frame strip is always written)")
+    d.add_argument("--policy", choices=["angles", "pose"], default="angles", help=POLICY_HELP)
     d.add_argument(
         "--vehicle",
         choices=["sim", "psdk-emulator"],
@@ -570,6 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     _survey_args(bl, "unmarked: ")
     bl.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     bl.add_argument("--pad", help="a pad of pads.yaml instead of the scenario's (e.g. whycode-single)")
+    bl.add_argument("--policy", choices=["angles", "pose"], default="angles", help=POLICY_HELP)
     bl.add_argument(
         "--vehicle",
         choices=["sim", "psdk-emulator"],

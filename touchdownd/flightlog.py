@@ -7,7 +7,8 @@ dataclass fields (SI units, degrees as named). Types: ``telemetry``,
 classifier's verdict on a frame), ``geometric_estimate`` (the stereo check's), plus ``meta``
 (run description, first line), ``policy_start`` (what replay rebuilds the policy from;
 ``"policy": "unmarked"`` for the unmarked-ground one, whose ticks also carry
-``terrain_inputs``: the candidates, verdict, functional altitude and displacement it read)
+``terrain_inputs``: the candidates, verdict, functional altitude and displacement it read;
+``"policy": "pose"`` for the simulator's pose-based baseline, whose ticks carry ``pose_inputs``)
 and, in the simulator, ``truth`` / ``vehicle`` (ground truth, for analysis only; the policy
 never sees it). NaN and infinities are written as null.
 """

@@ -13,6 +13,10 @@ A log of the unmarked-ground policy (``policy_start`` with ``"policy":
 (candidates, the geometric verdict, the functional altitude, the
 displacement); those go to ``touchdownd.policy.unmarked.step`` with the
 observation.
+
+A log of the pose-based baseline (``"policy": "pose"``, the simulator's
+``--policy pose``) holds, per tick, the ``pose_inputs`` it read (None before
+the first pose); those go to ``touchdownd.policy.pose.step``.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any
 
 from touchdownd.config import Config
 from touchdownd.flightlog import command_from_json, observation_from_json, read_log, terrain_inputs_from_json
-from touchdownd.policy import unmarked
+from touchdownd.policy import pose, unmarked
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Command, GimbalSetpoint
 
@@ -91,6 +95,9 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
     obs = None
     inputs: unmarked.TerrainInputs | None = None
     inputs_t = math.nan
+    pose_policy = False
+    pose_in: pose.PoseInputs | None = None
+    pose_t = math.nan
     commands = differing = 0
     first: list[dict[str, Any]] = []
     mode_changes = {"recorded": 0, "replayed": 0}
@@ -98,6 +105,7 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
         kind = rec["type"]
         if kind == "policy_start":
             ctx = _context(cfg, rec)
+            pose_policy = rec.get("policy") == "pose"
             if rec.get("policy") == "unmarked":
                 uctx = unmarked.UnmarkedContext(ctx, cfg.policy.unmarked, cfg.geometric)
                 state = unmarked.UnmarkedState.initial(float(rec["t"]), str(rec["source"]), rec.get("zoom"))
@@ -110,6 +118,9 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
         elif kind == "terrain_inputs" and state is not None:
             inputs = terrain_inputs_from_json(rec)
             inputs_t = float(rec["t"])
+        elif kind == "pose_inputs" and state is not None:
+            pose_in = None if rec.get("pose") is None else pose.PoseInputs(**rec["pose"])
+            pose_t = float(rec["t"])
         elif kind == "mode_change" and state is not None:
             mode_changes["recorded"] += 1
         elif kind == "command" and state is not None and ctx is not None:
@@ -121,6 +132,11 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
                     raise ValueError(f"{path}: command at t={rec['t']} has no terrain_inputs of the same tick")
                 assert isinstance(state, unmarked.UnmarkedState)
                 state, cmd, change = unmarked.step(state, obs, inputs, obs.t, uctx)
+            elif pose_policy:
+                if pose_t != obs.t:
+                    raise ValueError(f"{path}: command at t={rec['t']} has no pose_inputs of the same tick")
+                assert isinstance(state, PolicyState)
+                state, cmd, change = pose.step(state, obs, pose_in, obs.t, ctx)
             else:
                 assert isinstance(state, PolicyState)
                 state, cmd, change = step(state, obs, obs.t, ctx)

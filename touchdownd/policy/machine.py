@@ -245,7 +245,7 @@ def look_down_zoom_cap(obs: Observation, cam: CameraModel, fill: float) -> float
     return fill / (2.0 * cam.focal_length_mm * t)
 
 
-def _capped_zoom(zoom: float | None, obs: Observation, state: PolicyState, ctx: Context) -> float | None:
+def capped_zoom(zoom: float | None, obs: Observation, state: PolicyState, ctx: Context) -> float | None:
     """Apply the looking-down zoom cap to a zoom target (None: no change)."""
     cam = ctx.cameras.by_name.get(state.source)
     zc = ctx.policy.zoom
@@ -303,20 +303,7 @@ def _transition(
             return Mode.AIM_CAMERA, "pad detected"
         if glimpsed(obs, state, now, ctx):
             return Mode.AIM_CAMERA, "pad detected while the camera moved (not used to aim)"
-        s = p.search
-        if m is Mode.STATIC_SEARCH:
-            total = s.static_duration_s + _pan_scan_s(state, obs, ctx)
-            return (Mode.SEARCH_DOWN, f"static search {total:.1f} s over") if dt >= total else None
-        # The sweeps switch on their timers only (the gimbal rests at its
-        # limit meanwhile): unequal periods keep the sweep out of step with
-        # the revolution. At the source's rates, switching at the tilt limits
-        # instead gives a 4:1 resonance that never looks at some headings.
-        k = _sweep_slowdown(state, obs, ctx, now)
-        if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
-            return Mode.SEARCH_UP, f"search down {s.down_max_s * k:.1f} s over"
-        if m is Mode.SEARCH_UP and dt >= s.up_max_s * k:
-            return Mode.SEARCH_DOWN, f"search up {s.up_max_s * k:.1f} s over"
-        return None
+        return search_timers(state, obs, now, ctx)
     r = p.recovery
     if m is Mode.ZOOM_OUT_1:
         if seen:
@@ -379,6 +366,26 @@ def _transition(
         aligned = max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) < al.horizontal_aligned_deg
         if aligned and obs.zoom <= d.commit_max_zoom and obs.pixel_size >= d.commit_min_pixel_size:
             return Mode.COMMIT, f"zoom {obs.zoom:.2f} <= {d.commit_max_zoom:g}, S_p {obs.pixel_size:.2f}"
+    return None
+
+
+def search_timers(state: PolicyState, obs: Observation, now: float, ctx: Context) -> tuple[Mode, str] | None:
+    """A search mode's next mode on its timers (static search -> sweeps, down <-> up), or None."""
+    s = ctx.policy.search
+    m = state.mode
+    dt = now - state.mode_since
+    if m is Mode.STATIC_SEARCH:
+        total = s.static_duration_s + _pan_scan_s(state, obs, ctx)
+        return (Mode.SEARCH_DOWN, f"static search {total:.1f} s over") if dt >= total else None
+    # The sweeps switch on their timers only (the gimbal rests at its
+    # limit meanwhile): unequal periods keep the sweep out of step with
+    # the revolution. At the source's rates, switching at the tilt limits
+    # instead gives a 4:1 resonance that never looks at some headings.
+    k = _sweep_slowdown(state, obs, ctx, now)
+    if m is Mode.SEARCH_DOWN and dt >= s.down_max_s * k:
+        return Mode.SEARCH_UP, f"search down {s.down_max_s * k:.1f} s over"
+    if m is Mode.SEARCH_UP and dt >= s.up_max_s * k:
+        return Mode.SEARCH_DOWN, f"search up {s.up_max_s * k:.1f} s over"
     return None
 
 
@@ -663,7 +670,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
         if source is not None:
             state = replace(state, source=source)
         elif looks_down:
-            zoom = _capped_zoom(zoom, obs, state, ctx)
+            zoom = capped_zoom(zoom, obs, state, ctx)
         cmd = replace(cmd, zoom=zoom, source=source)
     a = p.aim
     # the pan is body-relative: cancel the vehicle's own yaw rate
@@ -741,7 +748,7 @@ def step(
         last_seen = obs.detection_t
     if obs.glimpse_t > last_seen and now - obs.glimpse_t <= r.detection_hold_s:
         last_seen = obs.glimpse_t  # the pad is still there (bearing unknown): not lost
-    fresh = _fresh(obs, ctx)
+    fresh = fresh_detection(obs, ctx)
     window = max(r.detection_lost_s, r.memory_s) if state.mode in MEMORY_MODES else r.detection_lost_s
     lost = now - last_seen > window
     seen = _seen(state, obs, ctx)
@@ -777,14 +784,14 @@ def step(
     return state, cmd, change
 
 
-def _fresh(obs: Observation, ctx: Context) -> bool:
+def fresh_detection(obs: Observation, ctx: Context) -> bool:
     """The observation's detection is recent enough to steer by (``detection_hold_s``)."""
     return obs.detected and obs.age_s <= ctx.policy.recovery.detection_hold_s and math.isfinite(obs.offset_u_deg)
 
 
 def _seen(state: PolicyState, obs: Observation, ctx: Context) -> bool:
     """Fresh, and newer than the mode's start: a re-detection only counts after the mode began."""
-    return _fresh(obs, ctx) and obs.detection_t >= state.mode_since - ctx.policy.recovery.detection_hold_s
+    return fresh_detection(obs, ctx) and obs.detection_t >= state.mode_since - ctx.policy.recovery.detection_hold_s
 
 
 def command(state: PolicyState, obs: Observation, now: float, ctx: Context) -> tuple[PolicyState, Command]:

@@ -13,7 +13,9 @@ zoom outs) and a passive-IR one (camera switch, blind commit): together they
 pass through every mode of the policy. And one of the unmarked-ground policy
 (``UNMARKED_RUNS``): the synthetic box world (``box_terrain``), the rendered
 labels as the classifier, one candidate approached, descended to, checked
-and committed (the survey and the shipped model are not in the repo's tests). Logs are gzipped (level 9, no
+and committed (the survey and the shipped model are not in the repo's tests). And one of the
+pose-based baseline (``POSE_RUNS``: ``close`` seed 0 with ``policy="pose"``), whose ticks carry
+the pose inputs it read. Logs are gzipped (level 9, no
 timestamp in the header, so regenerating unchanged code gives the same
 bytes).
 """
@@ -31,8 +33,15 @@ from touchdownd.replay import replay
 from touchdownd.sim.runner import run, scenario_config
 from touchdownd.sim.scenarios import get_scenario
 
-RUNS: tuple[tuple[str, int], ...] = (("demo", 1), ("antagonistic", 3), ("ir-passive", 2), ("unmarked-box", 0))
+RUNS: tuple[tuple[str, int], ...] = (
+    ("demo", 1),
+    ("antagonistic", 3),
+    ("ir-passive", 2),
+    ("unmarked-box", 0),
+    ("close-pose", 0),
+)
 UNMARKED_RUNS = {"unmarked-box"}
+POSE_RUNS = {"close-pose": "close"}  # the pose-based baseline's reference run: its scenario
 # the unmarked reference run: from 35 m away and 20 m up over the box world (as tests/test_sim_unmarked)
 UNMARKED_START = (60.0, -90.0, 120.0, 0.0, -40.0)
 DIR = Path(__file__).resolve().parents[2] / "tests" / "reference"
@@ -54,7 +63,10 @@ def regenerate(directory: Path = DIR) -> list[dict[str, Any]]:
                 _gzip(Path(tmp) / "flight.jsonl", dest)
                 out.append({"log": dest.name, "outcome": u.outcome, "time_s": u.time_s, "bytes": dest.stat().st_size})
                 continue
-            res = run(get_scenario(scenario), seed, load_config(), out_dir=Path(tmp))
+            if scenario in POSE_RUNS:
+                res = run(get_scenario(POSE_RUNS[scenario]), seed, load_config(), out_dir=Path(tmp), policy="pose")
+            else:
+                res = run(get_scenario(scenario), seed, load_config(), out_dir=Path(tmp))
             _gzip(Path(tmp) / "flight.jsonl", dest)
         out.append(
             {
@@ -91,7 +103,10 @@ def check(directory: Path = DIR) -> list[dict[str, Any]]:
         p = path_of(scenario, seed, directory)
         if not p.exists():
             raise FileNotFoundError(f"{p}: missing reference log (make reference-logs)")
-        cfg = load_config() if scenario in UNMARKED_RUNS else scenario_config(load_config(), get_scenario(scenario))
+        if scenario in UNMARKED_RUNS:
+            cfg = load_config()
+        else:
+            cfg = scenario_config(load_config(), get_scenario(POSE_RUNS.get(scenario, scenario)))
         summary = replay(p, cfg)
         out.append({**summary, "log": p.name})
     return out

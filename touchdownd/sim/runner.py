@@ -31,13 +31,24 @@ import cv2
 import numpy as np
 
 from touchdownd.config import Config, load_config
-from touchdownd.flightlog import FlightLog
+from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.observe import observe
 from touchdownd.perception.markers import validate_frame
 from touchdownd.perception.worker import DetectionWorker
+from touchdownd.policy import pose as pose_policy
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
-from touchdownd.records import Detection, DropCounter, Frame, FrameDropped, Mode, ModeChange, Telemetry
-from touchdownd.sim.render import CameraPose, Renderer, intrinsics, project
+from touchdownd.records import (
+    Command,
+    Detection,
+    DropCounter,
+    Frame,
+    FrameDropped,
+    Mode,
+    ModeChange,
+    PadPose,
+    Telemetry,
+)
+from touchdownd.sim.render import CameraPose, Renderer, intrinsics, project, world_to_camera
 from touchdownd.sim.scenarios import Scenario, Start
 from touchdownd.sim.vehicle import Vehicle, Wind
 from touchdownd.sim.world import PadPlacement, PadTextures, make_pad_textures
@@ -46,6 +57,14 @@ log_ = logging.getLogger(__name__)
 
 PHYSICS_DT = 0.01
 SUCCESS_RADIUS_M = 0.5
+POLICIES = ("angles", "pose")  # the angle-only landing; the pose-based baseline (touchdownd.policy.pose)
+# a control step "goes the wrong way" when it moves at least this fast horizontally (m/s) more than
+# 90 deg away from the pad's true direction, the pad at least WRONG_WAY_MIN_M away (truth)
+WRONG_WAY_MIN_SPEED_M_S = 0.1
+WRONG_WAY_MIN_M = 0.3
+# a pose's chosen solution is wrong when its pad normal is off the truth by more than this (deg) or
+# the alternative's is nearer (the ambiguity study's test)
+WRONG_SOLUTION_DEG = 5.0
 
 
 @dataclass
@@ -67,6 +86,16 @@ class RunResult:
     detect_ms: dict[str, float] = field(default_factory=dict)
     # per mode: [frames with the pad's centre in view, of which detected]
     in_view: dict[str, list[int]] = field(default_factory=dict)
+    policy: str = "angles"
+    # control steps moving (>= WRONG_WAY_MIN_SPEED_M_S, the pad >= WRONG_WAY_MIN_M away), and of
+    # those, the ones more than 90 deg from the pad's true direction (truth), and of those, the
+    # ones steered by a pose whose chosen solution was the wrong one (pose policy only)
+    moving_steps: int = 0
+    wrong_way_steps: int = 0
+    wrong_way_from_flip: int = 0
+    # pose policy: frames with a pad pose, and how many chose the wrong solution (truth)
+    pose_frames: int = 0
+    pose_wrong: int = 0
     run_dir: str | None = None
 
     def summary(self) -> dict[str, Any]:
@@ -196,8 +225,15 @@ def run(
     out_dir: Path | None = None,
     on_mode: Callable[[ModeChange], None] | None = None,
     video: bool = False,
+    policy: str = "angles",
 ) -> RunResult:
-    """Fly one seeded closed-loop landing; write a run folder if ``out_dir``."""
+    """Fly one seeded closed-loop landing; write a run folder if ``out_dir``.
+
+    ``policy``: ``angles`` (the landing) or ``pose`` (the pose-based baseline,
+    ``touchdownd.policy.pose``: the worker then also returns the pad's pose).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f"policy {policy!r}: expected one of {', '.join(POLICIES)}")
     wall0 = time.perf_counter()
     cfg = scenario_config(cfg or load_config(), scenario, seed)
     rng = np.random.default_rng(seed)
@@ -232,11 +268,15 @@ def run(
 
     state = PolicyState.initial(0.0, start.source, start.zoom)
     if log:
-        log.write_raw({"type": "policy_start", "t": 0.0, "source": start.source, "zoom": start.zoom, "rig": cfg.rig})
+        head = {"type": "policy_start", "t": 0.0, "source": start.source, "zoom": start.zoom, "rig": cfg.rig}
+        log.write_raw(head if policy == "angles" else {**head, "policy": policy})
     modes = [state.mode.value]
     drops = DropCounter()
-    pending: list[tuple[float, Detection | None, Telemetry]] = []
+    # (visible at, detection, telemetry at capture, pad pose, its solution was the wrong one)
+    pending: list[tuple[float, Detection | None, Telemetry, PadPose | None, bool]] = []
     latest: tuple[Detection, Telemetry] | None = None
+    latest_pose: tuple[PadPose, Telemetry, bool] | None = None
+    flips = _Flips()
     t = 0.0
     next_frame = 0.0
     next_ctrl = 0.0
@@ -301,7 +341,10 @@ def run(
                         if log:
                             log.write(FrameDropped(t, seq, frame.source, bad))
                     else:
-                        worker.submit(frame)
+                        if policy == "pose":
+                            worker.submit_pose(frame, veh.zoom)
+                        else:
+                            worker.submit(frame)
                         res = worker.result(timeout=30.0)
                         if res is None:
                             raise RuntimeError("marker worker did not answer within 30 s")
@@ -314,23 +357,38 @@ def run(
                             iv = in_view.setdefault(state.mode.value, [0, 0])
                             iv[0] += 1
                             iv[1] += res.detection is not None
-                        pending.append((t + scenario.latency_s, res.detection, tel_frame))
+                        wrong = False
+                        if res.pose is not None:
+                            wrong = _wrong_solution(res.pose, pose)
+                            flips.pose_frames += 1
+                            flips.pose_wrong += wrong
+                        pending.append((t + scenario.latency_s, res.detection, tel_frame, res.pose, wrong))
                         if annot is not None:
                             annot.add(img, t, state.mode, res.detection, force=False)
             if t >= next_ctrl - 1e-9:
                 next_ctrl += ctrl_dt
                 while pending and pending[0][0] <= t + 1e-9:
-                    _, det, tel_f = pending.pop(0)
+                    _, det, tel_f, pad_pose, wrong = pending.pop(0)
                     if det is not None:
                         latest = (det, tel_f)
                         if log:
                             log.write(det)
+                    if pad_pose is not None:
+                        latest_pose = (pad_pose, tel_f, wrong)
                 now_tel = telemetry(t)
                 if latest is not None:
                     obs = observe(latest[0], latest[1], now_tel, cfg.cameras[latest[0].source])
                 else:
                     obs = observe(None, None, now_tel, None)
-                state, cmd, change = step(state, obs, t, ctx)
+                if policy == "pose":
+                    inputs = None if latest_pose is None else pose_policy.pose_inputs(*latest_pose[:2], now_tel)
+                    state, cmd, change = pose_policy.step(state, obs, inputs, t, ctx)
+                    steered_by_flip = latest_pose is not None and latest_pose[2] and pose_policy.fresh(inputs, t, ctx)
+                else:
+                    inputs = None
+                    state, cmd, change = step(state, obs, t, ctx)
+                    steered_by_flip = False
+                flips.count(cmd, veh, placement, steered_by_flip)
                 if change is not None:
                     modes.append(change.mode.value)
                     events.on_mode(t, change.mode)
@@ -349,6 +407,8 @@ def run(
                 if log:
                     log.write(now_tel)
                     log.write(obs)
+                    if policy == "pose":
+                        log.write_raw({"type": "pose_inputs", "t": t, "pose": json_ready(inputs)})
                     log.write(cmd)
                     log.write_raw(
                         {
@@ -412,6 +472,12 @@ def run(
         wall_s=time.perf_counter() - wall0,
         detect_ms={k: round(1e3 * v[0] / v[1], 2) for k, v in detect_cost.items()},
         in_view=in_view,
+        policy=policy,
+        moving_steps=flips.moving,
+        wrong_way_steps=flips.wrong_way,
+        wrong_way_from_flip=flips.wrong_way_from_flip,
+        pose_frames=flips.pose_frames,
+        pose_wrong=flips.pose_wrong,
         run_dir=str(out_dir) if out_dir else None,
     )
     if log:
@@ -421,6 +487,53 @@ def run(
     if annot is not None and out_dir is not None:
         annot.strip(out_dir / "frames.png")
     return result
+
+
+@dataclass
+class _Flips:
+    """Counts what truth says of the commands and poses (RunResult's fields of the same names)."""
+
+    moving: int = 0
+    wrong_way: int = 0
+    wrong_way_from_flip: int = 0
+    pose_frames: int = 0
+    pose_wrong: int = 0
+
+    def count(self, cmd: Command, veh: Vehicle, placement: PadPlacement, steered_by_flip: bool) -> None:
+        if wrong_way(cmd, veh, placement) is None:
+            return
+        self.moving += 1
+        if wrong_way(cmd, veh, placement):
+            self.wrong_way += 1
+            self.wrong_way_from_flip += steered_by_flip
+
+
+def wrong_way(cmd: Command, veh: Vehicle, placement: PadPlacement) -> bool | None:
+    """Whether ``cmd``'s horizontal velocity points more than 90 deg from the pad's true direction
+    (None: too slow to count, or the pad too near: ``WRONG_WAY_MIN_SPEED_M_S``, ``WRONG_WAY_MIN_M``)."""
+    speed = math.hypot(cmd.forward_m_s, cmd.right_m_s)
+    dx, dy = placement.x - veh.x, placement.y - veh.y
+    if speed < WRONG_WAY_MIN_SPEED_M_S or math.hypot(dx, dy) < WRONG_WAY_MIN_M:
+        return None
+    h = math.radians(veh.heading_deg)
+    # the command in world (east, north): forward along the heading, right 90 deg clockwise of it
+    ve = cmd.forward_m_s * math.sin(h) + cmd.right_m_s * math.cos(h)
+    vn = cmd.forward_m_s * math.cos(h) - cmd.right_m_s * math.sin(h)
+    return ve * dx + vn * dy < 0.0
+
+
+def _wrong_solution(pad_pose: PadPose, camera: CameraPose) -> bool:
+    """Whether the pose's chosen solution is the wrong one: its pad normal more than
+    ``WRONG_SOLUTION_DEG`` off the truth (the world's up in the camera frame the frame was rendered
+    from), or the alternative's nearer it."""
+    truth = world_to_camera(camera) @ np.array([0.0, 0.0, 1.0])
+
+    def err(sol: Any) -> float:
+        n = sol.matrix()[:, 2]
+        return math.degrees(math.acos(float(np.clip(n @ truth, -1.0, 1.0))))
+
+    e = err(pad_pose.chosen)
+    return e > WRONG_SOLUTION_DEG or (pad_pose.alternative is not None and err(pad_pose.alternative) < e)
 
 
 def _corrupt(img: np.ndarray, rng: np.random.Generator) -> Any:
