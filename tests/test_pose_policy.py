@@ -281,6 +281,20 @@ def test_wrong_way_is_judged_against_the_true_direction(heading, forward, right,
     assert runner.wrong_way(cmd, vehicle(heading), PadPlacement(0.0, 0.0, 0.0)) is wrong
 
 
+def test_wrong_way_episodes_start_where_a_moving_step_turns_wrong():
+    flips = runner._Flips()
+    veh, pad = vehicle(0.0), PadPlacement(0.0, 0.0, 0.0)
+
+    def cmd(forward: float) -> Command:
+        return Command(t=0.0, mode=Mode.APPROACH, forward_m_s=forward)
+
+    # toward, away (flip), away, still (not counted), away, toward, away (no flip)
+    for f, flip in [(1.0, False), (-1.0, True), (-1.0, True), (0.0, True), (-1.0, True), (1.0, False), (-1.0, False)]:
+        flips.count(cmd(f), veh, pad, flip)
+    assert (flips.moving, flips.wrong_way, flips.wrong_way_from_flip) == (6, 4, 3)
+    assert (flips.episodes, flips.flip_episodes) == (2, 1)
+
+
 def test_a_wrong_solution_is_told_by_its_normal():
     cam = (0.0, -10.0, 8.0)
     tilt = -math.degrees(math.atan2(8.0, 10.0))
@@ -308,6 +322,7 @@ def test_the_pose_baseline_lands_in_the_closed_loop_and_counts_its_poses(cfg):
     assert res.policy == "pose" and res.pose_frames > 50
     assert 0 <= res.pose_wrong <= res.pose_frames
     assert res.moving_steps > 0 and 0 <= res.wrong_way_from_flip <= res.wrong_way_steps <= res.moving_steps
+    assert 0 <= res.flip_episodes <= res.wrong_way_episodes <= res.wrong_way_steps
     assert Mode.YAW_ALIGNMENT.value in res.mode_sequence and res.mode_sequence[-1] == Mode.LANDED.value
 
 

@@ -86,7 +86,8 @@ def landing_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
 def steering_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
     """What truth says of the steering over all runs (``RunResult``'s counters): control steps that
     moved, those that went the wrong way (more than 90 deg from the pad's true direction), those
-    of them a wrong pose solution steered, the runs with any wrong-way step, and the poses'
+    of them a wrong pose solution steered, the times the vehicle began going the wrong way (and
+    those a wrong solution steered), the runs with any wrong-way step, and the poses'
     wrong-solution share (the pose policy only; None without poses)."""
     total = {k: sum(int(r.get(k, 0)) for r in results) for k in _COUNTS}
     return {
@@ -100,7 +101,15 @@ def steering_stats(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-_COUNTS = ("moving_steps", "wrong_way_steps", "wrong_way_from_flip", "pose_frames", "pose_wrong")
+_COUNTS = (
+    "moving_steps",
+    "wrong_way_steps",
+    "wrong_way_from_flip",
+    "wrong_way_episodes",
+    "flip_episodes",
+    "pose_frames",
+    "pose_wrong",
+)
 
 
 def bench_landing(

@@ -93,6 +93,10 @@ class RunResult:
     moving_steps: int = 0
     wrong_way_steps: int = 0
     wrong_way_from_flip: int = 0
+    # times the vehicle started going the wrong way (a moving step wrong after one that was not),
+    # and of those, the ones a wrong pose solution steered
+    wrong_way_episodes: int = 0
+    flip_episodes: int = 0
     # pose policy: frames with a pad pose, and how many chose the wrong solution (truth)
     pose_frames: int = 0
     pose_wrong: int = 0
@@ -476,6 +480,8 @@ def run(
         moving_steps=flips.moving,
         wrong_way_steps=flips.wrong_way,
         wrong_way_from_flip=flips.wrong_way_from_flip,
+        wrong_way_episodes=flips.episodes,
+        flip_episodes=flips.flip_episodes,
         pose_frames=flips.pose_frames,
         pose_wrong=flips.pose_wrong,
         run_dir=str(out_dir) if out_dir else None,
@@ -496,16 +502,24 @@ class _Flips:
     moving: int = 0
     wrong_way: int = 0
     wrong_way_from_flip: int = 0
+    episodes: int = 0
+    flip_episodes: int = 0
     pose_frames: int = 0
     pose_wrong: int = 0
+    _was_wrong: bool = False
 
     def count(self, cmd: Command, veh: Vehicle, placement: PadPlacement, steered_by_flip: bool) -> None:
-        if wrong_way(cmd, veh, placement) is None:
-            return
+        wrong = wrong_way(cmd, veh, placement)
+        if wrong is None:
+            return  # not moving (or at the pad): neither starts nor ends an episode
         self.moving += 1
-        if wrong_way(cmd, veh, placement):
+        if wrong:
             self.wrong_way += 1
             self.wrong_way_from_flip += steered_by_flip
+            if not self._was_wrong:
+                self.episodes += 1
+                self.flip_episodes += steered_by_flip
+        self._was_wrong = wrong
 
 
 def wrong_way(cmd: Command, veh: Vehicle, placement: PadPlacement) -> bool | None:
