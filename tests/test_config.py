@@ -300,3 +300,10 @@ def test_a_marker_offset_is_a_vector_not_a_range(tmp_path, cfg):
 def test_a_bad_whycode_choice_is_named(tmp_path):
     with pytest.raises(ConfigError, match="detector.whycode_choice = 'multi': expected one of orig, ellipse"):
         load_config(str(write(tmp_path, "detector:\n  whycode_choice: multi\n")))
+
+
+def test_the_whycode_choices_are_the_detectors_methods():
+    from touchdownd.config import DetectorConfig
+    from touchdownd.markers.whycode import METHODS
+
+    assert DetectorConfig.WHYCODE_CHOICES == METHODS  # config stays free of the detector's imports

@@ -127,8 +127,10 @@ def inputs(t: float, forward: float = 5.0, right: float = 0.0, height: float = 8
     return pose.PoseInputs(t, t - age, 1, forward, right, height, yaw)
 
 
-def state(mode: Mode, since: float = 0.0) -> PolicyState:
-    return PolicyState(mode=mode, mode_since=since, source="h20t-zoom", last_seen_t=since)
+def state(mode: Mode, since: float = 0.0, last_pose: float | None = None) -> PolicyState:
+    """In ``mode`` since ``since``, the last detection and pose then (or the pose at ``last_pose``)."""
+    pose_t = since if last_pose is None else last_pose
+    return PolicyState(mode=mode, mode_since=since, source="h20t-zoom", last_seen_t=since, last_pose_t=pose_t)
 
 
 @pytest.mark.parametrize(
@@ -171,6 +173,22 @@ def test_no_pose_at_all_holds_still(ctx):
     assert (cmd.forward_m_s, cmd.right_m_s) == (0.0, 0.0)
 
 
+def test_detections_without_a_usable_pose_do_not_hover_for_ever(ctx):
+    """Fresh detections but the last pose 1.5 s old (past detection_lost_s): search again."""
+    s, cmd, change = pose.step(state(Mode.DESCENT, since=0.0), obs(2.0), inputs(2.0, 0.1, age=1.5), 2.0, ctx)
+    assert change is not None and change.mode is Mode.STATIC_SEARCH
+    _, _, change = pose.step(state(Mode.APPROACH, since=0.0), obs(2.0), None, 2.0, ctx)
+    assert change is not None and change.mode is Mode.STATIC_SEARCH
+
+
+def test_no_pose_for_a_moment_is_not_a_loss(ctx):
+    """After a camera switch the old camera's pose is dropped: the last pose 0.4 s ago holds still,
+    it is not lost (the landing's detection_lost_s, 1 s, as for a detection)."""
+    s, cmd, change = pose.step(state(Mode.DESCENT, since=0.0, last_pose=1.6), obs(2.0), None, 2.0, ctx)
+    assert change is None and s.mode is Mode.DESCENT
+    assert (cmd.forward_m_s, cmd.right_m_s, cmd.up_m_s) == (0.0, 0.0, 0.0)
+
+
 @pytest.mark.parametrize("forward,right", [(40.0, 30.0), (1.0, 0.5), (0.0, -100.0)])
 def test_approach_is_p_control_bounded_by_the_speed_limit(ctx, forward, right):
     pc = ctx.policy.pose
@@ -211,8 +229,9 @@ def test_commit_lands(ctx):
 
 
 # --- the pad pose out of the detector, against the renderer's truth ---------------------------
-@pytest.mark.parametrize("pad_name", ["visual-concentric", "whycode-single"])
+@pytest.mark.parametrize("pad_name", ["visual-concentric", "whycode-single", "whycode-bundle"])
 def test_the_detector_pose_of_a_rendered_pad_matches_the_truth(cfg, pad_name):
+    """Position and heading, through the marker's place on the pad (the bundle's are off centre)."""
     pad = cfg.pads[pad_name]
     cam_name = cfg.camera_rig.zoom
     cam = cfg.cameras[cam_name]
@@ -242,6 +261,9 @@ def test_the_detector_pose_of_a_rendered_pad_matches_the_truth(cfg, pad_name):
         truth = np.array([np.array([cx, cy]) @ right, np.array([cx, cy]) @ fwd, z])
         best = min((got.chosen, got.alternative), key=lambda s: float(np.linalg.norm(np.asarray(s.camera_m) - truth)))
         assert np.linalg.norm(np.asarray(best.camera_m) - truth) < 0.12 * np.linalg.norm(truth)
+        # the pad's forward axis, as the pose has it, against the world's (in the camera frame)
+        true_fwd = world_to_camera(view) @ np.array([math.sin(h), math.cos(h), 0.0])
+        assert math.degrees(math.acos(min(1.0, float(best.matrix()[:, 1] @ true_fwd)))) < 8.0
         checked += 1
     assert checked >= 4
     # without a zoom no pose is computed (the angle-only landing never asks)
@@ -357,3 +379,17 @@ def test_the_bench_summary_sums_the_steering_counters():
     assert (s["runs_with_wrong_way"], s["runs_with_flip_wrong_way"]) == (1, 1)
     assert s["wrong_way_share"] == 0.05 and s["wrong_solution_rate"] == 0.05
     assert steering_stats([{"moving_steps": 0}])["wrong_solution_rate"] is None
+
+
+def test_a_pose_inputs_record_reads_back_and_a_bad_one_is_named():
+    from touchdownd.flightlog import json_ready, pose_inputs_from_json
+
+    pin = inputs(3.0, 1.5, -0.25, 7.0, 12.0, age=0.05)
+    assert pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": json_ready(pin)}) == pin
+    assert pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": None}) is None
+    bad = json_ready(pin)
+    del bad["height_m"]
+    with pytest.raises(ValueError, match="pose_inputs at t=3.0: no 'height_m'"):
+        pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": bad})
+    with pytest.raises(ValueError, match="pose_inputs at t=3.0"):
+        pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": {**json_ready(pin), "forward_m": None}})

@@ -41,6 +41,7 @@ from touchdownd.records import (
 )
 
 if TYPE_CHECKING:
+    from touchdownd.policy.pose import PoseInputs
     from touchdownd.policy.unmarked import TerrainInputs
 
 RECORD_TYPES: dict[type, str] = {
@@ -204,3 +205,27 @@ def terrain_inputs_from_json(d: dict[str, Any]) -> TerrainInputs:
         clearance_m=_num(d.get("clearance_m")),
         displacement_ned_m=tuple(float(x) for x in d["displacement_ned_m"]),  # type: ignore[arg-type]
     )
+
+
+def pose_inputs_from_json(d: dict[str, Any]) -> PoseInputs | None:
+    """A ``pose_inputs`` record (what the pose baseline read at one tick) back to the inputs (None:
+    no pose yet). A missing or non-numeric field is named."""
+    from touchdownd.policy.pose import PoseInputs
+
+    p = d.get("pose")
+    if p is None:
+        return None
+    try:
+        return PoseInputs(
+            t=float(p["t"]),
+            capture_t=float(p["capture_t"]),
+            seq=int(p["seq"]),
+            forward_m=float(p["forward_m"]),
+            right_m=float(p["right_m"]),
+            height_m=float(p["height_m"]),
+            yaw_deg=float(p["yaw_deg"]),
+        )
+    except KeyError as e:
+        raise ValueError(f"pose_inputs at t={d.get('t')}: no {e.args[0]!r}") from None
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"pose_inputs at t={d.get('t')}: {e}") from None

@@ -26,7 +26,13 @@ from pathlib import Path
 from typing import Any
 
 from touchdownd.config import Config
-from touchdownd.flightlog import command_from_json, observation_from_json, read_log, terrain_inputs_from_json
+from touchdownd.flightlog import (
+    command_from_json,
+    observation_from_json,
+    pose_inputs_from_json,
+    read_log,
+    terrain_inputs_from_json,
+)
 from touchdownd.policy import pose, unmarked
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Command, GimbalSetpoint
@@ -112,14 +118,15 @@ def replay(path: Path, cfg: Config, max_differences: int = 20) -> dict[str, Any]
             else:
                 uctx = None
                 state = PolicyState.initial(float(rec["t"]), str(rec["source"]), rec.get("zoom"))
-            obs = inputs = None
+            obs = inputs = pose_in = None
+            pose_t = math.nan
         elif kind == "observation" and state is not None:
             obs = observation_from_json(rec)
         elif kind == "terrain_inputs" and state is not None:
             inputs = terrain_inputs_from_json(rec)
             inputs_t = float(rec["t"])
         elif kind == "pose_inputs" and state is not None:
-            pose_in = None if rec.get("pose") is None else pose.PoseInputs(**rec["pose"])
+            pose_in = pose_inputs_from_json(rec)
             pose_t = float(rec["t"])
         elif kind == "mode_change" and state is not None:
             mode_changes["recorded"] += 1

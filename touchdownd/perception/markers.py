@@ -157,17 +157,22 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, code)
 
 
+def quad_half_m(marker: MarkerSpec) -> float:
+    """Half the side (m) of the square the detector reports a marker by: a tag's border square,
+    a WhyCode disc's bounding square (its affine corners, ``WhyCodeMarker.affine_axes``)."""
+    if marker.family in WHYCODE:
+        return marker.size_m / (2.0 * WHYCODE_SHEET)
+    info = family_info(marker.family)
+    return marker.size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
+
+
 def marker_corners_pad(marker: MarkerSpec) -> np.ndarray:
     """The marker's four detected-quad corners in the pad frame (forward, right), m.
 
     apriltag's quad is the border square (``width_at_border`` of the tag's
     ``total_width`` cells), in the detection corner order.
     """
-    if marker.family in WHYCODE:  # the disc's bounding square (its affine corners, WhyCodeMarker.affine_axes)
-        half = marker.size_m / (2.0 * WHYCODE_SHEET)
-    else:
-        info = family_info(marker.family)
-        half = marker.size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
+    half = quad_half_m(marker)
     r = math.radians(marker.rotation_deg)
     out = []
     for x, y in _TAG_CORNERS * half:
@@ -374,7 +379,7 @@ class PadDetector:
                 corners = tuple((float(x / scale + offset[0]), float(y / scale + offset[1])) for x, y in d.corners)
                 solutions = ()
                 if K is not None:
-                    half = self._half_border((family, int(d.tag_id)))
+                    half = quad_half_m(self._by_key[(family, int(d.tag_id))])
                     pair = square_solutions(d.corners, square_object(half), K)
                     solutions = () if pair is None else tuple(to_solution(p) for p in pair if p is not None)
                 found.append(
@@ -397,11 +402,6 @@ class PadDetector:
             return None
         cut = np.array([[scale, 0.0, -scale * offset[0]], [0.0, scale, -scale * offset[1]], [0.0, 0.0, 1.0]])
         return cut @ self._K
-
-    def _half_border(self, key: tuple[str, int]) -> float:
-        """Half the side (m) of a tag's detected border square."""
-        info = family_info(key[0])
-        return self._by_key[key].size_m * int(info["width_at_border"]) / (2.0 * int(info["total_width"]))
 
     def window(self, t: float, frame_size: tuple[int, int]) -> tuple[int, int, int, int] | None:
         """The tracking window (x0, y0, x1, y1) for a frame at ``t`` (s), or None (no recent track).

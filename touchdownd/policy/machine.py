@@ -150,6 +150,8 @@ class PolicyState:
     fix_source: str = ""
     # when the sweeps of this search began (s; NaN: not sweeping)
     search_since: float = float("nan")
+    # the pose-based baseline's (touchdownd.policy.pose) newest pose: its frame's capture time (s)
+    last_pose_t: float = float("-inf")
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> PolicyState:
@@ -350,10 +352,10 @@ def _transition(
         # "below" also means inside the zoomed view once the camera looks
         # straight down (not in the source, whose close threshold ignored zoom)
         close = min(p.approach.close_deg, _look_down_view_deg(obs, ctx))
-        if _off_nadir(obs) < close:
+        if off_nadir_deg(obs) < close:
             return Mode.YAW_ALIGNMENT, "pad below the vehicle"
     elif m is Mode.YAW_ALIGNMENT:
-        if _looking_down(obs) and abs(_yaw_error_deg(obs, ctx)) < al.yaw_aligned_deg:
+        if _looking_down(obs) and abs(heading_error_deg(obs.relative_yaw_deg, ctx)) < al.yaw_aligned_deg:
             return Mode.HORIZONTAL_ALIGNMENT, "heading aligned with the pad"
     elif m is Mode.HORIZONTAL_ALIGNMENT:
         if _looking_down(obs) and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) < al.horizontal_aligned_deg:
@@ -474,7 +476,8 @@ def _look_down_view_deg(obs: Observation, ctx: Context) -> float:
     return math.degrees(math.atan(ctx.policy.zoom.look_down_fill_max * half))
 
 
-def _off_nadir(obs: Observation) -> float:
+def off_nadir_deg(obs: Observation) -> float:
+    """The pad's angle from the nadir (deg), from its nadir offsets toward forward and right."""
     return math.degrees(
         math.atan(
             math.hypot(math.tan(math.radians(obs.nadir_forward_deg)), math.tan(math.radians(obs.nadir_right_deg)))
@@ -500,7 +503,7 @@ def _descend_in_approach(obs: Observation, ctx: Context) -> bool:
     ap = ctx.policy.approach
     return (
         ap.descend_within_deg > 0.0
-        and _off_nadir(obs) < ap.descend_within_deg
+        and off_nadir_deg(obs) < ap.descend_within_deg
         and pad_angle_deg(obs, ctx) < ap.descend_max_pad_deg
     )
 
@@ -595,17 +598,28 @@ def _pan_scan(
     return _switch_to(cmd, state, state.search_source)
 
 
-def _yaw_error_deg(obs: Observation, ctx: Context) -> float:
-    """psi reduced to the nearest allowed landing heading (deg, clockwise).
+def heading_error_deg(psi: float, ctx: Context) -> float:
+    """psi (the pad's heading from the vehicle's, deg clockwise) reduced to the nearest allowed
+    landing heading.
 
     ``align.heading_modulo_deg`` 360 is the source's one heading; 90 lets a
     square pad be landed on along any of its four sides (at most 45 deg to turn).
     """
     m = ctx.policy.align.heading_modulo_deg
-    psi = obs.relative_yaw_deg
     if m >= 360.0 or not math.isfinite(psi):
         return psi
     return psi - m * round(psi / m)
+
+
+def tracking_rates(obs: Observation, ctx: Context) -> dict[str, GimbalSetpoint]:
+    """Gimbal pan and tilt rates that centre the pad (``aim.tracking_gain`` x its pixel offsets); the
+    pan is body-relative, so it also cancels the vehicle's own yaw rate (``aim.yaw_feedforward``)."""
+    a = ctx.policy.aim
+    ff = obs.yaw_rate_deg_s if a.yaw_feedforward and math.isfinite(obs.yaw_rate_deg_s) else 0.0
+    return {
+        "pan": _rate(a.tracking_gain * obs.offset_u_deg - ff),
+        "tilt": _rate(a.tracking_gain * obs.offset_v_deg),
+    }
 
 
 def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, seen: bool) -> tuple[Command, PolicyState]:
@@ -673,12 +687,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
             zoom = capped_zoom(zoom, obs, state, ctx)
         cmd = replace(cmd, zoom=zoom, source=source)
     a = p.aim
-    # the pan is body-relative: cancel the vehicle's own yaw rate
-    ff = obs.yaw_rate_deg_s if a.yaw_feedforward and math.isfinite(obs.yaw_rate_deg_s) else 0.0
-    track = {
-        "pan": _rate(a.tracking_gain * obs.offset_u_deg - ff),
-        "tilt": _rate(a.tracking_gain * obs.offset_v_deg),
-    }
+    track = tracking_rates(obs, ctx)
     if m is Mode.AIM_CAMERA:
         if now - state.last_aim_t >= a.camera_interval_s:
             state = replace(state, last_aim_t=now)
@@ -708,7 +717,7 @@ def _command(state: PolicyState, obs: Observation, now: float, ctx: Context, see
     al = p.align
     nf, nr = obs.nadir_forward_deg, obs.nadir_right_deg
     if m is Mode.YAW_ALIGNMENT:
-        yaw = al.yaw_gain * _yaw_error_deg(obs, ctx) if _looking_down(obs) else 0.0
+        yaw = al.yaw_gain * heading_error_deg(obs.relative_yaw_deg, ctx) if _looking_down(obs) else 0.0
         return (
             replace(
                 cmd,
@@ -753,35 +762,46 @@ def step(
     lost = now - last_seen > window
     seen = _seen(state, obs, ctx)
     state = replace(state, last_seen_t=last_seen)
-    if fresh and math.isfinite(obs.heading_deg) and math.isfinite(obs.pad_pan_deg):
-        state = replace(
-            state,
-            fix_bearing_deg=wrap_deg(obs.heading_deg + obs.pad_pan_deg) % 360.0,
-            fix_tilt_deg=obs.pad_tilt_deg,
-            fix_zoom=obs.zoom,
-            fix_source=obs.source,
-        )
+    if fresh:
+        state = remember_fix(state, obs)
     change: ModeChange | None = None
     nxt = _transition(state, obs, now, ctx, seen, lost)
     if nxt is not None:
         mode, reason = nxt
-        previous = state.previous
-        if mode is Mode.ZOOM_OUT_1:
-            previous = state.mode
         change = ModeChange(t=now, previous=state.mode, mode=mode, reason=reason)
-        sweeps = (Mode.SEARCH_DOWN, Mode.SEARCH_UP)
-        since = state.search_since if state.mode in sweeps else now
-        state = replace(
-            state,
-            mode=mode,
-            mode_since=now,
-            previous=previous,
-            last_aim_t=float("-inf"),
-            engaged_search=False,
-            search_since=since if mode in sweeps else float("nan"),
-        )
+        state = enter(state, mode, now)
     state, cmd = command(state, obs, now, ctx)
     return state, cmd, change
+
+
+def remember_fix(state: PolicyState, obs: Observation) -> PolicyState:
+    """``state`` with the fix of a fresh detection (its compass bearing, tilt, zoom and camera),
+    which a static search after a loss looks at first (``search.last_bearing_first``)."""
+    if not (math.isfinite(obs.heading_deg) and math.isfinite(obs.pad_pan_deg)):
+        return state
+    return replace(
+        state,
+        fix_bearing_deg=wrap_deg(obs.heading_deg + obs.pad_pan_deg) % 360.0,
+        fix_tilt_deg=obs.pad_tilt_deg,
+        fix_zoom=obs.zoom,
+        fix_source=obs.source,
+    )
+
+
+def enter(state: PolicyState, mode: Mode, now: float) -> PolicyState:
+    """``state`` on entering ``mode`` at ``now`` (s): its clock restarts, zoom out 1 remembers where
+    to return, a sweep keeps when the sweeps began."""
+    sweeps = (Mode.SEARCH_DOWN, Mode.SEARCH_UP)
+    since = state.search_since if state.mode in sweeps else now
+    return replace(
+        state,
+        mode=mode,
+        mode_since=now,
+        previous=state.mode if mode is Mode.ZOOM_OUT_1 else state.previous,
+        last_aim_t=float("-inf"),
+        engaged_search=False,
+        search_since=since if mode in sweeps else float("nan"),
+    )
 
 
 def fresh_detection(obs: Observation, ctx: Context) -> bool:

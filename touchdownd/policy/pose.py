@@ -13,8 +13,10 @@ source saw in its Figs. 28-29.
 
 Phases (the source's, from search on; our scenarios start airborne, so no take-off):
 
-* search: the angle-only policy's own search (``machine.command``, ``machine.search_timers``),
-  so that both policies find the pad the same way; -> approach on a fresh pose;
+* search: the angle-only policy's search commands and timers (``machine.command``,
+  ``machine.search_timers``), so that both look for the pad alike, with its last fix remembered
+  for a search after a loss; not its glimpses (a detection not fit to aim by ends the angle-only
+  search): -> approach on a fresh pose;
 * approach: P-control on the pose's horizontal offset (``pose.gain_per_s``, at most
   ``pose.max_speed_m_s``), none inside the dead zone (``pose.dead_zone_m``), altitude held; the
   gimbal tracks the pad by its pixel offset and the vehicle yaws toward the gimbal's pan
@@ -29,9 +31,10 @@ Phases (the source's, from search on; our scenarios start airborne, so no take-o
   (below that height outside it: hold the height and correct);
 * commit -> landed: the angle-only policy's (the autopilot's landing).
 
-A pose more than ``recovery.detection_hold_s`` old steers nothing (zero velocity, gimbal
-still): stale data is no data. No detection for ``recovery.detection_lost_s`` in approach, yaw
-alignment or descent: back to static search (the source does not say what its policy did). The
+A pose or a detection more than ``recovery.detection_hold_s`` old steers nothing (zero
+velocity and yaw; the gimbal still in approach, straight down in yaw alignment and descent):
+stale data is no data. No detection, or no pose, for ``recovery.detection_lost_s`` in approach,
+yaw alignment or descent: back to static search (the source does not say what its policy did). The
 angle-only policy's zoom control keeps the pad's size in range (``machine.zoom_auto``). The
 commands pass the same clamps (``machine.clamp``).
 """
@@ -120,20 +123,6 @@ def _horizontal(inputs: PoseInputs, ctx: Context) -> tuple[float, float]:
     return f, r
 
 
-def _yaw_error(inputs: PoseInputs, ctx: Context) -> float:
-    m = ctx.policy.align.heading_modulo_deg
-    psi = inputs.yaw_deg
-    return psi if m >= 360.0 else psi - m * round(psi / m)
-
-
-def _off_nadir_deg(obs: Observation) -> float:
-    return math.degrees(
-        math.atan(
-            math.hypot(math.tan(math.radians(obs.nadir_forward_deg)), math.tan(math.radians(obs.nadir_right_deg)))
-        )
-    )
-
-
 def _transition(
     state: PolicyState, obs: Observation, inputs: PoseInputs | None, now: float, ctx: Context, lost: bool
 ) -> tuple[Mode, str] | None:
@@ -149,13 +138,13 @@ def _transition(
             return Mode.APPROACH, "pad pose"
         return machine.search_timers(state, obs, now, ctx)
     if lost:
-        return Mode.STATIC_SEARCH, f"no detection for {ctx.policy.recovery.detection_lost_s:g} s"
+        return Mode.STATIC_SEARCH, f"no detection or no pose for {ctx.policy.recovery.detection_lost_s:g} s"
     if not ok:
         return None
     assert inputs is not None
     if m is Mode.APPROACH and inputs.planar_m <= pc.dead_zone_m:
         return Mode.YAW_ALIGNMENT, f"pose: pad within {pc.dead_zone_m:g} m"
-    if m is Mode.YAW_ALIGNMENT and abs(_yaw_error(inputs, ctx)) < pc.yaw_dead_zone_deg:
+    if m is Mode.YAW_ALIGNMENT and abs(machine.heading_error_deg(inputs.yaw_deg, ctx)) < pc.yaw_dead_zone_deg:
         return Mode.DESCENT, f"pose: heading within {pc.yaw_dead_zone_deg:g} deg"
     if m is Mode.DESCENT and inputs.height_m <= pc.commit_height_m and inputs.planar_m <= pc.dead_zone_m:
         return Mode.COMMIT, f"pose: {inputs.height_m:.2f} m above the pad"
@@ -181,24 +170,19 @@ def _command(
         state = replace(state, source=source)
     forward, right = _horizontal(inputs, ctx)
     if m is Mode.APPROACH:
-        if _off_nadir_deg(obs) < p.pose.look_down_within_deg:
+        if machine.off_nadir_deg(obs) < p.pose.look_down_within_deg:
             gimbal: dict[str, GimbalSetpoint] = down
             yaw = 0.0
         else:
-            a = p.aim
-            ff = obs.yaw_rate_deg_s if a.yaw_feedforward and math.isfinite(obs.yaw_rate_deg_s) else 0.0
-            gimbal = {
-                "pan": _rate(a.tracking_gain * obs.offset_u_deg - ff),
-                "tilt": _rate(a.tracking_gain * obs.offset_v_deg),
-            }
-            yaw = a.drone_yaw_gain * obs.pad_pan_deg
+            gimbal = machine.tracking_rates(obs, ctx)
+            yaw = p.aim.drone_yaw_gain * obs.pad_pan_deg
         return replace(
             cmd, forward_m_s=forward, right_m_s=right, yaw_rate_deg_s=yaw, zoom=zoom, source=source, **gimbal
         ), state
     if source is None:
         zoom = machine.capped_zoom(zoom, obs, state, ctx)
     if m is Mode.YAW_ALIGNMENT:
-        yaw = p.align.yaw_gain * _yaw_error(inputs, ctx)
+        yaw = p.align.yaw_gain * machine.heading_error_deg(inputs.yaw_deg, ctx)
         return replace(
             cmd, forward_m_s=forward, right_m_s=right, yaw_rate_deg_s=yaw, zoom=zoom, source=source, **down
         ), state
@@ -214,23 +198,21 @@ def step(
     last_seen = state.last_seen_t
     if obs.detected and obs.detection_t > last_seen:
         last_seen = obs.detection_t
-    lost = now - last_seen > ctx.policy.recovery.detection_lost_s
-    state = replace(state, last_seen_t=last_seen)
+    last_pose = state.last_pose_t
+    if inputs is not None and inputs.capture_t > last_pose:
+        last_pose = inputs.capture_t
+    window = ctx.policy.recovery.detection_lost_s
+    # a detection that keeps coming without a usable pose must not hover for ever either
+    lost = now - last_seen > window or now - last_pose > window
+    state = replace(state, last_seen_t=last_seen, last_pose_t=last_pose)
+    if machine.fresh_detection(obs, ctx):
+        state = machine.remember_fix(state, obs)
     change: ModeChange | None = None
     nxt = _transition(state, obs, inputs, now, ctx, lost)
     if nxt is not None:
         mode, reason = nxt
         change = ModeChange(t=now, previous=state.mode, mode=mode, reason=reason)
-        sweeps = (Mode.SEARCH_DOWN, Mode.SEARCH_UP)
-        since = state.search_since if state.mode in sweeps else now
-        state = replace(
-            state,
-            mode=mode,
-            mode_since=now,
-            last_aim_t=float("-inf"),
-            engaged_search=False,
-            search_since=since if mode in sweeps else float("nan"),
-        )
+        state = machine.enter(state, mode, now)
     cmd, state = _command(state, obs, inputs, now, ctx)
     if state.mode in TRACKING:
         ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"

@@ -63,7 +63,9 @@ POLICIES = ("angles", "pose")  # the angle-only landing; the pose-based baseline
 WRONG_WAY_MIN_SPEED_M_S = 0.1
 WRONG_WAY_MIN_M = 0.3
 # a pose's chosen solution is wrong when its pad normal is off the truth by more than this (deg) or
-# the alternative's is nearer (the ambiguity study's test)
+# the alternative's is nearer (the ambiguity study's test). Near the nadir both normals are within
+# a degree or two of the truth, yet the camera positions they give are mirror images: a "wrong"
+# solution there still mirrors the offset it steers by.
 WRONG_SOLUTION_DEG = 5.0
 
 
@@ -406,7 +408,7 @@ def run(
                 if cmd.source is not None and cmd.source != veh.source:
                     veh.source = cmd.source
                     veh.zoom = veh.zoom_target = cmd.zoom if cmd.zoom is not None else 1.0
-                    latest = None
+                    latest = latest_pose = None  # the old camera's pixels and poses say nothing now
                     last_pad_uv = None
                 if log:
                     log.write(now_tel)
