@@ -42,6 +42,16 @@ def test_a_changed_command_in_a_reference_log_is_caught(tmp_path):
     assert not res["identical"] and res["differing"] == 1
 
 
+def _replay_altered(tmp_path, name: str, lines: list[str]) -> dict:
+    """Replay reference log ``name`` (seed 0) altered to ``lines``, beside the others unaltered."""
+    for s2, n in reference.RUNS:
+        if s2 != name:
+            shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
+    with gzip.open(reference.path_of(name, 0, tmp_path), "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    return {r["log"]: r for r in reference.check(tmp_path)}[reference.path_of(name, 0).name]
+
+
 def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
     """The unmarked log's ticks carry what the policy read: lower the geometric check's site
     safety at the tick that committed and the replay rejects the site instead."""
@@ -53,12 +63,7 @@ def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
     j = max(i for i in range(k) if '"type":"terrain_inputs"' in lines[i])
     assert '"site_safety":' in lines[j]
     lines[j] = re.sub(r'"site_safety":[-0-9.e]+', '"site_safety":0.1', lines[j])
-    for s2, n in reference.RUNS:
-        if s2 != name:
-            shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
-    with gzip.open(reference.path_of(name, 0, tmp_path), "wt") as f:
-        f.write("\n".join(lines) + "\n")
-    res = {r["log"]: r for r in reference.check(tmp_path)}[reference.path_of(name, 0).name]
+    res = _replay_altered(tmp_path, name, lines)
     assert not res["identical"]
     assert res["first_differences"][0]["mode"] == "commit"
     assert res["first_differences"][0]["differences"]["mode"] == ("commit", "site_rejected")
@@ -80,12 +85,7 @@ def test_a_flipped_pose_in_the_pose_baseline_log_is_caught(tmp_path):
     rec = json.loads(lines[j])
     rec["pose"]["forward_m"], rec["pose"]["right_m"] = -rec["pose"]["forward_m"], -rec["pose"]["right_m"]
     lines[j] = json.dumps(rec, separators=(",", ":"))
-    for s2, n in reference.RUNS:
-        if s2 != name:
-            shutil.copy(reference.path_of(s2, n), reference.path_of(s2, n, tmp_path))
-    with gzip.open(reference.path_of(name, 0, tmp_path), "wt") as f:
-        f.write("\n".join(lines) + "\n")
-    res = {r["log"]: r for r in reference.check(tmp_path)}[reference.path_of(name, 0).name]
+    res = _replay_altered(tmp_path, name, lines)
     assert not res["identical"] and res["differing"] >= 1
     first = res["first_differences"][0]
     assert first["mode"] == "approach" and "forward_m_s" in first["differences"]
