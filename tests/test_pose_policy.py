@@ -393,3 +393,15 @@ def test_a_pose_inputs_record_reads_back_and_a_bad_one_is_named():
         pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": bad})
     with pytest.raises(ValueError, match="pose_inputs at t=3.0"):
         pose_inputs_from_json({"type": "pose_inputs", "t": 3.0, "pose": {**json_ready(pin), "forward_m": None}})
+
+
+def test_a_pad_detector_reset_resets_its_whycode_thresholds(cfg):
+    det = PadDetector(cfg.pads["whycode-bundle"], cfg.detector)
+    cam = cfg.cameras[cfg.camera_rig.zoom]
+    blank = np.full((cam.resolution[1], cam.resolution[0]), 90, np.uint8)
+    for k in range(3):
+        det.detect(blank, cam, 0.1 * k, k, cam.name)
+    (w,) = det._whycode.values()
+    assert w._sweep > 0
+    det.reset()
+    assert w._sweep == 0 and w.threshold is None

@@ -137,3 +137,21 @@ def test_multi_decides_every_marker_of_a_bundle_by_their_plane():
         assert _truth_err(chosen, R_true) < 8.0
     with pytest.raises(ValueError, match="at least 3"):
         w.choose_multi(pairs[:2])
+
+
+def test_reset_forgets_the_adapted_threshold_and_the_sweep():
+    """A new flight starts from the detector's first threshold, not from where the last one left
+    it (a worker serves many flights: its answers must not depend on the ones before)."""
+    img = w.marker_image(2, 6, 300)
+    blank = np.full((300, 300), 128, np.uint8)
+    det = w.WhyCodeDetector(bits=6)
+    assert [m.marker_id for m in det.detect(img)] == [2] and det.threshold is not None
+    for _ in range(5):
+        det.detect(blank)  # misses sweep the threshold
+    assert det._sweep == 5
+    det.reset()
+    assert det.threshold is None and det._sweep == 0
+    started = w.WhyCodeDetector(bits=6, threshold=40.0)
+    started.detect(blank)
+    started.reset()
+    assert started.threshold == 40.0

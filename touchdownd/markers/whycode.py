@@ -293,6 +293,14 @@ class WhyCodeDetector:
     threshold: float | None = None
     _sweep: int = 0
 
+    def __post_init__(self) -> None:
+        self._start = self.threshold
+
+    def reset(self) -> None:
+        """Forget the adapted threshold and the sweep: back to the starting threshold (a new flight)."""
+        self.threshold = self._start
+        self._sweep = 0
+
     def detect(self, grey: np.ndarray) -> list[WhyCodeMarker]:
         """Every marker in ``grey`` (uint8 H x W), nearest-the-centre first is not implied."""
         if grey.dtype != np.uint8 or grey.ndim != 2:

@@ -305,7 +305,10 @@ class PadDetector:
         self._K: np.ndarray | None = None
 
     def reset(self) -> None:
+        """Forget the track and every WhyCode detector's adapted threshold (a new flight)."""
         self._track = None
+        for w in self._whycode.values():
+            w.reset()
 
     # -- preprocessing ------------------------------------------------------
     def _variants(self, gray: np.ndarray, camera: CameraModel) -> list[tuple[np.ndarray, tuple[MarkerSpec, ...]]]:
