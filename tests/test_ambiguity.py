@@ -102,3 +102,19 @@ def test_a_pad_not_in_the_config_is_named_by_the_bench_and_the_demo(capsys):
     assert "--pad 'nope': not in pads.yaml" in capsys.readouterr().err
     assert main(["demo", "--pad", "nope"]) == 2
     assert "--pad 'nope': not in pads.yaml" in capsys.readouterr().err
+
+
+def test_flips_by_off_nadir_on_the_pose_baselines_reference_log(capsys):
+    """close seed 0 with --policy pose: the pose put the pad behind the vehicle only near the
+    nadir, never beyond 10 deg; a log of the angle-only landing is refused by name."""
+    from touchdownd.markers.ambiguity import flips_by_off_nadir
+    from touchdownd.sim import reference
+
+    out = flips_by_off_nadir([reference.path_of("close-pose", 0)])
+    first, *rest = out["bands"]
+    assert first["from_deg"] == 0.0 and 0 < first["flipped"] < first["ticks"]
+    assert rest and all(b["flipped"] == 0 for b in rest)
+    assert out["ticks"] == sum(b["ticks"] for b in out["bands"]) and out["flipped"] == first["flipped"]
+    demo = reference.path_of("demo", 1)
+    assert main(["markers", "flips", str(demo)]) == 2
+    assert f"{demo}: no pose-baseline ticks" in capsys.readouterr().err

@@ -137,6 +137,13 @@ def _markers_ambiguity(args: argparse.Namespace) -> int:
     return 0
 
 
+def _markers_flips(args: argparse.Namespace) -> int:
+    from touchdownd.markers.ambiguity import flips_by_off_nadir
+
+    _print_json(flips_by_off_nadir([Path(p) for p in args.logs], args.band_deg), args.json)
+    return 0
+
+
 def _markers_study(args: argparse.Namespace) -> int:
     from touchdownd.markers.study import run_study
 
@@ -673,6 +680,13 @@ def build_parser() -> argparse.ArgumentParser:
     ma.add_argument("--theta-a", type=float, default=1.0, help="angular speed spike, rad/s (default 1)")
     ma.add_argument("--json", help="also write the summary here")
     ma.set_defaults(func=_markers_ambiguity)
+    mf = msub.add_parser(
+        "flips", help="where the pose baseline's pose put the pad behind it, by off-nadir angle (JSON)"
+    )
+    mf.add_argument("logs", nargs="+", help="flight.jsonl of simulator runs with --policy pose")
+    mf.add_argument("--band-deg", type=float, default=10.0, help="width of the off-nadir bands (deg)")
+    mf.add_argument("--json", help="also write the summary here")
+    mf.set_defaults(func=_markers_flips)
     ms = msub.add_parser("study", help="the orientation-ambiguity study in simulation, with true poses (JSON)")
     ms.add_argument("--json", required=True, help="write the summary here (it is also printed)")
     ms.add_argument("--seed", type=int, default=0)

@@ -163,3 +163,62 @@ def read_series(path: str | Path) -> list[PoseSample]:
         if b.t < a.t:
             raise ValueError(f"{path}: time goes back from {a.t} to {b.t} s")
     return out
+
+
+# ---------------------------------------------------------------- flips in a flight, by off-nadir
+BAND_DEG = 10.0
+
+
+def flips_by_off_nadir(paths: list[Path], band_deg: float = BAND_DEG, min_m: float = 0.3) -> dict[str, Any]:
+    """Where the pose-based baseline's pose put the pad behind the vehicle, against truth.
+
+    Reads simulator flight logs of ``--policy pose`` (their ``pose_inputs`` and ``truth``
+    records of the same tick). A tick counts when the pad is at least ``min_m`` away horizontally
+    (truth); it is a flip when the pose's offset to the pad points more than 90 deg from the
+    true one. Ticks are binned by the pad's true angle from the vehicle's nadir (deg; the
+    vehicle's height above the pad). Returns JSON-ready bands {``from_deg``, ``to_deg``,
+    ``ticks``, ``flipped``, ``share``} and the totals. A log with no pose baseline ticks is named.
+    """
+    from touchdownd.flightlog import read_log
+
+    bands: dict[int, list[int]] = {}
+    for path in paths:
+        pose_at: tuple[float, dict[str, Any]] | None = None
+        used = 0
+        for rec in read_log(path):
+            kind = rec.get("type")
+            if kind == "pose_inputs":
+                pose_at = (rec["t"], rec["pose"]) if rec.get("pose") else None
+            elif kind == "truth" and pose_at is not None and pose_at[0] == rec["t"]:
+                dx, dy = rec["pad_x"] - rec["x"], rec["pad_y"] - rec["y"]
+                d = math.hypot(dx, dy)
+                if d < min_m:
+                    continue
+                h = math.radians(rec["heading_deg"])
+                fwd, right = dx * math.sin(h) + dy * math.cos(h), dx * math.cos(h) - dy * math.sin(h)
+                p = pose_at[1]
+                k = int(math.degrees(math.atan2(d, max(rec["z"], 1e-6))) // band_deg)
+                b = bands.setdefault(k, [0, 0])
+                b[0] += 1
+                b[1] += (fwd * p["forward_m"] + right * p["right_m"]) < 0.0
+                used += 1
+        if used == 0:
+            raise ValueError(f"{path}: no pose-baseline ticks with truth (a --policy pose log from the simulator?)")
+    ticks = sum(b[0] for b in bands.values())
+    flipped = sum(b[1] for b in bands.values())
+    return {
+        "logs": [str(p) for p in paths],
+        "band_deg": band_deg,
+        "ticks": ticks,
+        "flipped": flipped,
+        "bands": [
+            {
+                "from_deg": k * band_deg,
+                "to_deg": (k + 1) * band_deg,
+                "ticks": b[0],
+                "flipped": b[1],
+                "share": round(b[1] / b[0], 4),
+            }
+            for k, b in sorted(bands.items())
+        ],
+    }
