@@ -359,6 +359,13 @@ def main(argv: list[str] | None = None) -> int:
         "commit": a.commit,
     }
     try:
+        if a.terrain:
+            # build the terrain model's cache now, before any timer runs: the two bridges only load
+            # it then (a first run after new survey files otherwise builds it twice, concurrently,
+            # inside the camera's start-up deadline)
+            from touchdownd.bench_terrain import cached_terrain
+
+            cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
         gcs = GCS(a.gcs)
         gcs.m.wait_heartbeat(timeout=60)
         for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0)):
