@@ -19,6 +19,7 @@ marker's x right, y up, z out of its face, in the camera frame (x right, y down,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -41,6 +42,21 @@ class PoseResult:
     centre_px: tuple[float, float]
     chosen: MarkerPose
     alternative: MarkerPose | None
+
+
+WRONG_SOLUTION_DEG = 5.0
+
+
+def normal_error_deg(normal: np.ndarray, truth: np.ndarray) -> float:
+    """The angle (deg) between a solution's marker normal and the true one (unit vectors)."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(normal) @ np.asarray(truth))))))
+
+
+def wrong_solution(chosen: np.ndarray, alternative: np.ndarray | None, truth: np.ndarray) -> bool:
+    """The study's test of a choice: the chosen solution's normal is more than ``WRONG_SOLUTION_DEG``
+    off the true normal, or the alternative's (None: no alternative) is nearer it."""
+    e = normal_error_deg(chosen, truth)
+    return e > WRONG_SOLUTION_DEG or (alternative is not None and normal_error_deg(alternative, truth) < e)
 
 
 def square_object(half_m: float) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 
 from touchdownd.markers import whycode
 from touchdownd.markers.ambiguity import PoseSample, quat_from_matrix, summary
-from touchdownd.markers.pose import SYSTEMS, PoseEstimator
+from touchdownd.markers.pose import SYSTEMS, PoseEstimator, wrong_solution
 from touchdownd.markers.scene import apriltag_image, plane_view
 
 FRAME = (960, 720)
@@ -159,10 +159,6 @@ def same_frames_hz(seed: int = 0, frames: int = 60) -> dict[str, Any]:
     return {"frames": frames, "hz": hz, "detection_rate": found}
 
 
-def _normal_err(R: np.ndarray, truth: np.ndarray) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(R[:, 2] @ truth[:, 2])))))
-
-
 def run_study(seed: int = 0, seconds: float = 6.0, systems: tuple[str, ...] = SYSTEMS) -> dict[str, Any]:
     """The study (module docstring): its JSON summary. ``seconds`` (at most ``PATH_S``): how
     much of each trajectory is filmed, at the same speed."""
@@ -202,9 +198,8 @@ def run_study(seed: int = 0, seconds: float = 6.0, systems: tuple[str, ...] = SY
                         continue
                     r0 = mine[0]
                     detected += 1
-                    e_c = _normal_err(r0.chosen.R, R)
-                    e_a = _normal_err(r0.alternative.R, R) if r0.alternative is not None else math.inf
-                    wrong += e_c > 5.0 or e_a < e_c
+                    alt = r0.alternative.R[:, 2] if r0.alternative is not None else None
+                    wrong += wrong_solution(r0.chosen.R[:, 2], alt, R[:, 2])
                     series.append(
                         PoseSample(i / rate, tuple(r0.chosen.camera_in_marker()), quat_from_matrix(r0.chosen.R))
                     )  # type: ignore[arg-type]

@@ -32,6 +32,7 @@ import numpy as np
 
 from touchdownd.config import Config, load_config
 from touchdownd.flightlog import FlightLog, json_ready
+from touchdownd.markers.pose import wrong_solution
 from touchdownd.observe import observe
 from touchdownd.perception.markers import validate_frame
 from touchdownd.perception.worker import DetectionWorker
@@ -62,11 +63,9 @@ POLICIES = ("angles", "pose")  # the angle-only landing; the pose-based baseline
 # 90 deg away from the pad's true direction, the pad at least WRONG_WAY_MIN_M away (truth)
 WRONG_WAY_MIN_SPEED_M_S = 0.1
 WRONG_WAY_MIN_M = 0.3
-# a pose's chosen solution is wrong when its pad normal is off the truth by more than this (deg) or
-# the alternative's is nearer (the ambiguity study's test). Near the nadir both normals are within
-# a degree or two of the truth, yet the camera positions they give are mirror images: a "wrong"
-# solution there still mirrors the offset it steers by.
-WRONG_SOLUTION_DEG = 5.0
+# a pose's chosen solution is wrong by the ambiguity study's test (markers.pose.wrong_solution).
+# Near the nadir both normals are within a degree or two of the truth, yet the camera positions
+# they give are mirror images: a "wrong" solution there still mirrors the offset it steers by.
 
 
 @dataclass
@@ -539,17 +538,11 @@ def wrong_way(cmd: Command, veh: Vehicle, placement: PadPlacement) -> bool | Non
 
 
 def _wrong_solution(pad_pose: PadPose, camera: CameraPose) -> bool:
-    """Whether the pose's chosen solution is the wrong one: its pad normal more than
-    ``WRONG_SOLUTION_DEG`` off the truth (the world's up in the camera frame the frame was rendered
-    from), or the alternative's nearer it."""
+    """Whether the pose's chosen solution is the wrong one (``markers.pose.wrong_solution``), against
+    the true pad normal: the world's up in the camera frame the frame was rendered from."""
     truth = world_to_camera(camera) @ np.array([0.0, 0.0, 1.0])
-
-    def err(sol: Any) -> float:
-        n = sol.matrix()[:, 2]
-        return math.degrees(math.acos(float(np.clip(n @ truth, -1.0, 1.0))))
-
-    e = err(pad_pose.chosen)
-    return e > WRONG_SOLUTION_DEG or (pad_pose.alternative is not None and err(pad_pose.alternative) < e)
+    alt = pad_pose.alternative.matrix()[:, 2] if pad_pose.alternative is not None else None
+    return wrong_solution(pad_pose.chosen.matrix()[:, 2], alt, truth)
 
 
 def _corrupt(img: np.ndarray, rng: np.random.Generator) -> Any:
