@@ -69,6 +69,19 @@ def focal_px(camera: CameraModel, zoom: float, size: tuple[int, int]) -> tuple[f
     return f / camera.sensor_width_mm * size[0], f / camera.sensor_height_mm * size[1]
 
 
+def pinhole(camera: CameraModel, zoom: float, size: tuple[int, int]) -> np.ndarray:
+    """The pinhole matrix K (px) of an image of ``size`` = (width, height) at ``zoom``, the
+    principal point at its centre."""
+    fx, fy = focal_px(camera, zoom, size)
+    return np.array([[fx, 0.0, size[0] / 2.0], [0.0, fy, size[1] / 2.0], [0.0, 0.0, 1.0]])
+
+
+def enu_to_heading(east: float, north: float, heading_deg: float) -> tuple[float, float]:
+    """A level vector (east, north) in the vehicle's heading frame: (forward, right)."""
+    h = math.radians(heading_deg)
+    return east * math.sin(h) + north * math.cos(h), east * math.cos(h) - north * math.sin(h)
+
+
 def zoom_for_focal_px(camera: CameraModel, fx: float, width: int) -> float:
     """Inverse of ``focal_px``: the zoom factor giving ``fx`` pixels at ``width``."""
     return fx * camera.sensor_width_mm / (camera.focal_length_mm * width)

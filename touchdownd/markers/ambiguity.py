@@ -180,6 +180,7 @@ def flips_by_off_nadir(paths: list[Path], band_deg: float = BAND_DEG, min_m: flo
     ``ticks``, ``flipped``, ``share``} and the totals. A log with no pose baseline ticks is named.
     """
     from touchdownd.flightlog import read_log
+    from touchdownd.geometry import enu_to_heading
 
     bands: dict[int, list[int]] = {}
     for path in paths:
@@ -194,8 +195,7 @@ def flips_by_off_nadir(paths: list[Path], band_deg: float = BAND_DEG, min_m: flo
                 d = math.hypot(dx, dy)
                 if d < min_m:
                     continue
-                h = math.radians(rec["heading_deg"])
-                fwd, right = dx * math.sin(h) + dy * math.cos(h), dx * math.cos(h) - dy * math.sin(h)
+                fwd, right = enu_to_heading(dx, dy, rec["heading_deg"])
                 p = pose_at[1]
                 k = int(math.degrees(math.atan2(d, max(rec["z"], 1e-6))) // band_deg)
                 b = bands.setdefault(k, [0, 0])

@@ -40,7 +40,7 @@ import numpy as np
 import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
-from touchdownd.geometry import focal_px
+from touchdownd.geometry import pinhole
 from touchdownd.markers.pose import carried, square_object, square_solutions, to_solution
 from touchdownd.markers.whycode import FAMILIES as WHYCODE
 from touchdownd.markers.whycode import SHEET as WHYCODE_SHEET
@@ -505,9 +505,7 @@ class PadDetector:
         if zoom is not None:
             if not (math.isfinite(zoom) and zoom > 0):
                 raise ValueError(f"pose asked at zoom {zoom!r}: expected a finite zoom > 0")
-            h, w = gray.shape
-            fx, fy = focal_px(camera, zoom, (w, h))
-            self._K = np.array([[fx, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
+            self._K = pinhole(camera, zoom, (gray.shape[1], gray.shape[0]))
         try:
             markers = self._search(gray, camera, t)
         finally:

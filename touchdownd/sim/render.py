@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from touchdownd.config import CameraModel, PadSpec
-from touchdownd.geometry import focal_px
+from touchdownd.geometry import pinhole
 from touchdownd.sim.world import PadPlacement, PadTextures, Pyramid, ground_texture, make_pyramid
 
 
@@ -51,9 +51,7 @@ def world_to_camera(pose: CameraPose) -> np.ndarray:
 
 def intrinsics(camera: CameraModel, zoom: float) -> np.ndarray:
     """Pinhole matrix (px) of the camera's stream-resolution frame at ``zoom``."""
-    w, h = camera.resolution
-    fx, fy = focal_px(camera, zoom, (w, h))
-    return np.array([[fx, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
+    return pinhole(camera, zoom, camera.resolution)
 
 
 def project(points_world: np.ndarray, pose: CameraPose, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

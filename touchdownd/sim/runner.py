@@ -32,6 +32,7 @@ import numpy as np
 
 from touchdownd.config import Config, load_config
 from touchdownd.flightlog import FlightLog, json_ready
+from touchdownd.geometry import enu_to_heading
 from touchdownd.markers.pose import wrong_solution
 from touchdownd.observe import observe
 from touchdownd.perception.markers import validate_frame
@@ -530,11 +531,8 @@ def wrong_way(cmd: Command, veh: Vehicle, placement: PadPlacement) -> bool | Non
     dx, dy = placement.x - veh.x, placement.y - veh.y
     if speed < WRONG_WAY_MIN_SPEED_M_S or math.hypot(dx, dy) < WRONG_WAY_MIN_M:
         return None
-    h = math.radians(veh.heading_deg)
-    # the command in world (east, north): forward along the heading, right 90 deg clockwise of it
-    ve = cmd.forward_m_s * math.sin(h) + cmd.right_m_s * math.cos(h)
-    vn = cmd.forward_m_s * math.cos(h) - cmd.right_m_s * math.sin(h)
-    return ve * dx + vn * dy < 0.0
+    fwd, right = enu_to_heading(dx, dy, veh.heading_deg)  # the pad's true direction, as the command's axes
+    return cmd.forward_m_s * fwd + cmd.right_m_s * right < 0.0
 
 
 def _wrong_solution(pad_pose: PadPose, camera: CameraPose) -> bool:
