@@ -95,14 +95,11 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         detector = PadDetector(pad, cfg)
 
         def markers(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
-            if not extra:
-                det, found = detector.detect(img, cameras[source], t, seq, source)
-                return WorkerResult(seq, det, len(found), 0.0)
-            if len(extra) != 1:
+            if len(extra) > 1:
                 raise ValueError(f"marker frame: header {extra!r} is not (zoom,)")
-            zoom = extra[0]
+            zoom = extra[0] if extra else None  # a zoom asks for the pad's pose too
             det, found = detector.detect(img, cameras[source], t, seq, source, zoom=zoom)
-            pose = detector.pad_pose(found, t, seq, source, zoom) if det is not None else None
+            pose = detector.pad_pose(found, t, seq, source, zoom) if zoom is not None and det is not None else None
             return WorkerResult(seq, det, len(found), 0.0, pose=pose)
 
         return markers, detector.reset, {"kind": kind, "pad": pad.name}
