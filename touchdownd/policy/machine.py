@@ -819,5 +819,10 @@ def command(state: PolicyState, obs: Observation, now: float, ctx: Context) -> t
     ``step`` sends after its transition, for a policy that chose the mode itself (the
     unmarked-ground landing, ``touchdownd.policy.unmarked``)."""
     cmd, state = _command(state, obs, now, ctx, _seen(state, obs, ctx))
-    ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
-    return state, clamp(cmd, ctx, ir)
+    return state, clamp_for(cmd, state, ctx)
+
+
+def clamp_for(cmd: Command, state: PolicyState, ctx: Context) -> Command:
+    """``clamp`` with the speed limit of the camera in use (the IR camera's is lower)."""
+    cam = ctx.cameras.by_name.get(state.source)
+    return clamp(cmd, ctx, cam is not None and cam.kind == "ir")

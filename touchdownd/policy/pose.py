@@ -215,6 +215,5 @@ def step(
         state = machine.enter(state, mode, now)
     cmd, state = _command(state, obs, inputs, now, ctx)
     if state.mode in TRACKING:
-        ir = ctx.cameras.by_name.get(state.source) is not None and ctx.cameras.by_name[state.source].kind == "ir"
-        cmd = machine.clamp(cmd, ctx, ir)
+        cmd = machine.clamp_for(cmd, state, ctx)
     return state, cmd, change
