@@ -84,19 +84,20 @@ def square_solutions(
     return poses[int(order[0])], (poses[int(order[1])] if n > 1 else None)
 
 
+def _record(R: np.ndarray, camera_m: np.ndarray) -> PoseSolution:
+    return PoseSolution(tuple(float(v) for v in R.reshape(-1)), tuple(float(v) for v in camera_m))  # type: ignore[arg-type]
+
+
 def to_solution(pose: MarkerPose) -> PoseSolution:
     """A marker pose as a record (the marker's own frame)."""
-    cam = pose.camera_in_marker()
-    return PoseSolution(tuple(float(v) for v in pose.R.reshape(-1)), (float(cam[0]), float(cam[1]), float(cam[2])))
+    return _record(pose.R, pose.camera_in_marker())
 
 
 def carried(sol: PoseSolution, placement: np.ndarray, at: np.ndarray) -> PoseSolution:
     """A marker-frame solution in the frame of the pad it lies on: ``placement`` (3x3) holds the
     marker's axes as columns in the pad frame, ``at`` (m) its centre there."""
     M = np.asarray(placement, float)
-    R = sol.matrix() @ M.T
-    cam = M @ np.asarray(sol.camera_m, float) + np.asarray(at, float)
-    return PoseSolution(tuple(float(v) for v in R.reshape(-1)), (float(cam[0]), float(cam[1]), float(cam[2])))
+    return _record(sol.matrix() @ M.T, M @ np.asarray(sol.camera_m, float) + np.asarray(at, float))
 
 
 class PoseEstimator:
