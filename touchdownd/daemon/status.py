@@ -8,12 +8,20 @@ Requests (one JSON object per line)::
     {"cmd": "engage", "terrain": true} -> the same, landing on unmarked ground (no pad)
     {"cmd": "abort"}                  -> {"ok": true|false, "reason": ...}
 
-A malformed request (bad JSON, nested too deeply, over ``MAX_LINE`` bytes)
-gets ``{"error": "..."}`` and the connection stays up. Each client is its own
-task and only reads a snapshot the daemon publishes, so a slow or stuck
-client never blocks the daemon (a watcher whose writes stall for ``stall_s``
-is dropped). The socket file is mode 0660, group configurable. Try it:
-``socat - UNIX-CONNECT:/run/touchdownd/status.sock``.
+Every complete request line (ended by a newline) gets exactly one answer line, in
+order: a status object, an ``{"ok": ...}`` answer, or ``{"error": "..."}``. A
+malformed request (bad JSON or UTF-8, binary, nested too deeply, a wrong
+``cmd`` or field, over ``MAX_LINE`` bytes) gets ``{"error": "..."}`` and the
+connection stays up; so does a request the daemon fails to answer (an
+exception in ``snapshot`` or ``control``: logged, answered with an error).
+A blank line (only whitespace) is no request and gets no answer. A ``watch``
+is answered by its stream (the first status object at once); lines a watcher
+sends afterwards are served as on any connection, their answers in among the
+stream's (another ``watch`` changes the rate). Each client is its own task and
+only reads a snapshot the daemon publishes, so a slow or stuck client never
+blocks the daemon (a client whose writes stall for ``stall_s`` is dropped: it
+does not read, so it could not read why either). The socket file is mode 0660,
+group configurable. Try it: ``socat - UNIX-CONNECT:/run/touchdownd/status.sock``.
 
 Clients cannot use up the daemon's file descriptors (issue 8: ~1,000 idle
 connections left none for restarting the detection worker):
@@ -22,17 +30,23 @@ connections left none for restarting the detection worker):
   idle longest (connected, waiting, no request under way) is closed to make
   room, so idle connections cannot lock the operator out; only when none is
   idle does the new client get a single ``{"error": "too many clients ..."}``
-  line and is closed;
+  line and is closed; a client that has gone gives its slot back at once
+  (a watcher too: the server reads its end of the connection, issue 27: fifteen
+  departed 0.1 Hz watchers held their slots until their next write, 10 s on,
+  and turned every other client away);
 * a request line must be complete within ``LINE_TIMEOUT_S`` (10 s) of its
   first byte, or the client is dropped (also a slow drip of bytes);
 * a client waiting between requests is dropped after ``IDLE_TIMEOUT_S``
   (60 s) without a complete line: ``touchdownctl`` sends its request at once,
   a program polling ``status`` less often than that reconnects;
-* a ``watch`` client is never timed out: once watching, the server only
-  writes to it, for as long as it reads (it is dropped when a write stalls
-  for ``stall_s``, or when it goes).
+* a ``watch`` client is never timed out: once watching, the server writes
+  to it for as long as it reads (it is dropped when a write stalls for
+  ``stall_s``, or when it goes: at its end of file the next status object is
+  sent at once, which fails if it closed and goes on if it only shut down
+  its sending side).
 
-Each dropped client first gets an ``{"error": ...}`` line saying why.
+Each client dropped for a reason it can read first gets an ``{"error": ...}``
+line saying why.
 
 ``start`` binds only where ``check_socket_path`` allows: nothing at the path
 but, at most, a stale socket (never a regular file), and no other daemon
@@ -47,9 +61,11 @@ import grp
 import json
 import logging
 import os
+import reprlib
 import socket
 import stat
 from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,39 +77,54 @@ MAX_LINE = 4096  # bytes per request line
 MAX_CLIENTS = 16  # connections served at once
 LINE_TIMEOUT_S = 10.0  # a request line must be complete within this of its first byte
 IDLE_TIMEOUT_S = 60.0  # a client that is not watching: at most this between complete lines
+# event-loop turns (no timer) a new client waits, when all slots are taken, for clients that have
+# gone but not yet finished to give theirs back: a departed watcher takes ~6 (end of file, the
+# probing write failing, the connection lost), one that left mid-line 1
+ADMIT_YIELDS = 16
 SUN_PATH_MAX = 107  # bytes of a Unix socket path (sockaddr_un.sun_path, less the NUL)
 Snapshot = Callable[[], dict[str, Any]]
 Control = Callable[[str, dict[str, Any]], Awaitable[dict[str, Any]]]
 
 
+_SHOW = reprlib.Repr()  # a client's value in an error message: short, and never recursing deeply
+_SHOW.maxlevel, _SHOW.maxstring, _SHOW.maxother, _SHOW.maxlist, _SHOW.maxdict = 3, 60, 60, 6, 6
+
+
+def _show(v: Any, limit: int = 120) -> str:
+    """``repr(v)``, cut short (a request's field can be 4,000 characters or 1,000 levels deep)."""
+    s = _SHOW.repr(v)
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
 def encode(obj: dict[str, Any]) -> bytes:
-    return (json.dumps(json_ready(obj), separators=(",", ":")) + "\n").encode()
+    """One answer line: compact JSON (non-finite floats as null, as ``json_ready`` makes them), newline."""
+    return (json.dumps(json_ready(obj), separators=(",", ":"), allow_nan=False) + "\n").encode()
 
 
 def parse_request(line: bytes) -> tuple[str, dict[str, Any]]:
-    """One request line -> (cmd, request); raises ValueError naming what was wrong."""
+    """One request line -> (cmd, request); raises ValueError (only) naming what was wrong."""
     try:
         req = json.loads(line.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"not a JSON object: {e}") from None
     except RecursionError:  # b"[" * 1000: json recurses per level
         raise ValueError('nested too deeply: expected one flat JSON object like {"cmd": "status"}') from None
+    except ValueError as e:  # UnicodeDecodeError, JSONDecodeError, an integer over 4,300 digits
+        raise ValueError(f"not a JSON object: {e}") from None
     if not isinstance(req, dict):
         raise ValueError('expected a JSON object like {"cmd": "status"}')
     cmd = req.get("cmd")
     if cmd not in ("status", "watch", "engage", "abort"):
-        raise ValueError(f"cmd = {cmd!r}: expected status, watch, engage or abort")
+        raise ValueError(f"cmd = {_show(cmd)}: expected status, watch, engage or abort")
     if cmd == "watch":
         rate = req.get("rate_hz", 2.0)
         if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0.1 <= rate <= 50:
-            raise ValueError(f"rate_hz = {rate!r}: expected a number in [0.1, 50]")
+            raise ValueError(f"rate_hz = {_show(rate)}: expected a number in [0.1, 50]")
     if cmd == "engage" and "pad" in req:
         pad = req["pad"]
         if isinstance(pad, bool) or not isinstance(pad, int) or pad < 0:
-            raise ValueError(f"pad = {pad!r}: expected a pad number >= 0")
+            raise ValueError(f"pad = {_show(pad)}: expected a pad number >= 0")
     if cmd == "engage" and "terrain" in req:
         if not isinstance(req["terrain"], bool):
-            raise ValueError(f"terrain = {req['terrain']!r}: expected true or false")
+            raise ValueError(f"terrain = {_show(req['terrain'])}: expected true or false")
         if req["terrain"] and "pad" in req:
             raise ValueError("engage: give a pad or terrain: true, not both")
     return cmd, req
@@ -224,28 +255,44 @@ class StatusServer:
             self.path.unlink()
 
     async def _send(self, writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
-        writer.write(encode(obj))
-        await asyncio.wait_for(writer.drain(), self.stall_s)
+        """Write one answer line; ``TimeoutError`` when the client has not read it within ``stall_s``."""
+        writer.write(_encoded(obj))
+        async with asyncio.timeout(self.stall_s):  # (not wait_for: it can swallow a cancel on 3.11, gh-86296)
+            await writer.drain()
 
-    async def _lines(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> AsyncIterator[bytes]:
+    def _status(self) -> dict[str, Any]:
+        """``snapshot()``, or an error object when the daemon fails to make one (logged)."""
+        try:
+            return self.snapshot()
+        except Exception as e:
+            log.exception("status snapshot failed")
+            return {"error": f"status failed inside the daemon: {type(e).__name__}: {str(e)[:200]}"}
+
+    async def _lines(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, watch: _Watch
+    ) -> AsyncIterator[bytes]:
         """Request lines; a line over MAX_LINE bytes is answered with an error and skipped.
 
         Ends (after an error line saying why) when a line stays incomplete for
         ``line_timeout_s`` from its first byte, or no line completes within
         ``idle_timeout_s`` of the previous one (or of the connection); the
-        time the caller spends on a line does not count.
+        time the caller spends on a line does not count, and neither limit
+        applies once the client is watching. Ends without a line at the
+        client's end of file.
         """
         loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
         buf = b""
         discarding = False
         idle_since = loop.time()  # the last complete line, or the connection
         line_since = idle_since  # the first byte of the incomplete line in buf (or being discarded)
         while True:
             partial = bool(buf) or discarding
-            deadline = line_since + self.line_timeout_s if partial else idle_since + self.idle_timeout_s
-            task = asyncio.current_task()
-            if not partial and task is not None:
-                self._idle[task] = (idle_since, writer)  # may be closed to make room for another client
+            deadline: float | None = None
+            if watch.task is None:
+                deadline = line_since + self.line_timeout_s if partial else idle_since + self.idle_timeout_s
+                if not partial and task is not None:
+                    self._idle[task] = (idle_since, writer)  # may be closed to make room for another client
             try:
                 async with asyncio.timeout_at(deadline):
                     chunk = await reader.read(4096)
@@ -273,14 +320,61 @@ class StatusServer:
                         discarding, buf = True, b""
                     break
                 line, buf = buf[:i], buf[i + 1 :]
-                if discarding:  # the end of an over-long line
+                if discarding:  # the end of an over-long line (answered when it grew too long)
                     discarding = False
+                    idle_since = loop.time()
                     continue
                 if len(line) > MAX_LINE:
                     await self._send(writer, {"error": f"request longer than {MAX_LINE} bytes"})
+                    idle_since = loop.time()
                     continue
                 yield line
                 idle_since = loop.time()
+
+    async def _answer(self, line: bytes, writer: asyncio.StreamWriter, watch: _Watch) -> dict[str, Any]:
+        """The one answer to a complete, non-blank line (a watch's: the first status object of its stream)."""
+        try:
+            cmd, req = parse_request(line)
+        except ValueError as e:
+            return {"error": str(e)}
+        try:
+            if cmd == "status":
+                return self._status()
+            if cmd == "watch":  # answered by the stream's first status object, this one
+                watch.period = 1.0 / float(req.get("rate_hz", 2.0))
+                if watch.task is None:
+                    watch.task = asyncio.create_task(self._stream(writer, watch))
+                else:
+                    watch.wake.set()  # a new rate: the next one a period after this
+                return self._status()
+            ans = await self.control(cmd, req)
+            if not isinstance(ans, dict):
+                raise TypeError(f"control answered {type(ans).__name__}, not a dict")
+            return ans
+        except Exception as e:  # a fault of the daemon's, not of the request: answered, logged
+            log.exception("status request %s failed", cmd)
+            return {"error": f"{cmd} failed inside the daemon: {type(e).__name__}: {str(e)[:200]}"}
+
+    async def _stream(self, writer: asyncio.StreamWriter, watch: _Watch) -> None:
+        """A watch after its first status object: one every ``watch.period`` s (``watch.wake``:
+        the rate changed, the period starts again).
+
+        A write that stalls or fails ends it and aborts the connection (which
+        ends the client's read with end of file; see ``_client``).
+        """
+        try:
+            while True:
+                watch.wake.clear()
+                try:  # (asyncio.timeout, not wait_for: see CommandIntake.serve)
+                    async with asyncio.timeout(watch.period):
+                        await watch.wake.wait()
+                    continue
+                except TimeoutError:
+                    pass
+                await self._send(writer, self._status())
+        except Exception:
+            writer.transport.abort()
+            raise
 
     async def _refuse(self, writer: asyncio.StreamWriter) -> None:
         """One error line to a client over ``max_clients``, then close it."""
@@ -290,15 +384,25 @@ class StatusServer:
         except Exception:
             pass  # it is being closed anyway
         finally:
-            writer.close()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(writer.wait_closed(), 1.0)
+            await _close(writer)
 
-    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _admit(self, writer: asyncio.StreamWriter) -> bool:
+        """Make room for a new client (closing the one idle longest if need be); False: refused.
+
+        With none idle, clients that have gone but not yet finished (their end
+        of file not yet read) get ``ADMIT_YIELDS`` turns of the event loop to
+        give their slots back before the new one is refused.
+        """
         while self.clients >= self.max_clients:  # checked again after each wait: others connect meanwhile
             if not self._idle:
-                await self._refuse(writer)
-                return
+                for _ in range(ADMIT_YIELDS):
+                    await asyncio.sleep(0)
+                    if self.clients < self.max_clients:
+                        break
+                else:
+                    await self._refuse(writer)
+                    return False
+                continue
             oldest = min(self._idle, key=lambda t: self._idle[t][0])
             _, old_writer = self._idle.pop(oldest)
             with contextlib.suppress(Exception):
@@ -308,36 +412,72 @@ class StatusServer:
             old_writer.close()
             await asyncio.wait({oldest}, timeout=1.0)
             self.evicted += 1
+        return True
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if not await self._admit(writer):
+            return
         self.clients += 1
+        watch = _Watch()
         try:
-            async for line in self._lines(reader, writer):
+            async for line in self._lines(reader, writer, watch):
                 if not line.strip():
-                    continue
-                try:
-                    cmd, req = parse_request(line)
-                except ValueError as e:
-                    await self._send(writer, {"error": str(e)})
-                    continue
-                if cmd == "status":
-                    await self._send(writer, self.snapshot())
-                elif cmd == "watch":
-                    period = 1.0 / float(req.get("rate_hz", 2.0))
-                    while True:
-                        await self._send(writer, self.snapshot())
-                        await asyncio.sleep(period)
-                else:
-                    await self._send(writer, await self.control(cmd, req))
-        except (TimeoutError, ConnectionError, BrokenPipeError):
+                    continue  # a blank line: no request, no answer
+                await self._send(writer, await self._answer(line, writer, watch))
+            if watch.task is not None:
+                # end of file from a watcher: closed, or only its sending side shut? A status
+                # object now tells: a write to a closed peer fails at once; else the stream goes on
+                await self._send(writer, self._status())
+                await watch.task
+        except (TimeoutError, ConnectionError):
             pass  # a slow or vanished client: drop it
         except asyncio.CancelledError:
             raise
         except Exception:  # never let one client take the daemon down
             log.exception("status client failed")
+            with contextlib.suppress(Exception):
+                writer.write(encode({"error": "internal error in the status server: closing"}))
         finally:
             self.clients -= 1
-            writer.close()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(writer.wait_closed(), 1.0)
+            if watch.task is not None:
+                watch.task.cancel()
+                watch.task.add_done_callback(_retrieved)  # its failure was dealt with above, or is moot now
+            await _close(writer)
+
+
+@dataclass
+class _Watch:
+    """A connection's watch: its stream task (None: not watching), period (s), and a wake-up."""
+
+    task: asyncio.Task[None] | None = None
+    period: float = 0.5
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+def _retrieved(task: asyncio.Task[Any]) -> None:
+    """Mark a finished task's exception as seen (asyncio would log it as never retrieved)."""
+    if not task.cancelled():
+        task.exception()
+
+
+def _encoded(obj: dict[str, Any]) -> bytes:
+    """``encode(obj)``, or an error line when ``obj`` cannot be encoded (logged): never raises."""
+    try:
+        return encode(obj)
+    except Exception as e:  # not JSON-able, a non-finite float json_ready missed, too deep
+        log.exception("status answer could not be encoded")
+        return encode({"error": f"the answer could not be encoded: {type(e).__name__}"})
+
+
+async def _close(writer: asyncio.StreamWriter) -> None:
+    """Close a connection: what was written is flushed for up to 1 s, then it is aborted
+    (a client that does not read must not keep its descriptor)."""
+    writer.close()
+    try:
+        async with asyncio.timeout(1.0):
+            await writer.wait_closed()
+    except Exception:
+        writer.transport.abort()
 
 
 async def request(path: str, obj: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
