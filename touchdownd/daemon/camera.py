@@ -28,10 +28,19 @@ The defaults are typical values, not measurements: measure each camera (and
 period) (with buffer timestamps: one frame period, as a driver may stamp the
 start or the end of the frame's readout); the detect loop uses it to refuse
 detections whose frame may straddle a gimbal or heading move.
+
+Nothing a source does ends the capture thread: an exception from OpenCV
+(opening, reading, a property) is counted (``CameraStatus.read_errors``) and
+reported; the thread reads on, and reopens the source after
+``MAX_READ_ERRORS`` in a row. A decoded frame that is no image (not a
+non-empty uint8 array of (h, w) or (h, w, 1/3/4), ``image_problem``) is
+counted (``CameraStatus.rejected``), reported and never published. The
+report (``error``) clears at the next good frame; the counts stay.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -83,6 +92,22 @@ DEFAULT_LATENCY_S: dict[str, float] = {
 }
 ASSUMED_FPS = 30.0  # the frame period for the default jitter when the source reports no rate
 BUFFER_TS_WINDOW_S = 1.0  # a buffer timestamp is plausible within [arrival - this, arrival]
+MAX_READ_ERRORS = 5  # exceptions reading frames, in a row, before the source is reopened
+ERROR_LOG_S = 60.0  # the same report is logged again at most this often (s)
+
+
+def image_problem(img: object) -> str | None:
+    """Why a decoded frame is no image, or None: it is a non-empty uint8 array, grey (h, w) or
+    (h, w, c) with 1, 3 (BGR) or 4 (BGRA) channels. (Its size is the detect loop's to check.)"""
+    if not isinstance(img, np.ndarray):
+        return f"not an image array ({type(img).__name__})"
+    if img.size == 0:
+        return f"empty frame (shape {img.shape})"
+    if img.dtype != np.uint8:
+        return f"wrong pixel type {img.dtype} (expected uint8)"
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (1, 3, 4)):
+        return f"wrong array shape {img.shape}"
+    return None
 
 
 def source_kind(source: str) -> str:
@@ -114,7 +139,8 @@ class CameraStatus:
     """``last_frame_t``: the newest frame's capture time (s). ``timing``: how
     capture times are found ("v4l2 buffer timestamps", "configured latency
     0.12 s", "default latency for http (0.15 s)"); ``jitter_s``: their
-    uncertainty (s, either way)."""
+    uncertainty (s, either way). ``rejected``: decoded frames that were no image;
+    ``read_errors``: exceptions from the source (module docstring)."""
 
     open: bool
     frames: int
@@ -123,6 +149,8 @@ class CameraStatus:
     error: str
     timing: str = ""
     jitter_s: float = 0.0
+    rejected: int = 0
+    read_errors: int = 0
 
 
 class NewestFrame:
@@ -193,7 +221,10 @@ class OpenCVCamera:
         self._buffer_ts = False
         self._newest = NewestFrame(name)
         self._error = ""
+        self._logged = ("", -math.inf)  # the last report logged, and when (time.monotonic)
         self._open = False
+        self.rejected = 0  # decoded frames that were no image (module docstring)
+        self.read_errors = 0  # exceptions from OpenCV opening or reading the source
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"camera-{name}", daemon=True)
 
@@ -213,36 +244,67 @@ class OpenCVCamera:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            cap = self._capture()
-            if not cap.isOpened():
-                self._set_error(f"cannot open {self.source}; retrying every {self.retry_s:g} s")
-                cap.release()
-                self._stop.wait(self.retry_s)
-                continue
-            self._open = True
-            self._error = ""
-            fps = cap.get(cv2.CAP_PROP_FPS)
-            self._fps_reported = float(fps) if fps else math.nan
-            pace = 1.0 / fps if self.loop_file and fps and 1.0 <= fps <= 240.0 else 0.0
-            due = time.monotonic()
-            while not self._stop.is_set():
+            cap: Any = None
+            try:
+                cap = self._capture()
+                if not cap.isOpened():
+                    self._set_error(f"cannot open {self.source}; retrying every {self.retry_s:g} s")
+                else:
+                    self._session(cap)
+            except Exception as e:  # OpenCV raising (a pipeline it cannot build, a driver's error): reopen
+                self.read_errors += 1
+                self._set_error(f"{self.source}: {type(e).__name__}: {e}; reopening")
+            finally:
+                self._open = False
+                if cap is not None:
+                    with contextlib.suppress(Exception):
+                        cap.release()
+            self._stop.wait(self.retry_s)
+
+    def _session(self, cap: Any) -> None:
+        """Read an opened source until it stops giving frames (or ``MAX_READ_ERRORS`` exceptions in
+        a row) or the camera closes."""
+        self._open = True
+        self._error = ""
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        self._fps_reported = float(fps) if fps else math.nan
+        pace = 1.0 / fps if self.loop_file and fps and 1.0 <= fps <= 240.0 else 0.0
+        due = time.monotonic()
+        in_row = 0
+        while not self._stop.is_set():
+            try:
                 ok, img = cap.read()
                 if not ok or img is None:
                     if self.loop_file and cap.set(cv2.CAP_PROP_POS_FRAMES, 0):
                         continue
                     self._set_error(f"{self.source} stopped giving frames; reopening")
-                    break
+                    return
+                bad = image_problem(img)
+                if bad is not None:
+                    self.rejected += 1
+                    self._set_error(f"frame rejected: {bad}")
+                    continue
                 self._publish(img, cap.get(cv2.CAP_PROP_POS_MSEC) if self.kind == "v4l2" else math.nan)
-                if pace:  # a file plays at its frame rate, like a camera (decode time included)
-                    due = max(due + pace, time.monotonic() - pace)
-                    self._stop.wait(max(0.0, due - time.monotonic()))
-            cap.release()
-            self._open = False
-            self._stop.wait(self.retry_s)
+            except Exception as e:  # a decode or driver error on one read: the next may be fine
+                self.read_errors += 1
+                in_row += 1
+                if in_row >= MAX_READ_ERRORS:
+                    self._set_error(f"{in_row} frame reads failed in a row ({type(e).__name__}: {e}); reopening")
+                    return
+                self._set_error(f"frame read failed: {type(e).__name__}: {e}")
+                continue
+            in_row = 0
+            self._error = ""  # (a frame again after a failed read or a rejected frame)
+            if pace:  # a file plays at its frame rate, like a camera (decode time included)
+                due = max(due + pace, time.monotonic() - pace)
+                self._stop.wait(max(0.0, due - time.monotonic()))
 
     def _set_error(self, msg: str) -> None:
-        if msg != self._error:
+        """Report ``msg`` (``status().error``); logged when new, and at most every ``ERROR_LOG_S`` again."""
+        now = time.monotonic()
+        if msg != self._logged[0] or now - self._logged[1] >= ERROR_LOG_S:
             log.warning("camera %s: %s", self.name, msg)
+            self._logged = (msg, now)
         self._error = msg
 
     def capture_time(self, arrival: float, buffer_ms: float = math.nan) -> float:
@@ -279,5 +341,13 @@ class OpenCVCamera:
     def status(self) -> CameraStatus:
         fps, last = self._newest.rate()
         return CameraStatus(
-            self._open, self._newest.frames, last, round(fps, 1), self._error, self._timing, self.jitter_s
+            self._open,
+            self._newest.frames,
+            last,
+            round(fps, 1),
+            self._error,
+            self._timing,
+            self.jitter_s,
+            self.rejected,
+            self.read_errors,
         )

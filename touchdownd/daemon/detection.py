@@ -20,6 +20,12 @@ uncovered, it is discarded.
 no pad is looked for): frames are still validated and counted (the
 camera's health is the same), but none goes to the detector: its CPU is
 the classifier's and the tracker's.
+
+Nothing ends the loop but its cancellation: an answer that cannot be used
+(``touchdownd.perception.worker.result_problem``) or an exception using a
+detection or reading the camera is counted (``rejections``), said in the
+errors and the log (at most every ``workerloop.REJECT_LOG_S``) and the next
+frame is taken; the newest detection stays the last good one.
 """
 
 from __future__ import annotations
@@ -33,9 +39,10 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from touchdownd.config import Config
+from touchdownd.daemon.workerloop import RejectCounter
 from touchdownd.observe import pad_angular_size_deg, straddle
 from touchdownd.perception.markers import validate_frame
-from touchdownd.perception.worker import DetectionWorker
+from touchdownd.perception.worker import DetectionWorker, result_problem
 from touchdownd.records import Detection, DetectionDiscarded, DropCounter, Frame, FrameDropped, Telemetry
 
 log = logging.getLogger("touchdownd")
@@ -84,6 +91,8 @@ class DetectLoop:
         self.discarded = 0  # detections not used: the frame may straddle a move
         self.glimpse_t = -math.inf  # capture time of the newest of them (Observation.glimpse_t)
         self.last_valid_frame_t = -math.inf
+        self.rejections = RejectCounter("detection", errors)  # answers not used (module docstring)
+        self._last_seq = -1  # the newest frame taken
         self._lock = asyncio.Lock()  # one start/replace at a time
 
     def want_pad(self, pad: str) -> None:
@@ -110,47 +119,62 @@ class DetectLoop:
             await asyncio.to_thread(self.worker.close)
 
     async def run(self) -> None:
-        timeout = self.cfg.daemon.safety.worker_timeout_s
-        last_seq = -1
+        """Until cancelled: nothing else ends it (the module docstring)."""
         while True:
-            if (self.worker is None or self.wanted_pad != self.pad) and not self._lock.locked():
-                await self.restart(self.wanted_pad)  # a failed start is retried (1 s apart)
-                continue
-            frame = self.camera.latest()
-            if frame is None or frame.seq == last_seq or self.worker is None:
-                await asyncio.sleep(0.005)
-                continue
-            last_seq = frame.seq
-            bad = validate_frame(frame.image, self.sizes)
-            if bad is not None:
-                n = self.drops.add(bad.split(" (")[0])
-                if n == 1 or n % 100 == 0:
-                    self.errors.append(f"frame dropped ({n}x): {bad}")
-                    log.warning("dropped frame %d: %s (%d so far)", frame.seq, bad, n)
-                self.record(FrameDropped(frame.t, frame.seq, frame.source, bad))
-                continue
-            self.last_valid_frame_t = frame.t
-            if self.paused:
-                continue
-            worker = self.worker
             try:
-                await asyncio.to_thread(worker.submit, frame)
-                t0 = self.clock()
-                res = None
-                while res is None:
-                    res = await asyncio.to_thread(worker.result, 0.05)
-                    if res is None and self.clock() - t0 > timeout:
-                        raise RuntimeError(f"detection took over {timeout:g} s: worker wedged")
-            except Exception as e:  # whatever the worker did, the daemon goes on (and the supervisor holds)
-                if worker is not self.worker or self._lock.locked():
-                    continue  # it was being replaced while we used it
-                self.alive = False
-                self.errors.append(str(e))
-                log.error("detection worker: %s; restarting it", e)
-                await self.restart(self.wanted_pad)
-                continue
-            if res.detection is not None and self.pad == self.wanted_pad:
+                await self._turn()
+            except Exception as e:  # a camera, a record or a pairing that raised: the next frame is taken
+                self.rejections.add(f"{type(e).__name__}: {e}")
+                await asyncio.sleep(0.005)
+
+    async def _turn(self) -> None:
+        """The newest frame to the worker and its detection used, or a short wait when there is none."""
+        if (self.worker is None or self.wanted_pad != self.pad) and not self._lock.locked():
+            await self.restart(self.wanted_pad)  # a failed start is retried (1 s apart)
+            return
+        frame = self.camera.latest()
+        if frame is None or frame.seq == self._last_seq or self.worker is None:
+            await asyncio.sleep(0.005)
+            return
+        self._last_seq = frame.seq
+        bad = validate_frame(frame.image, self.sizes)
+        if bad is not None:
+            n = self.drops.add(bad.split(" (")[0])
+            if n == 1 or n % 100 == 0:
+                self.errors.append(f"frame dropped ({n}x): {bad}")
+                log.warning("dropped frame %d: %s (%d so far)", frame.seq, bad, n)
+            self.record(FrameDropped(frame.t, frame.seq, frame.source, bad))
+            return
+        self.last_valid_frame_t = frame.t
+        if self.paused:
+            return
+        timeout = self.cfg.daemon.safety.worker_timeout_s
+        worker = self.worker
+        try:
+            await asyncio.to_thread(worker.submit, frame)
+            t0 = self.clock()
+            res = None
+            while res is None:
+                res = await asyncio.to_thread(worker.result, 0.05)
+                if res is None and self.clock() - t0 > timeout:
+                    raise RuntimeError(f"detection took over {timeout:g} s: worker wedged")
+        except Exception as e:  # whatever the worker did, the daemon goes on (and the supervisor holds)
+            if worker is not self.worker or self._lock.locked():
+                return  # it was being replaced while we used it
+            self.alive = False
+            self.errors.append(str(e))
+            log.error("detection worker: %s; restarting it", e)
+            await self.restart(self.wanted_pad)
+            return
+        why = result_problem(res) or (f"the worker's error: {res.error}" if res.error is not None else None)
+        if why is not None:
+            self.rejections.add(f"frame {frame.seq}: answer not used: {why}")
+            return
+        if res.detection is not None and self.pad == self.wanted_pad:
+            try:
                 await self.use(frame, res.detection)
+            except Exception as e:  # the newest detection stays the last good one
+                self.rejections.add(f"frame {frame.seq}: detection not used: {type(e).__name__}: {e}")
 
     async def use(self, frame: Frame, det: Detection) -> None:
         """Pair ``det`` (from ``frame``) with the telemetry at its capture time,

@@ -20,6 +20,14 @@ detector decimates its whole-frame search itself and tracks the pad in
 full-resolution windows). The shared slot holds the largest stream of the
 cameras it serves. A worker that dies is reported by ``alive`` and
 replaced by ``restart()``.
+
+An answer that cannot be read (it does not unpickle, it is not a
+``("result", WorkerResult)``) is returned by ``result`` as a
+``WorkerResult`` with an ``error`` saying so (the pipe is still in step:
+the message was read whole); ``result_problem`` says whether a
+``WorkerResult`` can be used at all (types, lengths, finite numbers), for
+the loops that read answers (``touchdownd.daemon.workerloop``,
+``touchdownd.daemon.detection``) to count and skip one that cannot.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import multiprocessing as mp
+import numbers
 import time
 import traceback
 from collections.abc import Callable
@@ -42,7 +51,7 @@ from touchdownd.perception.candidates import Candidate, CandidateRule
 from touchdownd.perception.classifier import PostProcessing
 from touchdownd.perception.markers import to_gray
 from touchdownd.perception.track import CameraView
-from touchdownd.records import Detection, Frame, GeometricEstimate, PadPose, SiteEstimate
+from touchdownd.records import Detection, Frame, GeometricEstimate, GeometricVerdict, PadPose, SiteEstimate
 
 MAX_FRAME_BYTES = 1920 * 1440  # the slot's least size: an H20T frame, grayscale
 
@@ -75,6 +84,98 @@ class WorkerResult:
     geometric: GeometricEstimate | None = None
     candidates: tuple[Candidate, ...] | None = None
     pose: PadPose | None = None
+
+
+def _finite(v: object) -> bool:
+    """``v`` is a finite real number (not a bool; an integer too large for a float is not)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
+def _integer(v: object) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+
+
+def _finite_seq(v: object, n: int) -> bool:
+    """``v`` is a tuple or list of ``n`` finite numbers."""
+    return isinstance(v, (tuple, list)) and len(v) == n and all(_finite(x) for x in v)
+
+
+def detection_problem(det: object) -> str | None:
+    """Why ``det`` is no usable ``Detection`` (None: it is one): finite time, centre (px), size and
+    rotation (deg), a positive integer frame size, string source and pad."""
+    if not isinstance(det, Detection):
+        return f"detection is a {type(det).__name__}, not a Detection"
+    if not (_finite(det.t) and _integer(det.seq)):
+        return f"detection time {det.t!r} or frame number {det.seq!r} is not a finite number"
+    fs = det.frame_size
+    if not (isinstance(fs, (tuple, list)) and len(fs) == 2 and all(_integer(x) and x > 0 for x in fs)):
+        return f"detection frame size {fs!r} is not two positive integers"
+    if not _finite_seq(det.center_px, 2):
+        return f"detection centre {det.center_px!r} is not two finite numbers (px)"
+    if not (_finite(det.pixel_size) and det.pixel_size >= 0 and _finite(det.rotation_deg)):
+        return f"detection size {det.pixel_size!r} or rotation {det.rotation_deg!r} is not finite"
+    if not (isinstance(det.source, str) and isinstance(det.pad, str) and isinstance(det.marker_ids, tuple)):
+        return "detection source, pad or marker ids of the wrong type"
+    return None
+
+
+def _parts_problem(res: WorkerResult) -> str | None:
+    """Why one of an answer's parts (site, mask, geometric estimate, candidates, pose) cannot be used."""
+    site = res.site
+    if site is not None:
+        if not isinstance(site, SiteEstimate):
+            return f"site is a {type(site).__name__}, not a SiteEstimate"
+        shares = (site.central_share, site.safe_share)
+        if not (_finite(site.t) and isinstance(site.central_safe, (bool, np.bool_))):
+            return f"site time {site.t!r} not finite or central_safe {site.central_safe!r} not a bool"
+        if not all(_finite(x) and 0.0 <= x <= 1.0 for x in shares):
+            return f"site shares {shares!r} are not in [0, 1]"
+    if res.safe_mask is not None and not (isinstance(res.safe_mask, np.ndarray) and res.safe_mask.dtype == np.uint8):
+        return f"safe mask is a {type(res.safe_mask).__name__}, not a packed uint8 array"
+    geo = res.geometric
+    if geo is not None:
+        if not (isinstance(geo, GeometricEstimate) and isinstance(geo.verdict, GeometricVerdict)):
+            return f"geometric is a {type(geo).__name__}, not a GeometricEstimate with a verdict"
+        if not (_finite(geo.t) and isinstance(geo.verdict.safe, (bool, np.bool_))):
+            return f"geometric time {geo.t!r} not finite or verdict safe {geo.verdict.safe!r} not a bool"
+    if res.candidates is not None:
+        if not isinstance(res.candidates, tuple):
+            return f"candidates are a {type(res.candidates).__name__}, not a tuple"
+        for c in res.candidates:
+            if not isinstance(c, Candidate):
+                return f"a candidate is a {type(c).__name__}, not a Candidate"
+            values = (c.u, c.v, c.pan_deg, c.tilt_deg, c.rho_deg)
+            if not (all(_finite(x) for x in values) and _finite_seq(c.direction, 3)):
+                return f"candidate at ({c.u!r}, {c.v!r}): a pixel, an angle or its direction is not finite"
+    if res.pose is not None and not (isinstance(res.pose, PadPose) and _finite(res.pose.t)):
+        return f"pose is a {type(res.pose).__name__} without a finite time, not a PadPose"
+    return None
+
+
+def result_problem(res: object, seq: int | None = None) -> str | None:
+    """Why a worker's answer cannot be used, or None when it can: a ``WorkerResult`` (for frame
+    ``seq``, when given) with an integer frame number and marker count, a finite compute time (s)
+    and, unless it is an error answer (``error`` a string, nothing else read), parts of their
+    types with finite numbers (``detection_problem``, and the site, mask, geometric estimate,
+    candidates and pose)."""
+    if not isinstance(res, WorkerResult):
+        return f"the answer is a {type(res).__name__}, not a WorkerResult"
+    if not _integer(res.seq) or (seq is not None and res.seq != seq):
+        return f"the answer's frame {res.seq!r} is not the frame submitted ({seq})"
+    if not (_integer(res.marker_count) and res.marker_count >= 0 and _finite(res.compute_s) and res.compute_s >= 0):
+        return f"marker count {res.marker_count!r} or compute time {res.compute_s!r} s is not a number >= 0"
+    if res.error is not None:
+        return None if isinstance(res.error, str) else f"error is a {type(res.error).__name__}, not a string"
+    if res.detection is not None:
+        why = detection_problem(res.detection)
+        if why is not None:
+            return why
+    return _parts_problem(res)
 
 
 # The terrain worker's operations, first number of a frame's header extra (``ClassifierWorker``):
@@ -248,6 +349,8 @@ class FrameWorker:
         self._conn: Connection | None = None
         self.busy = False
         self.restarts = 0
+        self.unreadable = 0  # answers that did not unpickle or were not a ("result", WorkerResult)
+        self._seq = -1  # the frame submitted last
         self._start()
 
     def _start(self) -> None:
@@ -303,6 +406,7 @@ class FrameWorker:
             raise ValueError(f"frame of {img.nbytes} bytes exceeds the {self.slot_bytes}-byte slot")
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
         assert self._conn is not None
+        self._seq = frame.seq
         try:
             self._conn.send(("detect", frame.seq, frame.t, frame.source, img.shape, tuple(float(v) for v in extra)))
         except (OSError, ValueError) as e:  # broken pipe: the process is gone
@@ -313,7 +417,8 @@ class FrameWorker:
         self.busy = True
 
     def result(self, timeout: float) -> WorkerResult | None:
-        """The answer to the submitted frame, or None if not ready within ``timeout`` s.
+        """The answer to the submitted frame, or None if not ready within ``timeout`` s. An answer
+        that cannot be read is an error answer (the module docstring; counted in ``unreadable``).
 
         Raises ``RuntimeError`` if the worker died.
         """
@@ -329,8 +434,16 @@ class FrameWorker:
                 self._proc.join(2.0)  # reap it, so `alive` is truthful at once
             code = None if self._proc is None else self._proc.exitcode
             raise RuntimeError(f"{self.kind} worker died (exit code {code}; {e or 'pipe closed'})") from e
+        except Exception as e:  # read whole, but it does not unpickle: the pipe is still in step
+            msg = ("unreadable", f"{type(e).__name__}: {e}")
         self.busy = False
-        return msg[1]
+        if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "result" and isinstance(msg[1], WorkerResult):
+            if msg[1].seq == self._seq:
+                return msg[1]
+            msg = ("unreadable", f"the answer to frame {msg[1].seq!r}, not to frame {self._seq}")
+        self.unreadable += 1
+        what = msg[1] if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "unreadable" else f"{msg!r}"[:200]
+        return WorkerResult(self._seq, None, 0, 0.0, f"unreadable answer from the {self.kind} worker: {what}")
 
     def crash_for_test(self) -> None:
         """Kill the process with SIGKILL, the way a segfaulting native library ends it."""
