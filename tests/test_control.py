@@ -15,7 +15,8 @@ from touchdownd.vehicle.port import VehicleState
 
 def controller(cfg) -> Controller:
     detect = SimpleNamespace(alive=True, last_valid_frame_t=100.0, detection=None, detection_at=None, pad=cfg.pad)
-    return Controller(cfg, None, detect, None, None, lambda: 100.0, None, deque())  # type: ignore[arg-type]
+    link = SimpleNamespace(overloaded=lambda now: False)  # health() asks the link whether it lost data
+    return Controller(cfg, link, detect, None, None, lambda: 100.0, None, deque())  # type: ignore[arg-type]
 
 
 def vehicle(now: float, heartbeat_age_s: float) -> VehicleState:
@@ -69,3 +70,32 @@ def test_the_gimbal_pan_is_well_defined_looking_straight_down():
             assert pan == pytest.approx(yaw, abs=1e-6) and tilt == pytest.approx(pitch, abs=1e-6)
     pan, tilt = gimbal_from_device_status({"q": _q(180.0, -90.0, 180.0), "flags": 44}, 0.0)
     assert abs(pan) < 1e-6 and tilt == pytest.approx(-90.0)
+
+
+def test_an_exception_in_the_tick_is_reported_and_holds_an_owned_vehicle(cfg):
+    """Issue 27: the tick never raises; an owned vehicle is held (zero velocity, then the fallback)."""
+    import asyncio
+    import dataclasses
+
+    from touchdownd.daemon.supervisor import Engagement
+
+    sent: list[tuple[float, ...]] = []
+    said: list[str] = []
+
+    def broken_state() -> VehicleState:
+        raise RuntimeError("state exploded")
+
+    async def send_velocity(*v: float) -> None:
+        sent.append(v)
+
+    async def say(text: str, severity: int = 6) -> None:
+        said.append(text)
+
+    c = controller(cfg)
+    c.vehicle = SimpleNamespace(state=broken_state, send_velocity=send_velocity, overloaded=lambda now: False)
+    c.say = say
+    c.sup = dataclasses.replace(c.sup, engagement=Engagement.ENGAGED, modes=("GUIDED",), engaged_t=100.0)
+    asyncio.run(c.tick())  # does not raise
+    assert c.sup.engagement is Engagement.HOLDING and "internal error" in c.sup.reason
+    assert sent == [(0.0, 0.0, 0.0, 0.0)] and any("state exploded" in t for t in said) and c.ticks == 1
+    assert any("state exploded" in e for e in c.errors)

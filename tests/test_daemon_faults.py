@@ -104,7 +104,10 @@ def test_an_abort_is_acknowledged_within_half_a_second_under_a_2000_hz_flood(cfg
             await asyncio.to_thread(flood.join, 10.0)
             assert flood.sent >= 4000
             st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
-            assert st["commands"]["denied_source"] > 1000  # the flood arrived and was denied, not queued
+            # the flood arrived and was shed by the link (a sample denied by the intake), never queued
+            link = st["link"]["link"]
+            assert link["commands"] > 4000 and link["commands_bulk_shed"] > 3000
+            assert st["commands"]["denied_source"] + link["commands_bulk_shed"] >= link["commands"] - 5
             assert rig.daemon.sup.engagement.value == "idle"
         finally:
             await rig.close()

@@ -66,6 +66,12 @@ class FakeVehicle:
     async def send_velocity(self, *v: float) -> None:
         self.sent.append(("velocity", v))
 
+    def overloaded(self, now: float) -> bool:
+        return False
+
+    def drain_reports(self) -> list[str]:
+        return []
+
     async def send_gimbal(self, target: Any) -> None:
         self.sent.append(("gimbal", target))
 

@@ -333,3 +333,63 @@ def test_an_engage_stops_asking_when_the_pilot_picks_another_mode_meanwhile():
     s, _ = supervise(SupervisorState(), healthy(1.0, flight_mode="LOITER"), 1.0, L, Request("engage"))
     s, d = supervise(s, healthy(1.6, flight_mode="POSHOLD"), 1.6, L)
     assert s.engagement is Engagement.IDLE and d.set_mode is None and "changed to POSHOLD" in d.events[0]
+
+
+# ------------------------------------------------------------------ issue 27: unsigned takeovers, overload, stalls
+def pilot_abort(t: float = 1.0) -> SupervisorState:
+    s, d = supervise(engaged(0.0), healthy(t, flight_mode="LOITER"), t, L)
+    assert s.engagement is Engagement.IDLE and s.reason == "aborted: pilot" and d.set_mode is None
+    return s
+
+
+def test_a_takeover_the_autopilot_contradicts_is_unconfirmed_and_the_fallback_asked_once():
+    s = pilot_abort(1.0)
+    # the autopilot's own heartbeats go on reporting GUIDED: the "pilot" heartbeat was not its
+    s, d = supervise(s, healthy(1.3, flight_mode="GUIDED"), 1.3, L)
+    assert d.action is Action.STOP and d.set_mode == L.fallback_mode
+    assert any("takeover unconfirmed" in e for e in d.events) and s.reason == "aborted: pilot (unconfirmed)"
+    for k in range(1, 40):  # once: never again, whatever the heartbeats say
+        t = 1.3 + 0.05 * k
+        s, d = supervise(s, healthy(t, flight_mode="GUIDED" if k % 2 else "LOITER"), t, L)
+        assert d.action is Action.STOP and d.set_mode is None
+
+
+def test_a_takeover_the_heartbeats_confirm_is_final():
+    s = pilot_abort(1.0)
+    for k in range(1, 100):
+        t = 1.0 + 0.05 * k
+        s, d = supervise(s, healthy(t, flight_mode="LOITER"), t, L)
+        assert d.action is Action.STOP and d.set_mode is None
+    # after the window, a GUIDED chosen by someone else is theirs
+    s, d = supervise(s, healthy(9.0, flight_mode="GUIDED"), 9.0, L)
+    assert d.set_mode is None
+
+
+def test_a_takeover_seen_only_on_a_stale_heartbeat_is_not_contradicted_by_it():
+    s = pilot_abort(1.0)
+    s, d = supervise(s, healthy(1.5, flight_mode="GUIDED", heartbeat_t=-10.0), 1.5, L)
+    assert d.set_mode is None
+
+
+def test_an_overloaded_link_holds_an_engagement_and_refuses_an_engage():
+    s, d = supervise(engaged(0.0), healthy(1.0, link_overloaded=True), 1.0, L)
+    assert s.engagement is Engagement.HOLDING and d.action is Action.ZERO and "link overloaded" in s.reason
+    s, d = supervise(SupervisorState(), healthy(1.0, link_overloaded=True), 1.0, L, Request("engage"))
+    assert s.engagement is Engagement.IDLE and d.answer is not None and "overloaded" in d.answer[1]
+
+
+def test_a_stalled_control_loop_holds():
+    s, d = supervise(engaged(0.0), healthy(1.0, tick_gap_s=L.max_tick_gap_s + 0.1), 1.0, L)
+    assert s.engagement is Engagement.HOLDING and d.action is Action.ZERO and "stalled" in s.reason
+    s, d = supervise(engaged(0.0), healthy(1.0, tick_gap_s=L.max_tick_gap_s - 0.1), 1.0, L)
+    assert s.engagement is Engagement.ENGAGED
+
+
+def test_mark_fault_holds_an_owned_vehicle_but_lets_a_confirmed_land_land():
+    from touchdownd.daemon.supervisor import mark_fault
+
+    s = mark_fault(engaged(0.0), 1.0, "internal error")
+    assert s.engagement is Engagement.HOLDING and s.reason == "internal error"
+    assert mark_fault(SupervisorState(), 1.0, "x").engagement is Engagement.IDLE
+    landing = dataclasses.replace(mark_committed(engaged(0.0), L, 0.5), request=None)
+    assert mark_fault(landing, 1.0, "x") == landing

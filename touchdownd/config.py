@@ -320,6 +320,7 @@ class SafetyConfig:
     worker_timeout_s: float = num(2.0, 0.1, 30.0, "a detection taking longer: the worker is wedged, restart it")
     mode_retry_s: float = num(0.5, 0.1, 5.0, "a mode change (or LAND) not yet seen in the heartbeat is sent again")
     mode_confirm_s: float = num(3.0, 0.5, 30.0, "a mode change not seen within this has failed (reported)")
+    max_tick_gap_s: float = num(1.0, 0.2, 10.0, "control ticks further apart (the daemon starved): hold")
 
 
 @dataclass(frozen=True)

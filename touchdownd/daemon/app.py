@@ -110,7 +110,7 @@ class Daemon:
             self.classify,
             self.geometric,
         )
-        vehicle.on_command(self.intake.on_mavlink)
+        vehicle.on_command(self.intake.on_mavlink, self.intake.rank)
         self.period_s = 1.0 / cfg.policy.control_rate_hz
         self.stop_event = asyncio.Event()
         self.status_server: StatusServer | None = None
@@ -229,7 +229,11 @@ class Daemon:
             },
             "commands": dataclasses.asdict(self.intake.stats),
             "link": self.vehicle.link_stats(),
-            "worker": {"alive": self.detect.alive, "restarts": self.detect.restarts},
+            "worker": {
+                "alive": self.detect.alive,
+                "restarts": self.detect.restarts,
+                "rejected": self.detect.rejections.n,
+            },
             "classifier": None if self.classify is None else self.classify.status(now),
             "geometric": None if self.geometric is None else self.geometric.status(now),
             "camera": {
@@ -239,6 +243,8 @@ class Daemon:
                 "error": cam.error,
                 "timing": cam.timing,
                 "jitter_s": cam.jitter_s,
+                "rejected": cam.rejected,
+                "read_errors": cam.read_errors,
                 "valid_frame_age_s": now - self.detect.last_valid_frame_t
                 if math.isfinite(self.detect.last_valid_frame_t)
                 else None,
@@ -291,8 +297,13 @@ class Daemon:
         wd = sdnotify.watchdog_period_s()
         next_ping = 0.0
         nxt = self.clock()
+        last = math.nan
         while not self.stop_event.is_set():
             nxt += self.period_s
+            start = self.clock()
+            # the watchdog on our own loop: a tick this late means the daemon was starved
+            self.controller.tick_gap_s = start - last if math.isfinite(last) else 0.0
+            last = start
             await self.controller.tick()
             now = self.clock()
             if wd is not None and now >= next_ping:

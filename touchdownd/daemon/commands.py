@@ -49,6 +49,7 @@ log = logging.getLogger("touchdownd")
 REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY, REASON_TERRAIN = 0, 1, 2, 3, 4, 5
 TERRAIN_PARAM3 = -1.0  # NAV_LAND param3: land on unmarked ground (no pad)
 
+URGENT, NORMAL, BULK = 0, 1, 2  # ``CommandIntake.rank``: the link's lanes under a flood
 MAX_PENDING = 4  # queued engages
 MAVLINK_WAIT_S = 3.0  # a ground station retries or gives up on an unanswered command after ~1-3 s
 REPLY_RATE_HZ = 5.0  # denial/busy/unsupported ACKs per second, all sources together
@@ -124,6 +125,16 @@ class CommandIntake:
         self._deny_text_t: dict[int, float] = {}
 
     # ------------------------------------------------------------ intake
+    def rank(self, source_system: int, command: int, target_component: int) -> int:
+        """How a command weighs under a flood (``URGENT``, ``NORMAL``, ``BULK``), for the link's
+        lanes: an abort for us from an allowed system is urgent (it jumps every queue); any other
+        command for us from an allowed system is normal; what is not for us or comes from a
+        system that is not allowed is bulk (it is only counted and denied: under a flood the link
+        hands on a sample of it). Pure (called on the link's reader thread, per frame)."""
+        if target_component != self.component_id or source_system not in self.allowed:
+            return BULK
+        return URGENT if command == mv.MAV_CMD_USER_1 else NORMAL
+
     def on_mavlink(self, ic: IncomingCommand) -> None:
         """Check one received command at once (synchronous, never blocks)."""
         if ic.target_component != self.component_id:

@@ -59,6 +59,7 @@ from touchdownd.daemon.supervisor import (
     SupervisorState,
     engage_refusal,
     mark_committed,
+    mark_fault,
     mark_gave_up,
     supervise,
 )
@@ -129,6 +130,7 @@ class Controller:
         self.zoom_est = cfg.daemon.camera.fixed_zoom  # the lens's zoom as far as we know
         self.zoom_est_t = clock()
         self.ticks = 0
+        self.tick_gap_s = 0.0  # s between the starts of the last two ticks (set by the daemon's loop)
         # precision landing (daemon.commit: precland)
         self.precland = cfg.daemon.commit == "precland"
         self.plnd_params: dict[str, int | None] = {}  # the autopilot's PLND_ENABLED/PLND_TYPE as last read
@@ -188,6 +190,8 @@ class Controller:
             mode_refused_t=vs.mode_refused_t,
             land_refused_t=vs.land_refused_t,
             refusal=vs.refusal,
+            link_overloaded=self.vehicle.overloaded(now),
+            tick_gap_s=self.tick_gap_s,
         )
 
     def workers_alive(self) -> bool:
@@ -278,8 +282,32 @@ class Controller:
 
     # ------------------------------------------------------------ the tick
     async def tick(self) -> None:
-        """One control period: supervisor, then (maybe) policy and setpoints."""
+        """One control period: supervisor, then (maybe) policy and setpoints.
+
+        Never raises: an exception inside the tick is logged, reported, and the vehicle, if
+        ours, held (zero velocity, then the fallback) from the next tick on."""
         now = self.clock()
+        try:
+            await self._tick(now)
+        except Exception as e:
+            log.exception("control tick failed")
+            why = f"internal error in the control tick: {type(e).__name__}: {e}"
+            self.errors.append(why)
+            if self.sup.engagement is not Engagement.IDLE:
+                self.sup = mark_fault(self.sup, now, why)
+                await self._zero()
+            await self.say(why, 2)
+        self.ticks += 1
+
+    async def _reports(self, now: float) -> None:
+        """What the vehicle link has to report (a receive task restarted): STATUSTEXT and flight log."""
+        for text in self.vehicle.drain_reports():
+            self.errors.append(text)
+            await self.say(text, 3)
+            if self.log is not None:
+                self.log.write_raw({"type": "link_report", "t": now, "text": text})
+
+    async def _tick(self, now: float) -> None:
         vs = self.vehicle.state()
         tel = self.telemetry(vs, now)
         self.history.append(tel)
@@ -349,7 +377,7 @@ class Controller:
         # 4. precision landing: after the setpoint, while the vehicle is ours and the policy descends or has committed
         if self._streaming(dec.action):
             await self._landing_target(now, vs)
-        self.ticks += 1
+        await self._reports(now)
 
     # ------------------------------------------------------------ unmarked ground
     def terrain_inputs(self, vs: VehicleState, now: float) -> unmarked.TerrainInputs:

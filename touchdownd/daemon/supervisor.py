@@ -31,7 +31,17 @@ Ownership is explicit: touchdownd commands only after an engage, and only
 while the autopilot stays in a mode touchdownd itself asked for (the
 hand-over mode, e.g. GUIDED, and after commit the autopilot's LAND). Any
 other mode seen with fresh telemetry is the pilot's: stop at once, report
-"aborted: pilot", never switch modes afterwards (no BRAKE, no LOITER).
+"aborted: pilot", never switch modes afterwards (no BRAKE, no LOITER), with one
+exception: when, within ``PILOT_CONFIRM_S``, the autopilot's heartbeat shows
+a mode of ours again (the "pilot" mode came from a heartbeat the autopilot
+contradicts: on an unsigned link, a forged one), the takeover is reported as
+unconfirmed and the configured fallback is asked for once, so the vehicle is
+not left in GUIDED with nobody commanding it. Signing closes the forgery.
+
+The link and the daemon's own loop are watched too: inbound MAVLink lost or
+shed (``Health.link_overloaded``: the kernel's buffer overflowed, so an
+abort may have been lost) and control ticks further apart than
+``max_tick_gap_s`` are faults while engaged, and refuse an engage.
 
 Faults while engaged (stale telemetry, a dead worker, no camera frames, a
 limit crossed, an operator abort) -> ``HOLDING``: zero velocity for
@@ -62,6 +72,9 @@ class Action(Enum):
     POLICY = "policy"
     ZERO = "zero"
 
+
+# s after "aborted: pilot" during which a heartbeat back in a mode of ours contradicts the takeover
+PILOT_CONFIRM_S = 2.0
 
 # The supervisor's limits and timers are the configuration's ``daemon.safety``
 # section itself: one set of names, defaults and bounds.
@@ -97,6 +110,10 @@ class Health:
     mode_refused_t: float = -math.inf
     land_refused_t: float = -math.inf
     refusal: str = ""
+    # the link lost or shed inbound data within about a second (a command may have been lost)
+    link_overloaded: bool = False
+    # s since the previous control tick began (the daemon's own loop starved: 0 = on time / first)
+    tick_gap_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +149,10 @@ class SupervisorState:
     # after a failed engage: the hand-over mode, and until when its late arrival is taken as ours
     late_mode: str = ""
     late_until: float = -math.inf
+    # after "aborted: pilot": the modes that were ours, and until when a heartbeat back in one of
+    # them contradicts the takeover (unsigned links: the "pilot" may be a forged heartbeat)
+    pilot_modes: tuple[str, ...] = ()
+    pilot_until: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -158,6 +179,8 @@ def engage_refusal(health: Health, limits: Limits) -> str | None:
     """Why an engage must be refused now (None: it may go ahead)."""
     if health.t - health.telemetry_t > limits.telemetry_timeout_s:
         return "no fresh telemetry"
+    if health.link_overloaded:
+        return "link overloaded (inbound MAVLink lost or shed)"
     if not health.armed:
         return "vehicle not armed (touchdownd never arms)"
     if not health.in_air:
@@ -174,6 +197,10 @@ def engage_refusal(health: Health, limits: Limits) -> str | None:
 def _fault(state: SupervisorState, health: Health, now: float, limits: Limits) -> str | None:
     if now - health.telemetry_t > limits.telemetry_timeout_s:
         return f"stale telemetry ({now - health.telemetry_t:.1f} s)"
+    if health.link_overloaded:
+        return "link overloaded: inbound MAVLink lost or shed (an abort may have been among it)"
+    if health.tick_gap_s > limits.max_tick_gap_s:
+        return f"control loop stalled ({health.tick_gap_s:.2f} s between ticks, limit {limits.max_tick_gap_s:g} s)"
     if not health.worker_alive:
         return "detection worker died"
     if now - health.camera_frame_t > limits.camera_timeout_s:
@@ -232,6 +259,20 @@ def supervise(
                 answer=(True, f"switching to {limits.handover_mode}"),
                 events=(f"engaging: asking for {limits.handover_mode}",),
             )
+        if state.pilot_modes and now <= state.pilot_until and mode_fresh and health.flight_mode in state.pilot_modes:
+            # the autopilot reports the mode we were flying in again: the "pilot" mode came from
+            # a heartbeat the autopilot contradicts (forged, or another vehicle's). The vehicle is
+            # in a mode of ours and nobody flies it: hand it to the fallback, once, and say why
+            why = (
+                f"takeover unconfirmed: the autopilot reports {health.flight_mode} again "
+                f"{now - state.since:.1f} s after a heartbeat in another mode (forged, or not the autopilot's?)"
+            )
+            back = replace(state, pilot_modes=(), pilot_until=-math.inf, reason="aborted: pilot (unconfirmed)")
+            if not limits.fallback_mode:
+                return back, Decision(Action.STOP, events=(f"{why}; no fallback mode configured",))
+            return back, Decision(
+                Action.STOP, set_mode=limits.fallback_mode, events=(f"{why}; asking for {limits.fallback_mode} once",)
+            )
         if state.late_mode and mode_fresh and health.flight_mode == state.late_mode and now <= state.late_until:
             # our hand-over request took effect after the engage had failed: the
             # vehicle is in a mode we asked for and nobody flies it
@@ -242,9 +283,13 @@ def supervise(
 
     # from here on touchdownd owns (or is taking) the vehicle
     if mode_fresh and health.flight_mode and health.flight_mode not in state.modes and e is not Engagement.ENGAGING:
-        return _idle(now, "aborted: pilot"), Decision(
-            Action.STOP, release_gimbal=True, events=(f"aborted: pilot (mode {health.flight_mode})",)
+        pilot = replace(
+            _idle(now, "aborted: pilot"),
+            pilot_modes=state.modes,
+            pilot_until=now + PILOT_CONFIRM_S,
         )
+        words = f"aborted: pilot (mode {health.flight_mode})"
+        return pilot, Decision(Action.STOP, release_gimbal=True, events=(words,))
 
     if e is Engagement.ENGAGING:
         if kind == "abort":
@@ -402,6 +447,18 @@ def mark_gave_up(state: SupervisorState, now: float, reason: str) -> SupervisorS
     if state.committed or state.engagement is not Engagement.ENGAGED:
         return state
     return _hold(state, now, f"gave up: {reason}")
+
+
+def mark_fault(state: SupervisorState, now: float, reason: str) -> SupervisorState:
+    """Call when the daemon itself failed (an exception in its tick): an owned vehicle is held,
+    then handed to the fallback mode, as after any fault. Idle: nothing changes."""
+    if state.engagement is Engagement.IDLE or state.engagement is Engagement.HOLDING:
+        return state
+    if state.committed and state.request is None:
+        return state  # LAND confirmed: the autopilot lands, nothing of ours is needed
+    if state.engagement is Engagement.ENGAGING:
+        return _hold(replace(state, request=None), now, reason)
+    return replace(_hold(state, now, reason), request=None)
 
 
 def _idle(now: float, reason: str) -> SupervisorState:

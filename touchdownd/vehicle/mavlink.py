@@ -391,6 +391,15 @@ class StatusTextAssembler:
         return None
 
 
+QUATERNION_MIN_NORM = 0.5  # a received attitude quaternion further than this from unit norm is no attitude
+QUATERNION_MAX_NORM = 1.5
+
+
+def _real(v: Any) -> bool:
+    """A JSON number (int or float, not bool)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def quaternion_from_euler_deg(roll_deg: float, pitch_deg: float, yaw_deg: float) -> list[float]:
     """The Hamilton quaternion [w, x, y, z] of (roll, pitch, yaw) in deg (FRD/NED, MAVLink)."""
     r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
@@ -422,6 +431,8 @@ def camera_pan_deg(w: float, x: float, y: float, z: float) -> float:
     point along the pan, and their sum never vanishes for tilts from -90 to +30 deg: the pan is
     its heading."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < QUATERNION_MIN_NORM:
+        raise ValueError(f"quaternion {[w, x, y, z]!r}: norm {n:g}, expected a rotation (norm 1)")
     w, x, y, z = w / n, x / n, y / n, z / n
     # the rotation's first column (camera forward) and its third column negated (camera up), x/y rows
     fx, fy = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)
@@ -430,15 +441,28 @@ def camera_pan_deg(w: float, x: float, y: float, z: float) -> float:
 
 
 def gimbal_from_device_status(fields: dict[str, Any], heading_deg: float) -> tuple[float, float] | None:
-    """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None."""
+    """GIMBAL_DEVICE_ATTITUDE_STATUS -> (pan relative to the nose, tilt) in deg, or None.
+
+    None for anything that is not an attitude: a ``q`` that is not four finite
+    numbers, or whose norm is not within ``QUATERNION_MIN_NORM``..``QUATERNION_MAX_NORM``
+    of 1 (gimbals send all zeros while they initialise; NaN means "unknown"),
+    ``flags`` not a uint16, or earth-frame yaw with the heading unknown. A near-unit
+    quaternion is normalised (float32 round-off)."""
     q = fields.get("q")
-    if not isinstance(q, list) or len(q) != 4 or not all(isinstance(v, (int, float)) for v in q):
+    if not isinstance(q, list) or len(q) != 4 or not all(_real(v) for v in q):
         return None
     if not all(math.isfinite(v) for v in q):
         return None
+    n = math.sqrt(sum(float(v) * float(v) for v in q))
+    if not QUATERNION_MIN_NORM <= n <= QUATERNION_MAX_NORM:
+        return None
+    q = [float(v) / n for v in q]
+    flags = fields.get("flags", 0)
+    if not _real(flags) or flags != int(flags) or not 0 <= flags <= 0xFFFF:
+        return None
+    flags = int(flags)
     _, pitch, _ = quaternion_to_euler_deg(*q)
     yaw = camera_pan_deg(*q)
-    flags = int(fields.get("flags", 0))
     earth = bool(flags & GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) or (
         not flags & (GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME | GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME)
         and bool(flags & GIMBAL_DEVICE_FLAGS_YAW_LOCK)

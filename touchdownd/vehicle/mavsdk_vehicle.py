@@ -28,11 +28,28 @@ Whom we believe:
 * gimbal attitude from the autopilot or a gimbal component (154, 171-175);
   zoom reports from the configured zoom component or a camera (100-105).
 
-Commands: every COMMAND_LONG/COMMAND_INT that reaches the server component
-is handed, as it arrives and without a queue, to the handler the daemon set
-with ``on_command`` (its source is checked before anything is queued, so a
-flood from another system cannot push an abort out). MAVSDK answers none of
-them itself, so every one addressed to our component is ours to ACK.
+The link: MAVSDK gets a ``raw://`` connection and ``signed_link.Link`` owns
+the real one (udpin/udpout/tcpout/serial; signed when ``signing`` is given):
+its reader thread judges every frame before MAVSDK or the event loop sees it
+(``touchdownd.vehicle.triage``). Commands (COMMAND_LONG/COMMAND_INT for this
+system) never go through MAVSDK: they are decoded there and handed to the
+handler the daemon set with ``on_command``, through lanes ranked by the
+intake (``CommandIntake.rank``): an abort from an allowed station first and
+never shed; a flood from anyone else (or not for us) is counted and shed in
+the reader, a sample reaching the intake to be denied. So the fault bench's
+64,000 commands/s flood costs the loop ~120 handler calls a second. When the
+link loses datagrams (the kernel's buffer overflowed: an abort may have been
+among them) ``overloaded`` says so and the supervisor holds. MAVSDK answers
+no command itself, so every one addressed to our component is ours to ACK.
+``tcpin://`` is the one URL the link does not carry: MAVSDK opens it and the
+commands come from its server component, unranked (a warning says so).
+
+Receiving: every message type is validated field by field (finite, in range,
+non-degenerate: ``handle``); a message that cannot be used, or whose handling
+raises anything, is counted in ``rejected`` and logged at most every 10 s per
+type; the state never takes a non-finite value from a message. A receive
+task that ends anyway is restarted and reported (``drain_reports``: the
+daemon says it in a STATUSTEXT and writes it to the flight log).
 """
 
 from __future__ import annotations
@@ -43,13 +60,16 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import replace
+from collections import deque
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import MISSING, replace
+from dataclasses import fields as dc_fields
 from typing import Any
 
 from touchdownd.geometry import wrap_deg
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
+from touchdownd.vehicle.signed_link import Link, parse_url
 
 log = logging.getLogger(__name__)
 
@@ -82,12 +102,80 @@ def _json(fields: dict[str, Any]) -> str:
     return json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in fields.items()})
 
 
+def _link_kind(url: str) -> bool:
+    """``Link`` carries this URL (all but tcpin://)."""
+    try:
+        parse_url(url)
+    except ValueError:
+        return False
+    return True
+
+
 def _param(v: Any) -> float:
-    if v is None:
+    """A COMMAND_LONG param or CAMERA_SETTINGS float as MAVSDK's JSON has it (null = NaN);
+    NaN for anything that is not a number."""
+    if v is None or isinstance(v, bool):
         return math.nan
-    if isinstance(v, str) and v.lower() in ("nan", "-nan"):
-        return math.nan
-    return float(v)
+    if isinstance(v, str):
+        return math.nan  # "nan", "-nan", or anything else that is not a number
+    if isinstance(v, int):
+        return float(v) if abs(v) <= FLOAT_INT_MAX else math.nan
+    if isinstance(v, float):
+        return v
+    return math.nan
+
+
+FLOAT_INT_MAX = 2**127  # beyond this an int is no float32 value (float() of 10**400 raises)
+RESTART_S = 0.1  # s before a receive task that ended is started again
+REJECT_LOG_S = 10.0  # a rejected message type is logged at most this often (all are counted)
+# what a received field may hold (beyond: the message is rejected, the state kept)
+ANGLE_MAX_RAD = 4.0 * math.pi
+RATE_MAX_RAD_S = 100.0
+POSITION_MAX_M = 1e6
+SPEED_MAX_M_S = 1000.0
+
+
+def _num(f: dict[str, Any], key: str, lo: float, hi: float) -> float:
+    """Field ``key`` as a finite float in [lo, hi]; ValueError/KeyError naming it otherwise."""
+    v = f[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{key} = {v!r}: not a number")
+    if isinstance(v, int) and abs(v) > FLOAT_INT_MAX:
+        raise ValueError(f"{key} = {v!r}: out of range")
+    x = float(v)
+    if not math.isfinite(x) or not lo <= x <= hi:
+        raise ValueError(f"{key} = {x!r}: expected a finite number in [{lo:g}, {hi:g}]")
+    return x
+
+
+def _int(f: dict[str, Any], key: str, lo: int, hi: int) -> int:
+    """Field ``key`` as an integer in [lo, hi]; ValueError/KeyError naming it otherwise."""
+    v = f[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ValueError(f"{key} = {v!r}: not an integer")
+    if not lo <= v <= hi:
+        raise ValueError(f"{key} = {v!r}: outside [{lo}, {hi}]")
+    return v
+
+
+def _non_finite_change(old: VehicleState, new: VehicleState) -> list[str]:
+    """The float fields (and velocity parts) that a message changed to a non-finite value,
+    other than back to their own "never reported" default."""
+    out = []
+    for fld in dc_fields(VehicleState):
+        a, b = getattr(old, fld.name), getattr(new, fld.name)
+        if a is b or a == b:
+            continue
+        vals = b if isinstance(b, tuple) else (b,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in vals):
+            if isinstance(b, float) and math.isnan(b) and fld.default is not MISSING and _is_nan(fld.default):
+                continue  # NaN is this field's "not reported" (e.g. battery_remaining -1)
+            out.append(fld.name)
+    return out
+
+
+def _is_nan(v: Any) -> bool:
+    return isinstance(v, float) and math.isnan(v)
 
 
 class MavsdkVehicle:
@@ -97,9 +185,9 @@ class MavsdkVehicle:
     mapping of MAV_CMD_SET_CAMERA_ZOOM; None = no zoom control.
     ``gimbal_protocol``: "v2" (GIMBAL_MANAGER_SET_PITCHYAW) or "mount"
     (MAV_CMD_DO_MOUNT_CONTROL, angles only). ``signing``: a
-    ``signed_link.SignedLink`` for the same URL, which then owns the link
-    (MAVLink 2 signing; MAVSDK gets a ``raw://`` connection); None: MAVSDK
-    opens ``url`` itself, unsigned.
+    ``signed_link.SignedLink`` for the same URL (MAVLink 2 signing); None: an
+    unsigned ``signed_link.Link`` is made at connect (``tcpin://``: MAVSDK
+    opens it itself). Either owns the link; MAVSDK gets ``raw://``.
     """
 
     def __init__(
@@ -115,6 +203,7 @@ class MavsdkVehicle:
     ) -> None:
         self.url = check_connection_url(url)
         self.signing = signing
+        self.link: Link | None = signing  # the link front; made unsigned at connect when not given
         self.component_id = component_id
         self.gimbal_protocol = gimbal_protocol
         self.zoom_range = zoom_range
@@ -132,6 +221,7 @@ class MavsdkVehicle:
         self._autopilot_id = mv.MAV_AUTOPILOT_ARDUPILOTMEGA
         self._tasks: list[asyncio.Task[None]] = []
         self._on_command: Callable[[IncomingCommand], None] | None = None
+        self._rank: Callable[[int, int, int], int] = lambda source, command, target: 1
         self._own_system = 1  # MAVSDK's system id for us (read at connect)
         self.commands_seen = 0  # every COMMAND_LONG/INT that reached us, whoever it was for
         self._text_id = 0  # STATUSTEXT.id of the last chunked text
@@ -140,12 +230,41 @@ class MavsdkVehicle:
         self.landing_targets_sent = 0
         self._param: Any = None  # MAVSDK's param plugin, made at the first parameter read
         self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
+        self.rejected: dict[str, int] = {}  # received messages not used, by type (``handle``)
+        self._reject_logged: dict[str, float] = {}
+        self.restarts: dict[str, int] = {}  # receive tasks restarted after they ended (``_supervised``)
+        self.reports: deque[str] = deque(maxlen=32)  # for the daemon to say and log (``drain_reports``)
 
     # ---------------------------------------------------------------- link
-    def on_command(self, handler: Callable[[IncomingCommand], None]) -> None:
+    def on_command(
+        self, handler: Callable[[IncomingCommand], None], rank: Callable[[int, int, int], int] | None = None
+    ) -> None:
         """Hand every command addressed to this system to ``handler`` (called on
-        the event loop as each arrives; it must not block)."""
+        the event loop as each arrives; it must not block). ``rank(source system,
+        command, target component)`` (``CommandIntake.rank``; called on the link's
+        reader thread: pure and quick) weighs them for the link's lanes under a
+        flood: 0 urgent (aborts), 1 normal, 2 bulk (sampled)."""
         self._on_command = handler
+        if rank is not None:
+            self._rank = rank
+
+    def _rank_of(self, source_system: int, command: int, target_component: int) -> int:
+        """The handler's ``rank`` as it is now (``on_command`` may come after ``connect``)."""
+        return self._rank(source_system, command, target_component)
+
+    def _command_in(self, ic: IncomingCommand) -> None:
+        """A command from the link's lanes (on the event loop): counted, then to the handler."""
+        self.commands_seen += 1
+        if self._on_command is not None:
+            try:
+                self._on_command(ic)
+            except Exception:  # a handler bug must not end the delivery
+                log.exception("command handler failed on %s", ic)
+
+    def overloaded(self, now: float) -> bool:
+        """The link lost or shed inbound frames within the last second (``Link.overloaded``):
+        an abort may have been among them. ``now``: time.monotonic() s."""
+        return self.link is not None and self.link.overloaded(now)
 
     async def connect(self, timeout_s: float = 10.0, modes: Mapping[str, str] | None = None) -> None:
         """Open the link, wait for the autopilot's first heartbeat, check
@@ -165,10 +284,19 @@ class MavsdkVehicle:
 
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         cfg.component_id = self.component_id
+        self._own_system = int(cfg.system_id)
         self._mavsdk = Mavsdk(cfg)
-        if self.signing is not None:
-            await self.signing.attach(self._mavsdk)
+        if self.link is None and _link_kind(self.url):
+            self.link = Link(self.url)  # unsigned, but triaged: commands first (module docstring)
+        if self.link is not None:
+            self.link.route_commands(self._command_in, self._own_system, self._rank_of)
+            await self.link.attach(self._mavsdk)
         else:
+            log.warning(
+                "connection %s: MAVSDK opens it itself, without the link's triage (an abort can wait behind "
+                "a flood); prefer udpin://, udpout://, tcpout:// or serial://",
+                self.url,
+            )
             await self._mavsdk.add_any_connection(self.url)
         system = await self._mavsdk.first_autopilot(timeout_s)
         if system is None:
@@ -177,12 +305,11 @@ class MavsdkVehicle:
         self._target_system = await system.get_system_id()
         self._direct = MavlinkDirectAsync(system)
         self._msg_cls = MavlinkMessage
-        self._own_system = int(cfg.system_id)
         server = await self._mavsdk.server_component()
         self._server = MavlinkDirectServerAsync(server)
         self._srv_msg_cls = ServerMessage
         for name in STREAMS:
-            self._tasks.append(asyncio.create_task(self._subscribe(name), name=f"mavlink-{name}"))
+            self._start_task(f"mavlink-{name}", lambda name=name: self._subscribe(name))
         end = self._clock() + timeout_s
         while not self._state.autopilot:
             if self._clock() > end:
@@ -193,8 +320,37 @@ class MavsdkVehicle:
         for key, mode in (modes or {}).items():
             if mode:
                 mv.check_mode(self._autopilot_id, mode, key)
-        self._tasks.append(asyncio.create_task(self._listen(), name="commands"))
+        if self.link is None:
+            self._start_task("commands", self._listen)
         await self._request_streams()
+
+    def _start_task(self, name: str, body: Callable[[], Awaitable[None]]) -> None:
+        self._tasks.append(asyncio.create_task(self._supervised(name, body), name=name))
+
+    async def _supervised(self, name: str, body: Callable[[], Awaitable[None]]) -> None:
+        """Run the receive task ``body`` for as long as the link is open: when it ends (it should
+        not: each message's errors are caught inside it) or raises, it is restarted after
+        ``RESTART_S``, counted in ``restarts`` and reported (the log, and ``drain_reports``
+        for the daemon's STATUSTEXT and flight log)."""
+        while True:
+            try:
+                await body()
+                why = "ended"
+            except asyncio.CancelledError:
+                raise
+            except Exception as e:
+                why = f"failed: {type(e).__name__}: {e}"
+            n = self.restarts[name] = self.restarts.get(name, 0) + 1
+            text = f"receive task {name} {why}; restarted ({n}x)"
+            log.error("%s", text)
+            self.reports.append(text)
+            await asyncio.sleep(RESTART_S)
+
+    def drain_reports(self) -> list[str]:
+        """What the link has to report since the last call (a receive task restarted), oldest first."""
+        out = list(self.reports)
+        self.reports.clear()
+        return out
 
     async def _request_streams(self) -> None:
         for msg_id, hz in STREAMS.values():
@@ -209,9 +365,9 @@ class MavsdkVehicle:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
-        if self.signing is not None:
+        if self.link is not None:
             with contextlib.suppress(Exception):
-                await self.signing.close()
+                await self.link.close()
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()  # not a coroutine (awaiting it raised, and hid that nothing was destroyed)
@@ -222,23 +378,61 @@ class MavsdkVehicle:
 
     def link_stats(self) -> dict[str, Any]:
         """For the status socket: commands seen and, with signing, its counters."""
-        out: dict[str, Any] = {"commands_seen": self.commands_seen, "signing": None}
-        if self.signing is not None:
-            out["signing"] = self.signing.stats()
+        out: dict[str, Any] = {
+            "commands_seen": self.commands_seen,
+            "rejected": dict(self.rejected),
+            "task_restarts": dict(self.restarts),
+            "signing": None,
+            "link": None,
+        }
+        if self.link is not None:
+            st = self.link.stats()
+            out["link"] = st
+            if self.link.signed:
+                out["signing"] = st
         return out
 
     # ---------------------------------------------------------------- receiving
     async def _subscribe(self, name: str) -> None:
-        """Parse one message type into the state; a malformed message is logged and skipped."""
+        """Parse one message type into the state. A message that cannot be used (malformed, out of
+        range, non-finite, degenerate) or whose handling raises anything is logged (at most every
+        ``REJECT_LOG_S`` per type) and counted in ``rejected``; the subscription goes on."""
         async with contextlib.aclosing(self._direct.subscribe_message(name)) as stream:
             async for msg in stream:
                 try:
                     if msg.system_id != self._target_system:
                         continue
                     fields = json.loads(msg.fields_json)
-                    self._apply(name, msg.component_id, fields, self._clock())
-                except (ValueError, TypeError, KeyError) as e:
-                    log.warning("ignoring malformed %s: %s", name, e)
+                    if not isinstance(fields, dict):
+                        raise ValueError(f"fields are a {type(fields).__name__}, not an object")
+                    self.handle(name, int(msg.component_id), fields, self._clock())
+                except Exception as e:  # one message must never end the subscription
+                    self._reject(name, e)
+
+    def handle(self, name: str, component: int, fields: dict[str, Any], now: float) -> bool:
+        """Apply one received message (``name`` as in common.xml, from ``component`` of the
+        autopilot's system, arriving at ``now`` s) to the state; False if it was rejected.
+
+        Never raises: a rejected message leaves the state as it was and is counted in ``rejected``.
+        The state never takes a non-finite value from a message."""
+        try:
+            before = self._state
+            self._apply(name, component, fields, now)
+            bad = _non_finite_change(before, self._state)
+            if bad:
+                self._state = before
+                raise ValueError(f"non-finite {', '.join(bad)}")
+            return True
+        except Exception as e:
+            self._reject(name, e)
+            return False
+
+    def _reject(self, name: str, e: BaseException) -> None:
+        self.rejected[name] = self.rejected.get(name, 0) + 1
+        now = time.monotonic()
+        if now - self._reject_logged.get(name, -math.inf) >= REJECT_LOG_S:
+            self._reject_logged[name] = now
+            log.warning("ignoring %s (%d so far): %s: %s", name, self.rejected[name], type(e).__name__, e)
 
     def _apply(self, name: str, component: int, f: dict[str, Any], now: float) -> None:
         if name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
@@ -251,12 +445,15 @@ class MavsdkVehicle:
             return  # the vehicle's state comes from the autopilot only
         s = self._state
         if name == "HEARTBEAT":
-            if int(f["type"]) in (6, 18, 26, 27, 30):  # GCS, companion, gimbal, camera...
+            if _int(f, "type", 0, 255) in (6, 18, 26, 27, 30):  # GCS, companion, gimbal, camera...
                 return
-            ap = int(f["autopilot"])
+            ap = _int(f, "autopilot", 0, 255)
+            custom = _int(f, "custom_mode", 0, 0xFFFFFFFF)
+            base = _int(f, "base_mode", 0, 255)
+            status = _int(f, "system_status", 0, 255)
             self._autopilot_id = ap
-            mode = mv.mode_name(ap, int(f["custom_mode"]))
-            armed = bool(int(f["base_mode"]) & mv.MAV_MODE_FLAG_SAFETY_ARMED)
+            mode = mv.mode_name(ap, custom)
+            armed = bool(base & mv.MAV_MODE_FLAG_SAFETY_ARMED)
             s = replace(
                 s,
                 heartbeat_t=now,
@@ -265,48 +462,55 @@ class MavsdkVehicle:
                 autopilot="px4" if ap == mv.MAV_AUTOPILOT_PX4 else "ardupilot",
             )
             if not self._landed_known:
-                s = replace(s, in_air=armed and int(f["system_status"]) == MAV_STATE_ACTIVE)
+                s = replace(s, in_air=armed and status == MAV_STATE_ACTIVE)
         elif name == "ATTITUDE":
-            yaw = math.degrees(float(f["yaw"])) % 360.0
+            roll, pitch, yaw = (_num(f, k, -ANGLE_MAX_RAD, ANGLE_MAX_RAD) for k in ("roll", "pitch", "yaw"))
+            rate = _num(f, "yawspeed", -RATE_MAX_RAD_S, RATE_MAX_RAD_S)
             s = replace(
                 s,
                 t=now,
-                heading_deg=yaw,
-                yaw_rate_deg_s=math.degrees(float(f["yawspeed"])),
-                roll_deg=math.degrees(float(f["roll"])),
-                pitch_deg=math.degrees(float(f["pitch"])),
+                heading_deg=math.degrees(yaw) % 360.0,
+                yaw_rate_deg_s=math.degrees(rate),
+                roll_deg=math.degrees(roll),
+                pitch_deg=math.degrees(pitch),
             )
         elif name == "GLOBAL_POSITION_INT":
-            s = replace(s, altitude_m=float(f["relative_alt"]) / 1000.0)
+            s = replace(s, altitude_m=_int(f, "relative_alt", -(2**31), 2**31 - 1) / 1000.0)
         elif name == "LOCAL_POSITION_NED":
-            vel = (float(f["vx"]), float(f["vy"]), float(f["vz"]))
-            s = replace(s, north_m=float(f["x"]), east_m=float(f["y"]), velocity_ned_m_s=vel)
+            north, east = _num(f, "x", -POSITION_MAX_M, POSITION_MAX_M), _num(f, "y", -POSITION_MAX_M, POSITION_MAX_M)
+            _num(f, "z", -POSITION_MAX_M, POSITION_MAX_M)
+            vel = tuple(_num(f, k, -SPEED_MAX_M_S, SPEED_MAX_M_S) for k in ("vx", "vy", "vz"))
+            s = replace(s, north_m=north, east_m=east, velocity_ned_m_s=vel)  # type: ignore[arg-type]
         elif name == "EXTENDED_SYS_STATE":
+            landed = _int(f, "landed_state", 0, 4)  # MAV_LANDED_STATE
             self._landed_known = True
-            s = replace(s, in_air=int(f["landed_state"]) not in (0, MAV_LANDED_STATE_ON_GROUND))
+            s = replace(s, in_air=landed not in (0, MAV_LANDED_STATE_ON_GROUND))
         elif name == "SYS_STATUS":
-            b = int(f["battery_remaining"])
+            b = _int(f, "battery_remaining", -1, 100)
             s = replace(s, battery_pct=float(b) if b >= 0 else math.nan)
         elif name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
             g = mv.gimbal_from_device_status(f, s.heading_deg)
-            if g is not None:
-                s = replace(s, gimbal_t=now, gimbal_pan_deg=g[0], gimbal_tilt_deg=g[1])
+            if g is None:
+                raise ValueError(f"no usable attitude (q {f.get('q')!r}, flags {f.get('flags')!r})")
+            s = replace(s, gimbal_t=now, gimbal_pan_deg=g[0], gimbal_tilt_deg=g[1])
         elif name == "MOUNT_ORIENTATION":
-            s = replace(s, gimbal_t=now, gimbal_pan_deg=wrap_deg(float(f["yaw"])), gimbal_tilt_deg=float(f["pitch"]))
+            pitch, yaw = _num(f, "pitch", -180.0, 180.0), _num(f, "yaw", -720.0, 720.0)
+            s = replace(s, gimbal_t=now, gimbal_pan_deg=wrap_deg(yaw), gimbal_tilt_deg=pitch)
         elif name == "DISTANCE_SENSOR":
-            if int(f["orientation"]) == MAV_SENSOR_ROTATION_PITCH_270:
-                s = replace(s, height_agl_m=float(f["current_distance"]) / 100.0)
+            if _int(f, "orientation", 0, 255) == MAV_SENSOR_ROTATION_PITCH_270:
+                s = replace(s, height_agl_m=_int(f, "current_distance", 0, 0xFFFF) / 100.0)
         elif name == "COMMAND_ACK":
-            if int(f.get("target_component", self.component_id)) not in (0, self.component_id):
+            tc = f.get("target_component", self.component_id)
+            if not isinstance(tc, int) or tc not in (0, self.component_id):
                 return
-            cmd, result = int(f["command"]), int(f["result"])
+            cmd, result = _int(f, "command", 0, 0xFFFF), _int(f, "result", 0, 255)
             if result in REFUSALS and cmd == mv.MAV_CMD_DO_SET_MODE:
                 s = replace(s, mode_refused_t=now, refusal=REFUSALS[result])
             elif result in REFUSALS and cmd == mv.MAV_CMD_NAV_LAND:
                 s = replace(s, land_refused_t=now, refusal=REFUSALS[result])
         elif name == "CAMERA_SETTINGS":
             if not math.isfinite(s.zoom_t):
-                log.info("zoom reports (CAMERA_SETTINGS) from component %d: %s", component, f)
+                log.info("zoom reports (CAMERA_SETTINGS) from component %d: %s", component, str(f)[:200])
             lvl = _param(f.get("zoomLevel"))
             if self.zoom_range is not None and math.isfinite(lvl) and 0.0 <= lvl <= 100.0:
                 lo, hi = self.zoom_range
@@ -334,8 +538,8 @@ class MavsdkVehicle:
                     ic = IncomingCommand(
                         int(f["command"]), params, msg.system_id, msg.component_id, int(msg.target_component_id)
                     )
-                except (ValueError, TypeError, KeyError) as e:
-                    log.warning("ignoring malformed command from %d: %s", msg.system_id, e)
+                except Exception as e:  # one malformed command must never end the listener
+                    self._reject("COMMAND_LONG", e)
                     continue
                 if self._on_command is not None:
                     try:

@@ -73,7 +73,21 @@ class IncomingCommand:
 class Vehicle(Protocol):
     async def connect(self, timeout_s: float, modes: Mapping[str, str] | None = None) -> None: ...
 
-    def on_command(self, handler: Callable[[IncomingCommand], None]) -> None: ...
+    def on_command(
+        self, handler: Callable[[IncomingCommand], None], rank: Callable[[int, int, int], int] | None = None
+    ) -> None:
+        """Every command for this system to ``handler`` (on the event loop); ``rank`` (pure, any
+        thread: ``CommandIntake.rank``) weighs them for the link's lanes under a flood."""
+        ...
+
+    def overloaded(self, now: float) -> bool:
+        """The link lost or shed inbound data within about a second of ``now`` (s, monotonic):
+        a command may have been lost, so nothing may be flown on it."""
+        ...
+
+    def drain_reports(self) -> list[str]:
+        """Reports since the last call (a receive task restarted), for STATUSTEXT and the flight log."""
+        ...
 
     def state(self) -> VehicleState: ...
 

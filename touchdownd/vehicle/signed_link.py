@@ -1,4 +1,12 @@
-"""MAVLink 2 message signing for the autopilot link (issue 8, item 8).
+"""The autopilot link, read by a thread of its own before MAVSDK (``Link``), with MAVLink 2
+message signing (``SignedLink``; issue 8, item 8).
+
+Every connection the daemon makes through MAVSDK goes through ``Link`` (MAVSDK
+gets ``raw://``): its reader triages each frame (``touchdownd.vehicle.triage``:
+commands decoded and laned, aborts first; floods shed; kernel drops seen) and
+hands what is left to MAVSDK in batches (issue 27: "aborts first, at any
+rate"). Without a key the link neither checks nor adds signatures; the rest of
+this docstring is about signing.
 
 Why: engage was authenticated by system id only, and one forged autopilot
 HEARTBEAT aborted a landing and left the vehicle in GUIDED. With signing, a
@@ -95,7 +103,7 @@ was accepted from), ``udpout://HOST:PORT``, ``tcpout://HOST:PORT`` (and
 (8N1, no flow control). ``tcpin://`` and ``serial_flowcontrol://`` are not:
 ValueError (``BadConnectionUrl``).
 
-Wiring (another engineer's files; nothing of this is done here):
+Wiring (done: ``daemon.signing`` in config.py, ``touchdownd run`` in cli.py, MavsdkVehicle), as built:
 
 1. config.py: a ``daemon.signing`` section, absent = signing off::
 
@@ -143,6 +151,7 @@ import fcntl
 import hashlib
 import hmac
 import logging
+import math
 import os
 import re
 import select
@@ -152,17 +161,29 @@ import struct
 import termios
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Collection
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
-from touchdownd.vehicle.port import BadConnectionUrl
+from touchdownd.vehicle.port import BadConnectionUrl, IncomingCommand
+from touchdownd.vehicle.triage import (
+    COMMAND,
+    COMMAND_INT_ID,
+    COMMAND_LONG_ID,
+    DUPLICATE,
+    MALFORMED,
+    NOT_OURS,
+    PASS,
+    Triage,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "Link",
     "SignedLink",
     "SigningKeyError",
     "key_from_passphrase",
@@ -181,6 +202,17 @@ IFLAG_SIGNED = 0x01
 HEADER_V2 = 10  # bytes, magic included
 SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
 MAX_UDP_PEERS = 16
+UDP_RCVBUF_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max (often 208 KiB)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's number; Python names it on few builds
+OVERLOAD_HOLD_S = 1.0  # s after the last sign of overload (kernel drops, a backlog) that the link is "overloaded"
+URGENT_MAX = 64  # urgent commands waiting for the loop (an abort once is enough: more are duplicates)
+NORMAL_MAX = 256  # other commands waiting for the loop; beyond, the oldest are shed (counted)
+NORMAL_PER_DRAIN = 64  # other commands handed on per loop callback (ticks run between)
+URGENT, NORMAL, BULK = 0, 1, 2  # the lanes (``CommandIntake.rank``)
+BULK_RATE_HZ = 100.0  # bulk commands (not for us, or from systems not allowed) handed on per s ...
+BULK_BURST = 50.0  # ... and at once; the rest are counted (commands_bulk_shed) and dropped
+SHED_MAX = 4096  # datagrams the shedding loop reads before the reader's other duties come round
+BACKLOG_MAX = 1 << 20  # bytes waiting to go into MAVSDK; beyond, frames are shed (counted)
 
 STAT_KEYS = (
     "in_frames",
@@ -192,8 +224,17 @@ STAT_KEYS = (
     "drop_stale",
     "drop_malformed",
     "out_signed",
+    "out_plain",
     "out_unsignable",
     "out_unsent",
+    "commands",
+    "commands_urgent",
+    "commands_shed",
+    "commands_bulk_shed",
+    "drop_not_ours",
+    "drop_duplicate",
+    "drop_backlog",
+    "kernel_drops",
 )
 _OK, _UNSIGNED, _BAD_SIG, _REPLAY, _STALE = "ok", "unsigned", "bad_signature", "replay", "stale"
 
@@ -458,6 +499,7 @@ class _Signer:
 class _Transport(Protocol):
     datagram: bool  # True: every recv() holds whole frames
     epoch: int  # changes when a stream transport reconnects (the parser starts over)
+    kernel_drops: int  # inbound datagrams the kernel dropped (full buffer): 0 where not known
 
     def recv(self, timeout_s: float) -> tuple[bytes, Any] | None: ...
 
@@ -484,19 +526,44 @@ class _Udp:
         self._lock = threading.Lock()
         self._peers: dict[tuple[str, int], None] = {}
         self._listen = listen
+        self.kernel_drops = 0  # datagrams the kernel dropped for want of buffer (SO_RXQ_OVFL; 0 if unknown)
         try:
             if listen:
                 self.sock.bind((host or "0.0.0.0", port))
             else:
                 self._peers[(socket.gethostbyname(host), port)] = None
+            with contextlib.suppress(OSError):  # the kernel caps it at net.core.rmem_max
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+            self._ovfl = False
+            with contextlib.suppress(OSError):  # Linux: the drop count comes with every datagram
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+                self._ovfl = True
+            self.sock.setblocking(False)
         except OSError:
             self.sock.close()
             raise
 
     def recv(self, timeout_s: float) -> tuple[bytes, Any] | None:
+        """The next datagram (waiting at most ``timeout_s``): read at once while they queue, so a
+        flood costs one system call per datagram, no select."""
+        try:
+            return self._recv()
+        except BlockingIOError:
+            pass
         if not _wait_readable(self.sock.fileno(), timeout_s):
             return None
-        data, addr = self.sock.recvfrom(65535)
+        try:
+            return self._recv()
+        except BlockingIOError:
+            return None
+
+    def _recv(self) -> tuple[bytes, Any]:
+        if not self._ovfl:
+            return self.sock.recvfrom(65535)
+        data, anc, _, addr = self.sock.recvmsg(65535, 64)
+        for level, kind, value in anc:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self.kernel_drops = int.from_bytes(value[:4], "little")
         return data, addr
 
     def peer_ok(self, source: Any) -> None:
@@ -526,6 +593,7 @@ class _TcpOut:
     """A TCP client to HOST:PORT; reconnects (every ~1 s) while the server is away."""
 
     datagram = False
+    kernel_drops = 0
 
     def __init__(self, host: str, port: int) -> None:
         self.addr = (host, port)
@@ -603,6 +671,7 @@ class _Serial:
 
     datagram = False
     epoch = 0
+    kernel_drops = 0
 
     def __init__(self, device: str, baud: int) -> None:
         speed = getattr(termios, f"B{baud}", None)
@@ -688,21 +757,36 @@ def _open_transport(kind: str, where: str, number: int) -> _Transport:
 
 
 # ----------------------------------------------------------------------------- the link
-class SignedLink:
-    """The autopilot link with MAVLink 2 signing, bridged to a MAVSDK ``raw://`` connection.
+class Link:
+    """The autopilot link, read by a thread of its own and bridged to a MAVSDK ``raw://`` connection,
+    with MAVLink 2 signing when given a key.
 
     ``url``: the link, in MAVSDK's syntax (see the module doc for the kinds).
-    ``key``: the 32-byte secret (``load_key``). ``link_id``: 0..255, the id our
-    signatures carry. ``require_signed``/``allow_unsigned``: the inbound policy
-    (module doc); ``allow_unsigned`` holds message names, e.g. "RADIO_STATUS".
+    ``key``: the 32-byte secret (``load_key``), or None: no signing (every
+    inbound frame is judged unsigned-accepted, outbound frames go as MAVSDK
+    made them). ``link_id``: 0..255, the id our signatures carry.
+    ``require_signed``/``allow_unsigned``: the inbound policy (module doc);
+    ``allow_unsigned`` holds message names, e.g. "RADIO_STATUS".
     ``timestamp_file``: where the signing timestamp persists across restarts
     (None: the wall clock only). ``clock``: Unix time in s (tests).
+
+    Commands and overload (``route_commands``): once a command sink is set,
+    every frame that passed the signature check is judged by
+    ``touchdownd.vehicle.triage.Triage`` in the reader thread. Commands for
+    this system never go to MAVSDK: they go to the sink, from the event loop,
+    through two lanes, the urgent one (``urgent(ic)`` true: an abort from an
+    allowed station) always emptied first and never shed, the other bounded
+    (``NORMAL_MAX``, the oldest shed and counted); telemetry floods are cut to
+    ``triage.RATE_HZ`` per sender and type. ``overloaded(now)`` says the link
+    lost or shed frames within ``OVERLOAD_HOLD_S``: the kernel dropped
+    datagrams (its buffer was full, so an abort may have been among them),
+    or the backlog into MAVSDK overflowed.
     """
 
     def __init__(
         self,
         url: str,
-        key: bytes,
+        key: bytes | None = None,
         link_id: int = 0,
         *,
         require_signed: bool = True,
@@ -712,23 +796,26 @@ class SignedLink:
     ) -> None:
         self.url = url
         self._kind, self._where, self._number = parse_url(url)
-        if len(key) != 32:
+        if key is not None and len(key) != 32:
             raise SigningKeyError(f"a MAVLink signing key is 32 bytes, got {len(key)}")
         if not 0 <= link_id <= 255:
             raise ValueError(f"signing link_id {link_id} outside 0..255")
-        self.require_signed = require_signed
+        self.require_signed = require_signed and key is not None
         self._allowed: set[int] = set()
         for name in allow_unsigned:
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name.upper()}", None)
             if msgid is None:
                 raise ValueError(f"allow_unsigned: unknown MAVLink message {name!r}")
             self._allowed.add(int(msgid))
-        self.timestamp_file = timestamp_file
-        start = signing_timestamp(clock())
-        self._stored: int | None = _read_timestamp_file(timestamp_file) if timestamp_file else None
-        if self._stored is not None:
-            start = max(start, min(MAX_TIMESTAMP, self._stored + RESTART_MARGIN))
-        self._signer = _Signer(bytes(key), link_id, start, clock)
+        self.timestamp_file = timestamp_file if key is not None else None
+        self._signer: _Signer | None = None
+        self._stored: int | None = None
+        if key is not None:
+            start = signing_timestamp(clock())
+            self._stored = _read_timestamp_file(timestamp_file) if timestamp_file else None
+            if self._stored is not None:
+                start = max(start, min(MAX_TIMESTAMP, self._stored + RESTART_MARGIN))
+            self._signer = _Signer(bytes(key), link_id, start, clock)
         self._counts = dict.fromkeys(STAT_KEYS, 0)
         self._transport: _Transport | None = None
         self._sync: Any = None  # the ctypes Mavsdk (mavsdk.mavsdk.Mavsdk)
@@ -740,8 +827,36 @@ class SignedLink:
         self._stop = threading.Event()
         self._closed = False
         self._last_log: dict[str, tuple[float, int]] = {}
+        # commands and the hand-over to the loop (route_commands); guarded by _lock
+        self._lock = threading.Lock()
+        self._triage: Triage | None = None
+        self._sink: Callable[[IncomingCommand], None] | None = None
+        self._rank: Callable[[int, int, int], int] = lambda source, command, target: NORMAL
+        self._bulk = (BULK_BURST, 0.0)  # the bulk lane's token bucket: (tokens, time.monotonic())
+        self._ranks: dict[tuple[int, int, int], int] = {}  # rank's answers (it is pure)
+        self._urgent_q: deque[IncomingCommand] = deque()
+        self._normal_q: deque[IncomingCommand] = deque()
+        self._backlog = bytearray()
+        self._scheduled = False
+        self.overload_t = -math.inf  # time.monotonic() of the last sign of overload
+        self._kernel_drops_seen = 0
+
+    @property
+    def signed(self) -> bool:
+        return self._signer is not None
 
     # ------------------------------------------------------------- lifecycle
+    def route_commands(
+        self, sink: Callable[[IncomingCommand], None], own_system: int, rank: Callable[[int, int, int], int]
+    ) -> None:
+        """Hand every COMMAND_LONG/INT for ``own_system`` (or system 0) to ``sink`` on the event loop,
+        by the lanes ``rank(source system, command, target component)`` picks (0 urgent, 1 normal,
+        2 bulk: see the class docstring), instead of to MAVSDK. Call before ``attach``. ``rank``
+        runs on the reader thread, once per command frame: it must be pure and quick."""
+        self._triage = Triage(own_system)
+        self._sink = sink
+        self._rank = rank
+
     async def attach(self, mavsdk: Any) -> None:
         """Open the link, add MAVSDK's ``raw://`` connection and start bridging.
 
@@ -751,7 +866,7 @@ class SignedLink:
         Raises OSError if the link cannot be opened (port taken, no device).
         """
         if self._sync is not None or self._closed:
-            raise RuntimeError("SignedLink.attach() may be called once")
+            raise RuntimeError("Link.attach() may be called once")
         sync = getattr(mavsdk, "_mavsdk", mavsdk)
         if not hasattr(sync, "pass_received_raw_bytes") or not hasattr(sync, "subscribe_raw_bytes_to_be_sent"):
             raise TypeError(f"not a MAVSDK 4 Mavsdk object: {type(mavsdk).__name__}")
@@ -770,11 +885,14 @@ class SignedLink:
             self._transport.close()
             self._sync = None
             raise
-        if not self.require_signed:
+        if self._signer is not None and not self.require_signed:
             log.warning("signed link %s: require_signed is off, unsigned frames reach the daemon", self.url)
-        self._thread = threading.Thread(target=self._read_loop, name="signed-link-reader", daemon=True)
+        self._thread = threading.Thread(target=self._read_loop, name="link-reader", daemon=True)
         self._thread.start()
-        log.info("signed link %s attached (link id %d)", self.url, self._signer.link_id)
+        if self._signer is not None:
+            log.info("signed link %s attached (link id %d)", self.url, self._signer.link_id)
+        else:
+            log.info("link %s attached (unsigned)", self.url)
 
     async def close(self) -> None:
         """Stop bridging, remove the raw connection, store the timestamp, close the link. Idempotent.
@@ -815,18 +933,27 @@ class SignedLink:
     def stats(self) -> dict[str, int]:
         """Frame counts since construction (names in the module doc) and the signing timestamp (10 µs ticks)."""
         out = dict(self._counts)
-        out["timestamp"] = self._signer.timestamp
+        out["timestamp"] = self._signer.timestamp if self._signer is not None else 0
         return out
+
+    def overloaded(self, now: float) -> bool:
+        """Frames were lost or shed within ``OVERLOAD_HOLD_S`` before ``now`` (time.monotonic s)."""
+        return now - self.overload_t <= OVERLOAD_HOLD_S
 
     # ------------------------------------------------------------- outbound (MAVSDK's thread)
     def _on_mavsdk_bytes(self, data: bytes) -> None:
         """MAVSDK's raw-bytes callback, on a MAVSDK thread: sign each frame and write it. Never raises."""
         try:
+            transport = self._transport
+            if self._signer is None:
+                self._counts["out_plain"] += 1
+                if transport is None or not transport.send(data):
+                    self._counts["out_unsent"] += 1
+                return
             frames, rest = split_frames(data)
             if rest:
                 self._counts["out_unsignable"] += 1
                 self._note("out_unsignable", f"{rest} bytes MAVSDK sent are no whole frame")
-            transport = self._transport
             for frame in frames:
                 signed = self._signer.sign(frame)
                 if signed is None:
@@ -838,7 +965,7 @@ class SignedLink:
                 if transport is None or not transport.send(signed):
                     self._counts["out_unsent"] += 1
         except Exception:  # an exception must not unwind into MAVSDK's C thread
-            log.exception("signed link: outbound frame lost")
+            log.exception("link: outbound frame lost")
 
     # ------------------------------------------------------------- inbound (reader thread)
     def _read_loop(self) -> None:
@@ -846,30 +973,246 @@ class SignedLink:
         assert transport is not None
         parser = self._new_parser()
         epoch = transport.epoch
+        shed = self._signer is None and self._triage is not None and isinstance(transport, _Udp)
         while not self._stop.is_set():
             try:
-                got = transport.recv(0.2)
+                # a flood of bulk commands costs the shedding loop only; anything else comes back
+                got = self._shed_bulk(transport) if shed else None  # type: ignore[arg-type]
+                if got is None:
+                    got = transport.recv(0.2)
             except OSError as e:
                 if self._stop.is_set():
                     break
-                log.warning("signed link %s: read failed: %s", self.url, e)
+                log.warning("link %s: read failed: %s", self.url, e)
                 time.sleep(0.2)
                 continue
             if transport.epoch != epoch:  # a stream transport reconnected: drop any partial frame
                 parser, epoch = self._new_parser(), transport.epoch
+            if transport.kernel_drops != self._kernel_drops_seen:
+                self._counts["kernel_drops"] += (transport.kernel_drops - self._kernel_drops_seen) % (1 << 32)
+                self._kernel_drops_seen = transport.kernel_drops
+                self._overload("kernel_drops", "the kernel dropped inbound datagrams (receive buffer full)")
             if got is not None:
                 data, source = got
-                accepted = self._inbound(parser, data, source)
-                if transport.datagram and parser.buf_len():
-                    self._drop("drop_malformed", f"{parser.buf_len()} bytes cut short", source)
+                try:
+                    if transport.datagram and self._triage is not None:
+                        accepted = self._inbound_datagram(data, source)
+                    else:
+                        accepted = self._inbound(parser, data, source)
+                        if transport.datagram and parser.buf_len():
+                            self._drop("drop_malformed", f"{parser.buf_len()} bytes cut short", source)
+                            parser = self._new_parser()
+                        if self._triage is not None:
+                            accepted = self._triaged(accepted, source)
+                except Exception:  # one bad datagram must never end the reader
+                    log.exception("link %s: inbound data lost", self.url)
                     parser = self._new_parser()
-                if accepted:
-                    try:
-                        assert self._loop is not None
-                        self._loop.call_soon_threadsafe(self._deliver, accepted)
-                    except RuntimeError:  # the loop is closed: nobody to deliver to
-                        break
+                    continue
+                if accepted and not self._hand_over(accepted):
+                    break
             self._persist()
+
+    def _inbound_datagram(self, data: bytes, source: Any) -> bytes:
+        """One datagram (whole frames, cut by their length fields: no decoding), signature-checked
+        when signed, then triaged; the bytes for MAVSDK.
+
+        The flood's shape, one unsigned COMMAND_LONG/INT that ranks bulk (from a system that is not
+        allowed, or not for us), is counted and shed here without building anything, but for the
+        bulk lane's sample (``BULK_RATE_HZ``): what costs the reader least goes first."""
+        n = len(data)
+        if (
+            self._signer is None
+            and n >= 12
+            and data[0] == STX_V2
+            and n == 12 + data[1]
+            and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
+            and not data[8]
+            and not data[9]
+        ):
+            self._counts["in_frames"] += 1
+            end = 10 + data[1]
+            # command (uint16) at payload offset 28, target component at 31, in both messages
+            command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
+            target = data[41] if end > 41 else 0
+            if self._rank_cached(data[5], command, target) == BULK:
+                self._counts["in_passed"] += 1
+                self._counts["in_unsigned_accepted"] += 1
+                if not self._bulk_token():
+                    self._counts["commands"] += 1
+                    self._counts["commands_bulk_shed"] += 1
+                    return b""
+                verdict, ic = self._triage.judge(data, time.monotonic()) if self._triage else (MALFORMED, None)
+                if verdict == COMMAND and ic is not None:
+                    self._counts["commands"] += 1
+                    self._queue_command(ic, granted=True)
+                elif verdict == NOT_OURS:
+                    self._counts["drop_not_ours"] += 1
+                else:
+                    self._drop("drop_malformed", f"bad command frame ({_describe(data)})", source)
+                return b""
+            self._counts["in_frames"] -= 1  # counted again below
+        frames, rest = split_frames(data)
+        if rest:
+            self._drop("drop_malformed", f"{rest} bytes that are no whole frame", source)
+        ok = bytearray()
+        for frame in frames:
+            self._counts["in_frames"] += 1
+            if self._judge_signature(frame, None, source):
+                ok += frame
+        return self._triaged(bytes(ok), source)
+
+    def _rank_cached(self, source_system: int, command: int, target_component: int) -> int:
+        """``rank`` through a cache (it is pure): one dict look-up per flood frame."""
+        key = (source_system, command, target_component)
+        r = self._ranks.get(key)
+        if r is None:
+            if len(self._ranks) >= 4096:
+                self._ranks.clear()
+            try:
+                r = self._ranks[key] = int(self._rank(source_system, command, target_component))
+            except Exception:
+                r = NORMAL
+        return r
+
+    def _shed_bulk(self, transport: _Udp) -> tuple[bytes, Any] | None:
+        """Read datagrams as fast as they queue while each is one unsigned COMMAND_LONG/INT that
+        ranks bulk and has no bulk token (shed, counted); the first datagram that is anything
+        else is returned for the normal path, None once the socket is empty (or after
+        ``SHED_MAX`` datagrams, so the reader's other duties come round). The flood's path:
+        one system call and a few byte comparisons per datagram."""
+        recvmsg = transport.sock.recvmsg
+        monotonic = time.monotonic
+        ranks = self._ranks
+        tokens, t = self._bulk
+        shed = 0
+        drops = transport.kernel_drops
+        try:
+            for _ in range(SHED_MAX):
+                try:
+                    data, anc, _, addr = recvmsg(65535, 64)
+                except BlockingIOError:
+                    return None
+                for level, kind, value in anc:
+                    if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                        drops = int.from_bytes(value[:4], "little")
+                n = len(data)
+                if (
+                    n >= 12
+                    and data[0] == STX_V2
+                    and n == 12 + data[1]
+                    and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
+                    and not data[8]
+                    and not data[9]
+                    and not data[2] & IFLAG_SIGNED
+                ):
+                    end = 10 + data[1]
+                    command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
+                    key = (data[5], command, data[41] if end > 41 else 0)
+                    r = ranks.get(key)
+                    if r is None:
+                        r = self._rank_cached(*key)
+                    if r == BULK:
+                        now = monotonic()
+                        tokens = min(BULK_BURST, tokens + (now - t) * BULK_RATE_HZ)
+                        t = now
+                        if tokens < 1.0:
+                            shed += 1
+                            continue
+                return data, addr
+            return None
+        finally:
+            transport.kernel_drops = drops
+            self._bulk = (tokens, t)
+            c = self._counts
+            c["in_frames"] += shed
+            c["in_passed"] += shed
+            c["in_unsigned_accepted"] += shed
+            c["commands"] += shed
+            c["commands_bulk_shed"] += shed
+
+    def _bulk_token(self) -> bool:
+        """One bulk command may be handed on now (the bulk lane's bucket)."""
+        now = time.monotonic()
+        tokens, t = self._bulk
+        tokens = min(BULK_BURST, tokens + (now - t) * BULK_RATE_HZ)
+        if tokens < 1.0:
+            self._bulk = (tokens, now)
+            return False
+        self._bulk = (tokens - 1.0, now)
+        return True
+
+    def _triaged(self, data: bytes, source: Any) -> bytes:
+        """Frames that passed the signature check -> commands into their lanes, the rest for MAVSDK."""
+        triage = self._triage
+        if triage is None or not data:
+            return data
+        frames, _ = split_frames(data)
+        now = time.monotonic()
+        out = bytearray()
+        for frame in frames:
+            verdict, ic = triage.judge(frame, now)
+            if verdict == PASS:
+                out += frame
+                self._transport_peer_ok(source)
+            elif verdict == COMMAND:
+                assert ic is not None
+                self._counts["commands"] += 1
+                self._transport_peer_ok(source)
+                self._queue_command(ic)
+            elif verdict == NOT_OURS:
+                self._counts["drop_not_ours"] += 1
+            elif verdict == DUPLICATE:
+                self._counts["drop_duplicate"] += 1
+            else:
+                self._drop("drop_malformed", f"bad command frame ({_describe(frame)})", source)
+        return bytes(out)
+
+    def _queue_command(self, ic: IncomingCommand, granted: bool = False) -> None:
+        """Into its lane (``granted``: a bulk command that already has its token)."""
+        try:
+            lane = BULK if granted else self._rank_cached(ic.source_system, ic.command, ic.target_component)
+        except Exception:
+            lane = NORMAL
+        if lane == BULK and not granted and not self._bulk_token():
+            self._counts["commands_bulk_shed"] += 1
+            return
+        with self._lock:
+            if lane == URGENT:
+                self._counts["commands_urgent"] += 1
+                if len(self._urgent_q) < URGENT_MAX:
+                    self._urgent_q.append(ic)
+            else:
+                if len(self._normal_q) >= NORMAL_MAX:
+                    self._normal_q.popleft()
+                    self._counts["commands_shed"] += 1
+                    self.overload_t = time.monotonic()
+                self._normal_q.append(ic)
+        if not self._hand_over(b""):
+            self._stop.set()
+
+    def _hand_over(self, data: bytes) -> bool:
+        """Queue ``data`` for MAVSDK and make sure one loop callback will take everything queued.
+        False: the loop is closed (nobody to deliver to)."""
+        with self._lock:
+            if data:
+                if len(self._backlog) + len(data) > BACKLOG_MAX:
+                    self._counts["drop_backlog"] += 1
+                    self.overload_t = time.monotonic()
+                else:
+                    self._backlog += data
+            if self._scheduled:
+                return True
+            self._scheduled = True
+        try:
+            assert self._loop is not None
+            self._loop.call_soon_threadsafe(self._deliver)
+        except RuntimeError:
+            return False
+        return True
+
+    def _overload(self, key: str, what: str) -> None:
+        self.overload_t = time.monotonic()
+        self._note(key, what)
 
     @staticmethod
     def _new_parser() -> Any:
@@ -892,32 +1235,64 @@ class SignedLink:
             if not frame or frame[0] not in (STX_V1, STX_V2):
                 self._drop("drop_malformed", "not a MAVLink frame", source)
                 continue
-            verdict = self._signer.check(frame)
-            if verdict == _OK:
-                pass  # a bad CRC with a valid signature is a dialect difference: MAVSDK checks its own CRC
-            elif msg.get_type() == "BAD_DATA" and verdict == _UNSIGNED:
-                self._drop("drop_malformed", f"bad frame: {getattr(msg, 'reason', '?')}", source)
-                continue
-            elif verdict == _UNSIGNED and (not self.require_signed or _msgid(frame) in self._allowed):
-                self._counts["in_unsigned_accepted"] += 1
-            else:
-                self._drop(f"drop_{verdict}", _describe(frame), source)
-                continue
-            self._counts["in_passed"] += 1
-            self._transport_peer_ok(source)
-            accepted += frame
+            if self._judge_signature(frame, msg.get_type() == "BAD_DATA", source):
+                accepted += frame
         return bytes(accepted)
+
+    def _judge_signature(self, frame: bytes | bytearray, bad_data: bool | None, source: Any) -> bool:
+        """The signing policy on one frame (counted); ``bad_data``: pymavlink found it corrupt
+        (None: not parsed, MAVSDK checks its CRC)."""
+        verdict = self._signer.check(frame) if self._signer is not None else _UNSIGNED
+        if verdict == _OK:
+            pass  # a bad CRC with a valid signature is a dialect difference: MAVSDK checks its own CRC
+        elif bad_data and verdict == _UNSIGNED:
+            self._drop("drop_malformed", f"bad frame ({_describe(frame)})", source)
+            return False
+        elif verdict == _UNSIGNED and (not self.require_signed or _msgid(frame) in self._allowed):
+            self._counts["in_unsigned_accepted"] += 1
+        else:
+            self._drop(f"drop_{verdict}", _describe(frame), source)
+            return False
+        self._counts["in_passed"] += 1
+        if self._triage is None:
+            self._transport_peer_ok(source)
+        return True
 
     def _transport_peer_ok(self, source: Any) -> None:
         if self._transport is not None and source is not None:
             self._transport.peer_ok(source)
 
-    def _deliver(self, data: bytes) -> None:
-        """On the event loop: accepted frames into MAVSDK, unless it is closed or destroyed meanwhile."""
+    def _deliver(self) -> None:
+        """On the event loop: urgent commands to the sink, queued frames into MAVSDK (unless it is
+        closed or destroyed meanwhile), then up to ``NORMAL_PER_DRAIN`` other commands; again on
+        the next loop pass while commands remain."""
+        with self._lock:
+            urgent = list(self._urgent_q)
+            self._urgent_q.clear()
+            data = bytes(self._backlog)
+            self._backlog.clear()
+            normal = [self._normal_q.popleft() for _ in range(min(NORMAL_PER_DRAIN, len(self._normal_q)))]
+            more = bool(self._normal_q)
+            self._scheduled = more
+        sink = self._sink
+        for ic in urgent:
+            self._give(sink, ic)
         sync = self._sync
-        if self._closed or sync is None or not getattr(sync, "_handle", True):
+        if data and not self._closed and sync is not None and getattr(sync, "_handle", True):
+            sync.pass_received_raw_bytes(data)
+        for ic in normal:
+            self._give(sink, ic)
+        if more and self._loop is not None and not self._closed:
+            self._loop.call_soon(self._deliver)
+
+    @staticmethod
+    def _give(sink: Callable[[IncomingCommand], None] | None, ic: IncomingCommand) -> None:
+        if sink is None:
             return
-        sync.pass_received_raw_bytes(data)
+        try:
+            sink(ic)
+        except Exception:  # a handler bug must not end the delivery
+            log.exception("command handler failed on %s", ic)
 
     # ------------------------------------------------------------- bookkeeping
     def _drop(self, key: str, what: str, source: Any) -> None:
@@ -931,13 +1306,13 @@ class SignedLink:
         if now - last >= 10.0:
             total = self._counts.get(key, 0)
             more = f" ({total - count_then} since the last report)" if count_then else ""
-            log.warning("signed link %s: %s: %s%s", self.url, key, what, more)
+            log.warning("link %s: %s: %s%s", self.url, key, what, more)
             self._last_log[key] = (now, total)
 
     def _persist(self, force: bool = False) -> None:
         """Store the signing timestamp when it has moved PERSIST_SLACK past the stored value (or ``force``)."""
         path = self.timestamp_file
-        if path is None:
+        if path is None or self._signer is None:
             return
         ts = self._signer.timestamp
         if not force and self._stored is not None and ts < self._stored + PERSIST_SLACK:
@@ -950,6 +1325,15 @@ class SignedLink:
         except OSError as e:
             log.warning("signed link: cannot store the signing timestamp in %s: %s", path, e)
             self._stored = ts  # do not retry every 0.2 s; the next slack step tries again
+
+
+class SignedLink(Link):
+    """A ``Link`` with MAVLink 2 signing: ``key`` (32 bytes) is required."""
+
+    def __init__(self, url: str, key: bytes, link_id: int = 0, **kw: Any) -> None:
+        if key is None:
+            raise SigningKeyError("a signed link needs a 32-byte key")
+        super().__init__(url, key, link_id, **kw)
 
 
 def _describe(frame: bytes | bytearray) -> str:
