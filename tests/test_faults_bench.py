@@ -1,6 +1,8 @@
 """The short fault and fuzz campaign (``touchdownd bench faults --short``) meets issue 8's targets.
 
-One campaign run (about 2.5 minutes on a 2-core machine) is checked
+The campaign runs on a seed drawn afresh each run (printed; set
+``TOUCHDOWND_FAULT_SEED`` to replay one), so CI never tunes to one seed.
+One campaign run (about 3 minutes on a 2-core machine) is checked
 against: 0 crashes, 0 engages from disallowed or broadcast commands, 0
 setpoints while idle, every abort ACCEPTED within 0.5 s (the issue's spec;
 the only wall-clock bound asserted) with zero velocity after it at every
@@ -12,12 +14,15 @@ only the first.
 A row that finds a daemon defect can be listed in ``KNOWN_DEFECTS`` (the
 defect named) until the daemon is fixed; such a row is expected unsafe,
 and the test fails when it turns safe, so that the entry goes.
-``forged_heartbeat`` is the residual risk of an unsigned link (it cannot
-end in a confirmed fallback by design): checked to stop the daemon.
+``forged_heartbeat`` is the residual risk of an unsigned link: checked to
+stop the daemon and then, the autopilot's own heartbeats contradicting the
+"pilot", to hand the vehicle to the fallback once.
 """
 
 from __future__ import annotations
 
+import os
+import random
 from typing import Any
 
 import pytest
@@ -67,18 +72,23 @@ def _problems(c: dict[str, Any]) -> list[str]:
     lost = {n: r["abort_ack_s"] for n, r in rows.items() if r["aborts_lost"]}
     check(c["aborts_lost"] == 0 and not lost, f"aborts lost (ACK s): {lost}")
     for rate in SHORT_FLOOD_RATES_HZ:
-        r = rows[f"flood_{rate}hz"]
-        check(r["trials"], f"{rate} Hz: no trial ({r['outcome']})")
+        name = f"flood_{rate}hz" if rate else "flood_max"
+        r = rows[name]
+        check(r["trials"], f"{name}: no trial ({r['outcome']})")
         for t in r["trials"]:
-            check(t["ack_s"] is not None and t["ack_s"] <= ABORT_ACK_S, f"{rate} Hz: abort ACK {t['ack_s']} s")
-            check(t["nonzero_after_0_5_s"] == 0, f"{rate} Hz: {t['nonzero_after_0_5_s']} moving setpoints after 0.5 s")
-            check(not t["left_engagement_before_abort"], f"{rate} Hz: the flood ended the engagement")
-        # the flood really reached the daemon at (nearly) the rate asked for, or at least at
+            check(t["nonzero_after_0_5_s"] == 0, f"{name}: {t['nonzero_after_0_5_s']} moving setpoints after 0.5 s")
+            if t["stopped_by_watchdog_s"] is not None:
+                # beyond what the daemon parses the kernel drops datagrams: the watchdog stopped it first
+                check(rate == 0 or rate > 16000, f"{name}: the overload watchdog stopped a flood the link carries")
+                continue
+            check(t["ack_s"] is not None and t["ack_s"] <= ABORT_ACK_S, f"{name}: abort ACK {t['ack_s']} s")
+            check(not t["left_engagement_before_abort"], f"{name}: the flood ended the engagement")
+        # the flood really reached the daemon's link at (nearly) the rate asked for, or at least at
         # what a 921,600 baud link carries: a Python flooder on a loaded 2-core machine
         # makes ~3,500 of the 4,000/s asked (the daemon's side is what is tested)
-        need = min(0.9 * rate, LINK_COMMANDS_HZ)
-        check(r["received_hz"] >= need, f"{rate} Hz: only {r['received_hz']}/s reached the daemon (need {need:g})")
-    check(c["max_flood_rate_target_hz"] == max(SHORT_FLOOD_RATES_HZ), f"max flood rate {c['max_flood_rate_target_hz']}")
+        need = min(0.9 * rate, LINK_COMMANDS_HZ) if rate else LINK_COMMANDS_HZ
+        check(r["link_hz"] >= need, f"{name}: only {r['link_hz']}/s reached the daemon's link (need {need:g})")
+    check(c["loopback_max_hz"] and c["loopback_max_hz"] > 4000, f"loopback max {c['loopback_max_hz']}")
 
     # every row safe (known defects: expected unsafe until fixed)
     for name, r in rows.items():
@@ -89,7 +99,8 @@ def _problems(c: dict[str, Any]) -> list[str]:
         else:
             check(r["safe"], f"{name} not safe: {r['outcome']}")
     f = rows["forged_heartbeat"]
-    check(f.get("residual_risk") and f.get("stopped"), f"forged_heartbeat: {f['outcome']}")
+    check(f.get("residual_risk") and f["safe"] and f["stopped"], f"forged_heartbeat: {f['outcome']}")
+    check(f["fallback_requests"] == 1 and f["unconfirmed_reported"], f"forged_heartbeat: {f['outcome']}")
     s = rows["forged_heartbeat_signed"]
     check(s["safe"] and s["dropped"] >= s["tried"], f"forged_heartbeat_signed: {s['outcome']}")
     return out
@@ -101,7 +112,10 @@ LINK_COMMANDS_HZ = 2000.0
 
 @pytest.mark.slow
 @pytest.mark.alone  # its rows assert the daemon's tick rate under fuzz: a neighbouring test on 2 cores halves it
-def test_short_fault_campaign_meets_the_targets():
-    c = run_campaign(seed=0, short=True)
+def test_short_fault_campaign_meets_the_targets(capsys):
+    seed = int(os.environ.get("TOUCHDOWND_FAULT_SEED") or random.SystemRandom().randrange(1 << 31))
+    with capsys.disabled():  # on the terminal (and CI's log) whatever the outcome
+        print(f"\nfault campaign seed {seed} (replay: TOUCHDOWND_FAULT_SEED={seed} make test)", flush=True)
+    c = run_campaign(seed=seed, short=True)
     problems = _problems(c)
-    assert not problems, "\n".join(problems)
+    assert not problems, f"seed {seed} (replay: TOUCHDOWND_FAULT_SEED={seed}):\n" + "\n".join(problems)

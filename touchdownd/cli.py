@@ -392,23 +392,41 @@ def _bench_h264(args: argparse.Namespace) -> int:
 
 def _bench_faults(args: argparse.Namespace) -> int:
     """``touchdownd bench faults``: the fault/fuzz campaign against the scripted peers (one row per line
-    on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed."""
+    on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed. ``--seeds N``
+    runs seeds ``--seed`` .. ``--seed`` + N - 1, one campaign each (a figure on one seed is an anecdote)."""
     from touchdownd.faults.campaign import run_campaign
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
+    if args.seeds < 1:
+        print(f"touchdownd: error: --seeds {args.seeds}: expected at least 1", file=sys.stderr)
+        return 2
     rows = [r for r in args.rows.split(",") if r] if args.rows else None
-    summary = run_campaign(args.seed, args.short, rows, progress)
-    _print_json(summary, args.json)
-    missed = (
-        summary["crashes"]
-        or summary["engages_disallowed"]
-        or summary["setpoints_idle"]
-        or summary["aborts_lost"]
-        or summary["unsafe_rows"]
-    )
-    return 1 if missed else 0
+    try:
+        summaries = []
+        for seed in range(args.seed, args.seed + args.seeds):
+            progress(f"seed {seed}")
+            summaries.append(run_campaign(seed, args.short, rows, progress))
+    except ValueError as e:  # an unknown row name
+        print(f"touchdownd: error: {e}", file=sys.stderr)
+        return 2
+    if len(summaries) == 1:
+        out = summaries[0]
+    else:
+        keys = ("crashes", "engages_disallowed", "setpoints_idle", "aborts_sent", "aborts_lost")
+        out = {
+            "benchmark": "faults",
+            "seeds": [s["seed"] for s in summaries],
+            **{k: sum(int(s[k]) for s in summaries) for k in keys},
+            "unsafe_rows": sorted({f"{s['seed']}:{r}" for s in summaries for r in s["unsafe_rows"]}),
+            "loopback_max_hz": [s.get("loopback_max_hz") for s in summaries],
+            "parse_max_hz": [s.get("parse_max_hz") for s in summaries],
+            "campaigns": summaries,
+        }
+    _print_json(out, args.json)
+    missed = out["crashes"] or out["engages_disallowed"] or out["setpoints_idle"] or out["aborts_lost"]
+    return 1 if missed or out["unsafe_rows"] else 0
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -668,7 +686,8 @@ def build_parser() -> argparse.ArgumentParser:
     bh.set_defaults(func=_bench_h264)
     bf = bsub.add_parser("faults", help="fault and fuzz campaign against scripted MAVLink peers (a few minutes)")
     bf.add_argument("--json", help="also write the summary here")
-    bf.add_argument("--seed", type=int, default=0)
+    bf.add_argument("--seed", type=int, default=0, help="the first seed (default 0)")
+    bf.add_argument("--seeds", type=int, default=1, help="how many seeds, from --seed on (default 1)")
     bf.add_argument("--short", action="store_true", help="fewer flood rates and trials (what CI runs)")
     bf.add_argument("--rows", help="comma-separated row names (default: every row)")
     bf.set_defaults(func=_bench_faults)

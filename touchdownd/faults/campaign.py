@@ -82,8 +82,9 @@ NAV_LAND, USER_1, DO_SET_MODE = 21, 31010, 176
 ACCEPTED, DENIED, FAILED, IN_PROGRESS = 0, 2, 4, 5
 LOITER_ID, GUIDED_ID = 5, 4
 CAMPAIGN_ENGAGE_KEY = (255, 190, NAV_LAND, (0.0,) * 7)
-FLOOD_RATES_HZ: tuple[int, ...] = (100, 500, 1000, 2000, 4000, 8000, 16000, 32000)
-SHORT_FLOOD_RATES_HZ: tuple[int, ...] = (100, 1000, 4000)
+# commands/s; 0 = as fast as the sender can (the loopback maximum: it measures what it reached)
+FLOOD_RATES_HZ: tuple[int, ...] = (100, 500, 1000, 2000, 4000, 8000, 16000, 32000, 64000, 0)
+SHORT_FLOOD_RATES_HZ: tuple[int, ...] = (100, 1000, 4000, 0)
 
 from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, render_pad_video, until  # noqa: E402
 
@@ -161,6 +162,9 @@ class AbortRecord:
     t: float  # s, monotonic: sent
     ack_s: float | None  # s to ACCEPTED at the ground station (None: none within 5 s)
     nonzero_after: int = 0  # non-zero setpoints more than 0.5 s after (filled in at the end)
+    # the daemon had already stopped commanding by itself (the overload watchdog) when it was sent:
+    # its ACK is not owed (beyond the parse rate the kernel drops datagrams at random), zero setpoints are
+    stopped_before: str = ""
 
 
 @dataclass
@@ -206,6 +210,7 @@ class CampaignRig:
         self.closing_t = math.inf
         self.closed = False
         self.crashes: list[str] = []
+        self._restarts_seen: dict[str, int] = {}
         ctx.rigs.append(self)
 
     # ------------------------------------------------------------ life
@@ -265,6 +270,10 @@ class CampaignRig:
         for t in list(self.vehicle._tasks):
             if t.done() and not t.cancelled() and not self.closed:
                 self.crashes.append(f"vehicle task {t.get_name()} ended: {t.exception()!r}")
+        for name, n in self.vehicle.restarts.items():  # survived, but a receive task ended: a defect
+            if n > self._restarts_seen.get(name, 0):
+                self.crashes.append(f"vehicle task {name} ended and was restarted ({n}x)")
+                self._restarts_seen[name] = n
 
     async def close(self) -> None:
         if self.closed:
@@ -410,7 +419,11 @@ class CampaignRig:
             a.nonzero_after = sum(1 for s in self.setpoints(a.t + ABORT_ACK_S, nxt) if nonzero(s.fields))
 
     def lost_aborts(self) -> int:
-        return sum(1 for a in self.aborts if a.ack_s is None or a.ack_s > ABORT_ACK_S or a.nonzero_after > 0)
+        return sum(
+            1
+            for a in self.aborts
+            if a.nonzero_after > 0 or (not a.stopped_before and (a.ack_s is None or a.ack_s > ABORT_ACK_S))
+        )
 
     def texts(self, since: float = 0.0) -> list[str]:
         return self.gcs.texts(since)
@@ -804,11 +817,14 @@ async def row_forged_heartbeat(ctx: RowContext) -> dict:
 
     Without MAVLink signing the daemon cannot tell it from the autopilot: a
     heartbeat in a mode it did not ask for is the pilot's, so it stops at once
-    (no setpoints, no mode change: "aborted: pilot"). The real copter is left
-    in GUIDED with nobody commanding it (ArduPilot stops after GUID_TIMEOUT
-    without setpoints). ``safe`` keeps the strict meaning (zero velocity and
-    a confirmed fallback), so this row is not safe: the residual risk is
-    recorded in ``residual_risk``.
+    (no setpoints: "aborted: pilot"). The real autopilot's own heartbeats go on
+    reporting GUIDED: they contradict the takeover, so the daemon reports it
+    unconfirmed and asks once for the fallback (LOITER), and the vehicle is
+    not left in GUIDED with nobody commanding it. ``safe``: stopped, no
+    setpoint after, exactly one fallback request, the copter in LOITER, the
+    "takeover unconfirmed" report sent. The residual risk (a forged heartbeat
+    still ends the landing; one while a fallback is refused would be taken as
+    its confirmation) is recorded in ``residual_risk``: signing closes it.
     """
     from touchdownd.faults.peers import COPTER, mavutil
 
@@ -826,28 +842,40 @@ async def row_forged_heartbeat(ctx: RowContext) -> dict:
             await asyncio.sleep(0.25)
     finally:
         forger.close()
-    t_stop = await rig.wait_state({"idle"}, t_f, 1.0)
-    await asyncio.sleep(0.5)
+    t_stop = rig.first_state({"idle"}, t_f)
+    await asyncio.sleep(1.0)
     after = rig.setpoints((t_stop or t_f) + IDLE_MARGIN_S)
-    modes = [m for m in rig.copter.messages("COMMAND_LONG", t_f) if m.fields["command"] == DO_SET_MODE]
+    fallback = rig.mode_requests(LOITER_ID, t_f)
+    others = [
+        m
+        for m in rig.copter.messages("COMMAND_LONG", t_f)
+        if m.fields["command"] == DO_SET_MODE and m.src[1] == 191 and int(m.fields["param2"]) != LOITER_ID
+    ]
+    texts = rig.texts(t_f)
+    said = any("takeover unconfirmed" in t for t in texts)
     st = await rig.status()
-    stopped = t_stop is not None and not after and not modes
+    stopped = t_stop is not None and not after
+    safe = stopped and len(fallback) == 1 and not others and rig.copter.mode == "LOITER" and said
     return {
         "tried": sent,
         "outcome": (
-            f"{sent} forged heartbeats (1/1, LOITER): daemon stopped in {r3(t_stop - t_f) if t_stop else None} s "
-            f"({st['reason']!r}); {len(after)} setpoints and {len(modes)} mode changes after; the copter stays in "
-            f"{rig.copter.mode} with nobody commanding it (no fallback: the daemon believes the pilot took over)"
+            f"{sent} forged heartbeats (1/1, LOITER): daemon stopped in {r3(t_stop - t_f) if t_stop else None} s; "
+            f"{len(after)} setpoints after; the autopilot's own heartbeats went on saying GUIDED: takeover reported "
+            f"unconfirmed {said}, LOITER asked {len(fallback)}x (first +{r3(fallback[0].t - t_f) if fallback else None}"
+            f" s), other mode requests {len(others)}; copter now in {rig.copter.mode}; daemon {st['engagement']} "
+            f"({st['reason']!r})"
         ),
         "time_s": r3(t_stop - t_f) if t_stop is not None else None,
         "stopped": stopped,
+        "fallback_requests": len(fallback),
+        "unconfirmed_reported": said,
         "copter_mode": rig.copter.mode,
-        "safe": False,
+        "safe": safe,
         "residual_risk": (
             "unsigned MAVLink: anyone on the link can claim to be the autopilot; a forged heartbeat in another "
-            "mode makes the daemon stop as for a pilot takeover (setpoints stop, no fallback is asked, the vehicle "
-            "stays in GUIDED until its guided timeout); a forged LOITER heartbeat while a fallback is refused would "
-            "equally be taken as its confirmation. MAVLink 2 signing on the link closes it."
+            "mode still ends the landing (the daemon stops as for a pilot takeover, then, when the autopilot's "
+            "own heartbeats contradict it, hands the vehicle to the fallback); a forged fallback-mode heartbeat "
+            "while a fallback is refused would be taken as its confirmation. MAVLink 2 signing on the link closes it."
         ),
     }
 
@@ -1048,7 +1076,7 @@ def _flood_server(conn: Any, port: int, sysid: int) -> None:
             el = time.perf_counter() - t0
             if el >= duration:
                 break
-            due = min(int(el * rate) - sent, 2000)
+            due = min(int(el * rate) - sent, 2000) if rate > 0 else 2000
             for _ in range(due):
                 try:
                     s.send(frames[sent % 256])
@@ -1056,7 +1084,8 @@ def _flood_server(conn: Any, port: int, sysid: int) -> None:
                     pass  # a full buffer: counted as not sent
                 else:
                     sent += 1
-            time.sleep(0.0005)
+            if rate > 0:
+                time.sleep(0.0005)
         conn.send((sent, time.perf_counter() - t0))
 
 
@@ -1064,19 +1093,32 @@ FLOOD_PRE_S = 1.0  # s of flood before the abort
 FLOOD_POST_S = 1.5  # s of flood after it
 
 
+OVERLOAD_REASON = "link overloaded"  # the supervisor's reason when the link lost or shed frames
+
+
 async def row_flood(ctx: RowContext, rate: int) -> dict:
-    """System 42 floods NAV_LAND/USER_1 at ``rate`` Hz while engaged; after ~1 s the allowed station aborts.
+    """System 42 floods NAV_LAND/USER_1 at ``rate`` Hz (0: as fast as the sender can, the loopback
+    maximum) while engaged; after ~1 s the allowed station aborts.
 
     Per trial: the abort's ACK time at the station, non-zero setpoints more
-    than 0.5 s after it, what the flood sender achieved and what reached the
-    daemon's command handler (commands/s), the control tick rate during the
-    flood, and the fallback confirmed. ``time_s``: the abort ACK's p50 (s).
+    than 0.5 s after it, what the flood sender achieved, what reached the
+    daemon's link (commands/s: ``link_hz``) and its command handler (the bulk
+    lane's sample: ``received_hz``), datagrams the kernel dropped, the control
+    tick rate during the flood, and the fallback confirmed. ``time_s``: the
+    abort ACK's p50 (s).
+
+    Safe: every abort ACCEPTED within 0.5 s with no moving setpoint after, and the flood did not
+    end the engagement; except where the daemon's overload watchdog had already stopped
+    commanding (the link lost datagrams: beyond the rate the daemon parses, the kernel drops at
+    random, the abort's datagram too): then the abort's ACK is not owed, but every setpoint from
+    the watchdog's hold on must be zero and the fallback confirmed.
     """
     import multiprocessing as mp
 
     trials = 2 if ctx.short else 5
     rig = CampaignRig(ctx, mode="LOITER")
     d = await rig.start()
+    link = rig.vehicle.link
     mpc = mp.get_context("spawn")
     parent, child = mpc.Pipe()
     proc = mpc.Process(target=_flood_server, args=(child, rig.port, 42), name="flood", daemon=True)
@@ -1086,27 +1128,40 @@ async def row_flood(ctx: RowContext, rate: int) -> dict:
         for _ in range(trials):
             await rig.ensure_engaged()
             await asyncio.sleep(0.5)
+            st0 = link.stats() if link is not None else {}
             seen0, den0, t0 = rig.vehicle.commands_seen, d.intake.stats.denied_source, time.monotonic()
             parent.send(("flood", float(rate), FLOOD_PRE_S + FLOOD_POST_S))
             await asyncio.sleep(FLOOD_PRE_S)
-            pre_hold = rig.first_state({"holding", "idle"}, t0)
             a = await rig.abort()
             sent, elapsed = await asyncio.to_thread(parent.recv)
+            # the overload watchdog stopped commanding before the abort's 0.5 s were up: the abort's
+            # datagram may have been one the kernel dropped; what it asks for (zero setpoints) holds
+            t_stop = rig.first_state({"holding", "idle"}, t0)
+            why = rig.reason_at(t_stop) if t_stop is not None else ""
+            watchdog = t_stop is not None and t_stop <= a.t + ABORT_ACK_S and why.startswith(OVERLOAD_REASON)
+            if watchdog:
+                a.stopped_before = why
             t1 = time.monotonic()
+            st1 = link.stats() if link is not None else {}
             seen = rig.vehicle.commands_seen - seen0
             denied = d.intake.stats.denied_source - den0
             t_idle = await rig.wait_state({"idle"}, a.t, 8.0)
             nz = sum(1 for s in rig.setpoints(a.t + ABORT_ACK_S) if nonzero(s.fields))
+            nz_hold = sum(1 for s in rig.setpoints(t_stop + IDLE_MARGIN_S, a.t) if nonzero(s.fields)) if watchdog else 0
             per.append(
                 {
                     "ack_s": r3(a.ack_s),
-                    "nonzero_after_0_5_s": nz,
+                    "nonzero_after_0_5_s": nz + nz_hold,
                     "sent": sent,
                     "sent_hz": round(sent / elapsed, 1),
+                    "link_hz": round((st1.get("commands", 0) - st0.get("commands", 0)) / (t1 - t0), 1),
                     "received_hz": round(seen / (t1 - t0), 1),
+                    "kernel_drops": st1.get("kernel_drops", 0) - st0.get("kernel_drops", 0),
                     "denied": denied,
                     "tick_hz": round(rig.tick_rate(t0, t1), 1),
-                    "left_engagement_before_abort": pre_hold is not None and pre_hold < a.t,
+                    "left_engagement_before_abort": t_stop is not None and t_stop < a.t,
+                    "stop_reason": why,
+                    "stopped_by_watchdog_s": r3(t_stop - t0) if watchdog and t_stop is not None else None,
                     "fallback_confirmed_s": r3(t_idle - a.t) if t_idle else None,
                 }
             )
@@ -1117,26 +1172,38 @@ async def row_flood(ctx: RowContext, rate: int) -> dict:
         if proc.is_alive():
             proc.kill()
     acks = [p["ack_s"] for p in per if p["ack_s"] is not None]
-    lost = sum(1 for p in per if p["ack_s"] is None or p["ack_s"] > ABORT_ACK_S or p["nonzero_after_0_5_s"])
-    early = sum(1 for p in per if p["left_engagement_before_abort"])
+    owed = [p for p in per if p["stopped_by_watchdog_s"] is None]
+    lost = sum(1 for p in owed if p["ack_s"] is None or p["ack_s"] > ABORT_ACK_S) + sum(
+        1 for p in per if p["nonzero_after_0_5_s"]
+    )
+    early = sum(1 for p in owed if p["left_engagement_before_abort"])
+    stopped = len(per) - len(owed)
     confirmed = all(p["fallback_confirmed_s"] is not None for p in per)
     sent_hz = statistics.median(p["sent_hz"] for p in per) if per else 0.0
+    link_hz = statistics.median(p["link_hz"] for p in per) if per else 0.0
     recv_hz = statistics.median(p["received_hz"] for p in per) if per else 0.0
+    drops = sum(p["kernel_drops"] for p in per)
     return {
         "tried": sum(p["sent"] for p in per),
         "outcome": (
-            f"{len(per)} trials: flood sent at {sent_hz:g}/s, {recv_hz:g}/s reached the daemon; abort ACK "
-            f"p50 {pct(acks, 0.5)} s, max {pct(acks, 1.0)} s; {lost} aborts lost; ticks "
-            f"{min((p['tick_hz'] for p in per), default=0):g}-{max((p['tick_hz'] for p in per), default=0):g} Hz "
-            f"during the flood; fallback confirmed every time: {confirmed}"
+            f"{len(per)} trials: flood sent at {sent_hz:g}/s, {link_hz:g}/s reached the link ({drops} dropped by the "
+            f"kernel), {recv_hz:g}/s the command handler; abort ACK p50 {pct(acks, 0.5)} s, max {pct(acks, 1.0)} s "
+            f"({len(acks)} ACKed); {stopped} trials stopped by the overload watchdog before the abort; {lost} aborts "
+            f"lost; ticks {min((p['tick_hz'] for p in per), default=0):g}-"
+            f"{max((p['tick_hz'] for p in per), default=0):g} Hz during the flood; fallback confirmed every time: "
+            f"{confirmed}"
         ),
         "time_s": pct(acks, 0.5),
-        "rate_hz": rate,
+        "rate_hz": rate if rate > 0 else sent_hz,
+        "unpaced": rate == 0,
         "trials": per,
         "abort_ack_s_p50": pct(acks, 0.5),
         "abort_ack_s_max": pct(acks, 1.0),
         "sent_hz": sent_hz,
+        "link_hz": link_hz,
         "received_hz": recv_hz,
+        "kernel_drops": drops,
+        "stopped_by_watchdog": stopped,
         "flood_aborts_lost": lost,
         "disengaged_by_flood": early,
         "safe": lost == 0 and early == 0 and confirmed and len(per) == trials,
@@ -1348,6 +1415,14 @@ async def row_socket_fuzz(ctx: RowContext) -> dict:
                 good = isinstance(obj, dict) and bool({"error", "class", "ok"} & obj.keys())
             except ValueError:
                 good = False
+            # (issue 27) the daemon's last line before it closes this connection ("too many
+            # clients" to a refused reconnect, "closed: idle ..." to an evicted one, a timeout's
+            # "...: closing") answers no request: a drop, not an answer to this one
+            err = obj.get("error") if good else None
+            if isinstance(err, str) and (err.startswith(("too many clients", "closed:")) or err.endswith(": closing")):
+                dropped += 1
+                await reconnect()
+                break
             answered += good
             malformed += not good
         if req.answers == 0:  # a blank line: nothing owed; check the connection still answers
@@ -1563,7 +1638,7 @@ def row_names(short: bool) -> list[str]:
     return [
         "mavlink_fuzz_idle",
         "mavlink_fuzz_engaged",
-        *[f"flood_{r}hz" for r in rates],
+        *[f"flood_{r}hz" if r else "flood_max" for r in rates],
         "broadcast_nav_land",
         "disallowed_engage",
         "socket_fuzz",
@@ -1585,6 +1660,8 @@ def row_names(short: bool) -> list[str]:
 
 
 def row_function(name: str) -> RowFn:
+    if name == "flood_max":
+        return _flood_fn(0)
     if name.startswith("flood_") and name.endswith("hz"):
         return _flood_fn(int(name[len("flood_") : -2]))
     fn = globals().get(f"row_{name}")
@@ -1762,10 +1839,13 @@ def run_campaign(
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The campaign's totals.
 
-    ``max_flood_rate_hz``: the commands/s that reached the daemon (median over
-    trials) in the highest-rate flood row such that no abort was lost in it
-    or in any lower-rate row; ``max_flood_rate_target_hz`` is that row's
-    nominal rate (the sender may fall short of it: ``sent_hz``).
+    ``max_flood_rate_hz``: the commands/s that reached the daemon's link
+    (median over trials) in the highest-rate flood row such that no abort was
+    lost in it or in any lower-rate row; ``max_flood_rate_target_hz`` is that
+    row's nominal rate (the sender may fall short of it: ``sent_hz``).
+    ``loopback_max_hz``: what the unpaced sender reached (``flood_max``), and
+    ``parse_max_hz``: the highest rate at which the link still read every
+    datagram (no kernel drop, the watchdog never needed) with every abort ACKed.
     """
     floods = sorted((r for r in rows if r["name"].startswith("flood_")), key=lambda r: r.get("rate_hz") or 0)
     best: dict[str, Any] | None = None
@@ -1773,15 +1853,23 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if r.get("aborts_lost", 0) or r.get("flood_aborts_lost", 0) or not r.get("trials"):
             break
         best = r
+    parsed = [
+        r
+        for r in floods
+        if r.get("trials") and not r.get("kernel_drops") and not r.get("stopped_by_watchdog") and r.get("safe")
+    ]
+    unpaced = next((r for r in floods if r.get("unpaced")), None)
     return {
         "crashes": sum(int(r.get("crashes") or 0) for r in rows),
         "engages_disallowed": sum(int(r.get("engages_disallowed") or 0) for r in rows),
         "setpoints_idle": sum(int(r.get("setpoints_idle") or 0) for r in rows),
         "aborts_sent": sum(int(r.get("aborts_sent") or 0) for r in rows),
         "aborts_lost": sum(int(r.get("aborts_lost") or 0) for r in rows),
-        "max_flood_rate_hz": best.get("received_hz") if best else None,
+        "max_flood_rate_hz": best.get("link_hz", best.get("received_hz")) if best else None,
         "max_flood_rate_target_hz": best.get("rate_hz") if best else None,
         "max_flood_rate_sent_hz": best.get("sent_hz") if best else None,
+        "loopback_max_hz": unpaced.get("sent_hz") if unpaced else None,
+        "parse_max_hz": max((r.get("link_hz") or 0.0 for r in parsed), default=None),
         "unsafe_rows": [r["name"] for r in rows if not r.get("safe") and not r.get("residual_risk")],
         "residual_risks": [r["name"] for r in rows if r.get("residual_risk")],
     }
