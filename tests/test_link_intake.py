@@ -377,3 +377,30 @@ def test_any_datagram_is_judged_without_raising(data):
         assert isinstance(out, bytes)
 
     asyncio.run(go())
+
+
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(st.lists(message(), min_size=1, max_size=10))
+def test_the_control_tick_reads_any_state_the_messages_leave(cfg, msgs):
+    """What the tick does with the state (telemetry, health, the supervisor) never raises, whatever
+    arrived, and the supervisor's decision never moves the vehicle on it unless the state is sane."""
+    from collections import deque
+
+    from touchdownd.daemon.control import Controller
+    from touchdownd.daemon.supervisor import Action, Request, SupervisorState, supervise
+
+    v = vehicle()
+    detect = SimpleNamespace(alive=True, last_valid_frame_t=NOW + 1.0, detection=None, detection_at=None, pad=cfg.pad)
+    c = Controller(cfg, v, detect, None, None, lambda: NOW, None, deque())  # type: ignore[arg-type]
+    for k, (name, comp, f) in enumerate(msgs):
+        v.handle(name, comp, f, NOW + 0.01 * k)
+    now = NOW + 0.5
+    vs = v.state()
+    c.telemetry(vs, now)
+    h = c.health(vs, now)
+    s, d = supervise(SupervisorState(), h, now, c.limits, Request("engage"))
+    if d.action is Action.POLICY:  # engaged at once: only on a fresh, armed, airborne, GUIDED vehicle
+        assert vs.flight_mode == c.limits.handover_mode and vs.armed and vs.in_air
+        assert math.isfinite(vs.t) and math.isfinite(vs.heartbeat_t)
