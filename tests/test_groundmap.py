@@ -1,0 +1,234 @@
+"""The ground map (issue 28, item 1): classifier votes and depth heights fused in a local grid."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from touchdownd.camera_model import CameraModel
+from touchdownd.geometry import pad_direction
+from touchdownd.groundmap.grid import GroundMap, MapConfig, MapPose
+
+CAM = CameraModel("test-wide", "wide", 6.29, 4.71, 4.5, resolution=(1920, 1440))
+SIZE = (1920, 1440)
+
+
+def down_pose(t: float, north: float = 0.0, east: float = 0.0, height: float = 20.0, **kw) -> MapPose:
+    return MapPose(t, north, east, -height, 0.0, pan_deg=0.0, tilt_deg=-90.0, ground_down_m=0.0, **kw)
+
+
+def halves(g: int = 16) -> np.ndarray:
+    """Image left half safe, right half unsafe."""
+    s = np.zeros((g, g))
+    s[:, : g // 2] = 1.0
+    return s
+
+
+def test_votes_converge_on_each_side_and_stay_bounded():
+    m = GroundMap.around(0.0, 0.0)
+    for k in range(40):
+        assert m.add_classified(halves(), CAM, 1.0, SIZE, down_pose(0.1 * k), 0.1 * k) is None
+    p = m.p_safe()
+    west, east = m.cell_of(0.0, -4.0), m.cell_of(0.0, 4.0)  # looking down, heading north: image left is west
+    assert p[west] > 0.99 and p[east] < 0.01
+    assert np.abs(m.logodds).max() <= m.cfg.max_logodds + 1e-6
+    far = m.cell_of(40.0, 40.0)  # outside the view: unknown
+    assert p[far] == pytest.approx(0.5)
+    assert m.summary(4.0)["frames"] == 40
+
+
+def test_evidence_decays_toward_unknown():
+    cfg = MapConfig(decay_s=10.0)
+    m = GroundMap.around(0.0, 0.0, cfg)
+    for k in range(10):
+        m.add_classified(halves(), CAM, 1.0, SIZE, down_pose(0.1 * k), 0.1 * k)
+    west = m.cell_of(0.0, -4.0)
+    before = m.logodds[west]
+    assert m.p_safe(0.9 + 10.0)[west] == pytest.approx(1 / (1 + math.exp(-before * math.exp(-1.0))), rel=1e-4)
+    assert abs(m.p_safe(0.9 + 100.0)[west] - 0.5) < 1e-3
+    m.decay(0.9 + 10.0)  # stored
+    assert m.logodds[west] == pytest.approx(before * math.exp(-1.0), rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "pose,why",
+    [
+        (down_pose(9.0), "stale pose"),
+        (down_pose(10.0, roll_deg=50.0), "attitude out of bounds"),
+        (down_pose(10.0, pitch_deg=-40.0), "attitude out of bounds"),
+        (MapPose(10.0, math.nan, 0.0, -20.0, 0.0), "pose not finite"),
+        (down_pose(10.5), "pose from the future"),
+    ],
+)
+def test_a_stale_or_untrusted_pose_never_touches_the_map(pose, why):
+    m = GroundMap.around(0.0, 0.0)
+    before = (m.logodds.copy(), m.count.copy(), m.looked.copy())
+    assert m.add_classified(halves(), CAM, 1.0, SIZE, pose, 10.0) == why
+    assert m.add_depth(np.array([[0.0, 0.0, 0.0]]), np.array([[-5, -5], [-5, 5], [5, 5], [5, -5]]), pose, 10.0) == why
+    assert np.array_equal(m.logodds, before[0]) and np.array_equal(m.count, before[1])
+    assert np.array_equal(m.looked, before[2]) and m.frames == 0 and m.rejected == {why: 2}
+
+
+def test_an_oblique_view_votes_where_the_camera_model_says_the_pixels_are():
+    """One confident classifier cell: the map cell the camera model puts its centre on gets the vote."""
+    g = 16
+    share = np.full((g, g), 0.5)
+    gi, gj = 11, 4
+    share[gi, gj] = 0.95
+    pose = MapPose(5.0, 10.0, -3.0, -25.0, 30.0, pan_deg=20.0, tilt_deg=-40.0, ground_down_m=0.0)
+    m = GroundMap.around(10.0, -3.0)
+    assert m.add_classified(share, CAM, 2.0, SIZE, pose, 5.0) is None
+    u, v = (gj + 0.5) * SIZE[0] / g, (gi + 0.5) * SIZE[1] / g
+    d = pad_direction(u, v, SIZE, CAM, 2.0, pose.pan_deg, pose.tilt_deg)  # heading frame
+    s = (pose.ground_down_m - pose.down_m) / d[2]
+    h = math.radians(pose.heading_deg)
+    north = pose.north_m + s * (d[0] * math.cos(h) - d[1] * math.sin(h))
+    east = pose.east_m + s * (d[0] * math.sin(h) + d[1] * math.cos(h))
+    assert m.logodds[m.cell_of(north, east)] > 0.1
+    assert np.count_nonzero(m.logodds > 0.1) < 0.02 * m.logodds.size  # only around there
+    assert abs(float(m.logodds[m.cell_of(10.0, -3.0)])) < 1e-6  # below the vehicle: out of view
+
+
+def test_recentring_keeps_what_is_where():
+    m = GroundMap.around(0.0, 0.0, MapConfig(size=64, cell_m=0.5))
+    m.add_classified(halves(), CAM, 1.0, SIZE, down_pose(0.0), 0.0)
+    west = m.cell_of(0.0, -4.0)
+    lo = float(m.logodds[west])
+    assert m.recentre(0.0, 12.0)  # 24 cells east: more than a quarter of 64
+    assert float(m.logodds[m.cell_of(0.0, -4.0)]) == pytest.approx(lo)
+    assert not m.recentre(0.0, 12.5)
+
+
+def test_depth_heights_fuse_count_mean_spread_and_max_across_frames():
+    rng = np.random.default_rng(1)
+    m = GroundMap.around(0.0, 0.0)
+    cell = m.cell_of(1.1, 2.2)
+    all_up = []
+    for k in range(5):
+        up = 1.0 + rng.normal(0.0, 0.05, 40)
+        pts = np.column_stack([np.full(40, 1.1), np.full(40, 2.2), -up])
+        pts[0] = [math.nan, 0, 0]  # dropped
+        all_up.append(-pts[1:, 2])
+        assert m.add_depth(pts, None, down_pose(0.1 * k, height=5.0), 0.1 * k) is None
+    ref = np.concatenate(all_up)
+    assert m.count[cell] == len(ref)
+    assert m.height()[cell] == pytest.approx(ref.mean(), abs=1e-5)
+    assert m.spread()[cell] == pytest.approx(ref.std(ddof=1), abs=1e-5)
+    assert m.hmax[cell] == pytest.approx(ref.max(), abs=1e-6)
+    assert math.isnan(m.height()[m.cell_of(-5.0, -5.0)])
+    med, k = m.ground_up_near(1.1, 2.2, 1.0)
+    assert k == 1 and med == pytest.approx(ref.mean(), abs=1e-5)
+
+
+def test_a_depth_footprint_without_returns_is_looked_at_not_seen():
+    m = GroundMap.around(0.0, 0.0)
+    poly = np.array([[-2.0, -2.0], [-2.0, 2.0], [2.0, 2.0], [2.0, -2.0]])
+    pts = np.array([[-1.2, -1.2, 0.0]])  # one return in a 4 m square (water, mostly)
+    m.add_depth(pts, poly, down_pose(0.0, height=5.0), 0.0)
+    inside = m.looked > 0
+    assert inside.sum() == 64  # the 8 x 8 cells of 0.5 m whose centres lie in the 4 x 4 m square
+    assert m.count.sum() == 1 and m.looked[m.cell_of(-1.2, -1.2)] == 1 and m.looked[m.cell_of(5.0, 5.0)] == 0
+
+
+# ------------------------------------------------------------------ candidates from the map (item 2)
+from touchdownd.groundmap.candidates import DiscRule, candidates  # noqa: E402
+
+
+def safe_patch(m: GroundMap, n0: float, e0: float, half_m: float, lo: float = 5.0) -> np.ndarray:
+    """Classifier evidence: a square of safe cells (log-odds ``lo``) centred on (n0, e0)."""
+    cn, ce = m.centres()
+    sq = (np.abs(cn - n0) <= half_m) & (np.abs(ce - e0) <= half_m)
+    m.logodds[sq] = lo
+    return sq
+
+
+def heights(m: GroundMap, where: np.ndarray, up: float, spread: float = 0.0, k: int = 10) -> None:
+    """Depth: ``k`` returns per cell at height ``up`` with the given spread (set directly)."""
+    m.count[where] = k
+    m.mean[where] = up
+    m.m2[where] = spread**2 * (k - 1)
+    m.hmax[where] = up + 2 * spread
+    m.looked[where] = np.maximum(m.looked[where], 1)
+
+
+def test_a_safe_flat_patch_is_a_candidate_and_the_nearer_of_two_comes_first():
+    m = GroundMap.around(0.0, 0.0)
+    safe_patch(m, 10.0, 0.0, 3.0)
+    safe_patch(m, -25.0, 5.0, 3.0)
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert not rej and cands
+    near = [c for c in cands if abs(c.north_m - 10.0) <= 3.0]
+    far = [c for c in cands if abs(c.north_m + 25.0) <= 3.0]
+    assert near and far and len(near) + len(far) == len(cands)
+    assert max(cands.index(c) for c in near) < min(cands.index(c) for c in far)  # the nearer site first
+    assert all(c.radius_m >= DiscRule().need_radius_m and c.confidence > 0.99 for c in cands)
+    assert cands[0].depth_share == 0.0  # depth has not seen it: the classifier alone
+
+
+def test_a_patch_too_small_for_the_footprint_is_no_candidate():
+    m = GroundMap.around(0.0, 0.0)
+    safe_patch(m, 5.0, 5.0, 0.75)  # 1.5 m square; the disc needs 2.4 m across
+    assert candidates(m, 0.0, (0.0, 0.0)) == ([], [])
+
+
+def test_a_roof_edge_is_rejected_before_any_descent():
+    m = GroundMap.around(0.0, 0.0)
+    top = safe_patch(m, 8.0, 8.0, 3.0)  # a flat roof the classifier calls safe
+    cn, ce = m.centres()
+    around = (np.hypot(cn - 8.0, ce - 8.0) <= 8.0) & ~top
+    heights(m, top, 3.0, 0.01)
+    heights(m, around, 0.0, 0.01)
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert not cands and rej and all(r.reason.startswith("roof") and "3.00 m above" in r.reason for r in rej)
+    # the middle of a large roof: its ring is roof too, the ground around is not
+    m3 = GroundMap.around(0.0, 0.0)
+    big = safe_patch(m3, 10.0, 10.0, 6.0)
+    heights(m3, big, 3.0, 0.01)
+    heights(m3, (np.hypot(cn - 10.0, ce - 10.0) <= 14.0) & ~big, 0.0, 0.01)
+    cands, rej = candidates(m3, 0.0, (10.0, 10.0))
+    assert not cands and rej and all(r.reason.startswith("roof") for r in rej)
+    assert any("above the ground around" in r.reason for r in rej)
+    # on the ground beside the building, the wall is the obstacle
+    m2 = GroundMap.around(0.0, 0.0)
+    yard = safe_patch(m2, 8.0, 8.0, 3.0)
+    heights(m2, yard, 0.0, 0.01)
+    heights(m2, (np.hypot(cn - 8.0, ce - 8.0) <= 8.0) & ~yard, 4.0, 0.01)
+    cands, rej = candidates(m2, 0.0, (0.0, 0.0))
+    assert not cands and all(r.reason.startswith("obstacle") for r in rej)
+
+
+def test_a_canopy_and_its_gaps_are_rejected():
+    m = GroundMap.around(0.0, 0.0)
+    crown = safe_patch(m, -8.0, 0.0, 3.0)
+    heights(m, crown, 12.0, 0.8)  # leaves: heights spread 0.8 m
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert not cands and rej[0].reason.startswith("canopy: heights spread")
+    m2 = GroundMap.around(0.0, 0.0)
+    crown = safe_patch(m2, -8.0, 0.0, 3.0)
+    m2.looked[crown] = 3
+    gaps = crown & (np.indices(crown.shape).sum(axis=0) % 2 == 0)
+    heights(m2, gaps, 0.0, 0.01)  # returns from half of it
+    cands, rej = candidates(m2, 0.0, (0.0, 0.0))
+    assert not cands and rej[0].reason.startswith("canopy: depth returned from only")
+
+
+def test_water_is_rejected_where_depth_looked_and_got_nothing():
+    m = GroundMap.around(0.0, 0.0)
+    river = safe_patch(m, 0.0, 12.0, 3.0, lo=2.5)  # the classifier half-fooled by calm water
+    m.looked[river] = 4  # depth covered it four times, no return
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert not cands and rej[0].reason.startswith("water")
+
+
+def test_a_flat_disc_seen_by_depth_passes_and_a_sloped_one_does_not():
+    m = GroundMap.around(0.0, 0.0)
+    pad = safe_patch(m, 6.0, -6.0, 3.0)
+    cn, ce = m.centres()
+    heights(m, pad | (np.hypot(cn - 6, ce + 6) < 8), 0.0, 0.01)
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert cands and not rej and cands[0].depth_share == 1.0
+    m.mean[:] = (cn * math.tan(math.radians(20.0))).astype(np.float32)  # a 20 deg slope everywhere
+    cands, rej = candidates(m, 0.0, (0.0, 0.0))
+    assert not cands and rej[0].reason.startswith(("steep", "roof"))
