@@ -232,3 +232,12 @@ def test_a_flat_disc_seen_by_depth_passes_and_a_sloped_one_does_not():
     m.mean[:] = (cn * math.tan(math.radians(20.0))).astype(np.float32)  # a 20 deg slope everywhere
     cands, rej = candidates(m, 0.0, (0.0, 0.0))
     assert not cands and rej[0].reason.startswith(("steep", "roof"))
+
+
+def test_the_bench_reports_each_update_cost():
+    from touchdownd.groundmap.bench import bench_groundmap
+
+    out = bench_groundmap(frames=20, seed=3, grid=8, points=200)
+    for key in ("classifier_frame_ms", "depth_frame_ms", "candidates_ms"):
+        assert set(out[key]) == {"p50", "p95", "max"} and all(v > 0 for v in out[key].values())
+    assert out["map_summary"]["frames"] == 40 and out["map_summary"]["with_depth"] > 0

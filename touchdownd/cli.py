@@ -390,6 +390,17 @@ def _bench_h264(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_groundmap(args: argparse.Namespace) -> int:
+    """``touchdownd bench groundmap``: one ground-map update's cost on one core (JSON)."""
+    from touchdownd.groundmap.bench import bench_groundmap
+
+    if args.frames < 10 or args.grid < 2 or args.points < 1:
+        print("touchdownd: error: --frames >= 10, --grid >= 2 and --points >= 1 expected", file=sys.stderr)
+        return 2
+    _print_json(bench_groundmap(args.frames, args.seed, args.grid, args.points), args.json)
+    return 0
+
+
 def _bench_faults(args: argparse.Namespace) -> int:
     """``touchdownd bench faults``: the fault/fuzz campaign against the scripted peers (one row per line
     on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed. ``--seeds N``
@@ -676,6 +687,13 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--seed", type=int, default=0)
     br.add_argument("--json", help="also write the summary here")
     br.set_defaults(func=_bench_render)
+    bg = bsub.add_parser("groundmap", help="cost of one ground-map update per classifier and depth frame (JSON)")
+    bg.add_argument("--frames", type=int, default=300)
+    bg.add_argument("--seed", type=int, default=0)
+    bg.add_argument("--grid", type=int, default=32, help="classifier grid cells a side (default 32)")
+    bg.add_argument("--points", type=int, default=4800, help="depth points per frame (default 4800: 80 x 60)")
+    bg.add_argument("--json", help="also write the summary here")
+    bg.set_defaults(func=_bench_groundmap)
     bh = bsub.add_parser("h264", help="CPU cost of decoding the DJI live view (H.264, one thread; JSON)")
     bh.add_argument("--width", type=int, default=1920)
     bh.add_argument("--height", type=int, default=1440)
