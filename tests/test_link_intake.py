@@ -262,6 +262,10 @@ def test_a_telemetry_flood_is_cut_but_a_changed_heartbeat_always_passes():
     verdicts = [tr.judge(att, NOW)[0] for _ in range(20)]
     assert verdicts.count(PASS) == 5 and verdicts.count(DUPLICATE) == 15
     assert tr.judge(att, NOW + 1.0)[0] == PASS  # refilled at 10/s
+    # a parameter list or an FTP transfer bursts by design: a bucket 20 times larger
+    pv = packed(mavlink2.MAVLink_param_value_message(b"X", 1.0, 9, 900, 1), 1, 1)
+    verdicts = [tr.judge(pv, NOW)[0] for _ in range(150)]
+    assert verdicts.count(PASS) == 100 and verdicts.count(DUPLICATE) == 50
     guided = packed(mavlink2.MAVLink_heartbeat_message(2, 3, 129, 4, 4, 3), 1, 1)
     loiter = packed(mavlink2.MAVLink_heartbeat_message(2, 3, 129, 5, 4, 3), 1, 1)
     for _ in range(20):

@@ -17,7 +17,10 @@ Verdicts:
 * ``PASS``: anything else, to MAVSDK (which checks its CRC and parses it),
   unless it is a ``DUPLICATE``: more than ``BURST`` + ``RATE_HZ``/s frames of
   one message type from one sender. Telemetry repeats at 1-50 Hz; beyond
-  that rate a sender is flooding, and the newest values win anyway. A
+  that rate a sender is flooding, and the newest values win anyway (the
+  parameter, mission, log and FTP protocols, which burst by design and never
+  reach the daemon's Python handlers, get ``TRANSFER_FACTOR`` times the
+  bucket: ``TRANSFER_TYPES``). A
   HEARTBEAT whose content changed (a new mode: the pilot's takeover) has a
   bucket of its own per content, so a flood of one heartbeat cannot crowd
   out a different one.
@@ -42,6 +45,10 @@ STX_V1, STX_V2 = 0xFE, 0xFD
 HEARTBEAT_ID, COMMAND_INT_ID, COMMAND_LONG_ID = 0, 75, 76
 RATE_HZ = 200.0  # frames/s of one message type from one sender before they are duplicates
 BURST = 50.0  # frames of one type from one sender passed at once (a burst after a link gap)
+# transfer protocols burst by design (a parameter list, a mission, a log, FTP: MAVSDK's component
+# metadata), and none reaches the daemon's Python handlers: their bucket is this many times larger
+TRANSFER_TYPES = frozenset({22, 39, 44, 51, 73, 110, 118, 120, 130, 131, 322})
+TRANSFER_FACTOR = 20.0
 MAX_BUCKETS = 4096  # senders x types tracked; beyond, the table starts over (a flood of made-up ids)
 
 COMMAND, NOT_OURS, PASS, DUPLICATE, MALFORMED = "command", "not_ours", "pass", "duplicate", "malformed"
@@ -121,8 +128,10 @@ class Triage:
         return (PASS if self._take(key, now) else DUPLICATE), None
 
     def _take(self, key: Hashable, now: float) -> bool:
-        tokens, t = self._buckets.get(key, (self.burst, now))
-        tokens = min(self.burst, tokens + (now - t) * self.rate_hz)
+        f = TRANSFER_FACTOR if key[2] in TRANSFER_TYPES else 1.0  # type: ignore[index]
+        burst = self.burst * f
+        tokens, t = self._buckets.get(key, (burst, now))
+        tokens = min(burst, tokens + (now - t) * self.rate_hz * f)
         if len(self._buckets) >= MAX_BUCKETS and key not in self._buckets:
             self._buckets.clear()
         if tokens < 1.0:
