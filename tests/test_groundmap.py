@@ -241,3 +241,19 @@ def test_the_bench_reports_each_update_cost():
     for key in ("classifier_frame_ms", "depth_frame_ms", "candidates_ms"):
         assert set(out[key]) == {"p50", "p95", "max"} and all(v > 0 for v in out[key].values())
     assert out["map_summary"]["frames"] == 40 and out["map_summary"]["with_depth"] > 0
+
+
+def test_a_snapshot_is_small_json_and_says_what_the_map_holds():
+    import json
+
+    from touchdownd.groundmap.grid import snapshot
+
+    m = GroundMap.around(0.0, 0.0)
+    safe_patch(m, 8.0, 8.0, 4.0)
+    heights(m, safe_patch(m, 8.0, 8.0, 4.0), 1.5)
+    snap = snapshot(m, 0.0)
+    text = json.dumps(snap)
+    assert len(text) < 30_000 and snap["side"] == 48 and snap["block_m"] == 2.0
+    i, j = (np.array(m.cell_of(8.0, 8.0)) // 4).tolist()
+    assert snap["p_safe_pct"][i * 48 + j] > 95 and snap["height_cm"][i * 48 + j] == 150
+    assert snap["p_safe_pct"][0] == 50 and snap["height_cm"][0] is None

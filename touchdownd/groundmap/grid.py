@@ -342,6 +342,36 @@ class GroundMap:
         }
 
 
+SNAPSHOT_SIDE = 48  # cells a side of a flight-log snapshot (the grid averaged down to it)
+
+
+def snapshot(m: GroundMap, now: float, side: int = SNAPSHOT_SIDE) -> dict[str, object]:
+    """A flight-log record of the map at ``now``: the grid averaged down to ``side`` x ``side``
+    blocks, P(safe) in percent (0-100; 50 unknown) and the mean fused height (cm, up; null where
+    depth never returned), row 0 at the south edge, with the block size (m) and the origin (m,
+    local frame). JSON-ready, about 25 kB at most: the caller bounds how often it writes one
+    (one every 2 s is 3.7 MB over a 300 s landing before compression)."""
+    n = m.cfg.size
+    k = max(1, n // side)
+    b = n // k
+    p = m.p_safe(now)[: b * k, : b * k].reshape(b, k, b, k).mean(axis=(1, 3))
+    cnt = m.count[: b * k, : b * k].reshape(b, k, b, k)
+    hsum = (m.mean[: b * k, : b * k].reshape(b, k, b, k) * cnt).sum(axis=(1, 3))
+    csum = cnt.sum(axis=(1, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.where(csum > 0, hsum / np.maximum(csum, 1), np.nan)
+    return {
+        "type": "ground_map",
+        "t": now,
+        "origin_ne_m": [m.origin_n, m.origin_e],
+        "block_m": k * m.cfg.cell_m,
+        "side": b,
+        "p_safe_pct": np.rint(p * 100).astype(int).ravel().tolist(),
+        "height_cm": [None if not math.isfinite(v) else int(round(v * 100)) for v in h.ravel()],
+        **m.summary(now),
+    }
+
+
 def _shift(a: np.ndarray, di: int, dj: int, fill: float) -> np.ndarray:
     """``a`` moved so that cell [i + di, j + dj] is now at [i, j]; new cells ``fill``."""
     out = np.full_like(a, fill)
