@@ -257,3 +257,27 @@ def test_a_snapshot_is_small_json_and_says_what_the_map_holds():
     i, j = (np.array(m.cell_of(8.0, 8.0)) // 4).tolist()
     assert snap["p_safe_pct"][i * 48 + j] > 95 and snap["height_cm"][i * 48 + j] == 150
     assert snap["p_safe_pct"][0] == 50 and snap["height_cm"][0] is None
+
+
+def test_the_functional_altitude_is_always_there_best_source_first():
+    from touchdownd.groundmap.altitude import height_above_ground
+
+    m = GroundMap.around(0.0, 0.0)
+    # nothing seen: the home altitude, uncertain
+    g = height_above_ground(m, 0.0, 0.0, -20.0)
+    assert g.source == "home" and g.altitude_m == 20.0 and g.sigma_m == pytest.approx(5.0)
+    # a rangefinder beats home
+    g = height_above_ground(m, 0.0, 0.0, -20.0, rangefinder_m=18.0)
+    assert g.source == "rangefinder" and g.altitude_m == 18.0
+    # ground seen 15 m away (a terrace 2 m up): the map's estimate, no rangefinder
+    cn, ce = m.centres()
+    heights(m, np.hypot(cn - 15.0, ce) <= 3.0, 2.0, 0.02)
+    g = height_above_ground(m, 0.0, 0.0, -20.0)
+    assert g.source == "map" and g.altitude_m == pytest.approx(18.0, abs=1e-5) and 1.0 <= g.sigma_m < 1.2
+    # depth below wins over everything (here: a 4 m mound below)
+    heights(m, np.hypot(cn, ce) <= 2.0, 4.0, 0.03)
+    g = height_above_ground(m, 0.0, 0.0, -20.0, rangefinder_m=10.0)
+    assert g.source == "depth" and g.altitude_m == pytest.approx(16.0, abs=1e-5) and g.sigma_m < 0.3
+    # a rangefinder reading out of its range is not used
+    m2 = GroundMap.around(0.0, 0.0)
+    assert height_above_ground(m2, 0.0, 0.0, -20.0, rangefinder_m=0.0).source == "home"
