@@ -94,3 +94,17 @@ def test_a_wrong_classifier_is_overruled_by_the_geometry_and_it_gives_up_without
     seq = [m for m in res.modes if m in ("site_check", "site_rejected", "gave_up")]
     assert seq == ["site_check", "site_rejected", "gave_up"], res.changes
     assert any("site rejected" in c and "site safety" in c for c in res.changes), res.changes
+
+
+@pytest.mark.slow
+def test_with_the_ground_map_it_lands_on_safe_ground_too():
+    """Issue 28 (in progress): the same landing as the first test with the candidates taken from the
+    ground map fused over the classifier frames (``ground_map=True``) instead of one frame."""
+    cfg = load_config()
+    world = TerrainWorld(box_terrain(120.0))
+    res = run_unmarked(world, cfg, UnmarkedStart(60.0, -90.0, 120.0, 0.0, -40.0), seed=0, time_limit_s=150.0,
+                       ground_map=True)  # fmt: skip
+    assert res.outcome == "landed" and res.reason == "autopilot reports landed", res.changes
+    td = res.touchdown
+    assert td is not None and td.label_safe and td.vehicle_safe, res.changes
+    assert res.candidates_picked >= 1 and all(p["label_safe"] for p in res.picks), res.picks

@@ -107,6 +107,7 @@ class SurveyArea:
 _world: TerrainWorld | None = None
 _cfg: Config | None = None
 _clf: Any = None
+_ground_map = False  # candidates from the ground map (bench_unmarked sets it before the workers fork)
 
 
 def start_cells(model: TerrainModel, inside: np.ndarray, d: np.ndarray, sc: UnmarkedScenario = SCENARIO) -> np.ndarray:
@@ -164,7 +165,7 @@ def _run_one(i: int, start: UnmarkedStart, seed: int, model_path: str | None) ->
 
         _clf = TerrainClassifier(model_path, threads=1)
     try:
-        res = _fly(_world, _cfg, start, seed, _clf)
+        res = _fly(_world, _cfg, start, seed, _clf, ground_map=_ground_map)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
         return {"run": i, "seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {e}", "time_s": 0.0}
     return _summary(i, seed, start, res, _world)
@@ -247,6 +248,7 @@ def demo_unmarked(
     config_path: str | None = None,
     video: bool = True,
     on_mode: Any = None,
+    ground_map: bool = False,
 ) -> dict[str, Any]:
     """One landing of the bench (its start for ``seed``, run 0) with a run folder: ``flight.jsonl``,
     ``plot.png`` (the control signals by mode), ``frames.png``, ``track.png``, ``summary.json``."""
@@ -257,7 +259,7 @@ def demo_unmarked(
     world, inside, dist, cells = prepare(where)
     start = draw_starts(world, cells, 1, seed)[0]
     clf = TerrainClassifier(model_path, threads=1)
-    res = _fly(world, cfg, start, seed * 1000, clf, out_dir=out, video=video, on_mode=on_mode)
+    res = _fly(world, cfg, start, seed * 1000, clf, out_dir=out, video=video, on_mode=on_mode, ground_map=ground_map)
     plot_log(out / "flight.jsonl", out / "plot.png")
     summary = _annotate(_summary(0, seed * 1000, start, res, world), start, world, inside, dist)
     summary["safe_landing"] = _safe(summary)
@@ -272,16 +274,18 @@ def bench_unmarked(
     model_path: str | None = None,
     jobs: int | None = None,
     config_path: str | None = None,
+    ground_map: bool = False,
 ) -> dict[str, Any]:
-    """Run the bench and return the JSON summary (module docstring)."""
-    global _world, _cfg, _clf
+    """Run the bench and return the JSON summary (module docstring); ``ground_map``: candidates from
+    the ground map fused over frames (``run_unmarked``'s, issue 28 in progress)."""
+    global _world, _cfg, _clf, _ground_map
     if runs < 1:
         raise ValueError(f"--runs {runs}: expected at least 1")
     cfg = load_config(config_path)
     world, inside, dist, cells = prepare(where)
     starts = draw_starts(world, cells, runs, seed)
     seeds = [seed * 1000 + i for i in range(runs)]
-    _world, _cfg, _clf = world, cfg, None
+    _world, _cfg, _clf, _ground_map = world, cfg, None, ground_map
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     wall0 = time.perf_counter()
     results: list[dict[str, Any]] = [{}] * runs
@@ -300,7 +304,9 @@ def bench_unmarked(
     wall = time.perf_counter() - wall0
     for r, s in zip(results, starts, strict=True):
         _annotate(r, s, world, inside, dist)
-    return summarise(results, runs, seed, jobs, wall)
+    out = summarise(results, runs, seed, jobs, wall)
+    out["candidates_from"] = "ground map" if ground_map else "one classifier frame"
+    return out
 
 
 def _annotate(

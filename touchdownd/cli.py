@@ -107,7 +107,10 @@ def _demo_unmarked(args: argparse.Namespace) -> int:
     def progress(c: ModeChange) -> None:
         print(f"  {c.t:7.2f} s  {c.previous.value:>20} -> {c.mode.value:<20} {c.reason}", flush=True)
 
-    s = demo_unmarked(where, args.seed, out, args.model, args.config, video=not args.no_video, on_mode=progress)
+    s = demo_unmarked(
+        where, args.seed, out, args.model, args.config, video=not args.no_video, on_mode=progress,
+        ground_map=args.ground_map,
+    )  # fmt: skip
     td = s["touchdown"]
     where = (
         "no touchdown" if td is None else f"touchdown label_safe={td['label_safe']} vehicle_safe={td['vehicle_safe']}"
@@ -127,6 +130,11 @@ def _survey_args(p: argparse.ArgumentParser, pre: str) -> None:
     p.add_argument("--val-of", help=pre + "a data set directory: start only in its validation blocks")
     p.add_argument("--units", choices=["m", "ft", "us-ft"], help=pre + "the survey's CRS unit, if not in the file")
     p.add_argument("--model", help=pre + "TFLite classifier (default: the shipped one)")
+    p.add_argument(
+        "--ground-map",
+        action="store_true",
+        help=pre + "candidates from the ground map fused over frames (issue 28, in progress), not one frame",
+    )
 
 
 def _markers_ambiguity(args: argparse.Namespace) -> int:
@@ -356,7 +364,9 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
 def _bench_unmarked(args: argparse.Namespace) -> int:
     from touchdownd.bench_unmarked import SurveyArea, bench_unmarked
 
-    summary = bench_unmarked(SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config)
+    summary = bench_unmarked(
+        SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config, args.ground_map
+    )
     _print_json(summary, args.json)
     return 0
 

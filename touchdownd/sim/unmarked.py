@@ -50,9 +50,13 @@ import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
-from touchdownd.geometry import rotate_heading
+from touchdownd.geometry import angles_of_direction, project_direction, rotate_heading
+from touchdownd.groundmap.altitude import height_above_ground
+from touchdownd.groundmap.candidates import DiscRule
+from touchdownd.groundmap.candidates import candidates as map_candidates
+from touchdownd.groundmap.grid import GroundMap, MapPose
 from touchdownd.observe import observe
-from touchdownd.perception.candidates import CandidateRule
+from touchdownd.perception.candidates import Candidate, CandidateRule
 from touchdownd.perception.geometric import GeometricCheck
 from touchdownd.perception.overlay import draw_geometric, tint_safe
 from touchdownd.perception.site import SiteTracker, track_size
@@ -121,11 +125,18 @@ def run_unmarked(
     out_dir: Path | None = None,
     video: bool = False,
     on_mode: Callable[[ModeChange], None] | None = None,
+    ground_map: bool = False,
 ) -> UnmarkedResult:
     """Fly one seeded unmarked landing from ``start`` (module docstring). With ``out_dir`` it
     writes a run folder: ``flight.jsonl`` (the flight log), ``frames.png`` (the frame strip with
     the classifier's and the geometric check's overlays), ``track.png`` (the path over the
-    terrain) and, with ``video``, ``camera.mp4``; ``on_mode`` hears each mode change."""
+    terrain) and, with ``video``, ``camera.mp4``; ``on_mode`` hears each mode change.
+
+    ``ground_map`` (issue 28, in progress): the candidates come from a ground map
+    (``touchdownd.groundmap``) that fuses every classifier frame's votes, not from
+    the newest frame alone; each map candidate in view is handed to the policy as a
+    candidate of that frame. Depth heights are not fused yet, so the map's ground is
+    level at the start's ground height (``height_above_ground``'s "home")."""
     wall0 = time.perf_counter()
     rec = _Recorder(out_dir, {"scenario": "unmarked", "seed": seed, "start": asdict(start)}, video, camera_name)
     rng = np.random.default_rng(seed)
@@ -156,6 +167,9 @@ def run_unmarked(
     veh.source = cam.name
     state = UnmarkedState.initial(0.0, cam.name, 1.0)
     site = SiteTracker(cam, rule, post.reset if post is not None else None)
+    home_up = world.ground_m(start.x, start.y)  # the local frame's ground: what "altitude above home" is above
+    gmap = GroundMap.around(start.y, start.x) if ground_map else None
+    disc = DiscRule(need_radius_m=u.need_radius_m)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
     altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
     inputs = TerrainInputs()
@@ -220,6 +234,8 @@ def run_unmarked(
                 site.before_classify(cv)
                 safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
                 found = site.classified(seq, view.grey, safe, cv)
+                if gmap is not None:
+                    found = _map_candidates(gmap, disc, cam, tel, (cx, cy, cz - home_up), safe, t, rule)
                 seen_from[seq] = (veh.heading_deg, veh.camera_position())
                 seen_from.pop(seq - 8 * classify_every, None)
                 rec.classified(t, state.mode, view.grey, safe, found)
@@ -482,6 +498,57 @@ def track_image(
     if touchdown is not None:
         cv2.circle(img, px(touchdown.x, touchdown.y), int(1.5 * px_per_m), (255, 255, 255), 2, cv2.LINE_AA)
     return img
+
+
+MAP_GRID = 32  # the classifier mask is fused into the map as this many cells a side
+
+
+def _map_candidates(
+    gmap: GroundMap,
+    disc: DiscRule,
+    cam: Any,
+    tel: Telemetry,
+    camera_enu: tuple[float, float, float],
+    safe: np.ndarray,
+    t: float,
+    rule: CandidateRule,
+) -> list[Candidate]:
+    """Fuse one classifier frame (``safe``, taken at ``t`` from ``camera_enu``: x east, y north, z up
+    above the start's ground) into the map, and return the map's candidates that lie in this frame
+    as the frame's candidates (best first), for the policy and the tracker."""
+    x, y, z = camera_enu
+    ground = height_above_ground(gmap, y, x, -z)
+    grid = cv2.resize(safe.astype(np.float32), (MAP_GRID, MAP_GRID), interpolation=cv2.INTER_AREA)
+    pose = MapPose(t, y, x, -z, tel.heading_deg, 0.0, 0.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg,
+                   -ground.ground_up_m)  # fmt: skip
+    gmap.add_classified(grid, cam, 1.0, FRAME_SIZE, pose, t)
+    found, _ = map_candidates(gmap, t, (y, x), disc)
+    h = math.radians(tel.heading_deg)
+    out: list[Candidate] = []
+    for c in found:
+        dn, de, dd = c.north_m - y, c.east_m - x, -ground.ground_up_m + z
+        rng = math.sqrt(dn * dn + de * de + dd * dd)
+        d = np.array([dn * math.cos(h) + de * math.sin(h), -dn * math.sin(h) + de * math.cos(h), dd]) / rng
+        px = project_direction(d, FRAME_SIZE, cam, 1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg)
+        if px is None or not (0 <= px[0] < FRAME_SIZE[0] and 0 <= px[1] < FRAME_SIZE[1]):
+            continue  # not in this frame: the tracker could not start on it
+        ang = angles_of_direction(d, tel.gimbal_pan_deg, tel.gimbal_tilt_deg)
+        if -ang.tilt < rule.min_depression_deg or rng > rule.max_range_m:
+            continue
+        out.append(
+            Candidate(
+                u=px[0],
+                v=px[1],
+                direction=(float(d[0]), float(d[1]), float(d[2])),
+                pan_deg=ang.pan,
+                tilt_deg=ang.tilt,
+                rho_deg=math.degrees(math.atan2(c.radius_m, rng)),
+                radius_bound_m=c.radius_m,
+                area_share=0.0,
+                score=c.score,
+            )
+        )
+    return out[: rule.max_candidates]
 
 
 def _pick_truth(
