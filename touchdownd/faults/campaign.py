@@ -1093,7 +1093,9 @@ FLOOD_PRE_S = 1.0  # s of flood before the abort
 FLOOD_POST_S = 1.5  # s of flood after it
 
 
-OVERLOAD_REASON = "link overloaded"  # the supervisor's reason when the link lost or shed frames
+# the supervisor's reasons when the daemon stops by itself under a flood beyond what it reads: the link
+# lost or shed frames (the overload watchdog), its own loop stalled, or the autopilot's telemetry was lost
+OVERLOAD_REASONS = ("link overloaded", "control loop stalled", "stale telemetry")
 
 
 async def row_flood(ctx: RowContext, rate: int) -> dict:
@@ -1138,7 +1140,7 @@ async def row_flood(ctx: RowContext, rate: int) -> dict:
             # datagram may have been one the kernel dropped; what it asks for (zero setpoints) holds
             t_stop = rig.first_state({"holding", "idle"}, t0)
             why = rig.reason_at(t_stop) if t_stop is not None else ""
-            watchdog = t_stop is not None and t_stop <= a.t + ABORT_ACK_S and why.startswith(OVERLOAD_REASON)
+            watchdog = t_stop is not None and t_stop <= a.t + ABORT_ACK_S and why.startswith(OVERLOAD_REASONS)
             if watchdog:
                 a.stopped_before = why
             t1 = time.monotonic()
