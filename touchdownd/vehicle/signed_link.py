@@ -393,6 +393,27 @@ def _msgid(frame: bytes | bytearray) -> int:
     return frame[5]
 
 
+def _bulk_key(data: bytes) -> tuple[int, int, int] | None:
+    """(source system, command, target component) when ``data`` is exactly one unsigned MAVLink 2
+    COMMAND_LONG/INT (the flood's shape), else None. No CRC check: only the lane is decided here;
+    a command that is handed on is decoded and CRC-checked by ``Triage.judge``."""
+    n = len(data)
+    if not (
+        n >= 12
+        and data[0] == STX_V2
+        and n == 12 + data[1]
+        and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
+        and not data[8]
+        and not data[9]
+        and not data[2] & IFLAG_SIGNED
+    ):
+        return None
+    end = 10 + data[1]
+    # command (uint16) at payload offset 28, target component at 31, in both messages
+    command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
+    return data[5], command, data[41] if end > 41 else 0
+
+
 def _crc(data: bytes | bytearray, crc_extra: int) -> int:
     c = x25crc(bytes(data))
     c.accumulate(bytes((crc_extra,)))
@@ -547,17 +568,19 @@ class _Udp:
         """The next datagram (waiting at most ``timeout_s``): read at once while they queue, so a
         flood costs one system call per datagram, no select."""
         try:
-            return self._recv()
+            return self.recv_now()
         except BlockingIOError:
             pass
         if not _wait_readable(self.sock.fileno(), timeout_s):
             return None
         try:
-            return self._recv()
+            return self.recv_now()
         except BlockingIOError:
             return None
 
-    def _recv(self) -> tuple[bytes, Any]:
+    def recv_now(self) -> tuple[bytes, Any]:
+        """The next queued datagram and its source, with the kernel's drop count updated;
+        BlockingIOError when none is queued."""
         if not self._ovfl:
             return self.sock.recvfrom(65535)
         data, anc, _, addr = self.sock.recvmsg(65535, 64)
@@ -925,7 +948,7 @@ class Link:
         For tests and bench tools: it needs no attach().
         """
         parser = self._new_parser()
-        accepted = self._inbound(parser, data, source)
+        accepted = b"".join(self._inbound(parser, data, source))
         if parser.buf_len():
             self._drop("drop_malformed", f"{parser.buf_len()} bytes cut short", source)
         return accepted
@@ -998,12 +1021,11 @@ class Link:
                     if transport.datagram and self._triage is not None:
                         accepted = self._inbound_datagram(data, source)
                     else:
-                        accepted = self._inbound(parser, data, source)
+                        frames = self._inbound(parser, data, source)
                         if transport.datagram and parser.buf_len():
                             self._drop("drop_malformed", f"{parser.buf_len()} bytes cut short", source)
                             parser = self._new_parser()
-                        if self._triage is not None:
-                            accepted = self._triaged(accepted, source)
+                        accepted = self._triaged(frames, source)
                 except Exception:  # one bad datagram must never end the reader
                     log.exception("link %s: inbound data lost", self.url)
                     parser = self._new_parser()
@@ -1017,118 +1039,92 @@ class Link:
         when signed, then triaged; the bytes for MAVSDK.
 
         The flood's shape, one unsigned COMMAND_LONG/INT that ranks bulk (from a system that is not
-        allowed, or not for us), is counted and shed here without building anything, but for the
-        bulk lane's sample (``BULK_RATE_HZ``): what costs the reader least goes first."""
-        n = len(data)
-        if (
-            self._signer is None
-            and n >= 12
-            and data[0] == STX_V2
-            and n == 12 + data[1]
-            and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
-            and not data[8]
-            and not data[9]
-        ):
-            self._counts["in_frames"] += 1
-            end = 10 + data[1]
-            # command (uint16) at payload offset 28, target component at 31, in both messages
-            command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
-            target = data[41] if end > 41 else 0
-            if self._rank_cached(data[5], command, target) == BULK:
-                self._counts["in_passed"] += 1
-                self._counts["in_unsigned_accepted"] += 1
-                if not self._bulk_token():
-                    self._counts["commands"] += 1
-                    self._counts["commands_bulk_shed"] += 1
-                    return b""
-                verdict, ic = self._triage.judge(data, time.monotonic()) if self._triage else (MALFORMED, None)
-                if verdict == COMMAND and ic is not None:
-                    self._counts["commands"] += 1
-                    self._queue_command(ic, granted=True)
-                elif verdict == NOT_OURS:
-                    self._counts["drop_not_ours"] += 1
-                else:
-                    self._drop("drop_malformed", f"bad command frame ({_describe(data)})", source)
+        allowed, or not for us), is counted and shed without building anything, but for the bulk
+        lane's sample (``BULK_RATE_HZ``): what costs the reader least goes first."""
+        if self._signer is None:
+            taken = self._bulk_datagram(data, source)
+            if taken is not None:
+                if not taken:
+                    self._count_shed(1)
                 return b""
-            self._counts["in_frames"] -= 1  # counted again below
         frames, rest = split_frames(data)
         if rest:
             self._drop("drop_malformed", f"{rest} bytes that are no whole frame", source)
-        ok = bytearray()
+        ok = []
         for frame in frames:
             self._counts["in_frames"] += 1
             if self._judge_signature(frame, None, source):
-                ok += frame
-        return self._triaged(bytes(ok), source)
+                ok.append(frame)
+        return self._triaged(ok, source)
 
-    def _rank_cached(self, source_system: int, command: int, target_component: int) -> int:
-        """``rank`` through a cache (it is pure): one dict look-up per flood frame."""
-        key = (source_system, command, target_component)
+    def _bulk_datagram(self, data: bytes, source: Any) -> bool | None:
+        """If ``data`` is one unsigned bulk command (``_bulk_key``, ranked bulk): hand it on with the
+        bulk lane's token (True), or not (False: the caller counts it shed, ``_count_shed``); None
+        for anything else."""
+        key = _bulk_key(data)
+        if key is None or self._rank_of(key) != BULK:
+            return None
+        if self._bulk_token():
+            self._take_bulk(data, source)
+            return True
+        return False
+
+    def _take_bulk(self, data: bytes, source: Any) -> None:
+        """A bulk command that has its token: decoded (CRC checked) into the normal lane."""
+        c = self._counts
+        c["in_frames"] += 1
+        c["in_passed"] += 1
+        c["in_unsigned_accepted"] += 1
+        verdict, ic = self._triage.judge(data, time.monotonic()) if self._triage else (MALFORMED, None)
+        if verdict == COMMAND and ic is not None:
+            c["commands"] += 1
+            self._queue_command(ic, granted=True)
+        elif verdict == NOT_OURS:
+            c["drop_not_ours"] += 1
+        else:
+            self._drop("drop_malformed", f"bad command frame ({_describe(data)})", source)
+
+    def _count_shed(self, n: int) -> None:
+        """``n`` bulk commands read and shed without a token (counted as frames passed the
+        signature policy, commands, and shed)."""
+        c = self._counts
+        for key in ("in_frames", "in_passed", "in_unsigned_accepted", "commands", "commands_bulk_shed"):
+            c[key] += n
+
+    def _rank_of(self, key: tuple[int, int, int]) -> int:
+        """``rank(source system, command, target component)`` through a cache (it is pure): one dict
+        look-up per flood frame."""
         r = self._ranks.get(key)
         if r is None:
             if len(self._ranks) >= 4096:
                 self._ranks.clear()
             try:
-                r = self._ranks[key] = int(self._rank(source_system, command, target_component))
+                r = self._ranks[key] = int(self._rank(*key))
             except Exception:
                 r = NORMAL
         return r
 
     def _shed_bulk(self, transport: _Udp) -> tuple[bytes, Any] | None:
-        """Read datagrams as fast as they queue while each is one unsigned COMMAND_LONG/INT that
-        ranks bulk and has no bulk token (shed, counted); the first datagram that is anything
+        """Read datagrams as fast as they queue while each is a bulk command (``_bulk_datagram``:
+        its sample handed on, the rest shed and counted); the first datagram that is anything
         else is returned for the normal path, None once the socket is empty (or after
         ``SHED_MAX`` datagrams, so the reader's other duties come round). The flood's path:
         one system call and a few byte comparisons per datagram."""
-        recvmsg = transport.sock.recvmsg
-        monotonic = time.monotonic
-        ranks = self._ranks
-        tokens, t = self._bulk
+        recv, bulk = transport.recv_now, self._bulk_datagram
         shed = 0
-        drops = transport.kernel_drops
         try:
             for _ in range(SHED_MAX):
                 try:
-                    data, anc, _, addr = recvmsg(65535, 64)
+                    data, addr = recv()
                 except BlockingIOError:
                     return None
-                for level, kind, value in anc:
-                    if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
-                        drops = int.from_bytes(value[:4], "little")
-                n = len(data)
-                if (
-                    n >= 12
-                    and data[0] == STX_V2
-                    and n == 12 + data[1]
-                    and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
-                    and not data[8]
-                    and not data[9]
-                    and not data[2] & IFLAG_SIGNED
-                ):
-                    end = 10 + data[1]
-                    command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
-                    key = (data[5], command, data[41] if end > 41 else 0)
-                    r = ranks.get(key)
-                    if r is None:
-                        r = self._rank_cached(*key)
-                    if r == BULK:
-                        now = monotonic()
-                        tokens = min(BULK_BURST, tokens + (now - t) * BULK_RATE_HZ)
-                        t = now
-                        if tokens < 1.0:
-                            shed += 1
-                            continue
-                return data, addr
+                taken = bulk(data, addr)
+                if taken is None:
+                    return data, addr
+                shed += not taken
             return None
         finally:
-            transport.kernel_drops = drops
-            self._bulk = (tokens, t)
-            c = self._counts
-            c["in_frames"] += shed
-            c["in_passed"] += shed
-            c["in_unsigned_accepted"] += shed
-            c["commands"] += shed
-            c["commands_bulk_shed"] += shed
+            self._count_shed(shed)
 
     def _bulk_token(self) -> bool:
         """One bulk command may be handed on now (the bulk lane's bucket)."""
@@ -1141,12 +1137,12 @@ class Link:
         self._bulk = (tokens - 1.0, now)
         return True
 
-    def _triaged(self, data: bytes, source: Any) -> bytes:
-        """Frames that passed the signature check -> commands into their lanes, the rest for MAVSDK."""
+    def _triaged(self, frames: list[bytes], source: Any) -> bytes:
+        """Frames that passed the signature check -> commands into their lanes, the rest (their
+        bytes) for MAVSDK."""
         triage = self._triage
-        if triage is None or not data:
-            return data
-        frames, _ = split_frames(data)
+        if triage is None or not frames:
+            return b"".join(frames)
         now = time.monotonic()
         out = bytearray()
         for frame in frames:
@@ -1170,7 +1166,7 @@ class Link:
     def _queue_command(self, ic: IncomingCommand, granted: bool = False) -> None:
         """Into its lane (``granted``: a bulk command that already has its token)."""
         try:
-            lane = BULK if granted else self._rank_cached(ic.source_system, ic.command, ic.target_component)
+            lane = BULK if granted else self._rank_of((ic.source_system, ic.command, ic.target_component))
         except Exception:
             lane = NORMAL
         if lane == BULK and not granted and not self._bulk_token():
@@ -1220,15 +1216,15 @@ class Link:
         parser.robust_parsing = True  # junk and bad CRCs come back as BAD_DATA instead of raising
         return parser
 
-    def _inbound(self, parser: Any, data: bytes, source: Any) -> bytes:
-        """Frame ``data``, judge every frame, return the accepted ones' bytes (concatenated)."""
+    def _inbound(self, parser: Any, data: bytes, source: Any) -> list[bytes]:
+        """Frame ``data``, judge every frame, return the accepted ones."""
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception as e:  # pymavlink raises a few things robust_parsing does not catch
             self._drop("drop_malformed", f"parser: {e}", source)
             parser.buf, parser.buf_index = bytearray(), 0
-            return b""
-        accepted = bytearray()
+            return []
+        accepted: list[bytes] = []
         for msg in msgs:
             frame = msg.get_msgbuf()
             self._counts["in_frames"] += 1
@@ -1236,8 +1232,8 @@ class Link:
                 self._drop("drop_malformed", "not a MAVLink frame", source)
                 continue
             if self._judge_signature(frame, msg.get_type() == "BAD_DATA", source):
-                accepted += frame
-        return bytes(accepted)
+                accepted.append(bytes(frame))
+        return accepted
 
     def _judge_signature(self, frame: bytes | bytearray, bad_data: bool | None, source: Any) -> bool:
         """The signing policy on one frame (counted); ``bad_data``: pymavlink found it corrupt
