@@ -42,6 +42,7 @@ from typing import Any
 from touchdownd.daemon.supervisor import Request
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand
+from touchdownd.vehicle.triage import BULK, NORMAL, URGENT
 
 log = logging.getLogger("touchdownd")
 
@@ -49,7 +50,6 @@ log = logging.getLogger("touchdownd")
 REASON_NONE, REASON_SOURCE, REASON_PAD, REASON_REFUSED, REASON_BUSY, REASON_TERRAIN = 0, 1, 2, 3, 4, 5
 TERRAIN_PARAM3 = -1.0  # NAV_LAND param3: land on unmarked ground (no pad)
 
-URGENT, NORMAL, BULK = 0, 1, 2  # ``CommandIntake.rank``: the link's lanes under a flood
 MAX_PENDING = 4  # queued engages
 MAVLINK_WAIT_S = 3.0  # a ground station retries or gives up on an unanswered command after ~1-3 s
 REPLY_RATE_HZ = 5.0  # denial/busy/unsupported ACKs per second, all sources together

@@ -456,9 +456,7 @@ def mark_fault(state: SupervisorState, now: float, reason: str) -> SupervisorSta
         return state
     if state.committed and state.request is None:
         return state  # LAND confirmed: the autopilot lands, nothing of ours is needed
-    if state.engagement is Engagement.ENGAGING:
-        return _hold(replace(state, request=None), now, reason)
-    return replace(_hold(state, now, reason), request=None)
+    return _hold(replace(state, request=None), now, reason)  # engaging or engaged
 
 
 def _idle(now: float, reason: str) -> SupervisorState:

@@ -70,6 +70,7 @@ from touchdownd.geometry import wrap_deg
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
 from touchdownd.vehicle.signed_link import Link, parse_url
+from touchdownd.vehicle.triage import NORMAL
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +222,7 @@ class MavsdkVehicle:
         self._autopilot_id = mv.MAV_AUTOPILOT_ARDUPILOTMEGA
         self._tasks: list[asyncio.Task[None]] = []
         self._on_command: Callable[[IncomingCommand], None] | None = None
-        self._rank: Callable[[int, int, int], int] = lambda source, command, target: 1
+        self._rank: Callable[[int, int, int], int] = lambda source, command, target: NORMAL
         self._own_system = 1  # MAVSDK's system id for us (read at connect)
         self.commands_seen = 0  # every COMMAND_LONG/INT that reached us, whoever it was for
         self._text_id = 0  # STATUSTEXT.id of the last chunked text

@@ -170,13 +170,16 @@ from pymavlink.generator.mavcrc import x25crc
 
 from touchdownd.vehicle.port import BadConnectionUrl, IncomingCommand
 from touchdownd.vehicle.triage import (
+    BULK,
     COMMAND,
     COMMAND_INT_ID,
     COMMAND_LONG_ID,
     DUPLICATE,
     MALFORMED,
+    NORMAL,
     NOT_OURS,
     PASS,
+    URGENT,
     Triage,
 )
 
@@ -208,7 +211,6 @@ OVERLOAD_HOLD_S = 1.0  # s after the last sign of overload (kernel drops, a back
 URGENT_MAX = 64  # urgent commands waiting for the loop (an abort once is enough: more are duplicates)
 NORMAL_MAX = 256  # other commands waiting for the loop; beyond, the oldest are shed (counted)
 NORMAL_PER_DRAIN = 64  # other commands handed on per loop callback (ticks run between)
-URGENT, NORMAL, BULK = 0, 1, 2  # the lanes (``CommandIntake.rank``)
 BULK_RATE_HZ = 100.0  # bulk commands (not for us, or from systems not allowed) handed on per s ...
 BULK_BURST = 50.0  # ... and at once; the rest are counted (commands_bulk_shed) and dropped
 SHED_MAX = 4096  # datagrams the shedding loop reads before the reader's other duties come round

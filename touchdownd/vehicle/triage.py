@@ -52,6 +52,8 @@ TRANSFER_FACTOR = 20.0
 MAX_BUCKETS = 4096  # senders x types tracked; beyond, the table starts over (a flood of made-up ids)
 
 COMMAND, NOT_OURS, PASS, DUPLICATE, MALFORMED = "command", "not_ours", "pass", "duplicate", "malformed"
+# the command lanes a rank picks (``CommandIntake.rank`` answers with these; ``Link`` keeps the lanes)
+URGENT, NORMAL, BULK = 0, 1, 2
 # COMMAND_LONG: param1..7 (float), command (uint16), target_system, target_component, confirmation
 _LONG = struct.Struct("<7fHBBB")
 # COMMAND_INT: param1..4 (float), x, y (int32), z (float), command, target_system, target_component,
