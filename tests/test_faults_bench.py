@@ -119,3 +119,17 @@ def test_short_fault_campaign_meets_the_targets(capsys):
     c = run_campaign(seed=seed, short=True)
     problems = _problems(c)
     assert not problems, f"seed {seed} (replay: TOUCHDOWND_FAULT_SEED={seed}):\n" + "\n".join(problems)
+
+
+def test_several_seeds_combine_into_the_recorded_summary():
+    """``bench faults --seeds N``'s summary, rebuilt from the campaigns of the committed 5-seed record."""
+    import json
+    from pathlib import Path
+
+    from touchdownd.faults.campaign import combine_campaigns
+
+    rec = json.loads((Path(__file__).parents[1] / "docs/faults-2026-12-22/faults-5seeds.json").read_text())
+    out = combine_campaigns(rec["campaigns"])
+    assert out == rec
+    assert out["seeds"] == [271828, 271829, 271830, 271831, 271832] and out["aborts_lost"] == 0
+    assert out["aborts_sent"] == sum(c["aborts_sent"] for c in rec["campaigns"]) == 285

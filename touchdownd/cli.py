@@ -415,7 +415,7 @@ def _bench_faults(args: argparse.Namespace) -> int:
     """``touchdownd bench faults``: the fault/fuzz campaign against the scripted peers (one row per line
     on stderr as it goes, the JSON summary on stdout); exit 1 if a target is missed. ``--seeds N``
     runs seeds ``--seed`` .. ``--seed`` + N - 1, one campaign each (a figure on one seed is an anecdote)."""
-    from touchdownd.faults.campaign import run_campaign
+    from touchdownd.faults.campaign import combine_campaigns, run_campaign
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -432,19 +432,7 @@ def _bench_faults(args: argparse.Namespace) -> int:
     except ValueError as e:  # an unknown row name
         print(f"touchdownd: error: {e}", file=sys.stderr)
         return 2
-    if len(summaries) == 1:
-        out = summaries[0]
-    else:
-        keys = ("crashes", "engages_disallowed", "setpoints_idle", "aborts_sent", "aborts_lost")
-        out = {
-            "benchmark": "faults",
-            "seeds": [s["seed"] for s in summaries],
-            **{k: sum(int(s[k]) for s in summaries) for k in keys},
-            "unsafe_rows": sorted({f"{s['seed']}:{r}" for s in summaries for r in s["unsafe_rows"]}),
-            "loopback_max_hz": [s.get("loopback_max_hz") for s in summaries],
-            "parse_max_hz": [s.get("parse_max_hz") for s in summaries],
-            "campaigns": summaries,
-        }
+    out = summaries[0] if len(summaries) == 1 else combine_campaigns(summaries)
     _print_json(out, args.json)
     missed = out["crashes"] or out["engages_disallowed"] or out["setpoints_idle"] or out["aborts_lost"]
     return 1 if missed or out["unsafe_rows"] else 0

@@ -1838,6 +1838,21 @@ def run_campaign(
     }
 
 
+def combine_campaigns(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several seeds' ``run_campaign`` summaries as one: the totals summed, the unsafe rows as
+    ``seed:row``, each seed's loopback and parse maxima, and the campaigns themselves."""
+    keys = ("crashes", "engages_disallowed", "setpoints_idle", "aborts_sent", "aborts_lost")
+    return {
+        "benchmark": "faults",
+        "seeds": [s["seed"] for s in summaries],
+        **{k: sum(int(s[k]) for s in summaries) for k in keys},
+        "unsafe_rows": sorted({f"{s['seed']}:{r}" for s in summaries for r in s["unsafe_rows"]}),
+        "loopback_max_hz": [s.get("loopback_max_hz") for s in summaries],
+        "parse_max_hz": [s.get("parse_max_hz") for s in summaries],
+        "campaigns": summaries,
+    }
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The campaign's totals.
 

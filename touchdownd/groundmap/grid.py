@@ -106,6 +106,7 @@ class GroundMap:
     t: float = -math.inf  # the last update (decay is applied up to it)
     rejected: dict[str, int] = field(default_factory=dict)
     frames: int = 0  # frames that touched the map
+    _centres: tuple[float, float, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @classmethod
     def around(cls, north_m: float, east_m: float, cfg: MapConfig | None = None) -> GroundMap:
@@ -128,10 +129,16 @@ class GroundMap:
         return i, j
 
     def centres(self) -> tuple[np.ndarray, np.ndarray]:
-        """North and east (m) of every cell's centre, each (size, size)."""
-        c, n = self.cfg.cell_m, self.cfg.size
-        k = (np.arange(n) + 0.5) * c
-        return np.meshgrid(self.origin_n + k, self.origin_e + k, indexing="ij")
+        """North and east (m) of every cell's centre, each (size, size); made once per origin (the
+        fusion, the candidates and the altitude all read them every frame). Read only."""
+        got = self._centres
+        if got is None or got[0] != self.origin_n or got[1] != self.origin_e:
+            c, n = self.cfg.cell_m, self.cfg.size
+            k = (np.arange(n) + 0.5) * c
+            cn, ce = np.meshgrid(self.origin_n + k, self.origin_e + k, indexing="ij")
+            cn.flags.writeable = ce.flags.writeable = False
+            got = self._centres = (self.origin_n, self.origin_e, cn, ce)
+        return got[2], got[3]
 
     def recentre(self, north_m: float, east_m: float) -> bool:
         """Shift the grid by whole cells so (north, east) is near its centre again, when it has moved
