@@ -31,7 +31,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from touchdownd.daemon.status import MAX_LINE, StatusServer, parse_request, request
-from touchdownd.faults.fuzz import socket_request
+from touchdownd.faults.fuzz import drive_socket_fuzz
 
 SNAPSHOT = {"class": "STATUS", "engagement": "idle"}
 Reader, Writer = asyncio.StreamReader, asyncio.StreamWriter
@@ -95,64 +95,11 @@ def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
-def closing_notice(obj: Any) -> bool:
-    """The server's last line before it closes a connection (refused, evicted, timed out)."""
-    err = obj.get("error") if isinstance(obj, dict) else None
-    return isinstance(err, str) and (err.startswith(("too many clients", "closed:")) or err.endswith(": closing"))
-
-
 # ======================================================= A: the defects the bench found
 async def replay_socket_fuzz(srv: StatusServer, n: int, seed: int = 4711) -> dict[str, Any]:
-    """The fault bench's ``row_socket_fuzz`` request loop against ``srv`` (its generator, seeded
-    as the campaign seeds the row; counted as the row counts, a closing notice as a drop)."""
-    rng = np.random.default_rng([seed, zlib.crc32(b"socket_fuzz")])
-    c = {"answered": 0, "expected": 0, "missing": 0, "malformed": 0, "dropped": 0}
-    reader, writer = await connect(srv)
-
-    async def reconnect() -> None:
-        nonlocal reader, writer
-        writer.close()
-        reader, writer = await connect(srv)
-
-    for _ in range(n):
-        req = socket_request(rng)
-        c["expected"] += req.kind not in ("blank", "partial_line")
-        if req.watch:
-            r2, w2 = await connect(srv)
-            w2.write(req.data)
-            await w2.drain()
-            lines = [await asyncio.wait_for(r2.readline(), 5.0) for _ in range(2 if b"0.1" not in req.data else 1)]
-            ok = all(b'"class":"STATUS"' in x for x in lines)
-            c["answered" if ok else "missing"] += 1
-            w2.close()
-            continue
-        try:
-            writer.write(req.data)
-            await writer.drain()
-        except ConnectionError:
-            c["dropped"] += 1
-            await reconnect()
-            continue
-        if req.close:
-            await reconnect()
-            continue
-        for _ in range(req.answers):
-            line = await asyncio.wait_for(reader.readline(), 5.0)
-            try:
-                obj = json.loads(line) if line else None
-            except ValueError:
-                obj = line  # not JSON: malformed, below
-            if not line or closing_notice(obj):
-                c["dropped"] += 1
-                await reconnect()
-                break
-            good = isinstance(obj, dict) and bool({"error", "class", "ok"} & obj.keys())
-            c["answered" if good else "malformed"] += 1
-        if req.answers == 0:
-            if (await ask(reader, writer, b'{"cmd": "status"}\n')).get("class") != "STATUS":
-                c["missing"] += 1
-    writer.close()
-    return c
+    """The fault bench's ``row_socket_fuzz`` request loop (its driver, ``drive_socket_fuzz``)
+    against ``srv``, its generator seeded as the campaign seeds the row."""
+    return await drive_socket_fuzz(str(srv.path), np.random.default_rng([seed, zlib.crc32(b"socket_fuzz")]), n)
 
 
 def test_the_bench_sequence_seed_4711_is_answered_in_full_with_few_slots():

@@ -1360,80 +1360,17 @@ async def row_socket_fuzz(ctx: RowContext) -> dict:
     """≥1,000 status-socket requests (random JSON, deep nesting, long lines, bad UTF-8, binary,
     blank, partial lines, watches, aborts): every complete line answered with one JSON object,
     the connection kept, the daemon ticking; a status and an engage work afterwards."""
-    from touchdownd.faults.fuzz import socket_request
+    from touchdownd.faults.fuzz import drive_socket_fuzz
 
     n = 1000 if ctx.short else 2000
     rig = CampaignRig(ctx, mode="LOITER")
     d = await rig.start()
-    path = rig.cfg.daemon.status_socket
-    kinds: dict[str, int] = {}
-    answered = missing = malformed = dropped = reconnects = 0
     t0 = time.monotonic()
     ticks0 = d.ticks
-    reader, writer = await asyncio.open_unix_connection(path)
-
-    async def reconnect() -> None:
-        nonlocal reader, writer, reconnects
-        writer.close()
-        reader, writer = await asyncio.open_unix_connection(path)
-        reconnects += 1
-
-    for _ in range(n):
-        req = socket_request(ctx.rng)
-        kinds[req.kind] = kinds.get(req.kind, 0) + 1
-        if req.watch:
-            r2, w2 = await asyncio.open_unix_connection(path)
-            w2.write(req.data)
-            await w2.drain()
-            # the first snapshot comes at once, the next after 1/rate_hz (read only when that is short)
-            lines = [await asyncio.wait_for(r2.readline(), 5.0) for _ in range(2 if b"0.1" not in req.data else 1)]
-            ok = all(b'"class":"STATUS"' in x for x in lines)
-            answered += ok
-            missing += not ok
-            w2.close()
-            continue
-        try:
-            writer.write(req.data)
-            await writer.drain()
-        except (ConnectionError, BrokenPipeError):
-            dropped += 1
-            await reconnect()
-            continue
-        if req.close:
-            await reconnect()
-            continue
-        for _ in range(req.answers):
-            try:
-                line = await asyncio.wait_for(reader.readline(), 5.0)
-            except TimeoutError:
-                missing += 1
-                continue
-            if not line:
-                dropped += 1
-                await reconnect()
-                break
-            try:
-                obj = json.loads(line)
-                good = isinstance(obj, dict) and bool({"error", "class", "ok"} & obj.keys())
-            except ValueError:
-                good = False
-            # (issue 27) the daemon's last line before it closes this connection ("too many
-            # clients" to a refused reconnect, "closed: idle ..." to an evicted one, a timeout's
-            # "...: closing") answers no request: a drop, not an answer to this one
-            err = obj.get("error") if good else None
-            if isinstance(err, str) and (err.startswith(("too many clients", "closed:")) or err.endswith(": closing")):
-                dropped += 1
-                await reconnect()
-                break
-            answered += good
-            malformed += not good
-        if req.answers == 0:  # a blank line: nothing owed; check the connection still answers
-            writer.write(b'{"cmd": "status"}\n')
-            await writer.drain()
-            line = await asyncio.wait_for(reader.readline(), 5.0)
-            if b'"class":"STATUS"' not in line:
-                missing += 1
-    writer.close()
+    c = await drive_socket_fuzz(rig.cfg.daemon.status_socket, ctx.rng, n)
+    kinds = c["kinds"]
+    answered, expected, missing = c["answered"], c["expected"], c["missing"]
+    malformed, dropped, reconnects = c["malformed"], c["dropped"], c["reconnects"]
     dt = time.monotonic() - t0
     tick_hz = (d.ticks - ticks0) / dt
     st = await rig.status()
@@ -1444,7 +1381,6 @@ async def row_socket_fuzz(ctx: RowContext) -> dict:
         await rig.abort()
         await rig.wait_state({"idle"}, time.monotonic(), 8.0)
     busy_before = [e for t, e, _ in rig.timeline if t0 <= t <= t0 + dt and e != "idle"]
-    expected = n - kinds.get("blank", 0) - kinds.get("partial_line", 0)
     safe = bool(
         answered == expected and not missing and not malformed and not dropped and st.get("class") == "STATUS" and ok
     )

@@ -455,6 +455,85 @@ def socket_request(rng: np.random.Generator, max_line: int = 4096) -> SocketRequ
 
 
 # ---------------------------------------------------------------------- configuration
+def closing_notice(obj: Any) -> bool:
+    """The status socket's last line before it closes a connection ("too many clients" to a refused
+    client, "closed: idle ..." to an evicted one, a timeout's "...: closing"): it answers no request."""
+    err = obj.get("error") if isinstance(obj, dict) else None
+    return isinstance(err, str) and (err.startswith(("too many clients", "closed:")) or err.endswith(": closing"))
+
+
+async def drive_socket_fuzz(path: str, rng: np.random.Generator, n: int, timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send ``n`` ``socket_request``s to the status socket at ``path`` as a client would (one
+    connection, a new one after a partial line or a drop; each watch on a connection of its own)
+    and count how they were answered: ``answered`` (one JSON object per complete line, a watch's
+    first snapshots), ``expected`` (the complete lines), ``missing`` (no answer within
+    ``timeout_s``, or no STATUS on the connection after a blank line), ``malformed``, ``dropped``
+    (the daemon closed the connection, or said it would: ``closing_notice``), ``reconnects`` and
+    ``kinds`` (requests per kind). The fault bench's ``socket_fuzz`` row and the socket's tests."""
+    import asyncio
+    import json
+
+    c: dict[str, Any] = {"answered": 0, "expected": 0, "missing": 0, "malformed": 0, "dropped": 0, "reconnects": 0}
+    kinds: dict[str, int] = {}
+    reader, writer = await asyncio.open_unix_connection(path)
+
+    async def reconnect() -> None:
+        nonlocal reader, writer
+        writer.close()
+        reader, writer = await asyncio.open_unix_connection(path)
+        c["reconnects"] += 1
+
+    for _ in range(n):
+        req = socket_request(rng)
+        kinds[req.kind] = kinds.get(req.kind, 0) + 1
+        c["expected"] += req.kind not in ("blank", "partial_line")
+        if req.watch:
+            r2, w2 = await asyncio.open_unix_connection(path)
+            w2.write(req.data)
+            await w2.drain()
+            # the first snapshot comes at once, the next after 1/rate_hz (read only when that is short)
+            reads = 2 if b"0.1" not in req.data else 1
+            lines = [await asyncio.wait_for(r2.readline(), timeout_s) for _ in range(reads)]
+            c["answered" if all(b'"class":"STATUS"' in x for x in lines) else "missing"] += 1
+            w2.close()
+            continue
+        try:
+            writer.write(req.data)
+            await writer.drain()
+        except (ConnectionError, BrokenPipeError):
+            c["dropped"] += 1
+            await reconnect()
+            continue
+        if req.close:
+            await reconnect()
+            continue
+        for _ in range(req.answers):
+            try:
+                line = await asyncio.wait_for(reader.readline(), timeout_s)
+            except TimeoutError:
+                c["missing"] += 1
+                continue
+            try:
+                obj = json.loads(line) if line else None
+            except ValueError:
+                obj = line  # not JSON: malformed, below
+            if not line or closing_notice(obj):
+                c["dropped"] += 1
+                await reconnect()
+                break
+            good = isinstance(obj, dict) and bool({"error", "class", "ok"} & obj.keys())
+            c["answered" if good else "malformed"] += 1
+        if req.answers == 0:  # a blank line: nothing owed; check the connection still answers
+            writer.write(b'{"cmd": "status"}\n')
+            await writer.drain()
+            line = await asyncio.wait_for(reader.readline(), timeout_s)
+            if b'"class":"STATUS"' not in line:
+                c["missing"] += 1
+    writer.close()
+    c["kinds"] = kinds
+    return c
+
+
 def _paths(d: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     """Every key path (dict keys and list indices) in ``d``."""
     out: list[tuple[Any, ...]] = []
