@@ -468,6 +468,18 @@ async def until(cond, timeout_s: float = 5.0) -> None:
         await asyncio.sleep(0.002)
 
 
+async def run_loop_until(loop, cond) -> None:
+    """Run a worker loop's ``run()`` until ``cond`` holds; it must still be running then."""
+    task = asyncio.create_task(loop.run())
+    try:
+        await until(cond)
+        assert not task.done()
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
 @given(junk=st.lists(junk_frame(), min_size=1, max_size=6))
 @settings(max_examples=120, deadline=None)
 def test_arbitrary_frames_never_end_the_reader_and_later_good_frames_are_applied(junk):
@@ -769,14 +781,7 @@ def test_the_classify_loop_counts_a_malformed_answer_and_uses_the_next_good_one(
     loop.classify_period_s = 0.0
 
     async def main() -> None:
-        task = asyncio.create_task(loop.run())
-        try:
-            await until(lambda: len(records) >= 3)
-            assert not task.done()
-        finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await run_loop_until(loop, lambda: len(records) >= 3)
 
     asyncio.run(main())
     assert loop.rejections.n == 4 and loop.status(0.0)["rejected"] == 4  # three malformed answers, one failed take
@@ -815,14 +820,7 @@ def test_the_detect_loop_counts_a_malformed_answer_and_uses_the_next_good_detect
 
     async def main() -> None:
         await loop.start()
-        task = asyncio.create_task(loop.run())
-        try:
-            await until(lambda: loop.detection is not None)
-            assert not task.done()
-        finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await run_loop_until(loop, lambda: loop.detection is not None)
 
     asyncio.run(main())
     assert loop.rejections.n >= 4 and loop.detection is not None
