@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from touchdownd.camera_model import CameraModel
-from touchdownd.geometry import camera_to_heading, focal_px
+from touchdownd.geometry import camera_to_heading, enu_to_heading, focal_px
 
 
 @dataclass(frozen=True)
@@ -209,9 +209,7 @@ class GroundMap:
         dn, de = cn - pose.north_m, ce - pose.east_m
         dd = np.full_like(dn, pose.ground_down_m - pose.down_m)
         # NED -> heading frame (x forward, y right, z down) -> camera frame
-        h = math.radians(pose.heading_deg)
-        fwd = dn * math.cos(h) + de * math.sin(h)
-        right = -dn * math.sin(h) + de * math.cos(h)
+        fwd, right = enu_to_heading(de, dn, pose.heading_deg)
         rot = camera_to_heading(pose.pan_deg, pose.tilt_deg).T  # heading -> camera
         xc = rot[0, 0] * fwd + rot[0, 1] * right + rot[0, 2] * dd
         yc = rot[1, 0] * fwd + rot[1, 1] * right + rot[1, 2] * dd

@@ -50,7 +50,7 @@ import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
-from touchdownd.geometry import angles_of_direction, project_direction, rotate_heading
+from touchdownd.geometry import angles_of_direction, enu_to_heading, project_direction, rotate_heading
 from touchdownd.groundmap.altitude import height_above_ground
 from touchdownd.groundmap.candidates import DiscRule
 from touchdownd.groundmap.candidates import candidates as map_candidates
@@ -523,12 +523,11 @@ def _map_candidates(
                    -ground.ground_up_m)  # fmt: skip
     gmap.add_classified(grid, cam, 1.0, FRAME_SIZE, pose, t)
     found, _ = map_candidates(gmap, t, (y, x), disc)
-    h = math.radians(tel.heading_deg)
     out: list[Candidate] = []
     for c in found:
         dn, de, dd = c.north_m - y, c.east_m - x, -ground.ground_up_m + z
         rng = math.sqrt(dn * dn + de * de + dd * dd)
-        d = np.array([dn * math.cos(h) + de * math.sin(h), -dn * math.sin(h) + de * math.cos(h), dd]) / rng
+        d = np.array([*enu_to_heading(de, dn, tel.heading_deg), dd]) / rng
         px = project_direction(d, FRAME_SIZE, cam, 1.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg)
         if px is None or not (0 <= px[0] < FRAME_SIZE[0] and 0 <= px[1] < FRAME_SIZE[1]):
             continue  # not in this frame: the tracker could not start on it
