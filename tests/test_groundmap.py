@@ -68,7 +68,7 @@ def test_a_stale_or_untrusted_pose_never_touches_the_map(pose, why):
     assert m.add_classified(halves(), CAM, 1.0, SIZE, pose, 10.0) == why
     assert m.add_depth(np.array([[0.0, 0.0, 0.0]]), np.array([[-5, -5], [-5, 5], [5, 5], [5, -5]]), pose, 10.0) == why
     assert np.array_equal(m.logodds, before[0]) and np.array_equal(m.count, before[1])
-    assert np.array_equal(m.looked, before[2]) and m.frames == 0 and m.rejected == {why: 2}
+    assert np.array_equal(m.looked, before[2]) and m.frames == 0 and m.rejected.counts == {why: 2}
 
 
 def test_an_oblique_view_votes_where_the_camera_model_says_the_pixels_are():

@@ -96,7 +96,7 @@ def test_a_zero_quaternion_is_no_attitude_and_the_next_good_one_is_used():
         mv.camera_pan_deg(0.0, 0.0, 0.0, 0.0)
     v = vehicle()
     assert not v.handle("GIMBAL_DEVICE_ATTITUDE_STATUS", 154, {"q": [0.0, 0.0, 0.0, 0.0], "flags": 0}, NOW)
-    assert v.state().gimbal_t == -math.inf and v.rejected == {"GIMBAL_DEVICE_ATTITUDE_STATUS": 1}
+    assert v.state().gimbal_t == -math.inf and v.rejected.counts == {"GIMBAL_DEVICE_ATTITUDE_STATUS": 1}
     assert v.handle("GIMBAL_DEVICE_ATTITUDE_STATUS", 154, good("GIMBAL_DEVICE_ATTITUDE_STATUS"), NOW + 0.05)
     s = v.state()
     assert s.gimbal_t == NOW + 0.05 and s.gimbal_tilt_deg == pytest.approx(-45.0, abs=1e-6)
@@ -199,7 +199,7 @@ def test_the_gimbal_subscription_survives_bad_messages():
         [frame("{not json"), frame("[1, 2]"), frame('{"q": [0, 0, 0, 0], "flags": 0}'), frame('{"q": null}'), frame(q)]
     )
     asyncio.run(v._subscribe("GIMBAL_DEVICE_ATTITUDE_STATUS"))  # ends only because the fake stream ends
-    assert v.rejected["GIMBAL_DEVICE_ATTITUDE_STATUS"] == 4
+    assert v.rejected.counts["GIMBAL_DEVICE_ATTITUDE_STATUS"] == 4
     assert v.state().gimbal_tilt_deg == pytest.approx(-45.0, abs=1e-6)
 
 

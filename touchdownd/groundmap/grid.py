@@ -46,6 +46,7 @@ import numpy as np
 
 from touchdownd.camera_model import CameraModel
 from touchdownd.geometry import camera_to_heading, enu_to_heading, focal_px
+from touchdownd.records import DropCounter
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,7 @@ class GroundMap:
     hmax: np.ndarray
     looked: np.ndarray
     t: float = -math.inf  # the last update (decay is applied up to it)
-    rejected: dict[str, int] = field(default_factory=dict)
+    rejected: DropCounter = field(default_factory=DropCounter)  # frames not used, by reason
     frames: int = 0  # frames that touched the map
     _centres: tuple[float, float, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
@@ -164,7 +165,7 @@ class GroundMap:
             self.t = now
 
     def _reject(self, why: str) -> str:
-        self.rejected[why] = self.rejected.get(why, 0) + 1
+        self.rejected.add(why)
         return why
 
     def pose_problem(self, pose: MapPose, now: float) -> str | None:
@@ -343,7 +344,7 @@ class GroundMap:
             "safe": int(np.count_nonzero(p > 0.8)),
             "with_depth": int(np.count_nonzero(self.count)),
             "frames": self.frames,
-            "rejected": int(sum(self.rejected.values())),
+            "rejected": self.rejected.total,
         }
 
 

@@ -67,6 +67,7 @@ from dataclasses import fields as dc_fields
 from typing import Any
 
 from touchdownd.geometry import wrap_deg
+from touchdownd.records import DropCounter
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
 from touchdownd.vehicle.signed_link import Link, parse_url
@@ -231,7 +232,7 @@ class MavsdkVehicle:
         self.landing_targets_sent = 0
         self._param: Any = None  # MAVSDK's param plugin, made at the first parameter read
         self._landed_known = False  # EXTENDED_SYS_STATE seen: trust its landed_state
-        self.rejected: dict[str, int] = {}  # received messages not used, by type (``handle``)
+        self.rejected = DropCounter()  # received messages not used, by type (``handle``)
         self._reject_logged: dict[str, float] = {}
         self.restarts: dict[str, int] = {}  # receive tasks restarted after they ended (``_supervised``)
         self.reports: deque[str] = deque(maxlen=32)  # for the daemon to say and log (``drain_reports``)
@@ -381,7 +382,7 @@ class MavsdkVehicle:
         """For the status socket: commands seen and, with signing, its counters."""
         out: dict[str, Any] = {
             "commands_seen": self.commands_seen,
-            "rejected": dict(self.rejected),
+            "rejected": dict(self.rejected.counts),
             "task_restarts": dict(self.restarts),
             "signing": None,
             "link": None,
@@ -429,11 +430,11 @@ class MavsdkVehicle:
             return False
 
     def _reject(self, name: str, e: BaseException) -> None:
-        self.rejected[name] = self.rejected.get(name, 0) + 1
+        n = self.rejected.add(name)
         now = time.monotonic()
         if now - self._reject_logged.get(name, -math.inf) >= REJECT_LOG_S:
             self._reject_logged[name] = now
-            log.warning("ignoring %s (%d so far): %s: %s", name, self.rejected[name], type(e).__name__, e)
+            log.warning("ignoring %s (%d so far): %s: %s", name, n, type(e).__name__, e)
 
     def _apply(self, name: str, component: int, f: dict[str, Any], now: float) -> None:
         if name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
