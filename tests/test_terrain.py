@@ -616,10 +616,8 @@ def test_vehicle_truth_is_the_two_radii_rule_on_the_true_surface():
     level ground is landable; a drop 0.7 m off (outside the contact circle, inside the
     propellers) is too (the G4S ledge), a rise there is not; a drop 0.4 m off is not; nor is
     water, unsurveyed ground or a 12 cm rise under the propellers; 8 cm is within tolerance."""
-    from touchdownd.config import load_config
     from touchdownd.terrain.truth import vehicle_truth
 
-    cfg = load_config()
     n = 41
     yy, xx = (np.mgrid[:n, :n] - 20) * RES  # metres from the centre cell (20, 20)
 
@@ -635,7 +633,7 @@ def test_vehicle_truth_is_the_two_radii_rule_on_the_true_surface():
             (0.0, 0.0),
             1.0,
         )
-        return vehicle_truth(m, 20, 20, cfg)
+        return vehicle_truth(m, 20, 20)
 
     flat = np.full((n, n), 50.0)
     assert truth(flat)
@@ -647,3 +645,24 @@ def test_vehicle_truth_is_the_two_radii_rule_on_the_true_surface():
     assert not truth(np.where(np.hypot(xx - 0.75, yy) < 0.1, 50.12, 50.0))
     assert truth(np.where(np.hypot(xx - 0.75, yy) < 0.1, 50.08, 50.0))
     assert truth(np.where(xx >= 1.0, 52.0, 50.0))  # beyond the propeller disc: not the check's
+
+
+def test_the_vehicles_truth_is_the_benchs_not_the_config_under_test():
+    """The truth takes no config: it reads BENCH_TRUTH, so a config that shrinks its radii cannot
+    make its own landings safe. A 0.3 m rise 0.65 m from the centre is under the bench's 0.8 m
+    propellers (unsafe), outside a 0.5 m one's."""
+    import inspect
+
+    from touchdownd.sim.terrain_world import TerrainWorld
+    from touchdownd.terrain.truth import BENCH_TRUTH, TruthRadii, vehicle_truth
+
+    assert "cfg" not in inspect.signature(vehicle_truth).parameters
+    assert "cfg" not in inspect.signature(TerrainWorld.touchdown).parameters
+    n = 41
+    yy, xx = (np.mgrid[:n, :n] - 20) * RES
+    height = np.where(np.hypot(yy, xx) >= 0.65, 50.3, 50.0).astype(np.float32)  # a rise 0.65 m out
+    ones = np.ones((n, n), bool)
+    m = TerrainModel(height, ones * 0.5, ones, ~ones, ones.astype(np.float32), RES, (0.0, 0.0), 1.0)
+    assert not vehicle_truth(m, 20, 20)  # under the bench's 0.8 m propellers
+    assert vehicle_truth(m, 20, 20, TruthRadii(propeller_radius_m=0.5))  # only a smaller vehicle's
+    assert BENCH_TRUTH.propeller_radius_m == 0.8

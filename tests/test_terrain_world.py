@@ -121,10 +121,9 @@ def test_the_truth_at_touchdown_labels_and_vehicle(boxes):
     """Far from the box both truths say safe; 1.5 m from its wall the vehicle's discs are clear
     (nothing within the propellers' 0.8 m) but the labels' 2 m halo is not; a fast horizontal
     contact is reported as such."""
-    cfg = load_config()
-    far = boxes.touchdown(10.0, -10.0, 100.0, (0.0, 0.0, -0.5), cfg)
+    far = boxes.touchdown(10.0, -10.0, 100.0, (0.0, 0.0, -0.5))
     assert far.label_safe and far.vehicle_safe and far.vertical_m_s == pytest.approx(0.5)
-    near = boxes.touchdown(25.5, -30.0, 100.0, (2.0, 0.0, -0.1), cfg)
+    near = boxes.touchdown(25.5, -30.0, 100.0, (2.0, 0.0, -0.1))
     assert near.vehicle_safe and not near.label_safe and near.horizontal_m_s == pytest.approx(2.0)
-    edge = boxes.touchdown(27.0, -30.0, 105.0, (0.0, 0.0, -0.5), cfg)
+    edge = boxes.touchdown(27.0, -30.0, 105.0, (0.0, 0.0, -0.5))
     assert not edge.vehicle_safe and not edge.label_safe

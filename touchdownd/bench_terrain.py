@@ -309,7 +309,7 @@ def _landing_point_truth(
     r = int(round(-point[1] / model.resolution_m))
     c = int(round(point[0] / model.resolution_m))
     return {
-        "landing_point_safe": vehicle_truth(model, r, c, cfg),
+        "landing_point_safe": vehicle_truth(model, r, c),
         "landing_shift_m": round(math.hypot(point[0] - target[0], point[1] - target[1]), 3),
     }
 
@@ -390,7 +390,7 @@ def bench_terrain(
         if geometric:
             site.update(_geometric_descent(cfg, renderer, stereo_camera, depth_size, target, site_rng, timing))
             site["relief_m"] = site_relief(model, r, c, cfg)
-            site["vehicle_safe"] = vehicle_truth(model, r, c, cfg)
+            site["vehicle_safe"] = vehicle_truth(model, r, c)
             site.update(_landing_point_truth(model, cfg, site.pop("landing_point_m"), target))
         if appearance and geometric:
             site["combined_safe"] = bool(site["said_safe"] and site["geometric_safe"])

@@ -31,12 +31,11 @@ from typing import Any
 import numpy as np
 
 from touchdownd.camera_model import CameraModel, StereoCameraModel
-from touchdownd.config import Config
 from touchdownd.sim.render import CameraPose
 from touchdownd.terrain.labels import label_grid
 from touchdownd.terrain.model import TerrainModel
 from touchdownd.terrain.render import StereoPair, TerrainRenderer, TerrainView
-from touchdownd.terrain.truth import footprint_label_safe, vehicle_truth
+from touchdownd.terrain.truth import BENCH_TRUTH, TruthRadii, footprint_label_safe, vehicle_truth
 
 
 @dataclass(frozen=True)
@@ -131,17 +130,17 @@ class TerrainWorld:
         p = o + hi * d
         return float(p[0]), float(p[1]), float(p[2])
 
-    def touchdown(self, x: float, y: float, z: float, velocity: Any, cfg: Config) -> Touchdown:
-        """The truth where the vehicle set down (``velocity`` its (east, north, up) m/s at contact)."""
+    def touchdown(self, x: float, y: float, z: float, velocity: Any, truth: TruthRadii = BENCH_TRUTH) -> Touchdown:
+        """The truth where the vehicle set down (``velocity`` its (east, north, up) m/s at contact), by
+        the bench's own constants (``touchdownd.terrain.truth.BENCH_TRUTH``), never a config's."""
         r, c = self.cell_index(x, y)
-        g = cfg.geometric
         vx, vy, vz = (float(v) for v in velocity)
         return Touchdown(
             x=x,
             y=y,
             z=z,
-            label_safe=footprint_label_safe(self.model, r, c, g.footprint_radius_m),
-            vehicle_safe=vehicle_truth(self.model, r, c, cfg),
+            label_safe=footprint_label_safe(self.model, r, c, truth.footprint_radius_m),
+            vehicle_safe=vehicle_truth(self.model, r, c, truth),
             horizontal_m_s=math.hypot(vx, vy),
             vertical_m_s=-vz,
         )

@@ -331,7 +331,7 @@ class TerrainScene:
     def truth(self, north: float, east: float, down: float) -> dict[str, Any]:
         """The touchdown's ground truth at SITL's local position (m): its label and the vehicle's."""
         x, y, _ = self.position(Pose(north=north, east=east, down=down))
-        td = self.world.touchdown(x, y, self.world.ground_m(x, y), (0.0, 0.0, 0.0), self.cfg)
+        td = self.world.touchdown(x, y, self.world.ground_m(x, y), (0.0, 0.0, 0.0))
         col, row = x / self.world.model.resolution_m, -y / self.world.model.resolution_m
         cx, cy = self.world.model.crs_of(col, row)
         return {

@@ -6,8 +6,10 @@ Two truths, for two purposes:
   source's rule, what the classifier learns, which looks at up to 2 m around
   each cell;
 * the **vehicle's** (``vehicle_truth``): the two-radii rule of the geometric
-  check (``geometric`` in the config) on the survey's own heights, what the
-  vehicle touches and sweeps.
+  check on the survey's own heights, what the vehicle touches and sweeps,
+  with the bench's own constants (``TruthRadii``, ``BENCH_TRUTH``: a DJI
+  Matrice 350's, the config's shipped defaults), never the config under
+  test: a config that shrank its radii must not make its own landings safe.
 
 ``footprint_label_safe`` is the labels' verdict on a whole footprint disc
 (what the simulator reports at touchdown); ``site_relief`` what the survey
@@ -18,11 +20,26 @@ north; metres.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from touchdownd.config import Config
 from touchdownd.terrain.model import TerrainModel
+
+
+@dataclass(frozen=True)
+class TruthRadii:
+    """The vehicle's truth's constants (m): the skids' contact radius, the propellers' reach, the
+    height tolerance, and the footprint disc the labels' verdict covers."""
+
+    contact_radius_m: float = 0.55
+    propeller_radius_m: float = 0.8
+    tolerance_m: float = 0.10
+    footprint_radius_m: float = 1.0
+
+
+BENCH_TRUTH = TruthRadii()
 
 
 def _around(model: TerrainModel, r: int, c: int, radius_m: float) -> tuple[tuple[slice, slice], np.ndarray] | None:
@@ -45,14 +62,13 @@ def footprint_label_safe(model: TerrainModel, r: int, c: int, radius_m: float) -
     return bool(model.safe[sl][disc].all() and model.valid[sl][disc].all())
 
 
-def vehicle_truth(model: TerrainModel, r: int, c: int, cfg: Config) -> bool:
+def vehicle_truth(model: TerrainModel, r: int, c: int, g: TruthRadii = BENCH_TRUTH) -> bool:
     """Whether the vehicle can land with its centre on cell (r, c), by the survey's own surface
     (what the stereo check never sees): inside the contact circle no ground more than
     ``tolerance_m`` above or below the cell, inside the propeller disc none more than that above
     it, and the whole propeller disc surveyed and dry. The G4S rule on the true heights; the
     labels' rule (``truth_safe``) judges a wider neighbourhood (its 2 m surface-variation disc,
     and every cell of the 1 m site disc)."""
-    g = cfg.geometric
     around = _around(model, r, c, g.propeller_radius_m)
     if around is None:
         return False
