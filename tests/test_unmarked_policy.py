@@ -110,6 +110,32 @@ TRANSITIONS = [
         Mode.SITE_REJECTED,
     ),
     (Mode.SITE_REJECTED, {"since": 10.0, "rejections": 3}, unseen(18.5), TerrainInputs(), 18.5, Mode.GAVE_UP),
+    (
+        Mode.SITE_CHECK,
+        {"since": 10.0, **CHECKING},
+        seen(15.0, **BELOW),
+        TerrainInputs(
+            geometric=estimate(14.9, 0.3), altitude_m=3.4, altitude_t=15.0, shifts_ne_m=((2.0, 0.0),), shifts_t=14.9
+        ),
+        15.0,
+        Mode.SITE_SHIFT,
+    ),
+    (
+        Mode.SITE_SHIFT,
+        {"since": 10.0, "hold_ne": (2.0, 0.1), "last_data_t": 11.0},
+        unseen(11.0),
+        TerrainInputs(altitude_m=5.6, altitude_t=11.0, displacement_ned_m=(2.1, 0.0, -5.0)),
+        11.0,
+        Mode.SITE_DESCENT,
+    ),
+    (
+        Mode.SITE_SHIFT,
+        {"since": 10.0, "hold_ne": (2.0, 0.1), "last_data_t": 31.0},
+        unseen(31.0),
+        TerrainInputs(altitude_m=5.6, altitude_t=31.0),
+        31.0,
+        Mode.SITE_REJECTED,
+    ),
     (Mode.COMMIT, {}, unseen(30.0, landed=True), TerrainInputs(), 30.0, Mode.LANDED),
     (Mode.APPROACH, {}, seen(301.0), TerrainInputs(), 301.0, Mode.GAVE_UP),
 ]
@@ -277,7 +303,7 @@ def test_rejected_ground_is_not_picked_again_until_the_vehicle_has_moved_off_it(
 
 
 def test_its_own_modes_are_the_new_ones():
-    assert set(OWN_MODES) == {Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_REJECTED, Mode.GAVE_UP}
+    assert set(OWN_MODES) == {Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT, Mode.SITE_REJECTED, Mode.GAVE_UP}
     assert np.isfinite(UnmarkedState.initial(0.0, "h20t-wide").engaged_t)
 
 
@@ -339,3 +365,67 @@ def test_while_tracking_the_gimbal_slews_to_an_aim_step_instead_of_jumping(uctx)
     s3 = dataclasses.replace(at(Mode.STATIC_SEARCH, 0.0), aim_target=(40.0, -60.0))
     s3, _, _ = step(s3, unseen(0.1), TerrainInputs(), 0.1, uctx)
     assert s3.aim_target == (None, None)
+
+
+def test_a_failed_check_shifts_to_level_ground_a_bounded_way_then_checks_there(uctx):
+    """The check fails at the window's bottom with the map holding level discs 0.5 m (too near the
+    spot just checked), 9 m (beyond shift_max_m) and 2.5 m east: it shifts to the 2.5 m one, flies
+    there by the displacement (east, heading north: to the right, at most shift_speed_m_s) while
+    climbing back above the window, descends and checks again holding over it with the tracked
+    point gone; a second failure there with only the first spot on offer rejects the site. A stale
+    set of discs, or none within reach, rejects at once."""
+    u = uctx.unmarked
+    lo, hi = uctx.geometric.eval_altitude_m
+    bad = estimate(14.9, 0.3)
+    offer = ((0.5, 0.0), (9.0, 0.0), (0.0, 2.5))
+    fail = TerrainInputs(geometric=bad, altitude_m=lo - 0.1, altitude_t=15.0, shifts_ne_m=offer, shifts_t=14.9)
+    s, _, change = _run(uctx, Mode.SITE_CHECK, {"since": 10.0, **CHECKING}, seen(15.0, **BELOW), fail, 15.0)
+    assert s.mode is Mode.SITE_SHIFT and "shifting 2.5 m" in change.reason, change
+    assert s.hold_ne == (0.0, 2.5) and s.shifts == 1 and s.tried_ne == ((0.0, 0.0),) and s.rejections == 0
+    # flying there: to the right (east, heading north), bounded, climbing back above the window
+    s, cmd, change = step(s, unseen(15.05), dataclasses.replace(fail, altitude_t=15.05), 15.05, uctx)
+    assert change is None and s.mode is Mode.SITE_SHIFT
+    assert cmd.right_m_s == pytest.approx(u.shift_speed_m_s) and abs(cmd.forward_m_s) < 1e-9 and cmd.up_m_s > 0
+    # arrived, above the window: descent again, then the check, held by the displacement
+    there = TerrainInputs(altitude_m=hi + 0.2, altitude_t=18.0, displacement_ned_m=(0.05, 2.45, -10.0))
+    s, _, change = step(s, unseen(18.0), there, 18.0, uctx)
+    assert s.mode is Mode.SITE_DESCENT, change
+    s, cmd, change = step(s, unseen(18.5), dataclasses.replace(there, altitude_m=hi - 0.1, altitude_t=18.5), 18.5, uctx)
+    assert s.mode is Mode.SITE_CHECK and s.check_id == 1, change
+    assert cmd.forward_m_s == pytest.approx(-0.04) and cmd.right_m_s == pytest.approx(0.04)
+    # the check over the new spot fails too; only the spot already tried is on offer: rejected
+    again = TerrainInputs(geometric=estimate(24.9, 0.3), altitude_m=lo - 0.1, altitude_t=25.0,
+                          displacement_ned_m=(0.0, 2.5, -6.0), shifts_ne_m=((0.0, -2.5),), shifts_t=24.9)  # fmt: skip
+    s2, _, change = step(dataclasses.replace(s, check_t=18.5, last_data_t=24.9), unseen(25.0), again, 25.0, uctx)
+    assert s2.mode is Mode.SITE_REJECTED and s2.rejections == 1 and s2.hold_ne is None, change
+    # stale discs, or none within reach: rejected at once
+    for inputs in (dataclasses.replace(fail, shifts_t=13.0), dataclasses.replace(fail, shifts_ne_m=((9.0, 0.0),))):
+        s3, _, _ = _run(uctx, Mode.SITE_CHECK, {"since": 10.0, **CHECKING}, seen(15.0, **BELOW), inputs, 15.0)
+        assert s3.mode is Mode.SITE_REJECTED
+
+
+def test_shifts_are_bounded_per_site(uctx):
+    """After max_shifts a failed check rejects the site whatever the map offers."""
+    u = uctx.unmarked
+    fail = TerrainInputs(geometric=estimate(14.9, 0.3), altitude_m=3.4, altitude_t=15.0,
+                         shifts_ne_m=((0.0, 3.0),), shifts_t=14.9)  # fmt: skip
+    kw = {"since": 10.0, **CHECKING, "shifts": u.max_shifts, "hold_ne": (0.0, 0.0)}
+    s, _, change = _run(uctx, Mode.SITE_CHECK, kw, seen(15.0, **BELOW), fail, 15.0)
+    assert s.mode is Mode.SITE_REJECTED, change
+
+
+def test_its_own_modes_descend_and_climb_by_its_own_bounds_not_table_4s(uctx):
+    """High above the ground the site descent goes down at descent_fast_m_s, bounded by
+    max_descent_m_s (not Table 4's, the pad's), a rejection climbs at reject_climb_m_s
+    bounded by max_climb_m_s, and nothing passes the outer max_speed_m_s; the marked machine's
+    own modes keep Table 4's clamps."""
+    u, c = uctx.unmarked, uctx.pad.policy.clamps
+    high = TerrainInputs(altitude_m=30.0, altitude_t=1.0)
+    _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), high, 1.0, uctx)
+    assert cmd.up_m_s == pytest.approx(max(u.descent_fast_m_s, -u.max_descent_m_s, -c.max_speed_m_s))
+    _, cmd, _ = step(at(Mode.SITE_REJECTED, 1.0), unseen(1.5), TerrainInputs(), 1.5, uctx)
+    assert cmd.up_m_s == pytest.approx(min(u.reject_climb_m_s, u.max_climb_m_s, c.max_speed_m_s))
+    assert cmd.up_m_s > c.up_m_s[1]  # faster than Table 4 lets the pad's ascent go
+    fast = dataclasses.replace(uctx, unmarked=dataclasses.replace(u, descent_fast_m_s=-3.0, max_descent_m_s=5.0))
+    _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), high, 1.0, fast)
+    assert cmd.up_m_s == pytest.approx(-c.max_speed_m_s)

@@ -224,7 +224,11 @@ class UnmarkedConfig:
     The verdict needs ``check_min_frames`` frames of the window. A rejected site: climb
     ``reject_climb_m_s`` for ``reject_climb_s``, and ground within ``reject_radius_m`` of it is
     not tried again; after ``max_rejections``, or ``max_time_s`` engaged, give up (hold, then
-    the daemon's fallback mode), never land blind. While a candidate is tracked, the gimbal's
+    the daemon's fallback mode), never land blind. A spot the check rejects is first *shifted*
+    (at most ``max_shifts`` times a site): to the nearest disc the ground map's fused depth
+    calls level within ``shift_max_m``, at ``shift_speed_m_s`` by the displacement, arrived
+    within ``shift_arrive_m`` (else rejected after ``shift_timeout_s``), and checked again
+    from the window's top. While a candidate is tracked, the gimbal's
     angle setpoints move it at most ``gimbal_slew_deg_s`` (a servo gimbal jumps to an angle at
     once, and the tracker cannot follow a jump of tens of degrees between two frames)."""
 
@@ -237,15 +241,19 @@ class UnmarkedConfig:
     candidate_max_age_s: float = num(0.5, 0.05, 5.0, "an older classifier frame picks no candidate")
     descent_m_s: float = num(-0.8, -3.0, -0.05, "down to the check window (m/s)")
     descent_fast_m_s: float = num(
-        -1.0, -3.0, -0.05, "down to the check window while higher than fast_above_m (clamped)"
+        -1.5, -3.0, -0.05, "down to the check window while higher than fast_above_m (to max_descent_m_s)"
     )
     fast_above_m: float = num(12.0, 5.5, 200.0, "functional altitude above which the descent is fast (m)")
     check_m_s: float = num(-0.4, -2.0, -0.05, "through the check window (m/s)")
-    altitude_max_age_s: float = num(0.3, 0.02, 5.0, "older functional altitude: hold height")
+    max_descent_m_s: float = num(
+        1.5, 0.1, 5.0, "in this policy's own modes: down at most this (m/s; Table 4 bounds the pad)"
+    )
+    max_climb_m_s: float = num(2.0, 0.1, 5.0, "in this policy's own modes: up at most this (m/s)")
+    altitude_max_age_s: float = num(0.5, 0.02, 5.0, "older functional altitude: hold height")
     verdict_max_age_s: float = num(0.5, 0.02, 5.0, "older geometric verdict: no verdict")
     no_data_timeout_s: float = num(3.0, 0.1, 60.0, "stale altitude or verdict this long in descent/check: reject")
     check_min_frames: int = 10
-    reject_climb_m_s: float = num(1.0, 0.1, 3.0, "climb after a rejection (m/s, up)")
+    reject_climb_m_s: float = num(2.0, 0.1, 3.0, "climb after a rejection (m/s, up; to max_climb_m_s)")
     reject_climb_s: float = num(
         8.0, 0.0, 60.0, "at least this long, and back to the height the candidate was picked at"
     )
@@ -256,6 +264,19 @@ class UnmarkedConfig:
     commit_min_safety: float = num(0.75, 0.0, 1.0, "commit needs a site safety above this (and the check's own)")
     reject_radius_m: float = num(5.0, 0.5, 50.0, "ground this near a rejected site is not tried again (m)")
     max_rejections: int = 3
+    approach_gain_scale: float = num(
+        2.5, 0.1, 10.0, "the marked approach's gains times this for ground (speeds stay clamped)"
+    )
+    map_min_p_safe: float = num(
+        0.5, 0.0, 1.0, "a frame's candidate whose ground the map's fused votes call less safe than this: skipped"
+    )
+    shift_max_m: float = num(
+        4.0, 0.0, 20.0, "a spot the check rejects: move at most this far to ground depth saw level (m; 0: off)"
+    )
+    max_shifts: int = 3
+    shift_speed_m_s: float = num(1.0, 0.1, 5.0, "horizontal speed limit while shifting (m/s)")
+    shift_arrive_m: float = num(0.3, 0.05, 2.0, "a shift has arrived within this of its target (m)")
+    shift_timeout_s: float = num(20.0, 1.0, 120.0, "a shift not arrived within this: the site is rejected")
     max_time_s: float = num(300.0, 10.0, 3600.0, "give up after this long engaged (s)")
     gimbal_slew_deg_s: float = num(
         40.0, 0.0, 360.0, "while a candidate is tracked: gimbal angle steps at most this fast (deg/s; 0: off)"

@@ -204,6 +204,8 @@ def terrain_inputs_from_json(d: dict[str, Any]) -> TerrainInputs:
         altitude_t=t_or_never(d.get("altitude_t")),
         clearance_m=_num(d.get("clearance_m")),
         displacement_ned_m=tuple(float(x) for x in d["displacement_ned_m"]),  # type: ignore[arg-type]
+        shifts_ne_m=tuple((float(v[0]), float(v[1])) for v in d.get("shifts_ne_m", ())),
+        shifts_t=t_or_never(d.get("shifts_t")),
     )
 
 

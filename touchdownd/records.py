@@ -50,6 +50,7 @@ class Mode(enum.StrEnum):
     # the unmarked-ground landing's own (touchdownd.policy.unmarked)
     SITE_DESCENT = "site_descent"
     SITE_CHECK = "site_check"
+    SITE_SHIFT = "site_shift"
     SITE_REJECTED = "site_rejected"
     GAVE_UP = "gave_up"
 

@@ -37,6 +37,17 @@ reuses rather than copies. What it adds:
   candidates whose direction comes within ``reject_radius_m`` of it (or
   ``exclude_deg``) are not picked again. Then static search, or **gave
   up** after ``max_rejections``;
+* **site shift** (issue 28: the depth camera choosing the spot): a check that
+  fails at the window's bottom (or sees an obstacle under the airframe) does not
+  reject the site at once while the caller's ground map holds a disc its fused
+  depth calls level (``TerrainInputs.shifts_ne_m``, fresh within
+  ``SHIFT_MAX_AGE_S``) within ``shift_max_m`` and at least ``SHIFT_MIN_M`` from
+  every spot of this site already checked: the target moves there (by the
+  displacement, at most ``shift_speed_m_s``), the vehicle climbs back to the
+  window's top, and once within ``shift_arrive_m`` the site descent and a new
+  check run over the new spot, held by the displacement (the tracked point no
+  longer marks it). At most ``max_shifts`` a site; not arrived within
+  ``shift_timeout_s``: rejected;
 * **gave up** (also after ``max_time_s`` engaged, from any mode but commit):
   the vehicle holds still and the daemon hands back into its fallback mode.
   It never lands blind.
@@ -72,6 +83,7 @@ north-east-down); it only carries rejected ground along.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -87,7 +99,13 @@ from touchdownd.records import Command, GeometricEstimate, GimbalControl, Gimbal
 
 # the marked machine's modes the approach runs in
 APPROACH_MODES = (Mode.AIM_CAMERA, Mode.AIM_DRONE, Mode.APPROACH, Mode.HORIZONTAL_ALIGNMENT)
-OWN_MODES = (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_REJECTED, Mode.GAVE_UP)
+OWN_MODES = (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT, Mode.SITE_REJECTED, Mode.GAVE_UP)
+DEPTH_MODES = (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT)  # the depth camera is read in these
+SHIFT_MAX_AGE_S = 1.0  # the map's level discs older than this are not shifted to
+SHIFT_MIN_M = 1.0  # a shift goes at least this far from every spot of the site already checked
+SHIFT_GAIN_PER_S = 0.8  # horizontal speed (m/s) per m still to go, to the target held by displacement
+SHIFT_CLIMB_M_S = 0.5  # back up to the window's top while shifting
+SHIFT_ABOVE_M = 0.3  # ... to this much above it
 
 
 @dataclass(frozen=True)
@@ -98,7 +116,9 @@ class TerrainInputs:
     time (s); ``geometric``: the geometric check's newest estimate (or None); ``altitude_m``: the
     functional altitude (m above the ground below, NaN: none) measured at ``altitude_t`` (s), with
     ``clearance_m`` the drop to the nearest surface under the airframe in the same frame (NaN: none);
-    ``displacement_ned_m``: the vehicle's since engagement (m, north-east-down)."""
+    ``displacement_ned_m``: the vehicle's since engagement (m, north-east-down);
+    ``shifts_ne_m``: vectors (m, north, east) from the vehicle to discs near it that the ground
+    map's fused depth calls level (nearest first), computed at ``shifts_t`` (s)."""
 
     candidates: tuple[Candidate, ...] = ()
     candidates_t: float = -math.inf
@@ -107,6 +127,8 @@ class TerrainInputs:
     altitude_t: float = -math.inf
     clearance_m: float = math.nan
     displacement_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shifts_ne_m: tuple[tuple[float, float], ...] = ()
+    shifts_t: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -126,6 +148,17 @@ class UnmarkedContext:
     unmarked: UnmarkedConfig
     geometric: GeometricConfig
 
+    @functools.cached_property
+    def approach(self) -> Context:
+        """The marked machine's context this policy runs its search and approach with: the pad's,
+        its approach gains times ``approach_gain_scale`` (ground has no marker to keep in view up
+        close: the end of the approach, where cos(tilt) is small, need not crawl), speeds still
+        under the same clamps."""
+        a = self.pad.policy.approach
+        k = self.unmarked.approach_gain_scale
+        ap = replace(a, forward_gain=a.forward_gain * k, right_gain=a.right_gain * k)
+        return replace(self.pad, policy=replace(self.pad.policy, approach=ap))
+
 
 @dataclass(frozen=True)
 class UnmarkedState:
@@ -137,7 +170,10 @@ class UnmarkedState:
     displacement down (m, NED) when the candidate was picked (the search height, clear all round:
     a rejection climbs back to it);
     ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s));
-    ``aim_target``: gimbal angles (deg) the slew limit is still moving to (module docstring)."""
+    ``aim_target``: gimbal angles (deg) the slew limit is still moving to (module docstring);
+    ``hold_ne``: a shifted spot (displacement north, east, m) the descent holds over instead of
+    the tracked point, ``shifts`` how many this site had and ``tried_ne`` the site's spots checked
+    and failed (displacement north, east, m)."""
 
     pad: PolicyState
     mode: Mode
@@ -153,6 +189,9 @@ class UnmarkedState:
     search_d_m: float = math.nan
     lost: tuple[tuple[tuple[float, float, float], float], ...] = field(default_factory=tuple)
     aim_target: tuple[float | None, float | None] = (None, None)  # (pan, tilt) deg still to slew to
+    hold_ne: tuple[float, float] | None = None
+    shifts: int = 0
+    tried_ne: tuple[tuple[float, float], ...] = field(default_factory=tuple)
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
@@ -203,7 +242,7 @@ def _has_data(mode: Mode, state: UnmarkedState, inputs: TerrainInputs, now: floa
     than its start and no older than ``verdict_max_age_s``."""
     if _fresh_altitude(inputs, now, cfg) is None:
         return False
-    if mode is Mode.SITE_DESCENT:
+    if mode in (Mode.SITE_DESCENT, Mode.SITE_SHIFT):
         return True
     g = inputs.geometric
     return g is not None and g.t >= state.check_t and now - g.t <= cfg.verdict_max_age_s
@@ -228,8 +267,46 @@ def _verdict(state: UnmarkedState, inputs: TerrainInputs, now: float, ctx: Unmar
 def _reject(state: UnmarkedState, inputs: TerrainInputs, why: str) -> tuple[UnmarkedState, Mode, str]:
     alt = inputs.altitude_m if math.isfinite(inputs.altitude_m) and inputs.altitude_m > 0 else 0.0
     rej = Rejected((0.0, 0.0, float(alt)), tuple(float(v) for v in inputs.displacement_ned_m))  # type: ignore[arg-type]
-    state = replace(state, rejected=(*state.rejected, rej), rejections=state.rejections + 1)
+    state = replace(state, rejected=(*state.rejected, rej), rejections=state.rejections + 1, hold_ne=None)
     return state, Mode.SITE_REJECTED, f"site rejected: {why}"
+
+
+def _reject_or_shift(
+    state: UnmarkedState, inputs: TerrainInputs, now: float, u: UnmarkedConfig, why: str
+) -> tuple[UnmarkedState, Mode, str]:
+    """A failed check: shift to the nearest level disc the map holds (module docstring), or reject."""
+    here = (float(inputs.displacement_ned_m[0]), float(inputs.displacement_ned_m[1]))
+    tried = (*state.tried_ne, here)
+    if u.shift_max_m > 0 and state.shifts < u.max_shifts and now - inputs.shifts_t <= SHIFT_MAX_AGE_S:
+        for vn, ve in inputs.shifts_ne_m:
+            d = math.hypot(vn, ve)
+            if not (math.isfinite(d) and d <= u.shift_max_m):
+                continue
+            target = (here[0] + vn, here[1] + ve)
+            if any(math.hypot(target[0] - a, target[1] - b) < SHIFT_MIN_M for a, b in tried):
+                continue
+            st = replace(state, hold_ne=target, shifts=state.shifts + 1, tried_ne=tried)
+            return st, Mode.SITE_SHIFT, f"{why}: shifting {d:.1f} m to level ground ({st.shifts} of {u.max_shifts})"
+    return _reject(replace(state, tried_ne=tried), inputs, why)
+
+
+def _hold_velocity(
+    state: UnmarkedState, inputs: TerrainInputs, heading_deg: float, u: UnmarkedConfig
+) -> tuple[float, float]:
+    """(forward, right) m/s toward the held spot ``state.hold_ne`` by the displacement, at most
+    ``shift_speed_m_s``; (0, 0) without a heading to turn north/east into the vehicle's axes."""
+    if state.hold_ne is None or not math.isfinite(heading_deg):
+        return 0.0, 0.0
+    dn = state.hold_ne[0] - inputs.displacement_ned_m[0]
+    de = state.hold_ne[1] - inputs.displacement_ned_m[1]
+    dist = math.hypot(dn, de)
+    if not math.isfinite(dist) or dist < 1e-6:
+        return 0.0, 0.0
+    speed = min(u.shift_speed_m_s, SHIFT_GAIN_PER_S * dist)
+    h = math.radians(heading_deg)
+    fwd = dn * math.cos(h) + de * math.sin(h)
+    right = -dn * math.sin(h) + de * math.cos(h)
+    return speed * fwd / dist, speed * right / dist
 
 
 def _own_transition(
@@ -254,9 +331,9 @@ def _own_transition(
         if state.rejections >= u.max_rejections:
             return state, Mode.GAVE_UP, f"{state.rejections} sites rejected (max {u.max_rejections})"
         return state, Mode.STATIC_SEARCH, f"climbed {dt:.0f} s: searching again"
-    if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK):
+    if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT):
         return None
-    if lost:
+    if lost and state.hold_ne is None:
         return _reject(state, inputs, "candidate lost while low over it")
     alt = _fresh_altitude(inputs, now, u)
     last = now if _has_data(m, state, inputs, now, u) else state.last_data_t
@@ -265,12 +342,24 @@ def _own_transition(
         return _reject(state, inputs, f"no fresh {what} for {now - last:.1f} s")
     # (in the window only: higher up, one pixel of disparity is metres of depth)
     obstacle = alt - inputs.clearance_m if alt is not None and math.isfinite(inputs.clearance_m) else 0.0
-    if m is Mode.SITE_CHECK and obstacle > u.obstacle_m:
-        return _reject(state, inputs, f"something {obstacle:.1f} m above the ground below is under the airframe")
     lo, hi = ctx.geometric.eval_altitude_m
+    if m is Mode.SITE_SHIFT:
+        if dt > u.shift_timeout_s:
+            return _reject(state, inputs, f"shift not arrived within {u.shift_timeout_s:g} s")
+        assert state.hold_ne is not None
+        here = inputs.displacement_ned_m
+        togo = math.hypot(state.hold_ne[0] - here[0], state.hold_ne[1] - here[1])
+        if togo <= u.shift_arrive_m and alt is not None and alt >= hi:
+            return state, Mode.SITE_DESCENT, f"shifted: over the new spot at {alt:.1f} m"
+        return None
+    if m is Mode.SITE_CHECK and obstacle > u.obstacle_m:
+        return _reject_or_shift(
+            state, inputs, now, u, f"something {obstacle:.1f} m above the ground below is under the airframe"
+        )
     if m is Mode.SITE_DESCENT:
         d = ctx.pad.policy.descent
-        if seen and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
+        held = state.hold_ne is not None
+        if not held and seen and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
             return state, Mode.HORIZONTAL_ALIGNMENT, "drifted off the site"
         if alt is not None and alt <= hi:
             nxt = replace(state, check_id=state.check_id + 1, check_t=now)
@@ -280,7 +369,7 @@ def _own_transition(
         safe, why = _verdict(state, inputs, now, ctx)
         if safe:
             return state, Mode.COMMIT, f"geometric check: {why}"
-        return _reject(state, inputs, why)
+        return _reject_or_shift(state, inputs, now, u, why)
     return None
 
 
@@ -294,11 +383,23 @@ def _own_command(
         return replace(cmd, pan=GimbalSetpoint(GimbalControl.RATE, 0.0), tilt=GimbalSetpoint(GimbalControl.RATE, 0.0))
     if m is Mode.SITE_REJECTED:
         return replace(cmd, up_m_s=u.reject_climb_m_s, **_down())
+    alt = _fresh_altitude(inputs, now, u)
+    if state.hold_ne is not None:
+        fwd, right = _hold_velocity(state, inputs, obs.heading_deg, u)
+        if m is Mode.SITE_SHIFT:
+            top = ctx.geometric.eval_altitude_m[1] + SHIFT_ABOVE_M
+            up = SHIFT_CLIMB_M_S if alt is not None and alt < top else 0.0
+            return replace(cmd, forward_m_s=fwd, right_m_s=right, up_m_s=up, **_down())
+        cmd = replace(cmd, forward_m_s=fwd, right_m_s=right, **_down())
+        if alt is None:
+            return cmd
+        near = min(alt, inputs.clearance_m) if math.isfinite(inputs.clearance_m) else alt
+        fast = u.descent_fast_m_s if near > u.fast_above_m else u.descent_m_s
+        return replace(cmd, up_m_s=u.check_m_s if m is Mode.SITE_CHECK else fast)
     # site descent / check: keep over the point (the marked descent's gains), descend on fresh data
     d = ctx.pad.policy.descent
     nf = obs.nadir_forward_deg if seen else 0.0
     nr = obs.nadir_right_deg if seen else 0.0
-    alt = _fresh_altitude(inputs, now, u)
     rate = 0.0
     if alt is not None and seen:
         if m is Mode.SITE_CHECK:
@@ -307,6 +408,19 @@ def _own_command(
             near = min(alt, inputs.clearance_m) if math.isfinite(inputs.clearance_m) else alt
             rate = u.descent_fast_m_s if near > u.fast_above_m else u.descent_m_s
     return replace(cmd, forward_m_s=d.horizontal_gain * nf, right_m_s=d.horizontal_gain * nr, up_m_s=rate, **_down())
+
+
+def _clamp(cmd: Command, ctx: UnmarkedContext) -> Command:
+    """The marked machine's clamps (Table 4's, then the outer ones); in this policy's own modes the
+    vertical speed is bounded by ``max_descent_m_s`` / ``max_climb_m_s`` instead of Table 4's
+    (the pad's, for its final descent), still within the outer
+    ``max_speed_m_s``."""
+    out = clamp(cmd, ctx.pad, False)
+    if cmd.mode in OWN_MODES:
+        u, vmax = ctx.unmarked, ctx.pad.policy.clamps.max_speed_m_s
+        up = min(max(cmd.up_m_s, -u.max_descent_m_s, -vmax), u.max_climb_m_s, vmax)
+        out = replace(out, up_m_s=up)
+    return out
 
 
 def _pick(
@@ -344,7 +458,7 @@ def _lost_entry(state: UnmarkedState, heading_deg: float, now: float) -> tuple[t
     return (float(ned[0]), float(ned[1]), float(ned[2])), now
 
 
-TRACK_MODES = (*APPROACH_MODES, Mode.SITE_DESCENT, Mode.SITE_CHECK)  # a candidate is tracked in these
+TRACK_MODES = (*APPROACH_MODES, Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT)  # a candidate is tracked in these
 
 
 def _slewed(
@@ -375,7 +489,7 @@ def _slewed(
                 wrap_deg(at + math.copysign(step_deg, err)) if axis == "pan" else at + math.copysign(step_deg, err),
             )
             target[i] = goal
-    return replace(state, aim_target=(target[0], target[1])), clamp(replace(cmd, **out), ctx.pad, False)
+    return replace(state, aim_target=(target[0], target[1])), _clamp(replace(cmd, **out), ctx)
 
 
 def step(
@@ -410,7 +524,7 @@ def _step(
     # giving up on time: from anything but a commit that is already landing
     if state.mode not in (Mode.COMMIT, Mode.LANDED, Mode.GAVE_UP) and now - state.engaged_t > u.max_time_s:
         state = go(state, Mode.GAVE_UP, f"no site landed on within {u.max_time_s:g} s")
-        return state, clamp(_own_command(state, obs, inputs, now, ctx, False), ctx.pad, False), change
+        return state, _clamp(_own_command(state, obs, inputs, now, ctx, False), ctx), change
 
     fresh = obs.detected and obs.age_s <= r.detection_hold_s and math.isfinite(obs.offset_u_deg)
     seen = fresh and obs.detection_t >= state.mode_since - r.detection_hold_s
@@ -427,14 +541,20 @@ def _step(
             if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and _has_data(state.mode, state, inputs, now, u):
                 state = replace(state, last_data_t=now)
         if state.mode in OWN_MODES:
-            return state, clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx.pad, False), change
+            return state, _clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx), change
 
     # search: pick a candidate
     if state.mode in SEARCH_MODES:
         cand = _pick(state, obs, inputs, now, ctx)
         if cand is not None:
             state = replace(
-                state, candidate=cand, candidate_id=state.candidate_id + 1, search_d_m=inputs.displacement_ned_m[2]
+                state,
+                candidate=cand,
+                candidate_id=state.candidate_id + 1,
+                search_d_m=inputs.displacement_ned_m[2],
+                hold_ne=None,
+                shifts=0,
+                tried_ne=(),
             )
             why = (
                 f"candidate {state.candidate_id} at pan {cand.pan_deg:.0f}, tilt {cand.tilt_deg:.0f} deg "
@@ -456,7 +576,7 @@ def _step(
     # in the search a tracked point (an abandoned candidate's, still on its way) is never a find:
     # only a pick leaves the search
     pad_obs = replace(obs, detected=False) if state.mode in SEARCH_MODES else obs
-    pad, cmd, pad_change = pad_step(state.pad, pad_obs, now, ctx.pad)
+    pad, cmd, pad_change = pad_step(state.pad, pad_obs, now, ctx.approach)
     if pad_change is None:
         return replace(state, pad=pad, mode=pad.mode), cmd, change
     target = pad_change.mode
@@ -484,6 +604,6 @@ def _step(
         return state, cmd, change
     # entered a mode the marked machine did not choose: its command for that mode
     if state.mode in OWN_MODES:
-        return state, clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx.pad, False), change
-    pad, cmd = pad_command(state.pad, obs, now, ctx.pad)
+        return state, _clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx), change
+    pad, cmd = pad_command(state.pad, obs, now, ctx.approach)
     return replace(state, pad=pad), cmd, change
