@@ -281,3 +281,74 @@ def test_the_functional_altitude_is_always_there_best_source_first():
     # a rangefinder reading out of its range is not used
     m2 = GroundMap.around(0.0, 0.0)
     assert height_above_ground(m2, 0.0, 0.0, -20.0, rangefinder_m=0.0).source == "home"
+
+
+# ------------------------------------------------------------------ the site shift's level discs (item 5)
+from touchdownd.groundmap.candidates import LevelRule, level_discs  # noqa: E402
+from touchdownd.groundmap.depth import FUSE_BELOW_M, DepthGround, depth_ground, fuse, ground_problem  # noqa: E402
+from touchdownd.perception.geometric import Intrinsics, drop_map  # noqa: E402
+
+
+def test_level_discs_lie_on_level_ground_beside_a_step_nearest_first():
+    """Ground at 0 m west of east=1 m and a 0.4 m step up east of it, a 2 m boulder at (0, -3):
+    the discs are on one side of the step, clear of the boulder by their radius, within reach,
+    nearest first; none where depth has not seen, none the classifier calls unsafe."""
+    m = GroundMap.around(0.0, 0.0)
+    cn, ce = m.centres()
+    near = np.hypot(cn, ce) <= 8.0
+    heights(m, near & (ce < 1.0), 0.0)
+    heights(m, near & (ce >= 1.0), 0.4)
+    heights(m, near & (np.hypot(cn, ce + 3.0) <= 0.6), 2.0)
+    rule = LevelRule()
+    got = level_discs(m, 0.0, (0.0, 0.0), 5.0, rule, min_m=1.0)
+    assert got, "no level disc"
+    dists = [math.hypot(*v) for v in got]
+    assert dists == sorted(dists) and 1.0 <= dists[0] and dists[-1] <= 5.0
+    for vn, ve in got:
+        # the disc (radius need_radius_m) does not straddle the step and keeps off the boulder
+        assert ve + rule.need_radius_m < 1.0 or ve - rule.need_radius_m >= 0.75, (vn, ve)
+        assert math.hypot(vn, ve + 3.0) > rule.need_radius_m + 0.5, (vn, ve)
+    # nothing where depth never returned; the classifier's confident "unsafe" vetoes
+    assert level_discs(GroundMap.around(0.0, 0.0), 0.0, (0.0, 0.0), 5.0) == []
+    m.logodds[near] = -5.0
+    assert level_discs(m, 0.0, (0.0, 0.0), 5.0) == []
+
+
+def test_a_roof_is_no_level_disc():
+    """A flat 10 x 10 m roof 3 m above level ground around it: discs on the ground only."""
+    m = GroundMap.around(0.0, 0.0)
+    cn, ce = m.centres()
+    heights(m, np.hypot(cn, ce) <= 12.0, 0.0)
+    roof = (np.abs(cn) <= 5.0) & (np.abs(ce) <= 5.0)
+    heights(m, roof, 3.0)
+    got = level_discs(m, 0.0, (0.0, 0.0), 9.0)
+    assert got and all(max(abs(vn), abs(ve)) > 5.0 for vn, ve in got), got
+
+
+def test_a_depth_frame_lands_in_the_map_where_the_geometry_puts_it():
+    """A camera 5 m above level ground at 2 m up (NED down -7 m), its image's top edge to the east:
+    a depth frame through the one path (drop map -> depth_ground -> fuse) puts heights of 2 m in
+    the cells under the footprint, whose long side (the 848 px across the image) runs north-south;
+    the top rows without depth are the east edge, looked at with no returns."""
+    k = Intrinsics.centred(424.0, 424.0, (848, 480))
+    z = np.full((480, 848), 5.0, np.float32)
+    z[:40, :] = np.nan  # the top rows without depth
+    drop = drop_map(z, k, np.array([0.0, 0.0, 1.0]))
+    g = depth_ground(drop, k, np.array([0.0, 0.0, 1.0]), 5.0)
+    assert g is not None and ground_problem(g) is None and len(g.points) > 1000
+    assert depth_ground(drop, k, np.array([0.0, 0.0, 1.0]), FUSE_BELOW_M + 0.5) is None
+    m = GroundMap.around(10.0, 20.0)
+    pose = MapPose(3.0, 10.0, 20.0, -7.0, 90.0)
+    assert fuse(m, g, pose, 90.0, 3.0) is None
+    seen = m.count > 0
+    cn, ce = m.centres()
+    assert np.allclose(m.height()[seen], 2.0, atol=1e-4)
+    # half-widths: 424 / 424 * 5 = 5 m across (north-south), 240 / 424 * 5 = 2.8 m along (east-west)
+    assert np.ptp(cn[seen]) == pytest.approx(10.0, abs=0.6) and np.ptp(ce[seen]) < 5.7
+    # the rows without depth were the image's top: the east edge, looked at but no returns
+    dropped = (m.looked > 0) & ~seen
+    assert dropped.any() and ce[dropped].min() > ce[seen].mean()
+    # the map refuses a stale or unplaceable pose
+    assert fuse(m, g, MapPose(2.0, 10.0, 20.0, -7.0, 90.0), 90.0, 3.0) == "stale pose"
+    assert fuse(m, g, pose, math.nan, 3.0) == "pose not finite"
+    assert ground_problem(DepthGround(np.zeros((3, 2)), np.zeros((4, 2)))) is not None

@@ -206,3 +206,104 @@ def _depth_reason(
     if len(sl) and float(np.max(sl)) > rule.max_slope_deg:
         return f"steep: slope up to {float(np.max(sl)):.0f} deg"
     return ""
+
+
+@dataclass(frozen=True)
+class LevelRule:
+    """What a disc needs for a shift to it (``level_discs``; m, shares, P(safe))."""
+
+    need_radius_m: float = 1.0  # the propeller disc (0.8 m) plus a margin
+    min_points: int = 8  # a cell has a height after this many depth returns
+    min_coverage: float = 0.9  # share of the disc's cells with a height
+    max_step_m: float = 0.2  # highest less lowest cell height within the disc
+    p_floor: float = 0.2  # no cell of the disc the classifier calls unsafe beyond this (P(safe) below)
+    roof_step_m: float = 0.5  # the disc at most this above the ground around (10th percentile) ...
+    ground_radius_m: float = 12.0  # ... of the heights within this of the vehicle
+    separation_m: float = 1.0  # discs returned at least this far apart
+    max_discs: int = 8
+
+
+def level_discs(
+    m: GroundMap,
+    now: float,
+    here_ne: tuple[float, float],
+    max_m: float,
+    rule: LevelRule | None = None,
+    min_m: float = 0.0,
+) -> list[tuple[float, float]]:
+    """Discs ``min_m`` to ``max_m`` from ``here_ne`` (north, east, m) whose fused depth heights are level
+    (``LevelRule``: covered, no step above ``max_step_m``, not standing above the ground around,
+    not called unsafe by the classifier), nearest first, as vectors (north, east, m) from
+    ``here_ne``: where the unmarked policy's site shift may move a rejected spot to
+    (``touchdownd.policy.unmarked``). The final geometric check still judges each one. Pure."""
+    rule = rule or LevelRule()
+    c = m.cfg.cell_m
+    r = max(1, int(math.ceil(rule.need_radius_m / c - 0.25)))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    kernel = ((yy * yy + xx * xx) * c * c <= (rule.need_radius_m + 0.25 * c) ** 2).astype(np.uint8)
+    cn, ce = m.centres()
+    dist = np.hypot(cn - here_ne[0], ce - here_ne[1])
+    valid = (m.count >= rule.min_points) & np.isfinite(m.mean)
+    if not valid.any():
+        return []
+    h = m.mean.astype(np.float32)
+    cover = cv2.filter2D(valid.astype(np.float32), -1, kernel.astype(np.float32) / float(kernel.sum()),
+                         borderType=cv2.BORDER_CONSTANT)  # fmt: skip
+    hmax = cv2.dilate(np.where(valid, h, np.float32(-1e6)), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=-1e6)
+    hmin = cv2.erode(np.where(valid, h, np.float32(1e6)), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1e6)
+    pmin = cv2.erode(m.p_safe(now).astype(np.float32), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
+    ok = (dist <= max_m) & (dist >= min_m) & (cover >= rule.min_coverage)
+    ok &= (hmax - hmin <= rule.max_step_m) & (pmin >= rule.p_floor)
+    around = valid & (dist <= rule.ground_radius_m)
+    if around.any():
+        ground = float(np.percentile(h[around], 10))
+        ok &= 0.5 * (hmax + hmin) - ground <= rule.roof_step_m
+    idx = np.argwhere(ok)
+    if len(idx) == 0:
+        return []
+    order = idx[np.lexsort(((hmax - hmin)[ok], dist[ok]))]
+    out: list[tuple[float, float]] = []
+    for i, j in order:
+        n_, e_ = float(cn[i, j]), float(ce[i, j])
+        if any(math.hypot(n_ - here_ne[0] - a, e_ - here_ne[1] - b) < rule.separation_m for a, b in out):
+            continue
+        out.append((n_ - here_ne[0], e_ - here_ne[1]))
+        if len(out) >= rule.max_discs:
+            break
+    return out
+
+
+def p_safe_along(
+    m: GroundMap,
+    now: float,
+    camera_ned: tuple[float, float, float],
+    heading_deg: float,
+    direction: tuple[float, float, float],
+    ground_down_m: float,
+    radius_m: float,
+) -> float:
+    """The map's mean P(safe) over the disc of ``radius_m`` (at least one cell) where the ray from
+    ``camera_ned`` along ``direction`` (a unit vector in the heading frame at ``heading_deg``:
+    forward, right, down) meets the level ground at ``ground_down_m``: what the fused classifier
+    frames say of a candidate one frame picked. NaN when the ray does not reach the ground or the
+    disc is off the map. Pure."""
+    f, r, d = direction
+    if not (d > 1e-6 and all(math.isfinite(v) for v in (*camera_ned, heading_deg, f, r, d, ground_down_m))):
+        return math.nan
+    k = (ground_down_m - camera_ned[2]) / d
+    if k <= 0:
+        return math.nan
+    h = math.radians(heading_deg)
+    north = camera_ned[0] + k * (f * math.cos(h) - r * math.sin(h))
+    east = camera_ned[1] + k * (f * math.sin(h) + r * math.cos(h))
+    i, j = m.cell_of(north, east)
+    n, c = m.cfg.size, m.cfg.cell_m
+    w = max(0, int(round(max(radius_m, 0.0) / c)))
+    i0, i1, j0, j1 = int(i) - w, int(i) + w + 1, int(j) - w, int(j) + w + 1
+    if i0 < 0 or j0 < 0 or i1 > n or j1 > n:
+        return math.nan
+    cn, ce = m.centres()
+    win = np.s_[i0:i1, j0:j1]
+    disc = np.hypot(cn[win] - north, ce[win] - east) <= max(radius_m, c)
+    p = m.p_safe(now)[win][disc]
+    return float(p.mean()) if p.size else math.nan

@@ -164,7 +164,8 @@ class GroundMap:
         if now > self.t or not math.isfinite(self.t):
             self.t = now
 
-    def _reject(self, why: str) -> str:
+    def reject(self, why: str) -> str:
+        """Count a frame not used, by ``why``; returns ``why``."""
         self.rejected.add(why)
         return why
 
@@ -201,7 +202,7 @@ class GroundMap:
         if why is None and (share.ndim != 2 or share.size == 0 or not np.all(np.isfinite(share))):
             why = "classifier grid not finite"
         if why is not None:
-            return self._reject(why)
+            return self.reject(why)
         self.recentre(pose.north_m, pose.east_m)
         self.decay(now)
         cfg = self.cfg
@@ -250,7 +251,7 @@ class GroundMap:
         why = self.pose_problem(pose, now)
         pts = np.asarray(points_ned, dtype=np.float64).reshape(-1, 3) if points_ned is not None else np.zeros((0, 3))
         if why is not None:
-            return self._reject(why)
+            return self.reject(why)
         self.recentre(pose.north_m, pose.east_m)
         self.decay(now)
         n = self.cfg.size
@@ -349,6 +350,7 @@ class GroundMap:
 
 
 SNAPSHOT_SIDE = 48  # cells a side of a flight-log snapshot (the grid averaged down to it)
+SNAPSHOT_EVERY_S = 2.0  # a running map's snapshot goes into the flight log this often (daemon and simulator)
 
 
 def snapshot(m: GroundMap, now: float, side: int = SNAPSHOT_SIDE) -> dict[str, object]:

@@ -218,6 +218,28 @@ def displacements(z_m: np.ndarray, k: Intrinsics, gravity: np.ndarray) -> tuple[
     return f.astype(np.float32), r.astype(np.float32)
 
 
+def ground_points(drop_m: np.ndarray, k: Intrinsics, gravity: np.ndarray, step: int = 1) -> np.ndarray:
+    """Every ``step``-th pixel's surface point with depth, as (forward, right, drop) rows (m; the
+    level axes of ``displacements``, drop along gravity as ``drop_map``'s), from a drop map: what a
+    ground map fuses (``touchdownd.groundmap``). Pixels without depth are left out."""
+    g = np.asarray(gravity, float) / float(np.linalg.norm(gravity))
+    d = np.asarray(drop_m, np.float32)[::step, ::step]
+    xn, yn = _rays(drop_m.shape, k)
+    xn, yn = xn[:, ::step], yn[::step, :]
+    along = xn * np.float32(g[0]) + yn * np.float32(g[1]) + np.float32(g[2])  # ray . gravity per unit z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = d / along
+    up_img, right_img = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    fwd = up_img - up_img.dot(g) * g
+    rgt = right_img - right_img.dot(g) * g
+    fwd /= max(np.linalg.norm(fwd), 1e-12)
+    rgt /= max(np.linalg.norm(rgt), 1e-12)
+    f = z * (xn * np.float32(fwd[0]) + yn * np.float32(fwd[1]) + np.float32(fwd[2]))
+    r = z * (xn * np.float32(rgt[0]) + yn * np.float32(rgt[1]) + np.float32(rgt[2]))
+    out = np.stack([f, r, d], axis=-1).reshape(-1, 3)
+    return out[np.all(np.isfinite(out), axis=1) & (out[:, 2] > 0)]
+
+
 # ------------------------------------------------------------------ decision
 def centre_median(drop_m: np.ndarray) -> float:
     """The median drop (m) of the 5x5 pixels at the image centre with depth (the flood fill's
