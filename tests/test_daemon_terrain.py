@@ -95,6 +95,7 @@ class FakeSite:
         self.candidates: tuple[Candidate, ...] = ()
         self.candidates_t = -math.inf
         self.candidates_seq = -1
+        self.classified: tuple[Any, Any] | None = None  # (SiteEstimate, Telemetry at its capture)
         self.point = None
         self.point_tel = None
         self.wants: list[tuple[bool, Any]] = []
@@ -115,6 +116,8 @@ class FakeGeometric:
         self.alive = True
         self.estimate: GeometricEstimate | None = None
         self.resets = 0
+        self.ground_map: Any = None  # the landing's GroundMap (the controller makes it)
+        self.ground_frames = 0
 
     def reset_window(self) -> None:
         self.resets += 1
@@ -381,3 +384,57 @@ def test_a_tracked_point_on_a_stale_gimbal_attitude_is_no_observation(cfg, tmp_p
     assert r.c.terrain_observation(tel, r.clock.t, r.vehicle.state()).detected
     stale = dataclasses.replace(r.vehicle.state(), gimbal_t=r.clock.t - cfg.daemon.safety.gimbal_timeout_s - 0.1)
     assert not r.c.terrain_observation(tel, r.clock.t, stale).detected
+
+
+def test_the_daemon_runs_the_same_ground_map_votes_vetting_shifts_status_and_snapshots(cfg, tmp_path):
+    """Issue 28, item 6: engaged on unmarked ground at (0, 0), 20 m up, heading north. The map is
+    made at the first position. A classified frame looking straight down whose grid calls all of
+    the ground unsafe is voted into the map at the position of its capture, and a candidate from
+    that frame pointing straight down is dropped (the fused votes say unsafe) while nothing else is
+    lost; depth heights of level ground 2 m east give the site check a level disc to shift to;
+    the status socket's ``ground_map`` says what the map holds; the flight log carries its
+    snapshots."""
+    from touchdownd.groundmap.grid import GroundMap
+    from touchdownd.records import SiteEstimate, Telemetry
+
+    r = engaged(cfg, tmp_path)
+    c = r.c
+    r.vehicle.north, r.vehicle.east, r.vehicle.alt = 0.0, 0.0, 20.0
+    tick(r, 3)
+    gmap = r.geo.ground_map
+    assert isinstance(gmap, GroundMap)
+    # a classified frame, straight down, everything unsafe, and its candidate straight below
+    t0 = r.clock.t - 0.05
+    tel = Telemetry(t=t0, gimbal_pan_deg=0.0, gimbal_tilt_deg=-90.0, zoom=1.0, source=c.model.name,
+                    heading_deg=0.0, altitude_m=20.0, roll_deg=0.0, pitch_deg=0.0)  # fmt: skip
+    est = SiteEstimate(t0, 5, c.model.name, tuple(c.model.resolution), "m", False, 0.0, 0.0, 4, (0,) * 16)
+    r.site.classified = (est, tel)
+    below = candidate(0.0, -89.0)
+    r.site.candidates, r.site.candidates_t, r.site.candidates_seq = (below,), t0, 5
+    tick(r)
+    assert gmap.frames >= 1 and float(gmap.p_safe()[gmap.cell_of(0.0, 0.0)]) < 0.2
+    assert c.last_inputs.candidates == ()  # the map vetoed it
+    assert c.policy.mode is not Mode.AIM_CAMERA
+    # with no map evidence (a new frame, all safe) the candidate goes through
+    est2 = dataclasses.replace(est, seq=6, t=r.clock.t - 0.05, grid=(100,) * 16)
+    r.site.classified = (est2, dataclasses.replace(tel, t=est2.t))
+    r.site.candidates, r.site.candidates_t, r.site.candidates_seq = (below,), est2.t, 6
+    gmap.logodds[:] = 0.0
+    tick(r)
+    assert c.last_inputs.candidates == (below,)
+    # depth: level ground 2 m east seen (the controller finds discs only while the depth camera runs)
+    cn, ce = gmap.centres()
+    level = np.hypot(cn, ce - 2.5) <= 2.0
+    gmap.count[level], gmap.mean[level], gmap.looked[level] = 20, 0.0, 1
+    r.geo.ground_frames += 1
+    c.policy = dataclasses.replace(c.policy, mode=Mode.SITE_CHECK)
+    inputs = c.terrain_inputs(r.vehicle.state(), r.clock.t)
+    assert inputs.shifts_ne_m and all(math.hypot(*v) <= cfg.policy.unmarked.shift_max_m for v in inputs.shifts_ne_m)
+    assert inputs.shifts_t == r.clock.t
+    st = c.map_status(r.clock.t)
+    assert st["frames"] >= 2 and st["with_depth"] == int(level.sum()) and st["level_discs"] >= 1
+    c._end_engagement()
+    (log,) = (tmp_path / "flights").glob("flight-*.jsonl")
+    recs = [json.loads(line) for line in log.read_text().splitlines()]
+    snaps = [x for x in recs if x["type"] == "ground_map"]
+    assert snaps and snaps[0]["side"] == 48 and len(snaps[0]["p_safe_pct"]) == 48 * 48

@@ -107,3 +107,36 @@ def test_a_stereo_camera_without_a_vehicle_attitude_is_refused_at_load():
     assert not cfg.daemon.geometric.enabled and cfg.daemon.geometric.stereo_camera == "m350-down"
     assert dataclasses.replace(cfg.daemon.geometric).attitude_max_age_s == pytest.approx(0.25)
     assert math.isfinite(cfg.stereo_cameras["m350-down"].mount_yaw_deg)
+
+
+def test_ground_points_are_fused_at_the_pose_nearest_the_capture_and_never_without_one(gcfg):
+    """Issue 28: with the landing's map set, a pair's ground (points 5 m below, from a worker's
+    answer) goes into it at the pose of the report nearest the capture (north 3, east 4, 5 m
+    above home, heading 0): heights of 0 m under (3, 4); a pair captured long after the newest
+    report is counted in the map's rejections and changes nothing."""
+    from touchdownd.groundmap.depth import depth_ground
+    from touchdownd.groundmap.grid import GroundMap
+    from touchdownd.perception.geometric import Intrinsics, drop_map
+    from touchdownd.perception.worker import WorkerResult
+
+    states = [VehicleState(t=1.0, roll_deg=0.0, pitch_deg=0.0, north_m=3.0, east_m=4.0, altitude_m=5.0,
+                           heading_deg=0.0)]  # fmt: skip
+    loop = _loop(gcfg, states)
+    loop.note_attitude()
+    k = Intrinsics.centred(300.0, 300.0, (640, 480))
+    g = depth_ground(drop_map(np.full((480, 640), 5.0, np.float32), k, np.array([0.0, 0.0, 1.0])), k,
+                     np.array([0.0, 0.0, 1.0]), 5.0)  # fmt: skip
+    m = loop.ground_map = GroundMap.around(0.0, 0.0)
+
+    class Job:  # a PairJob is only its capture time here
+        t = 1.02
+
+    loop.take(WorkerResult(1, None, 0, 0.01, ground=g), Job())  # type: ignore[arg-type]
+    assert loop.ground_frames == 1
+    cell = m.cell_of(3.0, 4.0)
+    assert m.count[cell] > 0 and m.height()[cell] == pytest.approx(0.0, abs=1e-4)
+    before = int(m.count.sum())
+    Job.t = 3.0  # 2 s after the newest report
+    loop.take(WorkerResult(2, None, 0, 0.01, ground=g), Job())  # type: ignore[arg-type]
+    assert loop.ground_frames == 1 and int(m.count.sum()) == before
+    assert m.rejected.counts == {"no pose at the pair's capture time": 1}

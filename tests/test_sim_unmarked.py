@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import cv2
 import numpy as np
@@ -15,7 +16,7 @@ from test_terrain import RES, grid
 from test_terrain_world import _textured
 
 from touchdownd.config import load_config
-from touchdownd.plot import plot_log
+from touchdownd.plot import plot_log, plot_map
 from touchdownd.records import Mode
 from touchdownd.sim.terrain_world import TerrainWorld, box_terrain
 from touchdownd.sim.unmarked import UnmarkedStart, run_unmarked
@@ -55,7 +56,9 @@ def test_it_finds_approaches_checks_and_lands_on_safe_ground(tmp_path):
     assert {"meta", "command", "telemetry", "mode_change", "detection", "vehicle"} <= kinds, kinds
     assert "geometric_estimate" in kinds, kinds
     plot_log(tmp_path / "flight.jsonl", tmp_path / "plot.png")
-    for name in ("frames.png", "track.png", "plot.png"):
+    assert "ground_map" in kinds, kinds  # the map's snapshots, as the daemon logs them
+    assert plot_map(tmp_path / "flight.jsonl", tmp_path / "map.png") == tmp_path / "map.png"
+    for name in ("frames.png", "track.png", "plot.png", "map.png"):
         img = cv2.imread(str(tmp_path / name))
         assert img is not None and img.size > 0, name
 
@@ -80,8 +83,27 @@ def _rock_field() -> TerrainModel:
 @pytest.mark.slow
 def test_a_wrong_classifier_is_overruled_by_the_geometry_and_it_gives_up_without_landing():
     """The labels call a rock field safe: the candidate is approached and descended to, the check
-    rejects it, the vehicle climbs away; with one rejection allowed it gives up, holding in the
-    air. It never touches down."""
+    rejects it, the vehicle climbs away; with one rejection allowed (and no site shift) it gives
+    up, holding in the air. It never touches down."""
+    cfg = load_config()
+    pol = cfg.policy
+    u = dataclasses.replace(pol.unmarked, max_rejections=1, shift_max_m=0.0)
+    cfg = dataclasses.replace(cfg, policy=dataclasses.replace(pol, unmarked=u))
+    world = TerrainWorld(_rock_field())
+    res = run_unmarked(world, cfg, UnmarkedStart(60.0, -60.0, 118.0, 0.0, -50.0), seed=1, time_limit_s=150.0)
+    assert res.outcome == "gave_up" and res.touchdown is None, res.changes
+    assert res.rejections == 1
+    seq = [m for m in res.modes if m in ("site_check", "site_shift", "site_rejected", "gave_up")]
+    assert seq == ["site_check", "site_rejected", "gave_up"], res.changes
+    assert any("site rejected" in c and "site safety" in c for c in res.changes), res.changes
+
+
+@pytest.mark.slow
+def test_the_depth_camera_moves_a_rejected_spot_to_level_ground_and_lands_there():
+    """Issue 28, item 5: the same rock field with the site shift on. The first spot fails the
+    check; the ground map's fused depth holds a level disc within shift_max_m (where rocks merge
+    into a flat shelf); the vehicle moves there by its displacement, checks it, commits and sets
+    down on ground the vehicle's truth calls safe, without a second search."""
     cfg = load_config()
     pol = cfg.policy
     cfg = dataclasses.replace(
@@ -89,11 +111,16 @@ def test_a_wrong_classifier_is_overruled_by_the_geometry_and_it_gives_up_without
     )
     world = TerrainWorld(_rock_field())
     res = run_unmarked(world, cfg, UnmarkedStart(60.0, -60.0, 118.0, 0.0, -50.0), seed=1, time_limit_s=150.0)
-    assert res.outcome == "gave_up" and res.touchdown is None, res.changes
-    assert res.rejections == 1
-    seq = [m for m in res.modes if m in ("site_check", "site_rejected", "gave_up")]
-    assert seq == ["site_check", "site_rejected", "gave_up"], res.changes
-    assert any("site rejected" in c and "site safety" in c for c in res.changes), res.changes
+    assert res.outcome == "landed" and res.reason == "autopilot reports landed", res.changes
+    assert res.touchdown is not None and res.touchdown.vehicle_safe, res.touchdown
+    assert res.shifts >= 1 and res.candidates_picked == 1 and res.rejections == 0, res.changes
+    seq = [m for m in res.modes if m in ("site_check", "site_shift", "commit")]
+    assert seq[0] == "site_check" and seq[-1] == "commit" and "site_shift" in seq, res.changes
+    # the touchdown lies within the bound of where the first check was made
+    first = res.checks[0]
+    assert math.hypot(res.touchdown.x - first["x_m"], res.touchdown.y - first["y_m"]) <= (
+        cfg.policy.unmarked.shift_max_m * cfg.policy.unmarked.max_shifts + 0.5
+    )
 
 
 @pytest.mark.slow

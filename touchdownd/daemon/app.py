@@ -191,6 +191,8 @@ class Daemon:
                 "checks": c.policy.check_id,
                 "rejections": c.policy.rejections,
                 "since_engaged_s": now - c.policy.engaged_t,
+                "shifts": c.policy.shifts,
+                "ground_map": c.map_status(now),
             },
             "mode_request": None
             if req is None

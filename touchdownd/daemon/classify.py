@@ -103,6 +103,8 @@ class ClassifyLoop(WorkerLoop):
         self.candidates: tuple[Candidate, ...] = ()
         self.candidates_t = -math.inf
         self.candidates_seq = -1
+        # the newest classified frame's estimate with the telemetry at its capture (the ground map's)
+        self.classified: tuple[SiteEstimate, Telemetry] | None = None
         self.point: Detection | None = None
         self.point_tel: Telemetry | None = None
         self.track_id = 0  # the pick the worker was last told to track
@@ -117,6 +119,7 @@ class ClassifyLoop(WorkerLoop):
         self.active = True
         self.want_classify, self.want_track = True, None
         self.candidates, self.candidates_t, self.candidates_seq = (), -math.inf, -1
+        self.classified = None
         self.point, self.point_tel, self.track_id, self.track_lost = None, None, 0, False
         self.reset_soon()
 
@@ -216,6 +219,8 @@ class ClassifyLoop(WorkerLoop):
             self.record(res.site)
         if res.candidates is not None and self.active:
             self.candidates, self.candidates_t, self.candidates_seq = res.candidates, job.frame.t, job.frame.seq
+            if res.site is not None and job.tel is not None:
+                self.classified = (res.site, job.tel)
         if job.op in (SITE_START, SITE_TRACK):
             track = self.want_track
             if not self.active or track is None or track[0] != job.candidate_id:

@@ -45,6 +45,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from touchdownd.config import Config
 from touchdownd.daemon.classify import ClassifyLoop
 from touchdownd.daemon.commands import CommandIntake, Pending
@@ -65,6 +67,9 @@ from touchdownd.daemon.supervisor import (
 )
 from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import lens_step
+from touchdownd.groundmap.candidates import level_discs
+from touchdownd.groundmap.grid import SNAPSHOT_EVERY_S, GroundMap, MapPose, snapshot
+from touchdownd.groundmap.votes import fuse_classified, vetted
 from touchdownd.observe import observe, telemetry_at
 from touchdownd.policy import unmarked
 from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context, PolicyState, step
@@ -75,6 +80,7 @@ from touchdownd.vehicle.port import Vehicle, VehicleState
 
 log = logging.getLogger("touchdownd")
 
+POSITIONS_KEPT = 200  # ticks of positions remembered (10 s at 20 Hz)
 PAD_SWITCH_S = 15.0  # an engage naming another pad waits this long for its detector to start
 
 
@@ -118,6 +124,16 @@ class Controller:
         self.checked = 0  # its last check number seen
         self._track_seq = -1  # the classified frame the last pick came from
         self.last_inputs: unmarked.TerrainInputs | None = None
+        # the unmarked landing's level discs from the ground map (vectors north, east m; when)
+        self.shifts: tuple[tuple[float, float], ...] = ()
+        self.shifts_t = -math.inf
+        self._shift_frames = -1  # the map's depth frames when the shifts were last found
+        self._snapshot_t = -math.inf
+        # the vehicle's positions (t, north, east, down), to place a classified frame at its capture
+        self._positions: deque[tuple[float, float, float, float]] = deque(maxlen=POSITIONS_KEPT)
+        self._voted_seq = -1  # the classified frame last voted into the map
+        self._ground_down = math.nan  # the ground (NED down, m) that frame's rays were cut with
+        self._vetted: tuple[int, tuple[Any, ...]] = (-1, ())  # (its frame, its candidates the map kept)
         self.history: deque[Telemetry] = deque(maxlen=200)  # ~10 s at 20 Hz, to pair frames with telemetry
         self.engage_reply: Callable[..., Any] | None = None
         self.parked: tuple[Pending, float] | None = None  # an engage waiting for its pad's detector (deadline)
@@ -389,18 +405,100 @@ class Controller:
                 self.origin_ned = here
             self.displacement = tuple(a - b for a, b in zip(here, self.origin_ned, strict=True))  # type: ignore[assignment]
         site, est = self.classify, self.geometric.estimate
+        self._find_shifts(vs, now)
+        candidates = self._map_votes(vs)
         alt, alt_t, clear = math.nan, -math.inf, math.nan
         if est is not None and math.isfinite(est.verdict.altitude_m):
             alt, alt_t, clear = est.verdict.altitude_m, est.t, est.verdict.clearance_m
         return unmarked.TerrainInputs(
-            candidates=site.candidates,
+            candidates=candidates,
             candidates_t=site.candidates_t,
             geometric=est,
             altitude_m=alt,
             altitude_t=alt_t,
             clearance_m=clear,
             displacement_ned_m=self.displacement,
+            shifts_ne_m=self.shifts,
+            shifts_t=self.shifts_t,
         )
+
+    def _position_at(self, t: float) -> tuple[float, float, float] | None:
+        """(north, east, down) of the vehicle at the tick nearest ``t`` (s), or None when none is
+        within the ground map's ``max_pose_age_s``."""
+        if not self._positions:
+            return None
+        at = min(self._positions, key=lambda p: abs(p[0] - t))
+        gm = self.geometric.ground_map if self.geometric is not None else None
+        limit = gm.cfg.max_pose_age_s if gm is not None else 0.25
+        return at[1:] if abs(at[0] - t) <= limit else None
+
+    def _map_votes(self, vs: VehicleState) -> tuple[Any, ...]:
+        """Vote the newest classified frame into the ground map (once), and return its candidates
+        less those the map's fused votes call unsafe (``touchdownd.groundmap.votes``); a frame
+        that cannot be placed (no position at its capture) is counted in the map's rejections and
+        its candidates are handed on unvetted (the approach and the check still judge them)."""
+        assert self.classify is not None and self.geometric is not None
+        site, gmap = self.classify, self.geometric.ground_map
+        here = (vs.north_m, vs.east_m, -vs.altitude_m)
+        if all(math.isfinite(v) for v in here) and (not self._positions or vs.t > self._positions[-1][0]):
+            self._positions.append((vs.t, *here))
+        if gmap is None or site.classified is None:
+            return site.candidates
+        est, tel = site.classified
+        pos = self._position_at(est.t)
+        if est.seq != self._voted_seq:
+            self._voted_seq = est.seq
+            if pos is None:
+                gmap.reject("no position at the classified frame's capture")
+            else:
+                g = est.grid_size
+                share = np.asarray(est.grid, np.float32).reshape(g, g) / 100.0
+                pose = MapPose(est.t, *pos, tel.heading_deg, tel.roll_deg, tel.pitch_deg, tel.gimbal_pan_deg,
+                               tel.gimbal_tilt_deg)  # fmt: skip
+                zoom = tel.zoom if math.isfinite(tel.zoom) else 1.0
+                ground, _ = fuse_classified(gmap, share, self.model, zoom, est.frame_size, pose, est.t)
+                self._ground_down = -ground.ground_up_m
+        if site.candidates_seq != self._vetted[0]:
+            kept = site.candidates
+            if pos is not None and est.seq == site.candidates_seq and math.isfinite(self._ground_down):
+                p_min = self.cfg.policy.unmarked.map_min_p_safe
+                kept = vetted(gmap, est.t, pos, tel.heading_deg, self._ground_down, site.candidates, p_min)
+            self._vetted = (site.candidates_seq, kept)
+        return self._vetted[1]
+
+    def _find_shifts(self, vs: VehicleState, now: float) -> None:
+        """The ground map (made at the first finite position of the engagement) and, while the
+        depth camera runs and a depth frame was fused since, the level discs a failed check may
+        shift to (``touchdownd.groundmap.candidates.level_discs``, from the vehicle's position now)."""
+        assert self.geometric is not None
+        gm = self.geometric
+        if gm.ground_map is None and math.isfinite(vs.north_m) and math.isfinite(vs.east_m):
+            gm.ground_map = GroundMap.around(vs.north_m, vs.east_m)
+        mode = self.policy.mode if self.policy is not None else None
+        u = self.cfg.policy.unmarked
+        if gm.ground_map is None or mode not in unmarked.DEPTH_MODES or gm.ground_frames == self._shift_frames:
+            return
+        if not (math.isfinite(vs.north_m) and math.isfinite(vs.east_m)) or u.shift_max_m <= 0:
+            return
+        self._shift_frames = gm.ground_frames
+        here = (vs.north_m, vs.east_m)
+        self.shifts = tuple(level_discs(gm.ground_map, now, here, u.shift_max_m, min_m=unmarked.SHIFT_MIN_M))
+        self.shifts_t = now
+
+    def map_status(self, now: float) -> dict[str, Any] | None:
+        """The status socket's ``ground_map``: the map's summary (cells known, safe, with depth,
+        frames used and rejected), the nearest level disc (m north, east from the vehicle) and its age."""
+        gm = self.geometric.ground_map if self.geometric is not None else None
+        if gm is None:
+            return None
+        best = self.shifts[0] if self.shifts else None
+        return {
+            **gm.summary(now),
+            "depth_frames": self.geometric.ground_frames if self.geometric is not None else 0,
+            "nearest_level_ne_m": None if best is None else [round(best[0], 2), round(best[1], 2)],
+            "level_discs": len(self.shifts),
+            "level_age_s": now - self.shifts_t if math.isfinite(self.shifts_t) else None,
+        }
 
     def terrain_observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
         """The tracked point as the policy's Observation (nothing on a stale gimbal or heading)."""
@@ -441,6 +539,11 @@ class Controller:
             self.log.write(cmd)
             if change is not None:
                 self.log.write(change)
+            gmap = self.geometric.ground_map
+            if gmap is not None and now - self._snapshot_t >= SNAPSHOT_EVERY_S:
+                self._snapshot_t = now
+                origin = [v if math.isfinite(v) else None for v in self.origin_ned]
+                self.log.write_raw({**snapshot(gmap, now), "engaged_origin_ned_m": origin})
 
     # ------------------------------------------------------------ precision landing
     @property
@@ -598,6 +701,11 @@ class Controller:
             self._track_seq = -1
             self.classify.begin_site(self.at)
             self.geometric.reset_window()
+            # a new map for each landing, made at the first position (``_find_shifts``)
+            self.geometric.ground_map, self.geometric.ground_frames = None, 0
+            self.shifts, self.shifts_t, self._shift_frames, self._snapshot_t = (), -math.inf, -1, -math.inf
+            self._positions.clear()
+            self._voted_seq, self._vetted, self._ground_down = -1, (-1, ()), math.nan
             self.detect.paused = True  # no pad to look for: its CPU is the classifier's
         else:
             self.policy = PolicyState.initial(now, self.model.name, zoom)

@@ -17,6 +17,14 @@ wedges replaced. Each frame's ``GeometricEstimate`` (the decision, the
 placed circle, the running site safety) is a flight-log record and the
 newest one is in the status socket's ``geometric``. Nothing here commands
 the vehicle: the verdict is for the unmarked-ground landing.
+
+Ground map (issue 28): while the unmarked landing runs, ``ground_map`` is its
+map (``touchdownd.groundmap``); each frame's ground points from low enough
+(``touchdownd.groundmap.depth``) are fused into it with the vehicle's pose
+nearest the pair's capture time (local position, altitude above home,
+heading; the same attitude reports, within ``attitude_max_age_s``); a pair
+with no such pose is counted in the map's rejections, never placed at a
+guess.
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ import numpy as np
 from touchdownd.camera_model import StereoCameraModel
 from touchdownd.config import Config
 from touchdownd.daemon.workerloop import WorkerLoop
+from touchdownd.groundmap.depth import fuse
+from touchdownd.groundmap.grid import GroundMap, MapPose
 from touchdownd.perception.geometric import gravity_from_vehicle
 from touchdownd.perception.markers import to_gray
 from touchdownd.perception.worker import GeometricWorker, WorkerResult
@@ -108,7 +118,10 @@ class GeometricLoop(WorkerLoop):
         )
         self.source = stereo_source
         self.vehicle_state = vehicle_state
-        self._attitudes: deque[tuple[float, float, float]] = deque(maxlen=ATTITUDES_KEPT)  # (t, roll, pitch)
+        # (t, roll, pitch, north, east, down, heading): the pose at each attitude report
+        self._attitudes: deque[tuple[float, ...]] = deque(maxlen=ATTITUDES_KEPT)
+        self.ground_map: GroundMap | None = None  # the unmarked landing's, while it runs
+        self.ground_frames = 0  # depth frames fused into it
         self.estimate: GeometricEstimate | None = None
         self.skipped: dict[str, int] = {}
         self._said: set[str] = set()
@@ -136,7 +149,8 @@ class GeometricLoop(WorkerLoop):
         if not (math.isfinite(vs.t) and math.isfinite(vs.roll_deg) and math.isfinite(vs.pitch_deg)):
             return
         if not self._attitudes or vs.t > self._attitudes[-1][0]:
-            self._attitudes.append((vs.t, vs.roll_deg, vs.pitch_deg))
+            pose = (vs.north_m, vs.east_m, -vs.altitude_m, vs.heading_deg)
+            self._attitudes.append((vs.t, vs.roll_deg, vs.pitch_deg, *pose))
 
     def gravity_at(self, t: float) -> np.ndarray | None:
         """Gravity in the first imager's frame at capture time ``t`` (s) from the attitude report
@@ -145,13 +159,26 @@ class GeometricLoop(WorkerLoop):
         if not self._attitudes:
             self._skip("no attitude", "the autopilot has reported no roll/pitch yet")
             return None
-        at, roll, pitch = min(self._attitudes, key=lambda a: abs(a[0] - t))
+        at, roll, pitch = min(self._attitudes, key=lambda a: abs(a[0] - t))[:3]
         limit = self.cfg.daemon.geometric.attitude_max_age_s
         if abs(at - t) > limit:
             gap = f"{abs(at - t):.2f} s"
             self._skip("stale attitude", f"the nearest attitude report is {gap} from the pair (> {limit:g} s)")
             return None
         return gravity_from_vehicle(roll, pitch, self.stereo.mount_yaw_deg)
+
+    def pose_at(self, t: float) -> MapPose | None:
+        """The vehicle's pose (``MapPose``, the depth camera looking down; its ``t`` the report's) at
+        the report nearest the capture time ``t`` (s), or None when none is within
+        ``attitude_max_age_s`` (the map then bounds a report older than the capture by its own
+        ``max_pose_age_s``)."""
+        if not self._attitudes:
+            return None
+        a = min(self._attitudes, key=lambda a: abs(a[0] - t))
+        if abs(a[0] - t) > self.cfg.daemon.geometric.attitude_max_age_s:
+            return None
+        at, roll, pitch, north, east, down, heading = a
+        return MapPose(at, north, east, down, heading, roll, pitch)
 
     def next_job(self, now: float) -> PairJob | None:
         self.note_attitude()
@@ -177,6 +204,13 @@ class GeometricLoop(WorkerLoop):
             self.record(res.geometric)
             if res.geometric.t >= self.window_start_t:
                 self.estimate = res.geometric
+        gmap = self.ground_map
+        if res.ground is not None and gmap is not None:
+            pose = self.pose_at(job.t)
+            if pose is None:
+                gmap.reject("no pose at the pair's capture time")
+            elif fuse(gmap, res.ground, pose, pose.heading_deg + self.stereo.mount_yaw_deg, max(job.t, pose.t)) is None:
+                self.ground_frames += 1
 
     def status(self, now: float) -> dict[str, Any]:
         est = self.estimate

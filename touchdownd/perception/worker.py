@@ -83,6 +83,7 @@ class WorkerResult:
     safe_mask: np.ndarray | None = None
     geometric: GeometricEstimate | None = None
     candidates: tuple[Candidate, ...] | None = None
+    ground: Any = None  # a geometric frame's touchdownd.groundmap.depth.DepthGround (None: from too high)
     pose: PadPose | None = None
 
 
@@ -152,6 +153,12 @@ def _parts_problem(res: WorkerResult) -> str | None:
             values = (c.u, c.v, c.pan_deg, c.tilt_deg, c.rho_deg)
             if not (all(_finite(x) for x in values) and _finite_seq(c.direction, 3)):
                 return f"candidate at ({c.u!r}, {c.v!r}): a pixel, an angle or its direction is not finite"
+    if res.ground is not None:
+        from touchdownd.groundmap.depth import ground_problem
+
+        why = ground_problem(res.ground)
+        if why is not None:
+            return why
     if res.pose is not None and not (isinstance(res.pose, PadPose) and _finite(res.pose.t)):
         return f"pose is a {type(res.pose).__name__} without a finite time, not a PadPose"
     return None
@@ -247,6 +254,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
         return terrain, reset, info
     if kind == "geometric":
+        from touchdownd.groundmap.depth import depth_ground
         from touchdownd.perception.geometric import GeometricCheck
 
         stereo, imager, size, geo, near_m = args
@@ -258,8 +266,10 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
                 raise ValueError(f"stereo frame {img.shape[1]}x{img.shape[0]}: expected the pair {w}x{h} stacked")
             if len(extra) != 3 or not all(math.isfinite(v) for v in extra) or not any(extra):
                 raise ValueError(f"stereo frame: gravity {extra!r} is not a finite non-zero 3-vector")
-            verdict, _, _ = check(img[:h], img[h:], np.array(extra))
-            return WorkerResult(seq, None, 0, 0.0, geometric=check.estimate(t, seq, source, verdict))
+            gravity = np.array(extra)
+            verdict, _, drop = check(img[:h], img[h:], gravity)
+            ground = depth_ground(drop, check.intrinsics, gravity, verdict.altitude_m)
+            return WorkerResult(seq, None, 0, 0.0, geometric=check.estimate(t, seq, source, verdict), ground=ground)
 
         info = {"kind": kind, "stereo_camera": stereo.name, "size": list(size), "rule": geo.rule}
         return geometric, check.reset, info

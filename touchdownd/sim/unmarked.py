@@ -15,7 +15,8 @@ vehicle flies level, so gravity is the optical axis) at ``depth_hz`` (10 Hz,
 the way down to it, where only the functional altitude is read; the policy at
 the control rate. Only frames something reads are rendered: while searching
 the classifier's (640x480, every ``classify_every``-th), while tracking the
-tracker's at half that size (it tracks at 320x240).
+tracker's (rendered at 640x480 and area-resized to the 320x240 it tracks at,
+as the daemon resizes the camera's frames).
 
 A candidate picked in a classifier frame is tracked from that frame on; its
 tracked point becomes a ``Detection`` (the record the marked-pad path uses)
@@ -51,18 +52,20 @@ import numpy as np
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import angles_of_direction, enu_to_heading, project_direction, rotate_heading
-from touchdownd.groundmap.altitude import height_above_ground
-from touchdownd.groundmap.candidates import DiscRule
+from touchdownd.groundmap.altitude import GroundHeight
+from touchdownd.groundmap.candidates import DiscRule, level_discs
 from touchdownd.groundmap.candidates import candidates as map_candidates
-from touchdownd.groundmap.grid import GroundMap, MapPose
+from touchdownd.groundmap.depth import depth_ground, fuse
+from touchdownd.groundmap.grid import SNAPSHOT_EVERY_S, GroundMap, MapPose, snapshot
+from touchdownd.groundmap.votes import fuse_classified, vetted
 from touchdownd.observe import observe
 from touchdownd.perception.candidates import Candidate, CandidateRule
 from touchdownd.perception.geometric import GeometricCheck
 from touchdownd.perception.overlay import draw_geometric, tint_safe
-from touchdownd.perception.site import SiteTracker, track_size
+from touchdownd.perception.site import SiteTracker, to_track, track_size
 from touchdownd.perception.track import CameraView
 from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context
-from touchdownd.policy.unmarked import TerrainInputs, UnmarkedContext, UnmarkedState, step
+from touchdownd.policy.unmarked import DEPTH_MODES, SHIFT_MIN_M, TerrainInputs, UnmarkedContext, UnmarkedState, step
 from touchdownd.records import Detection, GeometricEstimate, Mode, ModeChange, Telemetry
 from touchdownd.sim.render import CameraPose
 from touchdownd.sim.runner import Annotator
@@ -104,6 +107,10 @@ class UnmarkedResult:
     track_losses: int = 0  # tracks lost after they began
     checks: list[dict[str, Any]] = field(default_factory=list)  # each check's verdict and the truth below
     picks: list[dict[str, Any]] = field(default_factory=list)  # each pick's ground and its truth
+    mode_time_s: dict[str, float] = field(default_factory=dict)  # simulated seconds spent in each mode
+    shifts: int = 0  # site shifts (a failed check moved to level ground the map held)
+    ground_map: dict[str, Any] = field(default_factory=dict)  # the map's summary at the end
+    path: list[tuple[float, float, float, float]] = field(default_factory=list)  # (t, x, y, z) every 0.5 s
 
 
 def run_unmarked(
@@ -168,7 +175,7 @@ def run_unmarked(
     state = UnmarkedState.initial(0.0, cam.name, 1.0)
     site = SiteTracker(cam, rule, post.reset if post is not None else None)
     home_up = world.ground_m(start.x, start.y)  # the local frame's ground: what "altitude above home" is above
-    gmap = GroundMap.around(start.y, start.x) if ground_map else None
+    gmap = GroundMap.around(start.y, start.x)
     disc = DiscRule(need_radius_m=u.need_radius_m)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
     altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
@@ -180,6 +187,10 @@ def run_unmarked(
     next_frame = next_depth = next_ctrl = 0.0
     ctrl_dt = 1.0 / cfg.policy.control_rate_hz
     modes = [state.mode.value]
+    mode_time: dict[str, float] = {}
+    mode_t0 = 0.0
+    n_shifts = 0
+    path: list[tuple[float, float, float, float]] = []
     changes: list[str] = []
     displacement = np.zeros(3)
     frames_since = 0
@@ -234,7 +245,12 @@ def run_unmarked(
                 site.before_classify(cv)
                 safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
                 found = site.classified(seq, view.grey, safe, cv)
-                if gmap is not None:
+                camera_enu = (cx, cy, cz - home_up)
+                if not ground_map:
+                    ground = _fuse_votes(gmap, cam, tel, camera_enu, safe, t)
+                    here = (cy, cx, -(cz - home_up))
+                    found = list(vetted(gmap, t, here, tel.heading_deg, -ground.ground_up_m, found, u.map_min_p_safe))
+                else:
                     found = _map_candidates(gmap, disc, cam, tel, (cx, cy, cz - home_up), safe, t, rule)
                 seen_from[seq] = (veh.heading_deg, veh.camera_position())
                 seen_from.pop(seq - 8 * classify_every, None)
@@ -242,7 +258,10 @@ def run_unmarked(
                 grey_track = site.small(seq)
                 pending.append((t + latency_s, "candidates", (tuple(found), t, seq)))
             elif tracking:
-                grey_track = world.gimbal_view(cam, 1.0, pose, TRACK_SIZE, rng).grey
+                # rendered at the camera's size and area-resized, as the daemon resizes the camera's
+                # frames (and as the classified frame the track starts in was): a frame rendered at
+                # the tracker's size aliases fine texture far away, and the tracker loses the ground
+                grey_track = to_track(world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng).grey, TRACK_SIZE)
                 rec.tracked(t, state.mode, grey_track, det[0] if det is not None else None)
             if starting and grey_track is not None and pending_seq is not None:
                 tracked_id = state.candidate_id
@@ -256,7 +275,7 @@ def run_unmarked(
                 d1 = site.track_scaled(t, seq, cam.name, grey_track, cv, FRAME_SIZE)
                 if d1 is not None:
                     pending.append((t + latency_s, "point", (tracked_id, d1, tel)))
-        if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and t >= next_depth - 1e-9 and not veh.landed:
+        if state.mode in DEPTH_MODES and t >= next_depth - 1e-9 and not veh.landed:
             # from now (+=, from a start long past, would render a burst to catch up)
             next_depth = t + 1.0 / (depth_hz if state.mode is Mode.SITE_CHECK else depth_descent_hz)
             if state.check_id != checked_id:
@@ -267,12 +286,19 @@ def run_unmarked(
                 verdict, mask, drop = check(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
                 rec.checked(t, pair.first.grey, drop, mask, verdict, check.window.safety)
                 est: GeometricEstimate | None = check.estimate(t, seq, stereo.name, verdict)
+                used = check
             else:
                 # on the way down only the functional altitude is read: the camera's low mode
                 pair = world.depth_pair(stereo, imager, veh.x, veh.y, veh.z, veh.heading_deg, DEPTH_DESCENT_SIZE, rng)
-                verdict, _, _ = altimeter(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
+                verdict, _, drop = altimeter(pair.first.grey, pair.second, np.array([0.0, 0.0, 1.0]))
                 est = None
-            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, verdict.clearance_m, t)))
+                used = altimeter
+            here = (veh.y, veh.x, -(veh.z - home_up))  # the depth camera, local NED (north, east, down)
+            ground = depth_ground(drop, used.intrinsics, DOWN, verdict.altitude_m)
+            if ground is not None:
+                fuse(gmap, ground, MapPose(t, *here, veh.heading_deg), veh.heading_deg, t)
+            level = tuple(level_discs(gmap, t, here[:2], u.shift_max_m, min_m=SHIFT_MIN_M)) if u.shift_max_m > 0 else ()
+            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, verdict.clearance_m, t, level)))
         while pending and pending[0][0] <= t + 1e-9:
             _, kind, payload = pending.pop(0)
             if kind == "candidates":
@@ -283,8 +309,9 @@ def run_unmarked(
                     det = (payload[1], payload[2])
                     rec.write(det[0])
             else:
-                est, alt, clear, cap_t = payload
-                inputs = replace(inputs, altitude_m=alt, clearance_m=clear, altitude_t=cap_t)
+                est, alt, clear, cap_t, level = payload
+                inputs = replace(inputs, altitude_m=alt, clearance_m=clear, altitude_t=cap_t, shifts_ne_m=level,
+                                 shifts_t=cap_t)  # fmt: skip
                 if est is not None:
                     inputs = replace(inputs, geometric=est)
                     rec.write(est)
@@ -299,12 +326,23 @@ def run_unmarked(
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
             rec.control(t, now_tel, obs, inputs, cmd, (veh.x, veh.y, veh.z))
+            rec.ground_map(t, gmap)
+            if not path or t - path[-1][0] >= 0.5:
+                path.append((round(t, 2), round(veh.x, 2), round(veh.y, 2), round(veh.z, 2)))
+            if change is not None:
+                mode_time[change.previous.value] = mode_time.get(change.previous.value, 0.0) + t - mode_t0
+                mode_t0 = t
+                n_shifts += change.mode is Mode.SITE_SHIFT
             if change is not None and state.candidate_id > len(picks) and state.candidate is not None:
                 heading, camera = seen_from.get(pending_seq or -1, (veh.heading_deg, veh.camera_position()))
-                picks.append(_pick_truth(world, cfg, heading, camera, state.candidate, t))
+                pick = _pick_truth(world, cfg, heading, camera, state.candidate, t)
+                # how much the map knew when the pick was made (cells of 0.5 m)
+                summ = gmap.summary(t)
+                pick["map_known"], pick["map_with_depth"] = summ["known"], summ["with_depth"]
+                picks.append(pick)
             if change is not None and change.previous is Mode.SITE_CHECK:
                 # the truth under the vehicle where the check decided (the policy never sees it)
-                td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0), cfg)
+                td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0))
                 pick = picks[-1] if picks else {}
                 checks.append(
                     {
@@ -348,7 +386,8 @@ def run_unmarked(
         t += PHYSICS_DT
     touchdown = None
     if veh.landed and veh.touchdown_velocity is not None:
-        touchdown = world.touchdown(veh.x, veh.y, veh.z, veh.touchdown_velocity, cfg)
+        touchdown = world.touchdown(veh.x, veh.y, veh.z, veh.touchdown_velocity)
+    mode_time[state.mode.value] = mode_time.get(state.mode.value, 0.0) + t - mode_t0
     rec.close(world, checks, touchdown)
     return UnmarkedResult(
         outcome=outcome,
@@ -364,6 +403,10 @@ def run_unmarked(
         track_losses=site.losses,
         checks=checks,
         picks=picks,
+        mode_time_s={k: round(v, 2) for k, v in mode_time.items()},
+        shifts=n_shifts,
+        ground_map=gmap.summary(t),
+        path=path,
     )
 
 
@@ -377,6 +420,7 @@ class _Recorder:
         self.path: list[tuple[float, float, float, float]] = []  # (t, x, y, z)
         self.force = True  # the next frame goes into the strip (a mode began)
         self.last_check_thumb = -math.inf
+        self.last_snapshot = -math.inf
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             self.log = FlightLog(out_dir / "flight.jsonl", meta=meta)
@@ -409,6 +453,12 @@ class _Recorder:
         if not self.path or t - self.path[-1][0] >= 0.5:
             self.path.append((t, *xyz))
             self.log.write_raw({"type": "vehicle", "t": t, "x_m": xyz[0], "y_m": xyz[1], "z_m": xyz[2]})
+
+    def ground_map(self, t: float, gmap: GroundMap) -> None:
+        """The map's snapshot every ``SNAPSHOT_EVERY_S`` (the daemon's record and rate)."""
+        if self.log is not None and t - self.last_snapshot >= SNAPSHOT_EVERY_S:
+            self.last_snapshot = t
+            self.log.write_raw(snapshot(gmap, t))
 
     def change(self, c: ModeChange) -> None:
         self.write(c)
@@ -501,6 +551,20 @@ def track_image(
 
 
 MAP_GRID = 32  # the classifier mask is fused into the map as this many cells a side
+DOWN = np.array([0.0, 0.0, 1.0])  # gravity in the depth camera's frame: the simulated vehicle flies level
+
+
+def _fuse_votes(
+    gmap: GroundMap, cam: Any, tel: Telemetry, camera_enu: tuple[float, float, float], safe: np.ndarray, t: float
+) -> GroundHeight:
+    """Fuse one classifier frame's safe mask (taken at ``t`` from ``camera_enu``: x east, y north,
+    z up above the start's ground) into the map (``touchdownd.groundmap.votes``); returns the
+    ground its rays were cut with."""
+    x, y, z = camera_enu
+    grid = cv2.resize(safe.astype(np.float32), (MAP_GRID, MAP_GRID), interpolation=cv2.INTER_AREA)
+    pose = MapPose(t, y, x, -z, tel.heading_deg, 0.0, 0.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg)
+    ground, _ = fuse_classified(gmap, grid, cam, 1.0, FRAME_SIZE, pose, t)
+    return ground
 
 
 def _map_candidates(
@@ -517,11 +581,7 @@ def _map_candidates(
     above the start's ground) into the map, and return the map's candidates that lie in this frame
     as the frame's candidates (best first), for the policy and the tracker."""
     x, y, z = camera_enu
-    ground = height_above_ground(gmap, y, x, -z)
-    grid = cv2.resize(safe.astype(np.float32), (MAP_GRID, MAP_GRID), interpolation=cv2.INTER_AREA)
-    pose = MapPose(t, y, x, -z, tel.heading_deg, 0.0, 0.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg,
-                   -ground.ground_up_m)  # fmt: skip
-    gmap.add_classified(grid, cam, 1.0, FRAME_SIZE, pose, t)
+    ground = _fuse_votes(gmap, cam, tel, camera_enu, safe, t)
     found, _ = map_candidates(gmap, t, (y, x), disc)
     out: list[Candidate] = []
     for c in found:
@@ -566,7 +626,7 @@ def _pick_truth(
     hit = world.ray_hit(camera, np.array([ned[1], ned[0], -ned[2]]), 400.0)
     out: dict[str, Any] = {"t": round(t, 2), "x_m": None, "y_m": None, "range_m": None, "label_safe": None}
     if hit is not None:
-        td = world.touchdown(hit[0], hit[1], hit[2], (0.0, 0.0, 0.0), cfg)
+        td = world.touchdown(hit[0], hit[1], hit[2], (0.0, 0.0, 0.0))
         out.update(
             x_m=round(hit[0], 2),
             y_m=round(hit[1], 2),
