@@ -15,22 +15,30 @@ roofs, the river's edge), 15-40 m above the surface below it (trees and
 roofs included) and at least 5 m above the highest surface within 20 m (not
 inside a gap in a canopy), at any heading, the camera 45 deg down.
 
-**Truth at touchdown.** ``label_safe``: every cell of the footprint disc
-(``geometric.footprint_radius_m``, 0.55 m) around the touchdown point is
-safe by the labels (the issue's criterion: a landing is safe or unsafe by
-it); ``vehicle_safe``: the two-radii rule on the survey's heights
-(``terrain.truth.vehicle_truth``), reported beside it. A vehicle that
-touches the ground outside a commit is an unsafe landing whatever the
-ground.
+**Truth at touchdown** (the bench's own constants, ``terrain.truth.BENCH_TRUTH``, never the
+config under test). ``vehicle_safe``: the two-radii rule on the survey's
+heights (``terrain.truth.vehicle_truth``: nothing more than 10 cm off level
+inside the skids' 0.55 m, nothing rising inside the propellers' 0.8 m, all
+surveyed and dry): what the vehicle touches and sweeps, the headline
+(issue 28). ``label_safe``: every cell of the 1 m footprint disc around the
+touchdown point is safe by the labels (what the classifier learns), reported
+beside it. A vehicle that touches the ground outside a commit is an unsafe
+landing whatever the ground.
 
 JSON: the marked bench's fields (``runs``, ``seed``, ``jobs``,
-``successes`` = safe landings, ``time_s`` {median, max} of the safe
-landings, ``sim_speedup``, ``wall_s``, ``failures``, ``per_run``) and
-``safe_landings``, ``unsafe_landings``, ``gave_up`` {count, reasons},
-``timeouts``, ``candidates_picked``, ``candidates_rejected`` (sums over the
-runs), ``time_all_s`` (median over every run), and per run the start, the
-nearest safe site's distance, the touchdown point (local m and survey CRS)
-with its truth and speeds, the modes and the mode changes.
+``successes`` = safe landings by the vehicle's truth, ``time_s`` {median,
+max} of the safe landings, ``sim_speedup``, ``wall_s``, ``failures``,
+``per_run``) and ``safe_landings``, ``unsafe_landings``,
+``label_safe_landings``, ``gave_up`` {count, reasons}, ``timeouts``,
+``candidates_picked``, ``candidates_rejected`` (sums over the runs),
+``time_all_s`` (median over every run); where the time went
+(``where_time_goes``: ``time_per_mode_s``, ``rejections_by_reason``,
+``shifts_by_reason``, ``shifts``, ``picks_label_safe``, ``map_at_pick``);
+and per run the start, the nearest safe site's distance, the touchdown
+point (local m and survey CRS) with both truths and its speeds, the modes,
+the time in each, the shifts, the map's summary at the end, the mode
+changes and, with ``--pictures DIR``, a failed run's track picture
+(``DIR/run-NN.png``).
 """
 
 from __future__ import annotations
@@ -108,6 +116,7 @@ _world: TerrainWorld | None = None
 _cfg: Config | None = None
 _clf: Any = None
 _ground_map = False  # candidates from the ground map (bench_unmarked sets it before the workers fork)
+_pictures: Path | None = None  # a failed run's track picture goes here (bench_unmarked's ``pictures``)
 
 
 def start_cells(model: TerrainModel, inside: np.ndarray, d: np.ndarray, sc: UnmarkedScenario = SCENARIO) -> np.ndarray:
@@ -168,7 +177,15 @@ def _run_one(i: int, start: UnmarkedStart, seed: int, model_path: str | None) ->
         res = _fly(_world, _cfg, start, seed, _clf, ground_map=_ground_map)
     except Exception as e:  # a crashed run is a failure with a reason, not a crashed bench
         return {"run": i, "seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {e}", "time_s": 0.0}
-    return _summary(i, seed, start, res, _world)
+    out = _summary(i, seed, start, res, _world)
+    if _pictures is not None and not _safe(out) and res.path:
+        from touchdownd.sim.unmarked import track_image
+
+        _pictures.mkdir(parents=True, exist_ok=True)
+        pic = _pictures / f"run-{i:02d}.png"
+        cv2.imwrite(str(pic), track_image(_world, res.path, res.checks, res.touchdown))
+        out["picture"] = str(pic)
+    return out
 
 
 def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, world: TerrainWorld) -> dict[str, Any]:
@@ -207,6 +224,9 @@ def _summary(i: int, seed: int, start: UnmarkedStart, res: UnmarkedResult, world
         "picks": res.picks,
         "track_start_failures": res.track_start_failures,
         "track_losses": res.track_losses,
+        "shifts": res.shifts,
+        "mode_time_s": res.mode_time_s,
+        "ground_map": res.ground_map,
         "modes": res.modes,
         "changes": res.changes,
     }
@@ -275,17 +295,19 @@ def bench_unmarked(
     jobs: int | None = None,
     config_path: str | None = None,
     ground_map: bool = False,
+    pictures: Path | None = None,
 ) -> dict[str, Any]:
     """Run the bench and return the JSON summary (module docstring); ``ground_map``: candidates from
-    the ground map fused over frames (``run_unmarked``'s, issue 28 in progress)."""
-    global _world, _cfg, _clf, _ground_map
+    the ground map fused over frames (``run_unmarked``'s, issue 28 in progress); ``pictures``: a
+    directory for each failed run's track over the terrain (``run-NN.png``)."""
+    global _world, _cfg, _clf, _ground_map, _pictures
     if runs < 1:
         raise ValueError(f"--runs {runs}: expected at least 1")
     cfg = load_config(config_path)
     world, inside, dist, cells = prepare(where)
     starts = draw_starts(world, cells, runs, seed)
     seeds = [seed * 1000 + i for i in range(runs)]
-    _world, _cfg, _clf, _ground_map = world, cfg, None, ground_map
+    _world, _cfg, _clf, _ground_map, _pictures = world, cfg, None, ground_map, pictures
     jobs = max(1, min(jobs or os.cpu_count() or 1, runs))
     wall0 = time.perf_counter()
     results: list[dict[str, Any]] = [{}] * runs
@@ -328,24 +350,81 @@ def _progress(r: dict[str, Any], done: int, runs: int) -> dict[str, Any]:
     td = r.get("touchdown") or {}
     print(
         f"bench unmarked: run {r['run']} ({done}/{runs}): {r['outcome']} at {r['time_s']:.0f} s, "
-        f"label_safe={td.get('label_safe')}: {r['reason']}",
+        f"vehicle_safe={td.get('vehicle_safe')} label_safe={td.get('label_safe')}: {r['reason']}",
         file=sys.stderr,
         flush=True,
     )
     return r
 
 
-def _safe(r: dict[str, Any]) -> bool:
+def _safe(r: dict[str, Any], truth: str = "vehicle_safe") -> bool:
+    """A safe landing: a commit that set down where ``truth`` (the vehicle's, or ``label_safe``) says
+    the ground holds the vehicle."""
     td = r.get("touchdown")
-    return (
-        r["outcome"] == "landed" and td is not None and td["label_safe"] and r["reason"] == "autopilot reports landed"
-    )
+    return r["outcome"] == "landed" and td is not None and bool(td[truth]) and r["reason"] == "autopilot reports landed"
+
+
+REJECTION_KINDS = (  # (what a rejection's reason says, its key in rejections_by_reason)
+    ("site safety", "check: site safety"),
+    ("above the ground below is under the airframe", "check: obstacle under the airframe"),
+    ("frames in the window", "check: too few frames"),
+    ("candidate lost", "lost while low"),
+    ("no fresh functional altitude", "no functional altitude"),
+    ("no fresh geometric verdict", "no geometric verdict"),
+    ("shift not arrived", "shift not arrived"),
+)
+
+
+def _rejection_kind(change: str) -> str:
+    for said, key in REJECTION_KINDS:
+        if said in change:
+            return key
+    return "other"
+
+
+def where_time_goes(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Issue 28's diagnostics over the runs: simulated time per mode (total s and the median per
+    run, 0 where a run never entered it), rejections and shifts by reason, and how much the map
+    knew at each pick (cells of 0.5 m with classifier evidence, and with depth)."""
+    modes = sorted({m for r in results for m in r.get("mode_time_s", {})})
+    per_mode = {
+        m: {
+            "total_s": round(sum(r.get("mode_time_s", {}).get(m, 0.0) for r in results), 1),
+            "median_per_run_s": round(statistics.median(r.get("mode_time_s", {}).get(m, 0.0) for r in results), 1),
+        }
+        for m in modes
+    }
+    rejected: dict[str, int] = {}
+    shifted: dict[str, int] = {}
+    for r in results:
+        for c in r.get("changes", []):
+            if "-> site_rejected" in c:
+                k = _rejection_kind(c)
+                rejected[k] = rejected.get(k, 0) + 1
+            elif "-> site_shift" in c:
+                k = _rejection_kind(c)
+                shifted[k] = shifted.get(k, 0) + 1
+    picks = [p for r in results for p in r.get("picks", [])]
+    known = [p["map_known"] for p in picks if "map_known" in p]
+    depth = [p["map_with_depth"] for p in picks if "map_with_depth" in p]
+    return {
+        "time_per_mode_s": per_mode,
+        "rejections_by_reason": dict(sorted(rejected.items())),
+        "shifts_by_reason": dict(sorted(shifted.items())),
+        "shifts": sum(r.get("shifts", 0) for r in results),
+        "picks_label_safe": sum(1 for p in picks if p.get("label_safe")),
+        "map_at_pick": {
+            "known_cells_median": statistics.median(known) if known else None,
+            "with_depth_cells_median": statistics.median(depth) if depth else None,
+        },
+    }
 
 
 def summarise(results: list[dict[str, Any]], runs: int, seed: int, jobs: int, wall: float) -> dict[str, Any]:
     """The JSON summary of the runs (module docstring)."""
     safe = [r for r in results if _safe(r)]
     unsafe = [r for r in results if r["outcome"] == "landed" and not _safe(r)]
+    label_safe = [r for r in results if _safe(r, "label_safe")]
     gave_up = [r for r in results if r["outcome"] == "gave_up"]
     other = [r for r in results if r["outcome"] not in ("landed", "gave_up")]
     times = [r["time_s"] for r in safe]
@@ -359,6 +438,8 @@ def summarise(results: list[dict[str, Any]], runs: int, seed: int, jobs: int, wa
         "successes": len(safe),
         "safe_landings": len(safe),
         "unsafe_landings": len(unsafe),
+        "truth": "vehicle_safe (the bench's own radii, touchdownd.terrain.truth.BENCH_TRUTH)",
+        "label_safe_landings": len(label_safe),
         "gave_up": {"count": len(gave_up), "reasons": [r["reason"] for r in gave_up]},
         "timeouts": len([r for r in other if r["outcome"] == "timeout"]),
         "errors": len([r for r in other if r["outcome"] == "error"]),
@@ -379,6 +460,7 @@ def summarise(results: list[dict[str, Any]], runs: int, seed: int, jobs: int, wa
             "latency_s": SCENARIO.latency_s,
             "gimbal_jitter_deg": SCENARIO.gimbal_jitter_deg,
         },
+        **where_time_goes(results),
         "failures": [
             {"run": r["run"], "outcome": r["outcome"], "reason": r["reason"]} for r in results if not _safe(r)
         ],

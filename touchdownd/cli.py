@@ -364,8 +364,9 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
 def _bench_unmarked(args: argparse.Namespace) -> int:
     from touchdownd.bench_unmarked import SurveyArea, bench_unmarked
 
+    pictures = Path(args.pictures) if getattr(args, "pictures", None) else None
     summary = bench_unmarked(
-        SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config, args.ground_map
+        SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config, args.ground_map, pictures
     )
     _print_json(summary, args.json)
     return 0
@@ -439,11 +440,14 @@ def _bench_faults(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from touchdownd.plot import plot_log
+    from touchdownd.plot import plot_log, plot_map
 
     log = Path(args.log)
     out = Path(args.out) if args.out else log.with_suffix(".png")
     print(plot_log(log, out))
+    drawn = plot_map(log, out.with_name(out.stem + "-map.png"))  # an unmarked landing's ground map
+    if drawn is not None:
+        print(drawn)
     return 0
 
 
@@ -627,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="psdk-emulator: each run through the PSDK shim in real time, then the same seeds in the simulator",
     )
     bl.add_argument("--json", help="also write the summary here")
+    bl.add_argument("--pictures", help="unmarked: a directory for each failed run's track over the terrain")
     bl.set_defaults(func=_bench)
     bp = bsub.add_parser("pipeline", help="camera -> worker -> policy on a synthetic 1920x1080 30 FPS stream")
     bp.add_argument("--duration", type=float, default=20.0, help="seconds of sustained streaming")

@@ -88,3 +88,71 @@ def plot_log(log_path: Path, out_path: Path) -> Path:
     fig.savefig(out_path, dpi=90)
     plt.close(fig)
     return out_path
+
+
+def plot_map(log_path: Path, out_path: Path) -> Path | None:
+    """Write a PNG of the flight log's last ground-map snapshot (issue 28; ``ground_map`` records):
+    P(safe) of the fused classifier votes (red unsafe .. green safe, grey unknown), the fused depth
+    heights as contours, the vehicle's path (the simulator's ``vehicle`` records, or the daemon's
+    displacement from the engagement's origin), where each check began (white), each shift began
+    (yellow), each rejection (red x) and the commit (blue). Returns ``out_path``, or None when the
+    log holds no snapshot. North up, metres in the local frame."""
+    import numpy as np
+
+    records = list(read_log(log_path))
+    snaps = [r for r in records if r["type"] == "ground_map"]
+    if not snaps:
+        return None
+    s = snaps[-1]
+    n, block = int(s["side"]), float(s["block_m"])
+    on, oe = (float(v) for v in s["origin_ne_m"])
+    p = np.array(s["p_safe_pct"], float).reshape(n, n) / 100.0
+    h = np.array([np.nan if v is None else v / 100.0 for v in s["height_cm"]], float).reshape(n, n)
+    extent = (oe, oe + n * block, on, on + n * block)  # east left..right, north bottom..top (row 0 south)
+    fig, ax = plt.subplots(figsize=(8, 8))
+    rgb = plt.get_cmap("RdYlGn")(p)[..., :3]
+    rgb[np.abs(p - 0.5) < 0.02] = 0.75  # unknown: grey
+    ax.imshow(rgb, origin="lower", extent=extent, interpolation="nearest")
+    if np.isfinite(h).sum() >= 4:
+        e = oe + (np.arange(n) + 0.5) * block
+        nn = on + (np.arange(n) + 0.5) * block
+        cs = ax.contour(e, nn, np.ma.masked_invalid(h), levels=8, colors="k", linewidths=0.6)
+        ax.clabel(cs, fontsize=6, fmt="%.1f")
+    # the path and the events, north/east
+    path = [(r["t"], r["y_m"], r["x_m"]) for r in records if r["type"] == "vehicle"]
+    if not path:
+        o = s.get("engaged_origin_ned_m")
+        if o is not None and all(v is not None for v in o):
+            path = [(r["t"], o[0] + r["displacement_ned_m"][0], o[1] + r["displacement_ned_m"][1])
+                    for r in records if r["type"] == "terrain_inputs"]  # fmt: skip
+    if path:
+        ts = np.array([q[0] for q in path])
+        ax.plot([q[2] for q in path], [q[1] for q in path], "-", color="tab:blue", lw=1.2, label="path")
+
+        def at(t: float) -> tuple[float, float]:
+            k = int(np.clip(np.searchsorted(ts, t), 0, len(path) - 1))
+            return path[k][2], path[k][1]
+
+        marks = {
+            "site_check": ("o", "white", "check"),
+            "site_shift": ("s", "gold", "shift"),
+            "site_rejected": ("x", "red", "rejected"),
+            "commit": ("*", "tab:blue", "commit"),
+        }
+        shown: set[str] = set()
+        for r in records:
+            if r["type"] != "mode_change" or r["mode"] not in marks:
+                continue
+            mk, col, name = marks[r["mode"]]
+            x, y = at(r["t"])
+            ax.plot(x, y, mk, color=col, mec="k", ms=9, label=None if name in shown else name)
+            shown.add(name)
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(f"ground map at t={s['t']:.1f} s: {s['known']} cells known, {s['with_depth']} with depth")
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=90)
+    plt.close(fig)
+    return out_path
