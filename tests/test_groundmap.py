@@ -352,3 +352,25 @@ def test_a_depth_frame_lands_in_the_map_where_the_geometry_puts_it():
     assert fuse(m, g, MapPose(2.0, 10.0, 20.0, -7.0, 90.0), 90.0, 3.0) == "stale pose"
     assert fuse(m, g, pose, math.nan, 3.0) == "pose not finite"
     assert ground_problem(DepthGround(np.zeros((3, 2)), np.zeros((4, 2)))) is not None
+
+
+def test_a_frames_candidates_are_dropped_where_the_map_says_unsafe_or_too_far():
+    """Camera 20 m above level ground (NED down -20, ground 0), heading north. Ground the fused
+    votes call unsafe under a candidate straight ahead-down: dropped; unknown ground: kept; a
+    candidate whose ray meets the ground 150 m off (beyond max_range_m 80): dropped, whatever
+    the map says (the frame's size judgement assumes it lies within that range)."""
+    from touchdownd.groundmap.votes import vetted
+    from touchdownd.perception.candidates import Candidate
+
+    def cand(tilt_deg: float) -> Candidate:
+        t = math.radians(tilt_deg)
+        return Candidate(0.0, 0.0, (math.cos(t), 0.0, -math.sin(t)), 0.0, tilt_deg, 1.0, 5.0, 0.1, 1.0)
+
+    m = GroundMap.around(0.0, 0.0)
+    near, far = cand(-45.0), cand(-math.degrees(math.atan2(20.0, 150.0)))
+    cam = (0.0, 0.0, -20.0)
+    assert vetted(m, 0.0, cam, 0.0, 0.0, [near, far], 0.5, 80.0) == (near,)
+    cn, ce = m.centres()
+    m.logodds[np.hypot(cn - 20.0, ce) <= 3.0] = -4.0  # unsafe 20 m north, where `near` meets the ground
+    assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.5, 80.0) == ()
+    assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.0, 80.0) == (near,)  # no veto by votes when p_min is 0

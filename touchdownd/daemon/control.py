@@ -461,8 +461,8 @@ class Controller:
         if site.candidates_seq != self._vetted[0]:
             kept = site.candidates
             if pos is not None and est.seq == site.candidates_seq and math.isfinite(self._ground_down):
-                p_min = self.cfg.policy.unmarked.map_min_p_safe
-                kept = vetted(gmap, est.t, pos, tel.heading_deg, self._ground_down, site.candidates, p_min)
+                p_min, max_range = self.cfg.policy.unmarked.map_min_p_safe, self.cfg.policy.unmarked.max_range_m
+                kept = vetted(gmap, est.t, pos, tel.heading_deg, self._ground_down, site.candidates, p_min, max_range)
             self._vetted = (site.candidates_seq, kept)
         return self._vetted[1]
 

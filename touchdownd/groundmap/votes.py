@@ -9,14 +9,16 @@ home altitude) and voted into the map (``GroundMap.add_classified``).
 ``vetted``: the candidates one frame picked (``touchdownd.perception.candidates``,
 best first) less those whose ground the map's fused votes call unsafe: mean
 P(safe) below ``p_min`` over the disc of ``radius_m`` where the candidate's ray
-meets that ground (``p_safe_along``). Unknown ground (NaN) is kept: the
-approach and the final geometric check still judge it.
+meets that ground (``p_safe_along``), and those whose ray meets it beyond
+``max_range_m``. Unknown ground (NaN) is kept: the approach and the final
+geometric check still judge it.
 
 Units: m, deg; the local NED frame.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -56,15 +58,22 @@ def vetted(
     ground_down_m: float,
     found: Sequence[Candidate],
     p_min: float,
+    max_range_m: float = math.inf,
     radius_m: float = VET_RADIUS_M,
 ) -> tuple[Candidate, ...]:
-    """``found`` (in order) less the candidates the map calls unsafe (module docstring); all of them
-    when ``p_min`` is 0."""
-    if p_min <= 0:
-        return tuple(found)
+    """``found`` (in order) less the candidates the map calls unsafe (module docstring; none when
+    ``p_min`` is 0) and those whose ray meets that ground farther than ``max_range_m``: the
+    candidate rule judges a region's size on the premise that it lies no farther (``CandidateRule``),
+    which the frame alone cannot check and the map's ground can."""
     out = []
+    height = ground_down_m - camera_ned[2]
     for c in found:
-        p = p_safe_along(m, now, camera_ned, heading_deg, c.direction, ground_down_m, radius_m)
-        if not (p < p_min):
-            out.append(c)
+        d = c.direction[2] / max(math.sqrt(sum(v * v for v in c.direction)), 1e-12)
+        if math.isfinite(height) and height > 0 and (d <= 1e-6 or height / d > max_range_m):
+            continue
+        if p_min > 0:
+            p = p_safe_along(m, now, camera_ned, heading_deg, c.direction, ground_down_m, radius_m)
+            if p < p_min:
+                continue
+        out.append(c)
     return tuple(out)

@@ -249,7 +249,8 @@ def run_unmarked(
                 if not ground_map:
                     ground = _fuse_votes(gmap, cam, tel, camera_enu, safe, t)
                     here = (cy, cx, -(cz - home_up))
-                    found = list(vetted(gmap, t, here, tel.heading_deg, -ground.ground_up_m, found, u.map_min_p_safe))
+                    found = list(vetted(gmap, t, here, tel.heading_deg, -ground.ground_up_m, found, u.map_min_p_safe,
+                                        u.max_range_m))  # fmt: skip
                 else:
                     found = _map_candidates(gmap, disc, cam, tel, (cx, cy, cz - home_up), safe, t, rule)
                 seen_from[seq] = (veh.heading_deg, veh.camera_position())
