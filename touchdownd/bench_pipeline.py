@@ -22,7 +22,17 @@ then:
 * ``latency_ms``: frame arrival (decoded) to command, p50/p99/max;
 * ``detected``: fraction of processed frames with the pad found;
 * ``rss_mb``: peak resident memory (VmHWM) of the daemon process and of the
-  worker, and their sum.
+  worker, and their sum;
+* ``cpu_share``: each process's CPU seconds (user + system) per second of
+  stream (1.0 is one core kept busy): what a Raspberry Pi-class computer's
+  cores must give, judged against this machine's speed.
+
+``--classifier`` runs the unmarked-ground set instead: the terrain
+classifier's worker on the stream, the geometric check's worker on a
+synthetic D455 pair (level textured ground 4.5 m below) whenever it is idle,
+both fused into a ground map in the daemon's process as the controller
+does (classifier votes and depth points, with the level discs a site shift
+would read), and the marker worker alive beside them, idle.
 
 Timings are this machine's, under whatever else runs: compare within one run.
 """
@@ -33,6 +43,7 @@ import concurrent.futures as cf
 import dataclasses
 import math
 import multiprocessing as mp
+import os
 import statistics
 import tempfile
 import time
@@ -45,13 +56,32 @@ import numpy as np
 
 from touchdownd.config import CameraModel, load_config
 from touchdownd.daemon.camera import OpenCVCamera
+from touchdownd.groundmap.candidates import level_discs
+from touchdownd.groundmap.depth import fuse
+from touchdownd.groundmap.grid import GroundMap, MapPose
+from touchdownd.groundmap.votes import fuse_classified
 from touchdownd.observe import observe
-from touchdownd.perception.worker import ClassifierWorker, DetectionWorker, FrameWorker, WorkerResult
+from touchdownd.perception.worker import (
+    ClassifierWorker,
+    DetectionWorker,
+    FrameWorker,
+    GeometricWorker,
+    WorkerResult,
+)
 from touchdownd.policy.machine import Cameras, Context, PolicyState, step
 from touchdownd.records import Frame, Telemetry
 
 STREAM = (1920, 1440)
 CAMERA = "h20t-wide"
+
+
+def _cpu_s(pid: int | str) -> float:
+    """CPU seconds (user + system) the process ``pid`` ("self": this one) has used; NaN when gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def _vm_hwm_mb(pid: int | str) -> float:
@@ -131,9 +161,11 @@ def _live_path(
     worker: FrameWorker,
     duration_s: float,
     handle: Callable[[Frame, WorkerResult, float], None],
+    others: dict[str, int] | None = None,
 ) -> dict[str, Any]:
     """Play ``video`` at 30 FPS through the camera adapter into ``worker``, newest frame only;
-    ``handle(frame, result, now)`` turns each result into what the daemon does with it."""
+    ``handle(frame, result, now)`` turns each result into what the daemon does with it. CPU
+    shares are measured for this process, the worker and the ``others`` (name: pid)."""
     camera = OpenCVCamera(str(video), model.name, 0.5, loop_file=True)
     lat: list[float] = []
     processed = 0
@@ -143,6 +175,8 @@ def _live_path(
         while camera.latest() is None and time.monotonic() < t_end:
             time.sleep(0.01)
         start = time.monotonic()
+        pids = {"daemon": "self", "worker": worker.pid or 0, **(others or {})}
+        cpu0 = {k: _cpu_s(p) for k, p in pids.items()}
         frames0 = camera.status().frames
         last_seq = -1
         while time.monotonic() - start < duration_s:
@@ -161,6 +195,7 @@ def _live_path(
             lat.append((time.monotonic() - frame.arrival_t) * 1000.0)  # arrival (decoded) to decision
             processed += 1
         wall = time.monotonic() - start
+        cpu = {k: round((_cpu_s(p) - cpu0[k]) / wall, 3) for k, p in pids.items()}
         frames_in = camera.status().frames - frames0
         rss_main, rss_worker = _vm_hwm_mb("self"), _vm_hwm_mb(worker.pid or 0)
     finally:
@@ -172,6 +207,7 @@ def _live_path(
         "frames_in": frames_in,
         "rss_main": rss_main,
         "rss_worker": rss_worker,
+        "cpu_share": cpu,
     }
 
 
@@ -198,19 +234,43 @@ def bench_pipeline_classifier(
             frames_in_file = pool.submit(make_stream, video, config, min(duration_s, 10.0), 30.0, seed).result()
         markers = DetectionWorker(cfg.landing_pad, cfg.detector, {model.name: model})
         worker = ClassifierWorker(model_path, threads=1)
+        stereo = cfg.stereo_cameras["d455"]
+        geo = GeometricWorker(cfg, "d455")
+        first, second = _level_pair(cfg, stereo, geo.size, 4.5, seed)
+        gmap = GroundMap.around(0.0, 0.0)
         verdicts: list[bool] = []
+        depth_frames = level = 0
+        map_s: list[float] = []
 
         def decide(frame: Frame, res: WorkerResult, now: float) -> None:
+            nonlocal depth_frames, level
             assert res.site is not None
             verdicts.append(res.site.central_safe)
+            t0 = time.perf_counter()
+            g = res.site.grid_size
+            share = np.asarray(res.site.grid, np.float32).reshape(g, g) / 100.0
+            pose = MapPose(now, 0.0, 0.0, -20.0, 0.0, 0.0, 0.0, 0.0, -50.0)
+            fuse_classified(gmap, share, model, 1.0, model.resolution, pose, now)
+            if geo.busy:
+                got = geo.result(0.0)
+                if got is not None and got.ground is not None:
+                    fuse(gmap, got.ground, MapPose(now, 0.0, 0.0, -4.5, 0.0), 0.0, now)
+                    level = len(level_discs(gmap, now, (0.0, 0.0), 4.0, min_m=1.0))
+                    depth_frames += 1
+            if not geo.busy:
+                geo.submit_pair(now, frame.seq, stereo.name, first, second, np.array([0.0, 0.0, 1.0]))
+            map_s.append(time.perf_counter() - t0)
 
         try:
-            live = _live_path(video, model, worker, duration_s, decide)
+            live = _live_path(video, model, worker, duration_s, decide,
+                              {"geometric_worker": geo.pid or 0, "marker_worker_idle": markers.pid or 0})  # fmt: skip
             rss_markers = _vm_hwm_mb(markers.pid or 0)
+            rss_geo = _vm_hwm_mb(geo.pid or 0)
             info = dict(worker.info)
         finally:
             worker.close()
             markers.close()
+            geo.close()
     wall, processed, frames_in = live["wall"], live["processed"], live["frames_in"]
     return {
         "bench": "pipeline-classifier",
@@ -222,14 +282,39 @@ def bench_pipeline_classifier(
         "fps_out": round(processed / wall, 2),
         "processed_fraction": round(processed / frames_in, 4) if frames_in else 0.0,
         "central_safe_fraction": round(float(np.mean(verdicts)), 3) if verdicts else None,
+        "depth_frames_fused": depth_frames,
+        "level_discs_last": level,
+        "map_ms_per_frame": _latency([1000.0 * v for v in map_s]),
         "latency_ms": _latency(live["latency"]),
+        "cpu_share": {
+            "daemon": live["cpu_share"]["daemon"],
+            "classifier_worker": live["cpu_share"]["worker"],
+            "geometric_worker": live["cpu_share"]["geometric_worker"],
+            "marker_worker_idle": live["cpu_share"]["marker_worker_idle"],
+        },
         "rss_mb": {
             "daemon": round(live["rss_main"], 1),
             "classifier_worker": round(live["rss_worker"], 1),
+            "geometric_worker": round(rss_geo, 1),
             "marker_worker_idle": round(rss_markers, 1),
-            "total": round(live["rss_main"] + live["rss_worker"] + rss_markers, 1),
+            "total": round(live["rss_main"] + live["rss_worker"] + rss_geo + rss_markers, 1),
         },
     }
+
+
+def _level_pair(
+    cfg: Any, stereo: Any, size: tuple[int, int], drop_m: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """A rectified pair (grey, ``size``) of level, textured ground ``drop_m`` below: the second
+    image the first shifted left by the disparity ``f B / Z`` (the stereo camera's baseline)."""
+    from touchdownd.perception.stereo import StereoMatcher
+
+    m = StereoMatcher(stereo, cfg.cameras[stereo.imager], size=size)
+    d = int(round(m.fx * stereo.baseline_m / drop_m))
+    rng = np.random.default_rng(seed)
+    w, h = size
+    tex = cv2.GaussianBlur(rng.integers(0, 256, (h, w + d), dtype=np.uint8), (0, 0), 1.2)
+    return np.ascontiguousarray(tex[:, :w]), np.ascontiguousarray(tex[:, d:])  # left, right: x - d
 
 
 def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
@@ -284,6 +369,7 @@ def bench_pipeline(duration_s: float = 20.0, seed: int = 0, config: str | None =
         "processed_fraction": round(processed / frames_in, 4) if frames_in else 0.0,
         "detected": round(detected / processed, 3) if processed else 0.0,
         "latency_ms": _latency(lat),
+        "cpu_share": {"daemon": live["cpu_share"]["daemon"], "worker": live["cpu_share"]["worker"]},
         "rss_mb": {
             "daemon": round(rss_main, 1),
             "worker": round(rss_worker, 1),

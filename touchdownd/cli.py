@@ -638,7 +638,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seed", type=int, default=0)
     bp.add_argument("--json", help="also write the summary here")
     bp.add_argument(
-        "--classifier", action="store_true", help="the terrain classifier's path instead (camera -> worker -> decision)"
+        "--classifier",
+        action="store_true",
+        help="the unmarked-ground set instead: classifier and geometric workers, the ground map",
     )
     bp.add_argument("--model", help="with --classifier: TFLite model (default: the shipped one)")
     bp.set_defaults(func=_bench_pipeline)
