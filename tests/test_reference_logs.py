@@ -54,7 +54,8 @@ def _replay_altered(tmp_path, name: str, lines: list[str]) -> dict:
 
 def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
     """The unmarked log's ticks carry what the policy read: lower the geometric check's site
-    safety at the tick that committed and the replay rejects the site instead."""
+    safety at the tick that committed and the replay does not commit: it shifts to the level
+    ground the same tick says the map held (the site shift, issue 28)."""
     name = "unmarked-box"
     assert (name, 0) in reference.RUNS
     with gzip.open(reference.path_of(name, 0), "rt") as f:
@@ -66,7 +67,8 @@ def test_a_changed_verdict_in_the_unmarked_reference_log_is_caught(tmp_path):
     res = _replay_altered(tmp_path, name, lines)
     assert not res["identical"]
     assert res["first_differences"][0]["mode"] == "commit"
-    assert res["first_differences"][0]["differences"]["mode"] == ("commit", "site_rejected")
+    assert '"shifts_ne_m":[[' in lines[j]  # the map offered level ground at that tick
+    assert res["first_differences"][0]["differences"]["mode"] == ("commit", "site_shift")
 
 
 def test_a_flipped_pose_in_the_pose_baseline_log_is_caught(tmp_path):
