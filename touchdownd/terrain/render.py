@@ -487,9 +487,15 @@ class TerrainRenderer:
     def _detail(self, east: np.ndarray, north: np.ndarray) -> np.ndarray:
         """The detail texture (zero mean, unit-ish spread) at local (east, north) points (m)."""
         out = np.zeros(east.shape, np.float32)
+        period = np.float32(_DETAIL_TILE)
         for texel in _DETAIL_TEXEL_M:
             inv = np.float32(1.0 / texel)
-            out += cv2.remap(self._detail_tile, east * inv, north * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            # into one period first: remap turns its coordinates into 16-bit fixed point, and beyond
+            # 32767 texels (655 m at 2 cm) they saturate, the texture goes flat and a stereo pair
+            # over it matches nothing but noise
+            u = np.mod(east * inv, period)
+            v = np.mod(north * -inv, period)
+            out += cv2.remap(self._detail_tile, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return out * np.float32(1.0 / math.sqrt(len(_DETAIL_TEXEL_M)))
 
     def render_pair(
