@@ -139,3 +139,23 @@ def test_a_safe_disc_seen_obliquely_measures_as_its_foreshortened_width(wide):
     across = d * math.tan(math.radians(c.rho_deg))
     assert across == pytest.approx(8.0 * math.sin(math.radians(45.0)), rel=0.10)
     assert across <= 8.0
+
+
+def test_a_site_the_tracker_cannot_follow_is_no_candidate(wide):
+    """The same safe block over textured ground and over a featureless grey (a sky past the
+    horizon, still water): the tracker could begin on the first only, so only the first is
+    offered (``SiteTracker.classified``), and the other is counted as untrackable."""
+    from touchdownd.perception.site import SiteTracker
+    from touchdownd.perception.track import CameraView
+
+    m = _mask((300, 450, 150, 350))
+    rng = np.random.default_rng(1)
+    size = (640, 480)
+    flat = np.clip(128 + rng.normal(0, 1.0, (size[1], size[0])), 0, 255).astype(np.uint8)
+    textured = np.clip(128 + 40 * rng.standard_normal((size[1] // 8, size[0] // 8)), 0, 255).astype(np.uint8)
+    textured = np.clip(np.kron(textured, np.ones((8, 8))) + rng.normal(0, 1.0, flat.shape), 0, 255).astype(np.uint8)
+    view = CameraView(1.0, 0.0, -45.0, 0.0)
+    site = SiteTracker(wide, RULE)
+    assert len(find_candidates(m, size, wide, 1.0, 0.0, -45.0, RULE)) == 1
+    assert len(site.classified(1, textured, m, view)) == 1 and site.untrackable == 0
+    assert site.classified(2, flat, m, view) == [] and site.untrackable == 1

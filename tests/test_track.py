@@ -116,3 +116,21 @@ def test_a_blank_frame_cannot_start_a_track_and_bad_frames_are_refused():
     assert tracker.update(np.full((480, 640), 128, np.uint8), view) is None
     with pytest.raises(ValueError, match="2-D uint8 grey"):
         tracker.start(np.zeros((480, 640, 3), np.uint8), (320.0, 240.0), view)
+
+
+def test_featureless_ground_is_not_trackable_however_its_noise_ranks(world):
+    """goodFeaturesToTrack ranks corners against the best in the window: in a grey sky with
+    sensor noise the best is noise, which no later frame repeats. The absolute floor
+    (``min_eigen``) leaves such a window without features: not trackable, no start."""
+    wide = load_config().cameras["h20t-wide"]
+    rng = np.random.default_rng(3)
+    sky = np.clip(128 + rng.normal(0, 1.0, (240, 320)), 0, 255).astype(np.uint8)
+    view = CameraView(1.0, 0.0, -45.0, 0.0)
+    t = GroundTracker(wide)
+    assert not t.trackable(sky, (160.0, 120.0)) and not t.start(sky, (160.0, 120.0), view)
+    # without the floor the noise alone would start a track
+    assert GroundTracker(wide, TrackParams(min_eigen=0.0)).trackable(sky, (160.0, 120.0))
+    # the rendered ground is trackable
+    grey = next(iter(_flight(world, 1, 0.0, 1.0)))[0]
+    h, w = grey.shape
+    assert t.trackable(grey, (w / 2.0, h / 2.0))

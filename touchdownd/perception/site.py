@@ -13,7 +13,9 @@ the gimbal camera, in the order it needs it:
 * **the tracked point** (``start`` then ``track_scaled``): a ``GroundTracker``
   (KLT, corrected by the known rotation: ``touchdownd.perception.track``)
   begun at the picked candidate's pixel in the frame it came from, then
-  carried through every new frame. Each position is a ``Detection`` (the
+  carried through every new frame. A candidate without texture enough
+  around it for the tracker to begin (``GroundTracker.trackable``) is
+  dropped in ``classified``: its angles could not be followed. Each position is a ``Detection`` (the
   record the marked pad path uses: ``pad`` "site") of the stream frame's
   size, whose ``pixel_size`` is the candidate's inscribed disc (its angular
   diameter over the horizontal field of view) grown as the tracker's
@@ -100,6 +102,7 @@ class SiteTracker:
         self._scale = 1.0
         self.start_failures = 0
         self.losses = 0
+        self.untrackable = 0  # candidates dropped for want of texture to track (``classified``)
 
     def before_classify(self, view: CameraView) -> None:
         """Call before classifying a frame seen with ``view``: resets the E2 history on a turn."""
@@ -115,10 +118,16 @@ class SiteTracker:
         found = find_candidates(
             safe, size, self.camera, view.zoom, view.gimbal_pan_deg, view.gimbal_tilt_deg, self.rule
         )
-        self._kept[seq] = _Kept(to_track(grey, track_size(size)), view)
+        small = to_track(grey, track_size(size))
+        self._kept[seq] = _Kept(small, view)
         while len(self._kept) > KEPT:
             self._kept.popitem(last=False)
-        return found
+        # a site the tracker cannot follow cannot be approached by its angles: featureless
+        # ground (sky past the horizon, still water, an overexposed roof) is not a candidate
+        k = small.shape[1] / size[0]
+        keep = [c for c in found if self.tracker.trackable(small, (c.u * k, c.v * k))]
+        self.untrackable += len(found) - len(keep)
+        return keep
 
     def small(self, seq: int) -> np.ndarray | None:
         """Kept frame ``seq`` at the tracker's size (None: not kept)."""

@@ -24,6 +24,11 @@ binary descriptors match across large changes of view and scale, which
 this does not need, and quantise to whole pixels. A track that is lost is
 found again by the search, not by descriptors.
 
+The camera's auto exposure rescales a frame's brightness whenever the view's
+changes, which Lucas-Kanade (brightness constancy) cannot follow: the
+previous frame is first brought to this frame's exposure (``_exposed``: the
+median ratio of local means at the predicted correspondences).
+
 Each update keeps the features whose forward-backward flow agrees within
 ``fb_max_px``, fits a similarity (scale, rotation, shift; RANSAC) from their
 predicted to their tracked positions and moves the point by it: the point
@@ -65,8 +70,14 @@ class TrackParams:
     the frame's width); ``max_features`` / ``min_features``: how many are kept / below which the
     track is lost; ``klt_window_px`` and ``levels``: the Lucas-Kanade window and pyramid depth;
     ``fb_max_px``: the forward-backward disagreement a feature may have; ``ransac_px``: the
-    similarity fit's inlier distance; ``predict_rotation``: False turns the rotation prediction off
-    (KLT alone; for comparison)."""
+    similarity fit's inlier distance; ``min_eigen``: the least corner strength a feature needs
+    (OpenCV's ``cornerMinEigenVal``, 7 px block, on frames in 0-255: an absolute floor, as
+    ``goodFeaturesToTrack``'s quality is relative to the best corner in the window: in a
+    featureless window, sky or still water, its "corners" are the sensor's noise, which no frame
+    repeats; 2e-5 lies above the strongest corner of a grey sky with noise of 1 DN rms, 1.85e-5,
+    and a track needs ``min_features`` of them: ground the renderer draws from its orthophoto
+    has them at 30 m);
+    ``predict_rotation``: False turns the rotation prediction off (KLT alone; for comparison)."""
 
     window_frac: float = 0.15
     max_features: int = 80
@@ -75,6 +86,7 @@ class TrackParams:
     levels: int = 3
     fb_max_px: float = 1.0
     ransac_px: float = 2.0
+    min_eigen: float = 2e-5
     predict_rotation: bool = True
 
 
@@ -96,11 +108,15 @@ class GroundTracker:
         return len(self._pts)
 
     def _check(self, grey: np.ndarray) -> None:
+        self._check_frame(grey)
+        if self._prev is not None and grey.shape != self._prev.shape:
+            raise ValueError(f"tracker: frame {grey.shape} differs from the track's {self._prev.shape}")
+
+    @staticmethod
+    def _check_frame(grey: np.ndarray) -> None:
         if not isinstance(grey, np.ndarray) or grey.ndim != 2 or grey.dtype != np.uint8:
             got = f"{grey.dtype} {grey.shape}" if isinstance(grey, np.ndarray) else type(grey).__name__
             raise ValueError(f"tracker: expected a 2-D uint8 grey frame, got {got}")
-        if self._prev is not None and grey.shape != self._prev.shape:
-            raise ValueError(f"tracker: frame {grey.shape} differs from the track's {self._prev.shape}")
 
     def _pick(self, grey: np.ndarray, keep: np.ndarray) -> np.ndarray:
         """``keep`` plus new corners in the window around the point (not near the kept ones)."""
@@ -120,7 +136,21 @@ class GroundTracker:
         new = cv2.goodFeaturesToTrack(grey, want, 0.01, 5, mask=mask, blockSize=7)
         if new is None:
             return keep
-        return np.vstack([keep, new.reshape(-1, 2).astype(np.float32)])
+        new = new.reshape(-1, 2).astype(np.float32)
+        strength = cv2.cornerMinEigenVal(grey[y0:y1, x0:x1], 7, 3)
+        at = strength[
+            np.clip(np.rint(new[:, 1]).astype(int) - y0, 0, y1 - y0 - 1),
+            np.clip(np.rint(new[:, 0]).astype(int) - x0, 0, x1 - x0 - 1),
+        ]
+        return np.vstack([keep, new[at >= self.p.min_eigen]])
+
+    def trackable(self, grey: np.ndarray, point_px: tuple[float, float]) -> bool:
+        """True when ``grey`` has texture enough around ``point_px`` for a track to begin there (at
+        least ``min_features`` corners of ``min_eigen``): the test ``start`` makes, without a track."""
+        self._check_frame(grey)
+        probe = GroundTracker(self.camera, self.p)
+        probe.point = (float(point_px[0]), float(point_px[1]))
+        return len(probe._pick(grey, np.zeros((0, 2), np.float32))) >= self.p.min_features
 
     def start(self, grey: np.ndarray, point_px: tuple[float, float], view: CameraView) -> bool:
         """Begin tracking ``point_px`` in this frame; False (and no track) when the frame has too
@@ -164,15 +194,14 @@ class GroundTracker:
         if pred is None:
             return self._lose()
         pts, guess, point_guess = self._pts.reshape(-1, 1, 2), pred[:-1].reshape(-1, 1, 2).copy(), pred[-1]
+        prev = self._exposed(self._prev, grey, self._pts, pred[:-1])
         lk = {
             "winSize": (self.p.klt_window_px, self.p.klt_window_px),
             "maxLevel": self.p.levels,
             "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
         }
-        nxt, ok, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, pts, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        back, ok_b, _ = cv2.calcOpticalFlowPyrLK(
-            grey, self._prev, nxt, pts.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
-        )
+        nxt, ok, _ = cv2.calcOpticalFlowPyrLK(prev, grey, pts, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        back, ok_b, _ = cv2.calcOpticalFlowPyrLK(grey, prev, nxt, pts.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
         good = (ok.ravel() == 1) & (ok_b.ravel() == 1) & (fb <= self.p.fb_max_px)
         nxt = nxt.reshape(-1, 2)
@@ -195,6 +224,32 @@ class GroundTracker:
         self._pts = self._pick(grey, kept) if len(kept) < self.p.max_features // 2 else kept
         self._prev, self._view = grey, view
         return self.point
+
+    @staticmethod
+    def _exposed(prev: np.ndarray, grey: np.ndarray, pts: np.ndarray, pred: np.ndarray) -> np.ndarray:
+        """The previous frame at this frame's exposure: auto exposure rescales the whole frame
+        whenever the view's brightness changes (a dark field or bright roof coming into view), and
+        Lucas-Kanade assumes the same brightness; the ratio is the median, over the features, of
+        this frame's local mean (15 px) at the predicted position to the previous frame's at the
+        feature (within 0.5-2; unchanged within 2 %)."""
+        if len(pts) == 0:
+            return prev
+        h, w = grey.shape
+
+        def local(img: np.ndarray, at: np.ndarray) -> np.ndarray:
+            blur = cv2.blur(img, (15, 15))
+            c = np.clip(np.rint(at[:, 0]).astype(int), 0, w - 1)
+            r = np.clip(np.rint(at[:, 1]).astype(int), 0, h - 1)
+            return blur[r, c].astype(np.float32)
+
+        a, b = local(prev, pts), local(grey, pred)
+        inside = (pred[:, 0] >= 0) & (pred[:, 0] < w) & (pred[:, 1] >= 0) & (pred[:, 1] < h) & (a >= 8.0)
+        if not inside.any():
+            return prev
+        ratio = float(np.clip(np.median(b[inside] / a[inside]), 0.5, 2.0))
+        if abs(ratio - 1.0) <= 0.02:
+            return prev
+        return cv2.convertScaleAbs(prev, alpha=ratio)
 
     def _lose(self) -> None:
         self.point, self._prev, self._view = None, None, None
