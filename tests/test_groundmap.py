@@ -283,6 +283,30 @@ def test_the_functional_altitude_is_always_there_best_source_first():
     assert height_above_ground(m2, 0.0, 0.0, -20.0, rangefinder_m=0.0).source == "home"
 
 
+def test_the_policy_descends_by_the_depth_camera_else_the_map_erring_low():
+    from touchdownd.groundmap.altitude import CONSERVATIVE_SIGMAS, functional_altitude, height_above_ground
+
+    m = GroundMap.around(0.0, 0.0)
+    # the depth camera's own reading wins
+    g = functional_altitude(m, 9.5, 0.0, 0.0, -20.0)
+    assert g is not None and g.source == "depth camera" and g.altitude_m == 9.5
+    # none (too high for its disparity, or water below): the map's home estimate, lowered
+    g = functional_altitude(m, math.nan, 0.0, 0.0, -30.0)
+    raw = height_above_ground(m, 0.0, 0.0, -30.0)
+    assert g is not None and g.source == "home"
+    assert g.altitude_m == pytest.approx(30.0 - CONSERVATIVE_SIGMAS * raw.sigma_m)
+    assert g.altitude_m < raw.altitude_m
+    # fused depth below: its small sigma lowers it little
+    cn, ce = m.centres()
+    heights(m, np.hypot(cn, ce) <= 2.0, 1.0, 0.02)
+    g = functional_altitude(m, math.nan, 0.0, 0.0, -20.0)
+    assert g is not None and g.source == "depth" and 18.0 < g.altitude_m < 19.0
+    # no map, no position, or an estimate that leaves no height: none (the policy holds)
+    assert functional_altitude(None, math.nan, 0.0, 0.0, -20.0) is None
+    assert functional_altitude(m, math.nan, math.nan, 0.0, -20.0) is None
+    assert functional_altitude(GroundMap.around(0.0, 0.0), math.nan, 0.0, 0.0, -4.0) is None
+
+
 # ------------------------------------------------------------------ the site shift's level discs (item 5)
 from touchdownd.groundmap.candidates import LevelRule, level_discs  # noqa: E402
 from touchdownd.groundmap.depth import FUSE_BELOW_M, DepthGround, depth_ground, fuse, ground_problem  # noqa: E402
@@ -374,3 +398,33 @@ def test_a_frames_candidates_are_dropped_where_the_map_says_unsafe_or_too_far():
     m.logodds[np.hypot(cn - 20.0, ce) <= 3.0] = -4.0  # unsafe 20 m north, where `near` meets the ground
     assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.5, 80.0) == ()
     assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.0, 80.0) == (near,)  # no veto by votes when p_min is 0
+
+
+from touchdownd.groundmap.explore import ExploreRule, bearing_deg, explore_target  # noqa: E402
+
+
+def test_the_search_explores_toward_promising_ground_then_the_unknown_and_never_the_unsafe():
+    m = GroundMap.around(0.0, 0.0)
+    rule = ExploreRule(radius_m=40.0)
+    # unsafe all round the vehicle, but unknown beyond: go see the unknown (the nearest)
+    cn, ce = m.centres()
+    m.logodds[np.hypot(cn, ce) <= 25.0] = -4.0
+    t = explore_target(m, 0.0, (0.0, 0.0), (0.0, 0.0), rule)
+    assert t is not None and t.why == "unknown" and 20.0 <= math.hypot(t.north_m, t.east_m) <= 27.0
+    # a promising patch 30 m east: go there, not to the nearer unknown
+    safe_patch(m, 0.0, 30.0, 4.0, lo=3.0)
+    t = explore_target(m, 0.0, (0.0, 0.0), (0.0, 0.0), rule)
+    assert t is not None and t.why == "promising" and t.promise > rule.min_promise
+    assert abs(t.north_m) <= 4.0 and 26.0 <= t.east_m <= 34.0 and abs(bearing_deg(t) - 90.0) < 10.0
+    # the same patch beyond the area handed over (40 m from where it began) is not a target
+    m2 = GroundMap.around(0.0, 0.0)
+    m2.logodds[:] = -4.0
+    safe_patch(m2, 0.0, 45.0, 4.0, lo=3.0)
+    assert explore_target(m2, 0.0, (0.0, 0.0), (0.0, 0.0), rule) is None
+    # nothing but unsafe ground: nowhere to go (the search stays and gives up on its own time)
+    m3 = GroundMap.around(0.0, 0.0)
+    m3.logodds[:] = -4.0
+    assert explore_target(m3, 0.0, (0.0, 0.0), (0.0, 0.0), rule) is None
+    # a target is a vector from the vehicle wherever it is now
+    t2 = explore_target(m, 0.0, (5.0, -5.0), (0.0, 0.0), rule)
+    assert t2 is not None and t2.why == "promising" and abs(t2.north_m + 5.0) <= 4.0 and abs(t2.east_m - 35.0) <= 4.5

@@ -51,7 +51,7 @@ def unseen(t: float, last: float = -100.0, **kw) -> Observation:
         gimbal_tilt_deg=kw.pop("gimbal_tilt_deg", -45.0),
         zoom=kw.pop("zoom", 1.0),
         source=kw.pop("source", "h20t-zoom"),
-        heading_deg=0.0,
+        heading_deg=kw.pop("heading_deg", 0.0),
         landed=kw.pop("landed", False),
     )
     assert not kw, f"unexpected fields {sorted(kw)}"

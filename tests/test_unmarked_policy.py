@@ -429,3 +429,71 @@ def test_its_own_modes_descend_and_climb_by_its_own_bounds_not_table_4s(uctx):
     fast = dataclasses.replace(uctx, unmarked=dataclasses.replace(u, descent_fast_m_s=-3.0, max_descent_m_s=5.0))
     _, cmd, _ = step(at(Mode.SITE_DESCENT), seen(1.0, **BELOW), high, 1.0, fast)
     assert cmd.up_m_s == pytest.approx(-c.max_speed_m_s)
+
+
+def test_a_search_without_a_pick_explores_along_the_map_vector_bounded_and_only_fresh(uctx):
+    u = uctx.unmarked
+    go = TerrainInputs(explore_ne_m=(0.0, 30.0), explore_t=29.9)  # 30 m east
+    heading = {"heading_deg": 90.0}  # facing east: the vector is straight ahead
+    for mode in (Mode.STATIC_SEARCH, Mode.SEARCH_DOWN, Mode.SEARCH_UP):
+        # not yet: the search began less than explore_after_s ago
+        s = at(mode, 25.0, search_t0=30.0 - u.explore_after_s + 1.0)
+        _, cmd, _ = step(s, unseen(30.0, **heading), go, 30.0, uctx)
+        assert cmd.forward_m_s == 0.0 and cmd.right_m_s == 0.0
+        # searched long enough: forward at the explore speed, the spin and sweep go on
+        s = at(mode, 25.0, search_t0=0.0)
+        s1, cmd, change = step(s, unseen(30.0, **heading), go, 30.0, uctx)
+        assert change is None or change.mode in (Mode.SEARCH_DOWN, Mode.SEARCH_UP)
+        assert cmd.forward_m_s == pytest.approx(u.explore_speed_m_s) and abs(cmd.right_m_s) < 1e-9
+        assert cmd.up_m_s == 0.0 and s1.candidate is None
+        # a stale vector, none, or no heading: no exploring
+        for inputs, obs in (
+            (dataclasses.replace(go, explore_t=20.0), unseen(30.0, **heading)),
+            (TerrainInputs(), unseen(30.0, **heading)),
+            (go, unseen(30.0, heading_deg=NAN)),
+        ):
+            _, cmd, _ = step(s, obs, inputs, 30.0, uctx)
+            assert cmd.forward_m_s == 0.0 and cmd.right_m_s == 0.0
+    # facing north, the east vector is to the right; a near target slows down
+    _, cmd, _ = step(at(Mode.SEARCH_DOWN, 25.0, search_t0=0.0), unseen(30.0, heading_deg=0.0),
+                     TerrainInputs(explore_ne_m=(0.0, 1.0), explore_t=30.0), 30.0, uctx)  # fmt: skip
+    assert abs(cmd.forward_m_s) < 1e-9 and 0.0 < cmd.right_m_s < u.explore_speed_m_s
+    # a candidate still wins: the pick leaves the search
+    s2, _, change = step(at(Mode.SEARCH_DOWN, 25.0, search_t0=0.0), unseen(30.0, **heading),
+                         dataclasses.replace(go, candidates=(cand(),), candidates_t=29.9), 30.0, uctx)  # fmt: skip
+    assert s2.mode is Mode.AIM_CAMERA
+
+
+def test_the_search_clock_restarts_whenever_the_search_begins_again(uctx):
+    s = UnmarkedState.initial(5.0, "h20t-zoom", 1.0)
+    assert s.search_t0 == 5.0
+    # a candidate lost in the aim goes back to the search: the clock restarts then
+    s = at(Mode.AIM_CAMERA, 10.0, candidate=cand(), candidate_id=1, search_t0=0.0)
+    s1, _, change = step(s, unseen(15.0, last=10.5), TerrainInputs(), 15.0, uctx)
+    assert change is not None and s1.mode is Mode.STATIC_SEARCH and s1.search_t0 == 15.0
+    # a sweep that follows a sweep keeps it
+    s2 = at(Mode.SEARCH_DOWN, 20.0, search_t0=15.0)
+    s3, _, change = step(s2, unseen(30.0), TerrainInputs(), 30.0, uctx)
+    assert change is not None and s3.mode is Mode.SEARCH_UP and s3.search_t0 == 15.0
+
+
+def test_the_maps_altitude_estimate_drives_the_descent_but_never_the_check(uctx):
+    """Where the depth camera has no reading (too high for its disparity, water), the caller hands
+    in the ground map's estimate, lowered by its uncertainty (``altitude_measured`` False): the
+    descent goes on by it, but only a measured altitude starts the check and ends it."""
+    lo, hi = uctx.geometric.eval_altitude_m
+    s = at(Mode.SITE_DESCENT, 0.0, last_data_t=0.0)
+    est = TerrainInputs(altitude_m=hi - 0.5, altitude_t=1.0, altitude_measured=False)
+    s1, cmd, change = step(s, seen(1.0, **BELOW), est, 1.0, uctx)
+    assert change is None and s1.mode is Mode.SITE_DESCENT and cmd.up_m_s < 0.0  # still going down
+    # high up by the estimate: the fast descent
+    s1, cmd, _ = step(s, seen(1.0, **BELOW), dataclasses.replace(est, altitude_m=30.0), 1.0, uctx)
+    assert cmd.up_m_s == pytest.approx(uctx.unmarked.descent_fast_m_s)
+    # the same height measured: the check begins
+    s2, _, change = step(s, seen(1.0, **BELOW), dataclasses.replace(est, altitude_measured=True), 1.0, uctx)
+    assert change is not None and s2.mode is Mode.SITE_CHECK
+    # in the check an estimate is no data: neither a verdict at the bottom nor a descent
+    c = at(Mode.SITE_CHECK, 10.0, **CHECKING)
+    low = TerrainInputs(geometric=estimate(10.5, 0.99), altitude_m=lo - 0.5, altitude_t=10.5, altitude_measured=False)
+    c1, cmd, change = step(c, seen(10.5, **BELOW), low, 10.5, uctx)
+    assert change is None and c1.mode is Mode.SITE_CHECK and cmd.up_m_s == 0.0

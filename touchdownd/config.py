@@ -228,7 +228,9 @@ class UnmarkedConfig:
     (at most ``max_shifts`` times a site): to the nearest disc the ground map's fused depth
     calls level within ``shift_max_m``, at ``shift_speed_m_s`` by the displacement, arrived
     within ``shift_arrive_m`` (else rejected after ``shift_timeout_s``), and checked again
-    from the window's top. While a candidate is tracked, the gimbal's
+    from the window's top. A search ``explore_after_s`` without a pick flies at most
+    ``explore_speed_m_s`` toward the ground map's exploration target, within
+    ``explore_radius_m`` of the engagement point. While a candidate is tracked, the gimbal's
     angle setpoints move it at most ``gimbal_slew_deg_s`` (a servo gimbal jumps to an angle at
     once, and the tracker cannot follow a jump of tens of degrees between two frames)."""
 
@@ -277,6 +279,13 @@ class UnmarkedConfig:
     shift_speed_m_s: float = num(1.0, 0.1, 5.0, "horizontal speed limit while shifting (m/s)")
     shift_arrive_m: float = num(0.3, 0.05, 2.0, "a shift has arrived within this of its target (m)")
     shift_timeout_s: float = num(20.0, 1.0, 120.0, "a shift not arrived within this: the site is rejected")
+    explore_after_s: float = num(
+        20.0, 0.0, 600.0, "a search this long without a pick flies toward the map's exploration target (s)"
+    )
+    explore_speed_m_s: float = num(2.0, 0.0, 5.0, "horizontal speed limit while exploring (m/s; 0: never explore)")
+    explore_radius_m: float = num(
+        60.0, 0.0, 500.0, "explore only within this of the engagement point (m): the area handed over"
+    )
     max_time_s: float = num(300.0, 10.0, 3600.0, "give up after this long engaged (s)")
     gimbal_slew_deg_s: float = num(
         40.0, 0.0, 360.0, "while a candidate is tracked: gimbal angle steps at most this fast (deg/s; 0: off)"

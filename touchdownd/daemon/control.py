@@ -67,7 +67,9 @@ from touchdownd.daemon.supervisor import (
 )
 from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import lens_step
+from touchdownd.groundmap.altitude import functional_altitude
 from touchdownd.groundmap.candidates import level_discs
+from touchdownd.groundmap.explore import ExploreRule, explore_target
 from touchdownd.groundmap.grid import SNAPSHOT_EVERY_S, GroundMap, MapPose, snapshot
 from touchdownd.groundmap.votes import fuse_classified, vetted
 from touchdownd.observe import observe, telemetry_at
@@ -126,6 +128,8 @@ class Controller:
         self.last_inputs: unmarked.TerrainInputs | None = None
         # the unmarked landing's level discs from the ground map (vectors north, east m; when)
         self.shifts: tuple[tuple[float, float], ...] = ()
+        self.explore: tuple[float, float] | None = None  # the search's exploration vector (m, north, east)
+        self.explore_t = -math.inf
         self.shifts_t = -math.inf
         self._shift_frames = -1  # the map's depth frames when the shifts were last found
         self._snapshot_t = -math.inf
@@ -407,9 +411,15 @@ class Controller:
         site, est = self.classify, self.geometric.estimate
         self._find_shifts(vs, now)
         candidates = self._map_votes(vs)
-        alt, alt_t, clear = math.nan, -math.inf, math.nan
+        alt, alt_t, clear, measured = math.nan, -math.inf, math.nan, True
         if est is not None and math.isfinite(est.verdict.altitude_m):
             alt, alt_t, clear = est.verdict.altitude_m, est.t, est.verdict.clearance_m
+        elif self.policy is not None and self.policy.mode in unmarked.DEPTH_MODES:
+            # no depth reading: the map's altitude, conservatively (``functional_altitude``), as of
+            # this tick's position
+            fa = functional_altitude(self.geometric.ground_map, math.nan, *here)
+            if fa is not None and math.isfinite(vs.t):
+                alt, alt_t, measured = fa.altitude_m, vs.t, False
         return unmarked.TerrainInputs(
             candidates=candidates,
             candidates_t=site.candidates_t,
@@ -420,6 +430,9 @@ class Controller:
             displacement_ned_m=self.displacement,
             shifts_ne_m=self.shifts,
             shifts_t=self.shifts_t,
+            explore_ne_m=self.explore,
+            explore_t=self.explore_t,
+            altitude_measured=measured,
         )
 
     def _position_at(self, t: float) -> tuple[float, float, float] | None:
@@ -458,6 +471,7 @@ class Controller:
                 zoom = tel.zoom if math.isfinite(tel.zoom) else 1.0
                 ground, _ = fuse_classified(gmap, share, self.model, zoom, est.frame_size, pose, est.t)
                 self._ground_down = -ground.ground_up_m
+                self._explore_from(vs, est.t)
         if site.candidates_seq != self._vetted[0]:
             kept = site.candidates
             if pos is not None and est.seq == site.candidates_seq and math.isfinite(self._ground_down):
@@ -465,6 +479,19 @@ class Controller:
                 kept = vetted(gmap, est.t, pos, tel.heading_deg, self._ground_down, site.candidates, p_min, max_range)
             self._vetted = (site.candidates_seq, kept)
         return self._vetted[1]
+
+    def _explore_from(self, vs: VehicleState, now: float) -> None:
+        """Where the search should look next (``touchdownd.groundmap.explore``), from the vehicle's
+        position now, within ``explore_radius_m`` of where the engagement began; None without a
+        position."""
+        assert self.geometric is not None and self.geometric.ground_map is not None
+        u = self.cfg.policy.unmarked
+        self.explore, self.explore_t = None, now
+        if not all(math.isfinite(v) for v in (vs.north_m, vs.east_m, *self.origin_ned[:2])):
+            return
+        rule = ExploreRule(radius_m=u.explore_radius_m)
+        target = explore_target(self.geometric.ground_map, now, (vs.north_m, vs.east_m), self.origin_ned[:2], rule)
+        self.explore = None if target is None else (target.north_m, target.east_m)
 
     def _find_shifts(self, vs: VehicleState, now: float) -> None:
         """The ground map (made at the first finite position of the engagement) and, while the
@@ -498,6 +525,7 @@ class Controller:
             "nearest_level_ne_m": None if best is None else [round(best[0], 2), round(best[1], 2)],
             "level_discs": len(self.shifts),
             "level_age_s": now - self.shifts_t if math.isfinite(self.shifts_t) else None,
+            "explore_ne_m": None if self.explore is None else [round(self.explore[0], 2), round(self.explore[1], 2)],
         }
 
     def terrain_observation(self, tel: Telemetry, now: float, vs: VehicleState) -> Observation:
@@ -706,6 +734,7 @@ class Controller:
             self.shifts, self.shifts_t, self._shift_frames, self._snapshot_t = (), -math.inf, -1, -math.inf
             self._positions.clear()
             self._voted_seq, self._vetted, self._ground_down = -1, (-1, ()), math.nan
+            self.explore, self.explore_t = None, -math.inf
             self.detect.paused = True  # no pad to look for: its CPU is the classifier's
         else:
             self.policy = PolicyState.initial(now, self.model.name, zoom)

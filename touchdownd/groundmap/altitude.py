@@ -17,6 +17,13 @@ gives the best estimate the map holds, in this order:
 4. ``home``: the autopilot's altitude above home (ground taken at the home's
    height), sigma ``HOME_SIGMA_M`` + ``HOME_SIGMA_SHARE`` of the altitude.
 
+``functional_altitude`` is what the unmarked policy descends by (the simulator
+and the daemon both): the depth camera's own reading when it has one (it sees
+what is below now, canopy and roofs included), else ``height_above_ground``
+lowered by ``CONSERVATIVE_SIGMAS`` of its uncertainty: an estimate that errs
+low enters the check window early (and the check, which needs the depth
+camera, then waits for it or rejects), never late.
+
 Pure: the map and the pose in, a value out. Units: m; the local NED frame
 (``down`` positive below the origin; heights are up).
 """
@@ -35,6 +42,8 @@ RANGEFINDER_RANGE_M = (0.2, 40.0)
 AROUND_SIGMA_M = 1.0
 HOME_SIGMA_M = 3.0
 HOME_SIGMA_SHARE = 0.1
+CONSERVATIVE_SIGMAS = 2.0  # the policy descends by the map's estimate less this many sigma
+DEPTH_CAMERA_SIGMA_M = 0.2  # the depth camera's own reading of the ground below
 
 
 @dataclass(frozen=True)
@@ -81,3 +90,27 @@ def height_above_ground(
         mad = 1.4826 * float(np.median(np.abs(h - ground)))
         return GroundHeight(up - ground, mad + AROUND_SIGMA_M, "map", ground)
     return GroundHeight(up, HOME_SIGMA_M + HOME_SIGMA_SHARE * abs(up), "home", 0.0)
+
+
+def functional_altitude(
+    m: GroundMap | None,
+    depth_altitude_m: float,
+    north_m: float,
+    east_m: float,
+    down_m: float,
+    rangefinder_m: float = math.nan,
+) -> GroundHeight | None:
+    """The height above the ground below the policy descends by (module docstring): the depth
+    camera's reading ``depth_altitude_m`` when finite and positive (source "depth camera"), else
+    the map's ``height_above_ground`` less ``CONSERVATIVE_SIGMAS`` sigma (its source, its sigma);
+    None without a map or a finite position, or when that leaves no height above the ground."""
+    if math.isfinite(depth_altitude_m) and depth_altitude_m > 0.0:
+        up = -down_m if math.isfinite(down_m) else math.nan
+        return GroundHeight(depth_altitude_m, DEPTH_CAMERA_SIGMA_M, "depth camera", up - depth_altitude_m)
+    if m is None or not all(math.isfinite(v) for v in (north_m, east_m, down_m)):
+        return None
+    g = height_above_ground(m, north_m, east_m, down_m, rangefinder_m)
+    low = g.altitude_m - CONSERVATIVE_SIGMAS * g.sigma_m
+    if not (math.isfinite(low) and low > 0.0):
+        return None
+    return GroundHeight(low, g.sigma_m, g.source, g.ground_up_m)

@@ -18,8 +18,11 @@ reuses rather than copies. What it adds:
   **site descent**: down at ``descent_m_s`` (``descent_fast_m_s`` above
   ``fast_above_m``) while aligned (the marked
   descent's gains), by the functional altitude (the depth camera's, or a
-  rangefinder's) until it enters the check window's top
-  (``geometric.eval_altitude_m``) -> **site check**;
+  rangefinder's; where neither reaches the ground, the caller's ground-map
+  estimate, lowered by its uncertainty: ``TerrainInputs.altitude_measured``
+  False) until a *measured* altitude enters the check window's top
+  (``geometric.eval_altitude_m``) -> **site check** (which reads measured
+  altitudes only);
 * **site check**: down at ``check_m_s`` through the window while the
   geometric check runs (``check_id`` counts the checks: the caller resets
   the check's site window on each new one); at the window's bottom the
@@ -48,6 +51,12 @@ reuses rather than copies. What it adds:
   check run over the new spot, held by the displacement (the tracked point no
   longer marks it). At most ``max_shifts`` a site; not arrived within
   ``shift_timeout_s``: rejected;
+* **exploring** (issue 28: search that explores): a search that has gone
+  ``explore_after_s`` without a pick flies, while it spins and sweeps, along
+  the caller's ground-map vector (``TerrainInputs.explore_ne_m``:
+  ``touchdownd.groundmap.explore``, the most promising and then the least
+  known ground, within ``explore_radius_m`` of the engagement point) at most
+  ``explore_speed_m_s``, at the height it searches at;
 * **gave up** (also after ``max_time_s`` engaged, from any mode but commit):
   the vehicle holds still and the daemon hands back into its fallback mode.
   It never lands blind.
@@ -118,7 +127,12 @@ class TerrainInputs:
     ``clearance_m`` the drop to the nearest surface under the airframe in the same frame (NaN: none);
     ``displacement_ned_m``: the vehicle's since engagement (m, north-east-down);
     ``shifts_ne_m``: vectors (m, north, east) from the vehicle to discs near it that the ground
-    map's fused depth calls level (nearest first), computed at ``shifts_t`` (s)."""
+    map's fused depth calls level (nearest first), computed at ``shifts_t`` (s); ``explore_ne_m``:
+    a vector (m, north, east) from the vehicle to where the map says the search should look from
+    next (``touchdownd.groundmap.explore``; None: nowhere), computed at ``explore_t`` (s);
+    ``altitude_measured``: ``altitude_m`` is the depth camera's or a rangefinder's reading, not the
+    ground map's estimate (``touchdownd.groundmap.altitude.functional_altitude``), which sets the
+    descent's speed but never starts or ends the check."""
 
     candidates: tuple[Candidate, ...] = ()
     candidates_t: float = -math.inf
@@ -129,6 +143,9 @@ class TerrainInputs:
     displacement_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     shifts_ne_m: tuple[tuple[float, float], ...] = ()
     shifts_t: float = -math.inf
+    explore_ne_m: tuple[float, float] | None = None
+    explore_t: float = -math.inf
+    altitude_measured: bool = True
 
 
 @dataclass(frozen=True)
@@ -173,7 +190,8 @@ class UnmarkedState:
     ``aim_target``: gimbal angles (deg) the slew limit is still moving to (module docstring);
     ``hold_ne``: a shifted spot (displacement north, east, m) the descent holds over instead of
     the tracked point, ``shifts`` how many this site had and ``tried_ne`` the site's spots checked
-    and failed (displacement north, east, m)."""
+    and failed (displacement north, east, m); ``search_t0``: when the search last began (s: the
+    engagement, or a return to the search from any other mode)."""
 
     pad: PolicyState
     mode: Mode
@@ -192,12 +210,13 @@ class UnmarkedState:
     hold_ne: tuple[float, float] | None = None
     shifts: int = 0
     tried_ne: tuple[tuple[float, float], ...] = field(default_factory=tuple)
+    search_t0: float = math.nan
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
         """The state at engagement: searching with the camera and zoom handed over."""
         pad = PolicyState.initial(now, source, zoom)
-        return UnmarkedState(pad=pad, mode=pad.mode, mode_since=now, engaged_t=now)
+        return UnmarkedState(pad=pad, mode=pad.mode, mode_since=now, engaged_t=now, search_t0=now)
 
 
 def _down() -> dict[str, GimbalSetpoint]:
@@ -230,8 +249,14 @@ def excluded(
     return False
 
 
-def _fresh_altitude(inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> float | None:
+def _fresh_altitude(
+    inputs: TerrainInputs, now: float, cfg: UnmarkedConfig, measured_only: bool = False
+) -> float | None:
+    """The functional altitude (m) when fresh (and, with ``measured_only``, measured: the depth
+    camera's or a rangefinder's, not the map's estimate); None otherwise."""
     alt = inputs.altitude_m
+    if measured_only and not inputs.altitude_measured:
+        return None
     if math.isfinite(alt) and alt > 0.0 and now - inputs.altitude_t <= cfg.altitude_max_age_s:
         return alt
     return None
@@ -240,7 +265,7 @@ def _fresh_altitude(inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> f
 def _has_data(mode: Mode, state: UnmarkedState, inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> bool:
     """The site descent has a fresh functional altitude; the check also a geometric verdict newer
     than its start and no older than ``verdict_max_age_s``."""
-    if _fresh_altitude(inputs, now, cfg) is None:
+    if _fresh_altitude(inputs, now, cfg, measured_only=mode is Mode.SITE_CHECK) is None:
         return False
     if mode in (Mode.SITE_DESCENT, Mode.SITE_SHIFT):
         return True
@@ -295,14 +320,20 @@ def _hold_velocity(
 ) -> tuple[float, float]:
     """(forward, right) m/s toward the held spot ``state.hold_ne`` by the displacement, at most
     ``shift_speed_m_s``; (0, 0) without a heading to turn north/east into the vehicle's axes."""
-    if state.hold_ne is None or not math.isfinite(heading_deg):
+    if state.hold_ne is None:
         return 0.0, 0.0
     dn = state.hold_ne[0] - inputs.displacement_ned_m[0]
     de = state.hold_ne[1] - inputs.displacement_ned_m[1]
+    return _toward(dn, de, u.shift_speed_m_s, heading_deg)
+
+
+def _toward(dn: float, de: float, speed_max: float, heading_deg: float) -> tuple[float, float]:
+    """(forward, right) m/s along the vector (m, north, east), at most ``speed_max`` and
+    ``SHIFT_GAIN_PER_S`` per m still to go; (0, 0) without a heading or a finite vector."""
     dist = math.hypot(dn, de)
-    if not math.isfinite(dist) or dist < 1e-6:
+    if not (math.isfinite(dist) and math.isfinite(heading_deg)) or dist < 1e-6:
         return 0.0, 0.0
-    speed = min(u.shift_speed_m_s, SHIFT_GAIN_PER_S * dist)
+    speed = min(speed_max, SHIFT_GAIN_PER_S * dist)
     h = math.radians(heading_deg)
     fwd = dn * math.cos(h) + de * math.sin(h)
     right = -dn * math.sin(h) + de * math.cos(h)
@@ -336,6 +367,7 @@ def _own_transition(
     if lost and state.hold_ne is None:
         return _reject(state, inputs, "candidate lost while low over it")
     alt = _fresh_altitude(inputs, now, u)
+    measured = _fresh_altitude(inputs, now, u, measured_only=True)
     last = now if _has_data(m, state, inputs, now, u) else state.last_data_t
     if math.isfinite(last) and now - last > u.no_data_timeout_s:
         what = "functional altitude" if alt is None else "geometric verdict"
@@ -349,10 +381,10 @@ def _own_transition(
         assert state.hold_ne is not None
         here = inputs.displacement_ned_m
         togo = math.hypot(state.hold_ne[0] - here[0], state.hold_ne[1] - here[1])
-        if togo <= u.shift_arrive_m and alt is not None and alt >= hi:
+        if togo <= u.shift_arrive_m and measured is not None and measured >= hi:
             return state, Mode.SITE_DESCENT, f"shifted: over the new spot at {alt:.1f} m"
         return None
-    if m is Mode.SITE_CHECK and obstacle > u.obstacle_m:
+    if m is Mode.SITE_CHECK and measured is not None and obstacle > u.obstacle_m:
         return _reject_or_shift(
             state, inputs, now, u, f"something {obstacle:.1f} m above the ground below is under the airframe"
         )
@@ -361,11 +393,13 @@ def _own_transition(
         held = state.hold_ne is not None
         if not held and seen and max(abs(obs.nadir_forward_deg), abs(obs.nadir_right_deg)) > d.realign_deg:
             return state, Mode.HORIZONTAL_ALIGNMENT, "drifted off the site"
-        if alt is not None and alt <= hi:
+        # the window is entered by a measured altitude only: the map's estimate errs low (by its
+        # sigma) and would start the check above the depth camera's window
+        if measured is not None and measured <= hi:
             nxt = replace(state, check_id=state.check_id + 1, check_t=now)
-            return nxt, Mode.SITE_CHECK, f"functional altitude {alt:.1f} m: in the check window ({lo:g}-{hi:g} m)"
+            return nxt, Mode.SITE_CHECK, f"functional altitude {measured:.1f} m: in the check window ({lo:g}-{hi:g} m)"
         return None
-    if alt is not None and alt <= lo:
+    if measured is not None and measured <= lo:
         safe, why = _verdict(state, inputs, now, ctx)
         if safe:
             return state, Mode.COMMIT, f"geometric check: {why}"
@@ -383,7 +417,7 @@ def _own_command(
         return replace(cmd, pan=GimbalSetpoint(GimbalControl.RATE, 0.0), tilt=GimbalSetpoint(GimbalControl.RATE, 0.0))
     if m is Mode.SITE_REJECTED:
         return replace(cmd, up_m_s=u.reject_climb_m_s, **_down())
-    alt = _fresh_altitude(inputs, now, u)
+    alt = _fresh_altitude(inputs, now, u, measured_only=m is Mode.SITE_CHECK)
     if state.hold_ne is not None:
         fwd, right = _hold_velocity(state, inputs, obs.heading_deg, u)
         if m is Mode.SITE_SHIFT:
@@ -421,6 +455,25 @@ def _clamp(cmd: Command, ctx: UnmarkedContext) -> Command:
         up = min(max(cmd.up_m_s, -u.max_descent_m_s, -vmax), u.max_climb_m_s, vmax)
         out = replace(out, up_m_s=up)
     return out
+
+
+def _explore(
+    cmd: Command, state: UnmarkedState, obs: Observation, inputs: TerrainInputs, now: float, ctx: UnmarkedContext
+) -> Command:
+    """The search's command, flown along the map's exploration vector (``inputs.explore_ne_m``, at
+    most ``explore_speed_m_s``) once the search has gone ``explore_after_s`` without a pick, while
+    the vector is fresh (``SHIFT_MAX_AGE_S``) and the heading known; otherwise unchanged. The spin
+    and sweep go on: the classifier keeps looking as the vehicle moves."""
+    u = ctx.unmarked
+    if u.explore_speed_m_s <= 0 or not now - state.search_t0 >= u.explore_after_s:
+        return cmd
+    v = inputs.explore_ne_m
+    if v is None or now - inputs.explore_t > SHIFT_MAX_AGE_S:
+        return cmd
+    fwd, right = _toward(v[0], v[1], u.explore_speed_m_s, obs.heading_deg)
+    if fwd == 0.0 and right == 0.0:
+        return cmd
+    return clamp(replace(cmd, forward_m_s=fwd, right_m_s=right), ctx.pad, False)
 
 
 def _pick(
@@ -519,6 +572,8 @@ def _step(
             pad = replace(pad, mode=mode, mode_since=now, last_aim_t=-math.inf, engaged_search=False)
         if mode is Mode.STATIC_SEARCH:
             st = replace(st, candidate=None)
+        if mode in SEARCH_MODES and prev_mode not in SEARCH_MODES:
+            st = replace(st, search_t0=now)
         return replace(st, pad=pad, mode=mode, mode_since=now)
 
     # giving up on time: from anything but a commit that is already landing
@@ -578,6 +633,8 @@ def _step(
     pad_obs = replace(obs, detected=False) if state.mode in SEARCH_MODES else obs
     pad, cmd, pad_change = pad_step(state.pad, pad_obs, now, ctx.approach)
     if pad_change is None:
+        if pad.mode in SEARCH_MODES:
+            cmd = _explore(cmd, state, obs, inputs, now, ctx)
         return replace(state, pad=pad, mode=pad.mode), cmd, change
     target = pad_change.mode
     if target is Mode.YAW_ALIGNMENT:
@@ -601,6 +658,10 @@ def _step(
         state = replace(state, pad=pad, mode=target, mode_since=now)
         if target is Mode.STATIC_SEARCH:
             state = replace(state, candidate=None)
+        if target in SEARCH_MODES:
+            if prev_mode not in SEARCH_MODES:
+                state = replace(state, search_t0=now)
+            cmd = _explore(cmd, state, obs, inputs, now, ctx)
         return state, cmd, change
     # entered a mode the marked machine did not choose: its command for that mode
     if state.mode in OWN_MODES:

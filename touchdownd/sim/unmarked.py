@@ -52,10 +52,11 @@ import numpy as np
 from touchdownd.config import Config
 from touchdownd.flightlog import FlightLog, json_ready
 from touchdownd.geometry import angles_of_direction, enu_to_heading, project_direction, rotate_heading
-from touchdownd.groundmap.altitude import GroundHeight
+from touchdownd.groundmap.altitude import GroundHeight, functional_altitude
 from touchdownd.groundmap.candidates import DiscRule, level_discs
 from touchdownd.groundmap.candidates import candidates as map_candidates
 from touchdownd.groundmap.depth import depth_ground, fuse
+from touchdownd.groundmap.explore import ExploreRule, explore_target
 from touchdownd.groundmap.grid import SNAPSHOT_EVERY_S, GroundMap, MapPose, snapshot
 from touchdownd.groundmap.votes import fuse_classified, vetted
 from touchdownd.observe import observe
@@ -104,6 +105,9 @@ class UnmarkedResult:
     wall_s: float
     changes: list[str] = field(default_factory=list)
     track_start_failures: int = 0  # candidates whose ground had too little texture to track
+    explored_s: float = 0.0  # time the search flew toward the map's exploration target (s)
+    altitude_from_map: dict[str, int] = field(default_factory=dict)  # depth frames without the camera's altitude
+    untrackable: int = 0  # candidates of classified frames dropped for want of texture (never offered)
     track_losses: int = 0  # tracks lost after they began
     checks: list[dict[str, Any]] = field(default_factory=list)  # each check's verdict and the truth below
     picks: list[dict[str, Any]] = field(default_factory=list)  # each pick's ground and its truth
@@ -177,6 +181,7 @@ def run_unmarked(
     home_up = world.ground_m(start.x, start.y)  # the local frame's ground: what "altitude above home" is above
     gmap = GroundMap.around(start.y, start.x)
     disc = DiscRule(need_radius_m=u.need_radius_m)
+    explore_rule = ExploreRule(radius_m=u.explore_radius_m)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
     altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
     inputs = TerrainInputs()
@@ -190,6 +195,8 @@ def run_unmarked(
     mode_time: dict[str, float] = {}
     mode_t0 = 0.0
     n_shifts = 0
+    explored_s = 0.0  # time the search flew toward the map's exploration target
+    altitude_sources: dict[str, int] = {}  # depth frames whose altitude came from the map, by source
     path: list[tuple[float, float, float, float]] = []
     changes: list[str] = []
     displacement = np.zeros(3)
@@ -244,10 +251,15 @@ def run_unmarked(
                 view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng)
                 site.before_classify(cv)
                 safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
-                found = site.classified(seq, view.grey, safe, cv)
+                # where the renderer has no ground (sky, and past the survey's edge, where a real
+                # camera would see ground the survey does not hold) the classifier's output is
+                # withheld: no candidate there, and no vote (a share of 0.5)
+                rendered = _at_size(view.ground, safe.shape)
+                found = site.classified(seq, view.grey, safe & rendered, cv)
                 camera_enu = (cx, cy, cz - home_up)
                 if not ground_map:
-                    ground = _fuse_votes(gmap, cam, tel, camera_enu, safe, t)
+                    share = np.where(rendered, safe.astype(np.float32), np.float32(0.5))
+                    ground = _fuse_votes(gmap, cam, tel, camera_enu, share, t)
                     here = (cy, cx, -(cz - home_up))
                     found = list(vetted(gmap, t, here, tel.heading_deg, -ground.ground_up_m, found, u.map_min_p_safe,
                                         u.max_range_m))  # fmt: skip
@@ -256,6 +268,9 @@ def run_unmarked(
                 seen_from[seq] = (veh.heading_deg, veh.camera_position())
                 seen_from.pop(seq - 8 * classify_every, None)
                 rec.classified(t, state.mode, view.grey, safe, found)
+                target = explore_target(gmap, t, (cy, cx), (start.y, start.x), explore_rule)
+                vec = None if target is None else (target.north_m, target.east_m)
+                pending.append((t + latency_s, "explore", (vec, t)))
                 grey_track = site.small(seq)
                 pending.append((t + latency_s, "candidates", (tuple(found), t, seq)))
             elif tracking:
@@ -299,20 +314,28 @@ def run_unmarked(
             if ground is not None:
                 fuse(gmap, ground, MapPose(t, *here, veh.heading_deg), veh.heading_deg, t)
             level = tuple(level_discs(gmap, t, here[:2], u.shift_max_m, min_m=SHIFT_MIN_M)) if u.shift_max_m > 0 else ()
-            pending.append((t + latency_s, "depth", (est, verdict.altitude_m, verdict.clearance_m, t, level)))
+            # the depth camera's altitude, else the map's, conservatively (``functional_altitude``)
+            fa = functional_altitude(gmap, verdict.altitude_m, *here)
+            alt = fa.altitude_m if fa is not None else math.nan
+            if fa is not None and fa.source != "depth camera":
+                altitude_sources[fa.source] = altitude_sources.get(fa.source, 0) + 1
+            measured = fa is not None and fa.source == "depth camera"
+            pending.append((t + latency_s, "depth", (est, (alt, measured), verdict.clearance_m, t, level)))
         while pending and pending[0][0] <= t + 1e-9:
             _, kind, payload = pending.pop(0)
             if kind == "candidates":
                 found_t, cap_t, pending_seq = payload[0], payload[1], payload[2]
                 inputs = replace(inputs, candidates=found_t, candidates_t=cap_t)
+            elif kind == "explore":
+                inputs = replace(inputs, explore_ne_m=payload[0], explore_t=payload[1])
             elif kind == "point":
                 if payload[0] == tracked_id and site.tracking:  # not from a tracker dropped since
                     det = (payload[1], payload[2])
                     rec.write(det[0])
             else:
-                est, alt, clear, cap_t, level = payload
+                est, (alt, measured), clear, cap_t, level = payload
                 inputs = replace(inputs, altitude_m=alt, clearance_m=clear, altitude_t=cap_t, shifts_ne_m=level,
-                                 shifts_t=cap_t)  # fmt: skip
+                                 shifts_t=cap_t, altitude_measured=measured)  # fmt: skip
                 if est is not None:
                     inputs = replace(inputs, geometric=est)
                     rec.write(est)
@@ -327,6 +350,8 @@ def run_unmarked(
             inputs = replace(inputs, displacement_ned_m=tuple(float(v) for v in displacement))
             state, cmd, change = step(state, obs, inputs, t, ctx)
             rec.control(t, now_tel, obs, inputs, cmd, (veh.x, veh.y, veh.z))
+            if state.mode in SEARCH_MODES and math.hypot(cmd.forward_m_s, cmd.right_m_s) > 0:
+                explored_s += ctrl_dt
             rec.ground_map(t, gmap)
             if not path or t - path[-1][0] >= 0.5:
                 path.append((round(t, 2), round(veh.x, 2), round(veh.y, 2), round(veh.z, 2)))
@@ -401,11 +426,14 @@ def run_unmarked(
         wall_s=time.perf_counter() - wall0,
         changes=changes,
         track_start_failures=site.start_failures,
+        untrackable=site.untrackable,
         track_losses=site.losses,
         checks=checks,
         picks=picks,
         mode_time_s={k: round(v, 2) for k, v in mode_time.items()},
         shifts=n_shifts,
+        explored_s=round(explored_s, 2),
+        altitude_from_map=altitude_sources,
         ground_map=gmap.summary(t),
         path=path,
     )
@@ -555,12 +583,20 @@ MAP_GRID = 32  # the classifier mask is fused into the map as this many cells a 
 DOWN = np.array([0.0, 0.0, 1.0])  # gravity in the depth camera's frame: the simulated vehicle flies level
 
 
+def _at_size(mask: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """A boolean pixel mask at another mask's ``shape`` (rows, cols): a cell is set where most of
+    what it covers is."""
+    if mask.shape == shape:
+        return mask
+    return cv2.resize(mask.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_AREA) > 0.5
+
+
 def _fuse_votes(
     gmap: GroundMap, cam: Any, tel: Telemetry, camera_enu: tuple[float, float, float], safe: np.ndarray, t: float
 ) -> GroundHeight:
-    """Fuse one classifier frame's safe mask (taken at ``t`` from ``camera_enu``: x east, y north,
-    z up above the start's ground) into the map (``touchdownd.groundmap.votes``); returns the
-    ground its rays were cut with."""
+    """Fuse one classifier frame's safe mask or shares (0..1; taken at ``t`` from ``camera_enu``:
+    x east, y north, z up above the start's ground) into the map (``touchdownd.groundmap.votes``);
+    returns the ground its rays were cut with."""
     x, y, z = camera_enu
     grid = cv2.resize(safe.astype(np.float32), (MAP_GRID, MAP_GRID), interpolation=cv2.INTER_AREA)
     pose = MapPose(t, y, x, -z, tel.heading_deg, 0.0, 0.0, tel.gimbal_pan_deg, tel.gimbal_tilt_deg)
