@@ -300,8 +300,8 @@ def bench_unmarked(
     ground_map: bool = False,
     pictures: Path | None = None,
 ) -> dict[str, Any]:
-    """Run the bench and return the JSON summary (module docstring); ``ground_map``: candidates from
-    the ground map fused over frames (``run_unmarked``'s, issue 28 in progress); ``pictures``: a
+    """Run the bench and return the JSON summary (module docstring); ``ground_map``: candidates are
+    the map's own discs (``run_unmarked``'s, experimental); ``pictures``: a
     directory for each failed run's track over the terrain (``run-NN.png``)."""
     global _world, _cfg, _clf, _ground_map, _pictures
     if runs < 1:
@@ -330,7 +330,7 @@ def bench_unmarked(
     for r, s in zip(results, starts, strict=True):
         _annotate(r, s, world, inside, dist)
     out = summarise(results, runs, seed, jobs, wall)
-    out["candidates_from"] = "ground map" if ground_map else "one classifier frame"
+    out["candidates_from"] = "the ground map's discs" if ground_map else "each frame's, vetted by the ground map"
     return out
 
 

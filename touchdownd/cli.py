@@ -133,7 +133,8 @@ def _survey_args(p: argparse.ArgumentParser, pre: str) -> None:
     p.add_argument(
         "--ground-map",
         action="store_true",
-        help=pre + "candidates from the ground map fused over frames (issue 28, in progress), not one frame",
+        help=pre + "experimental: candidates are the map's own safe discs in view, not each frame's candidates "
+        "vetted by the map (the default)",
     )
 
 

@@ -143,11 +143,12 @@ def run_unmarked(
     the classifier's and the geometric check's overlays), ``track.png`` (the path over the
     terrain) and, with ``video``, ``camera.mp4``; ``on_mode`` hears each mode change.
 
-    ``ground_map`` (issue 28, in progress): the candidates come from a ground map
-    (``touchdownd.groundmap``) that fuses every classifier frame's votes, not from
-    the newest frame alone; each map candidate in view is handed to the policy as a
-    candidate of that frame. Depth heights are not fused yet, so the map's ground is
-    level at the start's ground height (``height_above_ground``'s "home")."""
+    The ground map (``touchdownd.groundmap``) always runs: every classifier frame's votes and
+    every depth frame's heights are fused, each frame's candidates are vetted by it, the level
+    discs a failed check may shift to, the search's exploration vector and (where the depth camera
+    has no reading) the functional altitude come from it. ``ground_map`` (experimental): the
+    candidates are instead the map's own safe discs in view, each handed to the policy as a
+    candidate of that frame."""
     wall0 = time.perf_counter()
     rec = _Recorder(out_dir, {"scenario": "unmarked", "seed": seed, "start": asdict(start)}, video, camera_name)
     rng = np.random.default_rng(seed)
