@@ -419,7 +419,7 @@ class Controller:
             # this tick's position
             fa = functional_altitude(self.geometric.ground_map, math.nan, *here)
             if fa is not None and math.isfinite(vs.t):
-                alt, alt_t, measured = fa.altitude_m, vs.t, False
+                alt, alt_t, measured = fa.altitude_m, vs.t, fa.measured
         return unmarked.TerrainInputs(
             candidates=candidates,
             candidates_t=site.candidates_t,

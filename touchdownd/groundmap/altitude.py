@@ -44,6 +44,7 @@ HOME_SIGMA_M = 3.0
 HOME_SIGMA_SHARE = 0.1
 CONSERVATIVE_SIGMAS = 2.0  # the policy descends by the map's estimate less this many sigma
 DEPTH_CAMERA_SIGMA_M = 0.2  # the depth camera's own reading of the ground below
+MEASURED_SOURCES = ("depth camera", "rangefinder")  # what ``GroundHeight.measured`` means
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,12 @@ class GroundHeight:
     sigma_m: float
     source: str
     ground_up_m: float
+
+    @property
+    def measured(self) -> bool:
+        """A reading of the ground below now (the depth camera's or a rangefinder's), not an
+        estimate from the map or home."""
+        return self.source in MEASURED_SOURCES
 
 
 def height_above_ground(

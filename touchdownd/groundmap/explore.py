@@ -79,26 +79,23 @@ def explore_target(
     known = (np.abs(m.logodds) > KNOWN_LOGODDS).astype(np.float32)
     lean = np.where(known > 0, m.p_safe(now).astype(np.float32) - np.float32(0.5), np.float32(0.0))
     share = cv2.blur(known, (k, k), borderType=cv2.BORDER_CONSTANT)
-    lean_sum = cv2.blur(lean, (k, k), borderType=cv2.BORDER_CONSTANT)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        promise = np.where(share > 0, lean_sum / share, 0.0) * share
+    # the mean lean of the known cells times their share is the window's mean lean over all its
+    # cells (unknown cells lean 0)
+    promise = cv2.blur(lean, (k, k), borderType=cv2.BORDER_CONSTANT)
     cn, ce = m.centres()
     dist = np.hypot(cn - here_ne[0], ce - here_ne[1])
     inside = (dist >= rule.min_m) & (np.hypot(cn - engaged_ne[0], ce - engaged_ne[1]) <= rule.radius_m)
+
+    def nearest(where: np.ndarray, why: str) -> ExploreTarget:
+        i, j = np.unravel_index(int(np.argmin(np.where(where, dist, np.inf))), dist.shape)
+        return ExploreTarget(float(cn[i, j] - here_ne[0]), float(ce[i, j] - here_ne[1]), why, float(promise[i, j]))
+
     good = inside & (promise >= rule.min_promise)
     if good.any():
         # the most promising; among windows within 0.05 of it, the nearest
-        best = float(promise[good].max())
-        near = good & (promise >= best - 0.05)
-        i, j = np.unravel_index(int(np.argmin(np.where(near, dist, np.inf))), dist.shape)
-        return ExploreTarget(float(cn[i, j] - here_ne[0]), float(ce[i, j] - here_ne[1]), "promising",
-                             float(promise[i, j]))  # fmt: skip
+        return nearest(good & (promise >= float(promise[good].max()) - 0.05), "promising")
     unknown = inside & (share < rule.unknown_share)
-    if unknown.any():
-        i, j = np.unravel_index(int(np.argmin(np.where(unknown, dist, np.inf))), dist.shape)
-        return ExploreTarget(float(cn[i, j] - here_ne[0]), float(ce[i, j] - here_ne[1]), "unknown",
-                             float(promise[i, j]))  # fmt: skip
-    return None
+    return nearest(unknown, "unknown") if unknown.any() else None
 
 
 def bearing_deg(t: ExploreTarget) -> float:

@@ -98,6 +98,7 @@ class GroundTracker:
         self.p = params or TrackParams()
         self.point: tuple[float, float] | None = None
         self._prev: np.ndarray | None = None
+        self._prev_mean: np.ndarray | None = None  # its local mean (``_local_mean``), for the exposure
         self._pts = np.zeros((0, 2), np.float32)
         self._view: CameraView | None = None
         self.last_scale = 1.0  # the last update's similarity scale (the point's surroundings grew by it)
@@ -118,12 +119,11 @@ class GroundTracker:
             got = f"{grey.dtype} {grey.shape}" if isinstance(grey, np.ndarray) else type(grey).__name__
             raise ValueError(f"tracker: expected a 2-D uint8 grey frame, got {got}")
 
-    def _pick(self, grey: np.ndarray, keep: np.ndarray) -> np.ndarray:
-        """``keep`` plus new corners in the window around the point (not near the kept ones)."""
-        assert self.point is not None
+    def _pick(self, grey: np.ndarray, keep: np.ndarray, point: tuple[float, float]) -> np.ndarray:
+        """``keep`` plus new corners in the window around ``point`` (not near the kept ones)."""
         h, w = grey.shape
         half = self.p.window_frac * w / 2.0
-        u, v = self.point
+        u, v = point
         mask = np.zeros((h, w), np.uint8)
         x0, x1 = int(max(0, u - half)), int(min(w, u + half + 1))
         y0, y1 = int(max(0, v - half)), int(min(h, v + half + 1))
@@ -148,9 +148,8 @@ class GroundTracker:
         """True when ``grey`` has texture enough around ``point_px`` for a track to begin there (at
         least ``min_features`` corners of ``min_eigen``): the test ``start`` makes, without a track."""
         self._check_frame(grey)
-        probe = GroundTracker(self.camera, self.p)
-        probe.point = (float(point_px[0]), float(point_px[1]))
-        return len(probe._pick(grey, np.zeros((0, 2), np.float32))) >= self.p.min_features
+        point = (float(point_px[0]), float(point_px[1]))
+        return len(self._pick(grey, np.zeros((0, 2), np.float32), point)) >= self.p.min_features
 
     def start(self, grey: np.ndarray, point_px: tuple[float, float], view: CameraView) -> bool:
         """Begin tracking ``point_px`` in this frame; False (and no track) when the frame has too
@@ -158,11 +157,11 @@ class GroundTracker:
         self._prev = None
         self._check(grey)
         self.point = (float(point_px[0]), float(point_px[1]))
-        self._pts = self._pick(grey, np.zeros((0, 2), np.float32))
+        self._pts = self._pick(grey, np.zeros((0, 2), np.float32), self.point)
         if len(self._pts) < self.p.min_features:
             self.point = None
             return False
-        self._prev, self._view = grey, view
+        self._prev, self._prev_mean, self._view = grey, _local_mean(grey), view
         return True
 
     def _predict(self, pts: np.ndarray, size: tuple[int, int], view: CameraView) -> np.ndarray | None:
@@ -194,7 +193,9 @@ class GroundTracker:
         if pred is None:
             return self._lose()
         pts, guess, point_guess = self._pts.reshape(-1, 1, 2), pred[:-1].reshape(-1, 1, 2).copy(), pred[-1]
-        prev = self._exposed(self._prev, grey, self._pts, pred[:-1])
+        assert self._prev_mean is not None
+        mean = _local_mean(grey)
+        prev = _exposed(self._prev, self._prev_mean, mean, self._pts, pred[:-1])
         lk = {
             "winSize": (self.p.klt_window_px, self.p.klt_window_px),
             "maxLevel": self.p.levels,
@@ -221,37 +222,47 @@ class GroundTracker:
             return self._lose()
         self.point = (float(u), float(v))
         kept = dst[inl.ravel() == 1].astype(np.float32)
-        self._pts = self._pick(grey, kept) if len(kept) < self.p.max_features // 2 else kept
-        self._prev, self._view = grey, view
+        self._pts = self._pick(grey, kept, self.point) if len(kept) < self.p.max_features // 2 else kept
+        self._prev, self._prev_mean, self._view = grey, mean, view
         return self.point
 
-    @staticmethod
-    def _exposed(prev: np.ndarray, grey: np.ndarray, pts: np.ndarray, pred: np.ndarray) -> np.ndarray:
-        """The previous frame at this frame's exposure: auto exposure rescales the whole frame
-        whenever the view's brightness changes (a dark field or bright roof coming into view), and
-        Lucas-Kanade assumes the same brightness; the ratio is the median, over the features, of
-        this frame's local mean (15 px) at the predicted position to the previous frame's at the
-        feature (within 0.5-2; unchanged within 2 %)."""
-        if len(pts) == 0:
-            return prev
-        h, w = grey.shape
-
-        def local(img: np.ndarray, at: np.ndarray) -> np.ndarray:
-            blur = cv2.blur(img, (15, 15))
-            c = np.clip(np.rint(at[:, 0]).astype(int), 0, w - 1)
-            r = np.clip(np.rint(at[:, 1]).astype(int), 0, h - 1)
-            return blur[r, c].astype(np.float32)
-
-        a, b = local(prev, pts), local(grey, pred)
-        inside = (pred[:, 0] >= 0) & (pred[:, 0] < w) & (pred[:, 1] >= 0) & (pred[:, 1] < h) & (a >= 8.0)
-        if not inside.any():
-            return prev
-        ratio = float(np.clip(np.median(b[inside] / a[inside]), 0.5, 2.0))
-        if abs(ratio - 1.0) <= 0.02:
-            return prev
-        return cv2.convertScaleAbs(prev, alpha=ratio)
-
     def _lose(self) -> None:
-        self.point, self._prev, self._view = None, None, None
+        self.point, self._prev, self._prev_mean, self._view = None, None, None, None
         self._pts = np.zeros((0, 2), np.float32)
         return None
+
+
+EXPOSURE_MEAN_PX = 15  # the local mean the exposure ratio compares (``_exposed``)
+
+
+def _local_mean(grey: np.ndarray) -> np.ndarray:
+    """``grey``'s mean over ``EXPOSURE_MEAN_PX`` squares, per pixel (made once per frame: it is this
+    update's current frame and the next one's previous)."""
+    return cv2.blur(grey, (EXPOSURE_MEAN_PX, EXPOSURE_MEAN_PX))
+
+
+def _exposed(
+    prev: np.ndarray, prev_mean: np.ndarray, mean: np.ndarray, pts: np.ndarray, pred: np.ndarray
+) -> np.ndarray:
+    """The previous frame at this frame's exposure: auto exposure rescales the whole frame whenever
+    the view's brightness changes (a dark field or bright roof coming into view), and Lucas-Kanade
+    assumes the same brightness; the ratio is the median, over the features ``pts`` of the previous
+    frame, of this frame's local mean (``mean``) at their predicted positions ``pred`` to the
+    previous frame's (``prev_mean``) at the features (within 0.5-2; unchanged within 2 %)."""
+    if len(pts) == 0:
+        return prev
+    h, w = mean.shape
+
+    def at(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        c = np.clip(np.rint(xy[:, 0]).astype(int), 0, w - 1)
+        r = np.clip(np.rint(xy[:, 1]).astype(int), 0, h - 1)
+        return img[r, c].astype(np.float32)
+
+    a, b = at(prev_mean, pts), at(mean, pred)
+    inside = (pred[:, 0] >= 0) & (pred[:, 0] < w) & (pred[:, 1] >= 0) & (pred[:, 1] < h) & (a >= 8.0)
+    if not inside.any():
+        return prev
+    ratio = float(np.clip(np.median(b[inside] / a[inside]), 0.5, 2.0))
+    if abs(ratio - 1.0) <= 0.02:
+        return prev
+    return cv2.convertScaleAbs(prev, alpha=ratio)

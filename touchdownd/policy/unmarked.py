@@ -382,7 +382,7 @@ def _own_transition(
         here = inputs.displacement_ned_m
         togo = math.hypot(state.hold_ne[0] - here[0], state.hold_ne[1] - here[1])
         if togo <= u.shift_arrive_m and measured is not None and measured >= hi:
-            return state, Mode.SITE_DESCENT, f"shifted: over the new spot at {alt:.1f} m"
+            return state, Mode.SITE_DESCENT, f"shifted: over the new spot at {measured:.1f} m"
         return None
     if m is Mode.SITE_CHECK and measured is not None and obstacle > u.obstacle_m:
         return _reject_or_shift(

@@ -318,9 +318,9 @@ def run_unmarked(
             # the depth camera's altitude, else the map's, conservatively (``functional_altitude``)
             fa = functional_altitude(gmap, verdict.altitude_m, *here)
             alt = fa.altitude_m if fa is not None else math.nan
-            if fa is not None and fa.source != "depth camera":
+            measured = fa is not None and fa.measured
+            if fa is not None and not measured:
                 altitude_sources[fa.source] = altitude_sources.get(fa.source, 0) + 1
-            measured = fa is not None and fa.source == "depth camera"
             pending.append((t + latency_s, "depth", (est, (alt, measured), verdict.clearance_m, t, level)))
         while pending and pending[0][0] <= t + 1e-9:
             _, kind, payload = pending.pop(0)
