@@ -497,3 +497,47 @@ def test_the_maps_altitude_estimate_drives_the_descent_but_never_the_check(uctx)
     low = TerrainInputs(geometric=estimate(10.5, 0.99), altitude_m=lo - 0.5, altitude_t=10.5, altitude_measured=False)
     c1, cmd, change = step(c, seen(10.5, **BELOW), low, 10.5, uctx)
     assert change is None and c1.mode is Mode.SITE_CHECK and cmd.up_m_s == 0.0
+
+
+def test_a_site_the_tracker_loses_low_is_held_by_the_displacement_and_the_check_still_decides(uctx):
+    """The tracker loses ground close below (its scale changes fastest there): the site descent
+    holds where the point was last seen, by the displacement, and goes on down; the check at the
+    window's bottom still decides. Never seen in this descent, or last seen farther than
+    ``lost_hold_m`` from below the vehicle, or holding off: rejected, as before."""
+    u = uctx.unmarked
+    lo, hi = uctx.geometric.eval_altitude_m
+    s = at(Mode.SITE_DESCENT, 0.0, last_data_t=0.0)
+    alt = hi + 4.0
+    here = (10.0, -5.0, -20.0)
+    # seen 2 deg forward from the nadir, heading east: the point lies alt*tan(2 deg) east of here
+    view = seen(1.0, **{**BELOW, "nadir_forward_deg": 2.0, "heading_deg": 90.0})
+    inp = TerrainInputs(altitude_m=alt, altitude_t=1.0, displacement_ned_m=here)
+    s1, _, change = step(s, view, inp, 1.0, uctx)
+    assert change is None and s1.site_ne is not None
+    assert s1.site_ne == pytest.approx((10.0, -5.0 + alt * math.tan(math.radians(2.0))), abs=1e-6)
+    # the track is lost: held there, still descending (mode unchanged, the change says why)
+    gone = unseen(3.0, last=1.0, heading_deg=90.0)
+    inp3 = dataclasses.replace(inp, altitude_t=3.0)
+    s2, cmd, change = step(s1, gone, inp3, 3.0, uctx)
+    assert s2.mode is Mode.SITE_DESCENT and s2.hold_ne == s1.site_ne
+    assert change is not None and change.mode is Mode.SITE_DESCENT and "held by the displacement" in change.reason
+    assert cmd.up_m_s < 0.0 and cmd.forward_m_s > 0.0  # toward the spot (east = forward at heading 90)
+    assert math.hypot(cmd.forward_m_s, cmd.right_m_s) <= u.shift_speed_m_s + 1e-9
+    # down to the window by the measured altitude, then the check over the held spot decides
+    window = dataclasses.replace(inp, altitude_m=hi - 0.1, altitude_t=4.0)
+    s3, _, change = step(s2, unseen(4.0, last=1.0, heading_deg=90.0), window, 4.0, uctx)
+    assert s3.mode is Mode.SITE_CHECK
+    bottom = TerrainInputs(geometric=estimate(9.9, 0.3), altitude_m=lo - 0.1, altitude_t=10.0, displacement_ned_m=here)
+    s4, _, change = step(s3, unseen(10.0, last=1.0, heading_deg=90.0), bottom, 10.0, uctx)
+    assert s4.mode is Mode.SITE_REJECTED, change
+    # never seen in this descent: rejected
+    s5, _, _ = step(s, gone, inp3, 3.0, uctx)
+    assert s5.mode is Mode.SITE_REJECTED
+    # last seen farther than lost_hold_m from below the vehicle: rejected
+    far = dataclasses.replace(s1, site_ne=(10.0 + u.lost_hold_m + 0.5, -5.0))
+    s6, _, _ = step(far, gone, inp3, 3.0, uctx)
+    assert s6.mode is Mode.SITE_REJECTED
+    # holding off
+    off = dataclasses.replace(uctx, unmarked=dataclasses.replace(u, lost_hold_m=0.0))
+    s7, _, _ = step(s1, gone, inp3, 3.0, off)
+    assert s7.mode is Mode.SITE_REJECTED

@@ -228,7 +228,10 @@ class UnmarkedConfig:
     (at most ``max_shifts`` times a site): to the nearest disc the ground map's fused depth
     calls level within ``shift_max_m``, at ``shift_speed_m_s`` by the displacement, arrived
     within ``shift_arrive_m`` (else rejected after ``shift_timeout_s``), and checked again
-    from the window's top. A search ``explore_after_s`` without a pick flies at most
+    from the window's top. A site the tracker loses in the site descent or check, last seen
+    within ``lost_hold_m`` of the point below the vehicle, is held by the displacement
+    instead (the check reads the ground under the airframe, not the tracked point). A search
+    ``explore_after_s`` without a pick flies at most
     ``explore_speed_m_s`` toward the ground map's exploration target, within
     ``explore_radius_m`` of the engagement point. While a candidate is tracked, the gimbal's
     angle setpoints move it at most ``gimbal_slew_deg_s`` (a servo gimbal jumps to an angle at
@@ -276,6 +279,13 @@ class UnmarkedConfig:
         4.0, 0.0, 20.0, "a spot the check rejects: move at most this far to ground depth saw level (m; 0: off)"
     )
     max_shifts: int = 3
+    lost_hold_m: float = num(
+        3.0,
+        0.0,
+        20.0,
+        "the site lost by the tracker in the site descent or check, last seen this near below: held by the "
+        "displacement, the check decides (m; 0: reject at once)",
+    )
     shift_speed_m_s: float = num(1.0, 0.1, 5.0, "horizontal speed limit while shifting (m/s)")
     shift_arrive_m: float = num(0.3, 0.05, 2.0, "a shift has arrived within this of its target (m)")
     shift_timeout_s: float = num(20.0, 1.0, 120.0, "a shift not arrived within this: the site is rejected")

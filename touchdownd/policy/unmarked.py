@@ -65,8 +65,12 @@ Loss and stale data: a candidate lost (no tracked point for
 ``recovery.detection_lost_s``; the marked machine's zoom out 1) before the
 descent goes back to static search, unrejected, and for ``lost_memory_s``
 nothing within ``lost_exclude_deg`` of its direction is picked; lost during the site
-descent or check it is rejected (the vehicle is low over ground it can no
-longer see). A functional altitude older than ``altitude_max_age_s`` holds
+descent or check it is held by the displacement where it was last seen, when
+that was within ``lost_hold_m`` of the point below the vehicle (the check reads
+the ground under the airframe, not the tracked point: the tracker's loss close
+to the ground, where the view's scale changes fastest, need not end the site),
+and otherwise rejected (the vehicle is low over ground it can no longer see).
+A functional altitude older than ``altitude_max_age_s`` holds
 the height (stale is no data); stale altitude, or no fresh verdict in the
 check, for ``no_data_timeout_s`` rejects the site. In the check, anything under
 the airframe more than ``obstacle_m`` above the ground below (``clearance_m``
@@ -188,8 +192,10 @@ class UnmarkedState:
     a rejection climbs back to it);
     ``lost``: candidates lost before the descent, as (unit direction in NED, when lost (s));
     ``aim_target``: gimbal angles (deg) the slew limit is still moving to (module docstring);
-    ``hold_ne``: a shifted spot (displacement north, east, m) the descent holds over instead of
-    the tracked point, ``shifts`` how many this site had and ``tried_ne`` the site's spots checked
+    ``hold_ne``: a shifted spot, or the site where the tracker lost it (displacement north, east,
+    m), the descent holds over instead of the tracked point; ``site_ne``: where the tracked point
+    was last seen in this site descent or check (displacement north, east, m); ``shifts`` how
+    many this site had and ``tried_ne`` the site's spots checked
     and failed (displacement north, east, m); ``search_t0``: when the search last began (s: the
     engagement, or a return to the search from any other mode)."""
 
@@ -208,6 +214,7 @@ class UnmarkedState:
     lost: tuple[tuple[tuple[float, float, float], float], ...] = field(default_factory=tuple)
     aim_target: tuple[float | None, float | None] = (None, None)  # (pan, tilt) deg still to slew to
     hold_ne: tuple[float, float] | None = None
+    site_ne: tuple[float, float] | None = None
     shifts: int = 0
     tried_ne: tuple[tuple[float, float], ...] = field(default_factory=tuple)
     search_t0: float = math.nan
@@ -315,6 +322,35 @@ def _reject_or_shift(
     return _reject(replace(state, tried_ne=tried), inputs, why)
 
 
+def _site_ne(obs: Observation, inputs: TerrainInputs, now: float, u: UnmarkedConfig) -> tuple[float, float] | None:
+    """Where the tracked point lies (displacement north, east, m): the vehicle's displacement plus
+    the point's nadir angles times the fresh functional altitude, turned by the heading; None without
+    a fresh altitude or a heading."""
+    alt = _fresh_altitude(inputs, now, u)
+    if alt is None or not math.isfinite(obs.heading_deg):
+        return None
+    fwd = alt * math.tan(math.radians(obs.nadir_forward_deg))
+    right = alt * math.tan(math.radians(obs.nadir_right_deg))
+    if not (math.isfinite(fwd) and math.isfinite(right)):
+        return None
+    h = math.radians(obs.heading_deg)
+    n = inputs.displacement_ned_m[0] + fwd * math.cos(h) - right * math.sin(h)
+    e = inputs.displacement_ned_m[1] + fwd * math.sin(h) + right * math.cos(h)
+    return float(n), float(e)
+
+
+def _held_on_loss(state: UnmarkedState, inputs: TerrainInputs, u: UnmarkedConfig) -> tuple[float, float] | None:
+    """The spot to hold when the tracker loses the site in the site descent or check: where it was
+    last seen (``state.site_ne``), when that is within ``lost_hold_m`` of the point below the
+    vehicle; None (reject): never seen in this descent, too far, or holding is off."""
+    if u.lost_hold_m <= 0 or state.site_ne is None:
+        return None
+    here = inputs.displacement_ned_m
+    if math.hypot(state.site_ne[0] - here[0], state.site_ne[1] - here[1]) > u.lost_hold_m:
+        return None
+    return state.site_ne
+
+
 def _hold_velocity(
     state: UnmarkedState, inputs: TerrainInputs, heading_deg: float, u: UnmarkedConfig
 ) -> tuple[float, float]:
@@ -365,7 +401,12 @@ def _own_transition(
     if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT):
         return None
     if lost and state.hold_ne is None:
-        return _reject(state, inputs, "candidate lost while low over it")
+        held = _held_on_loss(state, inputs, u)
+        if held is None:
+            return _reject(state, inputs, "candidate lost while low over it")
+        off = math.hypot(held[0] - inputs.displacement_ned_m[0], held[1] - inputs.displacement_ned_m[1])
+        why = f"site lost by the tracker {off:.1f} m from below the vehicle: held by the displacement"
+        return replace(state, hold_ne=held), m, why
     alt = _fresh_altitude(inputs, now, u)
     measured = _fresh_altitude(inputs, now, u, measured_only=True)
     last = now if _has_data(m, state, inputs, now, u) else state.last_data_t
@@ -589,6 +630,10 @@ def _step(
     if state.mode in OWN_MODES:
         if state.mode is not Mode.GAVE_UP:
             state = replace(state, pad=replace(state.pad, last_seen_t=last_seen))
+            if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and state.hold_ne is None and seen:
+                site = _site_ne(obs, inputs, now, u)
+                if site is not None:
+                    state = replace(state, site_ne=site)
             nxt = _own_transition(state, obs, inputs, now, ctx, seen, lost)
             if nxt is not None:
                 st, mode, why = nxt
@@ -608,6 +653,7 @@ def _step(
                 candidate_id=state.candidate_id + 1,
                 search_d_m=inputs.displacement_ned_m[2],
                 hold_ne=None,
+                site_ne=None,
                 shifts=0,
                 tried_ne=(),
             )
