@@ -524,15 +524,18 @@ class GeometricConfig:
     Defaults are a DJI Matrice 350 RTK's: landing-gear skids about 0.35 m from the centre, plus
     0.2 m for where the vehicle really touches down (the marked-pad landings' error is 0.19 m
     mean in the source) makes the contact radius 0.55 m, so a drop-off is never closer than that;
-    21-inch propellers on a 0.895 m wheelbase reach about 0.72 m (0.4475 + 0.267), 0.8 m with a
-    margin; measure yours.
+    21-inch propellers on a 0.895 m wheelbase reach about 0.72 m (0.4475 + 0.267), and the same
+    0.2 m for where the vehicle really touches down, plus a little for the matcher's noise at the
+    disc's edge, makes the propeller disc 1.0 m (it was 0.8 m until the closed loop set a vehicle
+    down 2 m from a hedge whose foot, 0.1 m high, reached 0.8 m from the touchdown: the check had
+    looked at a disc that ended just short of it); measure yours.
     """
 
     tolerance_m: float = num(0.10, 0.01, 1.0)
     rule: str = "two-radii"
     footprint_radius_m: float = num(1.0, 0.1, 10.0)
     contact_radius_m: float = num(0.55, 0.05, 10.0)
-    propeller_radius_m: float = num(0.8, 0.1, 10.0)
+    propeller_radius_m: float = num(1.0, 0.1, 10.0)
     circle_share: float = num(0.9, 0.5, 1.0)
     protrusion_share_max: float = num(0.01, 0.0, 0.5)
     eval_altitude_m: tuple[float, float] = span((3.5, 5.5), 0.5, 50.0, "low, high (m)")
