@@ -425,6 +425,16 @@ def test_the_search_explores_toward_promising_ground_then_the_unknown_and_never_
     m3 = GroundMap.around(0.0, 0.0)
     m3.logodds[:] = -4.0
     assert explore_target(m3, 0.0, (0.0, 0.0), (0.0, 0.0), rule) is None
+    # all known, none promising: the window that leans safe the most (doubtful, not unsafe)
+    m4 = GroundMap.around(0.0, 0.0)
+    m4.logodds[:] = -4.0
+    # 30 m west, every other cell voted safe (P 0.65), the rest unknown: half-known, promise ~0.07
+    patch = (np.abs(cn) <= 6.0) & (np.abs(ce + 30.0) <= 6.0)
+    ii, jj = np.indices(m4.logodds.shape)
+    m4.logodds[patch] = np.where((ii + jj)[patch] % 2 == 0, 0.6, 0.0)
+    t4 = explore_target(m4, 0.0, (0.0, 0.0), (0.0, 0.0), rule)
+    assert t4 is not None and t4.why == "leaning" and 0.0 < t4.promise < rule.min_promise
+    assert abs(t4.north_m) <= 4.0 and -34.0 <= t4.east_m <= -26.0
     # a target is a vector from the vehicle wherever it is now
     t2 = explore_target(m, 0.0, (5.0, -5.0), (0.0, 0.0), rule)
     assert t2 is not None and t2.why == "promising" and abs(t2.north_m + 5.0) <= 4.0 and abs(t2.east_m - 35.0) <= 4.5

@@ -19,8 +19,11 @@ searching:
   ground the map calls unsafe (promise at most 0) is never a target;
 * **least known** when nothing promises: the nearest window, within the same
   bounds, that is mostly unknown (known share under ``unknown_share``), so
-  the search moves to see new ground rather than stay; none of either:
-  None (the search stays, and gives up on its own time).
+  the search moves to see new ground rather than stay;
+* **leaning** when all in reach is known and nothing promises: the window
+  that leans safe the most (promise above 0, below ``min_promise``), so a
+  search over doubtful ground goes to look at the least doubtful closer;
+  none of these: None (the search stays, and gives up on its own time).
 
 Ties go to the nearer window (distance is time). Pure: map and time in,
 vector out; units m.
@@ -55,7 +58,7 @@ class ExploreRule:
 
 @dataclass(frozen=True)
 class ExploreTarget:
-    """A vector (m, north, east) from the vehicle, and why: "promising" or "unknown" ground, with
+    """A vector (m, north, east) from the vehicle, and why: "promising", "unknown" or "leaning" ground, with
     the window's ``promise`` (mean ``p_safe - 0.5`` times its known share)."""
 
     north_m: float
@@ -95,7 +98,14 @@ def explore_target(
         # the most promising; among windows within 0.05 of it, the nearest
         return nearest(good & (promise >= float(promise[good].max()) - 0.05), "promising")
     unknown = inside & (share < rule.unknown_share)
-    return nearest(unknown, "unknown") if unknown.any() else None
+    if unknown.any():
+        return nearest(unknown, "unknown")
+    # everything in reach known and none of it promising: the ground that leans safe the most
+    # (a window of mixed votes, or one the classifier doubts); what leans unsafe never is a target
+    leaning = inside & (promise > 0.0)
+    if leaning.any():
+        return nearest(leaning & (promise >= float(promise[leaning].max()) - 0.02), "leaning")
+    return None
 
 
 def bearing_deg(t: ExploreTarget) -> float:
