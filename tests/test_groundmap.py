@@ -435,6 +435,25 @@ def test_the_search_explores_toward_promising_ground_then_the_unknown_and_never_
     t4 = explore_target(m4, 0.0, (0.0, 0.0), (0.0, 0.0), rule)
     assert t4 is not None and t4.why == "leaning" and 0.0 < t4.promise < rule.min_promise
     assert abs(t4.north_m) <= 4.0 and -34.0 <= t4.east_m <= -26.0
+    # a geofence (``allowed``): the promising patch east is outside it, so the search goes to the
+    # nearest unknown inside instead; nothing allowed: nowhere
+    west = explore_target(m, 0.0, (0.0, 0.0), (0.0, 0.0), rule, lambda n, e: e < 10.0)
+    assert west is not None and west.why == "unknown" and west.east_m < 10.0
+    assert explore_target(m, 0.0, (0.0, 0.0), (0.0, 0.0), rule, lambda n, e: np.zeros(n.shape, bool)) is None
     # a target is a vector from the vehicle wherever it is now
     t2 = explore_target(m, 0.0, (5.0, -5.0), (0.0, 0.0), rule)
     assert t2 is not None and t2.why == "promising" and abs(t2.north_m + 5.0) <= 4.0 and abs(t2.east_m - 35.0) <= 4.5
+
+
+def test_the_simulator_explores_surveyed_ground_only():
+    """``TerrainWorld.inside``: points on the survey at least the margin from its edge (the
+    renderer draws no ground past it); local north is the world's y (negative south of the
+    origin), east its x."""
+    from touchdownd.sim.terrain_world import TerrainWorld, box_terrain
+
+    world = TerrainWorld(box_terrain(size_m=60.0))
+    ok = world.inside(10.0)
+    north = np.array([-30.0, -30.0, -5.0, -30.0, 10.0])
+    east = np.array([30.0, 5.0, 30.0, 55.0, 30.0])
+    assert ok(north, east).tolist() == [True, False, False, False, False]
+    assert world.inside(10.0) is not None and world._inside.keys() == {10.0}  # made once

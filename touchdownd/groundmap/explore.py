@@ -32,6 +32,7 @@ vector out; units m.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -73,9 +74,13 @@ def explore_target(
     here_ne: tuple[float, float],
     engaged_ne: tuple[float, float],
     rule: ExploreRule | None = None,
+    allowed: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> ExploreTarget | None:
     """The search's next place (module docstring), from the vehicle at ``here_ne`` (local north,
-    east, m) with the area centred on the engagement point ``engaged_ne``; None: nowhere."""
+    east, m) with the area centred on the engagement point ``engaged_ne``; None: nowhere.
+    ``allowed``: given the map cells' centres (north, east, m), which the search may go to (a
+    geofence; in the simulator, ground the survey holds: past its edge the renderer draws no
+    ground, which stays unknown however long it is looked at); None: all within the radius."""
     rule = rule or ExploreRule()
     c = m.cfg.cell_m
     k = max(1, int(round(rule.window_m / c)))
@@ -88,6 +93,8 @@ def explore_target(
     cn, ce = m.centres()
     dist = np.hypot(cn - here_ne[0], ce - here_ne[1])
     inside = (dist >= rule.min_m) & (np.hypot(cn - engaged_ne[0], ce - engaged_ne[1]) <= rule.radius_m)
+    if allowed is not None:
+        inside &= np.asarray(allowed(cn, ce), bool)
 
     def nearest(where: np.ndarray, why: str) -> ExploreTarget:
         i, j = np.unravel_index(int(np.argmin(np.where(where, dist, np.inf))), dist.shape)

@@ -25,6 +25,7 @@ survey's height.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +60,7 @@ class TerrainWorld:
     def __init__(self, model: TerrainModel, renderer: TerrainRenderer | None = None) -> None:
         self.model = model
         self.renderer = renderer or TerrainRenderer(model)
+        self._inside: dict[float, np.ndarray] = {}  # eroded survey masks by margin (``inside``)
 
     def cell(self, x: float, y: float) -> tuple[float, float]:
         """(row, col) of a point, fractional."""
@@ -81,6 +83,30 @@ class TerrainWorld:
         top = (1 - fc) * h[r0, c0] + fc * h[r0, c0 + 1]
         bottom = (1 - fc) * h[r0 + 1, c0] + fc * h[r0 + 1, c0 + 1]
         return float((1 - fr) * top + fr * bottom)
+
+    def inside(self, margin_m: float = 10.0) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """Which points (north, east, m: the simulator's local frame, y and x) lie on surveyed
+        ground at least ``margin_m`` from its edge (the renderer draws no ground past it): the
+        search's ``allowed`` (``touchdownd.groundmap.explore``). The eroded mask is made once."""
+        import cv2
+
+        mask = self._inside.get(margin_m)
+        if mask is None:
+            k = 2 * int(math.ceil(margin_m / self.model.resolution_m)) + 1
+            valid = self.model.valid.astype(np.uint8)
+            mask = cv2.erode(valid, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+            self._inside[margin_m] = mask
+        res, (h, w) = self.model.resolution_m, mask.shape
+
+        def allowed(north: np.ndarray, east: np.ndarray) -> np.ndarray:
+            r = np.rint(-np.asarray(north) / res).astype(np.int64)
+            c = np.rint(np.asarray(east) / res).astype(np.int64)
+            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+            out = np.zeros(r.shape, bool)
+            out[ok] = mask[r[ok], c[ok]]
+            return out
+
+        return allowed
 
     def gimbal_view(
         self, camera: CameraModel, zoom: float, pose: CameraPose, size: tuple[int, int], rng: np.random.Generator

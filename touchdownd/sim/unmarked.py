@@ -75,6 +75,7 @@ from touchdownd.sim.vehicle import Vehicle, VehicleParams, Wind, WindParams
 
 PHYSICS_DT = 0.01
 FRAME_SIZE = (640, 480)
+EXPLORE_EDGE_M = 15.0  # the search explores no nearer than this to the survey's edge (m)
 TRACK_SIZE = track_size(FRAME_SIZE)  # the tracker's frames (320x240): the camera's at half resolution
 DEPTH_SIZE = (848, 480)
 DEPTH_DESCENT_SIZE = (424, 240)  # the D455's low mode: the descent reads only the functional altitude
@@ -183,6 +184,9 @@ def run_unmarked(
     gmap = GroundMap.around(start.y, start.x)
     disc = DiscRule(need_radius_m=u.need_radius_m)
     explore_rule = ExploreRule(radius_m=u.explore_radius_m)
+    # the search explores surveyed ground only: past the survey's edge the renderer draws none,
+    # and its unknown would draw the search on forever (a real camera would see ground there)
+    surveyed = world.inside(EXPLORE_EDGE_M)
     check = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_SIZE)
     altimeter = GeometricCheck(cfg.geometric, stereo, imager, DEPTH_DESCENT_SIZE)
     inputs = TerrainInputs()
@@ -269,7 +273,7 @@ def run_unmarked(
                 seen_from[seq] = (veh.heading_deg, veh.camera_position())
                 seen_from.pop(seq - 8 * classify_every, None)
                 rec.classified(t, state.mode, view.grey, safe, found)
-                target = explore_target(gmap, t, (cy, cx), (start.y, start.x), explore_rule)
+                target = explore_target(gmap, t, (cy, cx), (start.y, start.x), explore_rule, surveyed)
                 vec = None if target is None else (target.north_m, target.east_m)
                 pending.append((t + latency_s, "explore", (vec, t)))
                 grey_track = site.small(seq)
