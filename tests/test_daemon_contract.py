@@ -1062,6 +1062,7 @@ def test_an_unmarked_engage_over_mavlink_is_denied_without_its_workers_and_flies
             await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, ACCEPTED, 10.0, t)
             st = await request(rig.cfg.daemon.status_socket, {"cmd": "status"})
             assert st["terrain"] and st["pad"] is None and st["unmarked"]["candidate"] == 0, st
+            assert st["unmarked"]["holding_ne_m"] is None, st  # nothing held while searching
             assert st["mode"] in ("static_search", "search_down", "search_up"), st
             n0 = d.classify.frames
             await until(lambda: d.classify.frames >= n0 + 3, 30.0, "classified frames with their view")

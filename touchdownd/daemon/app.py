@@ -192,6 +192,9 @@ class Daemon:
                 "rejections": c.policy.rejections,
                 "since_engaged_s": now - c.policy.engaged_t,
                 "shifts": c.policy.shifts,
+                # the descent holds a spot by the displacement (a shift's, or the site where the
+                # tracker lost it): the vehicle's displacement there since engagement (north, east, m)
+                "holding_ne_m": None if c.policy.hold_ne is None else [round(v, 2) for v in c.policy.hold_ne],
                 "ground_map": c.map_status(now),
             },
             "mode_request": None
