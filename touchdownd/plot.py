@@ -141,8 +141,8 @@ def plot_map(log_path: Path, out_path: Path) -> Path | None:
         }
         shown: set[str] = set()
         for r in records:
-            if r["type"] != "mode_change" or r["mode"] not in marks:
-                continue
+            if r["type"] != "mode_change" or r["mode"] not in marks or r.get("previous") == r["mode"]:
+                continue  # (a change to the same mode: a lost site held, not a new check)
             mk, col, name = marks[r["mode"]]
             x, y = at(r["t"])
             ax.plot(x, y, mk, color=col, mec="k", ms=9, label=None if name in shown else name)

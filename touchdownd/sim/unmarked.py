@@ -371,7 +371,8 @@ def run_unmarked(
                 summ = gmap.summary(t)
                 pick["map_known"], pick["map_with_depth"] = summ["known"], summ["with_depth"]
                 picks.append(pick)
-            if change is not None and change.previous is Mode.SITE_CHECK:
+            # (a site the tracker lost in the check is held: a change to the same mode, not a verdict)
+            if change is not None and change.previous is Mode.SITE_CHECK and change.mode is not Mode.SITE_CHECK:
                 # the truth under the vehicle where the check decided (the policy never sees it)
                 td = world.touchdown(veh.x, veh.y, veh.z, (0.0, 0.0, 0.0))
                 pick = picks[-1] if picks else {}
