@@ -324,8 +324,8 @@ def _reject_or_shift(
 
 def _site_ne(obs: Observation, inputs: TerrainInputs, now: float, u: UnmarkedConfig) -> tuple[float, float] | None:
     """Where the tracked point lies (displacement north, east, m): the vehicle's displacement plus
-    the point's nadir angles times the fresh functional altitude, turned by the heading; None without
-    a fresh altitude or a heading."""
+    the point's nadir angles times the fresh functional altitude, turned from the heading frame into
+    north-east; None without a fresh altitude or a heading."""
     alt = _fresh_altitude(inputs, now, u)
     if alt is None or not math.isfinite(obs.heading_deg):
         return None
@@ -333,22 +333,8 @@ def _site_ne(obs: Observation, inputs: TerrainInputs, now: float, u: UnmarkedCon
     right = alt * math.tan(math.radians(obs.nadir_right_deg))
     if not (math.isfinite(fwd) and math.isfinite(right)):
         return None
-    h = math.radians(obs.heading_deg)
-    n = inputs.displacement_ned_m[0] + fwd * math.cos(h) - right * math.sin(h)
-    e = inputs.displacement_ned_m[1] + fwd * math.sin(h) + right * math.cos(h)
-    return float(n), float(e)
-
-
-def _held_on_loss(state: UnmarkedState, inputs: TerrainInputs, u: UnmarkedConfig) -> tuple[float, float] | None:
-    """The spot to hold when the tracker loses the site in the site descent or check: where it was
-    last seen (``state.site_ne``), when that is within ``lost_hold_m`` of the point below the
-    vehicle; None (reject): never seen in this descent, too far, or holding is off."""
-    if u.lost_hold_m <= 0 or state.site_ne is None:
-        return None
-    here = inputs.displacement_ned_m
-    if math.hypot(state.site_ne[0] - here[0], state.site_ne[1] - here[1]) > u.lost_hold_m:
-        return None
-    return state.site_ne
+    ne = rotate_heading(np.array([fwd, right, 0.0]), -obs.heading_deg)
+    return float(inputs.displacement_ned_m[0] + ne[0]), float(inputs.displacement_ned_m[1] + ne[1])
 
 
 def _hold_velocity(
@@ -401,12 +387,14 @@ def _own_transition(
     if m not in (Mode.SITE_DESCENT, Mode.SITE_CHECK, Mode.SITE_SHIFT):
         return None
     if lost and state.hold_ne is None:
-        held = _held_on_loss(state, inputs, u)
-        if held is None:
+        # held where it was last seen in this descent, if that is within lost_hold_m of the point
+        # below the vehicle (the check reads the ground under the airframe); else rejected
+        site, here = state.site_ne, inputs.displacement_ned_m
+        off = math.inf if site is None else math.hypot(site[0] - here[0], site[1] - here[1])
+        if site is None or u.lost_hold_m <= 0 or off > u.lost_hold_m:
             return _reject(state, inputs, "candidate lost while low over it")
-        off = math.hypot(held[0] - inputs.displacement_ned_m[0], held[1] - inputs.displacement_ned_m[1])
         why = f"site lost by the tracker {off:.1f} m from below the vehicle: held by the displacement"
-        return replace(state, hold_ne=held), m, why
+        return replace(state, hold_ne=site), m, why
     alt = _fresh_altitude(inputs, now, u)
     measured = _fresh_altitude(inputs, now, u, measured_only=True)
     last = now if _has_data(m, state, inputs, now, u) else state.last_data_t
