@@ -399,6 +399,57 @@ def test_a_frames_candidates_are_dropped_where_the_map_says_unsafe_or_too_far():
     assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.5, 80.0) == ()
     assert vetted(m, 0.0, cam, 0.0, 0.0, [near], 0.0, 80.0) == (near,)  # no veto by votes when p_min is 0
 
+    # depth looked at that ground and nothing returned (water): dropped, whatever the votes say
+    w = GroundMap.around(0.0, 0.0)
+    ring = np.hypot(cn - 20.0, ce) <= 3.0
+    w.logodds[ring] = 4.0
+    w.looked[ring] = 2
+    assert vetted(w, 0.0, cam, 0.0, 0.0, [near], 0.5, 80.0) == ()
+    w.count[ring] = 5  # ... but it returned: kept
+    assert vetted(w, 0.0, cam, 0.0, 0.0, [near], 0.5, 80.0) == (near,)
+
+
+def test_a_frame_with_no_return_marks_water_when_the_ground_is_within_reach():
+    """A depth frame over water: nothing returns, so the camera measures no altitude. Laid at the
+    map's estimate (lowered by its uncertainty) when even its upper bound is within the camera's
+    reach, its cells are looked at with no return, and the map's candidates call them water; an
+    estimate that may be beyond reach (home, high up), a measured estimate, or no estimate: not."""
+    from touchdownd.groundmap.altitude import GroundHeight
+    from touchdownd.groundmap.depth import footprint_altitude
+
+    k = Intrinsics.centred(424.0, 424.0, (848, 480))
+    drop = np.full((480, 848), np.nan, np.float32)
+    g = depth_ground(drop, k, np.array([0.0, 0.0, 1.0]), math.nan)
+    assert g is not None and ground_problem(g) is None and len(g.points) == 0 and math.isnan(g.altitude_m)
+    near = GroundHeight(5.0, 1.2, "map", 0.0)  # lowered 5 m, sigma 1.2: up to 9.8 m
+    assert footprint_altitude(g, near, 20.0) == 5.0
+    assert footprint_altitude(g, near, 9.0) is None  # the upper bound is past the reach
+    assert footprint_altitude(g, GroundHeight(5.0, 4.0, "home", 0.0), 20.0) is None
+    assert footprint_altitude(g, GroundHeight(5.0, 0.1, "depth camera", 0.0), 20.0) is None
+    assert footprint_altitude(g, None, 20.0) is None
+    m = GroundMap.around(0.0, 0.0)
+    pose = MapPose(1.0, 0.0, 0.0, -7.0, 0.0)
+    assert fuse(m, g, pose, 0.0, 1.0, GroundHeight(30.0, 5.0, "home", 0.0), 20.0) is not None
+    assert not m.looked.any() and not m.rejected.counts  # a frame from too high is no evidence, and no fault
+    assert fuse(m, g, pose, 0.0, 1.0, near, 20.0) is None
+    dropped = (m.looked > 0) & (m.count == 0)
+    cn, ce = m.centres()
+    # the footprint at 5 m: 5 m either side across (east), 2.8 m along (north)
+    assert dropped.sum() > 100 and np.ptp(ce[dropped]) == pytest.approx(10.0, abs=0.6)
+    # the classifier calls it safe; the map's candidates turn it down as water
+    m.logodds[np.hypot(cn, ce) <= 6.0] = 4.0
+    from touchdownd.groundmap.candidates import candidates
+
+    got, rejected = candidates(m, 1.0, (0.0, 0.0))
+    assert not any(math.hypot(c.north_m, c.east_m) < 1.5 for c in got)
+    assert rejected and all(r.reason.startswith("water") for r in rejected if math.hypot(r.north_m, r.east_m) < 1.5)
+    # a frame with returns keeps them up to FUSE_BELOW_M when it measured no altitude
+    part = np.full((480, 848), np.nan, np.float32)
+    part[200:280, 380:460] = 6.0
+    part[0:40, 0:40] = FUSE_BELOW_M + 3.0
+    gp = depth_ground(part, k, np.array([0.0, 0.0, 1.0]), math.nan)
+    assert gp is not None and len(gp.points) > 0 and float(gp.points[:, 2].max()) <= FUSE_BELOW_M
+
 
 from touchdownd.groundmap.explore import ExploreRule, bearing_deg, explore_target  # noqa: E402
 

@@ -483,14 +483,16 @@ def test_the_maps_altitude_estimate_drives_the_descent_but_never_the_check(uctx)
     descent goes on by it, but only a measured altitude starts the check and ends it."""
     lo, hi = uctx.geometric.eval_altitude_m
     s = at(Mode.SITE_DESCENT, 0.0, last_data_t=0.0)
-    est = TerrainInputs(altitude_m=hi - 0.5, altitude_t=1.0, altitude_measured=False)
+    est = TerrainInputs(altitude_m=hi + 1.0, altitude_t=1.0, altitude_measured=False)
     s1, cmd, change = step(s, seen(1.0, **BELOW), est, 1.0, uctx)
     assert change is None and s1.mode is Mode.SITE_DESCENT and cmd.up_m_s < 0.0  # still going down
+    assert math.isnan(s1.blind_t)
     # high up by the estimate: the fast descent
     s1, cmd, _ = step(s, seen(1.0, **BELOW), dataclasses.replace(est, altitude_m=30.0), 1.0, uctx)
     assert cmd.up_m_s == pytest.approx(uctx.unmarked.descent_fast_m_s)
     # the same height measured: the check begins
-    s2, _, change = step(s, seen(1.0, **BELOW), dataclasses.replace(est, altitude_measured=True), 1.0, uctx)
+    s2, _, change = step(s, seen(1.0, **BELOW), dataclasses.replace(est, altitude_m=hi - 0.5, altitude_measured=True),
+                         1.0, uctx)  # fmt: skip
     assert change is not None and s2.mode is Mode.SITE_CHECK
     # in the check an estimate is no data: neither a verdict at the bottom nor a descent
     c = at(Mode.SITE_CHECK, 10.0, **CHECKING)
@@ -541,3 +543,33 @@ def test_a_site_the_tracker_loses_low_is_held_by_the_displacement_and_the_check_
     off = dataclasses.replace(uctx, unmarked=dataclasses.replace(u, lost_hold_m=0.0))
     s7, _, _ = step(s1, gone, inp3, 3.0, off)
     assert s7.mode is Mode.SITE_REJECTED
+
+
+def test_a_descent_blind_at_the_window_top_holds_then_rejects_the_site(uctx):
+    """Over water the depth camera returns nothing: the map's (lowered) estimate reaches the check
+    window's top with no measured altitude. The descent holds its height there (never on down by
+    the estimate) and, with still no return ``no_data_timeout_s`` later, rejects the site as water;
+    a measured altitude in time ends the wait (the check begins)."""
+    lo, hi = uctx.geometric.eval_altitude_m
+    wait = uctx.unmarked.no_data_timeout_s
+    s = at(Mode.SITE_DESCENT, 0.0, last_data_t=0.0)
+
+    def est(t: float, alt: float = hi - 0.5, measured: bool = False) -> TerrainInputs:
+        return TerrainInputs(altitude_m=alt, altitude_t=t, altitude_measured=measured)
+
+    s1, cmd, change = step(s, seen(1.0, **BELOW), est(1.0), 1.0, uctx)
+    assert change is None and s1.mode is Mode.SITE_DESCENT and s1.blind_t == 1.0
+    assert cmd.up_m_s == 0.0  # holds: no descent by the estimate below the window's top
+    s2, cmd, change = step(s1, seen(1.0 + wait * 0.9, **BELOW), est(1.0 + wait * 0.9), 1.0 + wait * 0.9, uctx)
+    assert change is None and s2.blind_t == 1.0 and cmd.up_m_s == 0.0
+    t = 1.0 + wait + 0.2
+    s3, cmd, change = step(s2, seen(t, **BELOW), est(t), t, uctx)
+    assert change is not None and s3.mode is Mode.SITE_REJECTED and "water" in change.reason
+    assert cmd.up_m_s > 0.0 and math.isnan(s3.blind_t)
+    # a measured altitude before the wait is over: the check begins, nothing rejected
+    t = 1.0 + wait * 0.5
+    s4, _, change = step(s1, seen(t, **BELOW), est(t, hi - 0.2, True), t, uctx)
+    assert change is not None and s4.mode is Mode.SITE_CHECK and math.isnan(s4.blind_t)
+    # the estimate above the window's top again (a climb, a new height seen): no longer blind
+    s5, cmd, change = step(s1, seen(2.0, **BELOW), est(2.0, hi + 2.0), 2.0, uctx)
+    assert change is None and math.isnan(s5.blind_t) and cmd.up_m_s < 0.0

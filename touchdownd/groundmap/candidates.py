@@ -273,6 +273,38 @@ def level_discs(
     return out
 
 
+def _disc_along(
+    m: GroundMap,
+    camera_ned: tuple[float, float, float],
+    heading_deg: float,
+    direction: tuple[float, float, float],
+    ground_down_m: float,
+    radius_m: float,
+) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The map window and the disc mask in it (radius ``radius_m``, at least one cell) where the ray
+    from ``camera_ned`` along ``direction`` (a unit vector in the heading frame at ``heading_deg``:
+    forward, right, down) meets the level ground at ``ground_down_m``; None when the ray does not
+    reach the ground or the disc is off the map."""
+    f, r, d = direction
+    if not (d > 1e-6 and all(math.isfinite(v) for v in (*camera_ned, heading_deg, f, r, d, ground_down_m))):
+        return None
+    k = (ground_down_m - camera_ned[2]) / d
+    if k <= 0:
+        return None
+    h = math.radians(heading_deg)
+    north = camera_ned[0] + k * (f * math.cos(h) - r * math.sin(h))
+    east = camera_ned[1] + k * (f * math.sin(h) + r * math.cos(h))
+    i, j = m.cell_of(north, east)
+    n, c = m.cfg.size, m.cfg.cell_m
+    w = max(0, int(round(max(radius_m, 0.0) / c)))
+    i0, i1, j0, j1 = int(i) - w, int(i) + w + 1, int(j) - w, int(j) + w + 1
+    if i0 < 0 or j0 < 0 or i1 > n or j1 > n:
+        return None
+    cn, ce = m.centres()
+    win = np.s_[i0:i1, j0:j1]
+    return win, np.hypot(cn[win] - north, ce[win] - east) <= max(radius_m, c)
+
+
 def p_safe_along(
     m: GroundMap,
     now: float,
@@ -282,28 +314,33 @@ def p_safe_along(
     ground_down_m: float,
     radius_m: float,
 ) -> float:
-    """The map's mean P(safe) over the disc of ``radius_m`` (at least one cell) where the ray from
-    ``camera_ned`` along ``direction`` (a unit vector in the heading frame at ``heading_deg``:
-    forward, right, down) meets the level ground at ``ground_down_m``: what the fused classifier
-    frames say of a candidate one frame picked. NaN when the ray does not reach the ground or the
-    disc is off the map. Pure."""
-    f, r, d = direction
-    if not (d > 1e-6 and all(math.isfinite(v) for v in (*camera_ned, heading_deg, f, r, d, ground_down_m))):
+    """The map's mean P(safe) over the disc of ``radius_m`` where the ray from ``camera_ned`` along
+    ``direction`` meets the level ground at ``ground_down_m`` (``_disc_along``): what the fused
+    classifier frames say of a candidate one frame picked. NaN when the ray does not reach the
+    ground or the disc is off the map. Pure."""
+    at = _disc_along(m, camera_ned, heading_deg, direction, ground_down_m, radius_m)
+    if at is None:
         return math.nan
-    k = (ground_down_m - camera_ned[2]) / d
-    if k <= 0:
-        return math.nan
-    h = math.radians(heading_deg)
-    north = camera_ned[0] + k * (f * math.cos(h) - r * math.sin(h))
-    east = camera_ned[1] + k * (f * math.sin(h) + r * math.cos(h))
-    i, j = m.cell_of(north, east)
-    n, c = m.cfg.size, m.cfg.cell_m
-    w = max(0, int(round(max(radius_m, 0.0) / c)))
-    i0, i1, j0, j1 = int(i) - w, int(i) + w + 1, int(j) - w, int(j) + w + 1
-    if i0 < 0 or j0 < 0 or i1 > n or j1 > n:
-        return math.nan
-    cn, ce = m.centres()
-    win = np.s_[i0:i1, j0:j1]
-    disc = np.hypot(cn[win] - north, ce[win] - east) <= max(radius_m, c)
-    p = m.p_safe(now)[win][disc]
+    p = m.p_safe(now)[at[0]][at[1]]
     return float(p.mean()) if p.size else math.nan
+
+
+def dropout_along(
+    m: GroundMap,
+    camera_ned: tuple[float, float, float],
+    heading_deg: float,
+    direction: tuple[float, float, float],
+    ground_down_m: float,
+    radius_m: float,
+    min_looked: int = 1,
+) -> float:
+    """The share of the disc's cells depth looked at (``min_looked`` frames or more) that never
+    returned (water, glass), over the disc where the ray meets the ground (``_disc_along``); NaN
+    when depth looked at none of it, the ray misses the ground or the disc is off the map. Pure."""
+    at = _disc_along(m, camera_ned, heading_deg, direction, ground_down_m, radius_m)
+    if at is None:
+        return math.nan
+    looked = m.looked[at[0]][at[1]] >= min_looked
+    if not looked.any():
+        return math.nan
+    return float((m.count[at[0]][at[1]][looked] == 0).mean())

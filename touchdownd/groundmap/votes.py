@@ -9,9 +9,11 @@ home altitude) and voted into the map (``GroundMap.add_classified``).
 ``vetted``: the candidates one frame picked (``touchdownd.perception.candidates``,
 best first) less those whose ground the map's fused votes call unsafe: mean
 P(safe) below ``p_min`` over the disc of ``radius_m`` where the candidate's ray
-meets that ground (``p_safe_along``), and those whose ray meets it beyond
-``max_range_m``. Unknown ground (NaN) is kept: the approach and the final
-geometric check still judge it.
+meets that ground (``p_safe_along``); those whose disc depth looked at and got
+no return from (``DiscRule.water_share`` of the cells or more,
+``dropout_along``: water, whatever the classifier says); and those whose ray
+meets it beyond ``max_range_m``. Unknown ground (NaN) is kept: the approach and
+the final geometric check still judge it.
 
 Units: m, deg; the local NED frame.
 """
@@ -25,11 +27,12 @@ import numpy as np
 
 from touchdownd.camera_model import CameraModel
 from touchdownd.groundmap.altitude import GroundHeight, height_above_ground
-from touchdownd.groundmap.candidates import p_safe_along
+from touchdownd.groundmap.candidates import DiscRule, dropout_along, p_safe_along
 from touchdownd.groundmap.grid import GroundMap, MapPose
 from touchdownd.perception.candidates import Candidate
 
 VET_RADIUS_M = 1.5  # a frame's candidate is vetted by the map's votes over this disc
+WATER = DiscRule()  # the map candidates' water rule (water_share, min_looked) vets frame candidates too
 
 
 def fuse_classified(
@@ -61,10 +64,11 @@ def vetted(
     max_range_m: float = math.inf,
     radius_m: float = VET_RADIUS_M,
 ) -> tuple[Candidate, ...]:
-    """``found`` (in order) less the candidates the map calls unsafe (module docstring; none when
-    ``p_min`` is 0) and those whose ray meets that ground farther than ``max_range_m``: the
-    candidate rule judges a region's size on the premise that it lies no farther (``CandidateRule``),
-    which the frame alone cannot check and the map's ground can."""
+    """``found`` (in order) less the candidates the map calls unsafe (module docstring; by the votes
+    none when ``p_min`` is 0), those on water depth looked at, and those whose ray meets that
+    ground farther than ``max_range_m``: the candidate rule judges a region's size on the premise
+    that it lies no farther (``CandidateRule``), which the frame alone cannot check and the map's
+    ground can."""
     out = []
     height = ground_down_m - camera_ned[2]
     for c in found:
@@ -75,5 +79,8 @@ def vetted(
             p = p_safe_along(m, now, camera_ned, heading_deg, c.direction, ground_down_m, radius_m)
             if p < p_min:
                 continue
+        dropped = dropout_along(m, camera_ned, heading_deg, c.direction, ground_down_m, radius_m, WATER.min_looked)
+        if dropped >= WATER.water_share:
+            continue
         out.append(c)
     return tuple(out)

@@ -72,7 +72,13 @@ to the ground, where the view's scale changes fastest, need not end the site),
 and otherwise rejected (the vehicle is low over ground it can no longer see).
 A functional altitude older than ``altitude_max_age_s`` holds
 the height (stale is no data); stale altitude, or no fresh verdict in the
-check, for ``no_data_timeout_s`` rejects the site. In the check, anything under
+check, for ``no_data_timeout_s`` rejects the site. A site descent by the map's
+estimate alone that reaches the check window's top (the estimate, lowered by
+its uncertainty, at or below it: the ground within the depth camera's reach)
+with still no measured altitude holds its height, and after
+``no_data_timeout_s`` more without one rejects the site: nothing returns from
+ground that near (water, glass), and descending on by the estimate would be
+descending blind. In the check, anything under
 the airframe more than ``obstacle_m`` above the ground below (``clearance_m``
 against the functional altitude: a canopy's edge, a roof's) rejects it at once
 (only there: above the window one pixel of disparity is metres of depth); the
@@ -197,7 +203,9 @@ class UnmarkedState:
     was last seen in this site descent or check (displacement north, east, m); ``shifts`` how
     many this site had and ``tried_ne`` the site's spots checked
     and failed (displacement north, east, m); ``search_t0``: when the search last began (s: the
-    engagement, or a return to the search from any other mode)."""
+    engagement, or a return to the search from any other mode); ``blind_t``: since when the site
+    descent has been at the check window's top by the map's estimate with no measured altitude
+    (s; NaN: it is not)."""
 
     pad: PolicyState
     mode: Mode
@@ -218,6 +226,7 @@ class UnmarkedState:
     shifts: int = 0
     tried_ne: tuple[tuple[float, float], ...] = field(default_factory=tuple)
     search_t0: float = math.nan
+    blind_t: float = math.nan
 
     @staticmethod
     def initial(now: float, source: str, zoom: float | None = None) -> UnmarkedState:
@@ -267,6 +276,15 @@ def _fresh_altitude(
     if math.isfinite(alt) and alt > 0.0 and now - inputs.altitude_t <= cfg.altitude_max_age_s:
         return alt
     return None
+
+
+def _blind(mode: Mode, inputs: TerrainInputs, now: float, ctx: UnmarkedContext) -> bool:
+    """A site descent at the check window's top by the map's (lowered) estimate with no measured
+    altitude: the ground should be within the depth camera's reach, and nothing returns from it."""
+    if mode is not Mode.SITE_DESCENT or _fresh_altitude(inputs, now, ctx.unmarked, measured_only=True) is not None:
+        return False
+    alt = _fresh_altitude(inputs, now, ctx.unmarked)
+    return alt is not None and alt <= ctx.geometric.eval_altitude_m[1]
 
 
 def _has_data(mode: Mode, state: UnmarkedState, inputs: TerrainInputs, now: float, cfg: UnmarkedConfig) -> bool:
@@ -427,6 +445,13 @@ def _own_transition(
         if measured is not None and measured <= hi:
             nxt = replace(state, check_id=state.check_id + 1, check_t=now)
             return nxt, Mode.SITE_CHECK, f"functional altitude {measured:.1f} m: in the check window ({lo:g}-{hi:g} m)"
+        if _blind(m, inputs, now, ctx) and math.isfinite(state.blind_t) and now - state.blind_t > u.no_data_timeout_s:
+            return _reject(
+                state,
+                inputs,
+                f"no depth return {now - state.blind_t:.1f} s with the map's ground {alt:.1f} m below "
+                "(within the depth camera's reach): water or a drop-out",
+            )
         return None
     if measured is not None and measured <= lo:
         safe, why = _verdict(state, inputs, now, ctx)
@@ -454,7 +479,7 @@ def _own_command(
             up = SHIFT_CLIMB_M_S if alt is not None and alt < top else 0.0
             return replace(cmd, forward_m_s=fwd, right_m_s=right, up_m_s=up, **_down())
         cmd = replace(cmd, forward_m_s=fwd, right_m_s=right, **_down())
-        if alt is None:
+        if alt is None or _blind(m, inputs, now, ctx):
             return cmd
         near = min(alt, inputs.clearance_m) if math.isfinite(inputs.clearance_m) else alt
         fast = u.descent_fast_m_s if near > u.fast_above_m else u.descent_m_s
@@ -464,7 +489,7 @@ def _own_command(
     nf = obs.nadir_forward_deg if seen else 0.0
     nr = obs.nadir_right_deg if seen else 0.0
     rate = 0.0
-    if alt is not None and seen:
+    if alt is not None and seen and not _blind(m, inputs, now, ctx):
         if m is Mode.SITE_CHECK:
             rate = u.check_m_s
         else:
@@ -628,6 +653,10 @@ def _step(
                 state = go(st, mode, why)
             if state.mode in (Mode.SITE_DESCENT, Mode.SITE_CHECK) and _has_data(state.mode, state, inputs, now, u):
                 state = replace(state, last_data_t=now)
+            if not _blind(state.mode, inputs, now, ctx):
+                state = replace(state, blind_t=math.nan) if math.isfinite(state.blind_t) else state
+            elif not math.isfinite(state.blind_t):
+                state = replace(state, blind_t=now)
         if state.mode in OWN_MODES:
             return state, _clamp(_own_command(state, obs, inputs, now, ctx, seen), ctx), change
 
@@ -677,7 +706,7 @@ def _step(
         )
     elif target is Mode.DESCENT:
         state = go(
-            replace(state, pad=pad, last_data_t=now),
+            replace(state, pad=pad, last_data_t=now, blind_t=math.nan),
             Mode.SITE_DESCENT,
             "horizontally aligned over the site",
         )
