@@ -160,9 +160,10 @@ def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30)
     return n / (time.perf_counter() - t0)
 
 
-def _score(per_site: list[dict[str, Any]], key: str) -> dict[str, Any]:
-    """Accuracy and the two errors of the verdicts ``per_site[i][key]`` against ``truth_safe``."""
-    said = [(s["truth_safe"], s[key]) for s in per_site]
+def _score(per_site: list[dict[str, Any]], key: str, truth: str = "truth_safe") -> dict[str, Any]:
+    """Accuracy and the two errors of the verdicts ``per_site[i][key]`` against ``per_site[i][truth]``
+    (the labels' ``truth_safe``, or the vehicle's ``vehicle_safe``)."""
+    said = [(s[truth], s[key]) for s in per_site]
     return {
         "accuracy": round(sum(t == v for t, v in said) / len(said), 4),
         "false_safe": sum(1 for t, v in said if v and not t),
@@ -332,6 +333,7 @@ def bench_terrain(
     stereo_camera: str = "d455",
     depth_size: tuple[int, int] = (848, 480),
     grey: str = "auto",
+    ceiling: str | None = None,
 ) -> dict[str, Any]:
     """The benchmark (see the module docstring); ``oracle``: each frame's rendered safety mask
     stands in for the model's output (what the post-processing and the decision rule reach with
@@ -366,7 +368,15 @@ def bench_terrain(
     order = rng.permutation(len(picks))
     appearance = method in ("appearance", "combined")
     geometric = method in ("geometric", "combined")
-    clf = TerrainClassifier(model_path, threads=1) if appearance else None
+    if ceiling is not None and (model_path is not None or not appearance):
+        raise ValueError("--ceiling replaces --model, with --method appearance or combined")
+    clf: Any = None
+    if appearance and ceiling is not None:
+        from touchdownd.train.ceiling import CeilingClassifier  # the train extra: the ceiling experiment only
+
+        clf = CeilingClassifier(ceiling, threads=1)
+    elif appearance:
+        clf = TerrainClassifier(model_path, threads=1)
     hz = classifier_hz(clf, rng) if clf is not None else None
     renderer = TerrainRenderer(model)
     step = max(1, int(round(FPS / rate_hz)))
@@ -387,6 +397,7 @@ def bench_terrain(
             assert clf is not None
             said, frac, frames = _appearance_clip(renderer, clf, cam, target, rng, step, oracle, pix)
             site.update({"said_safe": said, "safe_frame_fraction": round(frac, 3), "frames": frames})
+            site["vehicle_safe"] = vehicle_truth(model, r, c)
         if geometric:
             site.update(_geometric_descent(cfg, renderer, stereo_camera, depth_size, target, site_rng, timing))
             site["relief_m"] = site_relief(model, r, c, cfg)
@@ -413,6 +424,8 @@ def bench_terrain(
                 "model": "oracle (the rendered labels)" if oracle else str(clf.path),
                 "camera": camera_name,
                 "appearance": _score(per_site, "said_safe"),
+                # the same verdicts against the vehicle's truth (support and sweep at the site itself)
+                "appearance_vehicle": _score(per_site, "said_safe", "vehicle_safe"),
                 "pixel": {
                     "accuracy": round(pix[0] / pix[1], 4) if pix[1] else None,
                     "iou_unsafe": round(pix[2] / pix[3], 4) if pix[3] else None,

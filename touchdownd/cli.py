@@ -253,6 +253,24 @@ def _train_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_ceiling(args: argparse.Namespace) -> int:
+    from touchdownd.train.ceiling import train_ceiling
+
+    card = train_ceiling(
+        args.data,
+        args.out,
+        seed=args.seed,
+        per_image=args.per_image,
+        rounds=args.rounds,
+        leaves=args.leaves,
+        train_limit=args.limit,
+        val_limit=args.val_limit,
+        threads=args.threads,
+    )
+    _print_json(card, None)
+    return 0
+
+
 def _bench_terrain(args: argparse.Namespace) -> int:
     from touchdownd.bench_terrain import bench_terrain
 
@@ -273,6 +291,7 @@ def _bench_terrain(args: argparse.Namespace) -> int:
         stereo_camera=args.stereo_camera,
         depth_size=args.depth_size,
         grey=args.grey,
+        ceiling=args.ceiling,
     )
     _print_json(summary, args.json)
     return 0
@@ -666,6 +685,9 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--sites", type=int, required=True)
     bt.add_argument("--seed", type=int, default=0)
     bt.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
+    bt.add_argument(
+        "--ceiling", help="instead of a TFLite model: the ceiling experiment's trees (touchdownd train ceiling)"
+    )
     bt.add_argument("--classifier-rate", type=float, default=5.0, help="frames per second the classifier takes")
     bt.add_argument(
         "--method",
@@ -781,6 +803,19 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--limit", type=int, default=None, help="use only this many training images (smoke tests)")
     tc.add_argument("--size", type=int, default=512, help="the exported model's input side (px)")
     tc.set_defaults(func=_train_classifier)
+    tg = tnsub.add_parser(
+        "ceiling", help="gradient-boosted trees on multi-scale pixel features: what the renders allow (issue 29)"
+    )
+    tg.add_argument("data", help="a data set directory (touchdownd terrain render)")
+    tg.add_argument("--out", required=True, help="the trees (LightGBM text); the card (.json) goes beside it")
+    tg.add_argument("--seed", type=int, default=0)
+    tg.add_argument("--per-image", type=int, default=1500, help="random training pixels per render")
+    tg.add_argument("--rounds", type=int, default=400, help="boosting rounds")
+    tg.add_argument("--leaves", type=int, default=63, help="leaves per tree")
+    tg.add_argument("--limit", type=int, default=None, help="use only this many training renders")
+    tg.add_argument("--val-limit", type=int, default=None, help="score only this many validation renders")
+    tg.add_argument("--threads", type=int, default=2)
+    tg.set_defaults(func=_train_ceiling)
     cl = sub.add_parser("classify", help="terrain classifier overlay on a video or a folder of images")
     cl.add_argument("input", help="a video file or a directory of images")
     cl.add_argument("--out", help="output: a video (for a video) or a directory of PNGs (default beside the input)")

@@ -1,0 +1,68 @@
+"""The ceiling experiment (issue 29, item 1): gradient-boosted trees on multi-scale pixel features.
+
+Needs the optional training extra (LightGBM); skipped, saying so, without it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+lgb = pytest.importorskip("lightgbm", reason="the [train] extra (LightGBM) is not installed")
+
+
+def test_features_are_named_finite_and_see_texture_not_only_brightness():
+    from touchdownd.train.ceiling import FEATURES, features
+
+    rng = np.random.default_rng(0)
+    img = np.full((128, 128), 120, np.uint8)
+    img[:, 64:] = np.clip(120 + rng.normal(0, 40, (128, 64)), 0, 255).astype(np.uint8)  # same mean, rough
+    f = features(img)
+    assert f.shape == (128, 128, len(FEATURES)) and f.dtype == np.float32 and np.all(np.isfinite(f))
+    std4 = f[..., FEATURES.index("std_r4")]
+    assert std4[:, 70:120].mean() > 10 * std4[:, 5:50].mean()  # the rough half stands out
+    with pytest.raises(ValueError, match="uint8 grey"):
+        features(img.astype(np.float32))
+
+
+def test_the_trees_learn_texture_from_renders_and_classify_frames(cfg, tmp_path):
+    """Safe smooth fields and unsafe rough blocks of the same brightness (so that the grey value
+    alone cannot tell them): the trees' validation pixel accuracy is well above the share a
+    constant answer gets, and the model serves as a terrain classifier (P(safe) per pixel)."""
+    from touchdownd.terrain.dataset import render_dataset
+    from touchdownd.terrain.labels import label_grid
+    from touchdownd.terrain.model import TerrainModel
+    from touchdownd.train.ceiling import CeilingClassifier, train_ceiling
+
+    res = 0.25
+    n = int(240 / res)
+    c, r = np.meshgrid(np.arange(n), np.arange(n))
+    east, north = c * res, -r * res
+    rough = ((east // 20) + (north // 20)) % 2 == 0
+    rng = np.random.default_rng(0)
+    height = (100.0 + np.where(rough, rng.normal(0, 0.3, east.shape), 0.0)).astype(np.float32)
+    grey = (0.5 + np.where(rough, rng.normal(0, 0.2, east.shape), rng.normal(0, 0.01, east.shape))).astype(np.float32)
+    lab = label_grid(height, np.ones(height.shape, bool), res)
+    TerrainModel(
+        height_m=height,
+        grey=np.clip(grey, 0.0, 1.0),
+        valid=np.ones(height.shape, bool),
+        water=np.zeros(height.shape, bool),
+        safety=lab.safety,
+        resolution_m=res,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+    ).save(tmp_path / "terrain")
+    render_dataset(tmp_path / "terrain", tmp_path / "data", 10, 0, cfg.cameras["h20t-wide"], 60.0, 0.3)
+    out = tmp_path / "m" / "trees.txt"
+    card = train_ceiling(tmp_path / "data", out, seed=0, per_image=3000, rounds=60, leaves=15, threads=1)
+    assert out.is_file() and json.loads(out.with_suffix(".txt.json").read_text())["val"] == card["val"]
+    share = card["val_safe_share"]
+    assert card["val"]["pixel_accuracy"] > max(share, 1.0 - share) + 0.1, card
+    clf = CeilingClassifier(out)
+    p = clf.predict(np.full((300, 400), 128, np.uint8))
+    assert p.shape == (512, 512) and p.dtype == np.float32 and 0.0 <= p.min() <= p.max() <= 1.0
+    with pytest.raises(FileNotFoundError, match="train ceiling"):
+        CeilingClassifier(tmp_path / "none.txt")

@@ -1,0 +1,202 @@
+"""``touchdownd train ceiling DATA --out MODEL.txt``: what the renders' pixels allow (issue 29, item 1).
+
+A strong non-neural per-pixel model fitted to the same renders, labels and
+spatial split the U-Net learns from (``touchdownd terrain render``): gradient
+boosted trees (LightGBM, in the ``train`` extra only) on hand-made multi-scale
+features of each pixel. Its validation pixel accuracy, and its site accuracy
+through the same approach clips and decision rule (``touchdownd bench terrain
+--ceiling MODEL.txt``), are the evidence of what these inputs allow: if the
+trees cannot reach a target, no small network is likely to either.
+
+Features per pixel (``FEATURES``; the grey image scaled to [0, 1]): the grey
+value; for each radius in ``RADII_PX`` the local mean and standard deviation
+(box windows of side ``2 r + 1``) and the mean gradient magnitude (texture
+energy); for each sigma in ``SIGMAS_PX`` the magnitude of the Gaussian
+derivative and the Laplacian of Gaussian; the local mean's contrast against
+the wide mean (a bright patch in darker surroundings: a roof). No image
+position: the U-Net is fully convolutional and sees none either.
+
+Training pixels: ``per_image`` random pixels from each training render (the
+same random draw for a seed); validation: every ``VAL_STRIDE``-th pixel of
+every validation render, so that the figure covers whole images. The model is
+LightGBM's text format; a JSON card beside it holds the data, the command, the
+parameters and the figures.
+
+Units: pixels; probabilities of safe ground in [0, 1].
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from touchdownd.train.classifier import load_split
+
+RADII_PX = (2, 4, 8, 16, 32)
+SIGMAS_PX = (1.0, 2.0, 4.0, 8.0)
+VAL_STRIDE = 4
+
+
+def _names() -> list[str]:
+    out = ["grey"]
+    for r in RADII_PX:
+        out += [f"mean_r{r}", f"std_r{r}", f"grad_r{r}"]
+    for s in SIGMAS_PX:
+        out += [f"dog_s{s:g}", f"log_s{s:g}"]
+    out.append("contrast_r4_r32")
+    return out
+
+
+FEATURES = tuple(_names())
+
+
+def features(grey: np.ndarray) -> np.ndarray:
+    """(H, W, len(FEATURES)) float32 features of a uint8 grey image (module docstring)."""
+    if grey.ndim != 2 or grey.dtype != np.uint8:
+        raise ValueError(f"features: expected a 2-D uint8 grey image, got {grey.dtype} {grey.shape}")
+    g = grey.astype(np.float32) / 255.0
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    grad = cv2.magnitude(gx, gy)
+    planes = [g]
+    means = {}
+    for r in RADII_PX:
+        k = (2 * r + 1, 2 * r + 1)
+        m = cv2.blur(g, k, borderType=cv2.BORDER_REFLECT)
+        m2 = cv2.blur(g * g, k, borderType=cv2.BORDER_REFLECT)
+        means[r] = m
+        planes += [m, np.sqrt(np.maximum(m2 - m * m, 0.0)), cv2.blur(grad, k, borderType=cv2.BORDER_REFLECT)]
+    for s in SIGMAS_PX:
+        b = cv2.GaussianBlur(g, (0, 0), s)
+        bx = cv2.Sobel(b, cv2.CV_32F, 1, 0, ksize=3)
+        by = cv2.Sobel(b, cv2.CV_32F, 0, 1, ksize=3)
+        planes += [cv2.magnitude(bx, by) * s, cv2.Laplacian(b, cv2.CV_32F) * s * s]
+    planes.append(means[4] - means[32])
+    return np.stack(planes, axis=-1)
+
+
+def _lgb() -> Any:
+    try:
+        import lightgbm
+    except ImportError as e:  # the optional extra
+        raise RuntimeError("the ceiling experiment needs LightGBM: pip install -e '.[train]'") from e
+    return lightgbm
+
+
+class CeilingClassifier:
+    """The fitted trees as a terrain classifier (``predict`` like ``TerrainClassifier``'s: a 512 x 512
+    uint8 grey frame in, P(safe) per pixel out), for ``touchdownd bench terrain --ceiling``."""
+
+    def __init__(self, model_path: str | Path, threads: int = 1) -> None:
+        lgb = _lgb()
+        self.path = Path(model_path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"ceiling model {self.path}: no such file (touchdownd train ceiling)")
+        self.booster = lgb.Booster(model_file=str(self.path))
+        if self.booster.num_feature() != len(FEATURES):
+            n = self.booster.num_feature()
+            raise ValueError(f"ceiling model {self.path}: {n} features, expected {len(FEATURES)}")
+        self.threads = threads
+        self.input_size = (512, 512)
+        self.runtime, self.device = "lightgbm", "cpu"
+
+    def predict(self, gray: np.ndarray) -> np.ndarray:
+        """P(safe) (H, W) float32 of a uint8 grey frame, resized to ``input_size`` first."""
+        img = gray if gray.ndim == 2 else cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
+        if (img.shape[1], img.shape[0]) != self.input_size:
+            img = cv2.resize(img, self.input_size, interpolation=cv2.INTER_AREA)
+        f = features(img)
+        p = self.booster.predict(f.reshape(-1, f.shape[-1]), num_threads=self.threads)
+        return p.reshape(img.shape).astype(np.float32)
+
+
+def _pixel_scores(p: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    said = p >= 0.5
+    unsafe_i = float((~said & ~truth).sum())
+    unsafe_u = float((~said | ~truth).sum())
+    return {
+        "pixel_accuracy": round(float((said == truth).mean()), 4),
+        "iou_unsafe": round(unsafe_i / unsafe_u, 4) if unsafe_u else 1.0,
+        "false_safe_share": round(float((said & ~truth).mean()), 4),
+    }
+
+
+def train_ceiling(
+    data_dir: str | Path,
+    out: str | Path,
+    seed: int = 0,
+    per_image: int = 1500,
+    rounds: int = 400,
+    leaves: int = 63,
+    train_limit: int | None = None,
+    val_limit: int | None = None,
+    threads: int = 2,
+) -> dict[str, Any]:
+    """Fit the trees on ``data_dir``'s training renders and score them on its validation renders
+    (module docstring); writes ``out`` (LightGBM text) and ``out`` + ``.json`` (the card), and
+    returns the card."""
+    lgb = _lgb()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    imgs, masks = load_split(data_dir, "train", train_limit)
+    xs, ys = [], []
+    for img, mask in zip(imgs, masks, strict=True):
+        f = features(img).reshape(-1, len(FEATURES))
+        pick = rng.choice(f.shape[0], min(per_image, f.shape[0]), replace=False)
+        xs.append(f[pick])
+        ys.append(mask.reshape(-1)[pick])
+    x, y = np.concatenate(xs), np.concatenate(ys).astype(np.int8)
+    del xs, ys
+    params = {
+        "objective": "binary",
+        "learning_rate": 0.08,
+        "num_leaves": leaves,
+        "min_data_in_leaf": 200,
+        "feature_fraction": 0.9,
+        "bagging_fraction": 0.8,
+        "bagging_freq": 1,
+        "seed": seed,
+        "num_threads": threads,
+        "verbose": -1,
+    }
+    booster = lgb.train(params, lgb.Dataset(x, y, feature_name=list(FEATURES)), num_boost_round=rounds)
+    fit_s = time.perf_counter() - t0
+    train_p = booster.predict(x, num_threads=threads)
+    train_scores = _pixel_scores(train_p, y.astype(bool))
+    del x, y, train_p
+    vimgs, vmasks = load_split(data_dir, "val", val_limit)
+    ps, ts = [], []
+    for img, mask in zip(vimgs, vmasks, strict=True):
+        f = features(img)[::VAL_STRIDE, ::VAL_STRIDE].reshape(-1, len(FEATURES))
+        ps.append(booster.predict(f, num_threads=threads))
+        ts.append(mask[::VAL_STRIDE, ::VAL_STRIDE].reshape(-1))
+    val_scores = _pixel_scores(np.concatenate(ps), np.concatenate(ts))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    booster.save_model(str(out))
+    gain = booster.feature_importance("gain")
+    top = sorted(zip(FEATURES, gain.tolist(), strict=True), key=lambda a: -a[1])[:8]
+    card = {
+        "model": out.name,
+        "data": str(Path(data_dir).resolve()),
+        "train_images": int(len(imgs)),
+        "val_images": int(len(vimgs)),
+        "train_pixels": int(len(imgs) * min(per_image, imgs.shape[1] * imgs.shape[2])),
+        "val_stride": VAL_STRIDE,
+        "features": list(FEATURES),
+        "params": {**params, "rounds": rounds, "per_image": per_image},
+        "train_sampled": train_scores,
+        "val": val_scores,
+        "val_safe_share": round(float(np.concatenate(ts).mean()), 4),
+        "top_features_by_gain": [[n, round(v / max(float(gain.sum()), 1e-9), 3)] for n, v in top],
+        "fit_s": round(fit_s, 1),
+        "total_s": round(time.perf_counter() - t0, 1),
+        "lightgbm": lgb.__version__,
+    }
+    out.with_suffix(out.suffix + ".json").write_text(json.dumps(card, indent=1) + "\n")
+    return card
