@@ -66,3 +66,44 @@ def test_the_trees_learn_texture_from_renders_and_classify_frames(cfg, tmp_path)
     assert p.shape == (512, 512) and p.dtype == np.float32 and 0.0 <= p.min() <= p.max() <= 1.0
     with pytest.raises(FileNotFoundError, match="train ceiling"):
         CeilingClassifier(tmp_path / "none.txt")
+
+
+def test_from_straight_above_colour_tells_what_grey_cannot(tmp_path):
+    """Safe green and unsafe red squares of the same grey (luma): the grey trees do no better than
+    the safe share, the colour ones nearly perfectly, scored on the split's validation blocks."""
+    import cv2
+
+    from touchdownd.terrain.model import TerrainModel
+    from touchdownd.train.ceiling import nadir_ceiling
+
+    res, n = 0.25, 400
+    r, c = np.indices((n, n))
+    unsafe = ((r // 20) + (c // 20)) % 2 == 0
+    bgr = np.zeros((n, n, 3), np.uint8)
+    # luma 0.299 R + 0.587 G + 0.114 B equal: red (B 60, G 60, R 200) and green (B 60, G 131, R 60)
+    bgr[unsafe] = (60, 60, 200)
+    bgr[~unsafe] = (60, 131, 60)
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
+    assert np.ptp(grey) <= 2 / 255
+    cv2.imwrite(str(tmp_path / "ortho.png"), bgr)
+    # pixel (col, row) centre at CRS (col * res, -row * res): the model's cell centres
+    (tmp_path / "ortho.wld").write_text(f"{res}\n0\n0\n{-res}\n0\n0\n")
+    TerrainModel(
+        height_m=np.zeros((n, n), np.float32),
+        grey=grey,
+        valid=np.ones((n, n), bool),
+        water=np.zeros((n, n), bool),
+        safety=np.where(unsafe, 0.0, 1.0).astype(np.float32),
+        resolution_m=res,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+    ).save(tmp_path / "terrain")
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "split.json").write_text(json.dumps({"block_m": 50.0, "blocks": [2, 2], "val_blocks": [[1, 1]]}))
+    out = nadir_ceiling(tmp_path / "terrain", tmp_path / "ortho.png", tmp_path / "ortho.wld", data,
+                        train_cells=20_000, rounds=40, leaves=15, threads=1)  # fmt: skip
+    share = out["val_safe_share"]
+    assert 0.3 < share < 0.7 and out["val_cells"] == (n // 2 // 4) ** 2
+    assert out["grey"]["val"]["pixel_accuracy"] < max(share, 1 - share) + 0.1, out
+    assert out["colour"]["val"]["pixel_accuracy"] > 0.95, out

@@ -271,6 +271,17 @@ def _train_ceiling(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_ceiling_nadir(args: argparse.Namespace) -> int:
+    from touchdownd.train.ceiling import nadir_ceiling
+
+    out = nadir_ceiling(
+        args.terrain, args.ortho, args.ortho_world, args.split_of, seed=args.seed, train_cells=args.cells,
+        rounds=args.rounds, leaves=args.leaves, threads=args.threads,
+    )  # fmt: skip
+    _print_json(out, args.json)
+    return 0
+
+
 def _bench_terrain(args: argparse.Namespace) -> int:
     from touchdownd.bench_terrain import bench_terrain
 
@@ -816,6 +827,20 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--val-limit", type=int, default=None, help="score only this many validation renders")
     tg.add_argument("--threads", type=int, default=2)
     tg.set_defaults(func=_train_ceiling)
+    tn2 = tnsub.add_parser(
+        "ceiling-nadir", help="the same trees from straight above, grey against colour (the orthophoto on the grid)"
+    )
+    tn2.add_argument("terrain", help="a terrain model directory (touchdownd terrain build)")
+    tn2.add_argument("--ortho", required=True, help="the colour orthophoto the model was built from")
+    tn2.add_argument("--ortho-world", required=True, help="its world file")
+    tn2.add_argument("--split-of", required=True, help="a data set directory: its split.json's validation blocks")
+    tn2.add_argument("--seed", type=int, default=0)
+    tn2.add_argument("--cells", type=int, default=1_500_000, help="random training cells")
+    tn2.add_argument("--rounds", type=int, default=300)
+    tn2.add_argument("--leaves", type=int, default=63)
+    tn2.add_argument("--threads", type=int, default=2)
+    tn2.add_argument("--json", help="also write the figures here")
+    tn2.set_defaults(func=_train_ceiling_nadir)
     cl = sub.add_parser("classify", help="terrain classifier overlay on a video or a folder of images")
     cl.add_argument("input", help="a video file or a directory of images")
     cl.add_argument("--out", help="output: a video (for a video) or a directory of PNGs (default beside the input)")

@@ -22,6 +22,15 @@ every validation render, so that the figure covers whole images. The model is
 LightGBM's text format; a JSON card beside it holds the data, the command, the
 parameters and the figures.
 
+**Grey or colour** (item 2), from straight above: ``nadir_ceiling`` fits the
+same trees on the terrain model's own grid (its cells, the orthophoto sampled
+onto them as the model's grey is), once on the grey features and once with
+colour ones added (``COLOUR_FEATURES``: the chroma, R - G and B - G, and
+saturation, each also as local means), against the model's labels, on the
+same spatial split (``split.json`` of a rendered data set). The difference is
+what colour adds over grey at the orthophoto's own resolution, before any
+camera.
+
 Units: pixels; probabilities of safe ground in [0, 1].
 """
 
@@ -78,6 +87,24 @@ def features(grey: np.ndarray) -> np.ndarray:
         planes += [cv2.magnitude(bx, by) * s, cv2.Laplacian(b, cv2.CV_32F) * s * s]
     planes.append(means[4] - means[32])
     return np.stack(planes, axis=-1)
+
+
+COLOUR_RADII_PX = (2, 8)
+COLOUR_FEATURES = tuple(
+    [n for base in ("rg", "bg", "sat") for n in (base, *(f"{base}_mean_r{r}" for r in COLOUR_RADII_PX))]
+)
+
+
+def colour_features(bgr01: np.ndarray) -> np.ndarray:
+    """(H, W, len(COLOUR_FEATURES)) float32 colour features of a float32 BGR image in [0, 1]."""
+    b, g, r = (bgr01[..., i] for i in range(3))
+    mx, mn = np.maximum(np.maximum(r, g), b), np.minimum(np.minimum(r, g), b)
+    sat = np.where(mx > 1e-3, (mx - mn) / np.maximum(mx, 1e-3), 0.0).astype(np.float32)
+    planes = []
+    for plane in (r - g, b - g, sat):
+        planes.append(plane)
+        planes += [cv2.blur(plane, (2 * k + 1, 2 * k + 1), borderType=cv2.BORDER_REFLECT) for k in COLOUR_RADII_PX]
+    return np.stack(planes, axis=-1).astype(np.float32)
 
 
 def _lgb() -> Any:
@@ -152,19 +179,7 @@ def train_ceiling(
         ys.append(mask.reshape(-1)[pick])
     x, y = np.concatenate(xs), np.concatenate(ys).astype(np.int8)
     del xs, ys
-    params = {
-        "objective": "binary",
-        "learning_rate": 0.08,
-        "num_leaves": leaves,
-        "min_data_in_leaf": 200,
-        "feature_fraction": 0.9,
-        "bagging_fraction": 0.8,
-        "bagging_freq": 1,
-        "seed": seed,
-        "num_threads": threads,
-        "verbose": -1,
-    }
-    booster = lgb.train(params, lgb.Dataset(x, y, feature_name=list(FEATURES)), num_boost_round=rounds)
+    booster = _fit(lgb, x, y, list(FEATURES), seed, rounds, leaves, threads)
     fit_s = time.perf_counter() - t0
     train_p = booster.predict(x, num_threads=threads)
     train_scores = _pixel_scores(train_p, y.astype(bool))
@@ -189,7 +204,7 @@ def train_ceiling(
         "train_pixels": int(len(imgs) * min(per_image, imgs.shape[1] * imgs.shape[2])),
         "val_stride": VAL_STRIDE,
         "features": list(FEATURES),
-        "params": {**params, "rounds": rounds, "per_image": per_image},
+        "params": {"rounds": rounds, "leaves": leaves, "per_image": per_image, "seed": seed},
         "train_sampled": train_scores,
         "val": val_scores,
         "val_safe_share": round(float(np.concatenate(ts).mean()), 4),
@@ -200,3 +215,99 @@ def train_ceiling(
     }
     out.with_suffix(out.suffix + ".json").write_text(json.dumps(card, indent=1) + "\n")
     return card
+
+
+def _fit(lgb: Any, x: np.ndarray, y: np.ndarray, names: list[str], seed: int, rounds: int, leaves: int,
+         threads: int) -> Any:  # fmt: skip
+    params = {
+        "objective": "binary",
+        "learning_rate": 0.08,
+        "num_leaves": leaves,
+        "min_data_in_leaf": 200,
+        "feature_fraction": 0.9,
+        "bagging_fraction": 0.8,
+        "bagging_freq": 1,
+        "seed": seed,
+        "num_threads": threads,
+        "verbose": -1,
+    }
+    return lgb.train(params, lgb.Dataset(x, y, feature_name=names), num_boost_round=rounds)
+
+
+def nadir_ceiling(
+    terrain_dir: str | Path,
+    ortho: str | Path,
+    ortho_world: str | Path,
+    split_of: str | Path,
+    seed: int = 0,
+    train_cells: int = 1_500_000,
+    rounds: int = 300,
+    leaves: int = 63,
+    threads: int = 2,
+) -> dict[str, Any]:
+    """Grey against colour from straight above (module docstring): the trees fitted on
+    ``train_cells`` random valid training cells of the terrain model in ``terrain_dir``, once with
+    the grey features, once with the colour ones too; scored on every 4th valid validation cell
+    (rows and columns) by the split of the data set ``split_of``. Returns the figures (JSON)."""
+    from touchdownd.bench_terrain import _val_blocks
+    from touchdownd.terrain.model import TerrainModel
+    from touchdownd.terrain.survey import read_orthophoto
+
+    lgb = _lgb()
+    t0 = time.perf_counter()
+    model = TerrainModel.load(terrain_dir)
+    h, w = model.shape
+    bgr = cv2.imread(str(ortho), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{ortho}: not an image OpenCV can read")
+    geo = read_orthophoto(ortho, ortho_world)
+    cc, rr = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    oc, orow = geo.pixel_of(*model.crs_of(cc, rr))
+    del cc, rr
+    colour = cv2.remap(bgr.astype(np.float32) / 255.0, oc.astype(np.float32), orow.astype(np.float32),
+                       cv2.INTER_LINEAR, borderValue=0.0)  # fmt: skip
+    del oc, orow, bgr
+    grey = np.round(np.clip(model.grey, 0.0, 1.0) * 255).astype(np.uint8)
+    fg = features(grey)
+    fc = colour_features(colour)
+    del colour
+    val = _val_blocks(str(split_of), model)  # the data set's validation blocks, as the benches read them
+    valid = model.valid  # water inside it is labelled ground (unsafe)
+    truth = model.safe
+    rng = np.random.default_rng(seed)
+    tr = np.flatnonzero((valid & ~val).ravel())
+    tr = rng.choice(tr, min(train_cells, tr.size), replace=False)
+    sub = np.zeros((h, w), bool)
+    sub[::4, ::4] = True
+    va = np.flatnonzero((valid & val & sub).ravel())
+    y_tr, y_va = truth.ravel()[tr].astype(np.int8), truth.ravel()[va]
+    out: dict[str, Any] = {
+        "bench": "ceiling-nadir",
+        "terrain": str(Path(terrain_dir).resolve()),
+        "ortho": str(ortho),
+        "split_of": str(Path(split_of).resolve()),
+        "resolution_m": model.resolution_m,
+        "train_cells": int(tr.size),
+        "val_cells": int(va.size),
+        "val_safe_share": round(float(y_va.mean()), 4),
+        "params": {"rounds": rounds, "leaves": leaves, "seed": seed},
+    }
+    for name, planes, names in (
+        ("grey", (fg,), list(FEATURES)),
+        ("colour", (fg, fc), list(FEATURES) + list(COLOUR_FEATURES)),
+    ):
+        flat = [p.reshape(-1, p.shape[-1]) for p in planes]
+        x_tr = np.concatenate([f[tr] for f in flat], axis=1)
+        x_va = np.concatenate([f[va] for f in flat], axis=1)
+        t1 = time.perf_counter()
+        booster = _fit(lgb, x_tr, y_tr, names, seed, rounds, leaves, threads)
+        out[name] = {
+            "train": _pixel_scores(booster.predict(x_tr, num_threads=threads), y_tr.astype(bool)),
+            "val": _pixel_scores(booster.predict(x_va, num_threads=threads), y_va),
+            "features": len(names),
+            "fit_s": round(time.perf_counter() - t1, 1),
+        }
+        del x_tr, x_va
+    out["total_s"] = round(time.perf_counter() - t0, 1)
+    out["lightgbm"] = lgb.__version__
+    return out
