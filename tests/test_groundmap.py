@@ -421,10 +421,10 @@ def test_a_frame_with_no_return_marks_water_when_the_ground_is_within_reach():
     drop = np.full((480, 848), np.nan, np.float32)
     g = depth_ground(drop, k, np.array([0.0, 0.0, 1.0]), math.nan)
     assert g is not None and ground_problem(g) is None and len(g.points) == 0 and math.isnan(g.altitude_m)
-    near = GroundHeight(5.0, 1.2, "map", 0.0)  # lowered 5 m, sigma 1.2: up to 9.8 m
+    near = GroundHeight(5.0, 1.2, "map", 0.0)  # lowered 5 m, sigma 1.2: the estimate 7.4 m
     assert footprint_altitude(g, near, 20.0) == 5.0
-    assert footprint_altitude(g, near, 9.0) is None  # the upper bound is past the reach
-    assert footprint_altitude(g, GroundHeight(5.0, 4.0, "home", 0.0), 20.0) is None
+    assert footprint_altitude(g, near, 7.0) is None  # the estimate is past the reach
+    assert footprint_altitude(g, GroundHeight(5.0, 8.0, "home", 0.0), 20.0) is None
     assert footprint_altitude(g, GroundHeight(5.0, 0.1, "depth camera", 0.0), 20.0) is None
     assert footprint_altitude(g, None, 20.0) is None
     m = GroundMap.around(0.0, 0.0)

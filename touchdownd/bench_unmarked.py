@@ -375,6 +375,7 @@ REJECTION_KINDS = (  # (what a rejection's reason says, its key in rejections_by
     ("no fresh functional altitude", "no functional altitude"),
     ("no fresh geometric verdict", "no geometric verdict"),
     ("shift not arrived", "shift not arrived"),
+    ("within the depth camera's reach): water", "no depth return within reach (water)"),
 )
 
 

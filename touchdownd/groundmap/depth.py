@@ -17,10 +17,12 @@ grows with the square of the range (about 6 cm at 5 m at 848x480, 0.4 m at
 The footprint is laid at the depth camera's altitude; a frame that measured
 none (water, glass: nothing returned) is laid at the map's estimate instead
 (``touchdownd.groundmap.altitude.functional_altitude``, already lowered by
-its uncertainty, so the footprint errs small) when even that estimate's upper
-bound (``+ 2 * CONSERVATIVE_SIGMAS`` sigma above the lowered figure) lies
-within the camera's reach: then its cells are drop-outs, the map's evidence
-of water (``touchdownd.groundmap.candidates``), not ground it never saw.
+its uncertainty, so the footprint errs small) when the estimate itself (the
+lowered figure ``+ CONSERVATIVE_SIGMAS`` sigma) lies within the camera's
+reach: then its cells are drop-outs, the map's evidence of water
+(``touchdownd.groundmap.candidates``), not ground it never saw. Where the
+estimate errs low and the ground was in fact beyond reach, the error only
+ever turns candidates down (drop-outs are never a reason to land).
 
 Units: m, deg; NED (down positive), heights up.
 """
@@ -72,7 +74,7 @@ def depth_ground(drop_m: np.ndarray, k: Intrinsics, gravity: np.ndarray, altitud
 
 def footprint_altitude(g: DepthGround, estimate: GroundHeight | None, reach_m: float) -> float | None:
     """The height (m) ``g``'s footprint is laid at (module docstring): the depth camera's altitude;
-    else the map's lowered ``estimate`` when its upper bound lies within ``reach_m`` (the depth
+    else the map's lowered ``estimate`` when the estimate lies within ``reach_m`` (the depth
     camera's far range); else None (the frame's returns count, its drop-outs do not)."""
     if math.isfinite(g.altitude_m):
         return g.altitude_m
@@ -81,7 +83,7 @@ def footprint_altitude(g: DepthGround, estimate: GroundHeight | None, reach_m: f
     low, sigma = estimate.altitude_m, estimate.sigma_m
     if not (math.isfinite(low) and math.isfinite(sigma) and 0.0 < low <= FUSE_BELOW_M):
         return None
-    return low if low + 2.0 * CONSERVATIVE_SIGMAS * sigma <= reach_m else None
+    return low if low + CONSERVATIVE_SIGMAS * sigma <= reach_m else None
 
 
 def ground_problem(g: object) -> str | None:
