@@ -65,3 +65,16 @@ def test_a_few_steps_lower_the_loss_and_the_int8_export_agrees_with_the_float(cf
     assert q.input_size == (64, 64)
     p = q.predict(np.full((512, 512), 128, np.uint8))
     assert p.shape == (64, 64) and 0.0 <= float(p.min()) <= float(p.max()) <= 1.0
+    # the curve and the checkpoint beside the model; the same command with more epochs continues
+    assert (tmp_path / "m" / "tiny-int8-curve.png").stat().st_size > 1000
+    assert (tmp_path / "m" / "tiny-int8.ckpt" / "state.json").is_file()
+    more = dict(seed=0, base=2, depth=2, steps_per_epoch=4, batch=4, crop=64, size=64, patience=50,
+                learning_rate=3e-3, command="test")  # fmt: skip
+    card2 = train_classifier(tmp_path / "data", tmp_path / "m" / "tiny-int8.tflite", epochs=8, **more)
+    hist2 = card2["training"]["history"]
+    assert card2["training"]["resumed"] and [h["epoch"] for h in hist2] == list(range(1, 9))
+    assert hist2[:6] == hist  # the first six epochs are the stopped run's, not run again
+    assert card2["training"]["wall_s"] > card["training"]["wall_s"]
+    # another setting: refused, naming it (never a silent fresh start over the old run)
+    with pytest.raises(ValueError, match="other settings: seed 0"):
+        train_classifier(tmp_path / "data", tmp_path / "m" / "tiny-int8.tflite", epochs=9, **{**more, "seed": 1})

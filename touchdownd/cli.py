@@ -248,6 +248,8 @@ def _train_classifier(args: argparse.Namespace) -> int:
         limit=args.limit,
         size=args.size,
         command=cmd,
+        unsafe_weight=args.unsafe_weight,
+        checkpoint=args.checkpoint,
     )
     _print_json({k: v for k, v in card.items() if k not in ("data",)}, None)
     return 0
@@ -813,6 +815,12 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--lr", type=float, default=5e-4, help="Adam's learning rate")
     tc.add_argument("--limit", type=int, default=None, help="use only this many training images (smoke tests)")
     tc.add_argument("--size", type=int, default=512, help="the exported model's input side (px)")
+    tc.add_argument(
+        "--unsafe-weight", type=float, default=1.0, help="loss weight of unsafe pixels (a false safe costs more)"
+    )
+    tc.add_argument(
+        "--checkpoint", help="the run's checkpoint directory (default MODEL.ckpt beside it); an existing one goes on"
+    )
     tc.set_defaults(func=_train_classifier)
     tg = tnsub.add_parser(
         "ceiling", help="gradient-boosted trees on multi-scale pixel features: what the renders allow (issue 29)"

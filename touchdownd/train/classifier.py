@@ -16,7 +16,14 @@ cross-entropy, random 256x256 crops with flips from the 512x512 renders
 (the net is fully convolutional; evaluated on whole 512x512 validation
 images), early stopping on the validation loss (patience 15 epochs, the
 source's; measured each epoch on 160 validation images spread through the
-set), a wall-clock budget. Export: full-integer TFLite (uint8 input and
+set), a wall-clock budget. ``unsafe_weight`` weighs the unsafe pixels' loss
+(a false safe is the costly error: the site rule turns a frame down on its
+unsafe share). Every epoch ends with a checkpoint (``checkpoint``: the
+model with its optimiser state, the best weights, the generator's state and
+the history) and the validation curve (``*-curve.png`` beside the model): a
+stopped run given the same command continues from its last epoch, with the
+time it already spent counted against the budget; one made with other
+settings is refused, naming them. Export: full-integer TFLite (uint8 input and
 output, int8 weights and activations) calibrated on a representative set of
 training images, plus the float TFLite for the agreement check, and a model
 card (``MODEL.md`` beside the model) with the data, the split, the epochs,
@@ -136,6 +143,35 @@ def _metrics(p_safe: np.ndarray, masks: np.ndarray) -> dict[str, float]:
     }
 
 
+CHECKPOINT_KEYS = ("data", "seed", "base", "depth", "steps_per_epoch", "batch", "crop", "learning_rate", "limit",
+                   "unsafe_weight", "val_epoch_images")  # fmt: skip
+
+
+def _curve_png(path: Path, history: list[dict[str, float]]) -> None:
+    """The training and validation loss (and the validation pixel accuracy) per epoch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ax.plot(ep, [h["loss"] for h in history], label="training loss")
+    ax.plot(ep, [h["val_loss"] for h in history], label="validation loss")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("cross-entropy")
+    if any("val_pixel_accuracy" in h for h in history):
+        ax2 = ax.twinx()
+        ax2.plot(ep, [h.get("val_pixel_accuracy", math.nan) for h in history], "g:", label="validation pixel accuracy")
+        ax2.set_ylabel("pixel accuracy")
+        ax2.legend(loc="upper right")
+    ax.legend(loc="upper left")
+    ax.set_title(path.stem)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def train_classifier(
     data_dir: str | Path,
     out_path: str | Path,
@@ -153,19 +189,33 @@ def train_classifier(
     size: int = 512,
     command: str | None = None,
     val_epoch_images: int = 160,
+    unsafe_weight: float = 1.0,
+    checkpoint: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Train, export (int8 + float TFLite) and write the model card; returns the card's figures."""
+    """Train, export (int8 + float TFLite) and write the model card; returns the card's figures.
+    ``checkpoint``: the directory of the run's checkpoint (default: beside the model, ``.ckpt``);
+    an existing one is continued (module docstring)."""
+    if not (math.isfinite(unsafe_weight) and unsafe_weight > 0):
+        raise ValueError(f"unsafe_weight {unsafe_weight!r}: expected a positive number")
     tf = _tf()
     keras = tf.keras
     keras.utils.set_random_seed(seed)
     tf.config.experimental.enable_op_determinism()
     rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
     tr_x, tr_y = load_split(data_dir, "train", limit)
     va_x, va_y = load_split(data_dir, "val", None if limit is None else max(2, limit // 4))
     crop = min(crop, tr_x.shape[1], tr_x.shape[2])
-    model = build_unet(base, depth)
-    model.compile(optimizer=keras.optimizers.Adam(learning_rate), loss="categorical_crossentropy")
+    out = Path(out_path)
+    ckpt = Path(checkpoint) if checkpoint is not None else out.with_suffix(".ckpt")
+    settings = {"data": str(Path(data_dir).resolve()), "seed": seed, "base": base, "depth": depth,
+                "steps_per_epoch": steps_per_epoch, "batch": batch, "crop": crop, "learning_rate": learning_rate,
+                "limit": limit, "unsafe_weight": unsafe_weight, "val_epoch_images": val_epoch_images}  # fmt: skip
+    resumed = _load_checkpoint(ckpt, settings)
+    if resumed is not None:
+        model = keras.models.load_model(ckpt / "last.keras")
+    else:
+        model = build_unet(base, depth)
+        model.compile(optimizer=keras.optimizers.Adam(learning_rate), loss="categorical_crossentropy")
     # the per-epoch validation loss (early stopping) on an evenly spread subset; the card's
     # metrics use every validation image
     pick = np.linspace(0, len(va_x) - 1, min(len(va_x), val_epoch_images)).astype(int)
@@ -174,29 +224,42 @@ def train_classifier(
     history: list[dict[str, float]] = []
     best = (math.inf, -1)
     best_weights = model.get_weights()
+    spent = 0.0  # training time of the runs before this one (s)
+    if resumed is not None:
+        history, best, spent = resumed["history"], (resumed["best_loss"], resumed["best_epoch"]), resumed["train_s"]
+        rng.bit_generator.state = resumed["rng"]
+        with np.load(ckpt / "best.npz") as z:
+            best_weights = [z[f"w{i}"] for i in range(len(z.files))]
+        print(f"resuming {ckpt} after epoch {len(history)} ({spent:.0f} s spent)", flush=True)
     stopped = "epochs"
-    for epoch in range(epochs):
+    t_run = time.perf_counter()
+    for epoch in range(len(history), epochs):
+        if history and len(history) - best[1] >= patience:
+            stopped = f"early stop (no better validation loss for {patience} epochs)"
+            break
+        if spent + time.perf_counter() - t_run > budget_s:
+            stopped = f"time budget {budget_s:g} s"
+            break
         losses = []
         for _ in range(steps_per_epoch):
             x, y = _crops(tr_x, tr_y, rng, crop, batch)
-            losses.append(float(model.train_on_batch(x, y)))
+            sw = np.where(y[..., 1] > 0.5, np.float32(unsafe_weight), np.float32(1.0))
+            losses.append(float(model.train_on_batch(x, y, sample_weight=sw)))
         val_loss = float(model.evaluate(va_in, va_t, batch_size=4, verbose=0))
-        history.append({"epoch": epoch + 1, "loss": round(float(np.mean(losses)), 5), "val_loss": round(val_loss, 5)})
-        print(f"epoch {epoch + 1}: loss {np.mean(losses):.4f} val_loss {val_loss:.4f}", flush=True)
+        val_acc = _metrics(model.predict(va_in, batch_size=4, verbose=0)[..., 0], va_y[pick])["pixel_accuracy"]
+        history.append({"epoch": epoch + 1, "loss": round(float(np.mean(losses)), 5), "val_loss": round(val_loss, 5),
+                        "val_pixel_accuracy": val_acc})  # fmt: skip
+        print(f"epoch {epoch + 1}: loss {np.mean(losses):.4f} val_loss {val_loss:.4f} acc {val_acc:.4f}", flush=True)
         if val_loss < best[0]:
             best = (val_loss, epoch + 1)
             best_weights = model.get_weights()
-        elif epoch + 1 - best[1] >= patience:
-            stopped = f"early stop (no better validation loss for {patience} epochs)"
-            break
-        if time.perf_counter() - t0 > budget_s:
-            stopped = f"time budget {budget_s:g} s"
-            break
+        _save_checkpoint(ckpt, model, best_weights, settings, history, best, spent + time.perf_counter() - t_run, rng)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _curve_png(out.with_name(out.stem + "-curve.png"), history)
     model.set_weights(best_weights)
-    train_s = time.perf_counter() - t0
+    train_s = spent + time.perf_counter() - t_run
     fixed = build_unet(base, depth, size)
     fixed.set_weights(model.get_weights())
-    out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     float_path = out.with_name(out.stem.replace("-int8", "") + "-float.tflite")
     conv = tf.lite.TFLiteConverter.from_keras_model(fixed)
@@ -252,7 +315,9 @@ def train_classifier(
             "batch": batch,
             "crop_px": crop,
             "learning_rate": learning_rate,
+            "unsafe_weight": unsafe_weight,
             "wall_s": round(train_s, 1),
+            "resumed": resumed is not None,
             "history": history,
         },
         "validation": {"int8": _metrics(pq, va_m), "float": _metrics(pf, va_m)},
@@ -266,6 +331,44 @@ def train_classifier(
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     _write_card_md(out.with_name("MODEL.md") if out.parent.name == "models" else out.with_suffix(".md"), card)
     return card
+
+
+def _load_checkpoint(ckpt: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint's state to continue from, None when there is none; refused (ValueError,
+    naming the settings) when it was made with other settings."""
+    path = ckpt / "state.json"
+    if not path.is_file():
+        return None
+    try:
+        st = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"checkpoint {path}: unreadable ({e}); remove {ckpt} to start over") from e
+    differ = [k for k in CHECKPOINT_KEYS if st.get("settings", {}).get(k) != settings[k]]
+    if differ:
+        what = ", ".join(f"{k} {st.get('settings', {}).get(k)!r} (now {settings[k]!r})" for k in differ)
+        raise ValueError(f"checkpoint {ckpt} was made with other settings: {what}; remove it or pass another")
+    return st
+
+
+def _save_checkpoint(
+    ckpt: Path,
+    model: Any,
+    best_weights: list[np.ndarray],
+    settings: dict[str, Any],
+    history: list[dict[str, float]],
+    best: tuple[float, int],
+    train_s: float,
+    rng: np.random.Generator,
+) -> None:
+    """Write the checkpoint, the state last (a run stopped while writing resumes from the one before)."""
+    ckpt.mkdir(parents=True, exist_ok=True)
+    model.save(ckpt / "last.keras")
+    np.savez(ckpt / "best.npz", **{f"w{i}": w for i, w in enumerate(best_weights)})
+    st = {"settings": settings, "history": history, "best_loss": best[0], "best_epoch": best[1],
+          "train_s": train_s, "rng": rng.bit_generator.state}  # fmt: skip
+    tmp = ckpt / "state.json.tmp"
+    tmp.write_text(json.dumps(st, indent=1))
+    tmp.replace(ckpt / "state.json")
 
 
 def _write_card_md(path: Path, card: dict[str, Any]) -> None:
