@@ -107,3 +107,47 @@ def test_from_straight_above_colour_tells_what_grey_cannot(tmp_path):
     assert 0.3 < share < 0.7 and out["val_cells"] == (n // 2 // 4) ** 2
     assert out["grey"]["val"]["pixel_accuracy"] < max(share, 1 - share) + 0.1, out
     assert out["colour"]["val"]["pixel_accuracy"] > 0.95, out
+
+
+def test_rendered_in_colour_the_trees_tell_what_grey_cannot(cfg, tmp_path):
+    """The same-luma red (unsafe) and green (safe) squares, rendered as a data set with colour: the
+    grey views are the same as a grey set's, and the trees with the colour features beat the grey
+    ones by far on the validation renders."""
+    from touchdownd.terrain.dataset import render_dataset
+    from touchdownd.terrain.model import TerrainModel
+    from touchdownd.train.ceiling import COLOUR_FEATURES, FEATURES, train_ceiling
+    from touchdownd.train.classifier import load_split
+
+    res = 0.25
+    n = int(240 / res)
+    r, c = np.indices((n, n))
+    unsafe = ((r // 40) + (c // 40)) % 2 == 0
+    bgr = np.zeros((n, n, 3), np.uint8)
+    bgr[unsafe] = (60, 60, 200)
+    bgr[~unsafe] = (60, 131, 60)
+    TerrainModel(
+        height_m=np.full((n, n), 100.0, np.float32),
+        grey=np.full((n, n), 100.0 / 255.0, np.float32),
+        valid=np.ones((n, n), bool),
+        water=np.zeros((n, n), bool),
+        safety=np.where(unsafe, 0.0, 1.0).astype(np.float32),
+        resolution_m=res,
+        origin=(0.0, 0.0),
+        unit_m=1.0,
+        colour=bgr,
+    ).save(tmp_path / "terrain")
+    cam = cfg.cameras["h20t-wide"]
+    render_dataset(tmp_path / "terrain", tmp_path / "grey", 6, 0, cam, 60.0, 0.34)
+    render_dataset(tmp_path / "terrain", tmp_path / "col", 6, 0, cam, 60.0, 0.34, colour=True)
+    g_only, m0 = load_split(tmp_path / "grey", "train")
+    g_col, m1 = load_split(tmp_path / "col", "train")
+    assert np.array_equal(g_only, g_col) and np.array_equal(m0, m1)  # the same views
+    col, _ = load_split(tmp_path / "col", "train", colour=True)
+    assert col.shape == (*g_col.shape, 3)
+    with pytest.raises(ValueError, match="--colour"):
+        load_split(tmp_path / "grey", "train", colour=True)
+    kw = dict(seed=0, per_image=3000, rounds=40, leaves=15, threads=1)
+    grey = train_ceiling(tmp_path / "col", tmp_path / "g.txt", **kw)
+    colour = train_ceiling(tmp_path / "col", tmp_path / "c.txt", colour=True, **kw)
+    assert len(colour["features"]) == len(FEATURES) + len(COLOUR_FEATURES)
+    assert colour["val"]["pixel_accuracy"] > 0.9 > grey["val"]["pixel_accuracy"] + 0.15, (grey["val"], colour["val"])

@@ -666,3 +666,55 @@ def test_the_vehicles_truth_is_the_benchs_not_the_config_under_test():
     assert not vehicle_truth(m, 20, 20)  # under the bench's 0.8 m propellers
     assert vehicle_truth(m, 20, 20, TruthRadii(propeller_radius_m=0.5))  # only a smaller vehicle's
     assert BENCH_TRUTH.propeller_radius_m == 0.8
+
+
+def test_a_colour_orthophoto_gives_the_model_colour_and_the_renderer_colour_views(cfg, tmp_path):
+    """A colour orthophoto keeps its colour (the grey read as before); the model saves and loads it;
+    a colour view is the grey view's colour (the same views, the same exposure, the generator left
+    as a grey view leaves it), and a model without colour refuses one."""
+    import cv2
+
+    from touchdownd.sim.render import CameraPose
+    from touchdownd.terrain.model import TerrainModel as TM
+    from touchdownd.terrain.render import TerrainRenderer
+    from touchdownd.terrain.survey import read_orthophoto
+
+    rng = np.random.default_rng(0)
+    bgr = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "o.png"), bgr)
+    cv2.imwrite(str(tmp_path / "g.png"), bgr[..., 1])
+    (tmp_path / "o.wld").write_text("1\n0\n0\n-1\n0\n0\n")
+    o = read_orthophoto(tmp_path / "o.png", tmp_path / "o.wld")
+    assert o.colour is not None and np.array_equal(o.colour, bgr)
+    assert np.array_equal(np.round(o.grey * 255).astype(np.uint8), cv2.imread(str(tmp_path / "o.png"), 0))
+    assert read_orthophoto(tmp_path / "g.png", tmp_path / "o.wld").colour is None
+
+    grey_model = box_world()
+    h, w = grey_model.shape
+    col = np.zeros((h, w, 3), np.uint8)
+    g8 = np.round(grey_model.grey * 255).astype(np.uint8)
+    col[..., 0], col[..., 1], col[..., 2] = g8 // 2, g8, np.minimum(255, g8.astype(int) * 3 // 2)
+    model = TM(**{**grey_model.__dict__, "colour": col})
+    model.save(tmp_path / "t")
+    back = TM.load(tmp_path / "t")
+    assert back.colour is not None and np.array_equal(back.colour, col)
+    assert TM.load(tmp_path / "t").colour is not None
+    grey_model.save(tmp_path / "t0")
+    assert TM.load(tmp_path / "t0").colour is None
+
+    pose = CameraPose(30.0, -30.0, 120.0, 0.0, -90.0)
+    cam = cfg.cameras["h20t-wide"]
+    r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
+    plain = TerrainRenderer(back).render(cam, 1.0, pose, (128, 96), r1, detail=0.2, blur_px=0.7)
+    both = TerrainRenderer(back).render(cam, 1.0, pose, (128, 96), r2, detail=0.2, blur_px=0.7, colour=True)
+    assert plain.colour is None and np.array_equal(plain.grey, both.grey)
+    assert r1.integers(1 << 30) == r2.integers(1 << 30)  # the generator left the same
+    assert both.colour is not None and both.colour.shape == (96, 128, 3) and both.colour.dtype == np.uint8
+    # the green channel is the grey texture: the same exposure, noise of its own (2 DN)
+    diff = both.colour[..., 1].astype(int) - both.grey.astype(int)
+    assert abs(diff.mean()) < 1.0 and diff.std() < 5.0 and np.any(diff != 0)
+    # blue is half, red one and a half times the grey (where neither clips)
+    ok = both.colour[..., 2] < 250
+    assert both.colour[..., 0].mean() < both.grey.mean() < both.colour[..., 2][ok].mean()
+    with pytest.raises(ValueError, match="without colour"):
+        TerrainRenderer(grey_model).render(cam, 1.0, pose, (64, 48), colour=True)

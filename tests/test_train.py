@@ -75,6 +75,11 @@ def test_a_few_steps_lower_the_loss_and_the_int8_export_agrees_with_the_float(cf
     assert card2["training"]["resumed"] and [h["epoch"] for h in hist2] == list(range(1, 9))
     assert hist2[:6] == hist  # the first six epochs are the stopped run's, not run again
     assert card2["training"]["wall_s"] > card["training"]["wall_s"]
+    # ``touchdownd train evaluate``: the same figure as the card's, for any model on any split
+    from touchdownd.train.classifier import evaluate
+
+    ev = evaluate(tmp_path / "data", tmp_path / "m" / "tiny-int8.tflite")
+    assert ev["pixel_accuracy"] == card2["validation"]["int8"]["pixel_accuracy"] and ev["images"] == 2
     # another setting: refused, naming it (never a silent fresh start over the old run)
     with pytest.raises(ValueError, match="other settings: seed 0"):
         train_classifier(tmp_path / "data", tmp_path / "m" / "tiny-int8.tflite", epochs=9, **{**more, "seed": 1})

@@ -66,6 +66,7 @@ from touchdownd.terrain.survey import SurveyError
 from touchdownd.terrain.truth import site_relief, vehicle_truth
 
 CLIP_S = 10.0
+CEILING_STRIDE = 2  # the ceiling's trees predict every 2nd pixel on 2 threads (classifier_hz is theirs)
 FPS = 15.0
 SITE_RADIUS_M = 1.0
 METHODS = ("appearance", "geometric", "combined")
@@ -374,7 +375,7 @@ def bench_terrain(
     if appearance and ceiling is not None:
         from touchdownd.train.ceiling import CeilingClassifier  # the train extra: the ceiling experiment only
 
-        clf = CeilingClassifier(ceiling, threads=1)
+        clf = CeilingClassifier(ceiling, threads=2, stride=CEILING_STRIDE)
     elif appearance:
         clf = TerrainClassifier(model_path, threads=1)
     hz = classifier_hz(clf, rng) if clf is not None else None

@@ -225,6 +225,7 @@ def _terrain_render(args: argparse.Namespace) -> int:
         args.block_m,
         args.val_fraction,
         jobs=args.jobs,
+        colour=args.colour,
     )
     _print_json(summary, None)
     return 0
@@ -255,6 +256,13 @@ def _train_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_evaluate(args: argparse.Namespace) -> int:
+    from touchdownd.train.classifier import evaluate
+
+    _print_json(evaluate(args.data, args.model, args.split, args.limit, args.ceiling), args.json)
+    return 0
+
+
 def _train_ceiling(args: argparse.Namespace) -> int:
     from touchdownd.train.ceiling import train_ceiling
 
@@ -268,6 +276,7 @@ def _train_ceiling(args: argparse.Namespace) -> int:
         train_limit=args.limit,
         val_limit=args.val_limit,
         threads=args.threads,
+        colour=args.colour,
     )
     _print_json(card, None)
     return 0
@@ -799,6 +808,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--block-m", type=float, default=100.0, help="spatial split block side (m)")
     tr.add_argument("--val-fraction", type=float, default=0.2)
     tr.add_argument("--jobs", type=int, default=1, help="rendering processes (the set is the same for any number)")
+    tr.add_argument("--colour", action="store_true", help="each view's colour too (NAME_colour.png; a colour ortho)")
     tr.set_defaults(func=_terrain_render)
     tn = sub.add_parser("train", help="offline training (needs pip install -e '.[train]')")
     tnsub = tn.add_subparsers(dest="train", required=True)
@@ -834,7 +844,16 @@ def build_parser() -> argparse.ArgumentParser:
     tg.add_argument("--limit", type=int, default=None, help="use only this many training renders")
     tg.add_argument("--val-limit", type=int, default=None, help="score only this many validation renders")
     tg.add_argument("--threads", type=int, default=2)
+    tg.add_argument("--colour", action="store_true", help="add the colour features (a set rendered with --colour)")
     tg.set_defaults(func=_train_ceiling)
+    te2 = tnsub.add_parser("evaluate", help="a model's pixel accuracy on a data set's renders (JSON)")
+    te2.add_argument("data", help="a data set directory (touchdownd terrain render)")
+    te2.add_argument("--model", help="TFLite model (default: the one shipped in the package)")
+    te2.add_argument("--ceiling", help="instead: the ceiling experiment's trees (touchdownd train ceiling)")
+    te2.add_argument("--split", choices=["train", "val"], default="val")
+    te2.add_argument("--limit", type=int, default=None, help="only the first this many renders")
+    te2.add_argument("--json", help="also write the figures here")
+    te2.set_defaults(func=_train_evaluate)
     tn2 = tnsub.add_parser(
         "ceiling-nadir", help="the same trees from straight above, grey against colour (the orthophoto on the grid)"
     )

@@ -160,8 +160,10 @@ def view_ok(model: TerrainModel, view: TerrainView, split: Split, want_val: bool
 _job: dict[str, Any] = {}
 
 
-def _job_init(terrain_dir: str, block_m: float, val_fraction: float, seed: int) -> None:
+def _job_init(terrain_dir: str, block_m: float, val_fraction: float, seed: int, colour: bool = False) -> None:
     model = TerrainModel.load(terrain_dir)
+    if colour and model.colour is None:
+        raise ValueError(f"{terrain_dir}: no colour (build it from a colour orthophoto) for --colour")
     split = make_split(model, block_m, val_fraction, seed)
     h, w = model.shape
     cc, rr = np.meshgrid(np.arange(w), np.arange(h))
@@ -170,6 +172,7 @@ def _job_init(terrain_dir: str, block_m: float, val_fraction: float, seed: int) 
         model=model,
         split=split,
         renderer=TerrainRenderer(model),
+        colour=colour,
         cells={True: np.flatnonzero(model.valid & in_val), False: np.flatnonzero(model.valid & ~in_val)},
     )
 
@@ -190,7 +193,7 @@ def _render_view(
     rejected = 0
     for _ in range(max_tries):
         target, pose = sample_view(model, rng, kind, sampling, cells)
-        view = renderer.render(camera, 1.0, pose, SIZE, rng)
+        view = renderer.render(camera, 1.0, pose, SIZE, rng, colour=_job["colour"])
         if view_ok(model, view, split, want_val, sampling):
             break
         rejected += 1
@@ -200,6 +203,8 @@ def _render_view(
     name = f"{i:06d}"
     cv2.imwrite(str(Path(out) / sub / f"{name}.png"), view.grey)
     cv2.imwrite(str(Path(out) / sub / f"{name}_mask.png"), np.where(view.safe, 255, 0).astype(np.uint8))
+    if view.colour is not None:
+        cv2.imwrite(str(Path(out) / sub / f"{name}_colour.png"), view.colour)
     entry = {
         "name": name,
         "split": sub,
@@ -222,13 +227,16 @@ def render_dataset(
     sampling: CameraSampling | None = None,
     max_tries: int = 50,
     jobs: int = 1,
+    colour: bool = False,
 ) -> dict[str, Any]:
-    """Render the data set (see the module docstring) in ``jobs`` processes; returns its summary."""
+    """Render the data set (see the module docstring) in ``jobs`` processes; returns its summary.
+    ``colour``: each view's colour too (``NAME_colour.png``, BGR, beside the grey ``NAME.png``: the
+    same views, the same exposure), from a terrain model built from a colour orthophoto."""
     sampling = sampling or CameraSampling()
     out = Path(out_dir)
     for sub in ("train", "val"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    init = (str(terrain_dir), block_m, val_fraction, seed)
+    init = (str(terrain_dir), block_m, val_fraction, seed, colour)
     args = (str(out), seed, camera, val_fraction, sampling, max_tries)
     if jobs <= 1:
         _job_init(*init)
@@ -266,6 +274,7 @@ def render_dataset(
         "rejected_views": rejected,
         "safe_pixel_fraction": round(float(np.mean([v["safe_fraction"] for v in index])), 4) if index else None,
         "camera": camera.name,
+        "colour": colour,
         "size": list(SIZE),
         "sampling": asdict(sampling),
         "split": split_doc,

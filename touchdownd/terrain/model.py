@@ -76,6 +76,7 @@ class TerrainModel:
     origin: tuple[float, float]  # CRS (x, y) of cell (0, 0)'s centre
     unit_m: float  # metres per CRS unit
     meta: dict[str, Any] = field(default_factory=dict)
+    colour: np.ndarray | None = None  # uint8 (H, W, 3) BGR: the orthophoto's colour, where it has one
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -109,6 +110,7 @@ class TerrainModel:
             safety=np.round(np.clip(self.safety, 0, 1) * 255).astype(np.uint8),
             valid=np.packbits(self.valid),
             water=np.packbits(self.water),
+            **({} if self.colour is None else {"colour": np.ascontiguousarray(self.colour, np.uint8)}),
         )
         meta = dict(self.meta)
         meta.update(
@@ -143,6 +145,7 @@ class TerrainModel:
             origin=(float(meta["origin_crs"][0]), float(meta["origin_crs"][1])),
             unit_m=float(meta["unit_m"]),
             meta=meta,
+            colour=arrs["colour"] if "colour" in arrs.files else None,
         )
 
     def write_previews(self, out_dir: str | Path, max_side: int = 2048) -> list[Path]:
@@ -322,6 +325,8 @@ def build_terrain(
         oc, orow = ortho.pixel_of(x, y)
         oc, orow = oc.astype(np.float32), orow.astype(np.float32)
         model.grey = cv2.remap(ortho.grey, oc, orow, cv2.INTER_LINEAR, borderValue=0.0)
+        if ortho.colour is not None:
+            model.colour = cv2.remap(ortho.colour, oc, orow, cv2.INTER_LINEAR, borderValue=(0, 0, 0))
         # Ground the orthophoto does not show (beyond its edges, or blacked out as the withheld
         # quarter is) has no appearance to learn or to render: not valid, as a hole in the survey.
         shown = cv2.medianBlur(np.round(ortho.grey * 255).astype(np.uint8), 5) > 5

@@ -85,6 +85,7 @@ class TerrainView:
     east_m: np.ndarray  # float32, the ground point's local east (m; NaN for sky)
     north_m: np.ndarray  # float32, its local north (m; NaN for sky)
     gain: float = 1.0  # the exposure gain applied (grey texture to DN)
+    colour: np.ndarray | None = None  # uint8 (H, W, 3) BGR, the same exposure (render(colour=True) only)
 
     @property
     def safe(self) -> np.ndarray:
@@ -149,6 +150,7 @@ class TerrainRenderer:
         self._texture = cv2.merge(
             [model.grey.astype(np.float32), model.safety.astype(np.float32), model.water.astype(np.float32)]
         )
+        self._colour_texture: np.ndarray | None = None  # float32 BGR [0, 1], built on the first colour view
         self._noise: dict[tuple[int, int], np.ndarray] = {}
         tile = np.random.default_rng(0xD7A1).standard_normal((_DETAIL_TILE, _DETAIL_TILE)).astype(np.float32)
         # smoothed periodically (OpenCV's filters do not wrap): blur a wrapped copy, keep the middle
@@ -428,6 +430,7 @@ class TerrainRenderer:
         detail: float = 0.0,
         gain: float | None = None,
         exact: bool = False,
+        colour: bool = False,
     ) -> TerrainView:
         """Render one view; ``rng`` draws the sensor noise (none without one).
 
@@ -440,7 +443,12 @@ class TerrainRenderer:
         finds no surface there. ``gain``: the exposure gain to apply (default: auto exposure, the mean
         to 110 DN); a stereo pair shares its first view's, as synchronised imagers do. ``exact``: cast
         every pixel (``cast``), no half-resolution interpolation: its 5 cm tolerance along the ray moves
-        the texture by centimetres sideways off the axis, which a stereo matcher reads as disparity."""
+        the texture by centimetres sideways off the axis, which a stereo matcher reads as disparity.
+        ``colour``: also the colour view (``TerrainView.colour``, BGR) of a model with colour
+        (ValueError without): its channels take the same detail, blur and gain as the grey (the gain
+        the grey's auto exposure chose) and noise of their own; the grey view is unchanged by it."""
+        if colour and self.model.colour is None:
+            raise ValueError("a colour view of a terrain model without colour (built without a colour orthophoto)")
         K = view_intrinsics(camera, zoom, size)
         dist, rays = self.cast(pose, K, size, exact=exact)
         ground = np.isfinite(dist)
@@ -452,6 +460,15 @@ class TerrainRenderer:
         gs = cv2.remap(self._texture, pe * inv, pn * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         grey = np.where(ground, gs[..., 0], np.float32(self.sky_grey))
         safety = np.where(ground, gs[..., 1], np.float32(0.0))
+        bgr = None
+        if colour:
+            if self._colour_texture is None:
+                assert self.model.colour is not None
+                self._colour_texture = self.model.colour.astype(np.float32) * np.float32(1.0 / 255.0)
+            bgr = cv2.remap(
+                self._colour_texture, pe * inv, pn * -inv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            )
+            bgr = np.where(ground[..., None], bgr, np.float32(self.sky_grey))
         if detail > 0:
             fine = np.where(ground, self._detail(pe, pn), np.float32(0))
             wet = ground & (gs[..., 2] > 0.5)
@@ -461,8 +478,12 @@ class TerrainRenderer:
                 k = np.float32(_WATER_DIRECTION_M)
                 fine = np.where(wet, self._detail(rays[..., 0] / down * k, rays[..., 1] / down * k), fine)
             grey = grey * (np.float32(1.0) + np.float32(detail) * fine)
+            if bgr is not None:
+                bgr = bgr * (np.float32(1.0) + np.float32(detail) * fine)[..., None]
         if blur_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), blur_px)
+            if bgr is not None:
+                bgr = cv2.GaussianBlur(bgr, (0, 0), blur_px)
         if gain is None:
             # auto exposure: the mean to 110 DN, as the pad renderer's
             gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
@@ -473,6 +494,20 @@ class TerrainRenderer:
             img = cv2.addWeighted(grey, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
         else:
             img = cv2.addWeighted(grey, gain, grey, 0.0, -0.5, dtype=cv2.CV_8U)
+        col8 = None
+        if bgr is not None:
+            col8 = np.empty((*grey.shape, 3), np.uint8)
+            for ch in range(3):
+                plane = np.ascontiguousarray(bgr[..., ch])
+                if rng is not None and noise_sigma > 0:
+                    # each channel its own window of the bank, shifted from the grey's: no draw of its
+                    # own, so a colour view leaves the generator (and every later view) as a grey one
+                    h, w = grey.shape
+                    cy, cx = (int(oy) + 21 * (ch + 1)) % 64, (int(ox) + 37 * (ch + 1)) % 64
+                    noise = self._noise_bank(w, h)[cy : cy + h, cx : cx + w]
+                    col8[..., ch] = cv2.addWeighted(plane, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
+                else:
+                    col8[..., ch] = cv2.addWeighted(plane, gain, plane, 0.0, -0.5, dtype=cv2.CV_8U)
         nan = np.float32(np.nan)
         return TerrainView(
             grey=img,
@@ -482,6 +517,7 @@ class TerrainRenderer:
             east_m=np.where(ground, pe, nan),
             north_m=np.where(ground, pn, nan),
             gain=float(gain),
+            colour=col8,
         )
 
     def _detail(self, east: np.ndarray, north: np.ndarray) -> np.ndarray:

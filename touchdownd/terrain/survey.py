@@ -162,8 +162,8 @@ def read_points(path: str | Path, unit: str | None = None, crs_wkt: str | Path |
 
 @dataclass(frozen=True)
 class Orthophoto:
-    """A grey orthophoto in [0, 1] and its world file: CRS (x, y) of pixel (col, row) centres
-    is ``(a*col + b*row + c, d*col + e*row + f)``."""
+    """A grey orthophoto in [0, 1] (and its colour, when it has one) and its world file: CRS (x, y)
+    of pixel (col, row) centres is ``(a*col + b*row + c, d*col + e*row + f)``."""
 
     grey: np.ndarray  # float32 (H, W)
     a: float
@@ -172,6 +172,7 @@ class Orthophoto:
     d: float
     e: float
     f: float
+    colour: np.ndarray | None = None  # uint8 (H, W, 3) BGR, as OpenCV reads it
 
     def pixel_of(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(col, row) of CRS points (float arrays)."""
@@ -181,10 +182,18 @@ class Orthophoto:
 
 
 def read_orthophoto(image: str | Path, world: str | Path) -> Orthophoto:
-    """Read an orthophoto (any format OpenCV reads) and its six-line world file (A D B E C F)."""
-    img = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+    """Read an orthophoto (any format OpenCV reads) and its six-line world file (A D B E C F); a
+    colour image keeps its colour (BGR) beside the grey."""
+    img = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)  # the grey as it always was (a JPEG's own luma)
     if img is None:
         raise SurveyError(f"{image}: not an image OpenCV can read")
+    colour = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if (
+        colour is not None
+        and np.array_equal(colour[..., 0], colour[..., 1])
+        and np.array_equal(colour[..., 1], colour[..., 2])
+    ):
+        colour = None  # a grey image read as three equal channels has no colour
     try:
         vals = [float(v) for v in Path(world).read_text().split()]
     except (OSError, ValueError) as e:
@@ -194,7 +203,7 @@ def read_orthophoto(image: str | Path, world: str | Path) -> Orthophoto:
     a, d, b, e, c, f = vals
     if abs(a * e - b * d) < 1e-12:
         raise SurveyError(f"{world}: the pixel size is zero (A={a}, E={e})")
-    return Orthophoto(img.astype(np.float32) / 255.0, a, b, c, d, e, f)
+    return Orthophoto(img.astype(np.float32) / 255.0, a, b, c, d, e, f, colour)
 
 
 Polygon = list[np.ndarray]  # exterior ring, then holes; each (N, 2) CRS x, y

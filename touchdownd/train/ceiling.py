@@ -46,7 +46,7 @@ import numpy as np
 
 from touchdownd.train.classifier import load_split
 
-RADII_PX = (2, 4, 8, 16, 32)
+RADII_PX = (2, 4, 8, 16, 32, 64, 128)
 SIGMAS_PX = (1.0, 2.0, 4.0, 8.0)
 VAL_STRIDE = 4
 
@@ -117,9 +117,11 @@ def _lgb() -> Any:
 
 class CeilingClassifier:
     """The fitted trees as a terrain classifier (``predict`` like ``TerrainClassifier``'s: a 512 x 512
-    uint8 grey frame in, P(safe) per pixel out), for ``touchdownd bench terrain --ceiling``."""
+    uint8 grey frame in, P(safe) per pixel out), for ``touchdownd bench terrain --ceiling``.
+    ``stride`` > 1 predicts every ``stride``-th pixel (the features still from the whole frame)
+    and fills in between bilinearly: the trees are slow (hundreds of trees per pixel)."""
 
-    def __init__(self, model_path: str | Path, threads: int = 1) -> None:
+    def __init__(self, model_path: str | Path, threads: int = 1, stride: int = 1) -> None:
         lgb = _lgb()
         self.path = Path(model_path)
         if not self.path.is_file():
@@ -127,8 +129,11 @@ class CeilingClassifier:
         self.booster = lgb.Booster(model_file=str(self.path))
         if self.booster.num_feature() != len(FEATURES):
             n = self.booster.num_feature()
-            raise ValueError(f"ceiling model {self.path}: {n} features, expected {len(FEATURES)}")
-        self.threads = threads
+            what = "a colour model (scored by its card; frames here are grey)" if n > len(FEATURES) else f"{n} features"
+            raise ValueError(f"ceiling model {self.path}: {what}, expected the {len(FEATURES)} grey features")
+        if stride < 1:
+            raise ValueError(f"stride {stride}: expected 1 or more")
+        self.threads, self.stride = threads, stride
         self.input_size = (512, 512)
         self.runtime, self.device = "lightgbm", "cpu"
 
@@ -137,9 +142,11 @@ class CeilingClassifier:
         img = gray if gray.ndim == 2 else cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
         if (img.shape[1], img.shape[0]) != self.input_size:
             img = cv2.resize(img, self.input_size, interpolation=cv2.INTER_AREA)
-        f = features(img)
-        p = self.booster.predict(f.reshape(-1, f.shape[-1]), num_threads=self.threads)
-        return p.reshape(img.shape).astype(np.float32)
+        f = features(img)[:: self.stride, :: self.stride]
+        p = self.booster.predict(f.reshape(-1, f.shape[-1]), num_threads=self.threads).reshape(f.shape[:2])
+        if self.stride > 1:
+            p = cv2.resize(p, self.input_size, interpolation=cv2.INTER_LINEAR)
+        return p.astype(np.float32)
 
 
 def _pixel_scores(p: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -163,31 +170,45 @@ def train_ceiling(
     train_limit: int | None = None,
     val_limit: int | None = None,
     threads: int = 2,
+    colour: bool = False,
 ) -> dict[str, Any]:
     """Fit the trees on ``data_dir``'s training renders and score them on its validation renders
-    (module docstring); writes ``out`` (LightGBM text) and ``out`` + ``.json`` (the card), and
-    returns the card."""
+    (module docstring); ``colour``: the colour features (``COLOUR_FEATURES``, from the renders'
+    ``NAME_colour.png``) beside the grey ones. Writes ``out`` (LightGBM text) and ``out`` +
+    ``.json`` (the card), and returns the card."""
     lgb = _lgb()
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    imgs, masks = load_split(data_dir, "train", train_limit)
+    names = list(FEATURES) + (list(COLOUR_FEATURES) if colour else [])
+
+    def frame_features(data: str | Path, split: str, limit: int | None) -> Any:
+        imgs, masks = load_split(data, split, limit)
+        cols = load_split(data, split, limit, colour=True)[0] if colour else [None] * len(imgs)
+        for img, col, mask in zip(imgs, cols, masks, strict=True):
+            f = features(img)
+            if col is not None:
+                f = np.concatenate([f, colour_features(col.astype(np.float32) / 255.0)], axis=-1)
+            yield f, mask
+
     xs, ys = [], []
-    for img, mask in zip(imgs, masks, strict=True):
-        f = features(img).reshape(-1, len(FEATURES))
+    n_train = 0
+    for f3, mask in frame_features(data_dir, "train", train_limit):
+        n_train += 1
+        f = f3.reshape(-1, len(names))
         pick = rng.choice(f.shape[0], min(per_image, f.shape[0]), replace=False)
         xs.append(f[pick])
         ys.append(mask.reshape(-1)[pick])
     x, y = np.concatenate(xs), np.concatenate(ys).astype(np.int8)
+    n_pixels = len(y)
     del xs, ys
-    booster = _fit(lgb, x, y, list(FEATURES), seed, rounds, leaves, threads)
+    booster = _fit(lgb, x, y, names, seed, rounds, leaves, threads)
     fit_s = time.perf_counter() - t0
     train_p = booster.predict(x, num_threads=threads)
     train_scores = _pixel_scores(train_p, y.astype(bool))
     del x, y, train_p
-    vimgs, vmasks = load_split(data_dir, "val", val_limit)
     ps, ts = [], []
-    for img, mask in zip(vimgs, vmasks, strict=True):
-        f = features(img)[::VAL_STRIDE, ::VAL_STRIDE].reshape(-1, len(FEATURES))
+    for f3, mask in frame_features(data_dir, "val", val_limit):
+        f = f3[::VAL_STRIDE, ::VAL_STRIDE].reshape(-1, len(names))
         ps.append(booster.predict(f, num_threads=threads))
         ts.append(mask[::VAL_STRIDE, ::VAL_STRIDE].reshape(-1))
     val_scores = _pixel_scores(np.concatenate(ps), np.concatenate(ts))
@@ -195,15 +216,16 @@ def train_ceiling(
     out.parent.mkdir(parents=True, exist_ok=True)
     booster.save_model(str(out))
     gain = booster.feature_importance("gain")
-    top = sorted(zip(FEATURES, gain.tolist(), strict=True), key=lambda a: -a[1])[:8]
+    top = sorted(zip(names, gain.tolist(), strict=True), key=lambda a: -a[1])[:8]
     card = {
         "model": out.name,
         "data": str(Path(data_dir).resolve()),
-        "train_images": int(len(imgs)),
-        "val_images": int(len(vimgs)),
-        "train_pixels": int(len(imgs) * min(per_image, imgs.shape[1] * imgs.shape[2])),
+        "train_images": n_train,
+        "val_images": len(ps),
+        "train_pixels": n_pixels,
         "val_stride": VAL_STRIDE,
-        "features": list(FEATURES),
+        "colour": colour,
+        "features": names,
         "params": {"rounds": rounds, "leaves": leaves, "per_image": per_image, "seed": seed},
         "train_sampled": train_scores,
         "val": val_scores,

@@ -52,20 +52,27 @@ def _tf() -> Any:
     return tf
 
 
-def load_split(data_dir: str | Path, split: str, limit: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Images (N, H, W) uint8 and masks (N, H, W) bool (True safe) of one split of a rendered data set."""
+def load_split(
+    data_dir: str | Path, split: str, limit: int | None = None, colour: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Images (N, H, W) uint8 grey, or (N, H, W, 3) BGR with ``colour`` (``NAME_colour.png``), and
+    masks (N, H, W) bool (True safe) of one split of a rendered data set."""
     d = Path(data_dir) / split
-    names = sorted(p for p in d.glob("*.png") if not p.name.endswith("_mask.png"))
+    names = sorted(p for p in d.glob("*.png") if not p.name.endswith(("_mask.png", "_colour.png")))
     if limit is not None:
         names = names[:limit]
     if not names:
         raise FileNotFoundError(f"{d}: no images (render a data set with touchdownd terrain render)")
     imgs, masks = [], []
     for p in names:
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if colour:
+            img = cv2.imread(str(p.with_name(p.stem + "_colour.png")), cv2.IMREAD_COLOR)
+        else:
+            img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         mask = cv2.imread(str(p.with_name(p.stem + "_mask.png")), cv2.IMREAD_GRAYSCALE)
         if img is None or mask is None:
-            raise ValueError(f"{p}: image or its mask unreadable")
+            what = "colour image (render the set with --colour)" if colour else "image"
+            raise ValueError(f"{p}: {what} or its mask unreadable")
         imgs.append(img)
         masks.append(mask >= 128)
     return np.stack(imgs), np.stack(masks)
@@ -331,6 +338,35 @@ def train_classifier(
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     _write_card_md(out.with_name("MODEL.md") if out.parent.name == "models" else out.with_suffix(".md"), card)
     return card
+
+
+def evaluate(
+    data_dir: str | Path, model_path: str | Path | None = None, split: str = "val", limit: int | None = None,
+    ceiling: str | Path | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Pixel accuracy and IoU(unsafe) at 0.5 of a TFLite model (``model_path``; None: the shipped
+    one) or of the ceiling experiment's trees (``ceiling``) on a split's renders of ``data_dir``,
+    every image whole (at the model's input size)."""
+    from touchdownd.perception.classifier import TerrainClassifier
+
+    clf: Any
+    if ceiling is not None:
+        from touchdownd.train.ceiling import CeilingClassifier
+
+        clf = CeilingClassifier(ceiling, threads=2)
+    else:
+        clf = TerrainClassifier(model_path, threads=2)
+    imgs, masks = load_split(data_dir, split, limit)
+    w, h = clf.input_size
+    ps, ms = [], []
+    for img, m in zip(imgs, masks, strict=True):
+        ps.append(clf.predict(img))
+        if m.shape != (h, w):
+            m = cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+        ms.append(m)
+    out = _metrics(np.stack(ps), np.stack(ms))
+    name = str(ceiling) if ceiling is not None else str(clf.path)
+    return {"model": name, "data": str(Path(data_dir).resolve()), "split": split, "images": len(imgs), **out}
 
 
 def _load_checkpoint(ckpt: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
