@@ -140,3 +140,37 @@ def test_ground_points_are_fused_at_the_pose_nearest_the_capture_and_never_witho
     loop.take(WorkerResult(2, None, 0, 0.01, ground=g), Job())  # type: ignore[arg-type]
     assert loop.ground_frames == 1 and int(m.count.sum()) == before
     assert m.rejected.counts == {"no pose at the pair's capture time": 1}
+
+
+def test_a_pair_with_no_return_marks_water_at_the_maps_estimate(gcfg):
+    """Over water nothing returns and the pair measures no altitude: the daemon lays its footprint
+    at the map's estimate (ground seen around, 6 m below the vehicle), so the cells below are looked
+    at with no return; without ground seen (only home, far up) it is not laid, and is no fault."""
+    from touchdownd.groundmap.depth import depth_ground
+    from touchdownd.groundmap.grid import GroundMap
+    from touchdownd.perception.geometric import Intrinsics
+    from touchdownd.perception.worker import WorkerResult
+
+    states = [VehicleState(t=1.0, roll_deg=0.0, pitch_deg=0.0, north_m=0.0, east_m=0.0, altitude_m=6.0,
+                           heading_deg=0.0)]  # fmt: skip
+    loop = _loop(gcfg, states)
+    loop.note_attitude()
+    k = Intrinsics.centred(300.0, 300.0, (640, 480))
+    dry = depth_ground(np.full((480, 640), np.nan, np.float32), k, np.array([0.0, 0.0, 1.0]), math.nan)
+    assert dry is not None and len(dry.points) == 0
+
+    class Job:
+        t = 1.02
+
+    far = loop.ground_map = GroundMap.around(0.0, 0.0)
+    loop.take(WorkerResult(1, None, 0, 0.01, ground=dry), Job())  # type: ignore[arg-type]
+    # home only (sigma 3.6 m at 6 m): the lowered estimate leaves no height, nothing is laid
+    assert loop.ground_frames == 0 and not far.looked.any() and not far.rejected.counts
+    m = loop.ground_map = GroundMap.around(0.0, 0.0)
+    cn, ce = m.centres()
+    bank = (np.hypot(cn, ce) > 12.0) & (np.hypot(cn, ce) < 20.0)  # the banks, level with home
+    m.count[bank], m.mean[bank] = 5, 0.0
+    loop.take(WorkerResult(2, None, 0, 0.01, ground=dry), Job())  # type: ignore[arg-type]
+    assert loop.ground_frames == 1
+    below = np.hypot(cn, ce) < 1.5
+    assert (m.looked[below] > 0).all() and (m.count[below] == 0).all()
