@@ -251,6 +251,7 @@ def _train_classifier(args: argparse.Namespace) -> int:
         command=cmd,
         unsafe_weight=args.unsafe_weight,
         checkpoint=args.checkpoint,
+        colour=args.colour,
     )
     _print_json({k: v for k, v in card.items() if k not in ("data",)}, None)
     return 0
@@ -831,6 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument(
         "--checkpoint", help="the run's checkpoint directory (default MODEL.ckpt beside it); an existing one goes on"
     )
+    tc.add_argument("--colour", action="store_true", help="BGR colour input (a set rendered with --colour)")
     tc.set_defaults(func=_train_classifier)
     tg = tnsub.add_parser(
         "ceiling", help="gradient-boosted trees on multi-scale pixel features: what the renders allow (issue 29)"

@@ -136,7 +136,8 @@ def _interpreter_api() -> tuple[Any, Any, str]:
 
 
 class TerrainClassifier:
-    """Runs a TFLite segmentation model on grey frames; ``predict`` returns the safe probability map."""
+    """Runs a TFLite segmentation model on grey frames (or BGR colour frames, for a model whose input
+    has three channels: ``channels``); ``predict`` returns the safe probability map."""
 
     def __init__(self, model_path: str | Path | None = None, edgetpu: bool = False, threads: int = 1) -> None:
         path = Path(model_path) if model_path else DEFAULT_MODEL
@@ -159,11 +160,13 @@ class TerrainClassifier:
         self.path = path
         inp = self._it.get_input_details()[0]
         out = self._it.get_output_details()[0]
-        if len(inp["shape"]) != 4 or inp["shape"][3] != 1 or out["shape"][-1] != 2:
+        if len(inp["shape"]) != 4 or inp["shape"][3] not in (1, 3) or out["shape"][-1] != 2:
             raise ValueError(
-                f"{path}: expected grey (1, H, W, 1) in and 2 classes out, got {inp['shape']} -> {out['shape']}"
+                f"{path}: expected grey (1, H, W, 1) or colour (1, H, W, 3) in and 2 classes out, got "
+                f"{inp['shape']} -> {out['shape']}"
             )
         self._in, self._out = inp, out
+        self.channels = int(inp["shape"][3])
         self.input_size = (int(inp["shape"][2]), int(inp["shape"][1]))  # (w, h)
 
     def _quantise(self, x01: np.ndarray) -> np.ndarray:
@@ -175,13 +178,20 @@ class TerrainClassifier:
         return np.clip(np.round(x01 / scale + zero), info.min, info.max).astype(dtype)
 
     def predict(self, gray: np.ndarray) -> np.ndarray:
-        """Safe probability (float32 [0, 1]) at the model's input size, for a uint8 grey frame of any size."""
-        if gray.ndim != 2 or gray.dtype != np.uint8:
+        """Safe probability (float32 [0, 1]) at the model's input size, for a uint8 frame of any size:
+        grey (H, W), or BGR (H, W, 3) for a colour model (``channels`` 3)."""
+        if self.channels == 1 and (gray.ndim != 2 or gray.dtype != np.uint8):
             raise ValueError(f"terrain classifier: expected a 2-D uint8 grey frame, got {gray.dtype} {gray.shape}")
+        if self.channels == 3 and (gray.ndim != 3 or gray.shape[2] != 3 or gray.dtype != np.uint8):
+            raise ValueError(
+                f"terrain classifier {self.path.name}: a colour model, expected a uint8 BGR (H, W, 3) frame, "
+                f"got {gray.dtype} {gray.shape}"
+            )
         img = gray
         if (img.shape[1], img.shape[0]) != self.input_size:
             img = cv2.resize(img, self.input_size, interpolation=cv2.INTER_AREA)
-        x = self._quantise(img.astype(np.float32) / 255.0)[None, :, :, None]
+        x = self._quantise(img.astype(np.float32) / 255.0)
+        x = x[None, :, :, None] if self.channels == 1 else x[None]
         self._it.set_tensor(self._in["index"], x)
         self._it.invoke()
         y = self._it.get_tensor(self._out["index"])[0]

@@ -78,8 +78,9 @@ def load_split(
     return np.stack(imgs), np.stack(masks)
 
 
-def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
-    """The U-Net (see the module docstring); ``size`` None builds it fully convolutional."""
+def build_unet(base: int = 4, depth: int = 4, size: int | None = None, channels: int = 1) -> Any:
+    """The U-Net (see the module docstring); ``size`` None builds it fully convolutional;
+    ``channels`` 1 (grey) or 3 (BGR colour)."""
     tf = _tf()
     keras = tf.keras
     layers = keras.layers
@@ -98,7 +99,7 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
         x = layers.Conv2D(f, 3, padding="same", activation=act, kernel_initializer=init, name=f"{name}_conv1")(x)
         return layers.Conv2D(f, 3, padding="same", activation=act, kernel_initializer=init, name=f"{name}_conv2")(x)
 
-    inp = keras.Input((size, size, 1), name="grey")
+    inp = keras.Input((size, size, channels), name="grey" if channels == 1 else "bgr")
     x = layers.Rescaling(2.0, offset=-1.0, name="centre")(inp)  # [0, 1] -> [-1, 1]: zero-mean input
     skips = []
     for i in range(depth):
@@ -119,10 +120,10 @@ def build_unet(base: int = 4, depth: int = 4, size: int | None = None) -> Any:
 def _crops(
     imgs: np.ndarray, masks: np.ndarray, rng: np.random.Generator, crop: int, batch: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    n, h, w = imgs.shape
+    n, h, w = imgs.shape[:3]
     idx = rng.integers(0, n, batch)
     ys, xs = rng.integers(0, h - crop + 1, batch), rng.integers(0, w - crop + 1, batch)
-    x = np.empty((batch, crop, crop, 1), np.float32)
+    x = np.empty((batch, crop, crop, 1 if imgs.ndim == 3 else imgs.shape[3]), np.float32)
     y = np.empty((batch, crop, crop, 2), np.float32)
     for k in range(batch):
         im = imgs[idx[k], ys[k] : ys[k] + crop, xs[k] : xs[k] + crop]
@@ -131,7 +132,10 @@ def _crops(
             im, m = im[:, ::-1], m[:, ::-1]
         if rng.random() < 0.5:
             im, m = im[::-1], m[::-1]
-        x[k, ..., 0] = im / 255.0
+        if im.ndim == 2:
+            x[k, ..., 0] = im / 255.0
+        else:
+            x[k] = im / 255.0
         y[k, ..., 0] = m
         y[k, ..., 1] = ~m
     return x, y
@@ -198,6 +202,7 @@ def train_classifier(
     val_epoch_images: int = 160,
     unsafe_weight: float = 1.0,
     checkpoint: str | Path | None = None,
+    colour: bool = False,
 ) -> dict[str, Any]:
     """Train, export (int8 + float TFLite) and write the model card; returns the card's figures.
     ``checkpoint``: the directory of the run's checkpoint (default: beside the model, ``.ckpt``);
@@ -209,24 +214,26 @@ def train_classifier(
     keras.utils.set_random_seed(seed)
     tf.config.experimental.enable_op_determinism()
     rng = np.random.default_rng(seed)
-    tr_x, tr_y = load_split(data_dir, "train", limit)
-    va_x, va_y = load_split(data_dir, "val", None if limit is None else max(2, limit // 4))
+    tr_x, tr_y = load_split(data_dir, "train", limit, colour)
+    va_x, va_y = load_split(data_dir, "val", None if limit is None else max(2, limit // 4), colour)
+    channels = 3 if colour else 1
     crop = min(crop, tr_x.shape[1], tr_x.shape[2])
     out = Path(out_path)
     ckpt = Path(checkpoint) if checkpoint is not None else out.with_suffix(".ckpt")
     settings = {"data": str(Path(data_dir).resolve()), "seed": seed, "base": base, "depth": depth,
                 "steps_per_epoch": steps_per_epoch, "batch": batch, "crop": crop, "learning_rate": learning_rate,
-                "limit": limit, "unsafe_weight": unsafe_weight, "val_epoch_images": val_epoch_images}  # fmt: skip
+                "limit": limit, "unsafe_weight": unsafe_weight, "val_epoch_images": val_epoch_images,
+                "colour": colour}  # fmt: skip
     resumed = _load_checkpoint(ckpt, settings)
     if resumed is not None:
         model = keras.models.load_model(ckpt / "last.keras")
     else:
-        model = build_unet(base, depth)
+        model = build_unet(base, depth, channels=channels)
         model.compile(optimizer=keras.optimizers.Adam(learning_rate), loss="categorical_crossentropy")
     # the per-epoch validation loss (early stopping) on an evenly spread subset; the card's
     # metrics use every validation image
     pick = np.linspace(0, len(va_x) - 1, min(len(va_x), val_epoch_images)).astype(int)
-    va_in = va_x[pick][..., None].astype(np.float32) / 255.0
+    va_in = (va_x[pick] if colour else va_x[pick][..., None]).astype(np.float32) / 255.0
     va_t = np.stack([va_y[pick], ~va_y[pick]], axis=-1).astype(np.float32)
     history: list[dict[str, float]] = []
     best = (math.inf, -1)
@@ -265,19 +272,19 @@ def train_classifier(
         _curve_png(out.with_name(out.stem + "-curve.png"), history)
     model.set_weights(best_weights)
     train_s = spent + time.perf_counter() - t_run
-    fixed = build_unet(base, depth, size)
+    fixed = build_unet(base, depth, size, channels)
     fixed.set_weights(model.get_weights())
     out.parent.mkdir(parents=True, exist_ok=True)
     float_path = out.with_name(out.stem.replace("-int8", "") + "-float.tflite")
     conv = tf.lite.TFLiteConverter.from_keras_model(fixed)
     float_path.write_bytes(conv.convert())
     rep = tr_x[rng.permutation(len(tr_x))[: min(100, len(tr_x))]]
-    if rep.shape[1:] != (size, size):
+    if rep.shape[1:3] != (size, size):
         rep = np.stack([cv2.resize(r, (size, size), interpolation=cv2.INTER_AREA) for r in rep])
 
     def representative() -> Any:
         for r in rep:
-            yield [r[None, :, :, None].astype(np.float32) / 255.0]
+            yield [(r[None] if colour else r[None, :, :, None]).astype(np.float32) / 255.0]
 
     conv = tf.lite.TFLiteConverter.from_keras_model(fixed)
     conv.optimizations = [tf.lite.Optimize.DEFAULT]
@@ -290,7 +297,7 @@ def train_classifier(
     from touchdownd.perception.classifier import TerrainClassifier
 
     q, f = TerrainClassifier(out), TerrainClassifier(float_path)
-    va_r = va_x if va_x.shape[1:] == (size, size) else np.stack([cv2.resize(v, (size, size)) for v in va_x])
+    va_r = va_x if va_x.shape[1:3] == (size, size) else np.stack([cv2.resize(v, (size, size)) for v in va_x])
     va_m = (
         va_y
         if va_y.shape[1:] == (size, size)
@@ -305,7 +312,8 @@ def train_classifier(
         "architecture": {
             "base_channels": base,
             "depth": depth,
-            "input": [size, size, 1],
+            "input": [size, size, channels],
+            "camera_input": "colour (BGR, 8 bit)" if colour else "grey (8 bit)",
             "params": fixed.count_params(),
         },
         "data": json.loads((Path(data_dir) / "summary.json").read_text())
@@ -356,7 +364,7 @@ def evaluate(
         clf = CeilingClassifier(ceiling, threads=2)
     else:
         clf = TerrainClassifier(model_path, threads=2)
-    imgs, masks = load_split(data_dir, split, limit)
+    imgs, masks = load_split(data_dir, split, limit, getattr(clf, "channels", 1) == 3)
     w, h = clf.input_size
     ps, ms = [], []
     for img, m in zip(imgs, masks, strict=True):
@@ -413,7 +421,8 @@ def _write_card_md(path: Path, card: dict[str, Any]) -> None:
     lines = [
         f"# Model card: {card['model']}",
         "",
-        "Terrain classifier (appearance): a U-Net segmenting a 512x512 grey frame into safe / danger",
+        f"Terrain classifier (appearance): a U-Net segmenting a 512x512 {a.get('camera_input', 'grey')} frame"
+        " into safe / danger",
         "ground (SPEC.md §4.2). Trained on renders of a real airborne LiDAR survey; see `touchdownd",
         'train classifier` and README "Unmarked ground".',
         "",
