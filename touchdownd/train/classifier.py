@@ -297,7 +297,7 @@ def train_classifier(
     from touchdownd.perception.classifier import TerrainClassifier
 
     q, f = TerrainClassifier(out), TerrainClassifier(float_path)
-    va_r = va_x if va_x.shape[1:3] == (size, size) else np.stack([cv2.resize(v, (size, size)) for v in va_x])
+    va_r = va_x  # the classifier resizes as it does in flight (INTER_AREA)
     va_m = (
         va_y
         if va_y.shape[1:] == (size, size)
