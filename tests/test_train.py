@@ -120,3 +120,31 @@ def test_a_colour_model_trains_exports_and_takes_only_colour_frames(cfg, tmp_pat
     with pytest.raises(ValueError, match="colour model"):
         q.predict(np.zeros((100, 120), np.uint8))
     assert evaluate(tmp_path / "data", tmp_path / "m" / "c-int8.tflite")["images"] == 2
+
+
+def test_the_classifier_worker_hands_a_colour_model_colour_frames(tmp_path):
+    """A colour model in the terrain worker: it says so at start-up (``channels`` 3), BGR frames go
+    over whole and are classified; a grey frame gets an error answer naming the colour model, and
+    the grey shipped model's worker still converts colour frames to grey."""
+    from touchdownd.perception.worker import ClassifierWorker
+    from touchdownd.records import Frame
+    from touchdownd.train.classifier import build_unet
+
+    net = build_unet(base=2, depth=1, size=64, channels=3)
+    path = tmp_path / "colour-float.tflite"
+    path.write_bytes(tf.lite.TFLiteConverter.from_keras_model(net).convert())
+    rng = np.random.default_rng(0)
+    bgr = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    with ClassifierWorker(str(path)) as w:
+        assert w.info["channels"] == 3 and w.colour
+        w.submit(Frame(1.0, 1, "h20t-wide", bgr))
+        res = w.result(30.0)
+        assert res is not None and res.error is None and res.site is not None and res.site.seq == 1
+        w.submit(Frame(1.1, 2, "h20t-wide", bgr[..., 1].copy()))
+        res = w.result(30.0)
+        assert res is not None and res.error is not None and "colour model" in res.error
+    with ClassifierWorker() as g:
+        assert g.info["channels"] == 1 and not g.colour
+        g.submit(Frame(1.0, 3, "h20t-wide", bgr))
+        res = g.result(30.0)
+        assert res is not None and res.error is None and res.site is not None

@@ -100,7 +100,8 @@ def cached_terrain(
             continue
         st = Path(p).stat()
         h.update(f"{Path(p).resolve()}|{st.st_size}|{st.st_mtime_ns}".encode())
-    h.update(repr((units, params)).encode())
+    # "colour": models cached before the orthophoto's colour was kept are not reused (the same grey)
+    h.update(repr((units, params, "colour")).encode())
     d = cache_dir() / h.hexdigest()[:16]
     if (d / "terrain.json").is_file():
         return TerrainModel.load(d)

@@ -220,7 +220,9 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
         decide = FrameDecider(post)
         sites = SiteTracker(camera, rule, decide.reset) if camera is not None else None
 
-        def terrain(img: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
+        def terrain(frame: np.ndarray, seq: int, t: float, source: str, extra: tuple[float, ...]) -> WorkerResult:
+            # a colour model is handed BGR frames (``FrameWorker.colour``); tracking reads the grey
+            img = to_gray(frame) if frame.ndim == 3 else frame
             size = (img.shape[1], img.shape[0])
             if extra and sites is None:
                 raise ValueError("terrain worker: a site operation, but the worker was started without a camera")
@@ -237,7 +239,7 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
             if view is not None:
                 assert sites is not None
                 sites.before_classify(view)
-            p_safe = clf.predict(img)
+            p_safe = clf.predict(frame if clf.channels == 3 else img)
             ok, share, safe = decide(p_safe)
             site = SiteEstimate.from_mask(t, seq, source, size, clf.path.name, ok, share, safe)
             found = None
@@ -251,7 +253,8 @@ def _processor(kind: str, args: tuple[Any, ...]) -> tuple[Process, Callable[[], 
             if sites is not None:
                 sites.stop()
 
-        info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device}
+        info = {"kind": kind, "model": clf.path.name, "runtime": clf.runtime, "device": clf.device,
+                "channels": clf.channels}  # fmt: skip
         return terrain, reset, info
     if kind == "geometric":
         from touchdownd.groundmap.depth import depth_ground
@@ -360,6 +363,7 @@ class FrameWorker:
         self.busy = False
         self.restarts = 0
         self.unreadable = 0  # answers that did not unpickle or were not a ("result", WorkerResult)
+        self.colour = False  # hand colour frames over as BGR (a processor that asks for 3 channels)
         self._seq = -1  # the frame submitted last
         self._start()
 
@@ -385,6 +389,7 @@ class FrameWorker:
             self._proc.join(5.0)
             raise RuntimeError(f"{self.kind} worker failed to start: {msg[1] if len(msg) > 1 else msg!r}")
         self.info = dict(msg[1]) if len(msg) > 1 else {}
+        self.colour = self.info.get("channels") == 3
 
     @property
     def alive(self) -> bool:
@@ -407,11 +412,12 @@ class FrameWorker:
 
     def submit(self, frame: Frame, extra: tuple[float, ...] = ()) -> None:
         """Hand a validated frame to the idle worker (as grayscale: a third of a BGR frame's bytes to
-        copy); ``extra``: numbers for the processor that travel with the header (the gravity of a
-        stereo frame)."""
+        copy; as BGR to a worker whose processor takes colour, ``colour``); ``extra``: numbers for
+        the processor that travel with the header (the gravity of a stereo frame)."""
         if self.busy:
             raise RuntimeError("worker busy: submit only when idle (keep the newest frame instead)")
-        img = np.ascontiguousarray(to_gray(frame.image))
+        keep = self.colour and frame.image.ndim == 3 and frame.image.shape[2] == 3
+        img = np.ascontiguousarray(frame.image if keep else to_gray(frame.image))
         if img.nbytes > self.slot_bytes:
             raise ValueError(f"frame of {img.nbytes} bytes exceeds the {self.slot_bytes}-byte slot")
         np.ndarray(img.shape, dtype=np.uint8, buffer=self._shm.buf[: img.nbytes])[...] = img
@@ -531,7 +537,7 @@ class ClassifierWorker(FrameWorker):
         rule: CandidateRule | None = None,
     ) -> None:
         args = (model_path, edgetpu, threads, post or PostProcessing(), camera, rule or CandidateRule())
-        super().__init__("terrain", args, max_frame[0] * max_frame[1])
+        super().__init__("terrain", args, max_frame[0] * max_frame[1] * 3)  # a colour model's BGR frames
 
     def submit_site(
         self, frame: Frame, op: float, view: CameraView, start: tuple[int, float, float, float] | None = None

@@ -109,10 +109,17 @@ class TerrainWorld:
         return allowed
 
     def gimbal_view(
-        self, camera: CameraModel, zoom: float, pose: CameraPose, size: tuple[int, int], rng: np.random.Generator
+        self,
+        camera: CameraModel,
+        zoom: float,
+        pose: CameraPose,
+        size: tuple[int, int],
+        rng: np.random.Generator,
+        colour: bool = False,
     ) -> TerrainView:
-        """The gimbal camera's frame (grey, with the renderer's truth) at ``pose``."""
-        return self.renderer.render(camera, zoom, pose, size, rng)
+        """The gimbal camera's frame (grey, with the renderer's truth; its colour too with ``colour``)
+        at ``pose``."""
+        return self.renderer.render(camera, zoom, pose, size, rng, colour=colour)
 
     def depth_pose(self, stereo: StereoCameraModel, x: float, y: float, z: float, heading_deg: float) -> CameraPose:
         """The frame-fixed, downward depth camera's pose for a vehicle at (x, y, z) and heading."""

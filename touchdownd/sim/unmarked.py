@@ -254,9 +254,11 @@ def run_unmarked(
             grey_track: np.ndarray | None = None
             if classify:
                 frames_since = 0
-                view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng)
+                colour = getattr(clf, "channels", 1) == 3  # a colour model sees the camera's colour
+                view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng, colour)
                 site.before_classify(cv)
-                safe = view.safe & view.ground if clf is None else post(clf.predict(view.grey))[2]
+                frame = view.colour if colour else view.grey
+                safe = view.safe & view.ground if clf is None else post(clf.predict(frame))[2]
                 # where the renderer has no ground (sky, and past the survey's edge, where a real
                 # camera would see ground the survey does not hold) the classifier's output is
                 # withheld: no candidate there, and no vote (a share of 0.5)
