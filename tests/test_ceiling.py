@@ -72,17 +72,13 @@ def test_from_straight_above_colour_tells_what_grey_cannot(tmp_path):
     """Safe green and unsafe red squares of the same grey (luma): the grey trees do no better than
     the safe share, the colour ones nearly perfectly, scored on the split's validation blocks."""
     import cv2
+    from colourworld import red_green
 
     from touchdownd.terrain.model import TerrainModel
     from touchdownd.train.ceiling import nadir_ceiling
 
     res, n = 0.25, 400
-    r, c = np.indices((n, n))
-    unsafe = ((r // 20) + (c // 20)) % 2 == 0
-    bgr = np.zeros((n, n, 3), np.uint8)
-    # luma 0.299 R + 0.587 G + 0.114 B equal: red (B 60, G 60, R 200) and green (B 60, G 131, R 60)
-    bgr[unsafe] = (60, 60, 200)
-    bgr[~unsafe] = (60, 131, 60)
+    bgr, unsafe = red_green(n, 20)  # the same luma: red unsafe, green safe
     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0
     assert np.ptp(grey) <= 2 / 255
     cv2.imwrite(str(tmp_path / "ortho.png"), bgr)
@@ -113,29 +109,13 @@ def test_rendered_in_colour_the_trees_tell_what_grey_cannot(cfg, tmp_path):
     """The same-luma red (unsafe) and green (safe) squares, rendered as a data set with colour: the
     grey views are the same as a grey set's, and the trees with the colour features beat the grey
     ones by far on the validation renders."""
+    from colourworld import save_red_green_terrain
+
     from touchdownd.terrain.dataset import render_dataset
-    from touchdownd.terrain.model import TerrainModel
     from touchdownd.train.ceiling import COLOUR_FEATURES, FEATURES, train_ceiling
     from touchdownd.train.classifier import load_split
 
-    res = 0.25
-    n = int(240 / res)
-    r, c = np.indices((n, n))
-    unsafe = ((r // 40) + (c // 40)) % 2 == 0
-    bgr = np.zeros((n, n, 3), np.uint8)
-    bgr[unsafe] = (60, 60, 200)
-    bgr[~unsafe] = (60, 131, 60)
-    TerrainModel(
-        height_m=np.full((n, n), 100.0, np.float32),
-        grey=np.full((n, n), 100.0 / 255.0, np.float32),
-        valid=np.ones((n, n), bool),
-        water=np.zeros((n, n), bool),
-        safety=np.where(unsafe, 0.0, 1.0).astype(np.float32),
-        resolution_m=res,
-        origin=(0.0, 0.0),
-        unit_m=1.0,
-        colour=bgr,
-    ).save(tmp_path / "terrain")
+    save_red_green_terrain(tmp_path / "terrain", 960)
     cam = cfg.cameras["h20t-wide"]
     render_dataset(tmp_path / "terrain", tmp_path / "grey", 6, 0, cam, 60.0, 0.34)
     render_dataset(tmp_path / "terrain", tmp_path / "col", 6, 0, cam, 60.0, 0.34, colour=True)

@@ -88,27 +88,13 @@ def test_a_few_steps_lower_the_loss_and_the_int8_export_agrees_with_the_float(cf
 def test_a_colour_model_trains_exports_and_takes_only_colour_frames(cfg, tmp_path):
     """``--colour``: the U-Net takes BGR (three channels) from a set rendered with colour, the int8
     export runs in LiteRT, the classifier says it is a colour model and refuses a grey frame."""
+    from colourworld import save_red_green_terrain
+
     from touchdownd.perception.classifier import TerrainClassifier
     from touchdownd.terrain.dataset import render_dataset
-    from touchdownd.terrain.model import TerrainModel
     from touchdownd.train.classifier import evaluate, train_classifier
 
-    res, n = 0.25, 480
-    r, c = np.indices((n, n))
-    unsafe = ((r // 40) + (c // 40)) % 2 == 0
-    bgr = np.zeros((n, n, 3), np.uint8)
-    bgr[unsafe], bgr[~unsafe] = (60, 60, 200), (60, 131, 60)
-    TerrainModel(
-        height_m=np.full((n, n), 100.0, np.float32),
-        grey=np.full((n, n), 100.0 / 255.0, np.float32),
-        valid=np.ones((n, n), bool),
-        water=np.zeros((n, n), bool),
-        safety=np.where(unsafe, 0.0, 1.0).astype(np.float32),
-        resolution_m=res,
-        origin=(0.0, 0.0),
-        unit_m=1.0,
-        colour=bgr,
-    ).save(tmp_path / "terrain")
+    save_red_green_terrain(tmp_path / "terrain", 480)
     render_dataset(tmp_path / "terrain", tmp_path / "data", 6, 0, cfg.cameras["h20t-wide"], 60.0, 0.34, colour=True)
     card = train_classifier(tmp_path / "data", tmp_path / "m" / "c-int8.tflite", seed=0, base=2, depth=2, epochs=2,
                             steps_per_epoch=3, batch=4, crop=64, size=64, patience=50, command="test",
