@@ -428,12 +428,16 @@ def test_a_frame_with_no_return_marks_water_when_the_ground_is_within_reach():
     assert footprint_altitude(g, GroundHeight(5.0, 0.1, "depth camera", 0.0), 20.0) is None
     assert footprint_altitude(g, None, 20.0) is None
     m = GroundMap.around(0.0, 0.0)
-    pose = MapPose(1.0, 0.0, 0.0, -7.0, 0.0)
-    assert fuse(m, g, pose, 0.0, 1.0, GroundHeight(30.0, 5.0, "home", 0.0), 20.0) is not None
+    # fuse takes the map's own estimate: 30 m up over an empty map, home only (lowered to 18 m)
+    assert fuse(m, g, MapPose(1.0, 0.0, 0.0, -30.0, 0.0), 0.0, 1.0, 20.0) is not None
     assert not m.looked.any() and not m.rejected.counts  # a frame from too high is no evidence, and no fault
-    assert fuse(m, g, pose, 0.0, 1.0, near, 20.0) is None
-    dropped = (m.looked > 0) & (m.count == 0)
+    # 7 m up with level banks seen 12-20 m around (ground 0, sigma 1 m): lowered to 5 m, as `near`
     cn, ce = m.centres()
+    bank = (np.hypot(cn, ce) > 12.0) & (np.hypot(cn, ce) < 20.0)
+    m.count[bank], m.mean[bank] = 5, 0.0
+    pose = MapPose(1.0, 0.0, 0.0, -7.0, 0.0)
+    assert fuse(m, g, pose, 0.0, 1.0, 20.0) is None
+    dropped = (m.looked > 0) & (m.count == 0)
     # the footprint at 5 m: 5 m either side across (east), 2.8 m along (north)
     assert dropped.sum() > 100 and np.ptp(ce[dropped]) == pytest.approx(10.0, abs=0.6)
     # the classifier calls it safe; the map's candidates turn it down as water

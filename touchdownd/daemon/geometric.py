@@ -40,7 +40,6 @@ import numpy as np
 from touchdownd.camera_model import StereoCameraModel
 from touchdownd.config import Config
 from touchdownd.daemon.workerloop import WorkerLoop
-from touchdownd.groundmap.altitude import functional_altitude
 from touchdownd.groundmap.depth import fuse
 from touchdownd.groundmap.grid import GroundMap, MapPose
 from touchdownd.perception.geometric import gravity_from_vehicle
@@ -212,9 +211,8 @@ class GeometricLoop(WorkerLoop):
                 gmap.reject("no pose at the pair's capture time")
             else:
                 # a frame that measured no altitude is laid at the map's estimate (``fuse``)
-                guess = functional_altitude(gmap, math.nan, pose.north_m, pose.east_m, pose.down_m)
                 az, at = pose.heading_deg + self.stereo.mount_yaw_deg, max(job.t, pose.t)
-                if fuse(gmap, res.ground, pose, az, at, guess, self.stereo.depth_range_m[1]) is None:
+                if fuse(gmap, res.ground, pose, az, at, self.stereo.depth_range_m[1]) is None:
                     self.ground_frames += 1
 
     def status(self, now: float) -> dict[str, Any]:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from touchdownd.groundmap.altitude import CONSERVATIVE_SIGMAS, GroundHeight
+from touchdownd.groundmap.altitude import CONSERVATIVE_SIGMAS, GroundHeight, functional_altitude
 from touchdownd.groundmap.grid import GroundMap, MapPose
 from touchdownd.perception.geometric import Intrinsics, ground_points
 
@@ -107,17 +107,21 @@ def fuse(
     pose: MapPose,
     azimuth_deg: float,
     now: float,
-    estimate: GroundHeight | None = None,
     reach_m: float = 0.0,
 ) -> str | None:
     """Add ``g`` to ``m``: the camera at ``pose`` (its north, east, down; the pose's time, attitude
     and staleness checked by the map), the image's top edge toward ``azimuth_deg`` (clockwise from
-    north: the heading plus the camera's mount yaw); its footprint at ``footprint_altitude(g,
-    estimate, reach_m)`` (``estimate``: the map's functional altitude there, for a frame that
-    measured none). Returns None, or why the map did not take it."""
+    north: the heading plus the camera's mount yaw); its footprint at ``footprint_altitude``: for
+    a frame that measured no altitude, the map's own estimate below the pose (before this frame)
+    when ``reach_m`` (the depth camera's far range) is given. Returns None, or why the map did not
+    take it."""
     if not math.isfinite(azimuth_deg):
         return m.reject("pose not finite")
-    if len(g.points) == 0 and footprint_altitude(g, estimate, reach_m) is None:
+    estimate = None
+    if not math.isfinite(g.altitude_m) and reach_m > 0:
+        estimate = functional_altitude(m, math.nan, pose.north_m, pose.east_m, pose.down_m)
+    alt = footprint_altitude(g, estimate, reach_m)
+    if len(g.points) == 0 and alt is None:
         return "no depth return, and the ground may lie beyond the depth camera's reach"  # not counted: from high
     a = math.radians(azimuth_deg)
     ca, sa = math.cos(a), math.sin(a)
@@ -125,7 +129,6 @@ def fuse(
     ned = np.column_stack(
         [pose.north_m + p[:, 0] * ca - p[:, 1] * sa, pose.east_m + p[:, 0] * sa + p[:, 1] * ca, pose.down_m + p[:, 2]]
     )
-    alt = footprint_altitude(g, estimate, reach_m)
     poly = None
     if alt is not None:
         f = g.footprint.astype(np.float64) * alt

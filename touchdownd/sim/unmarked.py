@@ -320,8 +320,7 @@ def run_unmarked(
             here = (veh.y, veh.x, -(veh.z - home_up))  # the depth camera, local NED (north, east, down)
             ground = depth_ground(drop, used.intrinsics, DOWN, verdict.altitude_m)
             if ground is not None:
-                guess = functional_altitude(gmap, math.nan, *here)  # for a frame that measured none
-                fuse(gmap, ground, MapPose(t, *here, veh.heading_deg), veh.heading_deg, t, guess, reach_m)
+                fuse(gmap, ground, MapPose(t, *here, veh.heading_deg), veh.heading_deg, t, reach_m)
             level = tuple(level_discs(gmap, t, here[:2], u.shift_max_m, min_m=SHIFT_MIN_M)) if u.shift_max_m > 0 else ()
             # the depth camera's altitude, else the map's, conservatively (``functional_altitude``)
             fa = functional_altitude(gmap, verdict.altitude_m, *here)
