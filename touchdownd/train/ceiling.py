@@ -44,7 +44,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.train.classifier import load_split
+from touchdownd.train.classifier import _metrics, load_split
 
 RADII_PX = (2, 4, 8, 16, 32, 64, 128)
 SIGMAS_PX = (1.0, 2.0, 4.0, 8.0)
@@ -135,6 +135,7 @@ class CeilingClassifier:
             raise ValueError(f"stride {stride}: expected 1 or more")
         self.threads, self.stride = threads, stride
         self.input_size = (512, 512)
+        self.channels = 1  # grey frames, as a grey TerrainClassifier's
         self.runtime, self.device = "lightgbm", "cpu"
 
     def predict(self, gray: np.ndarray) -> np.ndarray:
@@ -150,13 +151,13 @@ class CeilingClassifier:
 
 
 def _pixel_scores(p: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    said = p >= 0.5
-    unsafe_i = float((~said & ~truth).sum())
-    unsafe_u = float((~said | ~truth).sum())
+    """The network's pixel figures (``train.classifier._metrics``) and the share of pixels called
+    safe that are not."""
+    m = _metrics(p, truth)
     return {
-        "pixel_accuracy": round(float((said == truth).mean()), 4),
-        "iou_unsafe": round(unsafe_i / unsafe_u, 4) if unsafe_u else 1.0,
-        "false_safe_share": round(float((said & ~truth).mean()), 4),
+        "pixel_accuracy": m["pixel_accuracy"],
+        "iou_unsafe": m["iou_unsafe"],
+        "false_safe_share": round(float(((p >= 0.5) & ~truth).mean()), 4),
     }
 
 
@@ -279,10 +280,10 @@ def nadir_ceiling(
     t0 = time.perf_counter()
     model = TerrainModel.load(terrain_dir)
     h, w = model.shape
-    bgr = cv2.imread(str(ortho), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{ortho}: not an image OpenCV can read")
     geo = read_orthophoto(ortho, ortho_world)
+    if geo.colour is None:
+        raise ValueError(f"{ortho}: a grey image; the comparison needs the colour orthophoto")
+    bgr = geo.colour
     cc, rr = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     oc, orow = geo.pixel_of(*model.crs_of(cc, rr))
     del cc, rr

@@ -154,10 +154,6 @@ def _metrics(p_safe: np.ndarray, masks: np.ndarray) -> dict[str, float]:
     }
 
 
-CHECKPOINT_KEYS = ("data", "seed", "base", "depth", "steps_per_epoch", "batch", "crop", "learning_rate", "limit",
-                   "unsafe_weight", "val_epoch_images")  # fmt: skip
-
-
 def _curve_png(path: Path, history: list[dict[str, float]]) -> None:
     """The training and validation loss (and the validation pixel accuracy) per epoch."""
     import matplotlib
@@ -364,7 +360,7 @@ def evaluate(
         clf = CeilingClassifier(ceiling, threads=2)
     else:
         clf = TerrainClassifier(model_path, threads=2)
-    imgs, masks = load_split(data_dir, split, limit, getattr(clf, "channels", 1) == 3)
+    imgs, masks = load_split(data_dir, split, limit, clf.channels == 3)
     w, h = clf.input_size
     ps, ms = [], []
     for img, m in zip(imgs, masks, strict=True):
@@ -387,7 +383,7 @@ def _load_checkpoint(ckpt: Path, settings: dict[str, Any]) -> dict[str, Any] | N
         st = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise ValueError(f"checkpoint {path}: unreadable ({e}); remove {ckpt} to start over") from e
-    differ = [k for k in CHECKPOINT_KEYS if st.get("settings", {}).get(k) != settings[k]]
+    differ = [k for k in settings if st.get("settings", {}).get(k) != settings[k]]
     if differ:
         what = ", ".join(f"{k} {st.get('settings', {}).get(k)!r} (now {settings[k]!r})" for k in differ)
         raise ValueError(f"checkpoint {ckpt} was made with other settings: {what}; remove it or pass another")
