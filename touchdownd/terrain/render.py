@@ -477,9 +477,10 @@ class TerrainRenderer:
                 down = np.maximum(-rays[..., 2], np.float32(0.05))
                 k = np.float32(_WATER_DIRECTION_M)
                 fine = np.where(wet, self._detail(rays[..., 0] / down * k, rays[..., 1] / down * k), fine)
-            grey = grey * (np.float32(1.0) + np.float32(detail) * fine)
+            lift = np.float32(1.0) + np.float32(detail) * fine
+            grey = grey * lift
             if bgr is not None:
-                bgr = bgr * (np.float32(1.0) + np.float32(detail) * fine)[..., None]
+                bgr = bgr * lift[..., None]
         if blur_px > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), blur_px)
             if bgr is not None:
@@ -487,27 +488,30 @@ class TerrainRenderer:
         if gain is None:
             # auto exposure: the mean to 110 DN, as the pad renderer's
             gain = 110.0 / max(float(grey[::4, ::4].mean()), 0.02)
-        if rng is not None and noise_sigma > 0:
-            h, w = grey.shape
-            oy, ox = rng.integers(0, 64, size=2)
-            noise = self._noise_bank(w, h)[oy : oy + h, ox : ox + w]
-            img = cv2.addWeighted(grey, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
-        else:
-            img = cv2.addWeighted(grey, gain, grey, 0.0, -0.5, dtype=cv2.CV_8U)
+        noisy = rng is not None and noise_sigma > 0
+        oy = ox = 0
+        if noisy:
+            assert rng is not None
+            oy, ox = (int(v) for v in rng.integers(0, 64, size=2))
+
+        def expose(plane: np.ndarray, dy: int = 0, dx: int = 0) -> np.ndarray:
+            """``plane`` at the gain, rounded to 8 bits, with the noise bank's window (dy, dx) from the
+            frame's offset."""
+            if not noisy:
+                return cv2.addWeighted(plane, gain, plane, 0.0, -0.5, dtype=cv2.CV_8U)
+            h, w = plane.shape
+            y, x = (oy + dy) % 64, (ox + dx) % 64
+            noise = self._noise_bank(w, h)[y : y + h, x : x + w]
+            return cv2.addWeighted(plane, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
+
+        img = expose(grey)
         col8 = None
         if bgr is not None:
-            col8 = np.empty((*grey.shape, 3), np.uint8)
-            for ch in range(3):
-                plane = np.ascontiguousarray(bgr[..., ch])
-                if rng is not None and noise_sigma > 0:
-                    # each channel its own window of the bank, shifted from the grey's: no draw of its
-                    # own, so a colour view leaves the generator (and every later view) as a grey one
-                    h, w = grey.shape
-                    cy, cx = (int(oy) + 21 * (ch + 1)) % 64, (int(ox) + 37 * (ch + 1)) % 64
-                    noise = self._noise_bank(w, h)[cy : cy + h, cx : cx + w]
-                    col8[..., ch] = cv2.addWeighted(plane, gain, noise, float(noise_sigma), -0.5, dtype=cv2.CV_8U)
-                else:
-                    col8[..., ch] = cv2.addWeighted(plane, gain, plane, 0.0, -0.5, dtype=cv2.CV_8U)
+            # each channel its own window of the bank, shifted from the grey's: no draw of its own, so
+            # a colour view leaves the generator (and every later view) as a grey one leaves it
+            col8 = np.stack(
+                [expose(np.ascontiguousarray(bgr[..., ch]), 21 * (ch + 1), 37 * (ch + 1)) for ch in range(3)], axis=-1
+            )
         nan = np.float32(np.nan)
         return TerrainView(
             grey=img,
