@@ -131,3 +131,13 @@ def test_rendered_in_colour_the_trees_tell_what_grey_cannot(cfg, tmp_path):
     colour = train_ceiling(tmp_path / "col", tmp_path / "c.txt", colour=True, **kw)
     assert len(colour["features"]) == len(FEATURES) + len(COLOUR_FEATURES)
     assert colour["val"]["pixel_accuracy"] > 0.9 > grey["val"]["pixel_accuracy"] + 0.15, (grey["val"], colour["val"])
+    # the fitted colour trees as a classifier see BGR frames (the bench's colour view) and refuse grey
+    from touchdownd.train.ceiling import CeilingClassifier
+
+    c_clf, g_clf = CeilingClassifier(tmp_path / "c.txt", stride=2), CeilingClassifier(tmp_path / "g.txt")
+    assert (c_clf.channels, g_clf.channels) == (3, 1)
+    frames, masks = load_split(tmp_path / "col", "val", colour=True)
+    right = [((c_clf.predict(f) >= 0.5) == m).mean() for f, m in zip(frames, masks, strict=True)]
+    assert np.mean(right) > 0.85, right
+    with pytest.raises(ValueError, match="a colour model"):
+        c_clf.predict(frames[0][..., 0])

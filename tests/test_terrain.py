@@ -718,3 +718,29 @@ def test_a_colour_orthophoto_gives_the_model_colour_and_the_renderer_colour_view
     assert both.colour[..., 0].mean() < both.grey.mean() < both.colour[..., 2][ok].mean()
     with pytest.raises(ValueError, match="without colour"):
         TerrainRenderer(grey_model).render(cam, 1.0, pose, (64, 48), colour=True)
+
+
+@pytest.mark.slow
+def test_the_bench_shows_a_colour_model_the_colour_view_and_refuses_a_survey_without_colour(monkeypatch):
+    """A colour model (``channels`` 3) in bench terrain sees the renderer's colour view: on the box
+    world painted green where safe and red where not, a model that reads only the chroma calls
+    every site right; on the same world without colour the bench stops, naming the colour model."""
+    import touchdownd.bench_terrain as bt
+
+    class ChromaModel:
+        channels, input_size, path = 3, (512, 512), "chroma"
+
+        def predict(self, frame: np.ndarray) -> np.ndarray:
+            assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+            return (frame[..., 1].astype(np.float32) > frame[..., 2]).astype(np.float32)
+
+    model = box_world(80.0)
+    safe = model.safety >= 0.5
+    model.colour = np.where(safe[..., None], np.uint8([40, 160, 40]), np.uint8([40, 40, 160])).astype(np.uint8)
+    monkeypatch.setattr(bt, "cached_terrain", lambda *a, **k: model)
+    monkeypatch.setattr(bt, "TerrainClassifier", lambda *a, **k: ChromaModel())
+    out = bt.bench_terrain("box.laz", 4, 0, area="0,-80,80,0", model_path="chroma")
+    assert out["appearance"]["accuracy"] == 1.0 and out["pixel"]["accuracy"] > 0.9, out["pixel"]
+    model.colour = None
+    with pytest.raises(ValueError, match="a colour model"):
+        bt.bench_terrain("box.laz", 4, 0, area="0,-80,80,0", model_path="chroma")

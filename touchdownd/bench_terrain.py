@@ -153,8 +153,10 @@ def _val_blocks(data_dir: str, model: TerrainModel) -> np.ndarray:
 
 
 def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30) -> float:
-    """Frames per second of the model alone on 512x512 grey frames (after a warm-up)."""
-    img = rng.integers(0, 256, (clf.input_size[1], clf.input_size[0]), dtype=np.uint8)
+    """Frames per second of the model alone on frames of its input size (512x512; grey, or BGR
+    for a colour model), after a warm-up."""
+    shape = (clf.input_size[1], clf.input_size[0]) + ((3,) if getattr(clf, "channels", 1) == 3 else ())
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
     clf.predict(img)
     t0 = time.perf_counter()
     for _ in range(n):
@@ -198,7 +200,9 @@ def _appearance_clip(
     pix: list[int],
 ) -> tuple[bool, float, int]:
     """The approach clip of one site through the classifier: (verdict, safe-frame share, frames);
-    adds the frames' pixel counts (right, total, unsafe intersection, union) to ``pix``."""
+    adds the frames' pixel counts (right, total, unsafe intersection, union) to ``pix``. A colour
+    model (``clf.channels == 3``) sees the colour view, a grey one the grey view (the same draws)."""
+    colour = not oracle and getattr(clf, "channels", 1) == 3
     pp = PostProcessing()
     az = float(rng.uniform(0, 360))
     r0, r1 = float(rng.uniform(12, 20)), float(rng.uniform(5, 10))
@@ -211,8 +215,8 @@ def _appearance_clip(
         a = f / (CLIP_S * FPS - 1)
         pose = look_at(target, az, min(e0 + a * (e1 - e0), 89.999), r0 + a * (r1 - r0))
         pose = type(pose)(pose.x, pose.y, pose.z, pose.yaw_deg + drift[f, 0], max(-90.0, pose.tilt_deg + drift[f, 1]))
-        view = renderer.render(cam, 1.0, pose, clf.input_size, rng)
-        p_safe = view.safety if oracle else clf.predict(view.grey)
+        view = renderer.render(cam, 1.0, pose, clf.input_size, rng, colour=colour)
+        p_safe = view.safety if oracle else clf.predict(view.colour if colour else view.grey)
         ok, _, safe = decide(p_safe)
         flags.append(ok)
         truth_safe = view.safe
@@ -379,6 +383,11 @@ def bench_terrain(
         clf = CeilingClassifier(ceiling, threads=2, stride=CEILING_STRIDE)
     elif appearance:
         clf = TerrainClassifier(model_path, threads=1)
+    if clf is not None and not oracle and getattr(clf, "channels", 1) == 3 and model.colour is None:
+        raise ValueError(
+            f"{clf.path}: a colour model, and the terrain of {survey} has no colour"
+            " (a grey survey, or no colour --ortho): bench a grey model here"
+        )
     hz = classifier_hz(clf, rng) if clf is not None else None
     renderer = TerrainRenderer(model)
     step = max(1, int(round(FPS / rate_hz)))

@@ -127,23 +127,38 @@ class CeilingClassifier:
         if not self.path.is_file():
             raise FileNotFoundError(f"ceiling model {self.path}: no such file (touchdownd train ceiling)")
         self.booster = lgb.Booster(model_file=str(self.path))
-        if self.booster.num_feature() != len(FEATURES):
-            n = self.booster.num_feature()
-            what = "a colour model (scored by its card; frames here are grey)" if n > len(FEATURES) else f"{n} features"
-            raise ValueError(f"ceiling model {self.path}: {what}, expected the {len(FEATURES)} grey features")
+        n = self.booster.num_feature()
+        if n == len(FEATURES):
+            self.channels = 1  # grey frames, as a grey TerrainClassifier's
+        elif n == len(FEATURES) + len(COLOUR_FEATURES):
+            self.channels = 3  # BGR frames (train ceiling --colour), as a colour TerrainClassifier's
+        else:
+            raise ValueError(
+                f"ceiling model {self.path}: {n} features, expected {len(FEATURES)} (grey)"
+                f" or {len(FEATURES) + len(COLOUR_FEATURES)} (colour)"
+            )
         if stride < 1:
             raise ValueError(f"stride {stride}: expected 1 or more")
         self.threads, self.stride = threads, stride
         self.input_size = (512, 512)
-        self.channels = 1  # grey frames, as a grey TerrainClassifier's
         self.runtime, self.device = "lightgbm", "cpu"
 
-    def predict(self, gray: np.ndarray) -> np.ndarray:
-        """P(safe) (H, W) float32 of a uint8 grey frame, resized to ``input_size`` first."""
-        img = gray if gray.ndim == 2 else cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
+    def predict(self, frame: np.ndarray) -> np.ndarray:
+        """P(safe) (H, W) float32 of a uint8 frame (grey; BGR for a colour model), resized to
+        ``input_size`` first. A colour model's grey features come from the frame's own grey
+        (OpenCV's BGR to grey, as the orthophoto's grey was made)."""
+        if self.channels == 3 and (frame.ndim != 3 or frame.shape[2] != 3):
+            raise ValueError(f"ceiling model {self.path}: a colour model, given a frame of shape {frame.shape}")
+        img = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         if (img.shape[1], img.shape[0]) != self.input_size:
             img = cv2.resize(img, self.input_size, interpolation=cv2.INTER_AREA)
-        f = features(img)[:: self.stride, :: self.stride]
+        f = features(img)
+        if self.channels == 3:
+            bgr = frame
+            if (bgr.shape[1], bgr.shape[0]) != self.input_size:
+                bgr = cv2.resize(bgr, self.input_size, interpolation=cv2.INTER_AREA)
+            f = np.concatenate([f, colour_features(bgr.astype(np.float32) / 255.0)], axis=-1)
+        f = f[:: self.stride, :: self.stride]
         p = self.booster.predict(f.reshape(-1, f.shape[-1]), num_threads=self.threads).reshape(f.shape[:2])
         if self.stride > 1:
             p = cv2.resize(p, self.input_size, interpolation=cv2.INTER_LINEAR)
