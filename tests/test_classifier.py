@@ -71,12 +71,14 @@ def test_central_region_and_site_decision():
 # -- the shipped model, through the runtime the daemon uses ----------------------------------
 
 
-def _shipped():
-    from touchdownd.perception.classifier import DEFAULT_MODEL
+def _shipped(which: str = "grey"):
+    """A shipped model's path: ``grey`` (GREY_MODEL) or ``colour`` (COLOUR_MODEL, the default)."""
+    from touchdownd.perception.classifier import COLOUR_MODEL, GREY_MODEL
 
-    if not DEFAULT_MODEL.is_file():
-        pytest.skip(f"no shipped classifier model at {DEFAULT_MODEL}")
-    return DEFAULT_MODEL
+    path = GREY_MODEL if which == "grey" else COLOUR_MODEL
+    if not path.is_file():
+        pytest.skip(f"no shipped classifier model at {path}")
+    return path
 
 
 def _frames(n: int = 6) -> list[np.ndarray]:
@@ -93,14 +95,20 @@ def _frames(n: int = 6) -> list[np.ndarray]:
     return out
 
 
-def test_the_int8_model_agrees_with_its_float_twin():
+@pytest.mark.parametrize("which", ["grey", "colour"])
+def test_the_int8_model_agrees_with_its_float_twin(which):
+    import cv2
+
     from touchdownd.perception.classifier import TerrainClassifier
 
-    path = _shipped()
+    path = _shipped(which)
     q, f = TerrainClassifier(path), TerrainClassifier(path.with_name(path.name.replace("-int8", "-float")))
     assert q.runtime in ("ai_edge_litert", "tflite_runtime") and q.device == "cpu"
+    assert q.channels == f.channels == (1 if which == "grey" else 3)
     agree, diff = [], []
     for img in _frames():
+        if which == "colour":  # the grey scene in colour: blue-green fields, a brown road
+            img = cv2.merge([img, (img * 0.9).astype(np.uint8), (img * 0.7).astype(np.uint8)])
         pq, pf = q.predict(img), f.predict(img)
         assert pq.shape == pf.shape == (512, 512)
         agree.append(np.mean((pq >= 0.5) == (pf >= 0.5)))
@@ -112,7 +120,7 @@ def test_an_edgetpu_that_will_not_load_falls_back_to_the_cpu_and_says_so(caplog)
     from touchdownd.perception.classifier import TerrainClassifier
 
     with caplog.at_level("WARNING"):
-        clf = TerrainClassifier(_shipped(), edgetpu=True)
+        clf = TerrainClassifier(_shipped("grey"), edgetpu=True)
     assert clf.device == "cpu"
     assert any("Edge TPU" in r.message and "CPU" in r.message for r in caplog.records)
     assert clf.predict(_frames(1)[0]).shape == (512, 512)
@@ -152,3 +160,30 @@ def test_the_classifier_worker_answers_restarts_and_reports_its_device():
         w.restart()
         w.submit(Frame(1.2, 9, "h20t-wide", img))
         assert w.result(30.0).site.seq == 9
+        # the shipped pair: a colour frame goes over whole (to the colour model), grey ones to the grey
+        assert w.info["channels"] == 3 and w.colour and w.info["model"] == "terrain-unet-colour-int8.tflite"
+        w.submit(Frame(1.3, 10, "h20t-wide", np.dstack([img, img // 2, img // 3])))
+        res = w.result(30.0)
+        assert res is not None and res.error is None and res.site is not None and res.site.seq == 10
+
+
+def test_the_shipped_pair_takes_colour_frames_to_the_colour_model_and_grey_to_the_grey_one():
+    """No model named: the default is the shipped pair. A BGR frame gives the colour model's map, a
+    grey frame the grey model's (loaded then, not before); a colour model named by its path takes
+    colour only, and says so."""
+    from touchdownd.perception.classifier import DEFAULT_MODEL, TerrainClassifier
+
+    grey_path, colour_path = _shipped("grey"), _shipped("colour")
+    assert DEFAULT_MODEL == colour_path
+    pair = TerrainClassifier()
+    assert pair.shipped and pair.channels == 3 and pair.accepts_grey and pair.path == colour_path
+    img = _frames(1)[0]
+    bgr = np.dstack([img, img // 2, img // 3])
+    assert np.array_equal(pair.predict(bgr), TerrainClassifier(colour_path).predict(bgr))
+    assert pair._grey is None  # the grey model only once a grey frame comes
+    assert np.array_equal(pair.predict(img), TerrainClassifier(grey_path).predict(img))
+    assert pair._grey is not None and pair._grey.path == grey_path
+    named = TerrainClassifier(colour_path)
+    assert not named.shipped and not named.accepts_grey
+    with pytest.raises(ValueError, match="a colour model"):
+        named.predict(img)

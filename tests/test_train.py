@@ -129,7 +129,9 @@ def test_the_classifier_worker_hands_a_colour_model_colour_frames(tmp_path):
         w.submit(Frame(1.1, 2, "h20t-wide", bgr[..., 1].copy()))
         res = w.result(30.0)
         assert res is not None and res.error is not None and "colour model" in res.error
-    with ClassifierWorker() as g:
+    from touchdownd.perception.classifier import GREY_MODEL
+
+    with ClassifierWorker(str(GREY_MODEL)) as g:
         assert g.info["channels"] == 1 and not g.colour
         g.submit(Frame(1.0, 3, "h20t-wide", bgr))
         res = g.result(30.0)

@@ -152,16 +152,21 @@ def _val_blocks(data_dir: str, model: TerrainModel) -> np.ndarray:
     return val[np.minimum(rr, val.shape[0] - 1)][:, np.minimum(cc, val.shape[1] - 1)]
 
 
-def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30) -> float:
-    """Frames per second of the model alone on frames of its input size (512x512; grey, or BGR
-    for a colour model), after a warm-up."""
-    shape = (clf.input_size[1], clf.input_size[0]) + ((3,) if getattr(clf, "channels", 1) == 3 else ())
+def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30, colour: bool = False) -> float:
+    """Frames per second of the model alone on frames of its input size (512x512; BGR with
+    ``colour``, else grey), after a warm-up."""
+    shape = (clf.input_size[1], clf.input_size[0]) + ((3,) if colour else ())
     img = rng.integers(0, 256, shape, dtype=np.uint8)
     clf.predict(img)
     t0 = time.perf_counter()
     for _ in range(n):
         clf.predict(img)
     return n / (time.perf_counter() - t0)
+
+
+def _model_used(clf: Any, colour: bool) -> Path:
+    """The file that classified the clips' frames (the shipped pair: its grey model on grey frames)."""
+    return clf.model_for(colour) if hasattr(clf, "model_for") else Path(clf.path)
 
 
 def _score(per_site: list[dict[str, Any]], key: str, truth: str = "truth_safe") -> dict[str, Any]:
@@ -202,7 +207,8 @@ def _appearance_clip(
     """The approach clip of one site through the classifier: (verdict, safe-frame share, frames);
     adds the frames' pixel counts (right, total, unsafe intersection, union) to ``pix``. A colour
     model (``clf.channels == 3``) sees the colour view, a grey one the grey view (the same draws)."""
-    colour = not oracle and getattr(clf, "channels", 1) == 3
+    # (the shipped pair: colour where the survey has it, else its grey model)
+    colour = not oracle and getattr(clf, "channels", 1) == 3 and renderer.model.colour is not None
     pp = PostProcessing()
     az = float(rng.uniform(0, 360))
     r0, r1 = float(rng.uniform(12, 20)), float(rng.uniform(5, 10))
@@ -383,12 +389,14 @@ def bench_terrain(
         clf = CeilingClassifier(ceiling, threads=2, stride=CEILING_STRIDE)
     elif appearance:
         clf = TerrainClassifier(model_path, threads=1)
-    if clf is not None and not oracle and getattr(clf, "channels", 1) == 3 and model.colour is None:
+    if clf is not None and not oracle and not getattr(clf, "accepts_grey", clf.channels == 1) and model.colour is None:
         raise ValueError(
             f"{clf.path}: a colour model, and the terrain of {survey} has no colour"
             " (a grey survey, or no colour --ortho): bench a grey model here"
         )
-    hz = classifier_hz(clf, rng) if clf is not None else None
+    # the frames the clips hand the model: colour for a colour model where the survey has colour
+    colour = clf is not None and not oracle and getattr(clf, "channels", 1) == 3 and model.colour is not None
+    hz = classifier_hz(clf, rng, colour=colour) if clf is not None else None
     renderer = TerrainRenderer(model)
     step = max(1, int(round(FPS / rate_hz)))
     per_site = []
@@ -432,7 +440,8 @@ def bench_terrain(
         assert clf is not None
         out.update(
             {
-                "model": "oracle (the rendered labels)" if oracle else str(clf.path),
+                "model": "oracle (the rendered labels)" if oracle else str(_model_used(clf, colour)),
+                "frames": "colour (BGR)" if colour else "grey",
                 "camera": camera_name,
                 "appearance": _score(per_site, "said_safe"),
                 # the same verdicts against the vehicle's truth (support and sweep at the site itself)

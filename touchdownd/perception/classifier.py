@@ -39,7 +39,12 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 EDGETPU_LIBRARY = "libedgetpu.so.1"
-DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "terrain-unet-int8.tflite"
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+# the shipped models (touchdownd/models/MODEL.md): the colour U-Net, the better one (docs/classifier.md),
+# and the grey one, for grey frames (a mono or thermal camera; a survey rendered grey)
+COLOUR_MODEL = MODELS_DIR / "terrain-unet-colour-int8.tflite"
+GREY_MODEL = MODELS_DIR / "terrain-unet-int8.tflite"
+DEFAULT_MODEL = COLOUR_MODEL
 
 
 @dataclass(frozen=True)
@@ -137,15 +142,23 @@ def _interpreter_api() -> tuple[Any, Any, str]:
 
 class TerrainClassifier:
     """Runs a TFLite segmentation model on grey frames (or BGR colour frames, for a model whose input
-    has three channels: ``channels``); ``predict`` returns the safe probability map."""
+    has three channels: ``channels``); ``predict`` returns the safe probability map.
+
+    With no ``model_path``: the shipped pair. Colour frames go to the colour model
+    (``COLOUR_MODEL``, ``path``), grey frames to the grey one (``GREY_MODEL``, loaded at the first
+    grey frame), so the default works with a colour or a mono camera; ``accepts_grey`` says so.
+    A named colour model takes colour frames only."""
 
     def __init__(self, model_path: str | Path | None = None, edgetpu: bool = False, threads: int = 1) -> None:
+        self.shipped = not model_path
         path = Path(model_path) if model_path else DEFAULT_MODEL
         if not path.is_file():
             raise FileNotFoundError(f"terrain classifier model {path}: no such file")
         Interpreter, load_delegate, self.runtime = _interpreter_api()
         delegates = []
         self.device = "cpu"
+        self._edgetpu, self._threads = edgetpu, threads
+        self._grey: TerrainClassifier | None = None  # the shipped pair's grey model, once needed
         if edgetpu:
             try:
                 delegates = [load_delegate(EDGETPU_LIBRARY)]
@@ -168,6 +181,19 @@ class TerrainClassifier:
         self._in, self._out = inp, out
         self.channels = int(inp["shape"][3])
         self.input_size = (int(inp["shape"][2]), int(inp["shape"][1]))  # (w, h)
+        self.accepts_grey = self.channels == 1 or self.shipped
+
+    def model_for(self, colour: bool) -> Path:
+        """The model file that classifies frames with colour (``colour``) or grey ones."""
+        return GREY_MODEL if self.shipped and not colour else self.path
+
+    def _grey_model(self) -> TerrainClassifier:
+        """The shipped pair's grey model (``GREY_MODEL``), loaded at the first grey frame."""
+        if self._grey is None:
+            self._grey = TerrainClassifier(GREY_MODEL, self._edgetpu, self._threads)
+            if self._grey.input_size != self.input_size:
+                raise ValueError(f"{GREY_MODEL}: input {self._grey.input_size}, the colour model's {self.input_size}")
+        return self._grey
 
     def _quantise(self, x01: np.ndarray) -> np.ndarray:
         dtype = self._in["dtype"]
@@ -179,7 +205,9 @@ class TerrainClassifier:
 
     def predict(self, gray: np.ndarray) -> np.ndarray:
         """Safe probability (float32 [0, 1]) at the model's input size, for a uint8 frame of any size:
-        grey (H, W), or BGR (H, W, 3) for a colour model (``channels`` 3)."""
+        grey (H, W), or BGR (H, W, 3) for a colour model (``channels`` 3); the shipped pair takes both."""
+        if self.channels == 3 and self.shipped and gray.ndim == 2:
+            return self._grey_model().predict(gray)
         if self.channels == 1 and (gray.ndim != 2 or gray.dtype != np.uint8):
             raise ValueError(f"terrain classifier: expected a 2-D uint8 grey frame, got {gray.dtype} {gray.shape}")
         if self.channels == 3 and (gray.ndim != 3 or gray.shape[2] != 3 or gray.dtype != np.uint8):

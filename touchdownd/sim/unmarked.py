@@ -254,7 +254,9 @@ def run_unmarked(
             grey_track: np.ndarray | None = None
             if classify:
                 frames_since = 0
-                colour = getattr(clf, "channels", 1) == 3  # a colour model sees the camera's colour
+                # a colour model sees the camera's colour (where the survey has it: else grey, which
+                # the shipped pair's grey model takes and a colour-only model refuses, naming itself)
+                colour = getattr(clf, "channels", 1) == 3 and world.renderer.model.colour is not None
                 view = world.gimbal_view(cam, 1.0, pose, FRAME_SIZE, rng, colour)
                 site.before_classify(cv)
                 frame = view.colour if colour else view.grey
