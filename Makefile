@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-fast lint setup clean reference-logs
+.PHONY: demo test test-fast lint docs setup clean reference-logs
 
 # the runtime set (what the demo and the daemon need)
 $(BIN)/.installed-run: pyproject.toml
@@ -12,9 +12,9 @@ $(BIN)/.installed-run: pyproject.toml
 	$(BIN)/pip install -q -e .
 	touch $@
 
-# plus the test tools and the training extra (TensorFlow CPU: the training smoke test)
+# plus the test tools, the training extra (TensorFlow CPU: the training smoke test) and the docs site's
 $(BIN)/.installed: $(BIN)/.installed-run
-	$(BIN)/pip install -q -e '.[test,train,psdk]'
+	$(BIN)/pip install -q -e '.[test,train,psdk,docs]'
 	touch $@
 
 setup: $(BIN)/.installed
@@ -24,6 +24,12 @@ demo: $(BIN)/.installed-run
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check touchdownd tests
+
+# the documentation site (mkdocs.yml) into site/, as CI builds it: a broken link, anchor or nav
+# entry fails it, and so does a generated page (docs/index.md, docs/configuration.md) gone stale
+docs: $(BIN)/.installed
+	$(BIN)/python -m touchdownd.docsgen --check
+	$(BIN)/mkdocs build --strict -d site
 
 # the full suite, closed-loop scenarios included (what CI runs); the fault campaign, which
 # measures the daemon's tick rate under fuzz, runs after it by itself (on 2 cores a
@@ -43,5 +49,5 @@ reference-logs: $(BIN)/.installed-run
 	$(BIN)/touchdownd reference --regenerate
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .ruff_cache
+	rm -rf $(VENV) runs site .pytest_cache .ruff_cache
 	$(MAKE) -C psdk clean

@@ -1,4 +1,4 @@
-# touchdownd-psdk, the bridge to DJI's Payload SDK (PROTOCOL.md, README "DJI (PSDK)").
+# touchdownd-psdk, the bridge to DJI's Payload SDK (PROTOCOL.md, docs/psdk.md).
 #
 #   make -C psdk test                       the stubbed build and its tests (no PSDK needed; CI runs it)
 #   make -C psdk stub                       build/touchdownd-psdk-stub: the bridge on a stub aircraft

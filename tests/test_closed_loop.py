@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from touchdownd.config import CONFIG_DIR
 from touchdownd.flightlog import read_log
 from touchdownd.sim.runner import run
 from touchdownd.sim.scenarios import get_scenario
@@ -117,7 +118,7 @@ def test_demo_cli_writes_a_complete_run_folder(tmp_path: Path):
     assert rs["identical"] and rs["commands"] > 1000 and rs["differing"] == 0
     # ... and a changed gain is reported, command by command
     cfg2 = tmp_path / "changed.yaml"
-    default = Path(__file__).parents[1] / "config" / "default.yaml"
+    default = CONFIG_DIR / "default.yaml"
     cfg2.write_text(f"include: [{default}]\npolicy: {{approach: {{forward_gain: 1.0}}}}\n")
     rp = subprocess.run(
         [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg2), "replay", str(out / "flight.jsonl")],

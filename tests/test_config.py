@@ -255,12 +255,9 @@ def test_camera_latency_is_null_by_default_and_takes_a_number(cfg, tmp_path):
 
 def test_a_camera_latency_beyond_the_detection_hold_is_refused_naming_both(tmp_path):
     """Every detection would arrive older than the hold: the vehicle would never be steered."""
-    from pathlib import Path
-
-    from touchdownd.config import ConfigError, load_config
 
     path = tmp_path / "c.yaml"
-    inc = f"include: [{Path(__file__).parents[1] / 'config' / 'default.yaml'}]\n"
+    inc = f"include: [{CONFIG_DIR / 'default.yaml'}]\n"
     path.write_text(inc + "daemon:\n  camera: {latency_s: 0.35}\npolicy:\n  recovery: {detection_hold_s: 0.3}\n")
     with pytest.raises(ConfigError, match=r"daemon.camera.latency_s = 0.35.*policy.recovery.detection_hold_s"):
         load_config(str(path))

@@ -27,6 +27,7 @@ import pytest
 import yaml
 from mavpeer import FakeCopter, FakeGCS, poll
 
+from touchdownd.config import CONFIG_DIR
 from touchdownd.daemon.app import Daemon
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
@@ -399,8 +400,8 @@ def test_malformed_socket_requests_get_errors_and_the_connection_stays(cfg, tmp_
 
 # ------------------------------------------------------------------ the process
 def _write_config(cfg, tmp_path: Path, port: int, video: Path) -> Path:
-    data = yaml.safe_load((Path(__file__).parents[1] / "config" / "default.yaml").read_text())
-    data["include"] = [str(Path(__file__).parents[1] / "config" / f) for f in data["include"]]
+    data = yaml.safe_load((CONFIG_DIR / "default.yaml").read_text())
+    data["include"] = [str(CONFIG_DIR / f) for f in data["include"]]
     data["daemon"] = {
         "connection": f"udpin://127.0.0.1:{port}",
         "connect_timeout_s": 10.0,

@@ -106,7 +106,7 @@ def _problems(c: dict[str, Any]) -> list[str]:
     return out
 
 
-# COMMAND_LONG per second a 921,600 baud serial link carries (README "Fault and fuzz benchmark")
+# COMMAND_LONG per second a 921,600 baud serial link carries (docs/benchmarks.md "Fault and fuzz campaign")
 LINK_COMMANDS_HZ = 2000.0
 
 
@@ -128,7 +128,7 @@ def test_several_seeds_combine_into_the_recorded_summary():
 
     from touchdownd.faults.campaign import combine_campaigns
 
-    rec = json.loads((Path(__file__).parents[1] / "docs/faults-2026-12-22/faults-5seeds.json").read_text())
+    rec = json.loads((Path(__file__).parents[1] / "docs/records/faults-2026-12-22/faults-5seeds.json").read_text())
     out = combine_campaigns(rec["campaigns"])
     assert out == rec
     assert out["seeds"] == [271828, 271829, 271830, 271831, 271832] and out["aborts_lost"] == 0

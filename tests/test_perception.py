@@ -92,7 +92,7 @@ def test_pad_centre_size_and_rotation_match_truth(cfg, pad_name, cam_name, dist,
 # (family, id, hamming, corners u0 v0 .. u3 v3 px). The pupil-apriltags 1.0.4
 # (libapriltag 3.1) this replaced found the same markers with the same
 # hamming, corners up to 0.32 px away (libapriltag 3.4's bilinear
-# refine_edges), nearer the truth (README "Detector notes").
+# refine_edges), nearer the truth (docs/architecture.md "Detector notes").
 REGRESSION_FRAMES = {
     # name: pad, camera, zoom, pose, pad heading deg, noise DN, ground
     "visual-30m": ("visual-concentric", "h20t-zoom", 3.0, look_at(30, 15), 20.0, 2.0, "grass"),

@@ -155,7 +155,13 @@ def test_an_incomplete_line_is_dropped_after_the_line_timeout_even_as_a_slow_dri
 
             async def answer() -> tuple[bytes, bytes, float]:
                 line = await reader.readline()
-                return line, await reader.read(), loop.time() - t0
+                try:
+                    rest = await reader.read()
+                except ConnectionResetError:
+                    # the server closed with drip bytes it had not read: the kernel resets the
+                    # connection instead of closing it (a loaded machine drips past the answer)
+                    rest = b""
+                return line, rest, loop.time() - t0
 
             answered = asyncio.create_task(answer())
             for ch in b'{"cmd": "status"' * 4:  # one byte every 0.1 s, never the newline

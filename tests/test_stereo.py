@@ -51,7 +51,7 @@ def _score(disp: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
 def test_motorcycle_coverage_and_bad2():
     """Middlebury 2014 Motorcycle (quarter size): the project's matcher with its default settings
     (64 disparities: the pair's disparities reach 60 px) covers >= 85 % of the ground-truth pixels
-    with < 7 % of them off by more than 2 px (measured: 0.871 and 0.060; README)."""
+    with < 7 % of them off by more than 2 px (measured: 0.871 and 0.060; docs/unmarked.md)."""
     left, right, gt = _motorcycle()
     h, w = left.shape
     stereo, imager = _mb_camera(w, h)

@@ -1,14 +1,23 @@
-"""Command line: ``touchdownd demo``, ``touchdownd bench landing``, ``touchdownd plot``.
+"""Command line: ``touchdownd demo``, ``touchdownd bench landing``, ``touchdownd check``, ``touchdownd plot``.
 
 Thin on purpose: argument parsing and printing; the work is in
-``touchdownd.sim``, ``touchdownd.bench`` and ``touchdownd.plot``.
+``touchdownd.sim``, ``touchdownd.bench``, ``touchdownd.check`` and ``touchdownd.plot``.
+
+A user's mistake (a missing or unreadable file, a directory where a file was expected, a value
+out of range: ``ValueError``, ``ConfigError``, ``FileNotFoundError``, ``PermissionError``,
+``IsADirectoryError``, ``NotADirectoryError``) is one line, ``touchdownd: error: ...``, and exit
+code 2 (``main``); anything else is a bug and keeps its traceback. Once ``touchdownd run`` hands
+control to the daemon's loop nothing is caught here: the daemon's own handling decides, and what
+escapes it is shown whole.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -100,6 +109,7 @@ def _demo_unmarked(args: argparse.Namespace) -> int:
     from touchdownd.bench_unmarked import SurveyArea, demo_unmarked
     from touchdownd.records import ModeChange
 
+    _check_inputs(args)
     where = SurveyArea.from_args(args)
     out = Path(args.out) if args.out else Path("runs") / f"unmarked-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"touchdownd demo: unmarked ground on {args.survey} (seed {args.seed})", flush=True)
@@ -190,6 +200,7 @@ def _markers_whycode(args: argparse.Namespace) -> int:
 def _terrain_build(args: argparse.Namespace) -> int:
     from touchdownd.terrain.model import BuildParams, build_from_files
 
+    _check_inputs(args, positional=("survey",))
     model = build_from_files(
         args.survey,
         args.ortho,
@@ -260,6 +271,7 @@ def _train_classifier(args: argparse.Namespace) -> int:
 def _train_evaluate(args: argparse.Namespace) -> int:
     from touchdownd.train.classifier import evaluate
 
+    _check_inputs(args)
     _print_json(evaluate(args.data, args.model, args.split, args.limit, args.ceiling), args.json)
     return 0
 
@@ -286,6 +298,7 @@ def _train_ceiling(args: argparse.Namespace) -> int:
 def _train_ceiling_nadir(args: argparse.Namespace) -> int:
     from touchdownd.train.ceiling import nadir_ceiling
 
+    _check_inputs(args)
     out = nadir_ceiling(
         args.terrain, args.ortho, args.ortho_world, args.split_of, seed=args.seed, train_cells=args.cells,
         rounds=args.rounds, leaves=args.leaves, threads=args.threads,
@@ -297,6 +310,7 @@ def _train_ceiling_nadir(args: argparse.Namespace) -> int:
 def _bench_terrain(args: argparse.Namespace) -> int:
     from touchdownd.bench_terrain import bench_terrain
 
+    _check_inputs(args)
     summary = bench_terrain(
         args.survey,
         args.sites,
@@ -323,6 +337,7 @@ def _bench_terrain(args: argparse.Namespace) -> int:
 def _bench_render(args: argparse.Namespace) -> int:
     from touchdownd.bench_terrain import bench_render
 
+    _check_inputs(args)
     _print_json(
         bench_render(args.survey, args.frames, args.seed, args.ortho, args.ortho_world, args.water, args.units),
         args.json,
@@ -333,6 +348,7 @@ def _bench_render(args: argparse.Namespace) -> int:
 def _classify(args: argparse.Namespace) -> int:
     from touchdownd.perception.overlay import classify_path
 
+    _check_inputs(args)
     _print_json(classify_path(args.input, args.out, args.model, args.edgetpu), None)
     return 0
 
@@ -340,6 +356,7 @@ def _classify(args: argparse.Namespace) -> int:
 def _classify_stereo(args: argparse.Namespace) -> int:
     from touchdownd.perception.overlay import classify_pairs
 
+    _check_inputs(args)
     try:
         gravity = tuple(float(v) for v in args.gravity.split(","))
     except ValueError:
@@ -407,6 +424,7 @@ def _print_json(summary: dict[str, object], path: str | None) -> None:
 def _bench_unmarked(args: argparse.Namespace) -> int:
     from touchdownd.bench_unmarked import SurveyArea, bench_unmarked
 
+    _check_inputs(args)
     pictures = Path(args.pictures) if getattr(args, "pictures", None) else None
     summary = bench_unmarked(
         SurveyArea.from_args(args), args.runs, args.seed, args.model, args.jobs, args.config, args.ground_map, pictures
@@ -418,6 +436,7 @@ def _bench_unmarked(args: argparse.Namespace) -> int:
 def _bench_pipeline(args: argparse.Namespace) -> int:
     from touchdownd.bench_pipeline import bench_pipeline, bench_pipeline_classifier
 
+    _check_inputs(args)
     if args.classifier:
         _print_json(bench_pipeline_classifier(args.duration, args.seed, args.config, args.model), args.json)
     else:
@@ -503,6 +522,15 @@ def _reference(args: argparse.Namespace) -> int:
     results = reference.check()
     print(json.dumps([{k: r[k] for k in ("log", "identical", "commands", "differing")} for r in results], indent=2))
     return 0 if all(r["identical"] for r in results) else 1
+
+
+def _check(args: argparse.Namespace) -> int:
+    """``touchdownd check``: one line per problem (exit 1), or ``ok`` (exit 0); ``touchdownd.check``."""
+    from touchdownd.check import check
+
+    if not 0.0 < args.timeout <= 120.0:
+        raise ValueError(f"--timeout {args.timeout:g}: expected 0-120 s")
+    return check(args.config, args.timeout, lambda line: print(line, flush=True))
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -624,6 +652,7 @@ def _run(args: argparse.Namespace) -> int:
             stereo_source.start()
         d = Daemon(cfg, vehicle, camera, worker, stereo_source=stereo_source)
         install_signal_handlers(d)
+        args.flying = True  # from here on main() catches nothing: the daemon's own handling decides
         try:
             return await d.run()
         finally:
@@ -639,7 +668,12 @@ def build_parser() -> argparse.ArgumentParser:
     from touchdownd.sim.scenarios import SCENARIOS
 
     p = argparse.ArgumentParser(prog="touchdownd", description="Autonomous multirotor landing on marked pads.")
-    p.add_argument("--config", default=None, help="configuration YAML (default: config/default.yaml)")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="configuration YAML, merged over the packaged defaults and /etc/touchdownd/touchdownd.yaml "
+        "(if it exists); section by section",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fly one simulated landing and write a run folder")
     d.add_argument("--out", help="run folder (default runs/<scenario>-<time>)")
@@ -676,7 +710,9 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--json", help="also write the summary here")
     bl.add_argument("--pictures", help="unmarked: a directory for each failed run's track over the terrain")
     bl.set_defaults(func=_bench)
-    bp = bsub.add_parser("pipeline", help="camera -> worker -> policy on a synthetic 1920x1080 30 FPS stream")
+    bp = bsub.add_parser(
+        "pipeline", help="camera -> worker -> policy on a synthetic 1920x1440 (the H20T's) MJPEG 30 FPS stream"
+    )
     bp.add_argument("--duration", type=float, default=20.0, help="seconds of sustained streaming")
     bp.add_argument("--seed", type=int, default=0)
     bp.add_argument("--json", help="also write the summary here")
@@ -887,6 +923,15 @@ def build_parser() -> argparse.ArgumentParser:
     cs.add_argument("--out", help="output folder (default: INPUT-geometric)")
     cs.add_argument("--model", help="TFLite model for the appearance panel (default: the shipped one)")
     cs.set_defaults(func=_classify_stereo)
+    ck = sub.add_parser(
+        "check",
+        help="validate the configuration and open every device it names (cameras, the MAVLink link, the "
+        "status socket, ...): one line per problem, or ok",
+    )
+    ck.add_argument(
+        "--timeout", type=float, default=10.0, help="seconds each camera may take to deliver a frame (default 10)"
+    )
+    ck.set_defaults(func=_check)
     r = sub.add_parser("run", help="the daemon: land a real (or SITL) vehicle when a ground station engages it")
     r.add_argument("--connection", help="override daemon.connection (a MAVSDK URL)")
     r.add_argument("--socket", help="override daemon.status_socket")
@@ -895,31 +940,84 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.set_defaults(func=_run)
     rp = sub.add_parser("replay", help="re-run a flight log's observations through the policy; report differences")
-    rp.add_argument("log")
+    rp.add_argument("log", help="a flight log: flight.jsonl (demo) or flight-*.jsonl (daemon), or .jsonl.gz")
     rp.set_defaults(func=_replay)
     rf = sub.add_parser("reference", help="replay the reference flight logs (tests/reference); --regenerate them")
     rf.add_argument("--regenerate", action="store_true", help="fly the reference runs again and replace the logs")
     rf.set_defaults(func=_reference)
-    pl = sub.add_parser("plot", help="PNG of a flight log's control signals by mode")
-    pl.add_argument("log")
-    pl.add_argument("--out")
+    pl = sub.add_parser(
+        "plot", help="PNG of a flight log's control signals by mode (and of an unmarked landing's ground map)"
+    )
+    pl.add_argument("log", help="a flight log (.jsonl or .jsonl.gz)")
+    pl.add_argument("--out", help="the PNG (default: beside the log; the map's gets -map)")
     pl.set_defaults(func=_plot)
     return p
 
 
+# options (argparse dests) that name a file or directory to read: a missing one is said before any work
+INPUT_PATHS = {
+    "survey": "--survey",
+    "ortho": "--ortho",
+    "ortho_world": "--ortho-world",
+    "water": "--water",
+    "val_of": "--val-of",
+    "model": "--model",
+    "ceiling": "--ceiling",
+    "crs_wkt": "--crs-wkt",
+    "split_of": "--split-of",
+}
+# what a user's input can raise, said in one line (module docstring)
+USER_ERRORS = (ValueError, FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)
+
+
+def _check_inputs(args: argparse.Namespace, positional: tuple[str, ...] = ()) -> None:
+    """Raise ``FileNotFoundError`` for a missing input file (``INPUT_PATHS``), naming its option
+    (a dest in ``positional`` is an argument of the subcommand: named by its value alone)."""
+    for dest, flag in INPUT_PATHS.items():
+        value = getattr(args, dest, None)
+        if isinstance(value, str) and value and not os.path.exists(value):
+            what = value if dest in positional else f"{flag} {value}"
+            raise FileNotFoundError(2, f"{what}: no such file or directory")
+
+
+def user_error_message(e: BaseException) -> str:
+    """One line for a user's mistake: an OSError as ``FILE: why``, anything else as its message."""
+    if isinstance(e, OSError) and e.strerror:
+        names = [str(n) for n in (e.filename, e.filename2) if n is not None]
+        return f"{' -> '.join(names)}: {e.strerror}" if names else e.strerror
+    return str(e) or type(e).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """``touchdownd``: parse, run the subcommand, and say a user's mistake in one line (exit 2)."""
     args = build_parser().parse_args(argv)
+    args.flying = False  # touchdownd run sets it once the daemon's loop has the vehicle
     if getattr(args, "runs", 1) < 1:
         print("touchdownd: error: --runs must be at least 1", file=sys.stderr)
         return 2
     try:
         return int(args.func(args))
     except ConfigError as e:
+        if args.flying:
+            raise
         print(f"touchdownd: config error: {e}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as e:  # SurveyError is a ValueError
-        print(f"touchdownd: error: {e}", file=sys.stderr)
+    except USER_ERRORS as e:  # SurveyError is a ValueError
+        if args.flying:
+            raise
+        print(f"touchdownd: error: {user_error_message(e)}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the output's reader went away (| head): nothing more to say, to no one
+        if args.flying:
+            raise
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except KeyboardInterrupt:
+        if args.flying:
+            raise
+        print("touchdownd: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

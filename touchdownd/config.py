@@ -1,4 +1,10 @@
-"""Configuration: YAML under ``config/`` validated against typed dataclasses.
+"""Configuration: YAML validated against typed dataclasses.
+
+The defaults ship in the package (``touchdownd/defaults/*.yaml``, package
+data: a wheel carries them). ``load_config`` reads them, then the vehicle's
+own file ``/etc/touchdownd/touchdownd.yaml`` if it exists, then the file it is
+given (``touchdownd --config FILE``), each merged over the one before, section
+by section (``config_layers``).
 
 The schema *is* the dataclasses below (plus ``CameraModel``, which lives in
 ``touchdownd.camera_model`` so that the geometry need not import this loader,
@@ -10,6 +16,9 @@ errors too (a typo must not silently fall back to a default).
 
 A file may start with ``include: [other.yaml, ...]`` (paths relative to it);
 included mappings are merged section by section before the file's own keys.
+In the files over the defaults, an include of a packaged defaults file (the
+older way of writing a vehicle's file: ``include: [.../default.yaml]``) is
+skipped: the defaults are underneath already.
 
 Units: metres, seconds, degrees, m/s, deg/s, as each field's name says.
 """
@@ -18,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import types
 import typing
@@ -30,8 +40,13 @@ import yaml
 from touchdownd.camera_model import CameraModel, StereoCameraModel  # re-exported: from touchdownd.config import ...
 from touchdownd.schema import num, span
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+# the packaged defaults (package data: present in a wheel and a non-editable install)
+CONFIG_DIR = Path(__file__).resolve().parent / "defaults"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+# the vehicle's own settings, merged over the defaults when the file exists;
+# $TOUCHDOWND_SYSTEM_CONFIG names another file instead ("" = none: the tests)
+SYSTEM_CONFIG = Path("/etc/touchdownd/touchdownd.yaml")
+SYSTEM_CONFIG_ENV = "TOUCHDOWND_SYSTEM_CONFIG"
 
 
 class ConfigError(ValueError):
@@ -361,6 +376,9 @@ class SafetyConfig:
     mode_retry_s: float = num(0.5, 0.1, 5.0, "a mode change (or LAND) not yet seen in the heartbeat is sent again")
     mode_confirm_s: float = num(3.0, 0.5, 30.0, "a mode change not seen within this has failed (reported)")
     max_tick_gap_s: float = num(1.0, 0.2, 10.0, "control ticks further apart (the daemon starved): hold")
+    # the flight modes an engage (any source: MAVLink, the status socket, the RC switch) is taken
+    # from; empty: any mode. Required with daemon.engage.rc_channel (touchdownd.daemon.rc_engage)
+    engage_modes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -465,6 +483,39 @@ class GeometricSourceConfig:
 
 
 @dataclass(frozen=True)
+class RcBandsConfig:
+    """The RC switch's positions as PWM bands ([low, high] µs, inclusive; they must not overlap):
+    a value in none of them is no position (the switch is moving, or the channel is not a switch).
+    ``idle`` is the switch's off position (not ``off``: YAML reads an unquoted off as false)."""
+
+    idle: tuple[int, int] = span((800, 1300), 800, 2200, "the switch's off position: nothing (µs)")
+    land: tuple[int, int] = span((1400, 1600), 800, 2200, "engage (only right after idle) (µs)")
+    abort: tuple[int, int] = span((1700, 2200), 800, 2200, "abort: the ground station's abort path (µs)")
+
+
+@dataclass(frozen=True)
+class EngageConfig:
+    """Engaging without a ground station: an RC switch (``touchdownd.daemon.rc_engage``).
+
+    ``rc_channel`` 0 = off; 1..18: the RC channel (RC_CHANNELS.chanN_raw from the autopilot)
+    whose switch engages (idle -> land, edge-triggered) and aborts. A position counts once its
+    band has held for ``rc_hold_messages`` consecutive RC_CHANNELS and ``rc_hold_s``; RC data
+    older than ``rc_stale_s`` (or the autopilot reporting its receiver unhealthy) is no data,
+    and the switch must pass through idle again. ``rc_pad``: what "land" lands on, as NAV_LAND
+    param3 (0 the configured pad, N daemon.pads[N-1], -1 unmarked ground). ``rc_rate_hz``: the
+    RC_CHANNELS rate asked of the autopilot.
+    """
+
+    rc_channel: int = num(0, 0, 18, "0 = off; the RC channel of the engage switch")
+    rc_bands: RcBandsConfig = field(default_factory=RcBandsConfig)
+    rc_hold_s: float = num(0.3, 0.05, 5.0, "a switch position counts after holding this long (s)")
+    rc_hold_messages: int = num(3, 1, 50, "... and for this many consecutive RC_CHANNELS")
+    rc_stale_s: float = num(0.5, 0.1, 5.0, "older RC data is no data: the switch must pass through idle (s)")
+    rc_rate_hz: float = num(10.0, 2.0, 50.0, "RC_CHANNELS rate asked of the autopilot (Hz)")
+    rc_pad: int = num(0, -1, 255, "what 'land' lands on, as NAV_LAND param3 (-1: unmarked ground)")
+
+
+@dataclass(frozen=True)
 class DaemonConfig:
     """``touchdownd run``: the vehicle link, commands, socket, recorder, safety."""
 
@@ -486,6 +537,7 @@ class DaemonConfig:
     signing: SigningConfig = field(default_factory=SigningConfig)
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     geometric: GeometricSourceConfig = field(default_factory=GeometricSourceConfig)
+    engage: EngageConfig = field(default_factory=EngageConfig)
     # who finishes the landing after the policy's commit: "touchdownd" asks for the
     # autopilot's LAND (a blind vertical descent); "precland" does the same and
     # streams LANDING_TARGET (from the descent on) for ArduPilot's precision
@@ -837,6 +889,7 @@ def _validate(cfg: Config) -> None:
                 f"(e.g. GUIDED, OFFBOARD, LOITER){empty}"
             )
     _check_pairs(cfg)
+    _check_engage(cfg)
     z = cfg.policy.zoom
     if not z.min_pixel_size < z.target_pixel_size < z.max_pixel_size:
         raise ConfigError(
@@ -912,6 +965,53 @@ def _check_pairs(cfg: Config) -> None:
             )
 
 
+def _check_engage(cfg: Config) -> None:
+    """``daemon.safety.engage_modes`` and ``daemon.engage`` (the RC switch): names, bands, what it needs."""
+    dm = cfg.daemon
+    for i, mode in enumerate(dm.safety.engage_modes):
+        if not _MODE_NAME.fullmatch(mode):
+            raise ConfigError(
+                f"daemon.safety.engage_modes[{i}] = {mode!r}: expected a flight mode name of A-Z, 0-9 and _ "
+                "(e.g. LOITER, POSHOLD, ALT_HOLD; PX4: POSCTL)"
+            )
+    en = dm.engage
+    bands = sorted(
+        ((name, getattr(en.rc_bands, name)) for name in ("idle", "land", "abort")), key=lambda b: (b[1][0], b[1][1])
+    )
+    for name, (lo, hi) in bands:
+        if lo >= hi:
+            raise ConfigError(f"daemon.engage.rc_bands.{name} = [{lo}, {hi}]: expected [low, high], low < high (µs)")
+    for (a, (_, a_hi)), (b, (b_lo, _)) in zip(bands, bands[1:], strict=False):
+        if b_lo <= a_hi:
+            raise ConfigError(
+                f"daemon.engage.rc_bands.{b} = {list(getattr(en.rc_bands, b))} overlaps "
+                f"daemon.engage.rc_bands.{a} = {list(getattr(en.rc_bands, a))}: expected bands that do not overlap "
+                "(one PWM value must mean one switch position)"
+            )
+    if not en.rc_channel:
+        return
+    if dm.vehicle != "mavlink":
+        raise ConfigError(
+            f"daemon.engage.rc_channel = {en.rc_channel} with daemon.vehicle = {dm.vehicle!r}: the RC switch is read "
+            "from the autopilot's RC_CHANNELS (MAVLink only); expected 0"
+        )
+    if not dm.safety.engage_modes:
+        raise ConfigError(
+            f"daemon.engage.rc_channel = {en.rc_channel} with daemon.safety.engage_modes = []: a switch engages from "
+            "any mode unless told which; expected the modes it may engage from (e.g. [LOITER, POSHOLD])"
+        )
+    if en.rc_pad == -1 and not (dm.classifier.enabled and dm.geometric.enabled):
+        raise ConfigError(
+            "daemon.engage.rc_pad = -1 (unmarked ground): needs daemon.classifier.enabled and "
+            "daemon.geometric.enabled; expected 0 or a pad number"
+        )
+    if en.rc_pad > len(dm.pads):
+        raise ConfigError(
+            f"daemon.engage.rc_pad = {en.rc_pad}: expected 0 (the configured pad), -1 or 1..{len(dm.pads)} "
+            "(daemon.pads)"
+        )
+
+
 def _node_paths(root: yaml.Node) -> dict[int, str]:
     """Key-path prefix (``policy.clamps.``, ``pads.x.markers[0].``) of every node, by ``id``."""
     paths: dict[int, str] = {}
@@ -961,7 +1061,21 @@ class _StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """A YAML error on one line: where (line, column) and what (PyYAML's own text spans lines)."""
+    if isinstance(e, yaml.MarkedYAMLError) and e.problem_mark is not None:
+        m = e.problem_mark
+        what = e.problem or "error"
+        if e.context:
+            what += f", {e.context}"
+        return f"line {m.line + 1}, column {m.column + 1}: {what}"
+    return " ".join(str(e).split())
+
+
+def _read_yaml(path: Path, stack: tuple[Path, ...] = (), above_defaults: bool = False) -> dict[str, Any]:
+    """``path`` merged with its includes. ``above_defaults`` (a layer over the packaged defaults):
+    an include of a packaged defaults file is skipped, since they are underneath already; merged
+    again here, they would undo the layers between (the system file's settings)."""
     if path in stack:
         raise ConfigError(f"{path}: include cycle through {' -> '.join(map(str, stack))}")
     try:
@@ -971,7 +1085,7 @@ def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from e
+        raise ConfigError(f"{path}: not valid YAML ({_yaml_problem(e)})") from e
     except ConfigError as e:  # a duplicate key
         raise ConfigError(f"{path}: {e}") from None
     if data is None:
@@ -985,7 +1099,10 @@ def _read_yaml(path: Path, stack: tuple[Path, ...] = ()) -> dict[str, Any]:
     if not isinstance(includes, list):
         raise ConfigError(f"{path}: include = {includes!r}: expected a list of file names")
     for inc in includes:
-        sub = _read_yaml((path.parent / str(inc)).resolve(), (*stack, path))
+        inc_path = (path.parent / str(inc)).resolve()
+        if above_defaults and inc_path.parent == CONFIG_DIR:
+            continue
+        sub = _read_yaml(inc_path, (*stack, path), above_defaults)
         _merge(merged, sub)
     _merge(merged, data)
     return merged
@@ -1009,10 +1126,47 @@ def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> Config:
     return cfg
 
 
+def system_config() -> Path | None:
+    """The vehicle's own file, if there is one: ``$TOUCHDOWND_SYSTEM_CONFIG`` when set ("" = none),
+    else ``/etc/touchdownd/touchdownd.yaml``. A file that exists but cannot be read is returned
+    (reading it then fails, naming it): a vehicle's settings are never skipped silently."""
+    env = os.environ.get(SYSTEM_CONFIG_ENV)
+    if env == "":
+        return None
+    p = Path(env) if env is not None else SYSTEM_CONFIG
+    try:
+        p.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except OSError:  # e.g. a directory this user may not enter: reading it says so
+        return p
+    return p
+
+
+def config_layers(path: str | Path | None = None) -> list[Path]:
+    """The files ``load_config(path)`` merges, lowest precedence first: the packaged defaults,
+    the system file (``system_config``), then ``path`` (once, even if it is the system file)."""
+    layers = [DEFAULT_CONFIG]
+    sys_p = system_config()
+    if sys_p is not None:
+        layers.append(sys_p)
+    if path is not None:
+        p = Path(path)
+        if all(p.resolve() != q.resolve() for q in layers):
+            layers.append(p)
+    return layers
+
+
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
-    """Load and validate ``path`` (default ``config/default.yaml``)."""
-    p = Path(path) if path is not None else DEFAULT_CONFIG
-    data = _read_yaml(p.resolve())
+    """Load and validate the configuration: the packaged defaults, overridden by the system file
+    (``/etc/touchdownd/touchdownd.yaml``) if it exists, then by ``path``, then by ``overrides``
+    (each merged section by section over the ones before; ``config_layers``). A missing ``path``
+    is a ``ConfigError`` naming it; errors name the files above the defaults."""
+    layers = config_layers(path)
+    data: dict[str, Any] = {}
+    for i, p in enumerate(layers):
+        _merge(data, _read_yaml(p.resolve(), above_defaults=i > 0))
     if overrides:
         _merge(data, overrides)
-    return config_from_dict(data, str(p))
+    source = " + ".join(str(p) for p in layers[1:]) or str(DEFAULT_CONFIG)
+    return config_from_dict(data, source)

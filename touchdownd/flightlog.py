@@ -20,6 +20,7 @@ import enum
 import gzip
 import json
 import math
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -142,20 +143,34 @@ class FlightLog:
 def read_log(path: Path) -> Iterator[dict[str, Any]]:
     """Yield the log's records as dicts; a malformed line raises with its number.
 
-    A name ending in ``.gz`` is read through gzip (the reference logs).
+    A name ending in ``.gz`` is read through gzip (the reference logs). What is no flight log
+    raises ``ValueError`` naming the path: a directory, a file that is not text (or not gzip), a
+    ``.gz`` cut short (a copy interrupted, a disk full).
     """
-    with gzip.open(path, "rt") if path.suffix == ".gz" else path.open() as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{n}: not JSON ({e.msg})") from None
-            if not isinstance(rec, dict) or "type" not in rec:
-                raise ValueError(f"{path}:{n}: expected an object with a 'type'")
-            yield rec
+    if path.is_dir():
+        inside = path / "flight.jsonl"
+        hint = f" ({inside} is one)" if inside.is_file() else ""
+        raise ValueError(f"{path}: a directory; expected a flight log file (.jsonl or .jsonl.gz){hint}")
+    n = 0
+    try:
+        with gzip.open(path, "rt") if path.suffix == ".gz" else path.open() as f:
+            for n, line in enumerate(f, 1):
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{path}:{n}: not JSON ({e.msg})") from None
+                if not isinstance(rec, dict) or "type" not in rec:
+                    raise ValueError(f"{path}:{n}: expected an object with a 'type'")
+                yield rec
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a flight log (not text: a binary file?)") from None
+    except gzip.BadGzipFile as e:
+        raise ValueError(f"{path}: not a flight log ({e}; a .gz log is gzip-compressed JSON lines)") from None
+    except (EOFError, zlib.error) as e:
+        raise ValueError(f"{path}: cut short after line {n} (a truncated or damaged .gz: {e})") from None
 
 
 def geometric_estimate_from_json(d: dict[str, Any]) -> GeometricEstimate:

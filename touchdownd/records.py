@@ -1,6 +1,6 @@
 """The pipeline's vocabulary: small immutable records in SI units.
 
-Conventions used everywhere in touchdownd (see also README "Conventions"):
+Conventions used everywhere in touchdownd (see also docs/architecture.md "Conventions"):
 
 * Time ``t``: seconds on one monotonic clock (simulation time in the
   simulator, ``time.monotonic()`` in the daemon).

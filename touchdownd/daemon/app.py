@@ -43,11 +43,13 @@ from touchdownd.daemon.commands import CommandIntake, Pending
 from touchdownd.daemon.control import Controller
 from touchdownd.daemon.detection import DetectLoop
 from touchdownd.daemon.geometric import GeometricLoop
+from touchdownd.daemon.rc_engage import RcEngage
 from touchdownd.daemon.recorder import Recorder
 from touchdownd.daemon.status import StatusServer
 from touchdownd.daemon.supervisor import Engagement, Request
 from touchdownd.perception.worker import ClassifierWorker, DetectionWorker, GeometricWorker
 from touchdownd.policy.unmarked import UnmarkedState
+from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import Vehicle
 
 log = logging.getLogger("touchdownd")
@@ -111,6 +113,14 @@ class Daemon:
             self.geometric,
         )
         vehicle.on_command(self.intake.on_mavlink, self.intake.rank)
+        # the RC-switch engage (daemon.engage.rc_channel): its samples become the intake's requests too
+        self.rc: RcEngage | None = None
+        if dm.engage.rc_channel:
+            hook = getattr(vehicle, "on_rc_channels", None)
+            if hook is None:
+                raise ValueError("daemon.engage.rc_channel needs a MAVLink vehicle (RC_CHANNELS)")
+            self.rc = RcEngage(dm.engage, self.intake, self.say, clock)
+            hook(self.rc.on_sample)
         self.period_s = 1.0 / cfg.policy.control_rate_hz
         self.stop_event = asyncio.Event()
         self.status_server: StatusServer | None = None
@@ -164,6 +174,21 @@ class Daemon:
         if 1 <= n <= len(pads):
             return pads[n - 1], ""
         return None, f"unknown pad {n}: expected 0 (default {self.cfg.pad}) or 1..{len(pads)} ({', '.join(pads)})"
+
+    def engage_mode_problems(self) -> list[str]:
+        """``daemon.safety.engage_modes`` names this autopilot lacks (an engage from them could never be
+        taken: said at start; the other mode keys stop ``touchdownd run`` at connect)."""
+        ap = self.vehicle.state().autopilot
+        if ap not in ("ardupilot", "px4"):
+            return []
+        out = []
+        kind = mv.MAV_AUTOPILOT_PX4 if ap == "px4" else mv.MAV_AUTOPILOT_ARDUPILOTMEGA
+        for i, mode in enumerate(self.cfg.daemon.safety.engage_modes):
+            try:
+                mv.check_mode(kind, mode, f"daemon.safety.engage_modes[{i}]")
+            except mv.UnknownMode as e:
+                out.append(f"config: {e}")
+        return out
 
     # ------------------------------------------------------------ status socket
     def snapshot(self) -> dict[str, Any]:
@@ -239,6 +264,7 @@ class Daemon:
                 "restarts": self.detect.restarts,
                 "rejected": self.detect.rejections.n,
             },
+            "rc_engage": None if self.rc is None else self.rc.status(now),
             "classifier": None if self.classify is None else self.classify.status(now),
             "geometric": None if self.geometric is None else self.geometric.status(now),
             "camera": {
@@ -340,6 +366,8 @@ class Daemon:
         await self.status_server.start()
         sdnotify.notify("READY=1")
         await self.say("ready")
+        for text in self.engage_mode_problems():
+            await self.say(text, 3)
         self.controller.check_precland_soon()  # daemon.commit: precland: is the autopilot set up for it?
         try:
             async with asyncio.TaskGroup() as tg:
@@ -347,6 +375,8 @@ class Daemon:
                     tg.create_task(self.detect.run(), name="detect"),
                     tg.create_task(self.intake.serve(), name="command-replies"),
                 ]
+                if self.rc is not None:
+                    tasks.append(tg.create_task(self.rc.run(self.vehicle), name="rc-engage"))
                 if self.classify is not None:
                     tasks.append(tg.create_task(self.classify.run(), name="classify"))
                 if self.geometric is not None:

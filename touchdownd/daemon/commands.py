@@ -152,26 +152,33 @@ class CommandIntake:
             self._limited_reply(ic, mv.MAV_RESULT_UNSUPPORTED, REASON_NONE, None)
             return
         raw = ic.params[2] if len(ic.params) > 2 else 0.0
-        if raw == TERRAIN_PARAM3:
-            why = self.terrain_refusal()
-            if why is not None:
-                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_TERRAIN, f"engage denied: unmarked ground: {why}")
-                return
-            p = self._mavlink_pending(ic, "engage", "", now)
-            p.terrain = True
-        else:
-            if not math.isfinite(raw) or raw < 0 or raw != int(raw):
-                text = f"engage denied: pad number {raw!r} (param3) is not a whole number >= 0 (or -1: unmarked ground)"
-                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, text)
-                return
-            pad, why = self.pad_choice(int(raw))
-            if pad is None:
-                self._limited_reply(ic, mv.MAV_RESULT_DENIED, REASON_PAD, f"engage denied: {why}")
-                return
-            p = self._mavlink_pending(ic, "engage", pad, now)
+        pad, terrain, reason, text = self.engage_target(raw)
+        if pad is None:
+            self._limited_reply(ic, mv.MAV_RESULT_DENIED, reason, text)
+            return
+        p = self._mavlink_pending(ic, "engage", pad, now)
+        p.terrain = terrain
         if not self.submit(p):
             self.stats.busy += 1
             self._limited_reply(ic, mv.MAV_RESULT_TEMPORARILY_REJECTED, REASON_BUSY, None)
+
+    def engage_target(self, raw: float) -> tuple[str | None, bool, int, str]:
+        """What an engage's pad number asks for (NAV_LAND param3, and the RC switch's
+        ``daemon.engage.rc_pad``): ``(pad, terrain, reason, words)``. ``pad`` None: denied, with
+        the reason code (``REASON_PAD``, ``REASON_TERRAIN``) and the words to say; ``terrain``:
+        the unmarked-ground landing (``TERRAIN_PARAM3``, pad "")."""
+        if raw == TERRAIN_PARAM3:
+            why = self.terrain_refusal()
+            if why is not None:
+                return None, True, REASON_TERRAIN, f"engage denied: unmarked ground: {why}"
+            return "", True, REASON_NONE, ""
+        if not math.isfinite(raw) or raw < 0 or raw != int(raw):
+            text = f"engage denied: pad number {raw!r} (param3) is not a whole number >= 0 (or -1: unmarked ground)"
+            return None, False, REASON_PAD, text
+        pad, why = self.pad_choice(int(raw))
+        if pad is None:
+            return None, False, REASON_PAD, f"engage denied: {why}"
+        return pad, False, REASON_NONE, ""
 
     def submit(self, p: Pending) -> bool:
         """Queue a request (an abort always; an engage if there is room). False: queue full."""

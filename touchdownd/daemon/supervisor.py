@@ -181,6 +181,10 @@ def engage_refusal(health: Health, limits: Limits) -> str | None:
         return "no fresh telemetry"
     if health.link_overloaded:
         return "link overloaded (inbound MAVLink lost or shed)"
+    if limits.engage_modes and health.flight_mode not in limits.engage_modes:
+        # one rule for every engage (MAVLink, the socket, the RC switch): daemon.safety.engage_modes
+        allowed = ", ".join(limits.engage_modes)
+        return f"vehicle in {health.flight_mode or 'an unknown mode'}: engages are taken only from {allowed}"
     if not health.armed:
         return "vehicle not armed (touchdownd never arms)"
     if not health.in_air:

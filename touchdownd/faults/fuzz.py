@@ -17,7 +17,7 @@ inputs):
 * **Status socket** (``socket_request``): request lines: random JSON,
   deep nesting, over-long lines, bad UTF-8, NUL and control bytes, wrong
   types, and partial lines (no newline). Never a valid engage.
-* **Configuration** (``mutate_config``): the merged ``config/default.yaml``
+* **Configuration** (``mutate_config``): the merged packaged ``default.yaml``
   mapping with keys deleted, renamed or added, values replaced by other
   types, non-finite or huge numbers, swapped pairs; ``check_config`` says
   whether it loaded, raised ``ConfigError`` (both fine) or raised anything
@@ -710,7 +710,7 @@ def check_yaml_file(path: Path) -> ConfigOutcome:
 
 
 def default_config_dict() -> dict[str, Any]:
-    """``config/default.yaml`` read and merged with its includes (``touchdownd.config._read_yaml``)."""
+    """The packaged ``default.yaml`` read and merged with its includes (``touchdownd.config._read_yaml``)."""
     from touchdownd.config import DEFAULT_CONFIG, _read_yaml
 
     return _read_yaml(DEFAULT_CONFIG.resolve())

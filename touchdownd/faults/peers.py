@@ -21,6 +21,10 @@ name as ArduPilot does (PARAM_VALUE, type INT8, the value as a float); a
 name not there gets no answer (ArduPilot hides PLND_TYPE and the other
 PLND_* while PLND_ENABLED is 0). LANDING_TARGET (like every message) is
 recorded with its arrival time.
+
+RC: ``rc_pwm`` {channel: PWM µs} is sent as RC_CHANNELS every ``rc_period_s``
+(None: no RC_CHANNELS at all; channels not named read 1500); ``rc_receiver_ok``
+False reports the RC receiver present but unhealthy in SYS_STATUS (failsafe).
 """
 
 from __future__ import annotations
@@ -38,7 +42,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from touchdownd.vehicle.mavlink import StatusTextAssembler, quaternion_from_euler_deg  # noqa: E402
 
-COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16}
+COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16, "ALT_HOLD": 2}
+RC_RECEIVER = 0x10000  # MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
 # PX4 (main, sub) mode numbers as DO_SET_MODE param2/param3 carry them
 PX4 = {"POSCTL": (3, 0), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0), "ALTCTL": (2, 0)}
@@ -84,6 +89,9 @@ class FakeCopter:
     signing_key: bytes | None = None  # MAVLink 2 signing: sign what it sends, drop unsigned
     params: dict[str, float] = field(default_factory=lambda: {"PLND_ENABLED": 0.0})
     gimbal_script: Callable[[float], tuple[float, float]] | None = None  # monotonic s -> reported (pitch, yaw) deg
+    rc_pwm: dict[int, int] | None = None  # RC_CHANNELS {channel 1..18: µs}; None: none sent
+    rc_period_s: float = 0.1
+    rc_receiver_ok: bool = True
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -123,7 +131,7 @@ class FakeCopter:
     # -------------------------------------------------------------- the loop
     def _run(self) -> None:
         t0 = time.monotonic()
-        last_hb = last_fast = last_slow = 0.0
+        last_hb = last_fast = last_slow = last_rc = 0.0
         m = self.conn.mav
         while not self._stop.is_set():
             now = time.monotonic()
@@ -158,8 +166,15 @@ class FakeCopter:
                 m.global_position_int_send(0, 0, 0, 15000, 15000, 0, 0, 0, 0)
                 m.local_position_ned_send(0, 0.0, 0.0, -15.0, 0.0, 0.0, 0.0)
                 m.extended_sys_state_send(0, 2 if self.in_air else 1)
-                m.sys_status_send(0, 0, 0, 500, 12000, 0, self.battery_pct, 0, 0, 0, 0, 0, 0)
+                rc = RC_RECEIVER if self.rc_pwm is not None else 0
+                health = rc if self.rc_receiver_ok else 0
+                m.sys_status_send(rc, rc, health, 500, 12000, 0, self.battery_pct, 0, 0, 0, 0, 0, 0)
                 last_slow = now
+            rc_pwm = self.rc_pwm
+            if rc_pwm is not None and now - last_rc >= self.rc_period_s:
+                chans = [rc_pwm.get(i, 1500) for i in range(1, 19)]
+                m.rc_channels_send(int((now - t0) * 1000), 16, *chans, 255)
+                last_rc = now
             msg = self.conn.recv_match(blocking=True, timeout=0.01)
             while msg is not None:
                 self._handle(msg, time.monotonic())

@@ -7,7 +7,7 @@ adapters; this module holds the matching one and the depth-stream one:
   (px) -> depth (m along the optical axis, ``Z``) with OpenCV's
   ``StereoSGBM`` (semi-global matching: on the Middlebury pair in
   ``tests/test_stereo.py`` it covers more and errs less than ``StereoBM``
-  at a similar cost, see the README's "Unmarked ground" figures). A
+  at a similar cost, see the "Unmarked ground" figures in docs/unmarked.md). A
   **vertical** pair (the Matrice's downward cameras: the second imager below
   the first) is transposed before matching, since OpenCV's matchers search
   along rows, and the disparity transposed back: image rows become columns,

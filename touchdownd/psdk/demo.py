@@ -34,21 +34,20 @@ from typing import Any
 
 import numpy as np
 
-from touchdownd.config import load_config
+from touchdownd.config import DEFAULT_CONFIG, load_config
 from touchdownd.psdk.emulator import EmulatedAircraft, Emulator
 
-REPO = Path(__file__).resolve().parents[2]
 FRAME = (960, 720)
 CAMERA = "psdk-zoom"  # the H20T zoom camera's optics and zoom range at FRAME
 
 
 def _config(path: Path, run: Path, scenario_pad: str, base: str | None = None) -> None:
-    """The daemon's config (``base``, default ``config/default.yaml``, with what a DJI aircraft
+    """The daemon's config (``base``, default the packaged ``default.yaml``, with what a DJI aircraft
     behind the emulator needs on top)."""
     from touchdownd.sitl.fly import camera_yaml
 
     path.write_text(
-        f"""include: [{Path(base).resolve() if base else REPO / "config" / "default.yaml"}]
+        f"""include: [{Path(base).resolve() if base else DEFAULT_CONFIG}]
 cameras:
 {camera_yaml(CAMERA, FRAME, "h20t-zoom")}daemon:
   vehicle: psdk
@@ -100,7 +99,7 @@ async def fly(
     with ``video``, ``camera.mp4``: the live view as the emulator streamed it). ``timeout_s``: from
     the engagement (default: the scenario's time limit). ``on_mode(t, mode)``: each new policy mode
     (s since the engagement). ``config``: the daemon's base configuration (default
-    ``config/default.yaml``)."""
+    the packaged defaults, as ``load_config``)."""
     from touchdownd.sim.runner import SUCCESS_RADIUS_M, scenario_config
     from touchdownd.sim.scenarios import get_scenario
     from touchdownd.sitl.bridge import PadScene, Pose

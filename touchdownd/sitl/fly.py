@@ -62,14 +62,14 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from touchdownd.config import load_config  # noqa: E402
+from touchdownd.config import CONFIG_DIR, load_config  # noqa: E402
 from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.flightlog import read_log  # noqa: E402
+from touchdownd.sitl import engage as engage_by  # noqa: E402
 from touchdownd.sitl.bridge import read_stamp  # noqa: E402
 from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
 
 GUIDED, LOITER, LAND = 4, 5, 9
-REPO = Path(__file__).resolve().parents[2]
 # The floor of the measured capture-time uncertainty (s): the bridge renders
 # the newest pose it has, which is up to one 20 Hz telemetry message older
 # than the render time it stamps, and the daemon samples the same 20 Hz
@@ -143,12 +143,14 @@ class GCS:
         self.state: dict[str, Any] = {}
         self.sticks_centred = False
         self._last_rc = 0.0
+        self.rc_extra: dict[int, int] = {}  # channel 5..8 -> PWM (µs) overridden with the sticks (--engage rc)
 
     def pump(self, timeout: float = 0.1) -> Any:
         if self.sticks_centred and time.monotonic() - self._last_rc > 0.5:
             # the pilot's sticks at centre: LOITER then holds position and height
             # (without RC input SITL's throttle reads low and LOITER descends)
-            self.m.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, *([65535] * 4))
+            rest = [self.rc_extra.get(ch, 65535) for ch in range(5, 9)]  # 65535: not overridden
+            self.m.mav.rc_channels_override_send(1, 1, 1500, 1500, 1500, 1500, *rest)
             self._last_rc = time.monotonic()
         msg = self.m.recv_match(blocking=True, timeout=timeout)
         while msg is not None:
@@ -221,7 +223,8 @@ def _config(
 ) -> None:
     """Write the daemon's config; ``latency`` (``latency_summary``) sets the camera's measured latency;
     ``daemon_extra`` (lines of the ``daemon`` section) and ``extra`` (top-level sections) add to it."""
-    default = REPO / "config"
+    default = CONFIG_DIR
+    engage_extra, safety_extra = engage_by.daemon_settings(args)
     timing = ""
     if latency and "latency_s" in latency:
         timing = f", latency_s: {latency['latency_s']}, latency_jitter_s: {latency['latency_jitter_s']}"
@@ -234,8 +237,8 @@ daemon:
   camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera},
             zoom_control: {str(_has_zoom(args)).lower()}, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
   recorder: {{dir: {flights}}}
-  safety: {{max_distance_m: 100, max_altitude_m: 60}}
-{daemon_extra}  commit: {args.commit}
+  safety: {{max_distance_m: 100, max_altitude_m: 60{safety_extra}}}
+{daemon_extra}{engage_extra}  commit: {args.commit}
 pad: {args.pad}
 {extra}"""
     path.write_text(text)
@@ -331,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         help="daemon.commit: the plain LAND, or LAND with ArduPilot's precision landing from LANDING_TARGET",
     )
     p.add_argument("--sitl-logs", default=None, help="SITL's dataflash log directory (for the PL records)")
+    engage_by.add_arguments(p)
     t = p.add_argument_group("unmarked ground (--terrain)")
     t.add_argument("--terrain", action="store_true", help="land on unmarked ground in a survey's terrain")
     t.add_argument("--survey", help="survey point cloud (LAS/LAZ)")
@@ -459,8 +463,14 @@ def main(argv: list[str] | None = None) -> int:
             gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
         gcs.idle(2.0)
         t_engage = time.monotonic()
-        gcs.command(21, 0, 0, -1.0 if a.terrain else 0.0, comp=191)  # param3 -1: unmarked ground
-        gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
+        if a.engage == "rc":
+            summary["engage"] = engage_by.rc_engage(gcs, a)
+        elif a.engage == "gcs":
+            summary["engage"] = engage_by.gcs_engage(gcs, a)
+        else:
+            gcs.command(21, 0, 0, -1.0 if a.terrain else 0.0, comp=191)  # param3 -1: unmarked ground
+            gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
+        t_engage = time.monotonic() if a.engage != "mavlink" else t_engage
         takeover_t = None
         end = t_engage + a.timeout
         while time.monotonic() < end:

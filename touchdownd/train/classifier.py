@@ -420,7 +420,7 @@ def _write_card_md(path: Path, card: dict[str, Any]) -> None:
         f"Terrain classifier (appearance): a U-Net segmenting a 512x512 {a.get('camera_input', 'grey')} frame"
         " into safe / danger",
         "ground (SPEC.md §4.2). Trained on renders of a real airborne LiDAR survey; see `touchdownd",
-        'train classifier` and README "Unmarked ground".',
+        "train classifier` and docs/unmarked.md.",
         "",
         f"* **Command**: `{card['command']}`",
         f"* **Architecture**: {a['depth']} encoder/decoder steps, {a['base_channels']} first channels,"

@@ -69,7 +69,7 @@ from typing import Any
 from touchdownd.geometry import wrap_deg
 from touchdownd.records import DropCounter
 from touchdownd.vehicle import mavlink as mv
-from touchdownd.vehicle.port import IncomingCommand, VehicleState, check_connection_url
+from touchdownd.vehicle.port import IncomingCommand, RcSample, VehicleState, check_connection_url
 from touchdownd.vehicle.signed_link import Link, parse_url
 from touchdownd.vehicle.triage import NORMAL
 
@@ -89,6 +89,9 @@ STREAMS: dict[str, tuple[int, float]] = {
     "DISTANCE_SENSOR": (132, 0.0),
     "COMMAND_ACK": (77, 0.0),  # the autopilot's answers to our mode and LAND requests
 }
+# read only when asked for (``request_stream``): the RC engage switch (daemon.engage.rc_channel)
+ON_DEMAND: dict[str, int] = {"RC_CHANNELS": 65}
+MAV_SYS_STATUS_SENSOR_RC_RECEIVER = 0x10000
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
 GIMBAL_COMPONENTS = frozenset({AUTOPILOT_COMPONENT, 154, 171, 172, 173, 174, 175})
 CAMERA_COMPONENTS = frozenset({AUTOPILOT_COMPONENT, 100, 101, 102, 103, 104, 105})
@@ -236,6 +239,9 @@ class MavsdkVehicle:
         self._reject_logged: dict[str, float] = {}
         self.restarts: dict[str, int] = {}  # receive tasks restarted after they ended (``_supervised``)
         self.reports: deque[str] = deque(maxlen=32)  # for the daemon to say and log (``drain_reports``)
+        self._rc_listeners: list[Callable[[RcSample], None]] = []  # ``on_rc_channels``
+        self._rc_receiver_ok = True  # the newest SYS_STATUS: the RC receiver is not present-and-unhealthy
+        self._on_demand: set[str] = set()  # ``ON_DEMAND`` messages subscribed to
 
     # ---------------------------------------------------------------- link
     def on_command(
@@ -249,6 +255,21 @@ class MavsdkVehicle:
         self._on_command = handler
         if rank is not None:
             self._rank = rank
+
+    def on_rc_channels(self, handler: Callable[[RcSample], None]) -> None:
+        """Hand every RC_CHANNELS from the autopilot to ``handler`` (on the event loop, as each
+        arrives; it must not block). Ask for the stream with ``request_stream``."""
+        self._rc_listeners.append(handler)
+
+    async def request_stream(self, name: str, hz: float) -> None:
+        """Read ``name`` (one of ``ON_DEMAND``; subscribed at the first call) and ask the autopilot
+        for it every 1/``hz`` s (SET_MESSAGE_INTERVAL; again at each call)."""
+        msg_id = ON_DEMAND[name]
+        if name not in self._on_demand:
+            self._on_demand.add(name)
+            self._start_task(f"mavlink-{name}", lambda: self._subscribe(name))
+        f = mv.command_long(self._target_system, 1, mv.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
+        await self._send("COMMAND_LONG", f)
 
     def _rank_of(self, source_system: int, command: int, target_component: int) -> int:
         """The handler's ``rank`` as it is now (``on_command`` may come after ``connect``)."""
@@ -490,6 +511,11 @@ class MavsdkVehicle:
         elif name == "SYS_STATUS":
             b = _int(f, "battery_remaining", -1, 100)
             s = replace(s, battery_pct=float(b) if b >= 0 else math.nan)
+            bit = MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+            present = f.get("onboard_control_sensors_present", 0)
+            health = f.get("onboard_control_sensors_health", bit)
+            if isinstance(present, int) and isinstance(health, int):
+                self._rc_receiver_ok = not (present & bit and not health & bit)
         elif name == "GIMBAL_DEVICE_ATTITUDE_STATUS":
             g = mv.gimbal_from_device_status(f, s.heading_deg)
             if g is None:
@@ -510,6 +536,15 @@ class MavsdkVehicle:
                 s = replace(s, mode_refused_t=now, refusal=REFUSALS[result])
             elif result in REFUSALS and cmd == mv.MAV_CMD_NAV_LAND:
                 s = replace(s, land_refused_t=now, refusal=REFUSALS[result])
+        elif name == "RC_CHANNELS":
+            count = _int(f, "chancount", 0, 255)
+            pwm = tuple(_int(f, f"chan{i}_raw", 0, 0xFFFF) for i in range(1, 19))
+            sample = RcSample(now, pwm, count, self._rc_receiver_ok)
+            for listener in self._rc_listeners:
+                try:
+                    listener(sample)
+                except Exception:  # a listener's bug must not reject the message or end the subscription
+                    log.exception("RC_CHANNELS listener failed")
         elif name == "CAMERA_SETTINGS":
             if not math.isfinite(s.zoom_t):
                 log.info("zoom reports (CAMERA_SETTINGS) from component %d: %s", component, str(f)[:200])

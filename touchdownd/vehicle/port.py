@@ -58,6 +58,22 @@ class VehicleState:
 
 
 @dataclass(frozen=True)
+class RcSample:
+    """One RC_CHANNELS from the autopilot, as it arrived (``touchdownd.daemon.rc_engage``).
+
+    ``t``: arrival (s, daemon monotonic clock); ``pwm``: chan1_raw, chan2_raw, ... (µs; 0 or
+    65535: no value); ``chancount``: the channels the receiver delivers (0: none);
+    ``receiver_ok``: False when the autopilot's newest SYS_STATUS says its RC receiver is
+    present but unhealthy (RC failsafe): the values are then not the pilot's.
+    """
+
+    t: float
+    pwm: tuple[int, ...]
+    chancount: int
+    receiver_ok: bool = True
+
+
+@dataclass(frozen=True)
 class IncomingCommand:
     """A COMMAND_LONG/INT that reached touchdownd: ``target_component`` says
     whether it was for us (our component id), a broadcast (0) or another

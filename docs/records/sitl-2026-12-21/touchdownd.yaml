@@ -1,4 +1,4 @@
-include: [../../config/default.yaml]
+include: [../../../touchdownd/defaults/default.yaml]
 daemon:
   connection: tcpout://127.0.0.1:5763
   connect_timeout_s: 30

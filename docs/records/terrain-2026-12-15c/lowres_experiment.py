@@ -1,7 +1,7 @@
-# The context experiment of README "Unmarked ground" (issue 10 status): the U-Net trained on the
+# The context experiment of docs/unmarked.md (issue 10 status): the U-Net trained on the
 # renders halved to RESxRES for BUDGET seconds; prints the validation loss per 50-step epoch and
 # the final pixel metrics. Run from the repository root:
-#   .venv/bin/python docs/terrain-2026-12-15c/lowres_experiment.py BASE DEPTH BUDGET_S RES CROP BATCH
+#   .venv/bin/python docs/records/terrain-2026-12-15c/lowres_experiment.py BASE DEPTH BUDGET_S RES CROP BATCH
 # measured: 8 4 480 256 128 32 and 8 5 480 256 192 16 (logs beside this file).
 import sys
 import time

@@ -1,7 +1,7 @@
-# The stereo check on the rendered G4S ledge across noise seeds (README "Unmarked ground", the
+# The stereo check on the rendered G4S ledge across noise seeds (docs/unmarked.md, the
 # limit under "Stereo geometric check"). Run from the repository root:
-#   .venv/bin/python docs/terrain-2026-12-15c/noise_seeds.py orig 0 0     # the check as shipped
-#   .venv/bin/python docs/terrain-2026-12-15c/noise_seeds.py B 0.08 0.001  # the stricter protrusion test tried
+#   .venv/bin/python docs/records/terrain-2026-12-15c/noise_seeds.py orig 0 0     # the check as shipped
+#   .venv/bin/python docs/records/terrain-2026-12-15c/noise_seeds.py B 0.08 0.001  # the stricter protrusion test tried
 # Prints, per seed, each world's window safety and the frames called unsafe (of 10).
 import dataclasses
 import sys

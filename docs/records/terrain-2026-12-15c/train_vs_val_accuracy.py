@@ -1,5 +1,5 @@
-# The shipped int8 model on 200 training and 200 validation renders (README "Unmarked ground"):
-#   .venv/bin/python docs/terrain-2026-12-15c/train_vs_val_accuracy.py
+# The shipped int8 model on 200 training and 200 validation renders (docs/unmarked.md):
+#   .venv/bin/python docs/records/terrain-2026-12-15c/train_vs_val_accuracy.py
 import numpy as np
 
 from touchdownd.perception.classifier import TerrainClassifier

@@ -72,3 +72,20 @@ daemon:
     # sent again every mode_retry_s and has failed (reported) after mode_confirm_s
     mode_retry_s: 0.5
     mode_confirm_s: 3.0
+    # the flight modes an engage (ground station, status socket, RC switch) is
+    # taken from, e.g. [LOITER, POSHOLD, ALT_HOLD]; [] = any. Required with an RC switch
+    engage_modes: []
+  # engaging without a ground station: a switch on the pilot's transmitter
+  # (docs/ground-stations.md). The autopilot must not use that channel itself
+  # (ArduPilot: RCn_OPTION 0, not FLTMODE_CH).
+  engage:
+    rc_channel: 0              # 0 = off; 1..18: the switch's RC channel (RC_CHANNELS)
+    rc_bands:                  # PWM (µs) [low, high] of each switch position; must not overlap
+      idle: [800, 1300]        # off (not `off:`: YAML reads that as false)
+      land: [1400, 1600]       # engages when it follows idle (edge-triggered)
+      abort: [1700, 2200]      # the ground station's abort: zero velocity, then fallback_mode
+    rc_hold_s: 0.3             # a position counts once it held this long ...
+    rc_hold_messages: 3        # ... and this many consecutive RC_CHANNELS
+    rc_stale_s: 0.5            # RC data older than this is none: the switch must pass through idle again
+    rc_rate_hz: 10.0           # RC_CHANNELS asked of the autopilot
+    rc_pad: 0                  # what "land" lands on, as NAV_LAND param3 (-1: unmarked ground)
