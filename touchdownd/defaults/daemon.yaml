@@ -48,7 +48,7 @@ daemon:
     latency_s: null
     # +- uncertainty of that capture time (s); null: max(latency / 2, one frame
     # period). A detection whose frame may straddle a gimbal/heading move larger
-    # than the pad's own angular size within it is not used (README).
+    # than the pad's own angular size within it is not used (docs/architecture.md).
     latency_jitter_s: null
   recorder:
     dir: /var/lib/touchdownd/flights
