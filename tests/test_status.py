@@ -157,9 +157,10 @@ def test_an_incomplete_line_is_dropped_after_the_line_timeout_even_as_a_slow_dri
                 line = await reader.readline()
                 try:
                     rest = await reader.read()
-                except ConnectionResetError:
-                    # the server closed with drip bytes it had not read: the kernel resets the
-                    # connection instead of closing it (a loaded machine drips past the answer)
+                except (ConnectionResetError, BrokenPipeError):
+                    # the server closed with drip bytes it had not read (the kernel resets the
+                    # connection instead of closing it), or a drip byte hit the closed socket
+                    # (the transport hands the reader that error): the close, either way
                     rest = b""
                 return line, rest, loop.time() - t0
 
@@ -167,7 +168,11 @@ def test_an_incomplete_line_is_dropped_after_the_line_timeout_even_as_a_slow_dri
             for ch in b'{"cmd": "status"' * 4:  # one byte every 0.1 s, never the newline
                 if answered.done():
                     break
-                writer.write(bytes([ch]))
+                try:
+                    writer.write(bytes([ch]))
+                    await writer.drain()
+                except (BrokenPipeError, ConnectionResetError):
+                    break  # the server closed the connection: what it is to do (the answer says why)
                 await asyncio.sleep(0.1)
             line, rest, after_s = await asyncio.wait_for(answered, 5.0)
             assert b"request line incomplete for 0.5 s" in line and rest == b""
