@@ -152,6 +152,11 @@ def test_setpoint_and_gimbal_messages_on_the_wire(cfg):
             )
             assert math.isnan(g.fields["pitch_rate"]) and math.isnan(g.fields["yaw_rate"])
             assert g.fields["flags"] == 0 and g.fields["gimbal_device_id"] == 0
+            # primary gimbal control asked for before it (PX4's manager obeys only the one in control), once:
+            # DO_GIMBAL_MANAGER_CONFIGURE with touchdownd's own system and component
+            take = copter.wait_for("COMMAND_LONG", lambda f: f["command"] == 1001, 0.1, t)
+            assert take.t <= g.t and (take.fields["param1"], take.fields["param2"]) == (1.0, 191.0)
+            assert (take.fields["param3"], take.fields["param4"]) == (-1.0, -1.0)  # secondary control unchanged
             # gimbal: rates (NaN angles), deg/s -> rad/s
             t2 = time.monotonic()
             await v.send_gimbal(mv.GimbalTarget(False, -10.0, 5.0))
@@ -159,6 +164,7 @@ def test_setpoint_and_gimbal_messages_on_the_wire(cfg):
             assert math.isnan(g.fields["pitch"]) and math.isnan(g.fields["yaw"])
             assert g.fields["pitch_rate"] == pytest.approx(math.radians(-10.0))
             assert g.fields["yaw_rate"] == pytest.approx(math.radians(5.0))
+            assert len([m for m in copter.messages("COMMAND_LONG", t) if m.fields["command"] == 1001]) == 1
             # mode change, by number, with the armed flag as the heartbeat says
             await until(lambda: v.state().armed)
             await v.set_mode("GUIDED")

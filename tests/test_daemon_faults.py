@@ -432,6 +432,11 @@ def test_px4_offboard_handover_and_hold_fallback_against_the_scripted_peer(cfg, 
             before = [s for s in setpoints(rig.copter, t) if s.t < c.t + 0.01]
             assert before and all(is_zero(s) for s in before)  # PX4 takes OFFBOARD only while setpoints stream
             await asyncio.to_thread(rig.gcs.wait_ack, NAV_LAND, ACCEPTED, 5.0, t)
+            # the gimbal through PX4's manager: primary control first, then GIMBAL_MANAGER_SET_ATTITUDE
+            # (PX4 has no handler for GIMBAL_MANAGER_SET_PITCHYAW), which the peer obeys only from 1/191
+            g = await asyncio.to_thread(rig.copter.wait_for, "GIMBAL_MANAGER_SET_ATTITUDE", None, 5.0, t)
+            assert g.src == (1, 191) and rig.copter.gimbal_control == (1, 191)
+            assert not rig.copter.messages("GIMBAL_MANAGER_SET_PITCHYAW", t)
             ta = rig.gcs.command(USER_1)
             await asyncio.to_thread(rig.gcs.wait_ack, USER_1, ACCEPTED, 5.0, ta)
             h = await asyncio.to_thread(
@@ -439,6 +444,39 @@ def test_px4_offboard_handover_and_hold_fallback_against_the_scripted_peer(cfg, 
             )
             assert h.fields["param3"] == 3  # AUTO.LOITER: PX4's HOLD
             await asyncio.to_thread(rig.gcs.wait_text, "released (HOLD confirmed)", 5.0, ta)
+            assert rig.copter.mode == "HOLD"
+            assert rig.copter.gimbal_control == (0, 0)  # given back
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_px4_refusing_offboard_fails_the_engage_without_flying(cfg, tmp_path, pad_video):
+    """PX4 answers a mode it cannot enter TEMPORARILY_REJECTED (not DENIED): touchdownd asks again
+    every mode_retry_s, streaming zeros (PX4 needs the stream), and fails the engage after
+    engage_timeout_s with the vehicle still in the pilot's mode, having flown nothing but zeros."""
+
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="HOLD", px4=True)
+        rig.copter.refuse_modes = {"OFFBOARD"}
+        rig.cfg = dataclasses.replace(
+            rig.cfg,
+            daemon=dataclasses.replace(
+                rig.cfg.daemon,
+                safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
+            ),
+        )
+        try:
+            await rig.start()
+            t = rig.gcs.command(NAV_LAND)
+            text = await asyncio.to_thread(rig.gcs.wait_text, "engage failed", 10.0, t)
+            assert "still in HOLD" in text, text
+            asks = [m for m in rig.copter.messages("COMMAND_LONG", t) if m.fields["command"] == 176]
+            assert len(asks) >= 3  # asked again (TEMPORARILY_REJECTED is no refusal)
+            assert all(is_zero(sp) for sp in setpoints(rig.copter, t))
+            await asyncio.sleep(0.5)
+            assert not setpoints(rig.copter, time.monotonic() - 0.3)  # and nothing after the failure
             assert rig.copter.mode == "HOLD"
         finally:
             await rig.close()

@@ -67,6 +67,7 @@ def good(name: str) -> dict[str, Any]:
         "CAMERA_SETTINGS": {"zoomLevel": 50.0, "mode_id": 0},
         "DISTANCE_SENSOR": {"orientation": 25, "current_distance": 1500},
         "COMMAND_ACK": {"command": 176, "result": 2, "target_component": 191},
+        "CURRENT_MODE": {"standard_mode": 0, "custom_mode": 4, "intended_custom_mode": 4},
     }[name]
 
 
@@ -170,6 +171,25 @@ def test_arbitrary_objects_of_each_type_never_raise(name, comp, f):
     v = vehicle()
     v.handle(name, comp, f, NOW)
     assert not state_is_finite_or_default(v.state())
+
+
+def test_px4s_current_mode_keeps_the_mode_fresh_between_its_1_hz_heartbeats():
+    """PX4 refuses SET_MESSAGE_INTERVAL for HEARTBEAT (1 Hz, always) but sends CURRENT_MODE at every
+    vehicle_status: the mode and its freshness come from either; the armed flag from the heartbeat only."""
+    v = vehicle()
+    offboard, hold = (6 << 16), (4 << 16) | (3 << 24)  # main << 16 | sub << 24
+    assert v.handle("CURRENT_MODE", 1, {"custom_mode": offboard}, NOW)  # before any heartbeat: not applied
+    assert v.state().flight_mode == "" and v.state().heartbeat_t == -math.inf
+    hb = {"type": 2, "autopilot": 12, "base_mode": 129, "custom_mode": offboard, "system_status": 4}
+    assert v.handle("HEARTBEAT", 1, hb, NOW)
+    assert v.handle("CURRENT_MODE", 1, {"custom_mode": hold}, NOW + 0.4)  # a pilot's HOLD, 0.6 s before the next
+    s = v.state()
+    assert (s.flight_mode, s.heartbeat_t, s.armed) == ("HOLD", NOW + 0.4, True)
+    v.handle("CURRENT_MODE", 154, {"custom_mode": offboard}, NOW + 0.5)  # not the autopilot's
+    assert v.state().flight_mode == "HOLD"
+    assert not v.handle("CURRENT_MODE", 1, {"custom_mode": -1}, NOW + 0.6)  # malformed: rejected, state kept
+    assert v.state().heartbeat_t == NOW + 0.4
+    assert STREAMS["CURRENT_MODE"] == (436, 5.0)
 
 
 # ------------------------------------------------------------------ the subscription and its supervisor

@@ -46,3 +46,34 @@ def test_the_generated_daemon_config_carries_the_commit(tmp_path):
         path = tmp_path / f"{commit}.yaml"
         _config(path, a, tmp_path / "s.sock", tmp_path / "flights")
         assert load_config(path).daemon.commit == commit
+
+
+def test_the_px4_config_names_px4_modes_and_its_offboard_link(tmp_path):
+    """``--autopilot px4``: touchdownd on PX4's offboard instance, OFFBOARD to fly, HOLD to fall back to."""
+    from touchdownd.sitl.fly import AUTOPILOTS
+
+    ap = AUTOPILOTS["px4"]
+    a = argparse.Namespace(
+        daemon_connection=ap.daemon,
+        bridge_port=8554,
+        camera="h20t-zoom",
+        zoom=3.0,
+        pad="visual-concentric",
+        commit="touchdownd",
+        handover_mode=ap.handover,
+        fallback_mode=ap.fallback,
+    )
+    path = tmp_path / "px4.yaml"
+    _config(path, a, tmp_path / "s.sock", tmp_path / "flights")
+    d = load_config(path).daemon
+    assert (d.safety.handover_mode, d.safety.fallback_mode, d.safety.land_mode) == ("OFFBOARD", "HOLD", "LAND")
+    assert d.connection == "udpin://127.0.0.1:14540"
+
+
+def test_the_px4_parameter_file_is_applied_at_boot_and_names_the_safety_parameters():
+    """sitl/px4-touchdownd.params: NAME VALUE lines that run-px4.sh turns into PX4_PARAM_NAME=VALUE."""
+    lines = [ln.split() for ln in (SITL / "px4-touchdownd.params").read_text().splitlines()]
+    p = {w[0]: float(w[1]) for w in lines if w and not w[0].startswith("#")}
+    assert p["MNT_MODE_IN"] == 4 and p["MNT_MODE_OUT"] == 2  # gimbal protocol v2 in and out
+    assert p["COM_OBL_RC_ACT"] == 5 and 0 < p["COM_OF_LOSS_T"] <= 2  # offboard lost: Hold, soon
+    assert "PX4_PARAM_$name=$value" in (SITL / "run-px4.sh").read_text()

@@ -22,6 +22,17 @@ name not there gets no answer (ArduPilot hides PLND_TYPE and the other
 PLND_* while PLND_ENABLED is 0). LANDING_TARGET (like every message) is
 recorded with its arrival time.
 
+PX4 (``px4=True``), as PX4 SITL (main 2026-06, SIH) proved it differs:
+HEARTBEAT stays at 1 Hz (PX4 refuses SET_MESSAGE_INTERVAL for it) and the
+mode also goes out in CURRENT_MODE (5 Hz here, and at once at each change);
+a refused mode is answered TEMPORARILY_REJECTED (PX4's commander never says
+DENIED to DO_SET_MODE); OFFBOARD is refused unless an offboard setpoint came
+within ``offboard_loss_s`` (COM_OF_LOSS_T), and when setpoints stop for that
+long in OFFBOARD it falls back to ``offboard_loss_mode`` (COM_OBL_RC_ACT);
+the gimbal moves on GIMBAL_MANAGER_SET_ATTITUDE only (PX4 has no handler
+for GIMBAL_MANAGER_SET_PITCHYAW), and only from the component in primary
+control (MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: ``gimbal_control``).
+
 RC: ``rc_pwm`` {channel: PWM µs} is sent as RC_CHANNELS every ``rc_period_s``
 (None: no RC_CHANNELS at all; channels not named read 1500); ``rc_receiver_ok``
 False reports the RC receiver present but unhealthy in SYS_STATUS (failsafe).
@@ -39,8 +50,13 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import development as _development  # noqa: E402  (CURRENT_MODE)
 
-from touchdownd.vehicle.mavlink import StatusTextAssembler, quaternion_from_euler_deg  # noqa: E402
+from touchdownd.vehicle.mavlink import (  # noqa: E402
+    StatusTextAssembler,
+    quaternion_from_euler_deg,
+    quaternion_to_euler_deg,
+)
 
 COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE": 0, "POSHOLD": 16, "ALT_HOLD": 2}
 RC_RECEIVER = 0x10000  # MAV_SYS_STATUS_SENSOR_RC_RECEIVER
@@ -92,6 +108,9 @@ class FakeCopter:
     rc_pwm: dict[int, int] | None = None  # RC_CHANNELS {channel 1..18: µs}; None: none sent
     rc_period_s: float = 0.1
     rc_receiver_ok: bool = True
+    offboard_loss_s: float = 1.0  # PX4: COM_OF_LOSS_T
+    offboard_loss_mode: str = "HOLD"  # PX4: COM_OBL_RC_ACT 5
+    gimbal_control: tuple[int, int] = (0, 0)  # PX4: the (system, component) in primary gimbal control
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -103,6 +122,8 @@ class FakeCopter:
         self._land_at: float | None = None
         self._gimbal_rates = (0.0, 0.0)
         self._mode_at: tuple[float, str] | None = None
+        self._setpoint_t = -math.inf  # PX4: the newest SET_POSITION_TARGET_LOCAL_NED (monotonic s)
+        self._sent_mode = self.mode  # PX4: the mode last sent in CURRENT_MODE
         self.thread = threading.Thread(target=self._run, daemon=True, name="fake-copter")
 
     def start(self) -> FakeCopter:
@@ -131,7 +152,7 @@ class FakeCopter:
     # -------------------------------------------------------------- the loop
     def _run(self) -> None:
         t0 = time.monotonic()
-        last_hb = last_fast = last_slow = last_rc = 0.0
+        last_hb = last_fast = last_slow = last_rc = last_mode = 0.0
         m = self.conn.mav
         while not self._stop.is_set():
             now = time.monotonic()
@@ -139,7 +160,14 @@ class FakeCopter:
                 self.in_air, self.armed, self._land_at = False, False, None
             if self._mode_at is not None and now >= self._mode_at[0]:
                 self.mode, self._mode_at = self._mode_at[1], None
-            if self.send_heartbeat and now - last_hb >= 0.2:
+            if self.px4 and self.mode == "OFFBOARD" and now - self._setpoint_t > self.offboard_loss_s:
+                self.mode = self.offboard_loss_mode  # offboard lost: PX4's failsafe
+            if self.px4 and self.send_heartbeat and (now - last_mode >= 0.2 or self.mode != self._sent_mode):
+                main, sub = PX4[self.mode]
+                custom = (main << 16) | (sub << 24)
+                m.send(_development.MAVLink_current_mode_message(0, custom, custom))  # not in ardupilotmega
+                self._sent_mode, last_mode = self.mode, now
+            if self.send_heartbeat and now - last_hb >= (1.0 if self.px4 else 0.2):
                 base = 1 | (128 if self.armed else 0)
                 status = 4 if self.armed else 3
                 if self.px4:
@@ -200,7 +228,9 @@ class FakeCopter:
                 else:
                     name = COPTER_NAMES.get(int(f["param2"]))
                 if name is None or name in self.refuse_modes:
-                    result = 2
+                    result = 1 if self.px4 else 2  # PX4: TEMPORARILY_REJECTED for any mode it cannot enter
+                elif self.px4 and name == "OFFBOARD" and now - self._setpoint_t > self.offboard_loss_s:
+                    result = 1  # no setpoint stream (offboardCheck: offboard_control_signal_lost)
                 elif self.mode_delay_s > 0:
                     if self._mode_at is None or self._mode_at[1] != name:  # a repeat does not push it back
                         self._mode_at = (now + self.mode_delay_s, name)
@@ -209,6 +239,13 @@ class FakeCopter:
             elif cmd == 21:
                 self.mode = "LAND"
                 self._land_at = now + self.land_s
+            elif cmd == 1001 and self.px4:
+                who = (int(f["param1"]), int(f["param2"]))
+                if who == (-3, -3):  # release, if in control
+                    if self.gimbal_control == rec.src:
+                        self.gimbal_control = (0, 0)
+                elif all(0 <= v <= 255 for v in who):
+                    self.gimbal_control = who
             elif cmd in (511, 512, 520, 1001, 205, 531):
                 pass
             else:
@@ -221,7 +258,18 @@ class FakeCopter:
                 self.conn.mav.param_value_send(
                     name.encode(), float(self.params[name]), 2, len(names), names.index(name)
                 )
-        elif kind == "GIMBAL_MANAGER_SET_PITCHYAW":
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint_t = now
+        elif kind == "GIMBAL_MANAGER_SET_ATTITUDE" and self.px4:
+            if rec.src != self.gimbal_control:
+                return  # PX4: "Ignoring gimbal_manager_set_attitude from ..."
+            q = f["q"]
+            if all(math.isfinite(v) for v in q):
+                _, pitch, yaw = quaternion_to_euler_deg(*q)
+                self.gimbal_pitch_deg, self.gimbal_yaw_deg, self._gimbal_rates = pitch, yaw, (0.0, 0.0)
+            elif math.isfinite(f["angular_velocity_y"]) and math.isfinite(f["angular_velocity_z"]):
+                self._gimbal_rates = (math.degrees(f["angular_velocity_y"]), math.degrees(f["angular_velocity_z"]))
+        elif kind == "GIMBAL_MANAGER_SET_PITCHYAW" and not self.px4:
             if not math.isnan(f["pitch"]) and not math.isnan(f["yaw"]):
                 self.gimbal_pitch_deg, self.gimbal_yaw_deg = math.degrees(f["pitch"]), math.degrees(f["yaw"])
                 self._gimbal_rates = (0.0, 0.0)

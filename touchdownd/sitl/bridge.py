@@ -1,7 +1,9 @@
 """SITL camera bridge: render the simulated gimbal camera from SITL's MAVLink.
 
-ArduPilot SITL simulates the vehicle and a servo gimbal but no camera. The
-bridge reads the vehicle's local position (LOCAL_POSITION_NED), attitude
+ArduPilot SITL simulates the vehicle and a servo gimbal but no camera (PX4
+SIH neither a camera nor a gimbal: ``touchdownd.sitl.gimbal_device`` is its
+MAVLink gimbal device, whose GIMBAL_DEVICE_ATTITUDE_STATUS comes from
+component 154 through PX4's forwarding). The bridge reads the vehicle's local position (LOCAL_POSITION_NED), attitude
 (ATTITUDE) and gimbal attitude (GIMBAL_DEVICE_ATTITUDE_STATUS, yaw relative to
 the vehicle) over its own MAVLink link, renders what the camera would see with
 the simulator's renderer (a pad at a given north/east position on textured
@@ -199,8 +201,9 @@ class TelemetryReader(threading.Thread):
             if msg.get_type() == "COMMAND_LONG":
                 self._command(conn, msg)
                 continue
-            if msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
-                continue
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            if src != (1, 1) and not (msg.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" and src[0] == 1):
+                continue  # the vehicle's pose from the autopilot; the gimbal's also from a gimbal device (PX4)
             now = time.monotonic()
             with self.lock:
                 p = self.pose
@@ -461,6 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pad-heading", type=float, default=0.0)
     p.add_argument("--ground", default="grass", choices=["grass", "gravel", "lava"])
     p.add_argument("--camera-height", type=float, default=0.0, help="camera above the vehicle's origin (m)")
+    p.add_argument("--seed", type=int, default=1, help="the rendered sensor noise's random seed")
     p.add_argument("--rate", type=float, default=15.0)
     p.add_argument("--zoom", type=float, default=1.0, help="zoom factor of the simulated lens (at start)")
     p.add_argument(
@@ -522,7 +526,7 @@ def main(argv: list[str] | None = None) -> int:
             bridges.append((depth, a.depth_port))
     else:
         ne = (a.pad_north, a.pad_east)
-        pads = PadScene(cfg, a.camera, a.pad, ne, a.pad_heading, a.ground, camera_height_m=a.camera_height)
+        pads = PadScene(cfg, a.camera, a.pad, ne, a.pad_heading, a.ground, seed=a.seed, camera_height_m=a.camera_height)
         bridges.append((Bridge(reader, pads, a.rate, zoom=a.zoom), a.port))
     for b, port in bridges:
         serve(b, a.host, port)

@@ -40,6 +40,14 @@ adds ``touchdown`` (the model's label and the vehicle's truth where SITL
 set down, ``TerrainScene.truth``), ``gave_up`` (touchdownd's words, when it
 gave up), ``candidates_picked`` and ``rejections`` (from its STATUSTEXTs).
 
+``--autopilot px4`` (``sitl/run-px4.sh``): the same flight against PX4 SIH
+(``AUTOPILOTS``: its links and mode names): MIS_TAKEOFF_ALT and NAV_TAKEOFF,
+HOLD for the hand-over, gimbal control taken before the aim, the simulated
+gimbal device (``touchdownd.sitl.gimbal_device``) started; touchdownd in
+OFFBOARD with HOLD as its fallback. ``--abort-s`` (the ground station's
+abort) and ``--kill-daemon-s`` (SIGKILL) report the autopilot's modes
+afterwards with their delays (``abort`` / ``daemon_killed``).
+
 Exit status 0 when it landed within 0.5 m (unmarked ground: on ground
 labelled safe; or, with a takeover, when the abort was clean), 1 otherwise.
 """
@@ -56,6 +64,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,9 +76,58 @@ from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.flightlog import read_log  # noqa: E402
 from touchdownd.sitl import engage as engage_by  # noqa: E402
 from touchdownd.sitl.bridge import read_stamp  # noqa: E402
+from touchdownd.vehicle import mavlink as mv  # noqa: E402
 from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
 
 GUIDED, LOITER, LAND = 4, 5, 9
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """Where each party talks to one autopilot's SITL, and the mode names the flight uses.
+
+    ``gcs``/``bridge``: pymavlink URLs of the ground station's and the camera bridge's links;
+    ``daemon``: touchdownd's ``daemon.connection``; ``hold``: the mode the pilot hands over from
+    (and takes back in); ``handover``/``fallback``: ``daemon.safety.handover_mode`` /
+    ``fallback_mode``; ``kind``: HEARTBEAT.autopilot (MAV_AUTOPILOT)."""
+
+    name: str
+    kind: int
+    gcs: str
+    bridge: str
+    daemon: str
+    hold: str
+    handover: str
+    fallback: str
+
+
+AUTOPILOTS = {
+    # run-ardupilot.sh: TCP 5760 (SERIAL0) this ground station, 5762 the bridge, 5763 touchdownd
+    "ardupilot": Autopilot(
+        "ardupilot",
+        3,
+        "tcp:127.0.0.1:5760",
+        "tcp:127.0.0.1:5762",
+        "tcpout://127.0.0.1:5763",
+        "LOITER",
+        "GUIDED",
+        "LOITER",
+    ),
+    # run-px4.sh (px4-rc.mavlink): the GCS instance on UDP 18570 (answers whoever sends to it), the
+    # offboard instance sends to 14540 (touchdownd), the gimbal instance to 13280
+    # (touchdownd.sitl.gimbal_device); run-px4.sh starts one more that sends to 14595 (the bridge)
+    "px4": Autopilot(
+        "px4",
+        12,
+        "udpout:127.0.0.1:18570",
+        "udpin:127.0.0.1:14595",
+        "udpin://127.0.0.1:14540",
+        "HOLD",
+        "OFFBOARD",
+        "HOLD",
+    ),
+}
+PX4_GIMBAL_DEVICE = "udpin:127.0.0.1:13280"
 # The floor of the measured capture-time uncertainty (s): the bridge renders
 # the newest pose it has, which is up to one 20 Hz telemetry message older
 # than the render time it stamps, and the daemon samples the same 20 Hz
@@ -136,16 +194,29 @@ def measure_mjpeg_latency(url: str, seconds: float = 5.0, wait_s: float = 30.0) 
 
 
 class GCS:
-    def __init__(self, url: str) -> None:
-        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+    """The ground station (system 255, component 190) on ``url``. ``autopilot``: HEARTBEAT.autopilot of the
+    SITL (MAV_AUTOPILOT: 3 ArduPilot, 12 PX4), for mode names; ``heartbeat``: send a GCS HEARTBEAT every
+    second (PX4's UDP GCS instance sends only to a peer it has heard from)."""
+
+    def __init__(self, url: str, autopilot: int = 3, heartbeat: bool = False) -> None:
+        # PX4: the "all" dialect, for CURRENT_MODE (436: development.xml, not ardupilotmega's)
+        dialect = "all" if autopilot == mv.MAV_AUTOPILOT_PX4 else None
+        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect=dialect)
+        self.autopilot = autopilot
+        self.heartbeat = heartbeat
+        self._last_hb = -math.inf
         self.texts: list[tuple[float, str]] = []
         self._whole = StatusTextAssembler()  # chunked texts, joined
         self.state: dict[str, Any] = {}
         self.sticks_centred = False
         self._last_rc = 0.0
+        self.custom_mode = -1  # the newest HEARTBEAT's or CURRENT_MODE's custom_mode (-1: none yet)
         self.rc_extra: dict[int, int] = {}  # channel 5..8 -> PWM (µs) overridden with the sticks (--engage rc)
 
     def pump(self, timeout: float = 0.1) -> Any:
+        if self.heartbeat and time.monotonic() - self._last_hb >= 1.0:
+            self.m.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, ACTIVE
+            self._last_hb = time.monotonic()
         if self.sticks_centred and time.monotonic() - self._last_rc > 0.5:
             # the pilot's sticks at centre: LOITER then holds position and height
             # (without RC input SITL's throttle reads low and LOITER descends)
@@ -163,6 +234,8 @@ class GCS:
                     print(f"  [{src[0]}/{src[1]}] {text}", file=sys.stderr, flush=True)
             elif msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                 self.state[kind] = msg
+                if kind in ("HEARTBEAT", "CURRENT_MODE"):
+                    self.custom_mode = int(msg.custom_mode)  # PX4: CURRENT_MODE at each change, HEARTBEAT at 1 Hz
             msg = self.m.recv_match(blocking=False)
         return None
 
@@ -185,15 +258,37 @@ class GCS:
         self.m.mav.command_long_send(1, comp, cmd, 0, *q)
 
     def mode(self) -> int:
-        hb = self.state.get("HEARTBEAT")
-        return -1 if hb is None else int(hb.custom_mode)
+        return self.custom_mode
 
     def armed(self) -> bool:
         hb = self.state.get("HEARTBEAT")
         return hb is not None and bool(hb.base_mode & 128)
 
-    def set_mode(self, mode: int) -> None:
-        self.command(176, 1 | (128 if self.armed() else 0), mode)
+    def set_mode(self, mode: int | str) -> None:
+        """DO_SET_MODE: ``mode`` an ArduPilot custom mode number, or a mode name of this autopilot
+        (``touchdownd.vehicle.mavlink.mode_name``: PX4's main/sub modes)."""
+        if isinstance(mode, str):
+            f = mv.set_mode(self.autopilot, mode, self.armed(), 1)
+            self.command(176, *(f[f"param{i}"] for i in range(1, 8)))
+        else:
+            self.command(176, 1 | (128 if self.armed() else 0), mode)
+
+    def mode_name(self) -> str:
+        """The autopilot's mode by name ("" before its first heartbeat)."""
+        return "" if self.custom_mode < 0 else mv.mode_name(self.autopilot, self.custom_mode)
+
+    def param_set(self, name: str, value: float, timeout: float = 10.0) -> None:
+        """PARAM_SET (REAL32) until the autopilot echoes the value in PARAM_VALUE."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.m.mav.param_set_send(1, 1, name.encode(), float(value), 9)
+            t = time.monotonic()
+            while time.monotonic() - t < 1.0:
+                pv = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+                if pv is not None and pv.param_id == name and abs(pv.param_value - value) < 1e-3:
+                    return
+                self.pump(0.0)
+        raise TimeoutError(f"PARAM_SET {name} {value:g}: no echo within {timeout:g} s")
 
     def ned(self) -> tuple[float, float, float]:
         p = self.state.get("LOCAL_POSITION_NED")
@@ -225,6 +320,9 @@ def _config(
     ``daemon_extra`` (lines of the ``daemon`` section) and ``extra`` (top-level sections) add to it."""
     default = CONFIG_DIR
     engage_extra, safety_extra = engage_by.daemon_settings(args)
+    modes = ""
+    if getattr(args, "handover_mode", "GUIDED") != "GUIDED":  # PX4's names (ArduPilot's are the defaults)
+        modes = f", handover_mode: {args.handover_mode}, fallback_mode: {args.fallback_mode}"
     timing = ""
     if latency and "latency_s" in latency:
         timing = f", latency_s: {latency['latency_s']}, latency_jitter_s: {latency['latency_jitter_s']}"
@@ -237,7 +335,7 @@ daemon:
   camera: {{source: "http://127.0.0.1:{args.bridge_port}/stream.mjpg", model: {args.camera},
             zoom_control: {str(_has_zoom(args)).lower()}, zoom_component: 100, fixed_zoom: {args.zoom}{timing}}}
   recorder: {{dir: {flights}}}
-  safety: {{max_distance_m: 100, max_altitude_m: 60{safety_extra}}}
+  safety: {{max_distance_m: 100, max_altitude_m: 60{modes}{safety_extra}}}
 {daemon_extra}{engage_extra}  commit: {args.commit}
 pad: {args.pad}
 {extra}"""
@@ -309,9 +407,16 @@ def _terrain_bridge_args(a: argparse.Namespace) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="touchdownd-sitl-fly", description="one SITL landing; prints a JSON summary")
-    p.add_argument("--gcs", default="tcp:127.0.0.1:5760")
-    p.add_argument("--bridge-mavlink", default="tcp:127.0.0.1:5762")
-    p.add_argument("--daemon-connection", default="tcpout://127.0.0.1:5763")
+    p.add_argument(
+        "--autopilot",
+        choices=sorted(AUTOPILOTS),
+        default="ardupilot",
+        help="which SITL runs (run-ardupilot.sh / run-px4.sh): the links' defaults and the mode names",
+    )
+    p.add_argument("--gcs", default=None, help="the ground station's pymavlink URL (default: the autopilot's)")
+    p.add_argument("--bridge-mavlink", default=None, help="the camera bridge's pymavlink URL")
+    p.add_argument("--daemon-connection", default=None, help="touchdownd's daemon.connection")
+    p.add_argument("--seed", type=int, default=1, help="the rendered camera's noise seed (the bridge's --seed)")
     p.add_argument("--bridge-port", type=int, default=8554)
     p.add_argument("--camera", default="h20t-zoom")
     p.add_argument(
@@ -322,7 +427,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pad-east", type=float, default=0.0)
     p.add_argument("--alt", type=float, default=15.0)
     p.add_argument("--timeout", type=float, default=400.0, help="engage to touchdown (s)")
-    p.add_argument("--pilot-takeover-s", type=float, default=None)
+    p.add_argument(
+        "--pilot-takeover-s", type=float, default=None, help="the pilot takes the vehicle back (in LOITER / HOLD)"
+    )
+    p.add_argument(
+        "--abort-s", type=float, default=None, help="the ground station aborts (MAV_CMD_USER_1 to 191) S s after engage"
+    )
+    p.add_argument(
+        "--kill-daemon-s",
+        type=float,
+        default=None,
+        help="SIGKILL touchdownd S s after engage: how the autopilot's offboard-loss failsafe answers",
+    )
     p.add_argument(
         "--no-aim", action="store_true", help="hand over with the camera as it is (do not aim it at the pad first)"
     )
@@ -350,6 +466,14 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.terrain and not (a.survey and a.home_crs):
         p.error("--terrain needs --survey SURVEY.laz and --home-crs X,Y")
+    ap = AUTOPILOTS[a.autopilot]
+    px4 = ap.name == "px4"
+    if px4 and (a.terrain or a.commit == "precland" or a.engage == "rc"):
+        p.error("--autopilot px4: --terrain, --commit precland and --engage rc are rehearsed on ArduPilot only")
+    a.gcs = a.gcs or ap.gcs
+    a.bridge_mavlink = a.bridge_mavlink or ap.bridge
+    a.daemon_connection = a.daemon_connection or ap.daemon
+    a.handover_mode, a.fallback_mode = ap.handover, ap.fallback
     if a.terrain:
         a.camera, a.zoom = TERRAIN_CAMERA, 1.0
     work = Path(a.workdir or tempfile.mkdtemp(prefix="touchdownd-sitl-"))
@@ -370,20 +494,23 @@ def main(argv: list[str] | None = None) -> int:
             from touchdownd.bench_terrain import cached_terrain
 
             cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
-        gcs = GCS(a.gcs)
-        gcs.m.wait_heartbeat(timeout=60)
-        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0)):
-            gcs.command(511, msg_id, 1e6 / hz)
+        gcs = GCS(a.gcs, ap.kind, heartbeat=px4)
+        gcs.wait(lambda: "HEARTBEAT" in gcs.state, 60, "the autopilot's heartbeat")
+        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0), *([(436, 5.0)] if px4 else [])):
+            gcs.command(511, msg_id, 1e6 / hz)  # PX4: HEARTBEAT stays 1 Hz; CURRENT_MODE (436) shows each change
         gcs.wait(lambda: gcs.mode() >= 0, 30, "heartbeat")
-        # EKF ready = arming works: retry until it does (about 40 s after boot)
-        end = time.monotonic() + 180
-        while not gcs.armed():
-            if time.monotonic() > end:
-                raise TimeoutError("could not arm within 180 s (EKF not ready?)")
-            gcs.set_mode(GUIDED)
-            gcs.command(400, 1)
-            gcs.idle(2.0)
-        gcs.command(22, 0, 0, 0, 0, 0, 0, a.alt)
+        if px4:
+            _px4_takeoff(gcs, a.alt)
+        else:
+            # EKF ready = arming works: retry until it does (about 40 s after boot)
+            end = time.monotonic() + 180
+            while not gcs.armed():
+                if time.monotonic() > end:
+                    raise TimeoutError("could not arm within 180 s (EKF not ready?)")
+                gcs.set_mode(GUIDED)
+                gcs.command(400, 1)
+                gcs.idle(2.0)
+            gcs.command(22, 0, 0, 0, 0, 0, 0, a.alt)
         gcs.wait(lambda: -gcs.ned()[2] > a.alt - 0.5, 60, f"takeoff to {a.alt} m")
         if a.terrain and (a.start_north or a.start_east):
             # to the start point, as a pilot would fly there before handing over (position target, GUIDED)
@@ -395,10 +522,18 @@ def main(argv: list[str] | None = None) -> int:
                 90,
                 f"the start point {a.start_north:g} m N, {a.start_east:g} m E",
             )
-        gcs.sticks_centred = True
+        gcs.sticks_centred = not px4  # ArduPilot's LOITER reads the sticks; PX4's HOLD needs none
         gcs.idle(3.0)
-        gcs.set_mode(LOITER)  # the pilot holds position before handing over
-        gcs.wait(lambda: gcs.mode() == LOITER, 10, "LOITER")
+        gcs.set_mode(ap.hold)  # the pilot holds position before handing over
+        gcs.wait(lambda: gcs.mode_name() == ap.hold, 10, ap.hold)
+        if px4:  # the simulated gimbal device PX4's gimbal manager drives (SIH has no gimbal)
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "touchdownd.sitl.gimbal_device", "--mavlink", PX4_GIMBAL_DEVICE],
+                    stdout=(work / "gimbal.log").open("wb"),
+                    stderr=subprocess.STDOUT,
+                )
+            )
         scene_args = (
             _terrain_bridge_args(a)
             if a.terrain
@@ -417,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
                 str(a.bridge_port),
                 "--zoom",
                 str(a.zoom),
+                "--seed",
+                str(a.seed),
                 *scene_args,
             ],
             stdout=(work / "bridge.log").open("wb"),
@@ -458,6 +595,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.terrain:
             gcs.command(1000, -20.0, 0.0, math.nan, math.nan, 0, 0, 0)  # ahead, a little down: nothing is aimed at
         elif not a.no_aim:
+            if px4:  # PX4's gimbal manager obeys only the component in control: take it, as QGroundControl does
+                gcs.command(1001, 255, 190, -1, -1, 0, 0, 0)
+                gcs.idle(0.5)
             aim_pitch = -math.degrees(math.atan2(a.alt, math.hypot(a.pad_north, a.pad_east)))
             aim_yaw = math.degrees(math.atan2(a.pad_east, a.pad_north)) - _heading(gcs)
             gcs.command(1000, aim_pitch, (aim_yaw + 180) % 360 - 180, math.nan, math.nan, 0, 0, 0)
@@ -471,22 +611,38 @@ def main(argv: list[str] | None = None) -> int:
             gcs.command(21, 0, 0, -1.0 if a.terrain else 0.0, comp=191)  # param3 -1: unmarked ground
             gcs.wait(lambda: any("engaged" in t for ts, t in gcs.texts if ts >= t_engage), 15, "engaged")
         t_engage = time.monotonic() if a.engage != "mavlink" else t_engage
-        takeover_t = None
+        takeover_t = abort_t = kill_t = None
+        commit_ne: tuple[float, float, float] | None = None
+        modes_seen: list[tuple[float, str]] = []  # (monotonic s, the autopilot's mode) at each change
         end = t_engage + a.timeout
         while time.monotonic() < end:
             gcs.pump()
-            if (
-                a.pilot_takeover_s is not None
-                and takeover_t is None
-                and time.monotonic() - t_engage > a.pilot_takeover_s
-            ):
-                takeover_t = time.monotonic()
-                gcs.set_mode(LOITER)
+            now = time.monotonic()
+            if not modes_seen or modes_seen[-1][1] != gcs.mode_name():
+                modes_seen.append((now, gcs.mode_name()))
+            if commit_ne is None and any(t.startswith("touchdownd: commit") for ts, t in gcs.texts if ts >= t_engage):
+                commit_ne = gcs.ned()  # where the autopilot's LAND took over (this station's newest position)
+            if a.pilot_takeover_s is not None and takeover_t is None and now - t_engage > a.pilot_takeover_s:
+                takeover_t = now
+                gcs.set_mode(ap.hold if px4 else LOITER)
             if takeover_t is not None and any("aborted: pilot" in t for ts, t in gcs.texts if ts >= takeover_t):
                 gcs.idle(2.0)
                 break
-            if gcs.landed() and gcs.mode() == LAND:
+            if a.abort_s is not None and abort_t is None and now - t_engage > a.abort_s:
+                abort_t = now
+                gcs.command(mv.MAV_CMD_USER_1, comp=191)  # the ground station's abort
+            if abort_t is not None and now - abort_t > 15.0:
+                break  # time for the hold, the fallback and its confirmation
+            if a.kill_daemon_s is not None and kill_t is None and now - t_engage > a.kill_daemon_s:
+                kill_t = now
+                daemon.kill()  # SIGKILL: no shutdown, no hand-back; the setpoints just stop
+            if kill_t is not None and now - kill_t > 15.0:
+                break  # time for the offboard-loss failsafe
+            if gcs.landed() and gcs.mode_name() == "LAND":
                 break
+            if px4 and any("touchdownd: released" in t for ts, t in gcs.texts if ts >= t_engage):
+                gcs.idle(2.0)
+                break  # it handed the vehicle back (a fault's hold, an abort): nothing more will happen
             if a.terrain and any("touchdownd: released" in t for ts, t in gcs.texts if ts >= t_engage):
                 gcs.idle(1.0)
                 break  # it gave up (or held after a fault) and handed the vehicle back
@@ -511,10 +667,18 @@ def main(argv: list[str] | None = None) -> int:
         if a.terrain:
             summary.update(_terrain_summary(a, gcs, t_engage, (n, e)))
         if takeover_t is not None:
-            summary["pilot_takeover"] = _takeover(flights, takeover_t, gcs)
+            summary["pilot_takeover"] = _takeover(flights, takeover_t, gcs, ap.hold if px4 else "LOITER")
+        elif abort_t is not None:
+            summary["abort"] = _after(modes_seen, abort_t, gcs, a.fallback_mode)
+            summary["abort"]["statustext"] = [t for ts, t in gcs.texts if ts >= abort_t and t.startswith("touchdownd")]
+        elif kill_t is not None:
+            summary["daemon_killed"] = _after(modes_seen, kill_t, gcs, None)
+            summary["daemon_killed"]["autopilot_texts"] = [
+                t for ts, t in gcs.texts if ts >= kill_t and not t.startswith("touchdownd")
+            ]
         elif gcs.landed():
             err = math.hypot(n - a.pad_north, e - a.pad_east) if not a.terrain else math.nan
-            committed = gcs.mode() == LAND  # touchdown through touchdownd's commit (the autopilot's LAND)
+            committed = gcs.mode_name() == "LAND"  # touchdown through touchdownd's commit (the autopilot's LAND)
             summary.update(
                 landed=True,
                 committed=committed,
@@ -523,6 +687,12 @@ def main(argv: list[str] | None = None) -> int:
             )
             if committed and said_landed():
                 summary["mode_sequence"].append("landed")
+            if commit_ne is not None and not a.terrain:
+                # how far off the pad the autopilot's LAND began, and its height: the rest of error_m is the LAND's
+                summary["at_commit"] = {
+                    "error_m": round(math.hypot(commit_ne[0] - a.pad_north, commit_ne[1] - a.pad_east), 3),
+                    "height_m": round(-commit_ne[2], 2),
+                }
         if a.commit == "precland":
             summary["precland"] = _precland(flights, gcs, t_engage, Path(a.sitl_logs) if a.sitl_logs else None)
     except (TimeoutError, OSError, ConnectionError) as ex:
@@ -538,6 +708,9 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(summary, indent=2))
     if "pilot_takeover" in summary:
         return 0 if summary["pilot_takeover"].get("ok") else 1
+    for part in ("abort", "daemon_killed"):
+        if part in summary:
+            return 0 if summary[part].get("ok", True) else 1
     if a.terrain:
         td = summary.get("touchdown") or {}
         return 0 if summary["landed"] and summary.get("committed") and td.get("label_safe") else 1
@@ -659,8 +832,36 @@ def _camera_ready(sock: Path, terrain: bool = False) -> bool:
     return all(want.values())
 
 
-def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:
-    """How long setpoints went on after the pilot's switch (monotonic clocks agree across processes)."""
+def _px4_takeoff(gcs: GCS, alt: float, timeout: float = 120.0) -> None:
+    """PX4: MIS_TAKEOFF_ALT = ``alt`` (m above home), then MAV_CMD_NAV_TAKEOFF with NaN (its param7 is an
+    AMSL altitude: NaN takes MIS_TAKEOFF_ALT) and arm, both again each second until armed (the position
+    estimate comes about 3 s after start; ../shared/MAVLINK-NOTES.md). PX4 then holds (AUTO_LOITER)."""
+    gcs.param_set("MIS_TAKEOFF_ALT", alt)
+    nan = math.nan
+    end = time.monotonic() + timeout
+    while not gcs.armed():
+        if time.monotonic() > end:
+            raise TimeoutError(f"PX4 did not arm within {timeout:g} s")
+        gcs.command(22, 0, 0, 0, nan, nan, nan, nan)
+        gcs.command(400, 1)
+        gcs.idle(1.0)
+    gcs.command(22, 0, 0, 0, nan, nan, nan, nan)
+
+
+def _after(modes_seen: list[tuple[float, str]], t0: float, gcs: GCS, want: str | None) -> dict[str, Any]:
+    """The autopilot's modes from ``t0`` on (each with its delay, s, from the heartbeats this ground station
+    read), the last one, and (``want``) whether it ended there."""
+    after = [(round(t - t0, 2), m) for t, m in modes_seen if t >= t0]
+    out: dict[str, Any] = {"modes_after": after, "mode_after": gcs.mode_name()}
+    if want is not None:
+        out["want"] = want
+        out["ok"] = gcs.mode_name() == want
+    return out
+
+
+def _takeover(flights: Path, takeover_t: float, gcs: GCS, hold: str = "LOITER") -> dict[str, Any]:
+    """How long setpoints went on after the pilot's switch to ``hold`` (monotonic clocks agree across
+    processes)."""
     logs = sorted(flights.glob("flight-*.jsonl"))
     if not logs:
         return {"ok": False, "why": "no flight log"}
@@ -674,11 +875,11 @@ def _takeover(flights: Path, takeover_t: float, gcs: GCS) -> dict[str, Any]:
     after = last_cmd_t - takeover_t
     said = any("aborted: pilot" in t for ts, t in gcs.texts if ts >= takeover_t)
     return {
-        "ok": said and end_reason == "aborted: pilot" and after <= 0.5 and gcs.mode() == LOITER,
+        "ok": said and end_reason == "aborted: pilot" and after <= 0.5 and gcs.mode_name() == hold,
         "setpoints_after_takeover_s": round(after, 3),
         "log_reason": end_reason,
         "statustext": said,
-        "mode_after": gcs.mode(),
+        "mode_after": gcs.mode() if hold == "LOITER" else gcs.mode_name(),
     }
 
 

@@ -18,6 +18,10 @@ Frames and signs
   "follow"), NaN for unused fields. ArduPilot takes either both angles or
   both rates, not one of each, so a mixed command is sent as rates, the angle
   axis closed on the reported attitude (``gimbal_rates``).
+* PX4 has no handler for GIMBAL_MANAGER_SET_PITCHYAW: to PX4 the same
+  request goes as GIMBAL_MANAGER_SET_ATTITUDE (``gimbal_manager_attitude``),
+  after DO_GIMBAL_MANAGER_CONFIGURE has given touchdownd primary control
+  (``gimbal_take_control``: PX4's manager ignores everyone else).
 * DO_MOUNT_CONTROL fallback (mounts without the v2 protocol): angles in deg,
   MAV_MOUNT_MODE_MAVLINK_TARGETING; rates are integrated over one control
   period onto the reported attitude.
@@ -38,6 +42,7 @@ MAV_FRAME_BODY_NED = 8
 VELOCITY_YAWRATE_TYPE_MASK = 0x5C7
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_MOUNT_CONTROL = 205
+MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE = 1001
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_USER_1 = 31010
 MAV_CMD_SET_CAMERA_ZOOM = 531
@@ -259,6 +264,51 @@ def gimbal_manager_pitchyaw(target: GimbalTarget, target_system: int, target_com
         "pitch_rate": pr,
         "yaw_rate": yr,
     }
+
+
+GIMBAL_MANAGER_FLAGS_ROLL_LOCK = 4
+GIMBAL_MANAGER_FLAGS_PITCH_LOCK = 8
+
+
+def gimbal_manager_attitude(target: GimbalTarget, target_system: int, target_component: int = 1) -> dict[str, Any]:
+    """GIMBAL_MANAGER_SET_ATTITUDE fields: what PX4's gimbal manager reads (it has no handler for
+    GIMBAL_MANAGER_SET_PITCHYAW: PX4 main 2026-06, mavlink_receiver.cpp). Angles: the quaternion of
+    (roll 0, pitch, yaw), pitch against the horizon (ROLL_LOCK | PITCH_LOCK), yaw relative to the
+    vehicle's nose (no YAW_LOCK: follow); angular velocities NaN. Rates: a NaN quaternion and the
+    rates (rad/s) about the gimbal's y (pitch) and z (yaw) axes, roll rate 0."""
+    nan = float("nan")
+    flags = GIMBAL_MANAGER_FLAGS_ROLL_LOCK | GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+    if target.angles:
+        q, rates = quaternion_from_euler_deg(0.0, target.pitch, target.yaw), (nan, nan, nan)
+    else:
+        q, rates = [nan] * 4, (0.0, math.radians(target.pitch), math.radians(target.yaw))
+    return {
+        "target_system": target_system,
+        "target_component": target_component,
+        "flags": flags,
+        "gimbal_device_id": 0,  # primary gimbal
+        "q": q,
+        "angular_velocity_x": rates[0],
+        "angular_velocity_y": rates[1],
+        "angular_velocity_z": rates[2],
+    }
+
+
+def gimbal_take_control(own_system: int, own_component: int, target_system: int, target_component: int = 1) -> dict:
+    """COMMAND_LONG MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: primary control to (``own_system``,
+    ``own_component``), secondary unchanged (-1), gimbal device 0 (all/primary)."""
+    return command_long(
+        target_system,
+        target_component,
+        MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+        float(own_system),
+        float(own_component),
+        -1.0,
+        -1.0,
+        0.0,
+        0.0,
+        0.0,
+    )
 
 
 def mount_control(

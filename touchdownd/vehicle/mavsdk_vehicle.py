@@ -13,7 +13,9 @@ Why MavlinkDirect rather than MAVSDK's Offboard, Action and Gimbal plugins
   UNKNOWN; the supervisor needs the exact mode, so HEARTBEAT.custom_mode is
   read from the autopilot (component 1).
 * The gimbal plugin waits ~5 s for GIMBAL_DEVICE_INFORMATION, which
-  ArduPilot never sends; GIMBAL_MANAGER_SET_PITCHYAW to device 0 works at once.
+  ArduPilot never sends; GIMBAL_MANAGER_SET_PITCHYAW to device 0 works at once
+  (PX4: GIMBAL_MANAGER_SET_ATTITUDE, after taking primary control: ``take_gimbal``).
+* PX4's HEARTBEAT is 1 Hz whatever we ask; its CURRENT_MODE keeps the mode fresh.
 
 So MAVSDK does the link (every URL kind, heartbeats as component 191, the
 server component that receives commands addressed to us) and raw messages
@@ -77,7 +79,11 @@ log = logging.getLogger(__name__)
 
 # messages we read, and the rate (Hz) we ask the autopilot for
 STREAMS: dict[str, tuple[int, float]] = {
-    "HEARTBEAT": (0, 5.0),  # pilot mode changes within 0.2 s (default 1 Hz)
+    "HEARTBEAT": (0, 5.0),  # pilot mode changes within 0.2 s (default 1 Hz; PX4 refuses: stays 1 Hz)
+    # the mode again, as PX4 sends it at each vehicle_status (2 Hz and at every change; our request
+    # caps it at 5 Hz): its heartbeat stays at 1 Hz (its set_message_interval refuses HEARTBEAT), too
+    # slow for telemetry_timeout_s 1 s and a takeover seen within 0.5 s
+    "CURRENT_MODE": (436, 5.0),
     "ATTITUDE": (30, 20.0),
     "GLOBAL_POSITION_INT": (33, 5.0),
     "LOCAL_POSITION_NED": (32, 5.0),
@@ -103,8 +109,15 @@ MAV_STATE_ACTIVE = 4
 
 
 def _json(fields: dict[str, Any]) -> str:
-    """MAVSDK's JSON parser rejects NaN; null goes on the wire as NaN (checked)."""
-    return json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in fields.items()})
+    """MAVSDK's JSON parser rejects NaN; null goes on the wire as NaN (checked, in arrays too:
+    GIMBAL_MANAGER_SET_ATTITUDE's q)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return None if isinstance(v, float) and math.isnan(v) else v
+
+    return json.dumps({k: clean(v) for k, v in fields.items()})
 
 
 def _link_kind(url: str) -> bool:
@@ -242,6 +255,7 @@ class MavsdkVehicle:
         self._rc_listeners: list[Callable[[RcSample], None]] = []  # ``on_rc_channels``
         self._rc_receiver_ok = True  # the newest SYS_STATUS: the RC receiver is not present-and-unhealthy
         self._on_demand: set[str] = set()  # ``ON_DEMAND`` messages subscribed to
+        self._gimbal_taken = False  # primary gimbal control asked for since the last release (``send_gimbal``)
 
     # ---------------------------------------------------------------- link
     def on_command(
@@ -486,6 +500,14 @@ class MavsdkVehicle:
             )
             if not self._landed_known:
                 s = replace(s, in_air=armed and status == MAV_STATE_ACTIVE)
+        elif name == "CURRENT_MODE":
+            # the autopilot's mode, as its heartbeat's custom_mode (PX4: main << 16 | sub << 24); the
+            # heartbeat's freshness too (``heartbeat_t`` is how fresh the mode is), once the heartbeat
+            # has said which autopilot this is. Armed state: from the heartbeat only
+            if not s.autopilot:
+                return
+            custom = _int(f, "custom_mode", 0, 0xFFFFFFFF)
+            s = replace(s, heartbeat_t=now, flight_mode=mv.mode_name(self._autopilot_id, custom))
         elif name == "ATTITUDE":
             roll, pitch, yaw = (_num(f, k, -ANGLE_MAX_RAD, ANGLE_MAX_RAD) for k in ("roll", "pitch", "yaw"))
             rate = _num(f, "yawspeed", -RATE_MAX_RAD_S, RATE_MAX_RAD_S)
@@ -612,7 +634,22 @@ class MavsdkVehicle:
             f = mv.mount_control(target, pan, tilt, self.period_s, self._target_system)
             await self._send("COMMAND_LONG", f)
         else:
-            await self._send("GIMBAL_MANAGER_SET_PITCHYAW", mv.gimbal_manager_pitchyaw(target, self._target_system))
+            if not self._gimbal_taken:
+                await self.take_gimbal()
+            if self._autopilot_id == mv.MAV_AUTOPILOT_PX4:  # PX4 reads only GIMBAL_MANAGER_SET_ATTITUDE
+                await self._send("GIMBAL_MANAGER_SET_ATTITUDE", mv.gimbal_manager_attitude(target, self._target_system))
+            else:
+                f = mv.gimbal_manager_pitchyaw(target, self._target_system)
+                await self._send("GIMBAL_MANAGER_SET_PITCHYAW", f)
+
+    async def take_gimbal(self) -> None:
+        """Ask for primary control of the gimbal: MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE with our own system and
+        component (``mv.gimbal_take_control``). PX4's gimbal manager (MNT_MODE_IN 4) ignores
+        GIMBAL_MANAGER_SET_PITCHYAW from anyone else; ArduPilot records it. Sent once before the first
+        gimbal setpoint after each release, never again on its own: a pilot who takes the gimbal keeps it."""
+        f = mv.gimbal_take_control(self._own_system, self.component_id, self._target_system)
+        await self._send("COMMAND_LONG", f)
+        self._gimbal_taken = True
 
     async def send_zoom(self, zoom: float) -> None:
         if self.zoom_range is None:
@@ -630,6 +667,7 @@ class MavsdkVehicle:
     async def release_gimbal(self) -> None:
         """Give the gimbal back: MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE with -3 (release) for primary control."""
         await self._send("COMMAND_LONG", mv.command_long(self._target_system, 1, 1001, -3.0, -3.0, -1.0, -1.0))
+        self._gimbal_taken = False
 
     async def landing_target(self, capture_t: float, angle_x_rad: float, angle_y_rad: float) -> None:
         """LANDING_TARGET through MavlinkDirect (the same raw path as every setpoint): see ``mv.landing_target``."""

@@ -21,7 +21,8 @@ class VehicleState:
     """Newest telemetry, with the arrival time of each part (-inf: never).
 
     ``t`` is the arrival of the newest attitude, ``heartbeat_t`` of the
-    newest autopilot heartbeat (flight mode, armed); ``gimbal_t`` of
+    newest autopilot heartbeat (flight mode, armed) or mode report
+    (CURRENT_MODE: the mode only; PX4's heartbeat is 1 Hz); ``gimbal_t`` of
     the gimbal attitude; ``zoom_t`` of a zoom report (NaN zoom: none).
     ``north_m``/``east_m``: local position (NED origin), for limits only.
     ``altitude_m``: above home. ``yaw_rate_deg_s``: body yaw rate.
