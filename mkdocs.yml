@@ -38,6 +38,7 @@ nav:
       - MAVLink signing: signing.md
       - Troubleshooting: troubleshooting.md
   - SITL rehearsal: sitl.md
+  - PX4: px4.md
   - DJI (PSDK): psdk.md
   - Marker systems: markers.md
   - Unmarked ground:

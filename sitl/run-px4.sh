@@ -22,6 +22,8 @@
 #     this script starts (px4-mavlink start -u 14590 -o 14595 -m onboard -f):
 #     renders the camera from PX4's pose and the gimbal's; it is also the zoom
 #     camera (component 100);
+#   landing_target_estimator (PX4's, for --commit precland: the daemon's
+#     LANDING_TARGETs into PRECLAND);
 #   touchdownd (udpin://127.0.0.1:14540, the offboard instance), handover_mode
 #     OFFBOARD, fallback_mode HOLD.
 # Prints fly.py's JSON summary (landed, error_m, time_s, mode_sequence); exit 0
@@ -75,6 +77,12 @@ for _ in $(seq 150); do   # its shell server answers once px4 has started
 done
 if ((!up)); then
     echo "run-px4.sh: could not start the bridge's MAVLink instance: $(tail -3 "$work/bridge-link.log")" >&2
+    exit 1
+fi
+# PX4's precision landing (daemon.commit: precland) needs its landing target estimator, which only
+# IR-LOCK airframes start; on a vehicle: `landing_target_estimator start` in the SD card's etc/extras.txt
+if ! "$build/bin/px4-landing_target_estimator" start > "$work/lte.log" 2>&1; then
+    echo "run-px4.sh: could not start landing_target_estimator: $(tail -3 "$work/lte.log")" >&2
     exit 1
 fi
 cd "$repo"

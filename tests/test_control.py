@@ -99,3 +99,74 @@ def test_an_exception_in_the_tick_is_reported_and_holds_an_owned_vehicle(cfg):
     assert c.sup.engagement is Engagement.HOLDING and "internal error" in c.sup.reason
     assert sent == [(0.0, 0.0, 0.0, 0.0)] and any("state exploded" in t for t in said) and c.ticks == 1
     assert any("state exploded" in e for e in c.errors)
+
+
+class _Recorder:
+    """A vehicle that records what the controller asks of it."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    async def set_mode(self, mode: str) -> None:
+        self.calls.append(("mode", mode))
+
+    async def land(self) -> None:
+        self.calls.append(("land",))
+
+    async def send_zoom(self, zoom: float) -> None:
+        self.calls.append(("zoom", zoom))
+
+
+def _px4_precland_controller(cfg) -> tuple[Controller, _Recorder]:
+    import dataclasses
+
+    dm = cfg.daemon
+    cfg = dataclasses.replace(
+        cfg,
+        daemon=dataclasses.replace(
+            dm,
+            commit="precland",
+            camera=dataclasses.replace(dm.camera, model="h20t-zoom", zoom_control=True),
+            safety=dataclasses.replace(dm.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
+        ),
+    )
+    c = controller(cfg)
+    rec = _Recorder()
+    c.vehicle = rec  # type: ignore[assignment]
+    c.plnd_params = {"LTEST_SENS_ROT": 2}
+    c.sup = SupervisorState(engagement=Engagement.ENGAGED, since=90.0, engaged_t=90.0, modes=("OFFBOARD",))
+
+    async def say(text: str, severity: int) -> None:
+        rec.calls.append(("say", text))
+
+    c.say = say  # type: ignore[assignment]
+    return c, rec
+
+
+@pytest.mark.parametrize("estimate_age_s, precland", [(0.3, True), (1.5, False), (math.inf, False)])
+def test_px4_commit_is_precland_only_on_a_fresh_estimate_and_then_zooms_out(cfg, estimate_age_s, precland):
+    """PX4: PRECLAND (DO_SET_MODE) when its landing_target_estimator echoed an estimate within 1 s,
+    the plain LAND otherwise; the zoom goes fully out for the precision landing only. The commit's
+    mode is the one the supervisor then owns and waits for."""
+    import asyncio
+
+    from touchdownd.records import Command, Mode
+
+    c, rec = _px4_precland_controller(cfg)
+    vs = VehicleState(**{**vehicle(100.0, 0.0).__dict__, "autopilot": "px4", "flight_mode": "OFFBOARD"})
+    vs = VehicleState(**{**vs.__dict__, "autopilot_target_t": 100.0 - estimate_age_s})
+    asyncio.run(c._execute(Command(t=100.0, mode=Mode.COMMIT), vs, 100.0))
+    acts = [x for x in rec.calls if x[0] != "say"]
+    texts = [x[1] for x in rec.calls if x[0] == "say"]
+    if precland:
+        assert acts == [("mode", "PRECLAND"), ("zoom", 1.0)], rec.calls
+        assert c.sup.request.mode == "PRECLAND" and c.sup.request.via == "mode" and "PRECLAND" in c.sup.modes
+        assert any(t.startswith("commit: PRECLAND") for t in texts), texts
+    else:
+        assert acts == [("land",)], rec.calls
+        assert c.sup.request.mode == "LAND" and c.sup.request.via == "land"
+        assert any("landing_target_estimator" in t for t in texts), texts
+    # once committed, a second commit tick sends nothing more
+    rec.calls.clear()
+    asyncio.run(c._execute(Command(t=100.05, mode=Mode.COMMIT), vs, 100.05))
+    assert [x for x in rec.calls if x[0] != "say"] == []

@@ -828,6 +828,119 @@ def test_precland_on_an_autopilot_without_it_commits_with_a_plain_land_and_says_
     run(go())
 
 
+# ------------------------------------------------------------------ daemon.commit: precland on PX4
+def _px4_precland(rig: Rig, sens_rot: float = 2.0, estimator: bool = True) -> None:
+    rig.cfg = dataclasses.replace(
+        _precland(rig.cfg),
+        daemon=dataclasses.replace(
+            _precland(rig.cfg).daemon,
+            safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
+        ),
+    )
+    rig.copter.params = {"LTEST_SENS_ROT": sens_rot}
+    rig.copter.target_estimator = estimator
+
+
+async def _px4_commit_after_descent(rig: Rig, echo_first: bool) -> float:
+    """Engage; the policy forced into its descent with the gimbal fixed at the pad video's pose (the
+    LANDING_TARGETs stream); with ``echo_first`` wait for PX4's first echoed estimate; then force the
+    commit. Returns the time of the commit."""
+    from touchdownd.records import Mode
+
+    rig.copter.land_s = 30.0
+    await rig.engage()
+    c = rig.copter
+    c._gimbal_rates = (0.0, 0.0)
+    c.gimbal_pitch_deg, c.gimbal_yaw_deg = -45.0, 0.0
+    d = rig.daemon
+    d.controller.policy = dataclasses.replace(d.controller.policy, mode=Mode.DESCENT, mode_since=time.monotonic())
+    await until(lambda: len(rig.copter.messages("LANDING_TARGET")) >= 3, 5.0, "LANDING_TARGETs in the descent")
+    if echo_first:
+        await until(lambda: math.isfinite(rig.vehicle.state().autopilot_target_t), 5.0, "PX4's echoed estimate")
+    else:
+        await asyncio.sleep(1.5)
+    t = time.monotonic()
+    d.controller.policy = dataclasses.replace(d.controller.policy, mode=Mode.COMMIT, mode_since=t)
+    return t
+
+
+def test_px4_precland_commits_with_precland_on_its_echoed_estimate(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="HOLD", px4=True)
+        _px4_precland(rig)
+        try:
+            await rig.start()
+            t = await _px4_commit_after_descent(rig, echo_first=True)
+            text = await asyncio.to_thread(rig.gcs.wait_text, "commit: PRECLAND", 5.0, t - 0.1)
+            assert "estimate" in text
+            m = await asyncio.to_thread(
+                rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == 176 and f["param2"] == 4, 5.0, t
+            )
+            assert m.fields["param3"] == 9  # AUTO / PRECLAND, not NAV_LAND
+            assert not [x for x in rig.copter.messages("COMMAND_LONG", t) if x.fields["command"] == NAV_LAND]
+            await until(lambda: rig.copter.mode == "PRECLAND", 5.0, "PRECLAND")
+            await asyncio.sleep(1.0)
+            assert rig.daemon.sup.engagement.value == "engaged" and rig.daemon.sup.request is None  # confirmed
+            assert rig.copter.mode == "PRECLAND"
+            n = len(rig.copter.messages("LANDING_TARGET", t + 0.5))
+            assert n >= 5, f"{n} LANDING_TARGETs after the commit"  # still feeding PX4's estimator
+            ask = [x for x in rig.copter.messages("COMMAND_LONG") if x.fields["command"] == 511]
+            assert any(x.fields["param1"] == 149 for x in ask)  # it asked for PX4's estimate
+            t_pilot = time.monotonic()
+            rig.copter.mode = "POSCTL"  # the pilot takes over during PX4's precision landing
+            await asyncio.to_thread(rig.gcs.wait_text, "aborted: pilot", 5.0, t_pilot)
+            await asyncio.sleep(1.0)
+            late = [x for x in rig.copter.messages("LANDING_TARGET", t_pilot) if x.t > t_pilot + 0.5]
+            assert not late and not [s for s in setpoints(rig.copter, t_pilot) if s.t > t_pilot + 0.5]
+            assert rig.copter.mode == "POSCTL"
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_px4_precland_without_an_echoed_estimate_commits_with_a_plain_land_and_says_why(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="HOLD", px4=True)
+        _px4_precland(rig, estimator=False)  # landing_target_estimator not started
+        try:
+            await rig.start()
+            t = await _px4_commit_after_descent(rig, echo_first=False)
+            text = await asyncio.to_thread(rig.gcs.wait_text, "commit: plain LAND", 5.0, t - 0.1)
+            assert "landing_target_estimator" in text, text
+            await asyncio.to_thread(rig.copter.wait_for, "COMMAND_LONG", lambda f: f["command"] == NAV_LAND, 5.0, t)
+            await until(lambda: rig.copter.mode == "LAND", 5.0, "LAND")
+            modes = [x for x in rig.copter.messages("COMMAND_LONG", t) if x.fields["command"] == 176]
+            assert not [x for x in modes if (x.fields["param2"], x.fields["param3"]) == (4, 9)]
+        finally:
+            await rig.close()
+
+    run(go())
+
+
+def test_px4_with_another_target_sensor_rotation_never_streams_and_says_so(cfg, tmp_path, pad_video):
+    async def go():
+        rig = Rig(cfg, tmp_path, pad_video, mode="HOLD", px4=True)
+        _px4_precland(rig, sens_rot=0.0)  # PX4 would read our angles turned by 90 deg
+        try:
+            await rig.start()
+            t = time.monotonic()
+            await rig.engage()
+            await asyncio.to_thread(rig.gcs.wait_text, "precland: PX4 not set up (LTEST_SENS_ROT=0", 8.0, t)
+            d = rig.daemon
+            from touchdownd.records import Mode
+
+            d.controller.policy = dataclasses.replace(
+                d.controller.policy, mode=Mode.DESCENT, mode_since=time.monotonic()
+            )
+            await asyncio.sleep(1.5)
+            assert not rig.copter.messages("LANDING_TARGET")
+        finally:
+            await rig.close()
+
+    run(go())
+
+
 # ------------------------------------------------------------------ frame timing
 class _DelayedStream:
     """A ``cv2.VideoCapture`` stand-in for a network camera whose frames arrive ``delay_s``

@@ -77,3 +77,8 @@ def test_the_px4_parameter_file_is_applied_at_boot_and_names_the_safety_paramete
     assert p["MNT_MODE_IN"] == 4 and p["MNT_MODE_OUT"] == 2  # gimbal protocol v2 in and out
     assert p["COM_OBL_RC_ACT"] == 5 and 0 < p["COM_OF_LOSS_T"] <= 2  # offboard lost: Hold, soon
     assert "PX4_PARAM_$name=$value" in (SITL / "run-px4.sh").read_text()
+    # precision landing: the sensor rotation the daemon's angles need, no climbing search on a lost target
+    from touchdownd.precland import PX4_LTEST_SENS_ROT
+
+    assert p["LTEST_SENS_ROT"] == PX4_LTEST_SENS_ROT and p["PLD_SRCH_TOUT"] == 0
+    assert "px4-landing_target_estimator\" start" in (SITL / "run-px4.sh").read_text()

@@ -539,9 +539,10 @@ class DaemonConfig:
     geometric: GeometricSourceConfig = field(default_factory=GeometricSourceConfig)
     engage: EngageConfig = field(default_factory=EngageConfig)
     # who finishes the landing after the policy's commit: "touchdownd" asks for the
-    # autopilot's LAND (a blind vertical descent); "precland" does the same and
-    # streams LANDING_TARGET (from the descent on) for ArduPilot's precision
-    # landing, which needs PLND_ENABLED 1, PLND_TYPE 1 and a downward rangefinder
+    # autopilot's LAND (a blind vertical descent); "precland" streams LANDING_TARGET
+    # (from the alignment over the pad on) for the autopilot's precision landing:
+    # ArduPilot's LAND with PLND_ENABLED 1, PLND_TYPE 1; PX4's PRECLAND with
+    # landing_target_estimator running (LTEST_SENS_ROT 2); both need a downward rangefinder
     commit: str = "touchdownd"
 
     COMMITS: typing.ClassVar[tuple[str, ...]] = ("touchdownd", "precland")

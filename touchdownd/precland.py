@@ -1,4 +1,4 @@
-"""Hand-off to ArduPilot's precision landing: LANDING_TARGET from pad detections.
+"""Hand-off to the autopilot's precision landing: LANDING_TARGET from pad detections.
 
 With ``daemon.commit: precland`` the daemon streams, from the policy's
 descent on, one MAVLink LANDING_TARGET per fresh pad detection (pure
@@ -28,6 +28,30 @@ AC_PrecLand_MAVLink.cpp; the older AC_PrecLand_Companion.cpp alike):
   steady time base, as the jitter correction needs;
 * no measurement for 2 s -> "PrecLand: Target Lost" and the LAND goes on as
   PLND_STRICT says.
+
+PX4 (main, mid-2026 source: mavlink_receiver.cpp, landing_target_estimator,
+navigator/precland.cpp) reads the same message:
+
+* angle-only LANDING_TARGET becomes an ``irlock_report`` (pos_x = angle_x,
+  pos_y = angle_y; the frame field is not read); landing_target_estimator
+  takes ``(pos_x, pos_y, 1)`` as the line of sight in the sensor frame,
+  rotates it by LTEST_SENS_ROT and the vehicle's attitude, and scales it by
+  the downward rangefinder's distance (``dist_bottom``: it needs one). With
+  LTEST_SENS_ROT 2 (yaw 90, its default) the body ray is
+  ``(-angle_y, angle_x, 1)``: ArduPilot's convention with tan(a) ~ a, which
+  near the nadir (the commit is aligned within 2 deg) is the same to 0.1 %;
+  any other LTEST_SENS_ROT would turn the pad's direction, so the daemon
+  commits to PX4's precision landing only with 2;
+* the module is not started by default (airframes with an IR-LOCK start it):
+  ``landing_target_estimator start`` in the SD card's ``etc/extras.txt``;
+* its estimate comes back as LANDING_TARGET (position_valid 1, relative
+  position in local NED) when the stream is asked for: the daemon asks, and
+  commits with PRECLAND (DO_SET_MODE AUTO/9; ``Required`` mode) only when an
+  estimate came within ``PX4_TARGET_FRESH_S``; otherwise a plain LAND;
+* PRECLAND flies over the estimated target, descends above it (within
+  PLD_HACC_RAD), and lands; a target lost for PLD_BTOUT s makes it search
+  (climbing to PLD_SRCH_ALT) for PLD_SRCH_TOUT s, or with PLD_SRCH_TOUT 0
+  land where it is (``sitl/px4-touchdownd.params``).
 """
 
 from __future__ import annotations
@@ -41,10 +65,20 @@ from touchdownd.records import Detection, Telemetry
 
 MAV_FRAME_BODY_FRD = 12
 LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
-# policy modes from which LANDING_TARGET streams (precland): the descent warms
-# ArduPilot's estimator up (its Kalman filter needs 2 s of data before the
-# target counts as acquired), the commit is where it steers the LAND
-STREAM_MODES = ("descent", "commit")
+# policy modes from which LANDING_TARGET streams (precland): the alignment and
+# the descent above the pad warm the autopilot's estimator up (ArduPilot's
+# Kalman filter needs 2 s of data before the target counts as acquired; PX4's
+# publishes from its second measurement and forgets the target after 2 s
+# without one), the commit is where it steers the landing. The alignment is
+# in: on PX4 SITL the policy went horizontal_alignment -> descent -> commit
+# within 0.05 s (the commit's test already met on entering the descent), and
+# with the descent alone PX4's estimator had only one fresh measurement
+STREAM_MODES = ("horizontal_alignment", "descent", "commit")
+# PX4: the sensor rotation under which landing_target_estimator reads our angles as meant (yaw 90)
+PX4_LTEST_SENS_ROT = 2
+PX4_PRECLAND = "PRECLAND"  # its precision-landing mode (AUTO, sub mode 9)
+PX4_TARGET_HZ = 10.0  # the rate we ask PX4 for its target estimate (LANDING_TARGET)
+PX4_TARGET_FRESH_S = 1.0  # an estimate at most this old (s) at the commit: PRECLAND; else a plain LAND
 
 
 @dataclass(frozen=True)

@@ -287,6 +287,10 @@ class Daemon:
                 "ready": c.precland_ready,
                 "landing_targets_sent": c.lt_sent,
                 "last_age_s": c.last_lt.age_s if c.last_lt is not None else None,
+                # PX4: how old its newest echoed target estimate is (None: none yet)
+                "autopilot_estimate_age_s": (
+                    now - vs.autopilot_target_t if math.isfinite(vs.autopilot_target_t) else None
+                ),
             },
             "frames_dropped": self.detect.drops.total,
             "detections_discarded": self.detect.discarded,

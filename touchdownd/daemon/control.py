@@ -9,12 +9,16 @@ mode except the hand-over mode at engage, LAND at commit, and the configured
 fallback after a fault, each confirmed from the heartbeat by the supervisor
 (resent while unconfirmed; a failure is reported and the vehicle held).
 
-``daemon.commit: precland``: from the policy's descent on, while the
-supervisor keeps the vehicle ours (ENGAGED, not STOP) and the autopilot's
-PLND_ENABLED/PLND_TYPE read 1/1, each fresh pad detection goes out once as
+``daemon.commit: precland``: from the policy's alignment over the pad on
+(``STREAM_MODES``), while the supervisor keeps the vehicle ours (ENGAGED, not
+STOP) and the autopilot is set up (ArduPilot's PLND_ENABLED/PLND_TYPE read
+1/1; PX4's LTEST_SENS_ROT 2), each fresh pad detection goes out once as
 LANDING_TARGET (``touchdownd.precland``), after the tick's setpoint. The
 same decisions that stop setpoints stop it: a pilot's mode (STOP), stale
-telemetry or any fault (HOLDING), the landing, the daemon's end.
+telemetry or any fault (HOLDING), the landing, the daemon's end. The commit
+is ArduPilot's LAND; on PX4 it is PRECLAND (DO_SET_MODE) when PX4's
+landing_target_estimator echoed an estimate within ``PX4_TARGET_FRESH_S``,
+else the plain LAND, said by STATUSTEXT either way.
 
 Unmarked ground (an engage with ``Pending.terrain``: NAV_LAND param3 -1,
 the socket's ``"terrain": true``): the policy is
@@ -75,7 +79,15 @@ from touchdownd.groundmap.votes import fuse_classified, vetted
 from touchdownd.observe import observe, telemetry_at
 from touchdownd.policy import unmarked
 from touchdownd.policy.machine import SEARCH_MODES, Cameras, Context, PolicyState, step
-from touchdownd.precland import STREAM_MODES, LandingTarget, landing_target
+from touchdownd.precland import (
+    PX4_LTEST_SENS_ROT,
+    PX4_PRECLAND,
+    PX4_TARGET_FRESH_S,
+    PX4_TARGET_HZ,
+    STREAM_MODES,
+    LandingTarget,
+    landing_target,
+)
 from touchdownd.records import Command, Mode, Observation, Telemetry
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.port import Vehicle, VehicleState
@@ -576,8 +588,13 @@ class Controller:
     # ------------------------------------------------------------ precision landing
     @property
     def precland_ready(self) -> bool:
-        """The autopilot said PLND_ENABLED 1 and PLND_TYPE 1 (MAVLink) at the last look."""
-        return self.plnd_params.get("PLND_ENABLED") == 1 and self.plnd_params.get("PLND_TYPE") == 1
+        """The autopilot is set up for our LANDING_TARGETs at the last look: ArduPilot said
+        PLND_ENABLED 1 and PLND_TYPE 1 (MAVLink); PX4 said LTEST_SENS_ROT 2, the sensor mounting
+        (yaw 90) under which its landing_target_estimator reads our body-frame angles as we mean them."""
+        p = self.plnd_params
+        if "LTEST_SENS_ROT" in p:
+            return p["LTEST_SENS_ROT"] == PX4_LTEST_SENS_ROT
+        return p.get("PLND_ENABLED") == 1 and p.get("PLND_TYPE") == 1
 
     def precland_words(self) -> str:
         """The autopilot's precland parameters, in words ("?" = no answer)."""
@@ -588,7 +605,20 @@ class Controller:
         precland commit will not be possible. Slow (a missing answer takes MAVSDK's ~3 s): never on the tick."""
         if not self.precland:
             return
-        got: dict[str, int | None] = {"PLND_ENABLED": await self.vehicle.param_int("PLND_ENABLED")}
+        got: dict[str, int | None]
+        if self.vehicle.state().autopilot == "px4":
+            got = {"LTEST_SENS_ROT": await self.vehicle.param_int("LTEST_SENS_ROT")}
+            self.plnd_params = got
+            if self.precland_ready:  # its estimate, echoed: the evidence a PRECLAND commit needs
+                await self.vehicle.request_stream("LANDING_TARGET", PX4_TARGET_HZ)
+            else:
+                await self.say(
+                    f"precland: PX4 not set up ({self.precland_words()}; needs landing_target_estimator "
+                    "with LTEST_SENS_ROT=2): the commit will be a plain LAND",
+                    4,
+                )
+            return
+        got = {"PLND_ENABLED": await self.vehicle.param_int("PLND_ENABLED")}
         if got["PLND_ENABLED"] == 1:
             got["PLND_TYPE"] = await self.vehicle.param_int("PLND_TYPE")
         self.plnd_params = got
@@ -672,6 +702,22 @@ class Controller:
             self.errors.append(f"zero setpoint: {e}")
             log.error("zero setpoint failed: %s", e)
 
+    async def _widest_view(self) -> None:
+        """The autopilot's precision landing steers by the pad to the last metre: zoom fully out at
+        the commit, so that the pad (and its nested markers, lower down) stays in view while the
+        vehicle descends and drifts. On PX4 SITL a commit at zoom 1.96 lost the pad over the image's
+        edge 3.2 m up (the vehicle drifted 0.7 m on PX4's estimate) and PRECLAND landed blind."""
+        if not self.cfg.daemon.camera.zoom_control:
+            return
+        z = self.model.zoom_min
+        if self.zoom_sent is None or abs(z - self.zoom_sent) > 1e-3:
+            try:
+                await self.vehicle.send_zoom(z)
+                self.zoom_sent = z
+            except Exception as e:
+                self.errors.append(f"zoom: {e}")
+                log.error("zoom out at the commit failed: %s", e)
+
     async def _set_mode(self, mode: str) -> None:
         await self._ask(f"ask for {mode}", lambda: self.vehicle.set_mode(mode))
 
@@ -690,18 +736,37 @@ class Controller:
 
     async def _execute(self, cmd: Command, vs: VehicleState, now: float) -> None:
         if cmd.land or cmd.mode is Mode.COMMIT:
-            self.sup = mark_committed(self.sup, self.limits, now)
-            if not self.land_sent:
-                self.land_sent = True
-                if self.precland:
-                    self.plnd_commit = self.precland_ready
-                    if self.plnd_commit:
-                        await self.say("commit: LAND with the autopilot's precision landing (LANDING_TARGET)", 6)
-                    else:
-                        await self.say(
-                            f"commit: plain LAND, precland not set up on the autopilot ({self.precland_words()})", 4
-                        )
+            if self.land_sent:
+                self.sup = mark_committed(self.sup, self.limits, now)
+                return
+            self.land_sent = True
+            mode = ""  # the autopilot's LAND (NAV_LAND); PX4's precision landing is a mode of its own
+            if self.precland:
+                px4 = vs.autopilot == "px4"
+                echoed = now - vs.autopilot_target_t <= PX4_TARGET_FRESH_S
+                self.plnd_commit = self.precland_ready and (echoed or not px4)
+                if self.plnd_commit and px4:
+                    mode = PX4_PRECLAND
+                    await self.say("commit: PRECLAND on PX4's landing target estimate (LANDING_TARGET)", 6)
+                elif self.plnd_commit:
+                    await self.say("commit: LAND with the autopilot's precision landing (LANDING_TARGET)", 6)
+                elif px4 and self.precland_ready:
+                    await self.say(
+                        f"commit: plain LAND, PX4 reported no landing target estimate for {PX4_TARGET_FRESH_S:g} s "
+                        "(is landing_target_estimator started?)",
+                        4,
+                    )
+                else:
+                    await self.say(
+                        f"commit: plain LAND, precland not set up on the autopilot ({self.precland_words()})", 4
+                    )
+            self.sup = mark_committed(self.sup, self.limits, now, mode)
+            if mode:
+                await self._set_mode(mode)
+            else:
                 await self._land()
+            if self.plnd_commit:
+                await self._widest_view()
             return
         if cmd.mode is Mode.LANDED:
             return

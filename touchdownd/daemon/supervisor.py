@@ -436,13 +436,16 @@ def _engaging_action(limits: Limits) -> Action:
     return Action.ZERO if limits.handover_mode == "OFFBOARD" else Action.STOP
 
 
-def mark_committed(state: SupervisorState, limits: Limits, now: float) -> SupervisorState:
+def mark_committed(state: SupervisorState, limits: Limits, now: float, mode: str = "") -> SupervisorState:
     """Call when sending the autopilot's LAND at commit: that mode is then ours
-    too, and it must show in the heartbeat within ``mode_confirm_s``."""
+    too, and it must show in the heartbeat within ``mode_confirm_s``. ``mode``:
+    another landing mode asked for by DO_SET_MODE instead of LAND by NAV_LAND
+    (PX4's PRECLAND, ``daemon.commit: precland``)."""
     if state.committed or state.engagement is not Engagement.ENGAGED:
         return state
-    req = ModeRequest(limits.land_mode, "land", now, now)
-    return replace(state, committed=True, modes=(*state.modes, limits.land_mode), request=req)
+    mode = mode or limits.land_mode
+    req = ModeRequest(mode, "land" if mode == limits.land_mode else "mode", now, now)
+    return replace(state, committed=True, modes=(*state.modes, mode), request=req)
 
 
 def mark_gave_up(state: SupervisorState, now: float, reason: str) -> SupervisorState:

@@ -19,16 +19,19 @@ daemon:
   gimbal_protocol: v2        # v2: GIMBAL_MANAGER_SET_PITCHYAW; mount: DO_MOUNT_CONTROL
   # Who finishes the landing after touchdownd's commit (aligned over the pad,
   # low): touchdownd (default) asks for the autopilot's LAND, a blind vertical
-  # descent; precland asks for LAND too and streams MAVLink LANDING_TARGET
-  # (angle-only, MAV_FRAME_BODY_FRD, one per fresh pad detection, from the
-  # policy's descent on) so that ArduPilot's precision landing steers the LAND
-  # onto the pad. The autopilot needs PLND_ENABLED 1, PLND_TYPE 1 (MAVLink),
-  # a downward rangefinder (RNGFNDn_ORIENT 25: touchdownd sends no distance),
-  # and PLND_STRICT 0 is advised (a lost target: land vertically, as the
-  # plain commit does). touchdownd reads PLND_ENABLED/PLND_TYPE at start and at
-  # each engage; if they are not 1/1 (or do not answer) it commits with the
-  # plain LAND and says so by STATUSTEXT. ArduPilot only (PX4 ignores
-  # angle-only LANDING_TARGET). See sitl/copter-precland.parm.
+  # descent; precland streams MAVLink LANDING_TARGET (angle-only,
+  # MAV_FRAME_BODY_FRD, one per fresh pad detection, from the policy's
+  # alignment over the pad on) so that the autopilot's precision landing steers
+  # the last metres onto the pad. ArduPilot: the commit is LAND; it needs
+  # PLND_ENABLED 1, PLND_TYPE 1 (MAVLink), a downward rangefinder
+  # (RNGFNDn_ORIENT 25: touchdownd sends no distance), and PLND_STRICT 0 is
+  # advised (a lost target: land vertically, as the plain commit does);
+  # touchdownd reads PLND_ENABLED/PLND_TYPE at start and at each engage. PX4:
+  # the commit is PRECLAND, asked for only when PX4's landing_target_estimator
+  # (started in etc/extras.txt, LTEST_SENS_ROT 2, a downward rangefinder) has
+  # echoed an estimate within the last second; see sitl/px4-touchdownd.params.
+  # Otherwise touchdownd commits with the plain LAND and says why by
+  # STATUSTEXT. See sitl/copter-precland.parm and docs/px4.md.
   commit: touchdownd
   # NAV_LAND param3 = N lands on pads[N-1]; 0 (or an empty list) on `pad`
   pads: [visual-concentric, ir-active, ir-passive]

@@ -17,7 +17,8 @@ that much later (a late GUIDED); ``gimbal_script`` (a function of
 attitude instead of the commanded one (a servo gimbal that jumps).
 
 Parameters: ``params`` {name: value} are answered to PARAM_REQUEST_READ by
-name as ArduPilot does (PARAM_VALUE, type INT8, the value as a float); a
+name as ArduPilot does (PARAM_VALUE, type INT8, the value as a float; PX4:
+INT32 with its bytes in the float, as PX4 sends integers); a
 name not there gets no answer (ArduPilot hides PLND_TYPE and the other
 PLND_* while PLND_ENABLED is 0). LANDING_TARGET (like every message) is
 recorded with its arrival time.
@@ -31,7 +32,13 @@ within ``offboard_loss_s`` (COM_OF_LOSS_T), and when setpoints stop for that
 long in OFFBOARD it falls back to ``offboard_loss_mode`` (COM_OBL_RC_ACT);
 the gimbal moves on GIMBAL_MANAGER_SET_ATTITUDE only (PX4 has no handler
 for GIMBAL_MANAGER_SET_PITCHYAW), and only from the component in primary
-control (MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: ``gimbal_control``).
+control (MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: ``gimbal_control``). PRECLAND
+(DO_SET_MODE 4/9) lands after ``land_s`` like LAND; with
+``target_estimator`` (PX4's landing_target_estimator running) each angle-only
+LANDING_TARGET is answered with PX4's echo of its estimate (LANDING_TARGET,
+position_valid 1, MAV_FRAME_LOCAL_NED, the target's position relative to the
+vehicle from the angles at the 15 m it reports), as PX4 SITL does once the
+stream is asked for.
 
 RC: ``rc_pwm`` {channel: PWM µs} is sent as RC_CHANNELS every ``rc_period_s``
 (None: no RC_CHANNELS at all; channels not named read 1500); ``rc_receiver_ok``
@@ -42,6 +49,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -62,7 +70,15 @@ COPTER = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "STABILIZE
 RC_RECEIVER = 0x10000  # MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 COPTER_NAMES = {v: k for k, v in COPTER.items()}
 # PX4 (main, sub) mode numbers as DO_SET_MODE param2/param3 carry them
-PX4 = {"POSCTL": (3, 0), "HOLD": (4, 3), "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0), "ALTCTL": (2, 0)}
+PX4 = {
+    "POSCTL": (3, 0),
+    "HOLD": (4, 3),
+    "RTL": (4, 5),
+    "LAND": (4, 6),
+    "PRECLAND": (4, 9),
+    "OFFBOARD": (6, 0),
+    "ALTCTL": (2, 0),
+}
 PX4_NAMES = {v: k for k, v in PX4.items()}
 
 
@@ -111,6 +127,7 @@ class FakeCopter:
     offboard_loss_s: float = 1.0  # PX4: COM_OF_LOSS_T
     offboard_loss_mode: str = "HOLD"  # PX4: COM_OBL_RC_ACT 5
     gimbal_control: tuple[int, int] = (0, 0)  # PX4: the (system, component) in primary gimbal control
+    target_estimator: bool = False  # PX4: landing_target_estimator runs (echoes LANDING_TARGET estimates)
     received: list[Received] = field(default_factory=list)
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -236,6 +253,8 @@ class FakeCopter:
                         self._mode_at = (now + self.mode_delay_s, name)
                 else:
                     self.mode = name
+                    if name == "PRECLAND":
+                        self._land_at = now + self.land_s
             elif cmd == 21:
                 self.mode = "LAND"
                 self._land_at = now + self.land_s
@@ -255,11 +274,17 @@ class FakeCopter:
             name = f["param_id"]
             if name in self.params:
                 names = sorted(self.params)
-                self.conn.mav.param_value_send(
-                    name.encode(), float(self.params[name]), 2, len(names), names.index(name)
-                )
+                value, kind = float(self.params[name]), 2  # ArduPilot: INT8, the value as a float
+                if self.px4:  # PX4: INT32, its bytes in the float's (MAVLink's bytewise encoding)
+                    value, kind = struct.unpack("<f", struct.pack("<i", int(self.params[name])))[0], 6
+                self.conn.mav.param_value_send(name.encode(), value, kind, len(names), names.index(name))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint_t = now
+        elif kind == "LANDING_TARGET" and self.px4 and self.target_estimator and not f["position_valid"]:
+            # body ray (-angle_y, angle_x, 1) at LTEST_SENS_ROT 2, level, heading north, 15 m up
+            x, y = -15.0 * f["angle_y"], 15.0 * f["angle_x"]
+            m = self.conn.mav
+            m.landing_target_send(int(now * 1e6), 0, 1, 0.0, 0.0, 0.0, 0.0, 0.0, x, y, 15.0, [1, 0, 0, 0], 2, 1)
         elif kind == "GIMBAL_MANAGER_SET_ATTITUDE" and self.px4:
             if rec.src != self.gimbal_control:
                 return  # PX4: "Ignoring gimbal_manager_set_attitude from ..."

@@ -16,7 +16,9 @@ stream ``resolution`` (as the real camera delivers it: the daemon's worker
 rescales to the processing resolution), JPEG quality 90. Telemetry older
 than 1 s renders nothing (the stream pauses), so a dead SITL looks like a
 dead camera. Ground truth for the SITL summary is the same
-LOCAL_POSITION_NED stream.
+LOCAL_POSITION_NED stream; with ``--truth`` (PX4 SIH, whose estimate wanders
+by its simulated GPS noise) both are SIH's own state instead
+(HIL_STATE_QUATERNION, ``touchdownd.sitl.truth``).
 
 Each frame carries its render time (``time.monotonic()``, the clock the
 daemon uses on the same machine) and sequence number in its top-left
@@ -57,6 +59,7 @@ from touchdownd.config import Config, load_config
 from touchdownd.geometry import lens_step
 from touchdownd.sim.render import Appearance, CameraPose, Renderer
 from touchdownd.sim.world import PadPlacement, make_pad_textures
+from touchdownd.sitl import truth as truth_mod
 from touchdownd.vehicle.mavlink import gimbal_from_device_status
 
 BOUNDARY = b"touchdownd-frame"
@@ -142,6 +145,10 @@ class TelemetryReader(threading.Thread):
     MAV_CMD_SET_CAMERA_ZOOM (range type), moves its zoom toward the target at
     ``zoom_rate_per_s`` (a factor per second, like a real lens) and reports
     CAMERA_SETTINGS.zoomLevel at 5 Hz; ArduPilot routes both ways.
+
+    With ``truth`` (PX4 SIH) the vehicle's position and heading are SIH's
+    ground truth (HIL_STATE_QUATERNION, ``touchdownd.sitl.truth``), not the
+    EKF's estimate: the camera sees where the vehicle really is.
     """
 
     def __init__(
@@ -150,6 +157,7 @@ class TelemetryReader(threading.Thread):
         zoom_range: tuple[float, float] | None = None,
         zoom: float = 1.0,
         zoom_rate_per_s: float = 2.0,
+        truth: bool = False,
     ) -> None:
         super().__init__(daemon=True, name="bridge-telemetry")
         os.environ.setdefault("MAVLINK20", "1")
@@ -164,11 +172,14 @@ class TelemetryReader(threading.Thread):
         self.zoom = zoom
         self.zoom_target = zoom
         self.zoom_rate = zoom_rate_per_s
+        self.truth = truth
+        self.origin: truth_mod.Origin | None = None
 
     def run(self) -> None:
         conn: Any = None
         last_hb = last_settings = last_step = 0.0
-        kinds = ["LOCAL_POSITION_NED", "ATTITUDE", "GIMBAL_DEVICE_ATTITUDE_STATUS", "COMMAND_LONG"]
+        pose_kinds = ["HIL_STATE_QUATERNION"] if self.truth else ["LOCAL_POSITION_NED", "ATTITUDE"]
+        kinds = [*pose_kinds, "GIMBAL_DEVICE_ATTITUDE_STATUS", "COMMAND_LONG"]
         while not self.stop.is_set():
             try:
                 if conn is None:
@@ -177,7 +188,10 @@ class TelemetryReader(threading.Thread):
                         self.url, source_system=1 if self.zoom_range else 250, source_component=comp
                     )
                     conn.wait_heartbeat(timeout=5)
-                    for msg_id, hz in ((32, 20.0), (30, 20.0), (285, 20.0)):
+                    if self.truth and self.origin is None:
+                        self.origin = truth_mod.read_origin(conn)
+                    pose_ids = (truth_mod.HIL_STATE_QUATERNION,) if self.truth else (32, 30)
+                    for msg_id, hz in [*((i, 20.0) for i in pose_ids), (285, 20.0)]:
                         conn.mav.command_long_send(1, 1, 511, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
                 now = time.monotonic()
                 if self.zoom_range is not None:
@@ -192,7 +206,9 @@ class TelemetryReader(threading.Thread):
                         conn.mav.camera_settings_send(0, 0, pct, math.nan)
                         last_settings = now
                 msg = conn.recv_match(type=kinds, blocking=True, timeout=0.05)
-            except (OSError, ConnectionError):
+            except (OSError, ConnectionError, TimeoutError) as ex:
+                if isinstance(ex, TimeoutError):
+                    print(f"bridge: {ex}", flush=True)
                 conn = None
                 time.sleep(1.0)
                 continue
@@ -208,7 +224,10 @@ class TelemetryReader(threading.Thread):
             with self.lock:
                 p = self.pose
                 kind = msg.get_type()
-                if kind == "LOCAL_POSITION_NED":
+                if kind == "HIL_STATE_QUATERNION" and self.origin is not None:
+                    p.north, p.east, p.down, p.heading_deg = truth_mod.truth_pose(msg, self.origin)
+                    p.t = now
+                elif kind == "LOCAL_POSITION_NED":
                     p.north, p.east, p.down, p.t = msg.x, msg.y, msg.z, now
                 elif kind == "ATTITUDE":
                     p.heading_deg = math.degrees(msg.yaw) % 360.0
@@ -470,6 +489,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--zoom-camera", action="store_true", help="be the vehicle's MAVLink camera (component 100): take zoom commands"
     )
+    p.add_argument(
+        "--truth",
+        action="store_true",
+        help="PX4 SIH: render from SIH's ground truth (HIL_STATE_QUATERNION), not the EKF's estimate",
+    )
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8554)
     p.add_argument("--config")
@@ -495,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(a.config)
     cam = cfg.cameras[a.camera]
     zr = (cam.zoom_min, cam.zoom_max) if a.zoom_camera and cam.zoom_max > cam.zoom_min else None
-    reader = TelemetryReader(a.mavlink, zr, a.zoom, cam.zoom_rate_per_s)
+    reader = TelemetryReader(a.mavlink, zr, a.zoom, cam.zoom_rate_per_s, truth=a.truth)
     reader.start()
     bridges: list[tuple[Bridge, int]] = []
     if a.survey:

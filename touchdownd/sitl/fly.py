@@ -46,7 +46,10 @@ HOLD for the hand-over, gimbal control taken before the aim, the simulated
 gimbal device (``touchdownd.sitl.gimbal_device``) started; touchdownd in
 OFFBOARD with HOLD as its fallback. ``--abort-s`` (the ground station's
 abort) and ``--kill-daemon-s`` (SIGKILL) report the autopilot's modes
-afterwards with their delays (``abort`` / ``daemon_killed``).
+afterwards with their delays (``abort`` / ``daemon_killed``). On PX4 the
+camera and the summary's ``error_m`` are SIH's ground truth
+(``touchdownd.sitl.truth``; the EKF's own figure beside it as
+``error_estimate_m``).
 
 Exit status 0 when it landed within 0.5 m (unmarked ground: on ground
 labelled safe; or, with a takeover, when the abort was clean), 1 otherwise.
@@ -76,6 +79,7 @@ from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.flightlog import read_log  # noqa: E402
 from touchdownd.sitl import engage as engage_by  # noqa: E402
 from touchdownd.sitl.bridge import read_stamp  # noqa: E402
+from touchdownd.sitl.truth import HIL_STATE_QUATERNION, Origin, read_origin, truth_pose  # noqa: E402
 from touchdownd.vehicle import mavlink as mv  # noqa: E402
 from touchdownd.vehicle.mavlink import StatusTextAssembler  # noqa: E402
 
@@ -128,6 +132,7 @@ AUTOPILOTS = {
     ),
 }
 PX4_GIMBAL_DEVICE = "udpin:127.0.0.1:13280"
+LANDING_MODES = ("LAND", "PRECLAND")  # the modes touchdownd's commit hands the landing to
 # The floor of the measured capture-time uncertainty (s): the bridge renders
 # the newest pose it has, which is up to one 20 Hz telemetry message older
 # than the render time it stamps, and the daemon samples the same 20 Hz
@@ -212,6 +217,8 @@ class GCS:
         self._last_rc = 0.0
         self.custom_mode = -1  # the newest HEARTBEAT's or CURRENT_MODE's custom_mode (-1: none yet)
         self.rc_extra: dict[int, int] = {}  # channel 5..8 -> PWM (µs) overridden with the sticks (--engage rc)
+        self.origin: Origin | None = None  # PX4 SIH's local origin: truth_ned() is its ground truth
+        self.targets_echoed = 0  # PX4's LANDING_TARGETs with a position (its target estimator's)
 
     def pump(self, timeout: float = 0.1) -> Any:
         if self.heartbeat and time.monotonic() - self._last_hb >= 1.0:
@@ -236,6 +243,8 @@ class GCS:
                 self.state[kind] = msg
                 if kind in ("HEARTBEAT", "CURRENT_MODE"):
                     self.custom_mode = int(msg.custom_mode)  # PX4: CURRENT_MODE at each change, HEARTBEAT at 1 Hz
+                elif kind == "LANDING_TARGET" and msg.position_valid:
+                    self.targets_echoed += 1  # PX4's landing_target_estimator has the pad
             msg = self.m.recv_match(blocking=False)
         return None
 
@@ -293,6 +302,15 @@ class GCS:
     def ned(self) -> tuple[float, float, float]:
         p = self.state.get("LOCAL_POSITION_NED")
         return (math.nan, math.nan, math.nan) if p is None else (p.x, p.y, p.z)
+
+    def truth_ned(self) -> tuple[float, float, float]:
+        """Where the vehicle really is (m, north/east/down): PX4 SIH's ground truth once ``origin`` is
+        read (``touchdownd.sitl.truth``), else the autopilot's estimate (ArduPilot SITL's, whose GPS
+        is simulated without noise by default)."""
+        h = self.state.get("HIL_STATE_QUATERNION")
+        if self.origin is None or h is None:
+            return self.ned()
+        return truth_pose(h, self.origin)[:3]
 
     def landed(self) -> bool:
         e = self.state.get("EXTENDED_SYS_STATE")
@@ -447,7 +465,15 @@ def main(argv: list[str] | None = None) -> int:
         "--commit",
         choices=("touchdownd", "precland"),
         default="touchdownd",
-        help="daemon.commit: the plain LAND, or LAND with ArduPilot's precision landing from LANDING_TARGET",
+        help="daemon.commit: the plain LAND, or the autopilot's precision landing from LANDING_TARGET "
+        "(ArduPilot's LAND with PLND_*, PX4's PRECLAND)",
+    )
+    p.add_argument(
+        "--commit-pixel-size",
+        type=float,
+        default=None,
+        help="policy.descent.commit_min_pixel_size (the pad's share of the image at the commit; "
+        "default the config's, 0.32): larger commits lower",
     )
     p.add_argument("--sitl-logs", default=None, help="SITL's dataflash log directory (for the PL records)")
     engage_by.add_arguments(p)
@@ -468,8 +494,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--terrain needs --survey SURVEY.laz and --home-crs X,Y")
     ap = AUTOPILOTS[a.autopilot]
     px4 = ap.name == "px4"
-    if px4 and (a.terrain or a.commit == "precland" or a.engage == "rc"):
-        p.error("--autopilot px4: --terrain, --commit precland and --engage rc are rehearsed on ArduPilot only")
+    if px4 and (a.terrain or a.engage == "rc"):
+        p.error("--autopilot px4: --terrain and --engage rc are rehearsed on ArduPilot only")
     a.gcs = a.gcs or ap.gcs
     a.bridge_mavlink = a.bridge_mavlink or ap.bridge
     a.daemon_connection = a.daemon_connection or ap.daemon
@@ -496,8 +522,11 @@ def main(argv: list[str] | None = None) -> int:
             cached_terrain(a.survey, a.ortho, a.ortho_world, a.water, a.units)
         gcs = GCS(a.gcs, ap.kind, heartbeat=px4)
         gcs.wait(lambda: "HEARTBEAT" in gcs.state, 60, "the autopilot's heartbeat")
-        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0), *([(436, 5.0)] if px4 else [])):
+        px4_ids = [(436, 5.0), (HIL_STATE_QUATERNION, 10.0), (149, 5.0)] if px4 else []  # 149: LANDING_TARGET
+        for msg_id, hz in ((32, 5.0), (245, 2.0), (0, 5.0), (30, 5.0), *px4_ids):
             gcs.command(511, msg_id, 1e6 / hz)  # PX4: HEARTBEAT stays 1 Hz; CURRENT_MODE (436) shows each change
+        if px4:  # the landing is judged by SIH's truth, not by PX4's estimate (touchdownd.sitl.truth)
+            gcs.origin = read_origin(gcs.m, 30.0)
         gcs.wait(lambda: gcs.mode() >= 0, 30, "heartbeat")
         if px4:
             _px4_takeoff(gcs, a.alt)
@@ -555,6 +584,7 @@ def main(argv: list[str] | None = None) -> int:
                 "--seed",
                 str(a.seed),
                 *scene_args,
+                *(["--truth"] if px4 else []),
             ],
             stdout=(work / "bridge.log").open("wb"),
             stderr=subprocess.STDOUT,
@@ -578,7 +608,12 @@ def main(argv: list[str] | None = None) -> int:
         summary["mjpeg_latency_ms"] = {k: v for k, v in latency.items() if not k.startswith("latency")}
         print(f"bridge MJPEG latency: {latency}", file=sys.stderr, flush=True)
         cfg_path, sock, flights = work / "touchdownd.yaml", work / "status.sock", work / "flights"
-        (_terrain_config if a.terrain else _config)(cfg_path, a, sock, flights, latency)
+        if a.terrain:
+            _terrain_config(cfg_path, a, sock, flights, latency)
+        else:
+            size = a.commit_pixel_size
+            pol = f"policy:\n  descent: {{commit_min_pixel_size: {size}}}\n" if size else ""
+            _config(cfg_path, a, sock, flights, latency, extra=pol)
         daemon = subprocess.Popen(
             [sys.executable, "-m", "touchdownd.cli", "--config", str(cfg_path), "run"],
             stdout=(work / "touchdownd.log").open("wb"),
@@ -621,7 +656,7 @@ def main(argv: list[str] | None = None) -> int:
             if not modes_seen or modes_seen[-1][1] != gcs.mode_name():
                 modes_seen.append((now, gcs.mode_name()))
             if commit_ne is None and any(t.startswith("touchdownd: commit") for ts, t in gcs.texts if ts >= t_engage):
-                commit_ne = gcs.ned()  # where the autopilot's LAND took over (this station's newest position)
+                commit_ne = gcs.truth_ned()  # where the autopilot's LAND took over (this station's newest position)
             if a.pilot_takeover_s is not None and takeover_t is None and now - t_engage > a.pilot_takeover_s:
                 takeover_t = now
                 gcs.set_mode(ap.hold if px4 else LOITER)
@@ -638,7 +673,7 @@ def main(argv: list[str] | None = None) -> int:
                 daemon.kill()  # SIGKILL: no shutdown, no hand-back; the setpoints just stop
             if kill_t is not None and now - kill_t > 15.0:
                 break  # time for the offboard-loss failsafe
-            if gcs.landed() and gcs.mode_name() == "LAND":
+            if gcs.landed() and gcs.mode_name() in LANDING_MODES:
                 break
             if px4 and any("touchdownd: released" in t for ts, t in gcs.texts if ts >= t_engage):
                 gcs.idle(2.0)
@@ -646,7 +681,8 @@ def main(argv: list[str] | None = None) -> int:
             if a.terrain and any("touchdownd: released" in t for ts, t in gcs.texts if ts >= t_engage):
                 gcs.idle(1.0)
                 break  # it gave up (or held after a fault) and handed the vehicle back
-        n, e, _ = gcs.ned()
+        n, e, _ = gcs.truth_ned()
+        est_ne = gcs.ned()[:2]  # the autopilot's own estimate of the same moment
         t_end = time.monotonic()  # the loop's end (touchdown): before any wait for reports
 
         def said_landed() -> bool:
@@ -672,19 +708,27 @@ def main(argv: list[str] | None = None) -> int:
             summary["abort"] = _after(modes_seen, abort_t, gcs, a.fallback_mode)
             summary["abort"]["statustext"] = [t for ts, t in gcs.texts if ts >= abort_t and t.startswith("touchdownd")]
         elif kill_t is not None:
-            summary["daemon_killed"] = _after(modes_seen, kill_t, gcs, None)
+            # PX4: its offboard-loss failsafe (COM_OBL_RC_ACT 5: Hold) after COM_OF_LOSS_T; ArduPilot's
+            # GUIDED just stops without setpoints (no mode change expected)
+            summary["daemon_killed"] = _after(modes_seen, kill_t, gcs, ap.fallback if px4 else None)
+            held = [d for d, m in summary["daemon_killed"]["modes_after"] if px4 and m == ap.fallback]
+            summary["daemon_killed"]["fallback_after_s"] = held[0] if held else None
             summary["daemon_killed"]["autopilot_texts"] = [
                 t for ts, t in gcs.texts if ts >= kill_t and not t.startswith("touchdownd")
             ]
         elif gcs.landed():
             err = math.hypot(n - a.pad_north, e - a.pad_east) if not a.terrain else math.nan
-            committed = gcs.mode_name() == "LAND"  # touchdown through touchdownd's commit (the autopilot's LAND)
+            # touchdown through touchdownd's commit (the autopilot's LAND, or PX4's PRECLAND)
+            committed = gcs.mode_name() in LANDING_MODES
             summary.update(
                 landed=True,
                 committed=committed,
                 error_m=round(err, 3) if math.isfinite(err) else None,
                 time_s=round(t_end - t_engage, 1),
             )
+            if gcs.origin is not None and not a.terrain:  # PX4 SIH: error_m is the truth's; the EKF's beside it
+                est = math.hypot(est_ne[0] - a.pad_north, est_ne[1] - a.pad_east)
+                summary["error_estimate_m"] = round(est, 3) if math.isfinite(est) else None
             if committed and said_landed():
                 summary["mode_sequence"].append("landed")
             if commit_ne is not None and not a.terrain:
@@ -693,7 +737,9 @@ def main(argv: list[str] | None = None) -> int:
                     "error_m": round(math.hypot(commit_ne[0] - a.pad_north, commit_ne[1] - a.pad_east), 3),
                     "height_m": round(-commit_ne[2], 2),
                 }
-        if a.commit == "precland":
+        if a.commit == "precland" and px4:
+            summary["precland"] = _precland_px4(flights, gcs, t_engage, modes_seen)
+        elif a.commit == "precland":
             summary["precland"] = _precland(flights, gcs, t_engage, Path(a.sitl_logs) if a.sitl_logs else None)
     except (TimeoutError, OSError, ConnectionError) as ex:
         summary["error"] = str(ex)
@@ -747,10 +793,7 @@ def _precland(flights: Path, gcs: GCS, t_engage: float, sitl_logs: Path | None) 
         "autopilot_texts": [t for ts, t in gcs.texts if ts >= t_engage and ("PrecLand" in t or "Plnd" in t)],
         "touchdownd_texts": [t for ts, t in gcs.texts if ts >= t_engage and t.startswith("touchdownd") and "prec" in t],
     }
-    logs = sorted(flights.glob("flight-*.jsonl"))
-    ages = []
-    if logs:
-        ages = sorted(float(r["age_s"]) for r in read_log(logs[-1]) if r["type"] == "landing_target")
+    ages = _landing_target_ages(flights)
     out["landing_targets_sent"] = len(ages)
     if ages:
         out["detection_age_s"] = {
@@ -765,6 +808,28 @@ def _precland(flights: Path, gcs: GCS, t_engage: float, sitl_logs: Path | None) 
         and out["pl_log"].get("acquired_in_land", 0) > 0
     )
     return out
+
+
+def _landing_target_ages(flights: Path) -> list[float]:
+    """The detection ages (s) of the LANDING_TARGETs touchdownd sent (its newest flight log), sorted."""
+    logs = sorted(flights.glob("flight-*.jsonl"))
+    if not logs:
+        return []
+    return sorted(float(r["age_s"]) for r in read_log(logs[-1]) if r["type"] == "landing_target")
+
+
+def _precland_px4(flights: Path, gcs: GCS, t_engage: float, modes: list[tuple[float, str]]) -> dict[str, Any]:
+    """Whether PX4 landed on touchdownd's LANDING_TARGETs: touchdownd's commit words (PRECLAND only
+    on an echoed estimate), how many it sent, how many estimates PX4 echoed (LANDING_TARGET,
+    position_valid 1: landing_target_estimator tracked the pad) and the modes after the engage."""
+    ages = _landing_target_ages(flights)
+    return {
+        "touchdownd_texts": [t for ts, t in gcs.texts if ts >= t_engage and t.startswith("touchdownd: commit")],
+        "landing_targets_sent": len(ages),
+        "estimates_echoed": gcs.targets_echoed,
+        "modes": [m for t, m in modes if t >= t_engage],
+        "used": any(m == "PRECLAND" for t, m in modes if t >= t_engage) and gcs.targets_echoed > 0,
+    }
 
 
 def _pl_records(logs: Path) -> dict[str, Any]:

@@ -106,6 +106,7 @@ PX4_MODES: dict[tuple[int, int], str] = {
     (4, 4): "MISSION",
     (4, 5): "RTL",
     (4, 6): "LAND",
+    (4, 9): "PRECLAND",  # precision landing (navigator's precland, on landing_target_estimator's target)
     (6, 0): "OFFBOARD",
     (7, 0): "STABILIZED",
 }

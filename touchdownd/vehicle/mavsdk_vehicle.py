@@ -96,7 +96,8 @@ STREAMS: dict[str, tuple[int, float]] = {
     "COMMAND_ACK": (77, 0.0),  # the autopilot's answers to our mode and LAND requests
 }
 # read only when asked for (``request_stream``): the RC engage switch (daemon.engage.rc_channel)
-ON_DEMAND: dict[str, int] = {"RC_CHANNELS": 65}
+# and PX4's landing target estimate (daemon.commit: precland on PX4), which it streams when asked
+ON_DEMAND: dict[str, int] = {"RC_CHANNELS": 65, "LANDING_TARGET": 149}
 MAV_SYS_STATUS_SENSOR_RC_RECEIVER = 0x10000
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
 GIMBAL_COMPONENTS = frozenset({AUTOPILOT_COMPONENT, 154, 171, 172, 173, 174, 175})
@@ -279,6 +280,7 @@ class MavsdkVehicle:
         """Read ``name`` (one of ``ON_DEMAND``; subscribed at the first call) and ask the autopilot
         for it every 1/``hz`` s (SET_MESSAGE_INTERVAL; again at each call)."""
         msg_id = ON_DEMAND[name]
+        log.info("asking the autopilot for %s (%d) at %g Hz", name, msg_id, hz)
         if name not in self._on_demand:
             self._on_demand.add(name)
             self._start_task(f"mavlink-{name}", lambda: self._subscribe(name))
@@ -558,6 +560,13 @@ class MavsdkVehicle:
                 s = replace(s, mode_refused_t=now, refusal=REFUSALS[result])
             elif result in REFUSALS and cmd == mv.MAV_CMD_NAV_LAND:
                 s = replace(s, land_refused_t=now, refusal=REFUSALS[result])
+        elif name == "LANDING_TARGET":
+            # PX4's echo of its target estimate: position_valid 1 in MAV_FRAME_LOCAL_NED (1), relative (m)
+            rel = [_param(f.get(k)) for k in ("x", "y", "z")]
+            if _int(f, "position_valid", 0, 255) == 1 and all(math.isfinite(v) and abs(v) < 1e4 for v in rel):
+                if not math.isfinite(s.autopilot_target_t):
+                    log.info("the autopilot's landing target estimate: first LANDING_TARGET, %s m", rel)
+                s = replace(s, autopilot_target_t=now)
         elif name == "RC_CHANNELS":
             count = _int(f, "chancount", 0, 255)
             pwm = tuple(_int(f, f"chan{i}_raw", 0, 0xFFFF) for i in range(1, 19))

@@ -56,6 +56,9 @@ class VehicleState:
     mode_refused_t: float = -math.inf
     land_refused_t: float = -math.inf
     refusal: str = ""
+    # PX4's landing target estimator (landing_target_estimator, fed by our LANDING_TARGETs): the
+    # arrival of its newest LANDING_TARGET with a valid relative position (requested on demand)
+    autopilot_target_t: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,10 @@ class Vehicle(Protocol):
 
     async def param_int(self, name: str) -> int | None:
         """An integer parameter of the autopilot, or None when it does not answer (or has no such one)."""
+        ...
+
+    async def request_stream(self, name: str, hz: float) -> None:
+        """Read message ``name`` (RC_CHANNELS, LANDING_TARGET) and ask the autopilot for it at ``hz``."""
         ...
 
     async def status_text(self, text: str, severity: int = 6) -> None: ...
