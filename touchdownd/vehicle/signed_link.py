@@ -5,25 +5,27 @@ Every connection the daemon makes through MAVSDK goes through ``Link`` (MAVSDK
 gets ``raw://``): its reader triages each frame (``touchdownd.vehicle.triage``:
 commands decoded and laned, aborts first; floods shed; kernel drops seen) and
 hands what is left to MAVSDK in batches (issue 27: "aborts first, at any
-rate"). Without a key the link neither checks nor adds signatures; the rest of
-this docstring is about signing.
+rate"). Without a key the link neither checks nor adds signatures.
 
-Why: engage was authenticated by system id only, and one forged autopilot
-HEARTBEAT aborted a landing and left the vehicle in GUIDED. With signing, a
-frame reaches the daemon only if it carries a valid signature made with the
-vehicle's 32-byte secret key, so a sender without the key can neither forge
-a heartbeat or a command nor replay one it recorded.
+Signing (the frame format, the timestamps, the key file, and the pymavlink
+defect it avoids) is ``touchdownd.vehicle.signing``; this module is the link
+that applies it. Why: engage was authenticated by system id only, and one
+forged autopilot HEARTBEAT aborted a landing and left the vehicle in GUIDED.
+With signing, a frame reaches the daemon only if it carries a valid signature
+made with the vehicle's 32-byte secret key, so a sender without the key can
+neither forge a heartbeat or a command nor replay one it recorded.
 
 MAVSDK 4.1 has no signing, so ``SignedLink`` sits between the real link and
 MAVSDK's ``raw://`` connection::
 
     link (udpin/udpout/tcpout/serial)  <->  SignedLink  <->  MAVSDK raw://
 
-* inbound: every datagram or stream chunk from the link is framed by
-  pymavlink's parser; a frame whose signature is valid and whose timestamp is
-  newer than the last one of its stream (link id, system id, component id)
-  goes to MAVSDK as the original bytes (``Mavsdk.pass_received_raw_bytes``);
-  everything else is dropped and counted in ``stats()``.
+* inbound: every datagram or stream chunk from the link is framed (by
+  pymavlink's parser; a datagram on a link that routes commands: by its length
+  fields, ``split_frames``); a frame whose signature is valid and whose timestamp is newer than the last
+  one of its stream (link id, system id, component id) goes to MAVSDK as the
+  original bytes (``Mavsdk.pass_received_raw_bytes``); everything else is
+  dropped and counted in ``stats()``.
 * outbound: every frame MAVSDK wants to send (``subscribe_raw_bytes_to_be_sent``)
   is signed in place and written to the link: same header (sequence, system
   and component id), payload and message; the "signed" incompat flag set, the
@@ -39,40 +41,17 @@ Policy (``require_signed=True``, the default, and the one to fly with):
   read it, so it is dropped and counted too, unless
   ``allow_unsigned=("RADIO_STATUS",)`` (what ArduPilot and MAVProxy accept);
 * a wrong signature -> ``drop_bad_signature``; never accepted, not even for a
-  type in ``allow_unsigned``;
+  type in ``allow_unsigned``, and it moves no timestamp (``signing.Signer.check``);
 * a timestamp not newer than the last accepted one of its stream (a replay,
   or a frame re-ordered behind a newer one) -> ``drop_replay``; the first frame
-  of a stream more than one minute (6,000,000 ticks) behind our own timestamp
-  -> ``drop_stale`` (both per the MAVLink spec);
+  of a stream more than one minute (6,000,000 ticks of 10 µs) behind our own
+  timestamp -> ``drop_stale`` (both per the MAVLink spec);
 * bytes that are no MAVLink frame, or a frame cut short -> ``drop_malformed``.
 
 ``require_signed=False`` accepts every unsigned frame (counted in
 ``in_unsigned_accepted``, and warned about at attach): for the bench while the
 autopilot has no key yet. Wrongly signed and replayed frames are still
 dropped. Outbound frames are always signed.
-
-Signatures are checked here, not with pymavlink's ``setup_signing``: pymavlink
-2.4.50's ``MAVLink.check_signature`` stores the frame's timestamp as the
-stream's newest *before* it compares the signature, so one forged frame with
-a garbage signature and a far-future timestamp makes every genuine frame of
-that stream "old" (checked: the autopilot's heartbeats are then all
-rejected). The MAVLink C library checks the signature first, and so does
-this module. pymavlink is used for framing (and its CRC check) and for the
-dialect's CRC_EXTRA values.
-
-Timestamps (48 bits, 10 µs ticks since 2015-01-01 00:00 UTC, i.e. Unix time
-minus 1,420,070,400 s): one counter for everything we send, each frame
-``max(previous + 1, wall clock)``, and raised to the timestamp of every
-correctly signed frame received (the spec's rules). The wall clock of a
-companion computer without RTC can be behind after a boot; then the
-autopilot, which remembers our stream, drops our frames until we have
-received one signed frame from it and adopted its (newer) timestamp -- in
-practice its first heartbeat, so within about a second. The spec also asks to
-store the timestamp regularly and start from the larger of it and the clock:
-give ``timestamp_file`` (e.g. /var/lib/touchdownd/signing.timestamp, systemd
-``StateDirectory=touchdownd``) and it is written whenever it has moved 10 s
-past the stored value, and at close; a start uses stored + 20 s (ArduPilot
-does the same with 30 s / 60 s). Without the file the limitation above stays.
 
 Threads: MAVSDK calls the outbound callback on one of its own C threads
 (measured: a thread Python did not create, never the event loop's); signing
@@ -103,61 +82,48 @@ was accepted from), ``udpout://HOST:PORT``, ``tcpout://HOST:PORT`` (and
 (8N1, no flow control). ``tcpin://`` and ``serial_flowcontrol://`` are not:
 ValueError (``BadConnectionUrl``).
 
-Wiring (done: ``daemon.signing`` in config.py, ``touchdownd run`` in cli.py, MavsdkVehicle), as built:
+Wiring (as the code stands; ``docs/signing.md`` is the operator's page):
 
-1. config.py: a ``daemon.signing`` section, absent = signing off::
+1. ``touchdownd.config``: the ``daemon.signing`` section (``SigningConfig``:
+   ``key_file``, ``link_id``, ``timestamp_file``, ``allow_unsigned``,
+   ``require_signed``); absent, or ``key_file: ""``, = signing off. The loader
+   checks ``link_id`` (0..255) and that ``allow_unsigned`` holds message-name
+   syntax; which names exist is checked here (ValueError).
+2. ``touchdownd run`` (cli.py): with a ``key_file``, ``load_key(key_file)`` at
+   startup (a bad or exposed key file: SigningKeyError, printed, exit status 2,
+   before anything connects), then ``SignedLink(connection, key, link_id,
+   require_signed=..., allow_unsigned=..., timestamp_file=... or None)``,
+   handed to ``MavsdkVehicle(..., signing=...)``. ``touchdownd check``
+   (check.py) runs the same ``load_key`` and checks ``timestamp_file``'s directory.
+3. ``MavsdkVehicle.connect``: ``route_commands`` then ``attach(mavsdk)`` on the
+   given link; without one, an unsigned ``Link`` for every URL but ``tcpin://``.
+   ``MavsdkVehicle.close``: ``await link.close()`` before ``Mavsdk.destroy()``.
+4. The status socket: ``MavsdkVehicle.link_stats()`` under ``"link"``: ``"link"``
+   is ``stats()``, ``"signing"`` the same dict when the link is signed, else null.
+   A climbing ``drop_unsigned``/``drop_bad_signature`` is someone talking to the
+   vehicle without the key.
 
-       daemon:
-         signing:
-           key_file: ${CREDENTIALS_DIRECTORY}/signing.key   # load_key() expands $VARS
-           link_id: 0            # 0..255, our link's id in the signatures
-           timestamp_file: /var/lib/touchdownd/signing.timestamp   # optional
-           allow_unsigned: []    # e.g. [RADIO_STATUS]
-           require_signed: true
-
-   Load the key at startup (``load_key(key_file)``) so a bad or exposed key
-   file stops the daemon with SigningKeyError before anything flies.
-2. MavsdkVehicle.__init__: take ``signing: SignedLink | None = None`` (built
-   by the daemon as ``SignedLink(url, key, link_id, timestamp_file=...,
-   allow_unsigned=..., require_signed=...)`` from the same connection URL).
-3. MavsdkVehicle.connect: instead of ``await self._mavsdk.add_any_connection(self.url)``::
-
-       if self._signing is not None:
-           await self._signing.attach(self._mavsdk)
-       else:
-           await self._mavsdk.add_any_connection(self.url)
-
-   ``first_autopilot()`` and everything after stay as they are.
-4. MavsdkVehicle.close: ``await self._signing.close()`` *before* the Mavsdk
-   object is destroyed (note ``Mavsdk.destroy()`` of the asyncio wrapper is
-   not a coroutine: ``self._mavsdk.destroy()``, not ``await``).
-5. The status socket: ``signing.stats()`` (dict[str, int], names below) under
-   e.g. ``"signing"``; a climbing ``drop_unsigned``/``drop_bad_signature`` is
-   someone talking to the vehicle without the key.
-
-``stats()`` keys: in_frames, in_passed, in_unsigned_accepted, drop_unsigned,
-drop_bad_signature, drop_replay, drop_stale, drop_malformed, out_signed,
-out_unsignable (MAVSDK frames not signable: MAVLink 1 or malformed), out_unsent
-(signed but not written: no UDP peer heard yet, TCP down, write error), and
-timestamp (our current signing timestamp, 10 µs ticks since 2015).
+``stats()`` keys (``STAT_KEYS``): in_frames, in_passed, in_unsigned_accepted,
+drop_unsigned, drop_bad_signature, drop_replay, drop_stale, drop_malformed,
+out_signed, out_plain (sent unsigned: no key), out_unsignable (MAVSDK frames
+not signable: MAVLink 1 or malformed), out_unsent (not written: no UDP peer
+heard yet, TCP down, write error), commands (for this system, into the
+lanes), commands_urgent, commands_shed, commands_bulk_shed, drop_not_ours,
+drop_duplicate, drop_backlog, kernel_drops; and timestamp (our current
+signing timestamp, 10 µs ticks since 2015; 0 without a key).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import fcntl
-import hashlib
-import hmac
 import logging
 import math
 import os
 import re
 import select
 import socket
-import stat
-import struct
 import termios
 import threading
 import time
@@ -166,9 +132,32 @@ from collections.abc import Callable, Collection
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from pymavlink.generator.mavcrc import x25crc
 
 from touchdownd.vehicle.port import BadConnectionUrl, IncomingCommand
+from touchdownd.vehicle.signing import (
+    EPOCH_2015_UNIX_S,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    MAX_TIMESTAMP,
+    NEW_STREAM_MAX_BEHIND,
+    OK,
+    PASSPHRASE_PREFIX,
+    PERSIST_SLACK,
+    RESTART_MARGIN,
+    SIGNATURE_LEN,
+    STX_V1,
+    STX_V2,
+    TICKS_PER_S,
+    UNSIGNED,
+    Signer,
+    SigningKeyError,
+    frame_msgid,
+    key_from_passphrase,
+    load_key,
+    read_timestamp_file,
+    signing_timestamp,
+    write_timestamp_file,
+)
 from touchdownd.vehicle.triage import (
     BULK,
     COMMAND,
@@ -192,18 +181,21 @@ __all__ = [
     "key_from_passphrase",
     "load_key",
     "signing_timestamp",
+    # defined in touchdownd.vehicle.signing since the split, still importable from here
+    "EPOCH_2015_UNIX_S",
+    "HEADER_V2",
+    "IFLAG_SIGNED",
+    "MAX_TIMESTAMP",
+    "NEW_STREAM_MAX_BEHIND",
+    "PASSPHRASE_PREFIX",
+    "PERSIST_SLACK",
+    "RESTART_MARGIN",
+    "SIGNATURE_LEN",
+    "STX_V1",
+    "STX_V2",
+    "TICKS_PER_S",
 ]
 
-EPOCH_2015_UNIX_S = 1_420_070_400  # s: 2015-01-01 00:00 UTC, the signing epoch
-TICKS_PER_S = 100_000  # signing timestamps count 10 µs ticks
-NEW_STREAM_MAX_BEHIND = 6_000_000  # ticks (60 s): oldest first frame of a new stream accepted
-MAX_TIMESTAMP = (1 << 48) - 1
-PERSIST_SLACK = 10 * TICKS_PER_S  # ticks: write the timestamp file when 10 s past the stored value
-RESTART_MARGIN = 20 * TICKS_PER_S  # ticks: a start uses stored + 20 s
-STX_V1, STX_V2 = 0xFE, 0xFD
-IFLAG_SIGNED = 0x01
-HEADER_V2 = 10  # bytes, magic included
-SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
 MAX_UDP_PEERS = 16
 UDP_RCVBUF_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max (often 208 KiB)
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's number; Python names it on few builds
@@ -238,163 +230,9 @@ STAT_KEYS = (
     "drop_backlog",
     "kernel_drops",
 )
-_OK, _UNSIGNED, _BAD_SIG, _REPLAY, _STALE = "ok", "unsigned", "bad_signature", "replay", "stale"
-
-
-# ----------------------------------------------------------------------------- keys
-class SigningKeyError(ValueError):
-    """A signing key file that cannot be used: missing, exposed, or not a key."""
-
-
-_HEX_KEY = re.compile(r"[0-9a-fA-F]{64}")
-PASSPHRASE_PREFIX = "passphrase:"
-
-# Linux POSIX ACL xattr (posix_acl_xattr.h): u32 version 2, then (u16 tag, u16 perm, u32 id) entries
-_ACL_USER_OBJ, _ACL_USER, _ACL_GROUP_OBJ, _ACL_GROUP, _ACL_MASK, _ACL_OTHER = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20
-
-
-def key_from_passphrase(passphrase: str) -> bytes:
-    """The 32-byte key MAVProxy's ``signing setup PASSPHRASE`` derives: SHA-256 of the passphrase.
-
-    MAVProxy encodes the passphrase as ASCII; UTF-8 is the same for ASCII and
-    also takes other characters (which MAVProxy would refuse).
-    """
-    if not passphrase:
-        raise SigningKeyError("empty signing passphrase")
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
-def _acl_exposure(fd: int, euid: int) -> list[str] | None:
-    """Who besides the owner (and this process's user) the file's POSIX ACL lets in; None: no ACL."""
-    try:
-        raw = os.getxattr(fd, "system.posix_acl_access")
-    except OSError as e:
-        if e.errno in (errno.ENODATA, errno.ENOTSUP, errno.EOPNOTSUPP):
-            return None
-        raise
-    if len(raw) < 4 or (len(raw) - 4) % 8:
-        return ["an unreadable POSIX ACL"]
-    entries = [struct.unpack_from("<HHI", raw, off) for off in range(4, len(raw), 8)]
-    mask = next((perm for tag, perm, _ in entries if tag == _ACL_MASK), 7)
-    found = []
-    for tag, perm, ident in entries:
-        if tag == _ACL_USER and perm & mask and ident not in (0, euid):
-            found.append(f"user {ident} (ACL)")
-        elif tag in (_ACL_GROUP_OBJ, _ACL_GROUP) and perm & mask:
-            found.append(f"group {'owner' if tag == _ACL_GROUP_OBJ else ident} (ACL)")
-        elif tag == _ACL_OTHER and perm:
-            found.append("others (ACL)")
-    return found
-
-
-def load_key(path: str | os.PathLike[str]) -> bytes:
-    """Read the 32-byte signing key from ``path``; raise SigningKeyError if it is unusable.
-
-    The file holds one line: either 64 hexadecimal digits, the key itself
-    (``openssl rand -hex 32``), or ``passphrase:`` followed by a passphrase
-    (the rest of the line, without the newline), whose SHA-256 is the key --
-    what MAVProxy's ``signing setup PASSPHRASE`` gives the autopilot.
-    ``$VARS`` in ``path`` are expanded, so
-    ``${CREDENTIALS_DIRECTORY}/signing.key`` finds a systemd ``LoadCredential=``.
-
-    Refused: a file whose mode gives group or others any access
-    (``mode & 0o077``), one with a POSIX ACL entry for anyone but the owner
-    and this process's user (systemd's credential files are 0400 root-owned
-    with an ACL entry for the service's user, which ``stat`` shows as mode
-    0440: accepted), one owned by a user other than root or this process's
-    user, and an all-zero key (ArduPilot's "signing off").
-    """
-    p = os.path.expandvars(os.fspath(path))
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_CLOEXEC)
-    except OSError as e:
-        hint = ""
-        if "CREDENTIALS_DIRECTORY" in p and "CREDENTIALS_DIRECTORY" not in os.environ:
-            hint = " (CREDENTIALS_DIRECTORY is not set: is the service started with LoadCredential=?)"
-        raise SigningKeyError(f"signing key file {p}: {e.strerror}{hint}") from e
-    try:
-        st = os.fstat(fd)
-        mode = stat.S_IMODE(st.st_mode)
-        if not stat.S_ISREG(st.st_mode):
-            raise SigningKeyError(f"signing key file {p} is not a regular file")
-        euid = os.geteuid()
-        if st.st_uid not in (0, euid):
-            raise SigningKeyError(
-                f"signing key file {p} is owned by uid {st.st_uid}, neither root nor this process's user "
-                f"(uid {euid}): chown it to the touchdownd user"
-            )
-        acl = _acl_exposure(fd, euid)
-        exposed = (["group or others"] if mode & 0o077 else []) if acl is None else acl
-        if exposed:
-            raise SigningKeyError(
-                f"signing key file {p} has mode {mode:04o} and is accessible to {', '.join(exposed)}: "
-                f"refusing a key others can read; chmod 600 {p} (owned by the touchdownd user)"
-            )
-        data = os.read(fd, 4097)
-    finally:
-        os.close(fd)
-    if len(data) > 4096:
-        raise SigningKeyError(f"signing key file {p} is longer than 4096 bytes: not a key file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise SigningKeyError(
-            f"signing key file {p} is not text: expected 64 hex digits or a 'passphrase:...' line"
-        ) from e
-    lines = [ln for ln in text.splitlines() if ln.strip()]
-    if len(lines) != 1:
-        raise SigningKeyError(f"signing key file {p}: expected exactly one line, found {len(lines)}")
-    line = lines[0]
-    if line.startswith(PASSPHRASE_PREFIX):
-        key = key_from_passphrase(line[len(PASSPHRASE_PREFIX) :])
-    elif _HEX_KEY.fullmatch(line.strip()):
-        key = bytes.fromhex(line.strip())
-    else:
-        raise SigningKeyError(
-            f"signing key file {p}: expected 64 hex digits (the key, e.g. from `openssl rand -hex 32`) or "
-            "'passphrase:' and the passphrase (key = SHA-256 of it, as MAVProxy's `signing setup` makes it)"
-        )
-    if not any(key):
-        raise SigningKeyError(f"signing key file {p}: an all-zero key means 'signing off' to ArduPilot")
-    return key
-
-
-# ----------------------------------------------------------------------------- timestamps
-def signing_timestamp(unix_s: float) -> int:
-    """Unix time (s) -> MAVLink signing timestamp (10 µs ticks since 2015-01-01 UTC), clamped to 48 bits."""
-    return max(0, min(MAX_TIMESTAMP, int((unix_s - EPOCH_2015_UNIX_S) * TICKS_PER_S)))
-
-
-def _read_timestamp_file(path: str) -> int | None:
-    try:
-        with open(path, encoding="ascii") as f:
-            return int(f.read().strip())
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as e:
-        log.warning("signing timestamp file %s unreadable (%s): starting from the clock", path, e)
-        return None
-
-
-def _write_timestamp_file(path: str, ticks: int) -> None:
-    """Atomically replace ``path`` with ``ticks`` (mode 0600, fsynced)."""
-    tmp = f"{path}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
-    try:
-        os.write(fd, f"{ticks}\n".encode("ascii"))
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
 
 
 # ----------------------------------------------------------------------------- frames
-def _msgid(frame: bytes | bytearray) -> int:
-    if frame[0] == STX_V2:
-        return frame[7] | frame[8] << 8 | frame[9] << 16
-    return frame[5]
-
-
 def _bulk_key(data: bytes) -> tuple[int, int, int] | None:
     """(source system, command, target component) when ``data`` is exactly one unsigned MAVLink 2
     COMMAND_LONG/INT (the flood's shape), else None. No CRC check: only the lane is decided here;
@@ -416,17 +254,11 @@ def _bulk_key(data: bytes) -> tuple[int, int, int] | None:
     return data[5], command, data[41] if end > 41 else 0
 
 
-def _crc(data: bytes | bytearray, crc_extra: int) -> int:
-    c = x25crc(bytes(data))
-    c.accumulate(bytes((crc_extra,)))
-    return int(c.crc)
-
-
 def split_frames(data: bytes) -> tuple[list[bytes], int]:
     """Cut MAVSDK's output into whole frames by their length fields; return (frames, bytes left over).
 
     MAVSDK is trusted to frame correctly (measured: one frame per callback);
-    nothing here checks CRCs except ``_Signer.sign``.
+    nothing here checks CRCs except ``Signer.sign``.
     """
     frames, i, n = [], 0, len(data)
     while i < n:
@@ -442,80 +274,6 @@ def split_frames(data: bytes) -> tuple[list[bytes], int]:
         frames.append(bytes(data[i : i + size]))
         i += size
     return frames, n - i
-
-
-class _Signer:
-    """Signs outbound frames and checks inbound signatures; one lock for the shared timestamp state."""
-
-    def __init__(self, key: bytes, link_id: int, initial_timestamp: int, clock: Callable[[], float]) -> None:
-        self.key = key
-        self.link_id = link_id
-        self.timestamp = initial_timestamp  # the last one sent (or adopted)
-        self._clock = clock
-        self._streams: dict[tuple[int, int, int], int] = {}
-        self._lock = threading.Lock()
-        self._crc_extra: dict[int, int] = {}  # learnt for message ids pymavlink's dialect lacks
-
-    def crc_extra(self, frame: bytes) -> int | None:
-        """The CRC_EXTRA that makes ``frame``'s CRC right: the dialect's, else found once and cached."""
-        msgid = _msgid(frame)
-        crc = frame[-2] | frame[-1] << 8
-        body = frame[1:-2]
-        known = self._crc_extra.get(msgid)
-        if known is None and msgid in mavlink2.mavlink_map:
-            known = mavlink2.mavlink_map[msgid].crc_extra
-        if known is not None and _crc(body, known) == crc:
-            return known
-        # not in the dialect (or defined differently there): the unsigned frame's CRC tells which it is
-        for extra in range(256):
-            if _crc(body, extra) == crc:
-                self._crc_extra[msgid] = extra
-                return extra
-        return None
-
-    def sign(self, frame: bytes) -> bytes | None:
-        """``frame`` (unsigned MAVLink 2) signed with our key, link id and next timestamp; None: cannot."""
-        if frame[0] != STX_V2 or frame[2] & IFLAG_SIGNED or len(frame) != HEADER_V2 + frame[1] + 2:
-            return None
-        extra = self.crc_extra(frame)
-        if extra is None:
-            return None
-        out = bytearray(frame[:-2])
-        out[2] |= IFLAG_SIGNED
-        out += struct.pack("<H", _crc(out[1:], extra))
-        now = signing_timestamp(self._clock())
-        with self._lock:
-            self.timestamp = ts = min(MAX_TIMESTAMP, max(self.timestamp + 1, now))
-        out += struct.pack("<BQ", self.link_id, ts)[:7]
-        out += hashlib.sha256(self.key + out).digest()[:6]
-        return bytes(out)
-
-    def check(self, frame: bytes | bytearray) -> str:
-        """Verdict on one inbound frame: ok, unsigned, bad_signature, replay or stale.
-
-        Signature first, then the stream's timestamp, which only a frame with a
-        valid signature may move (unlike pymavlink 2.4.50, see the module doc).
-        """
-        if frame[0] != STX_V2 or not frame[2] & IFLAG_SIGNED:
-            return _UNSIGNED
-        if len(frame) != HEADER_V2 + frame[1] + 2 + SIGNATURE_LEN:
-            return _BAD_SIG
-        expected = hashlib.sha256(self.key + bytes(frame[:-6])).digest()[:6]
-        if not hmac.compare_digest(expected, bytes(frame[-6:])):
-            return _BAD_SIG
-        ts = int.from_bytes(frame[-12:-6], "little")
-        stream = (frame[-13], frame[5], frame[6])  # link id, system id, component id
-        with self._lock:
-            last = self._streams.get(stream)
-            if last is not None:
-                if ts <= last:
-                    return _REPLAY
-            elif ts + NEW_STREAM_MAX_BEHIND < self.timestamp:
-                return _STALE
-            self._streams[stream] = ts
-            if ts > self.timestamp:
-                self.timestamp = ts
-        return _OK
 
 
 # ----------------------------------------------------------------------------- transports
@@ -833,14 +591,14 @@ class Link:
                 raise ValueError(f"allow_unsigned: unknown MAVLink message {name!r}")
             self._allowed.add(int(msgid))
         self.timestamp_file = timestamp_file if key is not None else None
-        self._signer: _Signer | None = None
+        self._signer: Signer | None = None
         self._stored: int | None = None
         if key is not None:
             start = signing_timestamp(clock())
-            self._stored = _read_timestamp_file(timestamp_file) if timestamp_file else None
+            self._stored = read_timestamp_file(timestamp_file) if timestamp_file else None
             if self._stored is not None:
                 start = max(start, min(MAX_TIMESTAMP, self._stored + RESTART_MARGIN))
-            self._signer = _Signer(bytes(key), link_id, start, clock)
+            self._signer = Signer(bytes(key), link_id, start, clock)
         self._counts = dict.fromkeys(STAT_KEYS, 0)
         self._transport: _Transport | None = None
         self._sync: Any = None  # the ctypes Mavsdk (mavsdk.mavsdk.Mavsdk)
@@ -984,7 +742,7 @@ class Link:
                 if signed is None:
                     self._counts["out_unsignable"] += 1
                     kind = "MAVLink 1" if frame[0] == STX_V1 else "malformed"
-                    self._note("out_unsignable", f"{kind} frame (message {_msgid(frame)}) from MAVSDK not sent")
+                    self._note("out_unsignable", f"{kind} frame (message {frame_msgid(frame)}) from MAVSDK not sent")
                     continue
                 self._counts["out_signed"] += 1
                 if transport is None or not transport.send(signed):
@@ -1240,13 +998,13 @@ class Link:
     def _judge_signature(self, frame: bytes | bytearray, bad_data: bool | None, source: Any) -> bool:
         """The signing policy on one frame (counted); ``bad_data``: pymavlink found it corrupt
         (None: not parsed, MAVSDK checks its CRC)."""
-        verdict = self._signer.check(frame) if self._signer is not None else _UNSIGNED
-        if verdict == _OK:
+        verdict = self._signer.check(frame) if self._signer is not None else UNSIGNED
+        if verdict == OK:
             pass  # a bad CRC with a valid signature is a dialect difference: MAVSDK checks its own CRC
-        elif bad_data and verdict == _UNSIGNED:
+        elif bad_data and verdict == UNSIGNED:
             self._drop("drop_malformed", f"bad frame ({_describe(frame)})", source)
             return False
-        elif verdict == _UNSIGNED and (not self.require_signed or _msgid(frame) in self._allowed):
+        elif verdict == UNSIGNED and (not self.require_signed or frame_msgid(frame) in self._allowed):
             self._counts["in_unsigned_accepted"] += 1
         else:
             self._drop(f"drop_{verdict}", _describe(frame), source)
@@ -1318,7 +1076,7 @@ class Link:
         if force and self._stored == ts:
             return
         try:
-            _write_timestamp_file(path, ts)
+            write_timestamp_file(path, ts)
             self._stored = ts
         except OSError as e:
             log.warning("signed link: cannot store the signing timestamp in %s: %s", path, e)
@@ -1336,7 +1094,7 @@ class SignedLink(Link):
 
 def _describe(frame: bytes | bytearray) -> str:
     """'HEARTBEAT from 1/1' for a log line."""
-    msgid = _msgid(frame)
+    msgid = frame_msgid(frame)
     cls = mavlink2.mavlink_map.get(msgid)
     name = cls.msgname if cls is not None else f"message {msgid}"
     sysid, compid = (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])
