@@ -5,16 +5,18 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test test-fast lint docs setup clean reference-logs
 
-# the runtime set (what the demo and the daemon need)
+# the runtime set (what the daemon needs; a vehicle gets only that, systemd/install.sh) and the
+# plot extra (matplotlib), so the demo's run folder has its plot.png
 $(BIN)/.installed-run: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e .
+	$(BIN)/pip install -q -e '.[plot]'
 	touch $@
 
-# plus the test tools, the training extra (TensorFlow CPU: the training smoke test) and the docs site's
+# plus the test tools, the training extra (TensorFlow CPU: the training smoke test), the PSDK
+# shim's video, the docs site's, and the terrain extra (laspy, lazrs: the survey tests)
 $(BIN)/.installed: $(BIN)/.installed-run
-	$(BIN)/pip install -q -e '.[test,train,psdk,docs]'
+	$(BIN)/pip install -q -e '.[test,train,psdk,docs,plot,terrain]'
 	touch $@
 
 setup: $(BIN)/.installed

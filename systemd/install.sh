@@ -113,6 +113,8 @@ if [ -z "$wheel" ]; then
 fi
 # shellcheck disable=SC2086  # pip_args: several options on purpose
 "$root$venv/bin/python" -m pip install --quiet --disable-pip-version-check $pip_args --force-reinstall --no-deps "$wheel"
+# the wheel's own dependencies only, no extras (plot, terrain, train, ...: tooling, pyproject.toml):
+# the vehicle carries what flies
 # shellcheck disable=SC2086
 "$root$venv/bin/python" -m pip install --quiet --disable-pip-version-check $pip_args "$wheel"
 echo "installed $(basename "$wheel") into $venv"

@@ -34,9 +34,9 @@ from mavpeer import FakeCopter, poll  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from touchdownd.daemon.app import Daemon  # noqa: E402
+from touchdownd.daemon.build import build_daemon  # noqa: E402
 from touchdownd.daemon.camera import OpenCVCamera  # noqa: E402
 from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port  # noqa: E402
-from touchdownd.perception.worker import DetectionWorker  # noqa: E402
 from touchdownd.records import Mode  # noqa: E402
 from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle  # noqa: E402
 
@@ -100,13 +100,7 @@ class DaemonRig:
     async def start(self) -> Daemon:
         await self.vehicle.connect(15.0)
         self.camera.start()
-        cfg = self.cfg
-        model = cfg.cameras[CAMERA]
-
-        def worker(pad: str) -> DetectionWorker:
-            return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
-
-        self.daemon = Daemon(cfg, self.vehicle, self.camera, worker)
+        self.daemon = build_daemon(self.cfg, self.vehicle, self.camera)
         self.task = asyncio.create_task(self.daemon.run())
         await until(lambda: self.daemon.status_server is not None, 15.0, "the status socket")
         await until(lambda: math.isfinite(self.daemon.detect.last_valid_frame_t), 20.0, "a valid camera frame")

@@ -86,7 +86,7 @@ def test_the_command_reads_csv_and_json_lines_and_names_bad_input(tmp_path, caps
 def test_the_whycode_command_writes_markers_that_read_back(tmp_path, capsys):
     import cv2
 
-    from touchdownd.markers.whycode import WhyCodeDetector
+    from touchdownd.perception.whycode import WhyCodeDetector
 
     assert main(["markers", "whycode", "--bits", "7", "--ids", "3,18", "--png-px", "256", "--out", str(tmp_path)]) == 0
     for i in (3, 18):

@@ -301,6 +301,6 @@ def test_a_bad_whycode_choice_is_named(tmp_path):
 
 def test_the_whycode_choices_are_the_detectors_methods():
     from touchdownd.config import DetectorConfig
-    from touchdownd.markers.whycode import METHODS
+    from touchdownd.perception.whycode import METHODS
 
     assert DetectorConfig.WHYCODE_CHOICES == METHODS  # config stays free of the detector's imports

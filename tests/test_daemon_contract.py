@@ -29,6 +29,7 @@ from mavpeer import FakeCopter, FakeGCS, poll
 
 from touchdownd.config import CONFIG_DIR
 from touchdownd.daemon.app import Daemon
+from touchdownd.daemon.build import build_daemon
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
 from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, render_pad_video
@@ -79,7 +80,7 @@ class Rig:
 
         if self.stereo is not None:
             self.stereo.start()
-        self.daemon = Daemon(cfg, self.vehicle, self.camera, worker, stereo_source=self.stereo)
+        self.daemon = build_daemon(cfg, self.vehicle, self.camera, stereo_source=self.stereo, worker=worker)
         self.task = asyncio.create_task(self.daemon.run())
         await until(lambda: self.daemon.status_server is not None and Path(cfg.daemon.status_socket).exists())
         await until(lambda: math.isfinite(self.vehicle.state().heartbeat_t) and self.camera.latest() is not None)
@@ -597,7 +598,7 @@ def test_a_wedged_worker_is_replaced_after_the_worker_timeout(cfg, tmp_path, pad
             made.append(w)
             return w
 
-        rig.daemon = Daemon(rig.cfg, rig.vehicle, rig.camera, worker)
+        rig.daemon = build_daemon(rig.cfg, rig.vehicle, rig.camera, worker=worker)
         rig.task = asyncio.create_task(rig.daemon.run())
         try:
             await until(lambda: len(made) >= 2 and rig.daemon.worker_alive, 20.0, "worker replaced")

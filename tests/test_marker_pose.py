@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from touchdownd.markers import whycode
 from touchdownd.markers.pose import SYSTEMS, PoseEstimator
-from touchdownd.markers.scene import apriltag_image, plane_view
+from touchdownd.markers.scene import apriltag_image, marker_view, plane_view
+from touchdownd.perception import whycode
 
 K = np.array([[900.0, 0.0, 640.0], [0.0, 900.0, 480.0], [0.0, 0.0, 1.0]])
 
@@ -37,7 +37,7 @@ def view(system: str, R: np.ndarray, t: np.ndarray, size_m: float) -> np.ndarray
         for k, (r, c) in enumerate([(100, 100), (100, 800), (800, 100), (800, 800)]):
             board[r : r + 500, c : c + 500] = whycode.marker_image(k + 1, 6, 500, margin=0.0)
         return plane_view(board, size_m * 1400 / 500, R, t, K, (1280, 960), background=255)
-    return whycode.marker_view(whycode.marker_image(3, 6, 512), size_m / 2, R, t, K, (1280, 960), background=255)
+    return marker_view(whycode.marker_image(3, 6, 512), size_m / 2, R, t, K, (1280, 960), background=255)
 
 
 @pytest.mark.parametrize("system", SYSTEMS)

@@ -40,7 +40,7 @@ CASES = [
     ("visual-concentric", "h20t-wide", 0.0, 0.6, 1.0, 300.0),  # close: only the inner tags fit
     ("ir-active", "h20t-ir", 12.0, 10.0, 1.0, 45.0),
     ("ir-passive", "h20t-ir", 12.0, 10.0, 1.0, 170.0),
-    # a WhyCode pad (touchdownd.markers.whycode through the same Detection record)
+    # a WhyCode pad (touchdownd.perception.whycode through the same Detection record)
     ("whycode-single", "h20t-zoom", 30.0, 15.0, 3.0, 20.0),
     ("whycode-single", "h20t-wide", 8.0, 8.0, 1.0, 95.0),
     ("whycode-single", "h20t-wide", 0.0, 3.0, 1.0, 300.0),

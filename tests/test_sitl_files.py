@@ -81,4 +81,4 @@ def test_the_px4_parameter_file_is_applied_at_boot_and_names_the_safety_paramete
     from touchdownd.precland import PX4_LTEST_SENS_ROT
 
     assert p["LTEST_SENS_ROT"] == PX4_LTEST_SENS_ROT and p["PLD_SRCH_TOUT"] == 0
-    assert "px4-landing_target_estimator\" start" in (SITL / "run-px4.sh").read_text()
+    assert 'px4-landing_target_estimator" start' in (SITL / "run-px4.sh").read_text()

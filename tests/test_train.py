@@ -76,7 +76,7 @@ def test_a_few_steps_lower_the_loss_and_the_int8_export_agrees_with_the_float(cf
     assert hist2[:6] == hist  # the first six epochs are the stopped run's, not run again
     assert card2["training"]["wall_s"] > card["training"]["wall_s"]
     # ``touchdownd train evaluate``: the same figure as the card's, for any model on any split
-    from touchdownd.train.classifier import evaluate
+    from touchdownd.train.evaluate import evaluate
 
     ev = evaluate(tmp_path / "data", tmp_path / "m" / "tiny-int8.tflite")
     assert ev["pixel_accuracy"] == card2["validation"]["int8"]["pixel_accuracy"] and ev["images"] == 2
@@ -92,7 +92,8 @@ def test_a_colour_model_trains_exports_and_takes_only_colour_frames(cfg, tmp_pat
 
     from touchdownd.perception.classifier import TerrainClassifier
     from touchdownd.terrain.dataset import render_dataset
-    from touchdownd.train.classifier import evaluate, train_classifier
+    from touchdownd.train.classifier import train_classifier
+    from touchdownd.train.evaluate import evaluate
 
     save_red_green_terrain(tmp_path / "terrain", 480)
     render_dataset(tmp_path / "terrain", tmp_path / "data", 6, 0, cfg.cameras["h20t-wide"], 60.0, 0.34, colour=True)

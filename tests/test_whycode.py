@@ -1,4 +1,4 @@
-"""WhyCode (touchdownd.markers.whycode): the ID words, every generated marker read back (flat and
+"""WhyCode (touchdownd.perception.whycode): the ID words, every generated marker read back (flat and
 in perspective), and the two pose solutions of the circle, one of which is the truth."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from touchdownd.markers import whycode as w
+from touchdownd.markers.scene import marker_view
+from touchdownd.perception import whycode as w
 
 K = np.array([[800.0, 0.0, 640.0], [0.0, 800.0, 480.0], [0.0, 0.0, 1.0]])
 
@@ -69,7 +70,7 @@ def test_markers_in_perspective_read_back_and_one_pose_solution_is_the_truth():
         R = facing(rng.uniform(0, 55), rng.uniform(0, 360), rng.uniform(0, 360))
         dist = rng.uniform(1.5, 3.5)  # the 0.2 m marker 46-107 px across
         t = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), 1.0]) * dist
-        img = w.marker_view(w.marker_image(mid, bits, 512), 0.1, R, t, K, (1280, 960))
+        img = marker_view(w.marker_image(mid, bits, 512), 0.1, R, t, K, (1280, 960))
         found = w.WhyCodeDetector(bits=bits).detect(img)
         read += [m.marker_id for m in found] == [mid]
         if found:
@@ -84,7 +85,7 @@ def test_markers_in_perspective_read_back_and_one_pose_solution_is_the_truth():
 def test_the_two_solutions_of_a_tilted_circle_are_its_mirror_images():
     R = facing(40.0, 30.0, 0.0)
     t = np.array([0.1, -0.05, 2.0])
-    img = w.marker_view(w.marker_image(3, 6, 512), 0.1, R, t, K, (1280, 960))
+    img = marker_view(w.marker_image(3, 6, 512), 0.1, R, t, K, (1280, 960))
     (m,) = w.WhyCodeDetector(bits=6).detect(img)
     a, b = w.circle_poses(m.conic(), K, 0.1)
     # both face the camera, tilted by about the same angle from the line of sight, either side of it
@@ -108,7 +109,7 @@ def test_the_single_marker_choices_pick_the_true_solution_of_a_tilted_marker(met
         mid = int(rng.integers(1, 10))
         R = facing(rng.uniform(20, 55), rng.uniform(0, 360), rng.uniform(0, 360))
         t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), 1.0]) * rng.uniform(1.0, 2.5)
-        img = w.marker_view(w.marker_image(mid, 6, 512), 0.1, R, t, K, (1280, 960))
+        img = marker_view(w.marker_image(mid, 6, 512), 0.1, R, t, K, (1280, 960))
         (m,) = w.WhyCodeDetector(bits=6).detect(img)
         chosen, other = w.choose(img, m, K, 0.1, method)
         n += 1
@@ -129,7 +130,7 @@ def test_multi_decides_every_marker_of_a_bundle_by_their_plane():
     truth = []
     for k, (dx, dy) in enumerate([(-0.3, -0.3), (0.3, -0.3), (0.0, 0.35), (0.3, 0.3)]):
         t = centre + R[:, 0] * dx + R[:, 1] * dy
-        img = w.marker_view(w.marker_image(k + 1, 6, 512), 0.08, R, t, K, (1280, 960))
+        img = marker_view(w.marker_image(k + 1, 6, 512), 0.08, R, t, K, (1280, 960))
         (m,) = w.WhyCodeDetector(bits=6).detect(img)
         pairs.append(w.solutions(m, K, 0.08))
         truth.append(R)

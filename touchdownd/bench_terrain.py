@@ -45,7 +45,6 @@ the D455). The scores against the labels are kept beside, as ``vs_labels``.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import time
@@ -59,7 +58,7 @@ from touchdownd.config import Config, load_config
 from touchdownd.perception.classifier import FrameDecider, PostProcessing, TerrainClassifier, site_safe
 from touchdownd.perception.geometric import GeometricCheck, ImuAttitude
 from touchdownd.sim.render import CameraPose, world_to_camera
-from touchdownd.terrain.dataset import look_at
+from touchdownd.terrain.dataset import look_at, val_blocks
 from touchdownd.terrain.model import BuildParams, TerrainModel, build_from_files
 from touchdownd.terrain.render import TerrainRenderer
 from touchdownd.terrain.survey import SurveyError
@@ -138,18 +137,6 @@ def _parse_area(area: str | None, model: TerrainModel) -> np.ndarray:
     if not inside.any():
         raise ValueError(f"--area {area!r}: no part of the survey lies inside it")
     return inside
-
-
-def _val_blocks(data_dir: str, model: TerrainModel) -> np.ndarray:
-    """bool grid: cells in a data set's validation blocks (its split.json)."""
-    doc = json.loads((Path(data_dir) / "split.json").read_text())
-    cells = int(round(doc["block_m"] / model.resolution_m))
-    val = np.zeros(doc["blocks"], bool)
-    for r, c in doc["val_blocks"]:
-        val[r, c] = True
-    h, w = model.shape
-    rr, cc = np.arange(h) // cells, np.arange(w) // cells
-    return val[np.minimum(rr, val.shape[0] - 1)][:, np.minimum(cc, val.shape[1] - 1)]
 
 
 def classifier_hz(clf: TerrainClassifier, rng: np.random.Generator, n: int = 30, colour: bool = False) -> float:
@@ -365,7 +352,7 @@ def bench_terrain(
     model = cached_terrain(survey, ortho, ortho_world, water, units, BuildParams(grey=grey))
     inside = _parse_area(area, model)
     if val_of is not None:
-        inside &= _val_blocks(val_of, model)
+        inside &= val_blocks(val_of, model)
     safe_cells, unsafe_cells = site_masks(model)
     # the strata's shares of all the ground sites can be drawn from (the sample is half and half)
     n_safe, n_unsafe = int((safe_cells & inside).sum()), int((unsafe_cells & inside).sum())

@@ -58,11 +58,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.bench_terrain import _parse_area, _val_blocks, cached_terrain, site_masks
+from touchdownd.bench_terrain import _parse_area, cached_terrain, site_masks
 from touchdownd.config import Config, load_config
 from touchdownd.sim.terrain_world import TerrainWorld
 from touchdownd.sim.unmarked import UnmarkedResult, UnmarkedStart, run_unmarked
 from touchdownd.sim.vehicle import WindParams
+from touchdownd.terrain.dataset import val_blocks
 from touchdownd.terrain.model import TerrainModel
 
 
@@ -240,7 +241,7 @@ def prepare(where: SurveyArea) -> tuple[TerrainWorld, np.ndarray, np.ndarray, np
     model = cached_terrain(where.survey, where.ortho, where.ortho_world, where.water, where.units)
     inside = _parse_area(where.area, model)
     if where.val_of is not None:
-        inside &= _val_blocks(where.val_of, model)
+        inside &= val_blocks(where.val_of, model)
     dist = nearest_safe_distance(model)
     return TerrainWorld(model), inside, dist, start_cells(model, inside, dist)
 
@@ -274,16 +275,17 @@ def demo_unmarked(
     ground_map: bool = False,
 ) -> dict[str, Any]:
     """One landing of the bench (its start for ``seed``, run 0) with a run folder: ``flight.jsonl``,
-    ``plot.png`` (the control signals by mode), ``frames.png``, ``track.png``, ``summary.json``."""
+    ``plot.png`` (the control signals by mode; a note instead without the ``plot`` extra),
+    ``frames.png``, ``track.png``, ``summary.json``."""
     from touchdownd.perception.classifier import TerrainClassifier
-    from touchdownd.plot import plot_log
+    from touchdownd.plot import plot_run
 
     cfg = load_config(config_path)
     world, inside, dist, cells = prepare(where)
     start = draw_starts(world, cells, 1, seed)[0]
     clf = TerrainClassifier(model_path, threads=1)
     res = _fly(world, cfg, start, seed * 1000, clf, out_dir=out, video=video, on_mode=on_mode, ground_map=ground_map)
-    plot_log(out / "flight.jsonl", out / "plot.png")
+    plot_run(out)  # plot.png; without the plot extra, a note instead
     summary = _annotate(_summary(0, seed * 1000, start, res, world), start, world, inside, dist)
     summary["safe_landing"] = _safe(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

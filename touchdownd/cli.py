@@ -6,9 +6,11 @@ Thin on purpose: argument parsing and printing; the work is in
 A user's mistake (a missing or unreadable file, a directory where a file was expected, a value
 out of range: ``ValueError``, ``ConfigError``, ``FileNotFoundError``, ``PermissionError``,
 ``IsADirectoryError``, ``NotADirectoryError``) is one line, ``touchdownd: error: ...``, and exit
-code 2 (``main``); anything else is a bug and keeps its traceback. Once ``touchdownd run`` hands
-control to the daemon's loop nothing is caught here: the daemon's own handling decides, and what
-escapes it is shown whole.
+code 2 (``main``); so is a tooling command run without the optional extra it needs
+(``touchdownd.extras.MissingExtra``: ``touchdownd terrain build: reading a LAS/LAZ survey needs the
+'terrain' extra: pip install 'touchdownd[terrain]' ...``). Anything else is a bug and keeps its
+traceback. Once ``touchdownd run`` hands control to the daemon's loop nothing is caught here: the
+daemon's own handling decides, and what escapes it is shown whole.
 """
 
 from __future__ import annotations
@@ -21,13 +23,13 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 from touchdownd.config import ConfigError, load_config
+from touchdownd.extras import MissingExtra
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from touchdownd.plot import plot_log
+    from touchdownd.plot import plot_run
     from touchdownd.records import ModeChange
     from touchdownd.sim.runner import run
     from touchdownd.sim.scenarios import get_scenario, with_pad
@@ -57,7 +59,7 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"  {c.t:7.2f} s  {c.previous.value:>20} -> {c.mode.value:<20} {c.reason}", flush=True)
 
     res = run(scenario, args.seed, cfg, out_dir=out, on_mode=progress, video=not args.no_video, policy=args.policy)
-    plot_log(out / "flight.jsonl", out / "plot.png")
+    plot_run(out)  # plot.png; without the plot extra, a note instead
     summary = {
         "landed": res.landed,
         "success": res.success,
@@ -132,7 +134,7 @@ def _demo_unmarked(args: argparse.Namespace) -> int:
 
 def _survey_args(p: argparse.ArgumentParser, pre: str) -> None:
     """The unmarked-ground scenario's survey options (demo and bench landing)."""
-    p.add_argument("--survey", help=pre + "the LAS/LAZ survey to land on")
+    p.add_argument("--survey", help=pre + "the LAS/LAZ survey to land on (its first use: the terrain extra)")
     p.add_argument("--ortho", help=pre + "its orthophoto")
     p.add_argument("--ortho-world", help=pre + "the orthophoto's world file")
     p.add_argument("--water", help=pre + "GeoJSON water polygons (survey CRS units)")
@@ -175,7 +177,7 @@ def _markers_study(args: argparse.Namespace) -> int:
 def _markers_whycode(args: argparse.Namespace) -> int:
     import cv2
 
-    from touchdownd.markers.whycode import id_count, marker_image, marker_svg
+    from touchdownd.perception.whycode import id_count, marker_image, marker_svg
 
     n = id_count(args.bits)
     try:
@@ -269,7 +271,7 @@ def _train_classifier(args: argparse.Namespace) -> int:
 
 
 def _train_evaluate(args: argparse.Namespace) -> int:
-    from touchdownd.train.classifier import evaluate
+    from touchdownd.train.evaluate import evaluate
 
     _check_inputs(args)
     _print_json(evaluate(args.data, args.model, args.split, args.limit, args.ceiling), args.json)
@@ -546,14 +548,10 @@ def _run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
-    from touchdownd.daemon.app import Daemon, install_signal_handlers
-    from touchdownd.daemon.camera import CameraUnavailable, OpenCVCamera
+    from touchdownd.daemon.app import install_signal_handlers
+    from touchdownd.daemon.build import BuildError, build_daemon, build_parts
     from touchdownd.daemon.status import check_socket_path
-    from touchdownd.perception.worker import DetectionWorker
     from touchdownd.vehicle.mavlink import UnknownMode
-    from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
-    from touchdownd.vehicle.port import BadConnectionUrl, Vehicle
-    from touchdownd.vehicle.signed_link import SignedLink, SigningKeyError, load_key
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_config(args.config)
@@ -564,72 +562,12 @@ def _run(args: argparse.Namespace) -> int:
         dm = dataclasses.replace(dm, status_socket=args.socket)
     cfg = dataclasses.replace(cfg, daemon=dm)
     check_socket_path(dm.status_socket, dm.socket_group)  # ValueError: group, path, another daemon on it
-    model = cfg.cameras[dm.camera.model]
     try:
-        camera: Any
-        if dm.camera.source.startswith("psdk://"):
-            # the PSDK bridge's live view (H.264 on its video socket): decoded here
-            from touchdownd.psdk.vehicle import socket_path
-            from touchdownd.psdk.video import PsdkCamera
-
-            camera = PsdkCamera(
-                socket_path(dm.camera.source),
-                model.name,
-                dm.camera.latency_s or 0.0,
-                dm.camera.latency_jitter_s,
-                dm.camera.retry_s,
-            )
-        else:
-            camera = OpenCVCamera(
-                dm.camera.source,
-                model.name,
-                dm.camera.retry_s,
-                loop_file=args.loop_camera_file,
-                latency_s=dm.camera.latency_s,
-                jitter_s=dm.camera.latency_jitter_s,
-            )
-        stereo_source = None
-        if dm.geometric.enabled:
-            stereo_source = OpenCVCamera(
-                dm.geometric.source,
-                dm.geometric.stereo_camera,
-                dm.geometric.retry_s,
-                loop_file=args.loop_camera_file,
-                latency_s=dm.geometric.latency_s,
-            )
-        zoom = (model.zoom_min, model.zoom_max) if dm.camera.zoom_control else None
-        signing = None
-        if dm.signing.key_file:
-            sg = dm.signing
-            signing = SignedLink(
-                dm.connection,
-                load_key(sg.key_file),
-                sg.link_id,
-                require_signed=sg.require_signed,
-                allow_unsigned=sg.allow_unsigned,
-                timestamp_file=sg.timestamp_file or None,
-            )
-        vehicle: Vehicle
-        if dm.vehicle == "psdk":
-            from touchdownd.psdk.vehicle import PsdkVehicle
-
-            vehicle = PsdkVehicle(dm.connection)
-        else:
-            vehicle = MavsdkVehicle(
-                dm.connection,
-                dm.component_id,
-                dm.gimbal_protocol,
-                zoom,
-                1.0 / cfg.policy.control_rate_hz,
-                dm.camera.zoom_component,
-                signing=signing,
-            )
-    except (CameraUnavailable, BadConnectionUrl, SigningKeyError) as e:
+        parts = build_parts(cfg, loop_camera_file=args.loop_camera_file)
+    except BuildError as e:
         print(f"touchdownd: error: {e}", file=sys.stderr)
         return 2
-
-    def worker(pad: str) -> DetectionWorker:
-        return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
+    camera, stereo_source, vehicle = parts.camera, parts.stereo_source, parts.vehicle
 
     async def main() -> int:
         print(f"touchdownd: connecting to {dm.connection} ...", flush=True)
@@ -650,7 +588,7 @@ def _run(args: argparse.Namespace) -> int:
         camera.start()
         if stereo_source is not None:
             stereo_source.start()
-        d = Daemon(cfg, vehicle, camera, worker, stereo_source=stereo_source)
+        d = build_daemon(cfg, vehicle, camera, stereo_source=stereo_source)
         install_signal_handlers(d)
         args.flying = True  # from here on main() catches nothing: the daemon's own handling decides
         try:
@@ -729,7 +667,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--json", help="also write the summary here")
     bd.set_defaults(func=_bench_decode)
     bt = bsub.add_parser("terrain", help="the terrain classifier and the stereo check on sites of a survey (JSON)")
-    bt.add_argument("--survey", required=True, help="LAS/LAZ survey")
+    bt.add_argument("--survey", required=True, help="LAS/LAZ survey (its first use: the terrain extra)")
     bt.add_argument("--ortho", help="its orthophoto")
     bt.add_argument("--ortho-world", help="the orthophoto's world file")
     bt.add_argument("--water", help="GeoJSON water polygons (survey CRS units)")
@@ -765,7 +703,7 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--json", help="also write the summary here")
     bt.set_defaults(func=_bench_terrain)
     br = bsub.add_parser("terrain-render", help="frames/s of the terrain renderer on one core, 512x512 (JSON)")
-    br.add_argument("--survey", required=True, help="LAS/LAZ survey")
+    br.add_argument("--survey", required=True, help="LAS/LAZ survey (its first use: the terrain extra)")
     br.add_argument("--ortho", help="its orthophoto")
     br.add_argument("--ortho-world", help="the orthophoto's world file")
     br.add_argument("--water", help="GeoJSON water polygons (survey CRS units)")
@@ -826,7 +764,7 @@ def build_parser() -> argparse.ArgumentParser:
     te = sub.add_parser("terrain", help="terrain surveys for unmarked ground: build a labelled terrain model")
     tsub = te.add_subparsers(dest="terrain", required=True)
     tb = tsub.add_parser("build", help="survey (LAS/LAZ) -> gridded, labelled terrain model + PNG previews")
-    tb.add_argument("survey", help="LAS/LAZ point cloud")
+    tb.add_argument("survey", help="LAS/LAZ point cloud (needs the terrain extra: pip install 'touchdownd[terrain]')")
     tb.add_argument("--ortho", help="orthophoto image (grey from it; else from the points' colour)")
     tb.add_argument("--ortho-world", help="the orthophoto's world file (.wld/.jgw)")
     tb.add_argument("--water", help="GeoJSON FeatureCollection of water polygons, in the survey's CRS units")
@@ -849,7 +787,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_terrain_render)
     tn = sub.add_parser("train", help="offline training (needs pip install -e '.[train]')")
     tnsub = tn.add_subparsers(dest="train", required=True)
-    tc = tnsub.add_parser("classifier", help="train the terrain U-Net, export int8 TFLite + model card")
+    tc = tnsub.add_parser(
+        "classifier", help="train the terrain U-Net, export int8 TFLite + model card (the train and plot extras)"
+    )
     tc.add_argument("data", help="a data set directory (touchdownd terrain render)")
     tc.add_argument("--out", required=True, help="the int8 model (.tflite); the float one and the card go beside it")
     tc.add_argument("--seed", type=int, default=0)
@@ -946,7 +886,9 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--regenerate", action="store_true", help="fly the reference runs again and replace the logs")
     rf.set_defaults(func=_reference)
     pl = sub.add_parser(
-        "plot", help="PNG of a flight log's control signals by mode (and of an unmarked landing's ground map)"
+        "plot",
+        help="PNG of a flight log's control signals by mode (and of an unmarked landing's ground map); "
+        "needs the plot extra: pip install 'touchdownd[plot]'",
     )
     pl.add_argument("log", help="a flight log (.jsonl or .jsonl.gz)")
     pl.add_argument("--out", help="the PNG (default: beside the log; the map's gets -map)")
@@ -988,6 +930,15 @@ def user_error_message(e: BaseException) -> str:
     return str(e) or type(e).__name__
 
 
+def command_name(args: argparse.Namespace) -> str:
+    """The subcommand run, as typed: ``touchdownd terrain build``, ``touchdownd plot``."""
+    words = ["touchdownd", args.command]
+    sub = getattr(args, args.command, None)  # the nested subcommand's dest is its parent's name
+    if isinstance(sub, str):
+        words.append(sub)
+    return " ".join(words)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``touchdownd``: parse, run the subcommand, and say a user's mistake in one line (exit 2)."""
     args = build_parser().parse_args(argv)
@@ -1001,6 +952,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.flying:
             raise
         print(f"touchdownd: config error: {e}", file=sys.stderr)
+        return 2
+    except MissingExtra as e:  # tooling without its optional extra (touchdownd.extras)
+        if args.flying:
+            raise
+        print(f"{command_name(args)}: {e}", file=sys.stderr)
         return 2
     except USER_ERRORS as e:  # SurveyError is a ValueError
         if args.flying:

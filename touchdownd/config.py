@@ -349,7 +349,7 @@ class DetectorConfig:
     track_timeout_s: float = num(1.0, 0.05, 10.0, "a track older than this is forgotten: search the whole frame")
     ir_equalize: bool = True
     # the pose-based baseline only (touchdownd.policy.pose): how a WhyCode marker's two pose
-    # solutions are told apart (touchdownd.markers.whycode.choose); AprilTags use IPPE's
+    # solutions are told apart (touchdownd.perception.whycode.choose); AprilTags use IPPE's
     whycode_choice: str = "orig"
 
     WHYCODE_CHOICES: typing.ClassVar[tuple[str, ...]] = ("orig", "ellipse")
@@ -731,9 +731,9 @@ _MODE_NAME = re.compile(r"[A-Z0-9_]+")
 
 
 def _validate(cfg: Config) -> None:
-    from touchdownd.markers.whycode import FAMILIES as WHYCODE
-    from touchdownd.markers.whycode import id_count
     from touchdownd.perception.tags import FAMILIES, family_info
+    from touchdownd.perception.whycode import FAMILIES as WHYCODE
+    from touchdownd.perception.whycode import id_count
 
     for name, cam in cfg.cameras.items():
         p = f"cameras.{name}"

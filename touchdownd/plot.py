@@ -4,28 +4,49 @@ In the manner of the dissertation's Fig. 27/42: one panel each for the
 commanded velocities, yaw rate, gimbal attitude, zoom and pad pixel size,
 with the background shaded by the mode the policy was in. Uses matplotlib's
 non-interactive Agg backend (no display needed).
+
+matplotlib is the ``plot`` extra (``pip install 'touchdownd[plot]'``; ``touchdownd.extras``),
+not part of the aircraft's install: it is imported when a plot is drawn, so this module imports
+without it. ``plot_log`` and ``plot_map`` raise ``MissingExtra`` then (``touchdownd plot``: one
+line, exit 2); ``plot_run``, the demos' ``plot.png``, skips the plot with a note instead.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+from touchdownd.extras import MissingExtra, require
+from touchdownd.flightlog import read_log
+from touchdownd.records import Mode
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 
-from touchdownd.flightlog import read_log  # noqa: E402
-from touchdownd.records import Mode  # noqa: E402
+def pyplot(what: str = "drawing a flight log's plot") -> Any:
+    """``matplotlib.pyplot`` on the Agg backend; without the ``plot`` extra, ``MissingExtra``
+    saying ``what`` needs it."""
+    matplotlib = require("matplotlib", "plot", what)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-_COLOURS = dict(
-    zip(
-        [m.value for m in Mode],
-        plt.get_cmap("tab20").colors[: len(Mode)],
-        strict=False,
-    )
-)
+    return plt
+
+
+def _colours(plt: Any) -> dict[str, Any]:
+    """The background colour of each policy mode."""
+    return dict(zip([m.value for m in Mode], plt.get_cmap("tab20").colors[: len(Mode)], strict=False))
+
+
+def plot_run(out: Path) -> Path | None:
+    """The run folder's ``plot.png`` from its ``flight.jsonl`` (the demos': ``touchdownd demo``,
+    its PSDK-emulator and unmarked variants); returns its path. Without the ``plot`` extra it
+    prints a one-line note on stderr and returns None: the demo flies, and writes the rest of its
+    run folder, without matplotlib."""
+    try:
+        return plot_log(out / "flight.jsonl", out / "plot.png")
+    except MissingExtra as e:
+        print(f"touchdownd demo: note: no plot.png: {e}", file=sys.stderr, flush=True)
+        return None
 
 
 def _series(records: list[dict[str, Any]], kind: str, *keys: str) -> tuple[list[float], list[list[float]]]:
@@ -45,6 +66,8 @@ def _series(records: list[dict[str, Any]], kind: str, *keys: str) -> tuple[list[
 
 def plot_log(log_path: Path, out_path: Path) -> Path:
     """Write a PNG of the flight log's control signals; returns ``out_path``."""
+    plt = pyplot()
+    colours = _colours(plt)
     records = list(read_log(log_path))
     if not any(r["type"] == "command" for r in records):
         raise ValueError(f"{log_path}: no command records to plot")
@@ -62,7 +85,7 @@ def plot_log(log_path: Path, out_path: Path) -> Path:
     spans.append((start_t, modes[-1][0], cur))
     for ax in axes:
         for a, b, m in spans:
-            ax.axvspan(a, b, color=_COLOURS.get(m, (0.9, 0.9, 0.9)), alpha=0.35, lw=0)
+            ax.axvspan(a, b, color=colours.get(m, (0.9, 0.9, 0.9)), alpha=0.35, lw=0)
         ax.grid(alpha=0.3)
     axes[0].plot(t_cmd, fwd, label="forward")
     axes[0].plot(t_cmd, right, label="right")
@@ -81,7 +104,7 @@ def plot_log(log_path: Path, out_path: Path) -> Path:
     axes[4].set_ylabel("pad size S_p")
     axes[4].set_xlabel("time (s)")
     seen = list(dict.fromkeys(m for _, _, m in spans))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=_COLOURS.get(m, (0.9, 0.9, 0.9)), alpha=0.5) for m in seen]
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours.get(m, (0.9, 0.9, 0.9)), alpha=0.5) for m in seen]
     fig.legend(handles, seen, loc="upper center", ncol=min(len(seen), 5), fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -99,6 +122,7 @@ def plot_map(log_path: Path, out_path: Path) -> Path | None:
     log holds no snapshot. North up, metres in the local frame."""
     import numpy as np
 
+    plt = pyplot()
     records = list(read_log(log_path))
     snaps = [r for r in records if r["type"] == "ground_map"]
     if not snaps:

@@ -20,7 +20,7 @@ pads:
   ir-passive:
     markers:
       - {family: tag36h11, id: 564, size_m: 0.8, spectrum: ir, inverted: true}
-  # A WhyCode marker (touchdownd.markers.whycode): family whycode6|7|8 (its bits), IDs from 1;
+  # A WhyCode marker (touchdownd.perception.whycode): family whycode6|7|8 (its bits), IDs from 1;
   # size_m is the printed sheet's width, the black disc's diameter with 15 % white margins each
   # side (the disc is size_m / 1.3).
   whycode-single:

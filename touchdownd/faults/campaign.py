@@ -215,18 +215,12 @@ class CampaignRig:
 
     # ------------------------------------------------------------ life
     async def start(self) -> Any:
-        from touchdownd.daemon.app import Daemon
-        from touchdownd.perception.worker import DetectionWorker
+        from touchdownd.daemon.build import build_daemon
 
         await self.vehicle.connect(10.0)
         self.camera.start()
         cfg = self.cfg
-        model = cfg.cameras[CAMERA]
-
-        def worker(pad: str) -> DetectionWorker:
-            return DetectionWorker(cfg.pads[pad], cfg.detector, {model.name: model})
-
-        d = self.daemon = Daemon(cfg, self.vehicle, self.camera, worker)
+        d = self.daemon = build_daemon(cfg, self.vehicle, self.camera)  # the camera model: CAMERA
         tick = d.controller.tick
 
         async def recorded_tick() -> None:

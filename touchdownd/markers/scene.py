@@ -33,6 +33,21 @@ def plane_view(
     return cv2.warpPerspective(image, H, size, flags=cv2.INTER_LINEAR, borderValue=background)
 
 
+def marker_view(
+    image: np.ndarray,
+    radius_m: float,
+    R: np.ndarray,
+    t: np.ndarray,
+    K: np.ndarray,
+    size: tuple[int, int],
+    background: int = 190,
+    margin: float = 0.15,
+) -> np.ndarray:
+    """A camera's view of a WhyCode ``marker_image`` (``touchdownd.perception.whycode``, with its
+    ``margin``) whose black disc has ``radius_m`` (``plane_view``: pose and frames there)."""
+    return plane_view(image, 2.0 * radius_m * (1.0 + 2.0 * margin), R, t, K, size, background)
+
+
 def apriltag_image(family: str, tag_id: int, size_px: int = 512) -> np.ndarray:
     """An AprilTag of ``family`` as a grey image ``size_px`` square, the whole tag across it."""
     from touchdownd.perception.tags import tag_cells

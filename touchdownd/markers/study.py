@@ -36,10 +36,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from touchdownd.markers import whycode
 from touchdownd.markers.ambiguity import PoseSample, quat_from_matrix, summary
 from touchdownd.markers.pose import SYSTEMS, PoseEstimator, wrong_solution
 from touchdownd.markers.scene import apriltag_image, plane_view
+from touchdownd.perception import whycode
 
 FRAME = (960, 720)
 FOCAL_PX = 800.0

@@ -41,11 +41,11 @@ import pyapriltags
 
 from touchdownd.config import CameraModel, DetectorConfig, MarkerSpec, PadSpec
 from touchdownd.geometry import pinhole
-from touchdownd.markers.pose import carried, square_object, square_solutions, to_solution
-from touchdownd.markers.whycode import FAMILIES as WHYCODE
-from touchdownd.markers.whycode import SHEET as WHYCODE_SHEET
-from touchdownd.markers.whycode import WhyCodeDetector, choose
+from touchdownd.perception.marker_pose import carried, square_object, square_solutions, to_solution
 from touchdownd.perception.tags import CUSTOM, FAMILIES, family_info, new_family
+from touchdownd.perception.whycode import FAMILIES as WHYCODE
+from touchdownd.perception.whycode import SHEET as WHYCODE_SHEET
+from touchdownd.perception.whycode import WhyCodeDetector, choose
 from touchdownd.records import Detection, MarkerDetection, PadPose
 
 
@@ -285,7 +285,7 @@ class PadDetector:
         self.pad = pad
         self.config = config
         families = sorted({m.family for m in pad.markers if m.family not in WHYCODE})
-        # WhyCode markers (touchdownd.markers.whycode): one detector per bit count
+        # WhyCode markers (touchdownd.perception.whycode): one detector per bit count
         self._whycode = {f: WhyCodeDetector(bits=WHYCODE[f]) for f in {m.family for m in pad.markers} & set(WHYCODE)}
         # One detector per family, so that a frame is decoded only against
         # the families of the markers looked for in it; quad_decimate is

@@ -137,7 +137,7 @@ def marker_svg(marker_id: int, bits: int, diameter_mm: float = 200.0) -> str:
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" width="{side:g}mm" height="{side:g}mm" '
         f'viewBox="0 0 {side:g} {side:g}">',
-        f"<!-- WhyCode {bits}-bit ID {marker_id} (touchdownd.markers.whycode) -->",
+        f"<!-- WhyCode {bits}-bit ID {marker_id} (touchdownd.perception.whycode) -->",
         f'<rect width="{side:g}" height="{side:g}" fill="#fff"/>',
         f'<circle cx="{c:g}" cy="{c:g}" r="{r * OUTER:g}" fill="#000"/>',
         f'<circle cx="{c:g}" cy="{c:g}" r="{r * INNER:g}" fill="#fff"/>',
@@ -156,23 +156,6 @@ def marker_svg(marker_id: int, bits: int, diameter_mm: float = 200.0) -> str:
     parts.append(f'<circle cx="{c:g}" cy="{c:g}" r="{r * CENTRE:g}" fill="#fff"/>')
     parts.append("</svg>")
     return "\n".join(parts) + "\n"
-
-
-def marker_view(
-    image: np.ndarray,
-    radius_m: float,
-    R: np.ndarray,
-    t: np.ndarray,
-    K: np.ndarray,
-    size: tuple[int, int],
-    background: int = 190,
-    margin: float = 0.15,
-) -> np.ndarray:
-    """A camera's view of a ``marker_image`` (with its ``margin``) whose black disc has
-    ``radius_m`` (``touchdownd.markers.scene.plane_view``: pose and frames there)."""
-    from touchdownd.markers.scene import plane_view
-
-    return plane_view(image, 2.0 * radius_m * (1.0 + 2.0 * margin), R, t, K, size, background)
 
 
 # ------------------------------------------------------------------ the pose of a circle

@@ -220,9 +220,9 @@ async def fly(
         shutil.copy(log_path, out / "daemon.log")
         if flight_log is not None:
             shutil.copy(flight_log, out / "flight.jsonl")
-            from touchdownd.plot import plot_log
+            from touchdownd.plot import plot_run
 
-            plot_log(out / "flight.jsonl", out / "plot.png")
+            plot_run(out)  # plot.png; without the plot extra, a note instead
         if record is not None and emu.recorded_ms:
             from touchdownd.psdk.video import write_mp4
 

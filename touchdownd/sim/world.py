@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 
 from touchdownd.config import MarkerSpec, PadSpec
-from touchdownd.markers.whycode import FAMILIES as WHYCODE
-from touchdownd.markers.whycode import marker_image as whycode_image
 from touchdownd.perception.tags import hole_fraction, tag_cells
+from touchdownd.perception.whycode import FAMILIES as WHYCODE
+from touchdownd.perception.whycode import marker_image as whycode_image
 
 GROUND_KINDS = ("grass", "gravel", "lava")
 

@@ -293,3 +293,16 @@ def _split_png(model: TerrainModel, split: Split, path: Path, max_side: int = 10
     val = split.is_val(model, cc, rr)
     img[val] = (0.5 * img[val] + np.array([0, 0, 127])).astype(np.uint8)  # validation tinted red
     cv2.imwrite(str(path), img)
+
+
+def val_blocks(data_dir: str, model: TerrainModel) -> np.ndarray:
+    """bool grid over ``model``'s cells: True in the data set ``data_dir``'s validation blocks (its
+    ``split.json``, written by ``render_dataset``), the benches' and the ceiling's one reading."""
+    doc = json.loads((Path(data_dir) / "split.json").read_text())
+    cells = int(round(doc["block_m"] / model.resolution_m))
+    val = np.zeros(doc["blocks"], bool)
+    for r, c in doc["val_blocks"]:
+        val[r, c] = True
+    h, w = model.shape
+    rr, cc = np.arange(h) // cells, np.arange(w) // cells
+    return val[np.minimum(rr, val.shape[0] - 1)][:, np.minimum(cc, val.shape[1] - 1)]

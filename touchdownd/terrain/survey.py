@@ -8,6 +8,11 @@ The unit is read from the file's GeoTIFF keys (LAS 1.0-1.3) or its WKT
 given explicitly; an unknown
 unit is an error, never a guess: feet taken for metres would put the
 labelling rule's radii and every camera height 3.3 times off.
+
+Reading the points needs laspy, and lazrs for LAZ: the ``terrain`` extra
+(``pip install 'touchdownd[terrain]'``; ``touchdownd.extras``), imported only
+in ``read_points``: orthophotos, water polygons and a terrain model already
+built (``touchdownd.bench_terrain.cached_terrain``) do without it.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from touchdownd.extras import require
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 FOOT_M = 0.3048
@@ -106,12 +113,14 @@ def sidecar_wkt(path: Path) -> Path | None:
 
 def read_points(path: str | Path, unit: str | None = None, crs_wkt: str | Path | None = None) -> SurveyPoints:
     """Read a LAS/LAZ survey. ``unit`` ("m", "ft", "us-ft") overrides what the file says;
-    ``crs_wkt``: a WKT file for files that carry no CRS (default: a sidecar, see ``sidecar_wkt``)."""
-    import laspy
-
+    ``crs_wkt``: a WKT file for files that carry no CRS (default: a sidecar, see ``sidecar_wkt``).
+    laspy (and lazrs, for a .laz file) are the ``terrain`` extra: ``MissingExtra`` without them."""
     path = Path(path)
     if not path.is_file():
         raise SurveyError(f"{path}: no such survey file")
+    laspy = require("laspy", "terrain", "reading a LAS/LAZ survey")
+    if path.suffix.lower() == ".laz":  # laspy reads LAZ through a backend: lazrs (else "no LazBackend")
+        require("lazrs", "terrain", "decompressing a LAZ survey")
     try:
         las = laspy.read(str(path))
     except Exception as e:  # laspy raises its own and OS errors; all mean "not a survey we can read"

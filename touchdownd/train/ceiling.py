@@ -287,7 +287,7 @@ def nadir_ceiling(
     ``train_cells`` random valid training cells of the terrain model in ``terrain_dir``, once with
     the grey features, once with the colour ones too; scored on every 4th valid validation cell
     (rows and columns) by the split of the data set ``split_of``. Returns the figures (JSON)."""
-    from touchdownd.bench_terrain import _val_blocks
+    from touchdownd.terrain.dataset import val_blocks
     from touchdownd.terrain.model import TerrainModel
     from touchdownd.terrain.survey import read_orthophoto
 
@@ -309,7 +309,7 @@ def nadir_ceiling(
     fg = features(grey)
     fc = colour_features(colour)
     del colour
-    val = _val_blocks(str(split_of), model)  # the data set's validation blocks, as the benches read them
+    val = val_blocks(str(split_of), model)  # the data set's validation blocks, as the benches read them
     valid = model.valid  # water inside it is labelled ground (unsafe)
     truth = model.safe
     rng = np.random.default_rng(seed)

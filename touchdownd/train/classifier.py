@@ -20,8 +20,9 @@ set), a wall-clock budget. ``unsafe_weight`` weighs the unsafe pixels' loss
 (a false safe is the costly error: the site rule turns a frame down on its
 unsafe share). Every epoch ends with a checkpoint (``checkpoint``: the
 model with its optimiser state, the best weights, the generator's state and
-the history) and the validation curve (``*-curve.png`` beside the model): a
-stopped run given the same command continues from its last epoch, with the
+the history) and the validation curve (``*-curve.png`` beside the model:
+matplotlib, the ``plot`` extra, checked before training starts): a stopped
+run given the same command continues from its last epoch, with the
 time it already spent counted against the budget; one made with other
 settings is refused, naming them. Export: full-integer TFLite (uint8 input and
 output, int8 weights and activations) calibrated on a representative set of
@@ -42,6 +43,11 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+from touchdownd.plot import pyplot
+
+# the validation curve is drawn with matplotlib: the plot extra, besides the train extra
+CURVE_NEEDS = "drawing the training curve (MODEL-curve.png)"
 
 
 def _tf() -> Any:
@@ -156,10 +162,7 @@ def _metrics(p_safe: np.ndarray, masks: np.ndarray) -> dict[str, float]:
 
 def _curve_png(path: Path, history: list[dict[str, float]]) -> None:
     """The training and validation loss (and the validation pixel accuracy) per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot(CURVE_NEEDS)
 
     ep = [h["epoch"] for h in history]
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
@@ -205,6 +208,7 @@ def train_classifier(
     an existing one is continued (module docstring)."""
     if not (math.isfinite(unsafe_weight) and unsafe_weight > 0):
         raise ValueError(f"unsafe_weight {unsafe_weight!r}: expected a positive number")
+    pyplot(CURVE_NEEDS)  # MissingExtra now, not after the first epoch
     tf = _tf()
     keras = tf.keras
     keras.utils.set_random_seed(seed)
@@ -342,35 +346,6 @@ def train_classifier(
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     _write_card_md(out.with_name("MODEL.md") if out.parent.name == "models" else out.with_suffix(".md"), card)
     return card
-
-
-def evaluate(
-    data_dir: str | Path, model_path: str | Path | None = None, split: str = "val", limit: int | None = None,
-    ceiling: str | Path | None = None,
-) -> dict[str, Any]:  # fmt: skip
-    """Pixel accuracy and IoU(unsafe) at 0.5 of a TFLite model (``model_path``; None: the shipped
-    one) or of the ceiling experiment's trees (``ceiling``) on a split's renders of ``data_dir``,
-    every image whole (at the model's input size)."""
-    from touchdownd.perception.classifier import TerrainClassifier
-
-    clf: Any
-    if ceiling is not None:
-        from touchdownd.train.ceiling import CeilingClassifier
-
-        clf = CeilingClassifier(ceiling, threads=2)
-    else:
-        clf = TerrainClassifier(model_path, threads=2)
-    imgs, masks = load_split(data_dir, split, limit, clf.channels == 3)
-    w, h = clf.input_size
-    ps, ms = [], []
-    for img, m in zip(imgs, masks, strict=True):
-        ps.append(clf.predict(img))
-        if m.shape != (h, w):
-            m = cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
-        ms.append(m)
-    out = _metrics(np.stack(ps), np.stack(ms))
-    name = str(ceiling) if ceiling is not None else str(clf.path)
-    return {"model": name, "data": str(Path(data_dir).resolve()), "split": split, "images": len(imgs), **out}
 
 
 def _load_checkpoint(ckpt: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
