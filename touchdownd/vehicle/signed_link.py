@@ -75,12 +75,13 @@ MAVSDK logs "No raw connection available" once at attach: the raw-bytes
 subscription is made before ``raw://`` is added, so that no frame MAVSDK sends
 once the connection exists is lost.
 
-Supported URLs (MAVSDK's syntax): ``udpin://HOST:PORT`` (and ``udp://``, its
-old name; empty HOST = all interfaces; replies go to every address a frame
-was accepted from), ``udpout://HOST:PORT``, ``tcpout://HOST:PORT`` (and
-``tcp://``; reconnects every second while down), ``serial:///dev/NAME:BAUD``
-(8N1, no flow control). ``tcpin://`` and ``serial_flowcontrol://`` are not:
-ValueError (``BadConnectionUrl``).
+The modules of the link: ``touchdownd.vehicle.transport`` has the supported URLs (MAVSDK's
+syntax, ``parse_url``: udpin/udp, udpout, tcpout/tcp, serial; not tcpin), the transports and
+``split_frames``; ``touchdownd.vehicle.lanes`` the command lanes and the hand-over to the event
+loop (``_Lanes``, ``Link``'s base class). This module holds ``Link`` (the reader thread, the
+signing policy, outbound signing, the counts) and ``SignedLink``, and still exports the names
+the others define (``parse_url``, ``split_frames``, ``SUPPORTED_URLS``, the limits, the signing
+constants).
 
 Wiring (as the code stands; ``docs/signing.md`` is the operator's page):
 
@@ -117,23 +118,27 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import fcntl
 import logging
-import math
-import os
-import re
-import select
-import socket
-import termios
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Collection
-from typing import Any, Protocol
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from touchdownd.vehicle.port import BadConnectionUrl, IncomingCommand
+from touchdownd.vehicle.lanes import (
+    BACKLOG_MAX,
+    BULK_BURST,
+    BULK_RATE_HZ,
+    NORMAL_MAX,
+    NORMAL_PER_DRAIN,
+    OVERLOAD_HOLD_S,
+    SHED_MAX,
+    URGENT_MAX,
+    _Lanes,
+)
+from touchdownd.vehicle.lanes import _bulk_key as _bulk_key  # still importable from here
+from touchdownd.vehicle.port import IncomingCommand
 from touchdownd.vehicle.signing import (
     EPOCH_2015_UNIX_S,
     HEADER_V2,
@@ -158,19 +163,21 @@ from touchdownd.vehicle.signing import (
     signing_timestamp,
     write_timestamp_file,
 )
-from touchdownd.vehicle.triage import (
-    BULK,
-    COMMAND,
-    COMMAND_INT_ID,
-    COMMAND_LONG_ID,
-    DUPLICATE,
-    MALFORMED,
-    NORMAL,
-    NOT_OURS,
-    PASS,
-    URGENT,
-    Triage,
+from touchdownd.vehicle.transport import (
+    MAX_UDP_PEERS,
+    SO_RXQ_OVFL,
+    SUPPORTED_URLS,
+    UDP_RCVBUF_BYTES,
+    _describe,
+    _open_transport,
+    _Transport,
+    _Udp,
+    parse_url,
+    split_frames,
 )
+from touchdownd.vehicle.transport import _Serial as _Serial  # still importable from here
+from touchdownd.vehicle.transport import _TcpOut as _TcpOut  # still importable from here
+from touchdownd.vehicle.triage import Triage
 
 log = logging.getLogger(__name__)
 
@@ -194,19 +201,20 @@ __all__ = [
     "STX_V1",
     "STX_V2",
     "TICKS_PER_S",
+    # defined in touchdownd.vehicle.transport and .lanes since the split, still importable from here
+    "MAX_UDP_PEERS",
+    "SO_RXQ_OVFL",
+    "SUPPORTED_URLS",
+    "UDP_RCVBUF_BYTES",
+    "BACKLOG_MAX",
+    "BULK_BURST",
+    "BULK_RATE_HZ",
+    "NORMAL_MAX",
+    "NORMAL_PER_DRAIN",
+    "OVERLOAD_HOLD_S",
+    "SHED_MAX",
+    "URGENT_MAX",
 ]
-
-MAX_UDP_PEERS = 16
-UDP_RCVBUF_BYTES = 4 << 20  # asked for; Linux caps it at net.core.rmem_max (often 208 KiB)
-SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's number; Python names it on few builds
-OVERLOAD_HOLD_S = 1.0  # s after the last sign of overload (kernel drops, a backlog) that the link is "overloaded"
-URGENT_MAX = 64  # urgent commands waiting for the loop (an abort once is enough: more are duplicates)
-NORMAL_MAX = 256  # other commands waiting for the loop; beyond, the oldest are shed (counted)
-NORMAL_PER_DRAIN = 64  # other commands handed on per loop callback (ticks run between)
-BULK_RATE_HZ = 100.0  # bulk commands (not for us, or from systems not allowed) handed on per s ...
-BULK_BURST = 50.0  # ... and at once; the rest are counted (commands_bulk_shed) and dropped
-SHED_MAX = 4096  # datagrams the shedding loop reads before the reader's other duties come round
-BACKLOG_MAX = 1 << 20  # bytes waiting to go into MAVSDK; beyond, frames are shed (counted)
 
 STAT_KEYS = (
     "in_frames",
@@ -232,319 +240,12 @@ STAT_KEYS = (
 )
 
 
-# ----------------------------------------------------------------------------- frames
-def _bulk_key(data: bytes) -> tuple[int, int, int] | None:
-    """(source system, command, target component) when ``data`` is exactly one unsigned MAVLink 2
-    COMMAND_LONG/INT (the flood's shape), else None. No CRC check: only the lane is decided here;
-    a command that is handed on is decoded and CRC-checked by ``Triage.judge``."""
-    n = len(data)
-    if not (
-        n >= 12
-        and data[0] == STX_V2
-        and n == 12 + data[1]
-        and (data[7] == COMMAND_LONG_ID or data[7] == COMMAND_INT_ID)
-        and not data[8]
-        and not data[9]
-        and not data[2] & IFLAG_SIGNED
-    ):
-        return None
-    end = 10 + data[1]
-    # command (uint16) at payload offset 28, target component at 31, in both messages
-    command = (data[38] | data[39] << 8) if end > 39 else (data[38] if end > 38 else 0)
-    return data[5], command, data[41] if end > 41 else 0
-
-
-def split_frames(data: bytes) -> tuple[list[bytes], int]:
-    """Cut MAVSDK's output into whole frames by their length fields; return (frames, bytes left over).
-
-    MAVSDK is trusted to frame correctly (measured: one frame per callback);
-    nothing here checks CRCs except ``Signer.sign``.
-    """
-    frames, i, n = [], 0, len(data)
-    while i < n:
-        stx = data[i]
-        if stx == STX_V2 and i + 3 <= n:
-            size = HEADER_V2 + data[i + 1] + 2 + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
-        elif stx == STX_V1 and i + 2 <= n:
-            size = 6 + data[i + 1] + 2
-        else:
-            break
-        if i + size > n:
-            break
-        frames.append(bytes(data[i : i + size]))
-        i += size
-    return frames, n - i
-
-
-# ----------------------------------------------------------------------------- transports
-class _Transport(Protocol):
-    datagram: bool  # True: every recv() holds whole frames
-    epoch: int  # changes when a stream transport reconnects (the parser starts over)
-    kernel_drops: int  # inbound datagrams the kernel dropped (full buffer): 0 where not known
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Any] | None: ...
-
-    def send(self, data: bytes) -> bool: ...
-
-    def peer_ok(self, source: Any) -> None: ...
-
-    def close(self) -> None: ...
-
-
-def _wait_readable(fd: int, timeout_s: float) -> bool:
-    r, _, _ = select.select([fd], [], [], timeout_s)
-    return bool(r)
-
-
-class _Udp:
-    """udpin: bound to HOST:PORT, answers every address a frame was accepted from. udpout: sends to HOST:PORT."""
-
-    datagram = True
-    epoch = 0
-
-    def __init__(self, host: str, port: int, listen: bool) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._lock = threading.Lock()
-        self._peers: dict[tuple[str, int], None] = {}
-        self._listen = listen
-        self.kernel_drops = 0  # datagrams the kernel dropped for want of buffer (SO_RXQ_OVFL; 0 if unknown)
-        try:
-            if listen:
-                self.sock.bind((host or "0.0.0.0", port))
-            else:
-                self._peers[(socket.gethostbyname(host), port)] = None
-            with contextlib.suppress(OSError):  # the kernel caps it at net.core.rmem_max
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
-            self._ovfl = False
-            with contextlib.suppress(OSError):  # Linux: the drop count comes with every datagram
-                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-                self._ovfl = True
-            self.sock.setblocking(False)
-        except OSError:
-            self.sock.close()
-            raise
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Any] | None:
-        """The next datagram (waiting at most ``timeout_s``): read at once while they queue, so a
-        flood costs one system call per datagram, no select."""
-        try:
-            return self.recv_now()
-        except BlockingIOError:
-            pass
-        if not _wait_readable(self.sock.fileno(), timeout_s):
-            return None
-        try:
-            return self.recv_now()
-        except BlockingIOError:
-            return None
-
-    def recv_now(self) -> tuple[bytes, Any]:
-        """The next queued datagram and its source, with the kernel's drop count updated;
-        BlockingIOError when none is queued."""
-        if not self._ovfl:
-            return self.sock.recvfrom(65535)
-        data, anc, _, addr = self.sock.recvmsg(65535, 64)
-        for level, kind, value in anc:
-            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
-                self.kernel_drops = int.from_bytes(value[:4], "little")
-        return data, addr
-
-    def peer_ok(self, source: Any) -> None:
-        if not self._listen or source in self._peers:
-            return
-        with self._lock:
-            self._peers[source] = None
-            while len(self._peers) > MAX_UDP_PEERS:
-                self._peers.pop(next(iter(self._peers)))
-        log.info("signed link: sending to %s:%d from now on", *source)
-
-    def send(self, data: bytes) -> bool:
-        sent = False
-        for addr in list(self._peers):
-            try:
-                self.sock.sendto(data, addr)
-                sent = True
-            except OSError as e:  # e.g. ECONNREFUSED from an earlier ICMP, ENETUNREACH
-                log.debug("signed link: send to %s failed: %s", addr, e)
-        return sent
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _TcpOut:
-    """A TCP client to HOST:PORT; reconnects (every ~1 s) while the server is away."""
-
-    datagram = False
-    kernel_drops = 0
-
-    def __init__(self, host: str, port: int) -> None:
-        self.addr = (host, port)
-        self.epoch = 0
-        self._sock: socket.socket | None = None
-        self._lock = threading.Lock()
-        self._closed = False
-
-    def _connect(self, timeout_s: float) -> None:
-        try:
-            s = socket.create_connection(self.addr, timeout=min(1.0, max(0.1, timeout_s)))
-        except OSError as e:
-            log.debug("signed link: tcp %s:%d: %s", *self.addr, e)
-            time.sleep(min(1.0, timeout_s))
-            return
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with self._lock:
-            if self._closed:
-                s.close()
-                return
-            self._sock = s
-            self.epoch += 1
-        log.info("signed link: connected to tcp %s:%d", *self.addr)
-
-    def _drop(self, s: socket.socket) -> None:
-        with self._lock:
-            if self._sock is s:
-                self._sock = None
-        with contextlib.suppress(OSError):
-            s.close()
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Any] | None:
-        s = self._sock
-        if s is None:
-            self._connect(timeout_s)
-            return None
-        try:
-            if not _wait_readable(s.fileno(), timeout_s):
-                return None
-            data = s.recv(65536)
-        except (OSError, ValueError):
-            data = b""
-        if not data:
-            log.warning("signed link: tcp %s:%d closed; reconnecting", *self.addr)
-            self._drop(s)
-            return None
-        return data, None
-
-    def peer_ok(self, source: Any) -> None:
-        pass
-
-    def send(self, data: bytes) -> bool:
-        with self._lock:
-            s = self._sock
-            if s is None:
-                return False
-            try:
-                s.sendall(data)
-                return True
-            except OSError:
-                pass
-        self._drop(s)
-        return False
-
-    def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            s, self._sock = self._sock, None
-        if s is not None:
-            s.close()
-
-
-class _Serial:
-    """A serial port, raw 8N1 without flow control, at BAUD (termios; no pyserial needed)."""
-
-    datagram = False
-    epoch = 0
-    kernel_drops = 0
-
-    def __init__(self, device: str, baud: int) -> None:
-        speed = getattr(termios, f"B{baud}", None)
-        if speed is None:
-            raise BadConnectionUrl(f"serial baud rate {baud} is not one termios knows (e.g. 57600, 115200, 921600)")
-        # O_NONBLOCK so that open does not wait for carrier; writes are made blocking again below
-        self.fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK | os.O_CLOEXEC)
-        try:
-            iflag, oflag, cflag, lflag, _, _, cc = termios.tcgetattr(self.fd)
-            iflag &= ~(
-                termios.IGNBRK | termios.BRKINT | termios.PARMRK | termios.ISTRIP | termios.INLCR | termios.IGNCR
-            )
-            iflag &= ~(termios.ICRNL | termios.IXON | termios.IXOFF | termios.IXANY)
-            oflag &= ~termios.OPOST
-            lflag &= ~(termios.ECHO | termios.ECHONL | termios.ICANON | termios.ISIG | termios.IEXTEN)
-            cflag &= ~(termios.CSIZE | termios.PARENB | termios.CSTOPB | getattr(termios, "CRTSCTS", 0))
-            cflag |= termios.CS8 | termios.CREAD | termios.CLOCAL
-            cc[termios.VMIN], cc[termios.VTIME] = 0, 0
-            termios.tcsetattr(self.fd, termios.TCSANOW, [iflag, oflag, cflag, lflag, speed, speed, cc])
-            fl = fcntl.fcntl(self.fd, fcntl.F_GETFL)
-            fcntl.fcntl(self.fd, fcntl.F_SETFL, fl & ~os.O_NONBLOCK)
-        except (OSError, termios.error):
-            os.close(self.fd)
-            raise
-        self._lock = threading.Lock()
-
-    def recv(self, timeout_s: float) -> tuple[bytes, Any] | None:
-        if not _wait_readable(self.fd, timeout_s):
-            return None
-        data = os.read(self.fd, 4096)
-        return (data, None) if data else None
-
-    def peer_ok(self, source: Any) -> None:
-        pass
-
-    def send(self, data: bytes) -> bool:
-        view = memoryview(data)
-        with self._lock:
-            try:
-                while view:
-                    view = view[os.write(self.fd, view) :]
-            except OSError as e:
-                log.warning("signed link: serial write failed: %s", e)
-                return False
-        return True
-
-    def close(self) -> None:
-        with contextlib.suppress(OSError):
-            os.close(self.fd)
-
-
-_NET_URL = re.compile(r"^(?P<kind>udp|udpin|udpout|tcp|tcpout)://(?P<host>[^:/]*):(?P<port>\d+)$")
-_SERIAL_URL = re.compile(r"^serial://(?P<dev>/[^:]+):(?P<baud>\d+)$")
-SUPPORTED_URLS = "udpin://HOST:PORT, udp://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, tcp://HOST:PORT, "
-SUPPORTED_URLS += "serial:///dev/NAME:BAUD"
-
-
-def parse_url(url: str) -> tuple[str, str, int]:
-    """MAVSDK connection URL -> (kind, host or device, port or baud); kind udpin, udpout, tcpout or serial."""
-    m = _NET_URL.match(url)
-    if m:
-        kind = {"udp": "udpin", "tcp": "tcpout"}.get(m["kind"], m["kind"])
-        port = int(m["port"])
-        if not 1 <= port <= 65535:
-            raise BadConnectionUrl(f"signed link {url!r}: port {port} outside 1..65535")
-        if kind != "udpin" and not m["host"]:
-            raise BadConnectionUrl(f"signed link {url!r}: {kind}:// needs a host")
-        return kind, m["host"], port
-    m = _SERIAL_URL.match(url)
-    if m:
-        return "serial", m["dev"], int(m["baud"])
-    raise BadConnectionUrl(f"signed link {url!r}: not supported with signing; use {SUPPORTED_URLS}")
-
-
-def _open_transport(kind: str, where: str, number: int) -> _Transport:
-    if kind == "udpin":
-        return _Udp(where, number, listen=True)
-    if kind == "udpout":
-        return _Udp(where, number, listen=False)
-    if kind == "tcpout":
-        return _TcpOut(where, number)
-    return _Serial(where, number)
-
-
 # ----------------------------------------------------------------------------- the link
-class Link:
+class Link(_Lanes):
     """The autopilot link, read by a thread of its own and bridged to a MAVSDK ``raw://`` connection,
     with MAVLink 2 signing when given a key.
 
-    ``url``: the link, in MAVSDK's syntax (see the module doc for the kinds).
+    ``url``: the link, in MAVSDK's syntax (the kinds: ``touchdownd.vehicle.transport``).
     ``key``: the 32-byte secret (``load_key``), or None: no signing (every
     inbound frame is judged unsigned-accepted, outbound frames go as MAVSDK
     made them). ``link_id``: 0..255, the id our signatures carry.
@@ -557,9 +258,10 @@ class Link:
     every frame that passed the signature check is judged by
     ``touchdownd.vehicle.triage.Triage`` in the reader thread. Commands for
     this system never go to MAVSDK: they go to the sink, from the event loop,
-    through two lanes, the urgent one (``urgent(ic)`` true: an abort from an
-    allowed station) always emptied first and never shed, the other bounded
-    (``NORMAL_MAX``, the oldest shed and counted); telemetry floods are cut to
+    through lanes (``touchdownd.vehicle.lanes``), the urgent one (an abort from
+    an allowed station) always emptied first and never shed, the normal one
+    bounded (``NORMAL_MAX``, the oldest shed and counted), the bulk one cut to
+    ``BULK_RATE_HZ`` (the rest shed and counted); telemetry floods are cut to
     ``triage.RATE_HZ`` per sender and type. ``overloaded(now)`` says the link
     lost or shed frames within ``OVERLOAD_HOLD_S``: the kernel dropped
     datagrams (its buffer was full, so an abort may have been among them),
@@ -610,18 +312,7 @@ class Link:
         self._stop = threading.Event()
         self._closed = False
         self._last_log: dict[str, tuple[float, int]] = {}
-        # commands and the hand-over to the loop (route_commands); guarded by _lock
-        self._lock = threading.Lock()
-        self._triage: Triage | None = None
-        self._sink: Callable[[IncomingCommand], None] | None = None
-        self._rank: Callable[[int, int, int], int] = lambda source, command, target: NORMAL
-        self._bulk = (BULK_BURST, 0.0)  # the bulk lane's token bucket: (tokens, time.monotonic())
-        self._ranks: dict[tuple[int, int, int], int] = {}  # rank's answers (it is pure)
-        self._urgent_q: deque[IncomingCommand] = deque()
-        self._normal_q: deque[IncomingCommand] = deque()
-        self._backlog = bytearray()
-        self._scheduled = False
-        self.overload_t = -math.inf  # time.monotonic() of the last sign of overload
+        self._init_lanes()  # commands and the hand-over to the loop (lanes.py); guarded by _lock
         self._kernel_drops_seen = 0
 
     @property
@@ -817,159 +508,6 @@ class Link:
                 ok.append(frame)
         return self._triaged(ok, source)
 
-    def _bulk_datagram(self, data: bytes, source: Any) -> bool | None:
-        """If ``data`` is one unsigned bulk command (``_bulk_key``, ranked bulk): hand it on with the
-        bulk lane's token (True), or not (False: the caller counts it shed, ``_count_shed``); None
-        for anything else."""
-        key = _bulk_key(data)
-        if key is None or self._rank_of(key) != BULK:
-            return None
-        if self._bulk_token():
-            self._take_bulk(data, source)
-            return True
-        return False
-
-    def _take_bulk(self, data: bytes, source: Any) -> None:
-        """A bulk command that has its token: decoded (CRC checked) into the normal lane."""
-        c = self._counts
-        c["in_frames"] += 1
-        c["in_passed"] += 1
-        c["in_unsigned_accepted"] += 1
-        verdict, ic = self._triage.judge(data, time.monotonic()) if self._triage else (MALFORMED, None)
-        if verdict == COMMAND and ic is not None:
-            c["commands"] += 1
-            self._queue_command(ic, granted=True)
-        elif verdict == NOT_OURS:
-            c["drop_not_ours"] += 1
-        else:
-            self._drop("drop_malformed", f"bad command frame ({_describe(data)})", source)
-
-    def _count_shed(self, n: int) -> None:
-        """``n`` bulk commands read and shed without a token (counted as frames passed the
-        signature policy, commands, and shed)."""
-        c = self._counts
-        for key in ("in_frames", "in_passed", "in_unsigned_accepted", "commands", "commands_bulk_shed"):
-            c[key] += n
-
-    def _rank_of(self, key: tuple[int, int, int]) -> int:
-        """``rank(source system, command, target component)`` through a cache (it is pure): one dict
-        look-up per flood frame."""
-        r = self._ranks.get(key)
-        if r is None:
-            if len(self._ranks) >= 4096:
-                self._ranks.clear()
-            try:
-                r = self._ranks[key] = int(self._rank(*key))
-            except Exception:
-                r = NORMAL
-        return r
-
-    def _shed_bulk(self, transport: _Udp) -> tuple[bytes, Any] | None:
-        """Read datagrams as fast as they queue while each is a bulk command (``_bulk_datagram``:
-        its sample handed on, the rest shed and counted); the first datagram that is anything
-        else is returned for the normal path, None once the socket is empty (or after
-        ``SHED_MAX`` datagrams, so the reader's other duties come round). The flood's path:
-        one system call and a few byte comparisons per datagram."""
-        recv, bulk = transport.recv_now, self._bulk_datagram
-        shed = 0
-        try:
-            for _ in range(SHED_MAX):
-                try:
-                    data, addr = recv()
-                except BlockingIOError:
-                    return None
-                taken = bulk(data, addr)
-                if taken is None:
-                    return data, addr
-                shed += not taken
-            return None
-        finally:
-            self._count_shed(shed)
-
-    def _bulk_token(self) -> bool:
-        """One bulk command may be handed on now (the bulk lane's bucket)."""
-        now = time.monotonic()
-        tokens, t = self._bulk
-        tokens = min(BULK_BURST, tokens + (now - t) * BULK_RATE_HZ)
-        if tokens < 1.0:
-            self._bulk = (tokens, now)
-            return False
-        self._bulk = (tokens - 1.0, now)
-        return True
-
-    def _triaged(self, frames: list[bytes], source: Any) -> bytes:
-        """Frames that passed the signature check -> commands into their lanes, the rest (their
-        bytes) for MAVSDK."""
-        triage = self._triage
-        if triage is None or not frames:
-            return b"".join(frames)
-        now = time.monotonic()
-        out = bytearray()
-        for frame in frames:
-            verdict, ic = triage.judge(frame, now)
-            if verdict == PASS:
-                out += frame
-                self._transport_peer_ok(source)
-            elif verdict == COMMAND:
-                assert ic is not None
-                self._counts["commands"] += 1
-                self._transport_peer_ok(source)
-                self._queue_command(ic)
-            elif verdict == NOT_OURS:
-                self._counts["drop_not_ours"] += 1
-            elif verdict == DUPLICATE:
-                self._counts["drop_duplicate"] += 1
-            else:
-                self._drop("drop_malformed", f"bad command frame ({_describe(frame)})", source)
-        return bytes(out)
-
-    def _queue_command(self, ic: IncomingCommand, granted: bool = False) -> None:
-        """Into its lane (``granted``: a bulk command that already has its token)."""
-        try:
-            lane = BULK if granted else self._rank_of((ic.source_system, ic.command, ic.target_component))
-        except Exception:
-            lane = NORMAL
-        if lane == BULK and not granted and not self._bulk_token():
-            self._counts["commands_bulk_shed"] += 1
-            return
-        with self._lock:
-            if lane == URGENT:
-                self._counts["commands_urgent"] += 1
-                if len(self._urgent_q) < URGENT_MAX:
-                    self._urgent_q.append(ic)
-            else:
-                if len(self._normal_q) >= NORMAL_MAX:
-                    self._normal_q.popleft()
-                    self._counts["commands_shed"] += 1
-                    self.overload_t = time.monotonic()
-                self._normal_q.append(ic)
-        if not self._hand_over(b""):
-            self._stop.set()
-
-    def _hand_over(self, data: bytes) -> bool:
-        """Queue ``data`` for MAVSDK and make sure one loop callback will take everything queued.
-        False: the loop is closed (nobody to deliver to)."""
-        with self._lock:
-            if data:
-                if len(self._backlog) + len(data) > BACKLOG_MAX:
-                    self._counts["drop_backlog"] += 1
-                    self.overload_t = time.monotonic()
-                else:
-                    self._backlog += data
-            if self._scheduled:
-                return True
-            self._scheduled = True
-        try:
-            assert self._loop is not None
-            self._loop.call_soon_threadsafe(self._deliver)
-        except RuntimeError:
-            return False
-        return True
-
-    def _overload(self, key: str, what: str) -> None:
-        self.overload_t = time.monotonic()
-        self._note(key, what)
-
     @staticmethod
     def _new_parser() -> Any:
         parser = mavlink2.MAVLink(None)
@@ -1018,38 +556,6 @@ class Link:
         if self._transport is not None and source is not None:
             self._transport.peer_ok(source)
 
-    def _deliver(self) -> None:
-        """On the event loop: urgent commands to the sink, queued frames into MAVSDK (unless it is
-        closed or destroyed meanwhile), then up to ``NORMAL_PER_DRAIN`` other commands; again on
-        the next loop pass while commands remain."""
-        with self._lock:
-            urgent = list(self._urgent_q)
-            self._urgent_q.clear()
-            data = bytes(self._backlog)
-            self._backlog.clear()
-            normal = [self._normal_q.popleft() for _ in range(min(NORMAL_PER_DRAIN, len(self._normal_q)))]
-            more = bool(self._normal_q)
-            self._scheduled = more
-        sink = self._sink
-        for ic in urgent:
-            self._give(sink, ic)
-        sync = self._sync
-        if data and not self._closed and sync is not None and getattr(sync, "_handle", True):
-            sync.pass_received_raw_bytes(data)
-        for ic in normal:
-            self._give(sink, ic)
-        if more and self._loop is not None and not self._closed:
-            self._loop.call_soon(self._deliver)
-
-    @staticmethod
-    def _give(sink: Callable[[IncomingCommand], None] | None, ic: IncomingCommand) -> None:
-        if sink is None:
-            return
-        try:
-            sink(ic)
-        except Exception:  # a handler bug must not end the delivery
-            log.exception("command handler failed on %s", ic)
-
     # ------------------------------------------------------------- bookkeeping
     def _drop(self, key: str, what: str, source: Any) -> None:
         self._counts[key] += 1
@@ -1090,12 +596,3 @@ class SignedLink(Link):
         if key is None:
             raise SigningKeyError("a signed link needs a 32-byte key")
         super().__init__(url, key, link_id, **kw)
-
-
-def _describe(frame: bytes | bytearray) -> str:
-    """'HEARTBEAT from 1/1' for a log line."""
-    msgid = frame_msgid(frame)
-    cls = mavlink2.mavlink_map.get(msgid)
-    name = cls.msgname if cls is not None else f"message {msgid}"
-    sysid, compid = (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])
-    return f"{name} from {sysid}/{compid}"
