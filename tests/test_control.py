@@ -120,16 +120,11 @@ class _Recorder:
 def _px4_precland_controller(cfg) -> tuple[Controller, _Recorder]:
     import dataclasses
 
+    from touchdownd.faults.rig import px4_modes
+
     dm = cfg.daemon
-    cfg = dataclasses.replace(
-        cfg,
-        daemon=dataclasses.replace(
-            dm,
-            commit="precland",
-            camera=dataclasses.replace(dm.camera, model="h20t-zoom", zoom_control=True),
-            safety=dataclasses.replace(dm.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
-        ),
-    )
+    camera = dataclasses.replace(dm.camera, model="h20t-zoom", zoom_control=True)
+    cfg = px4_modes(dataclasses.replace(cfg, daemon=dataclasses.replace(dm, commit="precland", camera=camera)))
     c = controller(cfg)
     rec = _Recorder()
     c.vehicle = rec  # type: ignore[assignment]

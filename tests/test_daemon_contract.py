@@ -32,7 +32,7 @@ from touchdownd.daemon.app import Daemon
 from touchdownd.daemon.build import build_daemon
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
-from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, render_pad_video
+from touchdownd.faults.rig import CAMERA, campaign_config, free_udp_port, px4_modes, render_pad_video
 from touchdownd.perception.worker import DetectionWorker
 from touchdownd.vehicle import mavlink as mv
 from touchdownd.vehicle.mavsdk_vehicle import MavsdkVehicle
@@ -831,13 +831,7 @@ def test_precland_on_an_autopilot_without_it_commits_with_a_plain_land_and_says_
 
 # ------------------------------------------------------------------ daemon.commit: precland on PX4
 def _px4_precland(rig: Rig, sens_rot: float = 2.0, estimator: bool = True) -> None:
-    rig.cfg = dataclasses.replace(
-        _precland(rig.cfg),
-        daemon=dataclasses.replace(
-            _precland(rig.cfg).daemon,
-            safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
-        ),
-    )
+    rig.cfg = px4_modes(_precland(rig.cfg))
     rig.copter.params = {"LTEST_SENS_ROT": sens_rot}
     rig.copter.target_estimator = estimator
 

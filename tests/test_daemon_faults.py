@@ -39,7 +39,7 @@ from test_daemon_contract import pad_video as pad_video  # noqa: F401  (the fixt
 
 from touchdownd.daemon.camera import OpenCVCamera
 from touchdownd.daemon.status import request
-from touchdownd.faults.rig import campaign_config
+from touchdownd.faults.rig import campaign_config, px4_modes
 from touchdownd.records import Mode
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -416,13 +416,7 @@ def test_with_signing_forged_unsigned_heartbeats_and_commands_never_reach_the_da
 def test_px4_offboard_handover_and_hold_fallback_against_the_scripted_peer(cfg, tmp_path, pad_video):
     async def go():
         rig = Rig(cfg, tmp_path, pad_video, mode="POSCTL", px4=True)
-        rig.cfg = dataclasses.replace(
-            rig.cfg,
-            daemon=dataclasses.replace(
-                rig.cfg.daemon,
-                safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
-            ),
-        )
+        rig.cfg = px4_modes(rig.cfg)
         try:
             await rig.start()
             assert rig.vehicle.state().autopilot == "px4"
@@ -460,13 +454,7 @@ def test_px4_refusing_offboard_fails_the_engage_without_flying(cfg, tmp_path, pa
     async def go():
         rig = Rig(cfg, tmp_path, pad_video, mode="HOLD", px4=True)
         rig.copter.refuse_modes = {"OFFBOARD"}
-        rig.cfg = dataclasses.replace(
-            rig.cfg,
-            daemon=dataclasses.replace(
-                rig.cfg.daemon,
-                safety=dataclasses.replace(rig.cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD"),
-            ),
-        )
+        rig.cfg = px4_modes(rig.cfg)
         try:
             await rig.start()
             t = rig.gcs.command(NAV_LAND)

@@ -2,33 +2,16 @@
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
+from sitlrun import ARDUPILOT_SCRIPT, NEEDS_ARDUPILOT, fly
 
-SCRIPT = Path(__file__).parents[1] / "sitl" / "run-ardupilot.sh"
-BIN = os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
-
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        not BIN or not os.access(BIN, os.X_OK),
-        reason="no ArduPilot SITL binary: set ARDUPILOT_SITL or put arducopter on PATH (not on any registry)",
-    ),
-]
+pytestmark = [pytest.mark.slow, NEEDS_ARDUPILOT]
 
 
 def _run(*args: str) -> dict:
-    r = subprocess.run([str(SCRIPT), *args], capture_output=True, text=True, timeout=900)
-    out = r.stdout[r.stdout.find("{") :]
-    assert out, r.stderr[-3000:]
-    summary = json.loads(out)
-    summary["returncode"] = r.returncode
-    return summary
+    return fly(ARDUPILOT_SCRIPT, *args)
 
 
 def test_sitl_landing_within_0_3_m():

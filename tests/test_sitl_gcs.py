@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -14,25 +13,17 @@ from pathlib import Path
 import pytest
 from gcsrig import MiniMavproxy, end_group, install_fake_mp_module
 from mavpeer import poll
+from sitlrun import ARDUPILOT_SCRIPT, NEEDS_ARDUPILOT, summary_of
 
 from touchdownd.faults.rig import free_udp_port
 
-SCRIPT = Path(__file__).parents[1] / "sitl" / "run-ardupilot.sh"
-BIN = os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
+SCRIPT = ARDUPILOT_SCRIPT
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        not BIN or not os.access(BIN, os.X_OK),
-        reason="no ArduPilot SITL binary: set ARDUPILOT_SITL or put arducopter on PATH (not on any registry)",
-    ),
-]
+pytestmark = [pytest.mark.slow, NEEDS_ARDUPILOT]
 
 
 def _summary(stdout: str) -> dict:
-    out = stdout[stdout.find("{") :]
-    assert out, "no JSON summary"
-    summary = json.loads(out)
+    summary = summary_of(stdout)
     print(json.dumps({k: summary.get(k) for k in ("landed", "committed", "error_m", "time_s", "engage")}))
     return summary
 

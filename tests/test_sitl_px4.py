@@ -9,49 +9,16 @@ The landing is judged by SIH's ground truth (``touchdownd.sitl.truth``), not PX4
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import subprocess
-from pathlib import Path
-
 import pytest
+from sitlrun import NEEDS_PX4, PX4_SCRIPT, SITL, fly
 
-SCRIPT = Path(__file__).parents[1] / "sitl" / "run-px4.sh"
-PARAMS = Path(__file__).parents[1] / "sitl" / "px4-touchdownd.params"
+PARAMS = SITL / "px4-touchdownd.params"
 
-
-def _binary() -> str | None:
-    b = os.environ.get("PX4_SITL") or shutil.which("px4")
-    if b and os.path.isdir(b):
-        b = os.path.join(b, "bin", "px4")
-    return b if b and os.access(b, os.X_OK) else None
-
-
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        _binary() is None,
-        reason="no PX4 SITL binary: set PX4_SITL to build/px4_sitl_default (make px4_sitl sihsim_quadx) "
-        "or put px4 on PATH (not on any registry)",
-    ),
-]
+pytestmark = [pytest.mark.slow, NEEDS_PX4]
 
 
 def _run(*args: str) -> dict:
-    """One ``run-px4.sh`` flight's JSON summary; with ``TOUCHDOWND_SITL_RECORDS`` set (a folder), also
-    kept there as ``<test name>.json`` (the records in docs/records/px4-2026-12-25/ came so)."""
-    r = subprocess.run([str(SCRIPT), *args], capture_output=True, text=True, timeout=900)
-    out = r.stdout[r.stdout.find("{") :]
-    assert out, r.stderr[-3000:]
-    summary = json.loads(out)
-    summary["returncode"] = r.returncode
-    keep = os.environ.get("TOUCHDOWND_SITL_RECORDS")
-    if keep:
-        name = os.environ.get("PYTEST_CURRENT_TEST", "run").split("::")[-1].split(" ")[0]
-        Path(keep).mkdir(parents=True, exist_ok=True)
-        (Path(keep) / f"{name}.json").write_text(json.dumps({"args": list(args), **summary}, indent=2) + "\n")
-    return summary
+    return fly(PX4_SCRIPT, *args)
 
 
 def _param(name: str) -> float:

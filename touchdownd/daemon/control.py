@@ -709,14 +709,17 @@ class Controller:
         edge 3.2 m up (the vehicle drifted 0.7 m on PX4's estimate) and PRECLAND landed blind."""
         if not self.cfg.daemon.camera.zoom_control:
             return
-        z = self.model.zoom_min
+        try:  # after LAND/PRECLAND went out: a failure is reported, it never holds the landing
+            await self._zoom_to(self.model.zoom_min)
+        except Exception as e:
+            self.errors.append(f"zoom: {e}")
+            log.error("zoom out at the commit failed: %s", e)
+
+    async def _zoom_to(self, z: float) -> None:
+        """Ask the lens for zoom factor ``z`` unless it was the last one asked for."""
         if self.zoom_sent is None or abs(z - self.zoom_sent) > 1e-3:
-            try:
-                await self.vehicle.send_zoom(z)
-                self.zoom_sent = z
-            except Exception as e:
-                self.errors.append(f"zoom: {e}")
-                log.error("zoom out at the commit failed: %s", e)
+            await self.vehicle.send_zoom(z)
+            self.zoom_sent = z
 
     async def _set_mode(self, mode: str) -> None:
         await self._ask(f"ask for {mode}", lambda: self.vehicle.set_mode(mode))
@@ -778,10 +781,7 @@ class Controller:
             await self.vehicle.send_gimbal(target)
             self.released = False
         if cmd.zoom is not None and self.cfg.daemon.camera.zoom_control:
-            z = min(max(cmd.zoom, self.model.zoom_min), self.model.zoom_max)
-            if self.zoom_sent is None or abs(z - self.zoom_sent) > 1e-3:
-                await self.vehicle.send_zoom(z)
-                self.zoom_sent = z
+            await self._zoom_to(min(max(cmd.zoom, self.model.zoom_min), self.model.zoom_max))
 
     # ------------------------------------------------------------ engagement
     def _start_engagement(self, now: float) -> None:

@@ -65,6 +65,12 @@ def campaign_config(base: Any, tmp: Path, port: int, video: Path) -> Any:
     )
 
 
+def px4_modes(cfg: Any) -> Any:
+    """``cfg`` with PX4's mode names for the hand-over and the fallback: OFFBOARD, HOLD."""
+    safety = dataclasses.replace(cfg.daemon.safety, handover_mode="OFFBOARD", fallback_mode="HOLD")
+    return dataclasses.replace(cfg, daemon=dataclasses.replace(cfg.daemon, safety=safety))
+
+
 async def until(pred: Callable[[], Any], timeout: float, step: float = 0.005) -> Any:
     """Poll ``pred`` every ``step`` s on the event loop; its first truthy value, or None after ``timeout`` s."""
     end = time.monotonic() + timeout
